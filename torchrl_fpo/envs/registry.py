@@ -1,0 +1,89 @@
+"""Named tasks: each couples a batched base env with its environment variable θ."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Callable
+
+from torchrl.envs import EnvBase, TransformedEnv
+
+from torchrl_fpo.envs.cliff_walker import CliffWalkerEnv
+from torchrl_fpo.transforms import SampleEnvVariable
+from torchrl_fpo.variables import BetaVariable, EnvVariable
+
+__all__ = ["EnvSpec", "ENV_REGISTRY", "register_env", "make_env"]
+
+
+@dataclass
+class EnvSpec:
+    """How to build one task.
+
+    Attributes:
+        name: Registry name.
+        build: ``build(batch_size, seed, **options) -> EnvBase``, a base env with
+            ``batch_size`` rows that accepts ``"theta"`` at reset.
+        make_variable: ``make_variable(**options) -> EnvVariable``.
+        defaults: Default options (each one can be overridden by keyword).
+    """
+
+    name: str
+    build: Callable[..., EnvBase]
+    make_variable: Callable[..., EnvVariable]
+    defaults: dict[str, Any] = field(default_factory=dict)
+
+
+ENV_REGISTRY: dict[str, EnvSpec] = {}
+
+
+def register_env(spec: EnvSpec) -> None:
+    """Adds a task to :data:`ENV_REGISTRY` (an existing name is replaced)."""
+    ENV_REGISTRY[spec.name] = spec
+
+
+def _cliff_variable(prior_concentration=(2.0, 1.0), psi_low=0.1, psi_high=5.0, **_):
+    return BetaVariable(tuple(prior_concentration), psi_low=psi_low, psi_high=psi_high)
+
+
+def _cliff_build(batch_size, seed, *, fall_reward, horizon, prior_concentration, psi_low, psi_high, **kw):
+    var = _cliff_variable(prior_concentration, psi_low, psi_high)
+    return CliffWalkerEnv(batch_size, fall_reward=fall_reward, horizon=horizon, variable=var, seed=seed, **kw)
+
+
+_CLIFF_DEFAULTS = dict(fall_reward=-5000.0, horizon=500, prior_concentration=(2.0, 1.0), psi_low=0.1, psi_high=5.0)
+register_env(EnvSpec("cliff_walker", _cliff_build, _cliff_variable, dict(_CLIFF_DEFAULTS)))
+register_env(EnvSpec("cliff_walker_nosre", _cliff_build, _cliff_variable, {**_CLIFF_DEFAULTS, "fall_reward": 0.0}))
+
+
+def make_env(
+    name: str,
+    batch_size: int = 1,
+    *,
+    seed: int | None = None,
+    psi=None,
+    sampler_seed: int | None = None,
+    **options,
+) -> tuple[TransformedEnv, EnvVariable]:
+    """Builds a task's batched env with a :class:`SampleEnvVariable` on it.
+
+    Args:
+        name: A key of :data:`ENV_REGISTRY` (``cliff_walker``, ``cliff_walker_nosre``, ...).
+        batch_size: Number of env rows.
+        seed: Seed of the base env.
+        psi: Initial ψ of the sampler (default: the true ψ).
+        sampler_seed: Seed of the sampler's generator (default: ``seed``).
+        **options: Task options overriding the registry defaults (e.g. ``fall_reward``).
+
+    Returns:
+        ``(env, variable)``.
+    """
+    if name not in ENV_REGISTRY:
+        raise ValueError(f"name must be one of {sorted(ENV_REGISTRY)}, got {name!r}")
+    spec = ENV_REGISTRY[name]
+    unknown = set(options) - set(spec.defaults)
+    if unknown:
+        raise ValueError(f"unknown options for env {name!r}: {sorted(unknown)}; accepted: {sorted(spec.defaults)}")
+    opts = {**spec.defaults, **options}
+    variable = spec.make_variable(**opts)
+    base = spec.build(batch_size, seed, **opts)
+    env = TransformedEnv(base, SampleEnvVariable(variable, psi=psi, seed=seed if sampler_seed is None else sampler_seed))
+    return env, variable

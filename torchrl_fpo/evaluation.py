@@ -1,0 +1,309 @@
+"""ExpectedReturn: J(π) = E_{θ~p}[R(π, θ)] by enumeration or adaptive Gauss–Kronrod (SPEC §4)."""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass
+from typing import Callable
+
+import torch
+from tensordict import TensorDict, TensorDictBase, pad
+from tensordict.nn import ProbabilisticTensorDictSequential
+from torchrl.envs import EnvBase, TransformedEnv
+from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
+
+from torchrl_fpo.transforms import SampleEnvVariable
+from torchrl_fpo.variables import EnvVariable
+
+__all__ = ["ExpectedReturn", "ExpectedReturnResult", "gauss_kronrod_15", "kronrod_interval", "first_episode_mask"]
+
+# Gauss–Kronrod (7, 15) on [-1, 1] (QUADPACK's qk15): Kronrod nodes x_k ≥ 0 and
+# weights; the Gauss nodes are x_1, x_3, x_5, x_7 (and their negatives).
+_XGK = (
+    0.991455371120812639206854697526329, 0.949107912342758524526189684047851,
+    0.864864423359769072789712788640926, 0.741531185599394439863864773280788,
+    0.586087235467691130294144845693013, 0.405845151377397166906606412076961,
+    0.207784955007898467600689403773245, 0.000000000000000000000000000000000,
+)
+_WGK = (
+    0.022935322010529224963732008058970, 0.063092092629978553290700663189204,
+    0.104790010322250183839876322541518, 0.140653259715525918745189590510238,
+    0.169004726639267902826583426598550, 0.190350578064785409913256402421014,
+    0.204432940075298892414161999234649, 0.209482141084727828012999174891714,
+)
+_WG = (
+    0.129484966168869693270611432679082, 0.279705391489276667901467771423780,
+    0.381830050505118944950369775488975, 0.417959183673469387755102040816327,
+)
+
+
+def gauss_kronrod_15() -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The G7–K15 rule on [-1, 1].
+
+    Returns:
+        ``(nodes, kronrod_weights, gauss_weights)``: three ``15`` float64 tensors,
+        nodes ascending; ``gauss_weights`` is zero at the 8 Kronrod-only nodes.
+        K15 is exact for polynomials of degree ≤ 22, G7 for degree ≤ 13.
+    """
+    x = torch.tensor(_XGK, dtype=torch.float64)
+    wk = torch.tensor(_WGK, dtype=torch.float64)
+    wg_half = torch.zeros(8, dtype=torch.float64)
+    wg_half[1::2] = torch.tensor(_WG, dtype=torch.float64)
+    nodes = torch.cat([-x[:-1], x.flip(0)])
+    kw = torch.cat([wk[:-1], wk.flip(0)])
+    gw = torch.cat([wg_half[:-1], wg_half.flip(0)])
+    return nodes, kw, gw
+
+
+def kronrod_interval(a: float, b: float) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The G7–K15 nodes and weights mapped to ``[a, b]``: ``∫_a^b f ≈ Σ w_k f(x_k)``."""
+    nodes, kw, gw = gauss_kronrod_15()
+    c, h = 0.5 * (a + b), 0.5 * (b - a)
+    return c + h * nodes, h * kw, h * gw
+
+
+def first_episode_mask(done: torch.Tensor) -> torch.Tensor:
+    """Marks each row's steps up to and including its first done.
+
+    Args:
+        done: A ``B x T`` or ``B x T x 1`` bool tensor (``("next", "done")``).
+
+    Returns:
+        A ``B x T`` bool tensor.
+    """
+    d = done.reshape(done.shape[0], done.shape[1]).to(torch.int64)
+    return (d.cumsum(1) - d) == 0
+
+
+@dataclass
+class ExpectedReturnResult:
+    """What :class:`ExpectedReturn` returns.
+
+    Attributes:
+        value: The estimate of J(π).
+        error: Its error estimate (Σ |K15 − G7| over the final intervals; for
+            enumeration the standard error of the weighted mean).
+        rollouts: All rollouts as a ``R x T`` TensorDict with a ``"mask"`` entry
+            marking each row's episode steps (``T`` ≤ the horizon).
+        num_steps: Number of episode steps in ``rollouts`` (``mask.sum()``).
+        nodes: The θ of each node (enumeration: the support), ``K``.
+        node_returns: Mean return at each node, ``K``.
+        node_weights: Weight of each node in the estimate, ``K``.
+    """
+
+    value: float
+    error: float
+    rollouts: TensorDictBase
+    num_steps: int
+    nodes: torch.Tensor
+    node_returns: torch.Tensor
+    node_weights: torch.Tensor
+
+
+class ExpectedReturn:
+    """Estimates J(π) under p(θ) with fresh, batched rollouts.
+
+    Discrete θ: ``J = Σ_l p(θ_l)·R̂(θ_l)``, ``rollouts_per_node`` rollouts with θ
+    fixed to each θ_l, all in one batched rollout. Continuous θ: adaptive G7–K15
+    quadrature of ``∫ p(θ) R̂(θ) dθ``; each round evaluates the 15 nodes of one or
+    two intervals in one batched rollout, and the interval with the largest
+    ``|K15 − G7|`` is bisected until the total falls below ``tol`` or
+    ``max_nodes`` is used.
+
+    Common random numbers: the rollouts with the same index at every node share
+    their action noise and, where the env offers ``set_noise_groups`` (the cliff
+    walker does), their env noise and initial state; every round of one estimate
+    replays the same noise, and each call draws a new seed.
+
+    Args:
+        make_env: ``make_env(batch_size) -> EnvBase``, a base env with that many rows
+            that accepts ``"theta"`` at reset (cached per batch size).
+        variable: The task's θ.
+        max_steps: The horizon (every episode ends by then).
+        rollouts_per_node: m (default 5 for discrete θ, 2 for continuous).
+        tol: Stop bisecting when the error estimate is ≤ tol (0: use the node budget).
+        max_nodes: The node budget (a multiple of 15 minus 15 must be even: 15, 45, 75, ...).
+        seed: Seed of the estimate seeds.
+        deterministic: Evaluate the mean action instead of sampling.
+    """
+
+    def __init__(
+        self,
+        make_env: Callable[[int], EnvBase],
+        variable: EnvVariable,
+        *,
+        max_steps: int,
+        rollouts_per_node: int | None = None,
+        tol: float = 0.0,
+        max_nodes: int = 45,
+        seed: int = 0,
+        deterministic: bool = False,
+    ):
+        if not callable(make_env):
+            raise ValueError(f"make_env must be callable (batch_size -> EnvBase), got {type(make_env).__name__}")
+        if not isinstance(variable, EnvVariable):
+            raise ValueError(f"variable must be an EnvVariable, got {type(variable).__name__}")
+        if not isinstance(max_steps, int) or max_steps < 1:
+            raise ValueError(f"max_steps must be a positive int, got {max_steps!r}")
+        if rollouts_per_node is None:
+            rollouts_per_node = 5 if variable.is_discrete else 2
+        if not isinstance(rollouts_per_node, int) or rollouts_per_node < 1:
+            raise ValueError(f"rollouts_per_node must be a positive int, got {rollouts_per_node!r}")
+        if not tol >= 0:
+            raise ValueError(f"tol must be >= 0, got {tol}")
+        if not variable.is_discrete and (not isinstance(max_nodes, int) or max_nodes < 15 or (max_nodes - 15) % 30):
+            raise ValueError(f"max_nodes must be 15 + 30·k (k ≥ 0: one interval, then two per bisection), got {max_nodes!r}")
+        self.make_env = make_env
+        self.variable = variable
+        self.max_steps = max_steps
+        self.m = rollouts_per_node
+        self.tol = float(tol)
+        self.max_nodes = max_nodes
+        self.deterministic = deterministic
+        self._seeds = torch.Generator().manual_seed(int(seed))
+        self._envs: dict[int, TransformedEnv] = {}
+        self._warned = False
+
+    # -- rollouts ------------------------------------------------------------------
+    def _env(self, batch: int) -> TransformedEnv:
+        if batch not in self._envs:
+            base = self.make_env(batch)
+            if tuple(base.batch_size) != (batch,):
+                raise ValueError(f"make_env({batch}) returned an env of batch size {tuple(base.batch_size)}")
+            self._envs[batch] = TransformedEnv(base, SampleEnvVariable(self.variable))
+        return self._envs[batch]
+
+    def _action(self, policy, td: TensorDictBase, z: torch.Tensor | None) -> TensorDictBase:
+        if isinstance(policy, ProbabilisticTensorDictSequential):
+            dist = policy.get_dist(td)
+            if self.deterministic:
+                action = dist.mean
+            elif z is not None and hasattr(dist, "mean") and hasattr(dist, "stddev") and _is_gaussian(dist):
+                action = dist.mean + dist.stddev * z
+            else:
+                if not self._warned:
+                    warnings.warn(
+                        f"ExpectedReturn: {type(dist).__name__} is not Gaussian, so action noise is not shared across nodes",
+                        stacklevel=3,
+                    )
+                    self._warned = True
+                action = dist.sample()
+            td.set(policy.dist_sample_keys[0], action)
+            return td
+        mode = ExplorationType.DETERMINISTIC if self.deterministic else ExplorationType.RANDOM
+        with set_exploration_type(mode):
+            return policy(td)
+
+    @torch.no_grad()
+    def rollout(self, policy, theta: torch.Tensor, seed: int) -> TensorDictBase:
+        """Runs one episode per row with θ fixed per row; rollout ``j`` of every node shares noise.
+
+        Args:
+            policy: The policy (a ``ProbabilisticActor`` or any TensorDict callable).
+            theta: A ``K x m`` tensor of θ (K nodes, m rollouts each).
+            seed: The noise seed of this estimate.
+
+        Returns:
+            A ``K·m x T`` TensorDict with ``"mask"``.
+        """
+        K, m = theta.shape
+        env = self._env(K * m)
+        groups = torch.arange(m).repeat(K)
+        base = env.base_env
+        if hasattr(base, "set_noise_groups"):
+            base.set_noise_groups(groups)
+        env.set_seed(seed)
+        env.transform.fix(theta.reshape(K * m, 1))
+        gen = torch.Generator().manual_seed(seed)
+        td = env.reset()
+        steps = []
+        alive = torch.ones(K * m, dtype=torch.bool)
+        act_shape = env.action_spec.shape[1:]
+        for _ in range(self.max_steps):
+            z = None if self.deterministic else torch.randn((m, *act_shape), generator=gen)[groups]
+            td = self._action(policy, td, z)
+            td = env.step(td)
+            steps.append(td.copy())
+            alive = alive & ~td.get(("next", "done")).reshape(-1)
+            if not alive.any():
+                break
+            td = step_mdp(td, keep_other=True)
+        out = torch.stack(steps, dim=1)
+        out.set("mask", first_episode_mask(out.get(("next", "done"))))
+        if hasattr(base, "set_noise_groups"):
+            base.set_noise_groups(None)
+        return out
+
+    # -- estimators ----------------------------------------------------------------
+    def __call__(self, policy) -> ExpectedReturnResult:
+        seed = int(torch.randint(0, 2**31 - 1, (1,), generator=self._seeds))
+        if self.variable.is_discrete:
+            return self._enumerate(policy, seed)
+        return self._quadrature(policy, seed)
+
+    @staticmethod
+    def _returns(td: TensorDictBase) -> torch.Tensor:
+        r = td.get(("next", "reward")).reshape(td.shape[0], td.shape[1])
+        return (r * td.get("mask")).sum(1).to(torch.float64)
+
+    def _enumerate(self, policy, seed: int) -> ExpectedReturnResult:
+        support = self.variable.support
+        K = support.values.numel()
+        theta = support.values.to(torch.float32).reshape(K, 1).expand(K, self.m)
+        td = self.rollout(policy, theta, seed)
+        ret = self._returns(td).reshape(K, self.m)
+        p = support.probs.to(torch.float64)
+        means = ret.mean(1)
+        value = float((p * means).sum())
+        var = ret.var(1, unbiased=True) / self.m if self.m > 1 else torch.zeros(K, dtype=torch.float64)
+        error = float(torch.sqrt((p**2 * var).sum()))
+        return ExpectedReturnResult(value, error, td, int(td.get("mask").sum()), support.values.clone(), means, p)
+
+    def _quadrature(self, policy, seed: int) -> ExpectedReturnResult:
+        lo, hi = self.variable.support
+        prior = self.variable.prior
+
+        def evaluate(intervals):
+            rules = [kronrod_interval(a, b) for a, b in intervals]
+            nodes = torch.cat([r[0] for r in rules])
+            theta = nodes.to(torch.float32).reshape(-1, 1).expand(-1, self.m)
+            td = self.rollout(policy, theta, seed)
+            means = self._returns(td).reshape(-1, self.m).mean(1)
+            f = prior.log_prob(nodes).exp() * means
+            out = []
+            for i, (x, kw, gw) in enumerate(rules):
+                fi = f[15 * i : 15 * (i + 1)]
+                out.append(dict(interval=intervals[i], nodes=x, kw=kw, means=means[15 * i : 15 * (i + 1)],
+                                K=float((kw * fi).sum()), G=float((gw * fi).sum())))
+            return out, td
+
+        parts, td = evaluate([(float(lo), float(hi))])
+        tds = [td]
+        used = 15
+        while True:
+            err = sum(abs(p["K"] - p["G"]) for p in parts)
+            if err <= self.tol or used + 30 > self.max_nodes:
+                break
+            worst = max(range(len(parts)), key=lambda i: abs(parts[i]["K"] - parts[i]["G"]))
+            a, b = parts[worst]["interval"]
+            mid = 0.5 * (a + b)
+            new, td = evaluate([(a, mid), (mid, b)])
+            tds.append(td)
+            parts = parts[:worst] + new + parts[worst + 1 :]
+            used += 30
+        value = sum(p["K"] for p in parts)
+        T = max(t.shape[1] for t in tds)
+        rollouts = torch.cat([pad(t, [0, 0, 0, T - t.shape[1]]) if t.shape[1] < T else t for t in tds], 0)
+        nodes = torch.cat([p["nodes"] for p in parts])
+        weights = torch.cat([p["kw"] for p in parts]) * prior.log_prob(nodes).exp()
+        return ExpectedReturnResult(value, err, rollouts, int(rollouts.get("mask").sum()), nodes,
+                                    torch.cat([p["means"] for p in parts]), weights)
+
+
+def _is_gaussian(dist) -> bool:
+    from torch import distributions as D
+
+    base = dist
+    while isinstance(base, D.Independent):
+        base = base.base_dist
+    return isinstance(base, D.Normal)

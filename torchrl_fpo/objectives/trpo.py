@@ -1,0 +1,324 @@
+"""TRPOLoss: Trust Region Policy Optimisation (Schulman et al., 2015) as a TorchRL LossModule."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from tensordict.nn import ProbabilisticTensorDictSequential, TensorDictModule
+from tensordict.utils import NestedKey
+from torch import distributions as D
+from torchrl.objectives import LossModule
+from torchrl.objectives.utils import ValueEstimators
+from torchrl.objectives.value import GAE
+
+from torchrl_fpo.objectives.functional import conjugate_gradient, fisher_vector_product, flat_grad, flatten, unflatten_into
+
+__all__ = ["TRPOLoss"]
+
+
+def _positive(name, value, *, integer=False, allow_zero=False):
+    ok = isinstance(value, int) if integer else isinstance(value, (int, float))
+    if not ok or isinstance(value, bool) or (value < 0 if allow_zero else value <= 0):
+        kind = "an int" if integer else "a number"
+        bound = ">= 0" if allow_zero else "> 0"
+        raise ValueError(f"{name} must be {kind} {bound}, got {value!r}")
+
+
+class TRPOLoss(LossModule):
+    """TRPO with a θ-aware critic trained on standardised targets (SPEC §9).
+
+    The policy step maximises the importance-weighted surrogate
+    ``L(θ) = mean_i w_i · π_θ(a_i|s_i)/π_old(a_i|s_i) · Â_i`` subject to
+    ``mean_i KL(π_old ‖ π_θ) ≤ max_kl``: the natural gradient ``s = F⁻¹∇L`` by
+    conjugate gradient on Fisher-vector products, the step ``√(2δ / sᵀFs)·s``,
+    then a backtracking line search that accepts the first fraction with
+    ``L > L_old`` and ``KL ≤ max_kl``, or restores the old parameters.
+
+    The critic predicts standardised values: :meth:`value` rescales its output
+    by the running target location / scale, which :meth:`fit_critic` sets from
+    each batch before fitting (rllab's ``normalize_outputs``). It may read
+    ``"theta"``; the actor must not.
+
+    The batch needs the behaviour policy's distribution parameters (``"loc"``,
+    ``"scale"`` as written by a ``ProbabilisticActor``), ``"action"``, and
+    ``"advantage"`` / ``"value_target"`` from :meth:`compute_advantage`.
+    An optional ``"weight"`` entry (shape ``[*batch, 1]``) weights each sample's
+    surrogate term (Enum, OFFER).
+
+    Args:
+        actor_network: A ``ProbabilisticActor`` (Gaussian, e.g. ``IndependentNormal``).
+        critic_network: A ``TensorDictModule`` writing ``"state_value"``.
+        max_kl: The trust region δ.
+        cg_iters, cg_damping: Conjugate-gradient iterations and damping.
+        backtrack_ratio, max_backtracks: Line search shrink factor and tries.
+        gamma, lmbda: Discount and GAE λ.
+        normalize_advantage: Centre and scale advantages per batch (rllab's ``center_adv``).
+        critic_lr, critic_epochs, critic_minibatch: The critic's Adam fit per batch.
+    """
+
+    @dataclass
+    class _AcceptedKeys:
+        advantage: NestedKey = "advantage"
+        value_target: NestedKey = "value_target"
+        value: NestedKey = "state_value"
+        action: NestedKey = "action"
+        weight: NestedKey = "weight"
+        reward: NestedKey = "reward"
+        done: NestedKey = "done"
+        terminated: NestedKey = "terminated"
+
+    default_keys = _AcceptedKeys
+    default_value_estimator = ValueEstimators.GAE
+
+    def __init__(
+        self,
+        actor_network: ProbabilisticTensorDictSequential,
+        critic_network: TensorDictModule,
+        *,
+        max_kl: float = 0.01,
+        cg_iters: int = 10,
+        cg_damping: float = 0.1,
+        backtrack_ratio: float = 0.8,
+        max_backtracks: int = 15,
+        gamma: float = 0.99,
+        lmbda: float = 1.0,
+        normalize_advantage: bool = True,
+        critic_lr: float = 1e-3,
+        critic_epochs: int = 5,
+        critic_minibatch: int = 256,
+    ):
+        if not isinstance(actor_network, ProbabilisticTensorDictSequential):
+            raise ValueError(
+                f"actor_network must be a ProbabilisticActor / ProbabilisticTensorDictSequential, "
+                f"got {type(actor_network).__name__}"
+            )
+        if not isinstance(critic_network, TensorDictModule):
+            raise ValueError(f"critic_network must be a TensorDictModule, got {type(critic_network).__name__}")
+        _positive("max_kl", max_kl)
+        _positive("cg_iters", cg_iters, integer=True)
+        _positive("cg_damping", cg_damping, allow_zero=True)
+        _positive("max_backtracks", max_backtracks, integer=True)
+        _positive("critic_lr", critic_lr)
+        _positive("critic_epochs", critic_epochs, integer=True, allow_zero=True)
+        _positive("critic_minibatch", critic_minibatch, integer=True)
+        if not 0 < backtrack_ratio < 1:
+            raise ValueError(f"backtrack_ratio must lie in (0, 1), got {backtrack_ratio}")
+        if not 0 < gamma <= 1:
+            raise ValueError(f"gamma must lie in (0, 1], got {gamma}")
+        if not 0 <= lmbda <= 1:
+            raise ValueError(f"lmbda must lie in [0, 1], got {lmbda}")
+        if "theta" in [k if isinstance(k, str) else k[-1] for k in actor_network.in_keys]:
+            raise ValueError("actor_network must not read 'theta': the policy never sees the environment variable")
+        super().__init__()
+        self.actor_network = actor_network
+        self.critic_network = critic_network
+        self.max_kl = float(max_kl)
+        self.cg_iters = cg_iters
+        self.cg_damping = float(cg_damping)
+        self.backtrack_ratio = float(backtrack_ratio)
+        self.max_backtracks = max_backtracks
+        self.gamma = float(gamma)
+        self.lmbda = float(lmbda)
+        self.normalize_advantage = normalize_advantage
+        self.critic_epochs = critic_epochs
+        self.critic_minibatch = critic_minibatch
+        self.register_buffer("value_loc", torch.zeros(()))
+        self.register_buffer("value_scale", torch.ones(()))
+        self.critic_optimizer = torch.optim.Adam(self.critic_network.parameters(), lr=critic_lr)
+        self.make_value_estimator()
+
+    # -- value estimation -----------------------------------------------------------
+    def _forward_value_estimator_keys(self, **kwargs) -> None:
+        if self._value_estimator is not None:
+            self._value_estimator.set_keys(
+                advantage=self.tensor_keys.advantage,
+                value_target=self.tensor_keys.value_target,
+                value=self.tensor_keys.value,
+                reward=self.tensor_keys.reward,
+                done=self.tensor_keys.done,
+                terminated=self.tensor_keys.terminated,
+            )
+
+    def make_value_estimator(self, value_type: ValueEstimators = None, **hyperparams):
+        """Only GAE is offered; its values come from :meth:`value` (see :meth:`compute_advantage`)."""
+        value_type = self.default_value_estimator if value_type is None else value_type
+        if value_type != ValueEstimators.GAE:
+            raise NotImplementedError(f"TRPOLoss supports ValueEstimators.GAE only, got {value_type}")
+        hp = {"gamma": self.gamma, "lmbda": self.lmbda, **hyperparams}
+        self._value_estimator = GAE(value_network=None, **hp)
+        self._forward_value_estimator_keys()
+        return self
+
+    def value(self, tensordict: TensorDictBase) -> torch.Tensor:
+        """The critic's value in return units (its standardised output rescaled)."""
+        out = self.critic_network(tensordict.select(*self.critic_network.in_keys).copy())
+        return out.get(self.critic_network.out_keys[0]) * self.value_scale + self.value_loc
+
+    @torch.no_grad()
+    def compute_advantage(self, tensordict: TensorDictBase) -> TensorDictBase:
+        """Writes ``"advantage"`` and ``"value_target"`` with GAE(γ, λ) in place.
+
+        Works on ``[N]`` (trajectories concatenated, ``traj_format="cat"``) and
+        ``[B, T]`` batches; a transition that is truncated (not terminated)
+        bootstraps from the value of its next state.
+        """
+        vkey = self.tensor_keys.value
+        tensordict.set(vkey, self.value(tensordict))
+        tensordict.set(("next", vkey), self.value(tensordict.get("next")))
+        self._value_estimator(tensordict)
+        return tensordict
+
+    # -- policy ----------------------------------------------------------------------
+    def _dists(self, tensordict: TensorDictBase) -> tuple[D.Distribution, D.Distribution]:
+        actor = self.actor_network
+        old = actor.build_dist_from_params(tensordict.select(*actor.dist_params_keys))
+        new = actor.get_dist(tensordict.select(*actor.in_keys).copy())
+        return old, new
+
+    def _advantage(self, tensordict: TensorDictBase) -> torch.Tensor:
+        adv = tensordict.get(self.tensor_keys.advantage, None)
+        if adv is None:
+            raise KeyError(
+                f"the batch has no {self.tensor_keys.advantage!r} entry: call compute_advantage(batch) first"
+            )
+        if self.normalize_advantage and adv.numel() > 1:
+            adv = (adv - adv.mean()) / (adv.std() + 1e-8)
+        return adv
+
+    @staticmethod
+    def _log_prob(dist: D.Distribution, action: torch.Tensor) -> torch.Tensor:
+        lp = dist.log_prob(action)
+        if lp.shape == action.shape and action.ndim > 1:  # a factorised Normal: sum over action dims
+            lp = lp.sum(-1)
+        return lp
+
+    @staticmethod
+    def _kl(old: D.Distribution, new: D.Distribution) -> torch.Tensor:
+        kl = D.kl_divergence(old, new)
+        loc_shape = getattr(old, "loc", None)
+        if loc_shape is not None and kl.shape == loc_shape.shape and kl.ndim > 1:
+            kl = kl.sum(-1)
+        return kl
+
+    def _surrogate_terms(self, tensordict, adv, old, new):
+        action = tensordict.get(self.tensor_keys.action)
+        ratio = torch.exp(self._log_prob(new, action) - self._log_prob(old, action).detach())
+        terms = ratio * adv.reshape(ratio.shape)
+        weight = tensordict.get(self.tensor_keys.weight, None)
+        if weight is not None:
+            terms = terms * weight.reshape(ratio.shape)
+        return terms.mean()
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDict:
+        """Evaluates the losses without stepping.
+
+        Returns:
+            A TensorDict with ``loss_objective`` (−surrogate), ``loss_critic``
+            (MSE on standardised targets), ``kl`` (mean KL(π_old ‖ π)) and ``entropy``.
+        """
+        old, new = self._dists(tensordict)
+        adv = self._advantage(tensordict)
+        surr = self._surrogate_terms(tensordict, adv, old, new)
+        kl = self._kl(old, new).mean()
+        out = TensorDict({"loss_objective": -surr, "kl": kl.detach()}, batch_size=[])
+        try:
+            out.set("entropy", new.entropy().mean().detach())
+        except NotImplementedError:
+            pass
+        target = tensordict.get(self.tensor_keys.value_target, None)
+        if target is not None:
+            out.set("loss_critic", self._critic_loss(tensordict, target))
+        return out
+
+    def actor_step(self, tensordict: TensorDictBase) -> TensorDict:
+        """One natural-gradient step with backtracking line search, in place.
+
+        Returns:
+            A TensorDict of diagnostics: ``kl`` (of the accepted step, 0 if
+            rejected), ``improvement`` (surrogate gain), ``expected_improvement``
+            (first-order gain of the full step), ``step_fraction`` (0 if rejected),
+            ``accepted``, ``backtracks`` and ``grad_norm``.
+        """
+        params = [p for p in self.actor_network.parameters() if p.requires_grad]
+        old_params = flatten([p.detach() for p in params]).clone()
+        td = tensordict.select(*self.actor_network.in_keys, *self.actor_network.dist_params_keys,
+                               self.tensor_keys.action, self.tensor_keys.advantage,
+                               *([self.tensor_keys.weight] if self.tensor_keys.weight in tensordict.keys(True) else [])).detach()
+        adv = self._advantage(td).detach()
+        old_dist = self.actor_network.build_dist_from_params(td.select(*self.actor_network.dist_params_keys))
+        obs_td = td.select(*self.actor_network.in_keys)
+
+        def surrogate_and_kl(with_grad: bool):
+            with torch.set_grad_enabled(with_grad):
+                new = self.actor_network.get_dist(obs_td.copy())
+                return self._surrogate_terms(td, adv, old_dist, new), self._kl(old_dist, new).mean(), new
+
+        surr_old, _, new = surrogate_and_kl(True)
+        g = flat_grad(surr_old, params, retain_graph=True)
+        diag = {"grad_norm": g.norm(), "kl": torch.zeros(()), "improvement": torch.zeros(()),
+                "expected_improvement": torch.zeros(()), "step_fraction": torch.zeros(()),
+                "accepted": torch.zeros((), dtype=torch.bool), "backtracks": torch.zeros((), dtype=torch.int64)}
+        if not torch.isfinite(g).all() or g.norm() == 0:
+            return TensorDict(diag, batch_size=[])
+
+        # Fisher-vector products: the Hessian of KL(π_old ‖ π_θ) at θ = θ_old is F.
+        kl_self = self._kl(old_dist, new).mean()
+        kl_grad = flat_grad(kl_self, params, create_graph=True)
+        step_dir = conjugate_gradient(
+            lambda v: fisher_vector_product(kl_grad, params, v, self.cg_damping), g.detach(), iters=self.cg_iters
+        )
+        shs = step_dir.dot(fisher_vector_product(kl_grad, params, step_dir, self.cg_damping))
+        if not torch.isfinite(shs) or shs <= 0:
+            return TensorDict(diag, batch_size=[])
+        full_step = torch.sqrt(2 * self.max_kl / shs) * step_dir
+        diag["expected_improvement"] = g.dot(full_step).detach()
+        surr_old = surr_old.detach()
+        with torch.no_grad():
+            for k in range(self.max_backtracks):
+                frac = self.backtrack_ratio**k
+                unflatten_into(old_params + frac * full_step, params)
+                surr, kl, _ = surrogate_and_kl(False)
+                improvement = surr - surr_old
+                if torch.isfinite(kl) and kl <= self.max_kl and improvement > 0:
+                    diag.update(kl=kl, improvement=improvement, step_fraction=torch.tensor(frac),
+                                accepted=torch.ones((), dtype=torch.bool), backtracks=torch.tensor(k))
+                    return TensorDict(diag, batch_size=[])
+            unflatten_into(old_params, params)
+        diag["backtracks"] = torch.tensor(self.max_backtracks)
+        return TensorDict(diag, batch_size=[])
+
+    # -- critic ----------------------------------------------------------------------
+    def _critic_loss(self, tensordict: TensorDictBase, target: torch.Tensor) -> torch.Tensor:
+        out = self.critic_network(tensordict.select(*self.critic_network.in_keys).copy())
+        pred = out.get(self.critic_network.out_keys[0])
+        return ((pred - (target - self.value_loc) / self.value_scale) ** 2).mean()
+
+    def fit_critic(self, tensordict: TensorDictBase, generator: torch.Generator | None = None) -> TensorDict:
+        """Fits the critic to ``"value_target"``: resets the target location and
+        scale to this batch's mean / std, then runs Adam on minibatches.
+
+        Returns:
+            A TensorDict with ``loss_critic_before`` and ``loss_critic`` (after).
+        """
+        flat = tensordict.reshape(-1).detach()
+        target = flat.get(self.tensor_keys.value_target)
+        with torch.no_grad():
+            loss_before = self._critic_loss(flat, target)
+            # keep the critic's current predictions consistent with the new scale
+            self.value_loc.copy_(target.mean())
+            self.value_scale.copy_(target.std().clamp_min(1e-6) if target.numel() > 1 else torch.ones(()))
+        n = flat.shape[0]
+        for _ in range(self.critic_epochs):
+            perm = torch.randperm(n, generator=generator)
+            for i in range(0, n, self.critic_minibatch):
+                idx = perm[i : i + self.critic_minibatch]
+                mb = flat[idx]
+                loss = self._critic_loss(mb, mb.get(self.tensor_keys.value_target))
+                self.critic_optimizer.zero_grad()
+                loss.backward()
+                self.critic_optimizer.step()
+        with torch.no_grad():
+            loss_after = self._critic_loss(flat, target)
+        return TensorDict({"loss_critic_before": loss_before, "loss_critic": loss_after}, batch_size=[])

@@ -1,0 +1,287 @@
+"""The FPO loop (SPEC §1), written once for every method.
+
+    evaluate π_0                               → context_0 (iteration 0, its rollouts)
+    for n = 1..N:
+        ψ_{n-1} = schedule.propose(context_{n-1})
+        processor.before_collect(sampler, context_{n-1})
+        batch   = whole episodes with π_{n-1}, θ ~ q_ψ at every reset
+        advantages (GAE) on the whole batch
+        policy batch = processor.process(batch, context_{n-1})   # reweight / filter (Enum, EPOpt, OFFER)
+        π_n     = TRPO step on the policy batch; critic fitted on the whole batch
+        J(π_n)  = ExpectedReturn(π_n)          → context_n
+        schedule.observe(ψ_{n-1}, context_{n-1}, J(π_n))
+
+A method is a :class:`~torchrl_fpo.schedules.PsiSchedule` and optionally a
+:class:`BatchProcessor`; nothing else in the loop changes.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import Callable
+
+import torch
+from tensordict import TensorDictBase
+from torchrl.collectors import Collector
+from torchrl.envs import TransformedEnv
+from torchrl.envs.utils import ExplorationType
+from tqdm.auto import tqdm
+
+from torchrl_fpo.evaluation import ExpectedReturn, ExpectedReturnResult
+from torchrl_fpo.objectives import TRPOLoss
+from torchrl_fpo.schedules import PsiSchedule, ScheduleContext
+from torchrl_fpo.transforms import SampleEnvVariable
+
+__all__ = ["BatchProcessor", "EpisodeBatchCollector", "FPOTrainer", "whole_episode_mask"]
+
+
+class BatchProcessor:
+    """Changes what the TRPO step sees; the default changes nothing.
+
+    ``before_collect`` may pin θ per env row (``sampler.fix``, Enum) or set ψ;
+    ``process`` receives the batch with advantages computed and returns the
+    batch for the policy step: a subset (EPOpt) or the same samples with a
+    ``"weight"`` entry (Enum, OFFER). The critic is always fitted on the
+    whole batch.
+    """
+
+    def before_collect(self, sampler: SampleEnvVariable, context: ScheduleContext) -> None:
+        pass
+
+    def process(self, batch: TensorDictBase, context: ScheduleContext) -> TensorDictBase:
+        return batch
+
+    def diagnostics(self) -> dict[str, float]:
+        return {}
+
+
+def whole_episode_mask(done: torch.Tensor, steps_per_row: int) -> tuple[torch.Tensor, torch.Tensor]:
+    """Which steps of a ``B x T`` collection form the batch, rllab-style.
+
+    Each row runs episodes back to back from ``t = 0``; an episode is kept, whole,
+    if it starts before the row has ``steps_per_row`` kept steps. Whether an
+    episode is kept never depends on its own length, so the batch is an
+    unbiased sample of episodes.
+
+    Args:
+        done: A ``B x T`` (or ``B x T x 1``) bool tensor of ``("next", "done")``.
+        steps_per_row: The per-row quota.
+
+    Returns:
+        ``(mask, complete)``: the ``B x T`` mask of kept steps, and whether
+        every kept episode has finished within the ``T`` steps (if not, collect more).
+    """
+    d = done.reshape(done.shape[0], done.shape[1])
+    B, T = d.shape
+    t = torch.arange(T).expand(B, T)
+    prev_done = torch.zeros_like(d)
+    prev_done[:, 1:] = d[:, :-1]
+    start = torch.where(prev_done, t, torch.zeros_like(t)).cummax(1).values  # start index of each step's episode
+    episode = d.to(torch.int64).cumsum(1) - d.to(torch.int64)
+    finished = episode < d.sum(1, keepdim=True)
+    wanted = start < steps_per_row
+    complete = bool((~(wanted & ~finished)).all())
+    return wanted & finished, complete
+
+
+class EpisodeBatchCollector:
+    """TRPO batches of whole episodes from a TorchRL :class:`~torchrl.collectors.Collector`.
+
+    The env has ``num_envs`` rows; each batch starts with a reset (so a new ψ
+    takes effect), and each row contributes whole episodes until it has
+    ``ceil(batch_size / num_envs)`` steps (:func:`whole_episode_mask`). The
+    result has ``traj_format="cat"`` layout: a flat ``[N]`` batch with each
+    trajectory contiguous and ending with ``("next", "done")``.
+
+    Args:
+        env: The batched env (with a :class:`SampleEnvVariable`).
+        policy: The behaviour policy (it writes ``loc`` / ``scale`` / ``action``).
+        batch_size: Steps per batch (at least; whole episodes).
+        horizon: Episode length limit of the env.
+    """
+
+    def __init__(self, env: TransformedEnv, policy, batch_size: int, horizon: int):
+        if not isinstance(batch_size, int) or batch_size < 1:
+            raise ValueError(f"batch_size must be a positive int, got {batch_size!r}")
+        if not isinstance(horizon, int) or horizon < 1:
+            raise ValueError(f"horizon must be a positive int, got {horizon!r}")
+        if env.batch_size.numel() < 1 or len(env.batch_size) != 1:
+            raise ValueError(f"env must have one batch dimension, got {tuple(env.batch_size)}")
+        self.env = env
+        self.num_envs = env.batch_size[0]
+        self.batch_size = batch_size
+        self.horizon = horizon
+        self.steps_per_row = math.ceil(batch_size / self.num_envs)
+        self.collector = Collector(
+            env,
+            policy,
+            frames_per_batch=self.num_envs * horizon,
+            total_frames=-1,
+            reset_at_each_iter=False,
+            exploration_type=ExplorationType.RANDOM,
+            auto_register_policy_transforms=False,
+        )
+        self._iter = iter(self.collector)
+
+    def collect(self) -> TensorDictBase:
+        """Resets every row (θ drawn with the sampler's current ψ) and returns a ``[N]`` batch."""
+        self.collector.reset()
+        chunks = []
+        for _ in range(1 + math.ceil(self.steps_per_row / self.horizon)):
+            chunks.append(next(self._iter).clone())
+            data = torch.cat(chunks, 1) if len(chunks) > 1 else chunks[0]
+            mask, complete = whole_episode_mask(data.get(("next", "done")), self.steps_per_row)
+            if complete:
+                return data[mask]
+        raise RuntimeError("an episode outlived the horizon: check that the env truncates at `horizon`")
+
+    def shutdown(self):
+        self.collector.shutdown()
+
+
+class FPOTrainer:
+    """Runs the loop of the module docstring.
+
+    Args:
+        env: The training env, a ``TransformedEnv`` whose transform is (or contains)
+            a :class:`SampleEnvVariable`.
+        actor: The policy the loss optimises.
+        loss: A :class:`TRPOLoss` built on ``actor``.
+        schedule: The ψ strategy.
+        evaluator: The :class:`ExpectedReturn` used after every update.
+        iterations: N.
+        batch_size: Steps per TRPO batch (whole episodes).
+        horizon: The env's episode length limit.
+        processor: Optional :class:`BatchProcessor`.
+        logger: Optional TorchRL logger; every metric is logged as a scalar.
+        on_iteration: Optional callback receiving each metrics row (a dict).
+        progress: Show a tqdm bar.
+        seed: Seeds torch's global RNG (action sampling) and the critic's minibatches.
+    """
+
+    def __init__(
+        self,
+        *,
+        env: TransformedEnv,
+        actor,
+        loss: TRPOLoss,
+        schedule: PsiSchedule,
+        evaluator: ExpectedReturn,
+        iterations: int,
+        batch_size: int,
+        horizon: int,
+        processor: BatchProcessor | None = None,
+        logger=None,
+        on_iteration: Callable[[dict], None] | None = None,
+        progress: bool = True,
+        seed: int = 0,
+    ):
+        if not isinstance(loss, TRPOLoss):
+            raise ValueError(f"loss must be a TRPOLoss, got {type(loss).__name__}")
+        if not isinstance(schedule, PsiSchedule):
+            raise ValueError(f"schedule must be a PsiSchedule, got {type(schedule).__name__}")
+        if not isinstance(iterations, int) or iterations < 0:
+            raise ValueError(f"iterations must be an int >= 0, got {iterations!r}")
+        self.sampler = _find_sampler(env)
+        self.env = env
+        self.actor = actor
+        self.loss = loss
+        self.schedule = schedule
+        self.evaluator = evaluator
+        self.iterations = iterations
+        self.processor = processor if processor is not None else BatchProcessor()
+        self.logger = logger
+        self.on_iteration = on_iteration
+        self.progress = progress
+        self.seed = int(seed)
+        torch.manual_seed(self.seed)
+        self.critic_generator = torch.Generator().manual_seed(self.seed)
+        self.collector = EpisodeBatchCollector(env, actor, batch_size, horizon)
+        self.history: list[dict] = []
+        self.context: ScheduleContext | None = None
+
+    def _evaluate(self) -> ExpectedReturnResult:
+        return self.evaluator(self.actor)
+
+    def train(self) -> list[dict]:
+        start = time.perf_counter()
+        env_steps = 0
+        ev = self._evaluate()
+        eval_steps = ev.num_steps
+        self.context = ScheduleContext(0, self.iterations, ev)
+        bar = tqdm(range(1, self.iterations + 1), disable=not self.progress, desc="FPO", dynamic_ncols=True)
+        try:
+            for n in bar:
+                ctx = self.context
+                t0 = time.perf_counter()
+                psi = self.variable.validate_psi(self.schedule.propose(ctx), "the schedule's psi")
+                t_sched = time.perf_counter()
+                self.sampler.set_psi(psi)
+                self.processor.before_collect(self.sampler, ctx)
+                batch = self.collector.collect()
+                t_collect = time.perf_counter()
+                self.loss.compute_advantage(batch)
+                policy_batch = self.processor.process(batch, ctx)
+                step = self.loss.actor_step(policy_batch)
+                critic = self.loss.fit_critic(batch, generator=self.critic_generator)
+                t_update = time.perf_counter()
+                self.sampler.unfix()
+                ev = self._evaluate()
+                t_eval = time.perf_counter()
+                self.schedule.observe(psi, ctx, ev.value)
+                t_observe = time.perf_counter()
+                self.context = ScheduleContext(n, self.iterations, ev)
+                env_steps += batch.shape[0]
+                eval_steps += ev.num_steps
+                row = {
+                    "iteration": n,
+                    "env_steps": env_steps,
+                    "eval_steps": eval_steps,
+                    "J": ev.value,
+                    "J_error": ev.error,
+                    **{name: float(v) for name, v in zip(self.variable.psi_names, psi)},
+                    "kl": float(step["kl"]),
+                    "step_fraction": float(step["step_fraction"]),
+                    "improvement": float(step["improvement"]),
+                    "batch_steps": batch.shape[0],
+                    "batch_episodes": int(batch.get(("next", "done")).sum()),
+                    "batch_return": float(batch.get(("next", "reward")).sum() / max(int(batch.get(("next", "done")).sum()), 1)),
+                    "loss_critic": float(critic["loss_critic"]),
+                    "collect_s": t_collect - t_sched,
+                    "update_s": t_update - t_collect,
+                    "eval_s": t_eval - t_update,
+                    "schedule_s": (t_sched - t0) + (t_observe - t_eval),
+                    **self.schedule.diagnostics(),
+                    **self.processor.diagnostics(),
+                    "wall_s": time.perf_counter() - start,
+                }
+                self.history.append(row)
+                if self.logger is not None:
+                    for k, v in row.items():
+                        if k != "iteration":
+                            self.logger.log_scalar(k, v, step=n)
+                if self.on_iteration is not None:
+                    self.on_iteration(row)
+                bar.set_postfix(J=f"{ev.value:.1f}", kl=f"{row['kl']:.4f}")
+        finally:
+            bar.close()
+        return self.history
+
+    @property
+    def variable(self):
+        return self.sampler.variable
+
+    def shutdown(self):
+        self.collector.shutdown()
+
+
+def _find_sampler(env) -> SampleEnvVariable:
+    if not isinstance(env, TransformedEnv):
+        raise ValueError(f"env must be a TransformedEnv with a SampleEnvVariable, got {type(env).__name__}")
+    t = env.transform
+    candidates = list(t) if hasattr(t, "__iter__") else [t]
+    for c in candidates:
+        if isinstance(c, SampleEnvVariable):
+            return c
+    raise ValueError("env has no SampleEnvVariable transform: build it with make_env or add one")

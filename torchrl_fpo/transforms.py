@@ -1,0 +1,153 @@
+"""SampleEnvVariable: θ ~ q_ψ written into every reset of a batched env."""
+
+from __future__ import annotations
+
+import torch
+from tensordict import TensorDict, TensorDictBase
+from torchrl.data import Composite, Unbounded
+from torchrl.envs.transforms import Transform
+
+from torchrl_fpo.variables import EnvVariable
+
+__all__ = ["SampleEnvVariable"]
+
+
+class SampleEnvVariable(Transform):
+    """Draws the environment variable θ ~ q_ψ at each (partial) reset.
+
+    Put it on the outer, batched env (a batched base env, a ``SerialEnv`` or a
+    ``ParallelEnv``): it owns ψ, its own ``torch.Generator`` and a per-row θ
+    buffer. At a reset it draws θ for the rows being reset only and keeps the
+    others, writes ``"theta"`` into the reset input (so the base env, or each
+    ``ParallelEnv`` worker through its state spec, receives it) and into every
+    step's output (so the critic sees it). The policy should not list
+    ``"theta"`` in its ``in_keys``.
+
+    Args:
+        variable: The :class:`~torchrl_fpo.variables.EnvVariable` θ belongs to.
+        psi: Initial ψ (default: ``variable.true_psi``, i.e. θ ~ p(θ)).
+        seed: Seed of the sampler's generator (default: 0).
+        theta_key: The key θ is written to.
+
+    Examples:
+        >>> env = TransformedEnv(CliffWalkerEnv(8), SampleEnvVariable(BetaVariable((2, 1)), seed=0))
+        >>> env.transform.set_psi([0.5, 0.5])   # used from the next reset on
+        >>> td = env.reset()                    # td["theta"] has shape [8, 1]
+    """
+
+    def __init__(self, variable: EnvVariable, psi=None, seed: int | None = None, theta_key: str = "theta"):
+        if not isinstance(variable, EnvVariable):
+            raise ValueError(f"variable must be an EnvVariable, got {type(variable).__name__}")
+        super().__init__(in_keys=[], out_keys=[theta_key])
+        self.variable = variable
+        self.theta_key = theta_key
+        self._psi = variable.validate_psi(variable.true_psi if psi is None else psi)
+        self.generator = torch.Generator()
+        self.generator.manual_seed(0 if seed is None else int(seed))
+        self._theta: torch.Tensor | None = None
+        self._fixed: torch.Tensor | None = None
+
+    # -- public API ---------------------------------------------------------------
+    @property
+    def psi(self) -> torch.Tensor:
+        """The current ψ (float64, ``psi_dim``)."""
+        return self._psi.clone()
+
+    @property
+    def theta(self) -> torch.Tensor | None:
+        """The θ of the current episode of each row (``[*batch, 1]``), ``None`` before the first reset."""
+        return None if self._theta is None else self._theta.clone()
+
+    @property
+    def is_fixed(self) -> bool:
+        return self._fixed is not None
+
+    def set_psi(self, psi) -> None:
+        """Sets ψ; rows draw from the new q_ψ from their next reset on.
+
+        Raises:
+            ValueError: if ψ has the wrong shape or lies outside the variable's bounds.
+        """
+        self._psi = self.variable.validate_psi(psi)
+
+    def set_sampler_seed(self, seed: int) -> None:
+        """Reseeds the sampler's generator (``TransformedEnv.set_seed`` does not)."""
+        self.generator.manual_seed(int(seed))
+
+    def fix(self, theta) -> None:
+        """Pins θ from the next reset on: a scalar for every row, or one value per row.
+
+        Args:
+            theta: A scalar, or a ``batch`` / ``[*batch, 1]`` tensor of values in the support.
+        """
+        t = self.variable.validate_theta(theta)
+        batch = self._batch_size()
+        if t.ndim == 0:
+            t = t.expand(*batch, 1) if batch is not None else t
+        else:
+            if batch is not None:
+                if t.shape == batch:
+                    t = t.unsqueeze(-1)
+                if t.shape != (*batch, 1):
+                    raise ValueError(
+                        f"theta must be a scalar or have shape {tuple(batch)} or {(*batch, 1)}, got {tuple(t.shape)}"
+                    )
+        self._fixed = t.clone()
+
+    def unfix(self) -> None:
+        """Returns to sampling θ ~ q_ψ at the next reset."""
+        self._fixed = None
+
+    # -- internals ----------------------------------------------------------------
+    def _batch_size(self) -> torch.Size | None:
+        parent = self.parent
+        return None if parent is None else parent.batch_size
+
+    def _draw(self, batch: torch.Size) -> torch.Tensor:
+        if self._fixed is not None:
+            fixed = self._fixed
+            if fixed.ndim == 0:
+                return fixed.expand(*batch, 1).clone()
+            if fixed.shape != (*batch, 1):
+                raise ValueError(f"the fixed theta has shape {tuple(fixed.shape)}, the env needs {(*batch, 1)}")
+            return fixed.clone()
+        return self.variable.sample(self._psi, batch, generator=self.generator)
+
+    def _reset_env_preprocess(self, tensordict: TensorDictBase | None) -> TensorDictBase:
+        batch = self.parent.batch_size
+        if tensordict is None:
+            tensordict = TensorDict(batch_size=batch, device=self.parent.device)
+        new = self._draw(batch)
+        reset = tensordict.get("_reset", None)
+        if self._theta is None or reset is None:
+            self._theta = new
+        else:
+            mask = reset.reshape(*batch, -1).any(-1, keepdim=True)
+            self._theta = torch.where(mask, new, self._theta)
+        tensordict.set(self.theta_key, self._theta.clone())
+        return tensordict
+
+    def _reset(self, tensordict: TensorDictBase, tensordict_reset: TensorDictBase) -> TensorDictBase:
+        tensordict_reset.set(self.theta_key, self._theta.clone())
+        return tensordict_reset
+
+    def _step(self, tensordict: TensorDictBase, next_tensordict: TensorDictBase) -> TensorDictBase:
+        if self.theta_key not in next_tensordict.keys():
+            next_tensordict.set(self.theta_key, self._theta.clone())
+        return next_tensordict
+
+    def _theta_spec(self, spec: Composite) -> Unbounded:
+        return Unbounded(shape=(*spec.shape, 1), dtype=torch.float32, device=spec.device)
+
+    def transform_observation_spec(self, observation_spec: Composite) -> Composite:
+        if self.theta_key not in observation_spec.keys():
+            observation_spec[self.theta_key] = self._theta_spec(observation_spec)
+        return observation_spec
+
+    def transform_state_spec(self, state_spec: Composite) -> Composite:
+        if self.theta_key not in state_spec.keys():
+            state_spec[self.theta_key] = self._theta_spec(state_spec)
+        return state_spec
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}(variable={self.variable!r}, psi={self._psi.tolist()}, fixed={self.is_fixed})"

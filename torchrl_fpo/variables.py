@@ -1,0 +1,324 @@
+"""Environment variables θ: their true distribution p(θ) and the family q_ψ.
+
+An :class:`EnvVariable` is everything the rest of the library needs to know
+about θ: the prior p(θ), the proposal family q_ψ(θ), the domain of ψ, the ψ
+that reproduces the prior, and (for discrete θ) the support with its
+probabilities. θ always has shape ``[*batch, 1]`` here (one scalar per
+episode); ψ is a 1-D tensor of length ``psi_dim``.
+"""
+
+from __future__ import annotations
+
+import abc
+from dataclasses import dataclass
+from typing import Sequence
+
+import torch
+from torch import distributions as D
+
+__all__ = ["EnvVariable", "BetaVariable", "DiscreteVariable", "DiscreteSupport"]
+
+
+def _as_float_tensor(value, name: str) -> torch.Tensor:
+    try:
+        t = torch.as_tensor(value, dtype=torch.float64)
+    except (TypeError, ValueError) as err:
+        raise ValueError(f"{name} must be a number or a sequence of numbers, got {value!r}") from err
+    if not torch.isfinite(t).all():
+        raise ValueError(f"{name} must be finite, got {t.tolist()}")
+    return t
+
+
+@dataclass(frozen=True)
+class DiscreteSupport:
+    """The finite support of a discrete θ.
+
+    Attributes:
+        values: A ``L`` tensor of the θ values.
+        probs: A ``L`` tensor of their probabilities under p(θ).
+    """
+
+    values: torch.Tensor
+    probs: torch.Tensor
+
+
+class EnvVariable(abc.ABC):
+    """A scalar environment variable θ with a true distribution and a sampling family."""
+
+    #: Number of entries of ψ.
+    psi_dim: int
+    #: True when θ takes finitely many values.
+    is_discrete: bool
+
+    @property
+    @abc.abstractmethod
+    def prior(self) -> D.Distribution:
+        """p(θ), a distribution over scalars."""
+
+    @abc.abstractmethod
+    def _proposal(self, psi: torch.Tensor) -> D.Distribution:
+        """q_ψ for an already validated ψ."""
+
+    @property
+    @abc.abstractmethod
+    def psi_bounds(self) -> torch.Tensor:
+        """A ``2 x psi_dim`` tensor: lower bounds in row 0, upper bounds in row 1."""
+
+    @property
+    @abc.abstractmethod
+    def true_psi(self) -> torch.Tensor:
+        """The ψ for which q_ψ equals p(θ) (a ``psi_dim`` tensor)."""
+
+    @property
+    @abc.abstractmethod
+    def support(self):
+        """For discrete θ a :class:`DiscreteSupport`; for continuous θ the interval ``(low, high)``."""
+
+    @property
+    def psi_names(self) -> list[str]:
+        """Column names of ψ, for logs (``psi_0``, ``psi_1``, ...)."""
+        return [f"psi_{i}" for i in range(self.psi_dim)]
+
+    def validate_psi(self, psi, name: str = "psi") -> torch.Tensor:
+        """Checks ψ's shape and bounds and returns it as a float64 ``psi_dim`` tensor.
+
+        Raises:
+            ValueError: if ψ has the wrong shape or lies outside :attr:`psi_bounds`.
+        """
+        t = _as_float_tensor(psi, name)
+        if t.ndim == 0:
+            t = t.reshape(1)
+        if t.shape != (self.psi_dim,):
+            raise ValueError(
+                f"{name} must have shape ({self.psi_dim},) for {type(self).__name__}, "
+                f"got shape {tuple(t.shape)}"
+            )
+        lo, hi = self.psi_bounds.to(torch.float64)
+        if (t < lo).any() or (t > hi).any():
+            raise ValueError(
+                f"{name}={t.tolist()} lies outside the bounds of {type(self).__name__}: "
+                f"lower {lo.tolist()}, upper {hi.tolist()}"
+            )
+        return t
+
+    def proposal(self, psi) -> D.Distribution:
+        """q_ψ(θ), a distribution over scalars; raises ``ValueError`` for a bad ψ."""
+        return self._proposal(self.validate_psi(psi))
+
+    def sample(self, psi, shape: Sequence[int], generator: torch.Generator | None = None) -> torch.Tensor:
+        """Draws θ ~ q_ψ.
+
+        Args:
+            psi: ψ, validated.
+            shape: The batch shape; the result has shape ``[*shape, 1]``.
+            generator: Source of randomness. torch.distributions do not accept
+                generators, so a seed is drawn from it and the draw is made in a
+                forked RNG state: the global RNG is untouched.
+
+        Returns:
+            A ``[*shape, 1]`` float32 tensor.
+        """
+        dist = self.proposal(psi)
+        shape = torch.Size(shape)
+        if generator is None:
+            return dist.sample(shape).to(torch.float32).unsqueeze(-1)
+        seed = int(torch.randint(0, 2**62, (1,), generator=generator))
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(seed)
+            theta = dist.sample(shape)
+        return theta.to(torch.float32).unsqueeze(-1)
+
+    def sample_psi_uniform(self, generator: torch.Generator | None = None) -> torch.Tensor:
+        """A ψ drawn uniformly from the ψ domain (a ``psi_dim`` float64 tensor)."""
+        lo, hi = self.psi_bounds.to(torch.float64)
+        u = torch.rand(self.psi_dim, generator=generator, dtype=torch.float64)
+        return lo + (hi - lo) * u
+
+    def validate_theta(self, theta, name: str = "theta") -> torch.Tensor:
+        """Checks that every θ lies in the support; returns a float32 tensor."""
+        t = _as_float_tensor(theta, name)
+        if self.is_discrete:
+            vals = self.support.values.to(torch.float64)
+            ok = (t.unsqueeze(-1) == vals).any(-1)
+            if not ok.all():
+                raise ValueError(f"{name} must take values in {vals.tolist()}, got {t.unique().tolist()}")
+        else:
+            lo, hi = self.support
+            if (t < lo).any() or (t > hi).any():
+                raise ValueError(f"{name} must lie in [{lo}, {hi}], got values in [{t.min()}, {t.max()}]")
+        return t.to(torch.float32)
+
+
+class BetaVariable(EnvVariable):
+    """A continuous θ ∈ [0, 1] with p(θ) = Beta(a, b) and q_ψ = Beta(ψ₁, ψ₂).
+
+    Args:
+        prior_concentration: ``(a, b)`` of the true distribution (cliff walker: (2, 1)).
+        psi_low, psi_high: The ψ domain, the same for both entries (default [0.1, 5]).
+    """
+
+    is_discrete = False
+    psi_dim = 2
+
+    def __init__(self, prior_concentration=(2.0, 1.0), psi_low: float = 0.1, psi_high: float = 5.0):
+        conc = _as_float_tensor(prior_concentration, "prior_concentration")
+        if conc.shape != (2,) or (conc <= 0).any():
+            raise ValueError(
+                f"prior_concentration must be two positive numbers (a, b), got {conc.tolist()}"
+            )
+        if not (0 < float(psi_low) < float(psi_high)):
+            raise ValueError(
+                f"psi_low and psi_high must satisfy 0 < psi_low < psi_high, got {psi_low}, {psi_high}"
+            )
+        self._conc = conc
+        self._bounds = torch.tensor([[float(psi_low)] * 2, [float(psi_high)] * 2], dtype=torch.float64)
+        if (conc < self._bounds[0]).any() or (conc > self._bounds[1]).any():
+            raise ValueError(
+                f"prior_concentration {conc.tolist()} must lie inside the psi domain "
+                f"[{psi_low}, {psi_high}] so that Naive sampling is a valid psi"
+            )
+
+    @property
+    def prior(self) -> D.Distribution:
+        return D.Beta(self._conc[0], self._conc[1])
+
+    def _proposal(self, psi):
+        return D.Beta(psi[0], psi[1])
+
+    @property
+    def psi_bounds(self):
+        return self._bounds.clone()
+
+    @property
+    def true_psi(self):
+        return self._conc.clone()
+
+    @property
+    def support(self):
+        return (0.0, 1.0)
+
+    @property
+    def psi_names(self):
+        return ["psi_alpha", "psi_beta"]
+
+    def __repr__(self):
+        return f"BetaVariable(prior=Beta{tuple(self._conc.tolist())}, psi_bounds={self._bounds.tolist()})"
+
+
+class DiscreteVariable(EnvVariable):
+    """A θ with finite support.
+
+    With two values ψ is the probability of the rare value (the one with the
+    smaller prior probability, or ``rare_index``), ψ ∈ [0, 1]. With more values
+    ψ is the vector of probabilities (on the simplex).
+
+    Args:
+        values: The ``L`` support values (distinct).
+        probs: Their probabilities under p(θ) (positive, summing to 1).
+        rare_index: For two values, which one ψ refers to (default: the less likely).
+    """
+
+    is_discrete = True
+
+    def __init__(self, values, probs, rare_index: int | None = None):
+        vals = _as_float_tensor(values, "values").flatten()
+        p = _as_float_tensor(probs, "probs").flatten()
+        if vals.numel() < 2:
+            raise ValueError(f"values must hold at least two distinct values, got {vals.tolist()}")
+        if vals.unique().numel() != vals.numel():
+            raise ValueError(f"values must be distinct, got {vals.tolist()}")
+        if p.shape != vals.shape:
+            raise ValueError(f"probs must have one entry per value ({vals.numel()}), got {p.numel()}")
+        if (p <= 0).any() or abs(float(p.sum()) - 1.0) > 1e-6:
+            raise ValueError(f"probs must be positive and sum to 1, got {p.tolist()}")
+        self._values = vals
+        self._probs = p / p.sum()
+        self.binary = vals.numel() == 2
+        if self.binary:
+            if rare_index is None:
+                rare_index = int(torch.argmin(self._probs))
+            if rare_index not in (0, 1):
+                raise ValueError(f"rare_index must be 0 or 1 for two values, got {rare_index}")
+            self.rare_index = rare_index
+            self.psi_dim = 1
+        else:
+            if rare_index is not None:
+                raise ValueError("rare_index is only meaningful for two values")
+            self.rare_index = None
+            self.psi_dim = vals.numel()
+
+    def _probs_from_psi(self, psi: torch.Tensor) -> torch.Tensor:
+        if self.binary:
+            q = torch.empty(2, dtype=torch.float64)
+            q[self.rare_index] = psi[0]
+            q[1 - self.rare_index] = 1 - psi[0]
+            return q
+        return psi
+
+    def validate_psi(self, psi, name: str = "psi"):
+        t = super().validate_psi(psi, name)
+        if not self.binary and abs(float(t.sum()) - 1.0) > 1e-6:
+            raise ValueError(f"{name} must be a probability vector summing to 1, got sum {float(t.sum())}")
+        return t
+
+    def probs_of(self, psi) -> torch.Tensor:
+        """The ``L`` probabilities of the support under q_ψ."""
+        return self._probs_from_psi(self.validate_psi(psi))
+
+    @property
+    def prior(self):
+        return _DiscreteValues(self._values, self._probs)
+
+    def _proposal(self, psi):
+        return _DiscreteValues(self._values, self._probs_from_psi(psi))
+
+    @property
+    def psi_bounds(self):
+        return torch.stack([torch.zeros(self.psi_dim), torch.ones(self.psi_dim)]).to(torch.float64)
+
+    @property
+    def true_psi(self):
+        if self.binary:
+            return self._probs[self.rare_index].reshape(1).clone()
+        return self._probs.clone()
+
+    @property
+    def support(self):
+        return DiscreteSupport(self._values.clone(), self._probs.clone())
+
+    @property
+    def psi_names(self):
+        if self.binary:
+            return [f"psi_p{self._values[self.rare_index].item():g}"]
+        return [f"psi_p{v:g}" for v in self._values.tolist()]
+
+    def __repr__(self):
+        return f"DiscreteVariable(values={self._values.tolist()}, probs={self._probs.tolist()})"
+
+
+class _DiscreteValues(D.Distribution):
+    """A categorical distribution over arbitrary scalar values."""
+
+    arg_constraints = {}
+
+    def __init__(self, values: torch.Tensor, probs: torch.Tensor):
+        self.values = values
+        self.cat = D.Categorical(probs=probs)
+        super().__init__(batch_shape=torch.Size(), validate_args=False)
+
+    def sample(self, sample_shape=torch.Size()):
+        return self.values[self.cat.sample(sample_shape)]
+
+    def log_prob(self, value):
+        idx = (value.unsqueeze(-1) == self.values).to(torch.int64).argmax(-1)
+        lp = self.cat.log_prob(idx)
+        member = (value.unsqueeze(-1) == self.values).any(-1)
+        return torch.where(member, lp, torch.full_like(lp, -float("inf")))
+
+    @property
+    def mean(self):
+        return (self.cat.probs * self.values).sum()
+
+    @property
+    def probs(self):
+        return self.cat.probs
