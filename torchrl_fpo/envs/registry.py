@@ -11,7 +11,7 @@ from torchrl_fpo.envs.cliff_walker import CliffWalkerEnv
 from torchrl_fpo.transforms import SampleEnvVariable
 from torchrl_fpo.variables import BetaVariable, EnvVariable
 
-__all__ = ["EnvSpec", "ENV_REGISTRY", "register_env", "make_env"]
+__all__ = ["EnvSpec", "ENV_REGISTRY", "register_env", "make_env", "make_base_env"]
 
 
 @dataclass
@@ -54,6 +54,22 @@ register_env(EnvSpec("cliff_walker", _cliff_build, _cliff_variable, dict(_CLIFF_
 register_env(EnvSpec("cliff_walker_nosre", _cliff_build, _cliff_variable, {**_CLIFF_DEFAULTS, "fall_reward": 0.0}))
 
 
+def _resolve(name: str, options: dict) -> tuple[EnvSpec, dict]:
+    if name not in ENV_REGISTRY:
+        raise ValueError(f"name must be one of {sorted(ENV_REGISTRY)}, got {name!r}")
+    spec = ENV_REGISTRY[name]
+    unknown = set(options) - set(spec.defaults)
+    if unknown:
+        raise ValueError(f"unknown options for env {name!r}: {sorted(unknown)}; accepted: {sorted(spec.defaults)}")
+    return spec, {**spec.defaults, **options}
+
+
+def make_base_env(name: str, batch_size: int = 1, *, seed: int | None = None, **options) -> tuple[EnvBase, EnvVariable]:
+    """Builds a task's batched base env (no θ sampler): ``(env, variable)``."""
+    spec, opts = _resolve(name, options)
+    return spec.build(batch_size, seed, **opts), spec.make_variable(**opts)
+
+
 def make_env(
     name: str,
     batch_size: int = 1,
@@ -76,14 +92,6 @@ def make_env(
     Returns:
         ``(env, variable)``.
     """
-    if name not in ENV_REGISTRY:
-        raise ValueError(f"name must be one of {sorted(ENV_REGISTRY)}, got {name!r}")
-    spec = ENV_REGISTRY[name]
-    unknown = set(options) - set(spec.defaults)
-    if unknown:
-        raise ValueError(f"unknown options for env {name!r}: {sorted(unknown)}; accepted: {sorted(spec.defaults)}")
-    opts = {**spec.defaults, **options}
-    variable = spec.make_variable(**opts)
-    base = spec.build(batch_size, seed, **opts)
+    base, variable = make_base_env(name, batch_size, seed=seed, **options)
     env = TransformedEnv(base, SampleEnvVariable(variable, psi=psi, seed=seed if sampler_seed is None else sampler_seed))
     return env, variable

@@ -1,0 +1,28 @@
+# The FPO training recipe: python recipes/train.py env=cliff_walker method=naive seed=0
+defaults:
+  - env: cliff_walker
+  - method: naive
+  - _self_
+
+seed: 0
+iterations: ${env.iterations}     # N, TRPO iterations
+batch_size: ${env.batch_size}     # steps per TRPO batch (whole episodes)
+num_envs: ${env.num_envs}         # env rows stepped together
+output_dir: null                  # default: the Hydra run folder
+progress: true                    # tqdm bar
+eval:                             # J estimation (SPEC §4)
+  rollouts_per_node: null         # m; null: 5 for discrete θ, 2 for continuous
+  max_nodes: 45                   # Gauss–Kronrod node budget (continuous θ)
+  tol: 0.0                        # stop bisecting below this error (0: spend the budget)
+final_eval:                       # the final evaluation of the trained policy
+  rollouts_per_node: null         # null: 50 for discrete θ, 20 for continuous
+  max_nodes: 45
+
+hydra:
+  run:
+    dir: runs/${env.name}/${method.name}/seed${seed}_${now:%Y%m%d-%H%M%S}
+  sweep:
+    dir: multirun/${now:%Y%m%d-%H%M%S}
+    subdir: ${hydra.job.override_dirname}
+  job:
+    chdir: false

@@ -1,0 +1,65 @@
+"""Shared fixtures: small cliff walkers and a fake env whose return is a known function of θ."""
+
+from __future__ import annotations
+
+from typing import Callable
+
+import pytest
+import torch
+from tensordict import TensorDict
+from torchrl.data import Categorical, Composite, Unbounded
+from torchrl.envs import EnvBase
+
+from torchrl_fpo.envs import CliffWalkerEnv
+from torchrl_fpo.variables import BetaVariable
+
+
+class ThetaReturnEnv(EnvBase):
+    """A one-step env: the only transition has reward ``f(θ)`` and terminates.
+
+    So the return of every episode is exactly ``f(θ)``, whatever the policy does.
+    """
+
+    _batch_locked = True
+
+    def __init__(self, batch_size: int, f: Callable[[torch.Tensor], torch.Tensor], episode_len: int = 1):
+        super().__init__(batch_size=torch.Size([batch_size]))
+        self.f = f
+        self.episode_len = episode_len
+        B = self.batch_size
+        self.observation_spec = Composite(
+            observation=Unbounded((*B, 1)), theta=Unbounded((*B, 1)), t=Unbounded((*B, 1)), shape=B
+        )
+        self.state_spec = Composite(theta=Unbounded((*B, 1)), shape=B)
+        self.action_spec = Unbounded((*B, 1))
+        self.reward_spec = Unbounded((*B, 1))
+        flag = Categorical(2, (*B, 1), dtype=torch.bool)
+        self.done_spec = Composite(done=flag.clone(), terminated=flag.clone(), truncated=flag.clone(), shape=B)
+
+    def _reset(self, td, **kw):
+        B = self.batch_size
+        theta = td.get("theta") if td is not None and "theta" in td.keys() else torch.zeros(*B, 1)
+        z = torch.zeros(*B, 1, dtype=torch.bool)
+        return TensorDict({"observation": torch.zeros(*B, 1), "theta": theta.clone(), "t": torch.zeros(*B, 1),
+                           "done": z, "terminated": z.clone(), "truncated": z.clone()}, B)
+
+    def _step(self, td):
+        t = td.get("t") + 1
+        last = t >= self.episode_len
+        reward = torch.where(last, self.f(td.get("theta").to(torch.float64)).to(torch.float32), torch.zeros_like(t))
+        return TensorDict({"observation": td.get("observation"), "theta": td.get("theta"), "t": t,
+                           "reward": reward, "done": last, "terminated": last, "truncated": torch.zeros_like(last)},
+                          self.batch_size)
+
+    def _set_seed(self, seed):
+        pass
+
+
+@pytest.fixture
+def beta21():
+    return BetaVariable((2.0, 1.0))
+
+
+@pytest.fixture
+def cliff4():
+    return CliffWalkerEnv(4, seed=0)

@@ -1,0 +1,180 @@
+import pytest
+import torch
+from tensordict import TensorDict
+from torchrl.envs.utils import ExplorationType, set_exploration_type
+
+from torchrl_fpo.envs import CliffWalkerEnv, make_env
+from torchrl_fpo.evaluation import ExpectedReturn
+from torchrl_fpo.models import count_parameters, make_actor, make_critic
+from torchrl_fpo.objectives import TRPOLoss
+from torchrl_fpo.objectives.functional import flatten
+from torchrl_fpo.schedules import NaiveSchedule
+from torchrl_fpo.trainer import EpisodeBatchCollector, FPOTrainer
+
+
+def _setup(seed=0, rows=8, horizon=100, fall_reward=-5000.0):
+    torch.manual_seed(seed)
+    env, var = make_env("cliff_walker", rows, seed=seed, fall_reward=fall_reward, horizon=horizon)
+    actor = make_actor(env)
+    critic = make_critic(env)
+    return env, var, actor, critic
+
+
+def _batch(env, actor, seed=0):
+    torch.manual_seed(seed)
+    col = EpisodeBatchCollector(env, actor, batch_size=env.batch_size[0] * env.base_env.horizon,
+                                horizon=env.base_env.horizon)
+    b = col.collect()
+    col.shutdown()
+    return b
+
+
+def test_paper_policy_has_47_parameters():
+    env, _, actor, _ = _setup()
+    assert count_parameters(actor) == 47
+
+
+def test_accepted_step_respects_trust_region_and_improves():
+    env, _, actor, critic = _setup()
+    loss = TRPOLoss(actor, critic, max_kl=0.01)
+    batch = _batch(env, actor)
+    loss.compute_advantage(batch)
+    before = loss(batch)
+    out = loss.actor_step(batch)
+    after = loss(batch)
+    assert out["accepted"]
+    # measured again, independently of the line search's own bookkeeping
+    assert after["kl"] <= 0.01 + 1e-6
+    assert -after["loss_objective"] > -before["loss_objective"]
+    assert after["kl"].item() == pytest.approx(out["kl"].item(), rel=1e-4)
+    assert (-after["loss_objective"] + before["loss_objective"]).item() == pytest.approx(out["improvement"].item(), rel=1e-3)
+    assert 0 < out["step_fraction"] <= 1
+
+
+def test_rejected_step_restores_parameters_exactly():
+    class NeverInside(TRPOLoss):
+        @staticmethod
+        def _kl(old, new):  # every line-search candidate is outside the trust region
+            kl = TRPOLoss._kl(old, new)
+            return kl if torch.is_grad_enabled() else kl + 1.0
+
+    env, _, actor, critic = _setup()
+    loss = NeverInside(actor, critic)
+    batch = _batch(env, actor)
+    loss.compute_advantage(batch)
+    theta0 = flatten([p.detach().clone() for p in actor.parameters()])
+    out = loss.actor_step(batch)
+    assert not out["accepted"] and out["step_fraction"] == 0 and out["backtracks"] == loss.max_backtracks
+    assert torch.equal(flatten([p.detach() for p in actor.parameters()]), theta0)
+
+
+def test_weights_scale_the_surrogate():
+    env, _, actor, critic = _setup()
+    loss = TRPOLoss(actor, critic)
+    batch = _batch(env, actor)
+    loss.compute_advantage(batch)
+    params = list(actor.parameters())
+
+    def grad():
+        return flatten(torch.autograd.grad(loss(batch)["loss_objective"], params))
+
+    g1 = grad()
+    batch.set("weight", torch.full((batch.shape[0], 1), 3.0))
+    assert torch.allclose(grad(), 3 * g1, rtol=1e-4, atol=1e-7)
+    w = torch.zeros(batch.shape[0], 1)
+    w[::2] = 1.0
+    batch.set("weight", w)
+    g_half = grad()
+    batch.set("weight", 1 - w)
+    assert torch.allclose(g_half + grad(), g1, rtol=1e-4, atol=1e-7)  # weights act per sample
+    batch.set("weight", torch.zeros(batch.shape[0], 1))
+    theta0 = flatten([p.detach().clone() for p in actor.parameters()])
+    out = loss.actor_step(batch)  # zero gradient: no step
+    assert not out["accepted"]
+    assert torch.equal(flatten([p.detach() for p in actor.parameters()]), theta0)
+
+
+def test_gae_on_concatenated_trajectories():
+    """λ = 1: advantage = discounted return-to-go (bootstrapped at truncation) − V."""
+    env, _, actor, critic = _setup()
+    loss = TRPOLoss(actor, critic, gamma=0.9, lmbda=1.0)
+    torch.nn.init.zeros_(critic.module.mlp[-1].weight)
+    torch.nn.init.constant_(critic.module.mlp[-1].bias, 0.5)
+    loss.value_loc.fill_(1.0)
+    loss.value_scale.fill_(2.0)  # V ≡ 0.5·2 + 1 = 2 everywhere
+    r = torch.tensor([1.0, 2.0, 3.0, 4.0, 5.0])
+    done = torch.tensor([False, False, True, False, True])
+    term = torch.tensor([False, False, True, False, False])  # traj 2 is truncated: bootstrap V = 2
+    N = 5
+    td = TensorDict({
+        "observation": torch.zeros(N, 1), "theta": torch.zeros(N, 1),
+        "next": {"observation": torch.zeros(N, 1), "theta": torch.zeros(N, 1), "reward": r.unsqueeze(-1),
+                 "done": done.unsqueeze(-1), "terminated": term.unsqueeze(-1)},
+    }, [N])
+    loss.compute_advantage(td)
+    g = 0.9
+    expected = torch.tensor([1 + g * 2 + g * g * 3, 2 + g * 3, 3.0, 4 + g * 5 + g * g * 2, 5 + g * 2])
+    assert torch.allclose(td["value_target"].squeeze(-1), expected, atol=1e-5)
+    assert torch.allclose(td["advantage"].squeeze(-1), expected - 2, atol=1e-5)
+
+
+def test_critic_fits_standardised_targets():
+    """Targets of a large scale that depend on the observation and θ: the fit must explain them."""
+    env, _, actor, critic = _setup()
+    loss = TRPOLoss(actor, critic, critic_epochs=30, critic_lr=3e-3)
+    g = torch.Generator().manual_seed(0)
+    N = 4096
+    obs, theta = torch.rand(N, 1, generator=g) * 2 - 0.5, torch.rand(N, 1, generator=g)
+    target = 5000.0 + 2000.0 * obs - 3000.0 * theta ** 2
+    batch = TensorDict({"observation": obs, "theta": theta, "value_target": target}, [N])
+    out = loss.fit_critic(batch, generator=g)
+    assert loss.value_loc.item() == pytest.approx(target.mean().item(), rel=1e-5)
+    assert loss.value_scale.item() == pytest.approx(target.std().item(), rel=1e-5)
+    assert out["loss_critic"] < 0.02  # in units of the targets' variance
+    pred = loss.value(batch)  # back in return units
+    assert ((pred - target) ** 2).mean().sqrt() < 0.15 * target.std()
+
+
+def test_trpo_learns_the_nosre_cliff_walker():
+    """The no-SRE walker: walking right pays; 12 iterations must gain ≥ 250 in J (fixed seed)."""
+    torch.manual_seed(0)
+    env, var = make_env("cliff_walker_nosre", 10, seed=0)
+    actor, critic = make_actor(env), make_critic(env)
+    loss = TRPOLoss(actor, critic)
+    ev = ExpectedReturn(lambda b: CliffWalkerEnv(b, fall_reward=0.0, seed=1), var, max_steps=500, seed=2)
+    j0 = ev(actor).value
+    trainer = FPOTrainer(env=env, actor=actor, loss=loss, schedule=NaiveSchedule(var), evaluator=ev,
+                         iterations=12, batch_size=5000, horizon=500, progress=False, seed=0)
+    hist = trainer.train()
+    trainer.shutdown()
+    assert hist[-1]["J"] > j0 + 250, (j0, [round(h["J"]) for h in hist])
+    assert all(h["kl"] <= 0.01 + 1e-6 for h in hist)
+
+
+@pytest.mark.parametrize("kw,match", [
+    (dict(max_kl=0.0), "max_kl"), (dict(cg_iters=0), "cg_iters"), (dict(backtrack_ratio=1.0), "backtrack_ratio"),
+    (dict(gamma=1.5), "gamma"), (dict(lmbda=-0.1), "lmbda"), (dict(critic_lr=-1.0), "critic_lr"),
+    (dict(max_backtracks=2.5), "max_backtracks"), (dict(cg_damping=-1.0), "cg_damping"),
+])
+def test_bad_arguments(kw, match):
+    env, _, actor, critic = _setup()
+    with pytest.raises(ValueError, match=match):
+        TRPOLoss(actor, critic, **kw)
+
+
+def test_actor_must_not_see_theta():
+    env, _, _, critic = _setup()
+    from torchrl_fpo.models import make_actor as mk
+    bad = mk(env, obs_key="theta")
+    with pytest.raises(ValueError, match="must not read 'theta'"):
+        TRPOLoss(bad, critic)
+    with pytest.raises(ValueError, match="ProbabilisticActor"):
+        TRPOLoss(critic, critic)
+
+
+def test_missing_advantage_is_explained():
+    env, _, actor, critic = _setup()
+    loss = TRPOLoss(actor, critic)
+    batch = _batch(env, actor)
+    with pytest.raises(KeyError, match="compute_advantage"):
+        loss(batch)

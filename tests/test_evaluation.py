@@ -1,0 +1,154 @@
+import math
+
+import numpy as np
+import pytest
+import torch
+from scipy import integrate
+
+from torchrl_fpo.envs import CliffWalkerEnv
+from torchrl_fpo.evaluation import ExpectedReturn, first_episode_mask, gauss_kronrod_15, kronrod_interval
+from torchrl_fpo.variables import BetaVariable, DiscreteVariable
+
+from conftest import ThetaReturnEnv
+
+
+def _zero_policy(td):
+    return td.set("action", torch.zeros(*td.batch_size, 1))
+
+
+def test_gauss_nodes_are_gauss_legendre():
+    nodes, kw, gw = gauss_kronrod_15()
+    x, w = np.polynomial.legendre.leggauss(7)
+    mask = gw != 0
+    assert mask.sum() == 7
+    assert np.allclose(nodes[mask].numpy(), x, atol=1e-14)
+    assert np.allclose(gw[mask].numpy(), w, atol=1e-14)
+    assert kw.sum().item() == pytest.approx(2.0, abs=1e-14)
+
+
+@pytest.mark.parametrize("k", range(0, 25))
+def test_kronrod_exact_to_degree_22(k):
+    nodes, kw, gw = gauss_kronrod_15()
+    exact = (1 - (-1) ** (k + 1)) / (k + 1)  # ∫_{-1}^{1} x^k
+    err = abs(float((kw * nodes**k).sum()) - exact)
+    if k <= 22 or k % 2 == 1:  # odd powers vanish by symmetry
+        assert err < 1e-13
+    else:
+        assert err > 1e-6  # degree 24: no further, the rule is what it claims
+    g_err = abs(float((gw * nodes**k).sum()) - exact)
+    assert (g_err < 1e-13) == (k <= 13 or k % 2 == 1)
+
+
+def test_interval_mapping():
+    x, kw, _ = kronrod_interval(0.2, 0.7)
+    assert float((kw * torch.exp(x)).sum()) == pytest.approx(math.exp(0.7) - math.exp(0.2), rel=1e-14)
+
+
+def _estimator(f, variable, **kw):
+    return ExpectedReturn(lambda b: ThetaReturnEnv(b, f), variable, max_steps=3, **kw)
+
+
+@pytest.mark.parametrize("degree", [0, 1, 7, 20])
+def test_quadrature_is_exact_for_polynomials(degree):
+    """p(θ) = 2θ and R(θ) = θ^d + 3: ∫ 2θ(θ^d + 3) = 2/(d+2) + 3, exact with one K15 interval."""
+    var = BetaVariable((2.0, 1.0))
+    est = _estimator(lambda t: t**degree + 3.0, var, max_nodes=15)
+    res = est(_zero_policy)
+    assert res.value == pytest.approx(2 / (degree + 2) + 3.0, abs=2e-6)  # float32 rewards
+    assert res.error < 1e-5 or degree == 20
+    assert res.nodes.numel() == 15 and res.rollouts.shape[0] == 15 * 2
+    assert res.num_steps == 30
+
+
+def test_quadrature_error_shrinks_with_subdivision():
+    var = BetaVariable((2.0, 1.0))
+    f = lambda t: 1.0 / (t + 0.05) ** 2  # noqa: E731  (sharp near 0)
+    exact = integrate.quad(lambda t: 2 * t / (t + 0.05) ** 2, 0, 1, epsabs=1e-12)[0]
+    errs, ests = [], []
+    for nodes in (15, 45, 105):
+        res = _estimator(f, var, max_nodes=nodes)(_zero_policy)
+        errs.append(res.error)
+        ests.append(abs(res.value - exact))
+    assert errs[0] > errs[1] > errs[2]
+    assert ests[0] > ests[2]
+    assert ests[2] < 1e-3 * exact
+
+
+def test_quadrature_stops_at_tol():
+    var = BetaVariable((2.0, 1.0))
+    res = _estimator(lambda t: torch.sin(8 * t), var, max_nodes=105, tol=1e30)(_zero_policy)
+    assert res.nodes.numel() == 15
+
+
+def test_quadrature_under_another_prior():
+    var = BetaVariable((0.5, 3.0), psi_low=0.1, psi_high=5.0)
+    f = lambda t: torch.cos(3 * t)  # noqa: E731
+    exact = integrate.quad(lambda t: np.cos(3 * t) * __import__("scipy").stats.beta(0.5, 3.0).pdf(t), 0, 1,
+                           limit=200)[0]
+    res = _estimator(f, var, max_nodes=105)(_zero_policy)
+    assert res.value == pytest.approx(exact, abs=2e-2)  # integrable singularity at 0
+
+
+def test_enumeration_is_the_exact_sum():
+    var = DiscreteVariable([2.0, 4.0], [0.98, 0.02])
+    res = _estimator(lambda t: t**2 + 1, var)(_zero_policy)
+    assert res.value == pytest.approx(0.98 * 5 + 0.02 * 17, rel=1e-6)
+    assert res.error == pytest.approx(0.0, abs=1e-9)
+    assert res.rollouts.shape[0] == 2 * 5  # m = 5 per value, one batched rollout
+    assert torch.allclose(res.node_weights, torch.tensor([0.98, 0.02], dtype=torch.float64))
+
+
+def test_first_episode_mask():
+    done = torch.tensor([[0, 1, 0, 1], [0, 0, 0, 1], [1, 0, 0, 0]], dtype=torch.bool)
+    expected = torch.tensor([[1, 1, 0, 0], [1, 1, 1, 1], [1, 0, 0, 0]], dtype=torch.bool)
+    assert torch.equal(first_episode_mask(done.unsqueeze(-1)), expected)
+
+
+def test_common_random_numbers_on_the_cliff_walker():
+    """Rollout j of every node sees the same noise: with no fall, the return is the same at every node."""
+    var = BetaVariable()
+    torch.manual_seed(0)
+    from torchrl_fpo.models import make_actor
+
+    env = CliffWalkerEnv(1)
+    actor = make_actor(env)
+    with torch.no_grad():  # a policy that drifts slowly left: never reaches the cliff
+        actor.module[0].module[0][-1].bias.fill_(-0.5)
+    est = ExpectedReturn(lambda b: CliffWalkerEnv(b, horizon=50), var, max_steps=50, rollouts_per_node=3, seed=0)
+    td = est.rollout(actor, torch.tensor([[0.2] * 3, [0.6] * 3, [0.9] * 3]), seed=123)
+    ret = (td["next", "reward"].squeeze(-1) * td["mask"]).sum(1).reshape(3, 3)
+    assert torch.allclose(ret[0], ret[1]) and torch.allclose(ret[0], ret[2])
+    assert not torch.allclose(ret[0, 0], ret[0, 1])
+    # a second call draws a new seed: different numbers
+    r1, r2 = est(actor), est(actor)
+    assert r1.value != r2.value
+    # the same seed reproduces
+    est2 = ExpectedReturn(lambda b: CliffWalkerEnv(b, horizon=50), var, max_steps=50, rollouts_per_node=3, seed=0)
+    assert est2(actor).value == r1.value
+
+
+def test_cliff_walker_threshold_policy_reference():
+    """SPEC §3.1: 'go right while s < 1' reaches J ≈ 475 (numpy simulation)."""
+
+    def threshold(td):
+        return td.set("action", torch.where(td["observation"] < 1.0, 1.0, -1.0))
+
+    est = ExpectedReturn(lambda b: CliffWalkerEnv(b, seed=0), BetaVariable(), max_steps=500, rollouts_per_node=20)
+    res = est(threshold)
+    assert res.value == pytest.approx(475, abs=12)
+
+
+@pytest.mark.parametrize("kw,match", [
+    (dict(max_steps=0), "max_steps"), (dict(rollouts_per_node=0), "rollouts_per_node"), (dict(tol=-1.0), "tol"),
+    (dict(max_nodes=30), "max_nodes"),
+])
+def test_bad_arguments(kw, match):
+    kw = {"max_steps": 5, **kw}
+    with pytest.raises(ValueError, match=match):
+        ExpectedReturn(lambda b: ThetaReturnEnv(b, lambda t: t), BetaVariable(), **kw)
+
+
+def test_wrong_batch_size_env_is_reported():
+    est = ExpectedReturn(lambda b: ThetaReturnEnv(1, lambda t: t), BetaVariable(), max_steps=2)
+    with pytest.raises(ValueError, match="batch size"):
+        est(_zero_policy)

@@ -1,0 +1,92 @@
+import pytest
+import torch
+from scipy import stats
+
+from torchrl_fpo.variables import BetaVariable, DiscreteVariable
+
+
+def test_beta_variable_interface():
+    v = BetaVariable((2.0, 1.0))
+    assert not v.is_discrete and v.psi_dim == 2
+    assert torch.equal(v.true_psi, torch.tensor([2.0, 1.0], dtype=torch.float64))
+    assert v.psi_bounds.shape == (2, 2)
+    assert torch.allclose(v.psi_bounds, torch.tensor([[0.1, 0.1], [5.0, 5.0]], dtype=torch.float64))
+    assert v.support == (0.0, 1.0)
+    # the prior is Beta(2, 1): density 2θ
+    x = torch.tensor([0.25, 0.5, 0.9], dtype=torch.float64)
+    assert torch.allclose(v.prior.log_prob(x).exp(), 2 * x)
+    q = v.proposal([0.5, 3.0])
+    assert torch.allclose(q.log_prob(x), torch.tensor(stats.beta(0.5, 3.0).logpdf(x.numpy())))
+
+
+@pytest.mark.parametrize("psi,match", [
+    ([0.05, 1.0], "outside the bounds"),
+    ([1.0, 6.0], "outside the bounds"),
+    ([1.0], r"shape \(2,\)"),
+    ([[1.0, 1.0]], r"shape \(2,\)"),
+    ([float("nan"), 1.0], "finite"),
+    ("abc", "number"),
+])
+def test_beta_bad_psi(psi, match):
+    v = BetaVariable()
+    with pytest.raises(ValueError, match=match) as err:
+        v.proposal(psi)
+    assert "psi" in str(err.value)
+
+
+def test_beta_bad_constructor():
+    with pytest.raises(ValueError, match="prior_concentration"):
+        BetaVariable((2.0, -1.0))
+    with pytest.raises(ValueError, match="psi_low"):
+        BetaVariable(psi_low=3.0, psi_high=1.0)
+    with pytest.raises(ValueError, match="inside the psi domain"):
+        BetaVariable((8.0, 1.0))
+
+
+def test_sample_is_seeded_and_leaves_global_rng_alone():
+    v = BetaVariable()
+    torch.manual_seed(123)
+    before = torch.get_rng_state()
+    a = v.sample([0.5, 0.5], (1000,), generator=torch.Generator().manual_seed(7))
+    assert torch.equal(torch.get_rng_state(), before)
+    b = v.sample([0.5, 0.5], (1000,), generator=torch.Generator().manual_seed(7))
+    assert a.shape == (1000, 1) and torch.equal(a, b)
+    assert stats.kstest(a.squeeze(-1).numpy(), stats.beta(0.5, 0.5).cdf).pvalue > 0.01
+
+
+def test_discrete_binary():
+    v = DiscreteVariable([2.0, 4.0], [0.98, 0.02])
+    assert v.is_discrete and v.psi_dim == 1 and v.rare_index == 1
+    assert torch.allclose(v.true_psi, torch.tensor([0.02], dtype=torch.float64))
+    assert torch.allclose(v.probs_of([0.3]), torch.tensor([0.7, 0.3], dtype=torch.float64))
+    s = v.support
+    assert torch.equal(s.values, torch.tensor([2.0, 4.0], dtype=torch.float64))
+    theta = v.sample([0.3], (20000,), generator=torch.Generator().manual_seed(0))
+    assert set(theta.unique().tolist()) == {2.0, 4.0}
+    frac = (theta == 4.0).double().mean().item()
+    assert abs(frac - 0.3) < 4 * (0.3 * 0.7 / 20000) ** 0.5
+    assert v.proposal([0.3]).log_prob(torch.tensor(4.0, dtype=torch.float64)).exp().item() == pytest.approx(0.3)
+    with pytest.raises(ValueError, match="outside the bounds"):
+        v.proposal([1.5])
+    with pytest.raises(ValueError, match="take values in"):
+        v.validate_theta([3.0])
+
+
+def test_discrete_many_values():
+    v = DiscreteVariable([0.0, 1.0, 2.0], [0.5, 0.3, 0.2])
+    assert v.psi_dim == 3
+    with pytest.raises(ValueError, match="summing to 1"):
+        v.proposal([0.5, 0.5, 0.5])
+    assert torch.allclose(v.probs_of([0.2, 0.2, 0.6]), torch.tensor([0.2, 0.2, 0.6], dtype=torch.float64))
+
+
+@pytest.mark.parametrize("kw,match", [
+    (dict(values=[1.0], probs=[1.0]), "at least two"),
+    (dict(values=[1.0, 1.0], probs=[0.5, 0.5]), "distinct"),
+    (dict(values=[1.0, 2.0], probs=[0.5, 0.6]), "sum to 1"),
+    (dict(values=[1.0, 2.0], probs=[0.5]), "one entry per value"),
+    (dict(values=[1.0, 2.0], probs=[0.5, 0.5], rare_index=2), "rare_index"),
+])
+def test_discrete_bad_constructor(kw, match):
+    with pytest.raises(ValueError, match=match):
+        DiscreteVariable(**kw)
