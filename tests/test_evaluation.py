@@ -34,7 +34,7 @@ def test_kronrod_exact_to_degree_22(k):
     if k <= 22 or k % 2 == 1:  # odd powers vanish by symmetry
         assert err < 1e-13
     else:
-        assert err > 1e-6  # degree 24: no further, the rule is what it claims
+        assert err > 1e-10  # degree 24 (error 5.7e-9): no further, the rule is what it claims
     g_err = abs(float((gw * nodes**k).sum()) - exact)
     assert (g_err < 1e-13) == (k <= 13 or k % 2 == 1)
 
