@@ -53,6 +53,8 @@ def run(cfg: DictConfig, run_dir: str | os.PathLike) -> dict:
     run_dir = Path(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     seed = int(cfg.seed)
+    if cfg.get("threads"):
+        torch.set_num_threads(int(cfg.threads))
     torch.manual_seed(seed)
     env_opts = OmegaConf.to_container(cfg.env.options, resolve=True)
 

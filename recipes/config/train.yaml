@@ -10,6 +10,7 @@ batch_size: ${env.batch_size}     # steps per TRPO batch (whole episodes)
 num_envs: ${env.num_envs}         # env rows stepped together
 output_dir: null                  # default: the Hydra run folder
 progress: true                    # tqdm bar
+threads: null                     # torch intra-op threads (null: torch's default; 1 for parallel sweeps)
 eval:                             # J estimation (SPEC §4)
   rollouts_per_node: null         # m; null: 5 for discrete θ, 2 for continuous
   max_nodes: 45                   # Gauss–Kronrod node budget (continuous θ)

@@ -1,0 +1,90 @@
+"""Run a grid of training runs (methods × seeds) and report the quartile table and plots.
+
+    python benchmarks/sweep.py --env cliff_walker --methods naive random --seeds 0 1 2 \
+        --iterations 200 --jobs 2 --out benchmarks/results/cliff_walker_naive_random
+
+Each run is `recipes/train.py` in its own process (one torch thread each, `--jobs`
+at a time) writing to `<out>/runs/<method>/seed<k>`; a run whose summary.json
+exists is skipped, so an interrupted sweep resumes. At the end `<out>` holds
+`table.md`, `results.json`, `learning_curves.png` and `command.txt`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shlex
+import subprocess
+import sys
+import time
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from torchrl_fpo.reporting import format_markdown, load_runs, plot_learning_curves, results_table  # noqa: E402
+
+PAPER_CLIFF = {  # SPEC §11, Table 2 of the paper: Q1 / median / Q3 over 10 seeds
+    "fpo_ucb_s": "427.1 / 441.5 / 450.0", "fpo_ucb_a": "335.2 / 432.6 / 440.4",
+    "fpo_fitbo_s": "428.1 / 443.6 / 453.1", "fpo_fitbo_a": "372.2 / 438.2 / 451.5",
+    "naive": "−1478.7 / −135.5 / 243", "epopt": "−44.4 / 282.1 / 354.4", "random": "345.8 / 358.9 / 373.4",
+    "aloq": "33.5 / 57.2 / 77.2",
+}
+PAPER = {"cliff_walker": PAPER_CLIFF}
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--env", default="cliff_walker")
+    p.add_argument("--methods", nargs="+", required=True)
+    p.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2, 3, 4])
+    p.add_argument("--iterations", type=int, default=None, help="default: the env config's")
+    p.add_argument("--batch-size", type=int, default=None, help="default: the env config's")
+    p.add_argument("--jobs", type=int, default=2)
+    p.add_argument("--out", required=True)
+    p.add_argument("--extra", nargs="*", default=[], help="more Hydra overrides for every run")
+    args = p.parse_args(argv)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+
+    def one(method, seed):
+        run_dir = out / "runs" / method / f"seed{seed}"
+        if (run_dir / "summary.json").exists():
+            return f"skip {run_dir}"
+        cmd = [sys.executable, str(ROOT / "recipes" / "train.py"), f"env={args.env}", f"method={method}",
+               f"seed={seed}", f"output_dir={run_dir}", "progress=false", "threads=1", *args.extra]
+        if args.iterations is not None:
+            cmd.append(f"iterations={args.iterations}")
+        if args.batch_size is not None:
+            cmd.append(f"batch_size={args.batch_size}")
+        run_dir.mkdir(parents=True, exist_ok=True)
+        t = time.perf_counter()
+        with open(run_dir / "stdout.txt", "w") as log:
+            rc = subprocess.call(cmd, stdout=log, stderr=subprocess.STDOUT, cwd=ROOT)
+        if rc != 0:
+            raise RuntimeError(f"run failed ({rc}): {shlex.join(cmd)}; see {run_dir / 'stdout.txt'}")
+        return f"done {run_dir} in {time.perf_counter() - t:.0f} s"
+
+    start = time.perf_counter()
+    jobs = [(m, s) for s in args.seeds for m in args.methods]
+    with ThreadPoolExecutor(args.jobs) as pool:
+        for msg in pool.map(lambda ms: one(*ms), jobs):
+            print(msg, flush=True)
+    sweep_wall = time.perf_counter() - start
+
+    runs = [r for r in load_runs(out / "runs") if r["method"] in args.methods and r["seed"] in args.seeds]
+    table = results_table(runs)
+    md = format_markdown(table, PAPER.get(args.env))
+    (out / "table.md").write_text(md + "\n")
+    (out / "results.json").write_text(json.dumps({"table": table, "sweep_wall_s": sweep_wall,
+                                                  "runs": [{k: v for k, v in r.items() if k not in ("metrics", "config")}
+                                                           for r in runs]}, indent=2))
+    plot_learning_curves(runs, out / "learning_curves.png", title=f"{args.env}: median and quartiles over seeds")
+    (out / "command.txt").write_text(shlex.join(["python", "benchmarks/sweep.py", *(argv or sys.argv[1:])]) + "\n")
+    print(md)
+    print(f"sweep wall time {sweep_wall:.0f} s with {args.jobs} jobs")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,150 @@
+"""Results: load run folders, quartile tables, learning-curve plots."""
+
+from __future__ import annotations
+
+import csv
+import json
+from collections import defaultdict
+from pathlib import Path
+from typing import Iterable, Sequence
+
+import numpy as np
+
+__all__ = ["load_runs", "quartiles", "results_table", "format_markdown", "plot_learning_curves", "plot_psi_mean"]
+
+
+def load_runs(root: str | Path) -> list[dict]:
+    """Every run folder under ``root`` (a folder with ``summary.json``): the summary plus its metrics rows."""
+    runs = []
+    for summary_path in sorted(Path(root).rglob("summary.json")):
+        with open(summary_path) as f:
+            summary = json.load(f)
+        metrics_path = summary_path.with_name("metrics.csv")
+        rows = []
+        if metrics_path.exists():
+            with open(metrics_path) as f:
+                rows = [{k: _num(v) for k, v in r.items()} for r in csv.DictReader(f)]
+        runs.append({**summary, "metrics": rows, "path": str(summary_path.parent)})
+    return runs
+
+
+def _num(v: str):
+    try:
+        return float(v) if v != "" else float("nan")
+    except ValueError:
+        return v
+
+
+def quartiles(values: Sequence[float]) -> tuple[float, float, float]:
+    """(Q1, median, Q3) with linear interpolation (numpy's default)."""
+    a = np.asarray(values, dtype=float)
+    if a.size == 0:
+        raise ValueError("quartiles need at least one value")
+    q1, med, q3 = np.percentile(a, [25, 50, 75])
+    return float(q1), float(med), float(q3)
+
+
+def results_table(runs: Iterable[dict], key: str = "final_J") -> list[dict]:
+    """One row per (env, method): seeds, Q1 / median / Q3 of ``key``, mean wall time."""
+    groups: dict[tuple, list[dict]] = defaultdict(list)
+    for r in runs:
+        groups[(r["env"], r["method"])].append(r)
+    table = []
+    for (env, method), rs in sorted(groups.items()):
+        q1, med, q3 = quartiles([r[key] for r in rs])
+        table.append({
+            "env": env, "method": method, "seeds": len(rs), "q1": q1, "median": med, "q3": q3,
+            "mean_action_median": quartiles([r["final_J_mean_action"] for r in rs])[1]
+            if all("final_J_mean_action" in r for r in rs) else float("nan"),
+            "iterations": sorted({r["iterations"] for r in rs}),
+            "env_steps": float(np.median([r["env_steps"] for r in rs])),
+            "wall_s": float(np.mean([r["wall_s"] for r in rs])),
+        })
+    return table
+
+
+def format_markdown(table: list[dict], paper: dict[str, str] | None = None) -> str:
+    """A markdown table; ``paper`` maps method name to the paper's ``"Q1 / median / Q3"`` string."""
+    head = "| method | seeds | Q1 / median / Q3 of final J | median J of the mean action | iterations | wall s / run |"
+    sep = "|---|---|---|---|---|---|"
+    if paper is not None:
+        head += " paper (Q1 / median / Q3) |"
+        sep += "---|"
+    lines = [head, sep]
+    for row in table:
+        line = (f"| {row['method']} | {row['seeds']} | {row['q1']:.1f} / {row['median']:.1f} / {row['q3']:.1f} | "
+                f"{row['mean_action_median']:.1f} | {','.join(map(str, row['iterations']))} | {row['wall_s']:.0f} |")
+        if paper is not None:
+            line += f" {paper.get(row['method'], '–')} |"
+        lines.append(line)
+    return "\n".join(lines)
+
+
+def _curves(runs: list[dict], x: str, y: str):
+    by_method: dict[str, list[dict]] = defaultdict(list)
+    for r in runs:
+        if r["metrics"]:
+            by_method[r["method"]].append(r)
+    out = {}
+    for method, rs in sorted(by_method.items()):
+        n = min(len(r["metrics"]) for r in rs)
+        xs = np.median([[row[x] for row in r["metrics"][:n]] for r in rs], axis=0)
+        ys = np.array([[row[y] for row in r["metrics"][:n]] for r in rs])
+        out[method] = (xs, ys)
+    return out
+
+
+def plot_learning_curves(runs: list[dict], path: str | Path, title: str = "", x: str = "iteration") -> Path:
+    """Median and quartile band of J per method against ``x``; saves a PNG."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    for method, (xs, ys) in _curves(runs, x, "J").items():
+        q1, med, q3 = np.percentile(ys, [25, 50, 75], axis=0)
+        (line,) = ax.plot(xs, med, label=f"{method} (n={ys.shape[0]})")
+        ax.fill_between(xs, q1, q3, color=line.get_color(), alpha=0.2)
+    ax.set_xlabel(x.replace("_", " "))
+    ax.set_ylabel("J (expected return under p(θ))")
+    ax.set_title(title)
+    ax.legend()
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def plot_psi_mean(runs: list[dict], path: str | Path, mean_of_psi, prior_mean: float, title: str = "",
+                  label: str = "mean of q_ψ") -> Path:
+    """The mean of q_ψ over iterations per method (median and quartiles), against the mean of p(θ)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    for method in sorted({r["method"] for r in runs}):
+        rs = [r for r in runs if r["method"] == method and r["metrics"]]
+        n = min(len(r["metrics"]) for r in rs)
+        ys = np.array([[mean_of_psi(row) for row in r["metrics"][:n]] for r in rs])
+        xs = np.arange(1, n + 1)
+        q1, med, q3 = np.percentile(ys, [25, 50, 75], axis=0)
+        (line,) = ax.plot(xs, med, label=method)
+        ax.fill_between(xs, q1, q3, color=line.get_color(), alpha=0.2)
+    ax.axhline(prior_mean, color="k", ls="--", label="mean of p(θ)")
+    ax.set_xlabel("iteration")
+    ax.set_ylabel(label)
+    ax.set_title(title)
+    ax.legend()
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
