@@ -81,7 +81,9 @@ def whole_episode_mask(done: torch.Tensor, steps_per_row: int) -> tuple[torch.Te
     episode = d.to(torch.int64).cumsum(1) - d.to(torch.int64)
     finished = episode < d.sum(1, keepdim=True)
     wanted = start < steps_per_row
-    complete = bool((~(wanted & ~finished)).all())
+    # complete once every row's in-flight episode (after its last done) starts at or past the quota
+    last_done = torch.where(d, t, torch.full_like(t, -1)).max(1).values
+    complete = bool((last_done + 1 >= steps_per_row).all())
     return wanted & finished, complete
 
 

@@ -1,6 +1,6 @@
 """Run a grid of training runs (methods × seeds) and report the quartile table and plots.
 
-    python benchmarks/sweep.py --env cliff_walker --methods naive random --seeds 0 1 2 \
+    python recipes/sweep.py --env cliff_walker --methods naive random --seeds 0 1 2 \
         --iterations 200 --jobs 2 --out benchmarks/results/cliff_walker_naive_random
 
 Each run is `recipes/train.py` in its own process (one torch thread each, `--jobs`
@@ -81,7 +81,7 @@ def main(argv=None):
                                                   "runs": [{k: v for k, v in r.items() if k not in ("metrics", "config")}
                                                            for r in runs]}, indent=2))
     plot_learning_curves(runs, out / "learning_curves.png", title=f"{args.env}: median and quartiles over seeds")
-    (out / "command.txt").write_text(shlex.join(["python", "benchmarks/sweep.py", *(argv or sys.argv[1:])]) + "\n")
+    (out / "command.txt").write_text(shlex.join(["python", "recipes/sweep.py", *(argv or sys.argv[1:])]) + "\n")
     print(md)
     print(f"sweep wall time {sweep_wall:.0f} s with {args.jobs} jobs")
 

@@ -1,0 +1,30 @@
+"""The demo behind `make demo`: Naive against Random on the cliff walker, small budget.
+
+Two runs in parallel (one per core), 40 TRPO iterations of 5,000 steps each;
+prints the table of final J and saves the learning curves to
+`demo_output/<time>/learning_curves.png`. Takes about two minutes on 2 cores.
+For the paper's budget see the README ("Results").
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import sweep  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def main():
+    out = ROOT / "demo_output" / time.strftime("%Y%m%d-%H%M%S")
+    sweep.main(["--env", "cliff_walker", "--methods", "naive", "random", "--seeds", "0",
+                "--iterations", "40", "--batch-size", "5000", "--jobs", "2", "--out", str(out),
+                "--extra", "num_envs=10"])
+    print(f"learning curves: {out / 'learning_curves.png'}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,78 @@
+"""Smoke runs of recipes/train.py with a tiny budget: every env and method config, and the exact CLI."""
+
+import csv
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from hydra import compose, initialize_config_dir
+
+ROOT = Path(__file__).resolve().parents[2]
+sys.path.insert(0, str(ROOT / "recipes"))
+import train  # noqa: E402
+
+TINY = ["iterations=2", "batch_size=600", "num_envs=2", "env.horizon=100", "progress=false",
+        "eval.max_nodes=15", "final_eval.rollouts_per_node=2", "final_eval.max_nodes=15"]
+REQUIRED_METRICS = ["iteration", "env_steps", "eval_steps", "J", "J_error", "kl", "step_fraction", "wall_s"]
+REQUIRED_SUMMARY = ["env", "method", "seed", "iterations", "env_steps", "final_J", "final_J_error",
+                    "final_J_mean_action", "wall_s", "config"]
+
+
+def _compose(overrides):
+    with initialize_config_dir(config_dir=str(ROOT / "recipes" / "config"), version_base="1.3"):
+        return compose(config_name="train", overrides=overrides)
+
+
+def _check_run(run_dir: Path, env: str, method: str, psi_cols):
+    with open(run_dir / "metrics.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == 2
+    for key in REQUIRED_METRICS + psi_cols:
+        assert key in rows[0], key
+        float(rows[0][key])
+    summary = json.loads((run_dir / "summary.json").read_text())
+    for key in REQUIRED_SUMMARY:
+        assert key in summary, key
+    assert summary["env"] == env and summary["method"] == method and summary["iterations"] == 2
+    assert summary["env_steps"] == int(rows[-1]["env_steps"]) >= 2 * 600
+    assert summary["config"]["env"]["horizon"] == 100
+    assert (run_dir / "logs" / "scalars" / "J.csv").exists()  # TorchRL's CSV logger
+    return rows, summary
+
+
+@pytest.mark.parametrize("env", ["cliff_walker", "cliff_walker_nosre"])
+@pytest.mark.parametrize("method,extra", [("naive", []), ("random", []),
+                                          ("fixed", ["method.schedule.psi=[0.5,3.0]"])])
+def test_recipe_runs(tmp_path, env, method, extra):
+    cfg = _compose([f"env={env}", f"method={method}", f"output_dir={tmp_path}", *TINY, *extra])
+    summary = train.run(cfg, tmp_path)
+    rows, _ = _check_run(tmp_path, env, method, ["psi_alpha", "psi_beta"])
+    if method == "naive":
+        assert all(float(r["psi_alpha"]) == 2.0 and float(r["psi_beta"]) == 1.0 for r in rows)
+    if method == "fixed":
+        assert all(float(r["psi_alpha"]) == 0.5 and float(r["psi_beta"]) == 3.0 for r in rows)
+    if method == "random":
+        assert rows[0]["psi_alpha"] != rows[1]["psi_alpha"]
+    assert summary["policy_parameters"] == 47
+
+
+def test_fixed_without_psi_fails_clearly(tmp_path):
+    cfg = _compose(["method=fixed", f"output_dir={tmp_path}", *TINY])
+    with pytest.raises(Exception, match="psi"):
+        train.run(cfg, tmp_path)
+
+
+def test_cli(tmp_path):
+    """The command of the issue, with a tiny budget on top."""
+    out = tmp_path / "run"
+    cmd = [sys.executable, str(ROOT / "recipes" / "train.py"), "env=cliff_walker", "method=naive", "iterations=3",
+           f"output_dir={out}", "batch_size=600", "num_envs=2", "progress=false", "eval.max_nodes=15",
+           "final_eval.rollouts_per_node=2"]
+    res = subprocess.run(cmd, capture_output=True, text=True, cwd=tmp_path, timeout=300)
+    assert res.returncode == 0, res.stderr[-3000:]
+    with open(out / "metrics.csv") as f:
+        assert len(list(csv.DictReader(f))) == 3
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["iterations"] == 3 and "final J" in res.stdout

@@ -1,0 +1,41 @@
+import json
+
+import numpy as np
+import pytest
+
+from torchrl_fpo.reporting import format_markdown, load_runs, plot_learning_curves, quartiles, results_table
+
+
+def test_quartiles_by_hand():
+    # 1..9: positions (n-1)·p → Q1 = 3, median = 5, Q3 = 7
+    assert quartiles(range(1, 10)) == (3.0, 5.0, 7.0)
+    # 1, 2, 3, 4: Q1 at 0.75 → 1.75, median 2.5, Q3 at 2.25 → 3.25
+    assert quartiles([4, 1, 3, 2]) == (1.75, 2.5, 3.25)
+    with pytest.raises(ValueError, match="at least one"):
+        quartiles([])
+
+
+def _fake_run(root, method, seed, final, curve):
+    d = root / method / f"seed{seed}"
+    d.mkdir(parents=True)
+    (d / "summary.json").write_text(json.dumps({
+        "env": "cliff_walker", "method": method, "seed": seed, "iterations": len(curve), "env_steps": 100,
+        "final_J": final, "final_J_mean_action": final + 1, "wall_s": 10.0}))
+    lines = ["iteration,J"] + [f"{i + 1},{j}" for i, j in enumerate(curve)]
+    (d / "metrics.csv").write_text("\n".join(lines) + "\n")
+
+
+def test_table_and_plot(tmp_path):
+    for s, f in enumerate([1.0, 2.0, 3.0, 4.0, 5.0]):
+        _fake_run(tmp_path, "naive", s, f, [0, f])
+    _fake_run(tmp_path, "random", 0, 7.0, [1, 7])
+    runs = load_runs(tmp_path)
+    assert len(runs) == 6 and runs[0]["metrics"][1]["J"] in (1.0, 2.0, 3.0, 4.0, 5.0, 7.0)
+    table = {r["method"]: r for r in results_table(runs)}
+    assert (table["naive"]["q1"], table["naive"]["median"], table["naive"]["q3"]) == (2.0, 3.0, 4.0)
+    assert table["naive"]["seeds"] == 5 and table["naive"]["mean_action_median"] == 4.0
+    md = format_markdown(list(table.values()), {"naive": "a / b / c"})
+    assert "| naive | 5 | 2.0 / 3.0 / 4.0 | 4.0 | 2 | 10 | a / b / c |" in md
+    assert "| random | 1 | 7.0 / 7.0 / 7.0 |" in md and md.count("\n") == 3
+    png = plot_learning_curves(runs, tmp_path / "curves.png")
+    assert png.stat().st_size > 5000 and png.read_bytes()[:4] == b"\x89PNG"

@@ -1,0 +1,157 @@
+import pytest
+import torch
+
+from torchrl_fpo.envs import CliffWalkerEnv, make_env
+from torchrl_fpo.evaluation import ExpectedReturn
+from torchrl_fpo.models import make_actor, make_critic
+from torchrl_fpo.objectives import TRPOLoss
+from torchrl_fpo.objectives.functional import flatten
+from torchrl_fpo.schedules import PsiSchedule, RandomSchedule
+from torchrl_fpo.trainer import BatchProcessor, EpisodeBatchCollector, FPOTrainer, whole_episode_mask
+
+
+def test_whole_episode_mask():
+    # row 0: episodes of length 2, 2, 3 (quota 3: the first two start before 3 kept steps... the third starts at 4)
+    d = torch.tensor([
+        [0, 1, 0, 1, 0, 0, 1, 0],
+        [0, 0, 0, 0, 0, 0, 0, 1],
+        [0, 0, 1, 0, 0, 0, 0, 0],
+    ], dtype=torch.bool)
+    mask, complete = whole_episode_mask(d, steps_per_row=3)
+    expected = torch.tensor([
+        [1, 1, 1, 1, 0, 0, 0, 0],   # episodes starting at 0 and 2 (< 3) kept; the one at 4 is not
+        [1, 1, 1, 1, 1, 1, 1, 1],   # one long episode
+        [1, 1, 1, 0, 0, 0, 0, 0],   # the episode starting at 3 is not wanted
+    ], dtype=torch.bool)
+    assert complete and torch.equal(mask, expected)
+    # an unfinished wanted episode: collect more
+    mask, complete = whole_episode_mask(torch.tensor([[0, 1, 0, 0]], dtype=torch.bool), steps_per_row=3)
+    assert not complete
+
+
+def _parts(seed=0, rows=4, horizon=60):
+    torch.manual_seed(seed)
+    env, var = make_env("cliff_walker", rows, seed=seed, horizon=horizon)
+    actor, critic = make_actor(env), make_critic(env)
+    ev = ExpectedReturn(lambda b: CliffWalkerEnv(b, horizon=horizon, seed=1), var, max_steps=horizon,
+                        max_nodes=15, seed=3)
+    return env, var, actor, critic, ev
+
+
+def test_episode_batches_are_whole_and_sized():
+    env, var, actor, _, _ = _parts(rows=4, horizon=60)
+    col = EpisodeBatchCollector(env, actor, batch_size=400, horizon=60)
+    for _ in range(2):
+        b = col.collect()
+        done = b["next", "done"].squeeze(-1)
+        assert b.ndim == 1 and done[-1]
+        assert b.shape[0] >= 400  # whole episodes until each row has its quota of 100 steps
+        # contiguous trajectories: step_count restarts after every done and θ is constant within each
+        ends = done.nonzero().flatten().tolist()
+        start = 0
+        for end in ends:
+            seg = b[start : end + 1]
+            assert torch.equal(seg["step_count"].flatten(), torch.arange(end + 1 - start))
+            assert (seg["theta"] == seg["theta"][0]).all()
+            start = end + 1
+    col.shutdown()
+    with pytest.raises(ValueError, match="batch_size"):
+        EpisodeBatchCollector(env, actor, batch_size=0, horizon=60)
+
+
+class Recording(PsiSchedule):
+    def __init__(self, variable):
+        super().__init__(variable)
+        self.proposed, self.observed = [], []
+
+    def propose(self, context):
+        psi = torch.tensor([0.5 + context.iteration, 1.0], dtype=torch.float64)
+        self.proposed.append((context.iteration, context.evaluation.value, psi))
+        return psi
+
+    def observe(self, psi, context, value):
+        self.observed.append((psi, context.iteration, value))
+
+    def diagnostics(self):
+        return {"calls": float(len(self.observed))}
+
+
+class Counting(BatchProcessor):
+    def __init__(self):
+        self.before, self.seen = 0, []
+
+    def before_collect(self, sampler, context):
+        self.before += 1
+        self.psi_at_collect = sampler.psi.clone()
+
+    def process(self, batch, context):
+        assert "advantage" in batch.keys()  # advantages come first
+        self.seen.append(batch.shape[0])
+        return batch[: batch.shape[0] // 2]
+
+
+def test_loop_calls_the_schedule_as_specified():
+    env, var, actor, critic, ev = _parts()
+    sched, proc = Recording(var), Counting()
+    rows = []
+    tr = FPOTrainer(env=env, actor=actor, loss=TRPOLoss(actor, critic), schedule=sched, evaluator=ev,
+                    iterations=3, batch_size=240, horizon=60, processor=proc, on_iteration=rows.append,
+                    progress=False)
+    hist = tr.train()
+    tr.shutdown()
+    assert [p[0] for p in sched.proposed] == [0, 1, 2]  # ψ_{n-1} proposed from π_{n-1}'s context
+    # observe(ψ_{n-1}, context_{n-1}, J(π_n)): the value is the next iteration's J
+    assert [o[1] for o in sched.observed] == [0, 1, 2]
+    assert [o[2] for o in sched.observed] == [h["J"] for h in hist]
+    assert [p[1] for p in sched.proposed[1:]] == [h["J"] for h in hist[:-1]]
+    assert proc.before == 3 and len(proc.seen) == 3
+    assert torch.allclose(proc.psi_at_collect, torch.tensor([2.5, 1.0], dtype=torch.float64))
+    assert [h["psi_alpha"] for h in hist] == [0.5, 1.5, 2.5]
+    assert hist[-1]["calls"] == 3.0 and rows == hist
+    for key in ("iteration", "env_steps", "eval_steps", "J", "J_error", "psi_alpha", "psi_beta", "kl",
+                "step_fraction", "wall_s"):
+        assert key in hist[0]
+    assert hist[1]["env_steps"] > hist[0]["env_steps"] and hist[1]["eval_steps"] > hist[0]["eval_steps"]
+
+
+def test_a_processor_that_zeroes_weights_freezes_the_policy():
+    class ZeroWeights(BatchProcessor):
+        def process(self, batch, context):
+            batch.set("weight", torch.zeros(batch.shape[0], 1))
+            return batch
+
+    env, var, actor, critic, ev = _parts()
+    before = flatten([p.detach().clone() for p in actor.parameters()])
+    tr = FPOTrainer(env=env, actor=actor, loss=TRPOLoss(actor, critic), schedule=RandomSchedule(var),
+                    evaluator=ev, iterations=2, batch_size=240, horizon=60, processor=ZeroWeights(), progress=False)
+    hist = tr.train()
+    tr.shutdown()
+    assert torch.equal(flatten([p.detach() for p in actor.parameters()]), before)
+    assert all(h["step_fraction"] == 0 for h in hist)
+
+
+def test_same_seed_same_run():
+    def run():
+        env, var, actor, critic, ev = _parts(seed=4)
+        tr = FPOTrainer(env=env, actor=actor, loss=TRPOLoss(actor, critic), schedule=RandomSchedule(var, seed=4),
+                        evaluator=ev, iterations=2, batch_size=240, horizon=60, progress=False, seed=4)
+        h = tr.train()
+        tr.shutdown()
+        return [(r["J"], r["kl"], r["env_steps"]) for r in h]
+
+    assert run() == run()
+
+
+def test_bad_arguments():
+    env, var, actor, critic, ev = _parts()
+    loss = TRPOLoss(actor, critic)
+    kw = dict(env=env, actor=actor, loss=loss, schedule=RandomSchedule(var), evaluator=ev, iterations=1,
+              batch_size=100, horizon=60, progress=False)
+    with pytest.raises(ValueError, match="SampleEnvVariable"):
+        FPOTrainer(**{**kw, "env": env.base_env})
+    with pytest.raises(ValueError, match="iterations"):
+        FPOTrainer(**{**kw, "iterations": -1})
+    with pytest.raises(ValueError, match="schedule"):
+        FPOTrainer(**{**kw, "schedule": "naive"})
+    with pytest.raises(ValueError, match="loss"):
+        FPOTrainer(**{**kw, "loss": None})
