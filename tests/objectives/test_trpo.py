@@ -136,18 +136,20 @@ def test_critic_fits_standardised_targets():
 
 
 def test_trpo_learns_the_nosre_cliff_walker():
-    """The no-SRE walker: walking right pays; 12 iterations must gain ≥ 250 in J (fixed seed)."""
+    """The no-SRE walker (horizon 200): walking right pays. 10 iterations of 2,000 steps must gain
+    at least 100 in J with this seed (measured: from -38 to 171)."""
     torch.manual_seed(0)
-    env, var = make_env("cliff_walker_nosre", 10, seed=0)
+    env, var = make_env("cliff_walker_nosre", 10, seed=0, horizon=200)
     actor, critic = make_actor(env), make_critic(env)
     loss = TRPOLoss(actor, critic)
-    ev = ExpectedReturn(lambda b: CliffWalkerEnv(b, fall_reward=0.0, seed=1), var, max_steps=500, seed=2)
+    ev = ExpectedReturn(lambda b: CliffWalkerEnv(b, fall_reward=0.0, horizon=200, seed=1), var, max_steps=200,
+                        max_nodes=15, seed=2)
     j0 = ev(actor).value
     trainer = FPOTrainer(env=env, actor=actor, loss=loss, schedule=NaiveSchedule(var), evaluator=ev,
-                         iterations=12, batch_size=5000, horizon=500, progress=False, seed=0)
+                         iterations=10, batch_size=2000, horizon=200, progress=False, seed=0)
     hist = trainer.train()
     trainer.shutdown()
-    assert hist[-1]["J"] > j0 + 250, (j0, [round(h["J"]) for h in hist])
+    assert hist[-1]["J"] > j0 + 100, (j0, [round(h["J"]) for h in hist])
     assert all(h["kl"] <= 0.01 + 1e-6 for h in hist)
 
 

@@ -68,8 +68,8 @@ def test_cli(tmp_path):
     """The command of the issue, with a tiny budget on top."""
     out = tmp_path / "run"
     cmd = [sys.executable, str(ROOT / "recipes" / "train.py"), "env=cliff_walker", "method=naive", "iterations=3",
-           f"output_dir={out}", "batch_size=600", "num_envs=2", "progress=false", "eval.max_nodes=15",
-           "final_eval.rollouts_per_node=2"]
+           f"output_dir={out}", "batch_size=600", "num_envs=2", "env.horizon=100", "progress=false",
+           "eval.max_nodes=15", "final_eval.rollouts_per_node=2", "final_eval.max_nodes=15"]
     res = subprocess.run(cmd, capture_output=True, text=True, cwd=tmp_path, timeout=300)
     assert res.returncode == 0, res.stderr[-3000:]
     with open(out / "metrics.csv") as f:
