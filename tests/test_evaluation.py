@@ -113,7 +113,7 @@ def test_common_random_numbers_on_the_cliff_walker():
     env = CliffWalkerEnv(1)
     actor = make_actor(env)
     with torch.no_grad():  # a policy that drifts slowly left: never reaches the cliff
-        actor.module[0].module[0][-1].bias.fill_(-0.5)
+        actor.module[0].net[0][-1].bias.fill_(-0.5)
     est = ExpectedReturn(lambda b: CliffWalkerEnv(b, horizon=50), var, max_steps=50, rollouts_per_node=3, seed=0)
     td = est.rollout(actor, torch.tensor([[0.2] * 3, [0.6] * 3, [0.9] * 3]), seed=123)
     ret = (td["next", "reward"].squeeze(-1) * td["mask"]).sum(1).reshape(3, 3)

@@ -175,11 +175,16 @@ class ExpectedReturn:
 
     def _action(self, policy, td: TensorDictBase, z: torch.Tensor | None) -> TensorDictBase:
         if isinstance(policy, ProbabilisticTensorDictSequential):
+            action_key = policy.dist_sample_keys[0]
+            if _is_plain_gaussian(policy):
+                # IndependentNormal / Normal with (loc, scale): build the action directly (no distribution object)
+                td = policy.module[0](td) if len(policy.module) > 1 else td
+                loc, scale = td.get("loc"), td.get("scale")
+                td.set(action_key, loc if self.deterministic else loc + scale * z)
+                return td
             dist = policy.get_dist(td)
             if self.deterministic:
                 action = dist.mean
-            elif z is not None and hasattr(dist, "mean") and hasattr(dist, "stddev") and _is_gaussian(dist):
-                action = dist.mean + dist.stddev * z
             else:
                 if not self._warned:
                     warnings.warn(
@@ -188,7 +193,7 @@ class ExpectedReturn:
                     )
                     self._warned = True
                 action = dist.sample()
-            td.set(policy.dist_sample_keys[0], action)
+            td.set(action_key, action)
             return td
         mode = ExplorationType.DETERMINISTIC if self.deterministic else ExplorationType.RANDOM
         with set_exploration_type(mode):
@@ -300,10 +305,16 @@ class ExpectedReturn:
                                     torch.cat([p["means"] for p in parts]), weights)
 
 
-def _is_gaussian(dist) -> bool:
+def _is_plain_gaussian(policy: ProbabilisticTensorDictSequential) -> bool:
+    """True when the policy's distribution is a Normal parameterised by ``loc`` / ``scale`` (mean = loc)."""
+    from tensordict.nn import ProbabilisticTensorDictModule
     from torch import distributions as D
+    from torchrl.modules import IndependentNormal
 
-    base = dist
-    while isinstance(base, D.Independent):
-        base = base.base_dist
-    return isinstance(base, D.Normal)
+    head = policy.module[-1]
+    if not isinstance(head, ProbabilisticTensorDictModule) or sorted(head.in_keys) != ["loc", "scale"]:
+        return False
+    cls = head.distribution_class
+    if cls is IndependentNormal:
+        return not head.distribution_kwargs.get("tanh_loc", False)
+    return cls is D.Normal

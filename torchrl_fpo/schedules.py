@@ -11,15 +11,20 @@ fingerprint). Naive, Fixed and Random ignore the context.
 from __future__ import annotations
 
 import abc
+import math
+import time
 from dataclasses import dataclass, field
 from typing import Any
 
 import torch
 
+from torchrl_fpo.bo.model import FPOInputs, fit_fpo_gp, gp_hyperparameters, make_fpo_gp
+from torchrl_fpo.bo.proposal import maximize_over_psi, ucb
 from torchrl_fpo.evaluation import ExpectedReturnResult
+from torchrl_fpo.fingerprints import action_fingerprint, state_fingerprint
 from torchrl_fpo.variables import EnvVariable
 
-__all__ = ["ScheduleContext", "PsiSchedule", "NaiveSchedule", "FixedSchedule", "RandomSchedule"]
+__all__ = ["ScheduleContext", "PsiSchedule", "NaiveSchedule", "FixedSchedule", "RandomSchedule", "BOSchedule"]
 
 
 @dataclass
@@ -98,3 +103,122 @@ class RandomSchedule(PsiSchedule):
             e = -torch.log(torch.rand(self.variable.psi_dim, generator=self.generator, dtype=torch.float64))
             return e / e.sum()
         return self.variable.sample_psi_uniform(self.generator)
+
+
+class BOSchedule(PsiSchedule):
+    """FPO: ψ by Bayesian optimisation, conditioned on the policy's fingerprint (SPEC §1, §6, §7).
+
+    The data are ``x = [ψ_{n-1}, (n-1)/N, fgp(π_{n-1})] → J(π_n)``. Each
+    :meth:`observe` adds one point and refits the GP (warm-started; the
+    hyperparameters are re-optimised every ``refit_every`` observations and
+    otherwise kept while the GP conditions on the new data). :meth:`propose`
+    maximises the acquisition over ψ with ``[n/N, fgp(π_n)]`` fixed; with no
+    data yet it returns a seeded uniform draw from the ψ domain (ψ_0).
+
+    Args:
+        variable: The environment variable (its ψ domain must be a box).
+        acquisition: ``"ucb"`` (κ = ``kappa``).
+        fingerprint: ``"state"`` (FPO(S)) or ``"action"`` (FPO(A)).
+        kappa: UCB's exploration weight (paper: 2).
+        per_dimension: Per-dimension Hellinger kernel instead of the joint H².
+        refit_every: Re-optimise hyperparameters every k observations (1: always).
+        num_restarts, raw_samples, maxiter: The acquisition optimiser's budget.
+        seed: Seeds ψ_0 and the acquisition optimiser.
+        obs_key, action_key: Rollout entries fingerprinted.
+    """
+
+    def __init__(self, variable: EnvVariable, acquisition: str = "ucb", fingerprint: str = "state", *,
+                 kappa: float = 2.0, per_dimension: bool = False, refit_every: int = 1, num_restarts: int = 8,
+                 raw_samples: int = 256, maxiter: int = 200, seed: int = 0, obs_key: str = "observation",
+                 action_key: str = "action"):
+        super().__init__(variable)
+        if acquisition not in ("ucb",):
+            raise ValueError(f"acquisition must be 'ucb', got {acquisition!r}")
+        if fingerprint not in ("state", "action"):
+            raise ValueError(f"fingerprint must be 'state' or 'action', got {fingerprint!r}")
+        if not kappa >= 0:
+            raise ValueError(f"kappa must be >= 0, got {kappa}")
+        if not isinstance(refit_every, int) or refit_every < 1:
+            raise ValueError(f"refit_every must be a positive int, got {refit_every!r}")
+        if variable.is_discrete and variable.psi_dim > 1:
+            raise ValueError("BOSchedule needs a box ψ domain: a BetaVariable or a two-valued DiscreteVariable "
+                             f"(this variable's ψ is a {variable.psi_dim}-simplex)")
+        self.acquisition = acquisition
+        self.fingerprint = fingerprint
+        self.kappa = float(kappa)
+        self.per_dimension = per_dimension
+        self.refit_every = refit_every
+        self.num_restarts, self.raw_samples, self.maxiter = num_restarts, raw_samples, maxiter
+        self.seed = int(seed)
+        self.generator = torch.Generator().manual_seed(self.seed)
+        self.obs_key, self.action_key = obs_key, action_key
+        self.X: list[torch.Tensor] = []
+        self.Y: list[float] = []
+        self.model = None
+        self.layout = None
+        self._fgp_cache: tuple[int, torch.Tensor] | None = None
+        self._diag: dict[str, float] = {}
+        self._fit_failures = 0
+
+    # -- helpers ---------------------------------------------------------------------
+    def fingerprint_of(self, context: ScheduleContext) -> torch.Tensor:
+        """The fingerprint of the policy of ``context`` (cached per context)."""
+        if self._fgp_cache is not None and self._fgp_cache[0] == id(context.evaluation):
+            return self._fgp_cache[1]
+        if context.evaluation is None:
+            raise ValueError("BOSchedule needs context.evaluation (the J-rollouts) to fingerprint the policy")
+        rollouts = context.evaluation.rollouts
+        fgp = (state_fingerprint(rollouts, self.obs_key) if self.fingerprint == "state"
+               else action_fingerprint(rollouts, self.action_key))
+        self._fgp_cache = (id(context.evaluation), fgp)
+        return fgp
+
+    def _context_vector(self, context: ScheduleContext) -> torch.Tensor:
+        fgp = self.fingerprint_of(context)
+        return torch.cat([torch.tensor([context.progress], dtype=torch.float64), fgp])
+
+    # -- the schedule interface ------------------------------------------------------------
+    def propose(self, context: ScheduleContext) -> torch.Tensor:
+        ctx = self._context_vector(context)
+        if self.model is None:
+            self._diag.update(bo_acq_s=0.0, bo_acq_value=float("nan"))
+            return self.variable.sample_psi_uniform(self.generator)
+        t = time.perf_counter()
+        acq = ucb(self.model, self.kappa)
+        seed = int(torch.randint(0, 2**31 - 1, (1,), generator=self.generator))
+        psi, value = maximize_over_psi(acq, self.layout, self.variable.psi_bounds, ctx,
+                                       num_restarts=self.num_restarts, raw_samples=self.raw_samples, seed=seed,
+                                       maxiter=self.maxiter)
+        self._diag.update(bo_acq_s=time.perf_counter() - t, bo_acq_value=value)
+        return psi
+
+    def observe(self, psi: torch.Tensor, context: ScheduleContext, value: float) -> None:
+        if not math.isfinite(value):
+            raise ValueError(f"value must be finite, got {value}")
+        psi = self.variable.validate_psi(psi)
+        x = torch.cat([psi, self._context_vector(context)])
+        if self.layout is None:
+            self.layout = FPOInputs(self.variable.psi_dim, (x.numel() - self.variable.psi_dim - 1) // 2)
+        self.X.append(x)
+        self.Y.append(float(value))
+        t = time.perf_counter()
+        X = torch.stack(self.X)
+        Y = torch.tensor(self.Y, dtype=torch.float64).unsqueeze(-1)
+        model = make_fpo_gp(X, Y, self.layout, self.variable.psi_bounds, self.per_dimension)
+        if self.model is not None and (len(self.Y) - 1) % self.refit_every != 0:
+            model.load_state_dict({k: v for k, v in self.model.state_dict().items()
+                                   if not k.startswith("outcome_transform")}, strict=False)
+            model.eval()
+            ok = True
+            refit = False
+        else:
+            model, ok = fit_fpo_gp(model, previous=self.model)
+            refit = True
+        self._fit_failures += int(not ok)
+        self.model = model
+        self._diag.update(bo_fit_s=time.perf_counter() - t, bo_points=float(len(self.Y)),
+                          bo_refit=float(refit), bo_fit_failures=float(self._fit_failures),
+                          **gp_hyperparameters(model, self.layout, self.variable.psi_names))
+
+    def diagnostics(self) -> dict[str, float]:
+        return dict(self._diag)

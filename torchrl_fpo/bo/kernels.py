@@ -1,0 +1,99 @@
+"""The Hellinger fingerprint kernel (SPEC §6.1)."""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from gpytorch.kernels import Kernel
+
+__all__ = ["HellingerKernel", "hellinger_log_bc", "hellinger_squared"]
+
+_LOG2 = math.log(2.0)
+
+
+def hellinger_log_bc(mu1: torch.Tensor, s1: torch.Tensor, mu2: torch.Tensor, s2: torch.Tensor) -> torch.Tensor:
+    """Per-dimension log Bhattacharyya coefficient of two diagonal Gaussians (broadcasting)::
+
+        log BC_k = ½·log(2·s₁ₖ·s₂ₖ / (s₁ₖ² + s₂ₖ²)) − (μ₁ₖ − μ₂ₖ)² / (4·(s₁ₖ² + s₂ₖ²))
+
+    computed from ``log s`` so that tiny or huge scales stay finite.
+
+    Returns:
+        A tensor of the broadcast shape of the inputs (last dimension: k).
+    """
+    ss = s1.square() + s2.square()
+    return 0.5 * (_LOG2 + s1.log() + s2.log() - ss.log()) - (mu1 - mu2).square() / (4.0 * ss)
+
+
+def hellinger_squared(mu1, s1, mu2, s2, per_dimension: bool = False) -> torch.Tensor:
+    """H² between diagonal Gaussians: ``1 − Π_k BC_k`` (joint), or the ``d`` values ``1 − BC_k``.
+
+    ``−expm1(log BC)`` keeps H² accurate when the two Gaussians are close.
+    """
+    log_bc = hellinger_log_bc(mu1, s1, mu2, s2)
+    if per_dimension:
+        return -torch.expm1(log_bc)
+    return -torch.expm1(log_bc.sum(-1))
+
+
+class HellingerKernel(Kernel):
+    r"""k(x, x') = exp(−H²(x, x') / ℓ²) on packed diagonal-Gaussian fingerprints.
+
+    An input row is ``[μ₁ … μ_d, s₁ … s_d]`` (``2·d`` columns, standard
+    deviations > 0). H is the Hellinger distance between the two Gaussians,
+    ``H² = 1 − Π_k BC_k`` ∈ [0, 1]; since H is an L² distance (between √p and
+    √q), exp(−H²/ℓ²) is positive semi-definite for every ℓ > 0.
+
+    With ``per_dimension=True`` the kernel is ``exp(−Σ_k (1 − BC_k) / ℓ_k²)``
+    with one lengthscale per dimension (also PSD; it does not saturate in high
+    dimension the way the joint H² does).
+
+    Args:
+        fingerprint_dim: d, the dimension of the fingerprinted quantity (inputs have ``2·d`` columns).
+        per_dimension: Use the per-dimension form with ARD lengthscales.
+        **kwargs: Passed to :class:`gpytorch.kernels.Kernel` (``active_dims``,
+            ``lengthscale_prior``, ``lengthscale_constraint``, ``batch_shape``).
+
+    Shapes: ``x1``: ``batch x n x 2d``, ``x2``: ``batch x m x 2d`` → ``batch x n x m``
+    (``batch x n`` with ``diag=True``).
+    """
+
+    has_lengthscale = True
+
+    def __init__(self, fingerprint_dim: int, per_dimension: bool = False, **kwargs):
+        if not isinstance(fingerprint_dim, int) or fingerprint_dim < 1:
+            raise ValueError(f"fingerprint_dim must be a positive int, got {fingerprint_dim!r}")
+        if "ard_num_dims" in kwargs:
+            raise ValueError("ard_num_dims is set by per_dimension (one lengthscale per fingerprint dimension)")
+        super().__init__(**kwargs)
+        self.fingerprint_dim = fingerprint_dim
+        self.per_dimension = per_dimension
+        if per_dimension:  # one lengthscale per fingerprint dimension (inputs have 2·d columns, so not ARD)
+            shape = (*self.batch_shape, 1, fingerprint_dim)
+            self.raw_lengthscale = torch.nn.Parameter(torch.zeros(shape, dtype=self.raw_lengthscale.dtype))
+
+    def _split(self, x: torch.Tensor):
+        d = self.fingerprint_dim
+        if x.shape[-1] != 2 * d:
+            raise ValueError(f"HellingerKernel(fingerprint_dim={d}) needs inputs with {2 * d} columns "
+                             f"[means, stds], got {x.shape[-1]}")
+        return x[..., :d], x[..., d:]
+
+    def forward(self, x1: torch.Tensor, x2: torch.Tensor, diag: bool = False, last_dim_is_batch: bool = False,
+                **params) -> torch.Tensor:
+        if last_dim_is_batch:
+            raise NotImplementedError("HellingerKernel does not support last_dim_is_batch")
+        mu1, s1 = self._split(x1)
+        mu2, s2 = self._split(x2)
+        ls = self.lengthscale  # batch x 1 x (1 | d)
+        if diag:
+            h2 = hellinger_squared(mu1, s1, mu2, s2, self.per_dimension)  # batch x n (x d)
+            if self.per_dimension:
+                return torch.exp(-(h2 / ls.square()).sum(-1))
+            return torch.exp(-h2 / ls.square().squeeze(-1))
+        h2 = hellinger_squared(mu1.unsqueeze(-2), s1.unsqueeze(-2), mu2.unsqueeze(-3), s2.unsqueeze(-3),
+                               self.per_dimension)  # batch x n x m (x d)
+        if self.per_dimension:
+            return torch.exp(-(h2 / ls.unsqueeze(-2).square()).sum(-1))
+        return torch.exp(-h2 / ls.square())

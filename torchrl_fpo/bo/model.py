@@ -1,0 +1,151 @@
+"""The FPO GP (SPEC §6): J(π_{n+1}) as a function of [ψ, n/N, fingerprint(π_n)]."""
+
+from __future__ import annotations
+
+import logging
+import warnings
+from dataclasses import dataclass
+
+import gpytorch
+import torch
+from botorch.fit import fit_gpytorch_mll
+from botorch.models import SingleTaskGP
+from botorch.models.transforms.input import Normalize
+from botorch.models.transforms.outcome import Standardize
+from gpytorch.kernels import RBFKernel, ScaleKernel
+from gpytorch.mlls import ExactMarginalLogLikelihood
+from gpytorch.priors import GammaPrior, LogNormalPrior
+
+from torchrl_fpo.bo.kernels import HellingerKernel
+
+__all__ = ["FPOInputs", "make_fpo_gp", "fit_fpo_gp", "gp_hyperparameters"]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class FPOInputs:
+    """Column layout of the GP input ``x = [ψ, n/N, fingerprint]``.
+
+    Attributes:
+        psi_dim: Number of ψ columns (first).
+        fingerprint_dim: d of the fingerprint (``2·d`` columns, last).
+    """
+
+    psi_dim: int
+    fingerprint_dim: int
+
+    @property
+    def psi_cols(self) -> list[int]:
+        return list(range(self.psi_dim))
+
+    @property
+    def iteration_col(self) -> int:
+        return self.psi_dim
+
+    @property
+    def fingerprint_cols(self) -> list[int]:
+        start = self.psi_dim + 1
+        return list(range(start, start + 2 * self.fingerprint_dim))
+
+    @property
+    def context_cols(self) -> list[int]:
+        return [self.iteration_col, *self.fingerprint_cols]
+
+    @property
+    def dim(self) -> int:
+        return self.psi_dim + 1 + 2 * self.fingerprint_dim
+
+
+def make_fpo_gp(train_X: torch.Tensor, train_Y: torch.Tensor, layout: FPOInputs, psi_bounds: torch.Tensor,
+                per_dimension: bool = False) -> SingleTaskGP:
+    """A ``SingleTaskGP`` with kernel ``σ²·k_ψ(ψ, ψ')·k_n(n, n')·k_fp(fgp, fgp')``.
+
+    k_ψ is an ARD squared exponential on ψ normalised to the unit cube (by
+    ``psi_bounds``), k_n a squared exponential on n/N, k_fp the
+    :class:`HellingerKernel` on the raw fingerprint columns. Outputs are
+    standardised; constant mean; Gaussian noise; float64.
+
+    Args:
+        train_X: A ``n x D`` tensor, ``D = layout.dim``.
+        train_Y: A ``n x 1`` tensor.
+        layout: The column layout.
+        psi_bounds: A ``2 x psi_dim`` tensor.
+        per_dimension: Use the per-dimension Hellinger form.
+    """
+    if train_X.ndim != 2 or train_X.shape[-1] != layout.dim:
+        raise ValueError(f"train_X must be n x {layout.dim} ([psi, n/N, fingerprint]), got {tuple(train_X.shape)}")
+    if train_Y.shape != (train_X.shape[0], 1):
+        raise ValueError(f"train_Y must be {train_X.shape[0]} x 1, got {tuple(train_Y.shape)}")
+    X, Y = train_X.to(torch.float64), train_Y.to(torch.float64)
+    k_psi = RBFKernel(ard_num_dims=layout.psi_dim, active_dims=layout.psi_cols,
+                      lengthscale_prior=GammaPrior(3.0, 6.0))
+    k_n = RBFKernel(active_dims=[layout.iteration_col], lengthscale_prior=GammaPrior(3.0, 6.0))
+    k_fp = HellingerKernel(layout.fingerprint_dim, per_dimension=per_dimension, active_dims=layout.fingerprint_cols,
+                           lengthscale_prior=LogNormalPrior(-0.5, 1.0))
+    covar = ScaleKernel(k_psi * k_n * k_fp, outputscale_prior=GammaPrior(2.0, 0.15))
+    normalize = Normalize(layout.dim, indices=layout.psi_cols, bounds=psi_bounds.to(torch.float64))
+    return SingleTaskGP(X, Y, covar_module=covar, input_transform=normalize,
+                        outcome_transform=Standardize(m=1)).to(torch.float64)
+
+
+def _hyperparameter_state(model: SingleTaskGP) -> dict:
+    # everything learnt, nothing derived from the data (the outcome transform's means / stds)
+    return {k: v.clone() for k, v in model.state_dict().items() if not k.startswith("outcome_transform")}
+
+
+def fit_fpo_gp(model: SingleTaskGP, previous: SingleTaskGP | None = None,
+               jitters: tuple[float, ...] = (1e-8, 1e-6, 1e-4)) -> tuple[SingleTaskGP, bool]:
+    """Fits the hyperparameters by maximum marginal likelihood, never raising.
+
+    Starts from ``previous``'s hyperparameters when given (warm start). A failed
+    or ill-conditioned fit is retried with more Cholesky jitter; if every try
+    fails, the previous hyperparameters are kept (or the initial ones) and a
+    warning is logged.
+
+    Returns:
+        ``(model, ok)``: the model in eval mode and whether a fit succeeded.
+    """
+    if previous is not None:
+        model.load_state_dict(_hyperparameter_state(previous), strict=False)
+    start = _hyperparameter_state(model)
+    for jitter in jitters:
+        try:
+            with gpytorch.settings.cholesky_jitter(float_value=jitter, double_value=jitter), warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                mll = ExactMarginalLogLikelihood(model.likelihood, model)
+                fit_gpytorch_mll(mll)
+            model.eval()
+            post = model.posterior(_raw_inputs(model)[:2])
+            if torch.isfinite(post.mean).all() and torch.isfinite(post.variance).all():
+                return model, True
+        except Exception as err:  # noqa: BLE001 - any numerical failure: retry, then fall back
+            log.debug("GP fit failed with jitter %g: %s", jitter, err)
+        model.load_state_dict(start, strict=False)
+    msg = "FPO GP: every fit failed; keeping the previous hyperparameters"
+    log.warning(msg)
+    warnings.warn(msg, RuntimeWarning, stacklevel=2)
+    model.eval()
+    return model, False
+
+
+def _raw_inputs(model: SingleTaskGP) -> torch.Tensor:
+    X = model.train_inputs[0]
+    return model.input_transform.untransform(X) if model.input_transform is not None else X
+
+
+def gp_hyperparameters(model: SingleTaskGP, layout: FPOInputs, psi_names: list[str] | None = None) -> dict[str, float]:
+    """The fitted hyperparameters as flat floats, for the metrics file."""
+    covar = model.covar_module
+    k_psi, k_n, k_fp = covar.base_kernel.kernels
+    names = psi_names or [f"psi_{i}" for i in range(layout.psi_dim)]
+    out = {f"gp_ls_{n}": float(v) for n, v in zip(names, k_psi.lengthscale.detach().flatten())}
+    out["gp_ls_iteration"] = float(k_n.lengthscale.detach().flatten()[0])
+    ls_fp = k_fp.lengthscale.detach().flatten()
+    if ls_fp.numel() == 1:
+        out["gp_ls_fingerprint"] = float(ls_fp[0])
+    else:
+        out.update({f"gp_ls_fingerprint_{i}": float(v) for i, v in enumerate(ls_fp)})
+    out["gp_outputscale"] = float(covar.outputscale.detach())
+    out["gp_noise"] = float(model.likelihood.noise.detach().flatten()[0])
+    return out
