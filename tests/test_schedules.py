@@ -52,3 +52,82 @@ def test_bad_variable():
             return self.variable.true_psi
 
     assert Custom(BetaVariable()).diagnostics() == {}
+
+
+# -- BOSchedule ---------------------------------------------------------------------------
+from tensordict import TensorDict  # noqa: E402
+
+from torchrl_fpo.evaluation import ExpectedReturnResult  # noqa: E402
+from torchrl_fpo.schedules import BOSchedule  # noqa: E402
+
+
+def _ctx(n, N, obs_mean, act_mean, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    obs = obs_mean + 0.1 * torch.randn(3, 20, 1, generator=g)
+    act = act_mean + 0.5 * torch.randn(3, 20, 1, generator=g)
+    td = TensorDict({"observation": obs, "action": act, "mask": torch.ones(3, 20, dtype=torch.bool)}, [3, 20])
+    ev = ExpectedReturnResult(0.0, 0.0, td, 60, torch.zeros(1), torch.zeros(1), torch.ones(1))
+    return ScheduleContext(n, N, ev)
+
+
+def test_bo_schedule_first_proposal_is_a_seeded_uniform_draw():
+    v = BetaVariable()
+    a = BOSchedule(v, seed=3).propose(_ctx(0, 10, 0.0, 0.0))
+    b = BOSchedule(v, seed=3).propose(_ctx(0, 10, 0.0, 0.0))
+    assert torch.equal(a, b)
+    v.validate_psi(a)
+
+
+@pytest.mark.parametrize("fingerprint,col", [("state", 3), ("action", 3)])
+def test_bo_schedule_builds_its_data_from_the_context(fingerprint, col):
+    v = BetaVariable()
+    s = BOSchedule(v, fingerprint=fingerprint, seed=0, num_restarts=2, raw_samples=32)
+    ctxs = [_ctx(i, 10, obs_mean=0.1 * i, act_mean=-1.0 * i, seed=i) for i in range(6)]
+    for i, c in enumerate(ctxs):
+        psi = s.propose(c)
+        v.validate_psi(psi)
+        s.observe(psi, c, float(100 + 10 * i))
+    X = torch.stack(s.X)
+    assert X.shape == (6, 2 + 1 + 2)
+    assert torch.allclose(X[:, 2], torch.arange(6, dtype=torch.float64) / 10)  # n/N
+    from torchrl_fpo.fingerprints import action_fingerprint, state_fingerprint
+
+    fn = state_fingerprint if fingerprint == "state" else action_fingerprint
+    expected = torch.stack([fn(c.evaluation.rollouts) for c in ctxs])
+    assert torch.equal(X[:, 3:], expected)
+    approx_mean = torch.tensor([0.1 * i if fingerprint == "state" else -1.0 * i for i in range(6)])
+    assert torch.allclose(X[:, col], approx_mean.double(), atol=0.3)
+    d = s.diagnostics()
+    for key in ("bo_fit_s", "bo_acq_s", "bo_points", "gp_ls_psi_alpha", "gp_ls_fingerprint", "gp_noise"):
+        assert key in d
+    assert d["bo_points"] == 6.0
+
+
+def test_bo_schedule_refit_every():
+    v = DiscreteVariable([2.0, 4.0], [0.98, 0.02])
+    s = BOSchedule(v, refit_every=3, seed=0, num_restarts=2, raw_samples=32)
+    refits = []
+    for i in range(6):
+        c = _ctx(i, 6, 0.0, 0.0, seed=i)
+        s.observe(s.propose(c), c, float(i))
+        refits.append(s.diagnostics()["bo_refit"])
+    assert refits == [1.0, 0.0, 0.0, 1.0, 0.0, 0.0]
+
+
+def test_bo_schedule_bad_arguments():
+    v = BetaVariable()
+    with pytest.raises(ValueError, match="acquisition"):
+        BOSchedule(v, acquisition="ei")
+    with pytest.raises(ValueError, match="fingerprint"):
+        BOSchedule(v, fingerprint="policy")
+    with pytest.raises(ValueError, match="kappa"):
+        BOSchedule(v, kappa=-1.0)
+    with pytest.raises(ValueError, match="refit_every"):
+        BOSchedule(v, refit_every=0)
+    with pytest.raises(ValueError, match="simplex"):
+        BOSchedule(DiscreteVariable([0.0, 1.0, 2.0], [0.5, 0.3, 0.2]))
+    s = BOSchedule(v)
+    with pytest.raises(ValueError, match="evaluation"):
+        s.propose(ScheduleContext(0, 1))
+    with pytest.raises(ValueError, match="finite"):
+        s.observe(v.true_psi, _ctx(0, 1, 0.0, 0.0), float("nan"))

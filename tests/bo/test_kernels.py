@@ -1,0 +1,102 @@
+import math
+
+import numpy as np
+import pytest
+import torch
+from scipy import integrate, stats
+
+from torchrl_fpo.bo.kernels import HellingerKernel, hellinger_squared
+
+
+def _h2_numeric_1d(m1, s1, m2, s2):
+    f = lambda x: np.sqrt(stats.norm(m1, s1).pdf(x) * stats.norm(m2, s2).pdf(x))  # noqa: E731
+    lo, hi = min(m1 - 12 * s1, m2 - 12 * s2), max(m1 + 12 * s1, m2 + 12 * s2)
+    bc = integrate.quad(f, lo, hi, limit=400, epsabs=1e-13, points=[m1, m2])[0]
+    return 1 - bc
+
+
+@pytest.mark.parametrize("m1,s1,m2,s2", [(0.0, 1.0, 0.0, 1.0), (0.0, 1.0, 1.5, 1.0), (0.3, 0.2, -0.1, 0.9),
+                                         (5.0, 0.01, 5.001, 0.02), (0.0, 3.0, 4.0, 0.5)])
+def test_h2_against_numerical_integration_1d(m1, s1, m2, s2):
+    t = lambda v: torch.tensor([v], dtype=torch.float64)  # noqa: E731
+    h2 = hellinger_squared(t(m1), t(s1), t(m2), t(s2)).item()
+    assert h2 == pytest.approx(_h2_numeric_1d(m1, s1, m2, s2), abs=1e-9)
+
+
+def test_h2_against_numerical_integration_2d_product():
+    m1, s1, m2, s2 = [0.1, -0.4], [0.5, 1.2], [0.6, 0.2], [0.8, 0.7]
+    p = stats.multivariate_normal(m1, np.diag(np.square(s1)))
+    q = stats.multivariate_normal(m2, np.diag(np.square(s2)))
+    bc = integrate.dblquad(lambda y, x: np.sqrt(p.pdf([x, y]) * q.pdf([x, y])), -8, 8, -8, 8, epsabs=1e-11)[0]
+    t = lambda v: torch.tensor(v, dtype=torch.float64)  # noqa: E731
+    joint = hellinger_squared(t(m1), t(s1), t(m2), t(s2)).item()
+    assert joint == pytest.approx(1 - bc, abs=1e-7)
+    # the joint H² is 1 − Π BC_k, not the sum of per-dimension H²
+    per = hellinger_squared(t(m1), t(s1), t(m2), t(s2), per_dimension=True)
+    assert joint == pytest.approx(1 - torch.prod(1 - per).item(), abs=1e-12)
+    assert abs(joint - per.sum().item()) > 1e-3
+
+
+def _random_fgp(n, d, seed):
+    g = torch.Generator().manual_seed(seed)
+    mu = torch.randn(n, d, generator=g, dtype=torch.float64)
+    s = torch.exp(torch.randn(n, d, generator=g, dtype=torch.float64) * 0.5)
+    return torch.cat([mu, s], -1)
+
+
+@pytest.mark.parametrize("per_dimension", [False, True])
+@pytest.mark.parametrize("d", [1, 5, 105])
+def test_gram_is_psd_symmetric_unit_diagonal(d, per_dimension):
+    k = HellingerKernel(d, per_dimension=per_dimension).double()
+    with torch.no_grad():
+        k.lengthscale = 0.3
+    x = _random_fgp(40, d, seed=d)
+    x = torch.cat([x, x[:3]])  # duplicates too
+    K = k(x).to_dense().detach()
+    assert torch.allclose(K, K.T, atol=1e-15)
+    assert torch.allclose(K.diagonal(), torch.ones(43, dtype=torch.float64), atol=1e-14)
+    assert torch.linalg.eigvalsh(K).min() >= -1e-9
+    assert ((K >= 0) & (K <= 1 + 1e-12)).all()
+
+
+def test_value_is_exp_minus_h2_over_ls2():
+    k = HellingerKernel(2).double()
+    with torch.no_grad():
+        k.lengthscale = 0.7
+    x1, x2 = _random_fgp(3, 2, 0), _random_fgp(4, 2, 1)
+    h2 = hellinger_squared(x1[:, None, :2], x1[:, None, 2:], x2[None, :, :2], x2[None, :, 2:])
+    assert torch.allclose(k(x1, x2).to_dense(), torch.exp(-h2 / 0.49))
+
+
+@pytest.mark.parametrize("per_dimension", [False, True])
+def test_batch_shapes_and_diag(per_dimension):
+    k = HellingerKernel(3, per_dimension=per_dimension, batch_shape=torch.Size([2])).double()
+    x1 = torch.stack([_random_fgp(5, 3, 0), _random_fgp(5, 3, 1)])
+    x2 = torch.stack([_random_fgp(7, 3, 2), _random_fgp(7, 3, 3)])
+    assert k(x1, x2).to_dense().shape == (2, 5, 7)
+    full = k(x1, x1).to_dense()
+    assert torch.allclose(k(x1, x1, diag=True), full.diagonal(dim1=-2, dim2=-1))
+    x3 = _random_fgp(5, 3, 4)
+    assert torch.allclose(k(x1, x3, diag=True), k(x1, x3.expand(2, 5, 6)).to_dense().diagonal(dim1=-2, dim2=-1))
+
+
+def test_gradients_are_finite():
+    k = HellingerKernel(4).double()
+    x = _random_fgp(6, 4, 0).requires_grad_(True)
+    K = k(x, _random_fgp(5, 4, 1)).to_dense()
+    K.sum().backward()
+    assert torch.isfinite(x.grad).all() and torch.isfinite(k.raw_lengthscale.grad).all()
+    # identical inputs (H² = 0) and tiny scales stay finite too
+    y = torch.cat([torch.zeros(2, 4), torch.full((2, 4), 1e-6)], -1).double().requires_grad_(True)
+    k(y).to_dense().sum().backward()
+    assert torch.isfinite(y.grad).all()
+
+
+def test_active_dims_and_errors():
+    k = HellingerKernel(1, active_dims=[2, 3]).double()
+    x = torch.tensor([[9.0, 9.0, 0.0, 1.0], [-9.0, 3.0, 0.0, 1.0]], dtype=torch.float64)
+    assert torch.allclose(k(x).to_dense(), torch.ones(2, 2, dtype=torch.float64))
+    with pytest.raises(ValueError, match="2 columns"):
+        HellingerKernel(1)(torch.ones(3, 3, dtype=torch.float64)).to_dense()
+    with pytest.raises(ValueError, match="fingerprint_dim"):
+        HellingerKernel(0)
