@@ -1,4 +1,4 @@
-"""The demo behind `make demo`: Naive against Random on the cliff walker, small budget.
+"""The demo behind `make demo`: FPO-UCB(S) against Naive on the cliff walker, small budget.
 
 Two runs in parallel (one per core), 40 TRPO iterations of 5,000 steps each;
 prints the table of final J and saves the learning curves to
@@ -20,7 +20,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def main():
     out = ROOT / "demo_output" / time.strftime("%Y%m%d-%H%M%S")
-    sweep.main(["--env", "cliff_walker", "--methods", "naive", "random", "--seeds", "0",
+    sweep.main(["--env", "cliff_walker", "--methods", "fpo_ucb_s", "naive", "--seeds", "0",
                 "--iterations", "40", "--batch-size", "5000", "--jobs", "2", "--out", str(out),
                 "--extra", "num_envs=10"])
     print(f"learning curves: {out / 'learning_curves.png'}")

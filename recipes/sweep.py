@@ -6,7 +6,9 @@
 Each run is `recipes/train.py` in its own process (one torch thread each, `--jobs`
 at a time) writing to `<out>/runs/<method>/seed<k>`; a run whose summary.json
 exists is skipped, so an interrupted sweep resumes. At the end `<out>` holds
-`table.md`, `results.json`, `learning_curves.png` and `command.txt`.
+`table.md`, `results.json`, `learning_curves.png` and `command.txt`; the table covers every run in `<out>/runs`
+(so sweeps of further methods into the same folder extend it), `command.txt`
+lists each sweep command that contributed.
 """
 
 from __future__ import annotations
@@ -23,7 +25,10 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from torchrl_fpo.reporting import format_markdown, load_runs, plot_learning_curves, results_table  # noqa: E402
+from torchrl_fpo.envs import make_base_env  # noqa: E402
+from torchrl_fpo.reporting import (  # noqa: E402
+    format_markdown, load_runs, plot_learning_curves, plot_psi_mean, results_table,
+)
 
 PAPER_CLIFF = {  # SPEC §11, Table 2 of the paper: Q1 / median / Q3 over 10 seeds
     "fpo_ucb_s": "427.1 / 441.5 / 450.0", "fpo_ucb_a": "335.2 / 432.6 / 440.4",
@@ -32,6 +37,21 @@ PAPER_CLIFF = {  # SPEC §11, Table 2 of the paper: Q1 / median / Q3 over 10 see
     "aloq": "33.5 / 57.2 / 77.2",
 }
 PAPER = {"cliff_walker": PAPER_CLIFF}
+
+
+def _plot_psi(env: str, runs: list[dict], path: Path) -> None:
+    """The mean of q_ψ per iteration (the paper's Fig. 2c / 3c / 4c) against the mean of p(θ)."""
+    _, variable = make_base_env(env, 1)
+    names = variable.psi_names
+    if variable.is_discrete:
+        if len(names) != 1:
+            return
+        mean = lambda row: row[names[0]]  # noqa: E731  (q(rare value))
+        prior, label = float(variable.true_psi[0]), f"q_ψ({names[0][5:]})"
+    else:
+        mean = lambda row: row[names[0]] / (row[names[0]] + row[names[1]])  # noqa: E731  (Beta mean)
+        prior, label = float(variable.prior.mean), "mean of q_ψ (Beta(ψ₁, ψ₂))"
+    plot_psi_mean(runs, path, mean, prior, title=f"{env}: ψ schedule (median and quartiles over seeds)", label=label)
 
 
 def main(argv=None):
@@ -73,7 +93,7 @@ def main(argv=None):
             print(msg, flush=True)
     sweep_wall = time.perf_counter() - start
 
-    runs = [r for r in load_runs(out / "runs") if r["method"] in args.methods and r["seed"] in args.seeds]
+    runs = [r for r in load_runs(out / "runs") if r["env"] == args.env]  # every method run into this folder
     table = results_table(runs)
     md = format_markdown(table, PAPER.get(args.env))
     (out / "table.md").write_text(md + "\n")
@@ -81,7 +101,10 @@ def main(argv=None):
                                                   "runs": [{k: v for k, v in r.items() if k not in ("metrics", "config")}
                                                            for r in runs]}, indent=2))
     plot_learning_curves(runs, out / "learning_curves.png", title=f"{args.env}: median and quartiles over seeds")
-    (out / "command.txt").write_text(shlex.join(["python", "recipes/sweep.py", *(argv or sys.argv[1:])]) + "\n")
+    _plot_psi(args.env, runs, out / "psi_mean.png")
+    cmd = shlex.join(["python", "recipes/sweep.py", *(argv if argv is not None else sys.argv[1:])])
+    prev = (out / "command.txt").read_text().splitlines() if (out / "command.txt").exists() else []
+    (out / "command.txt").write_text("\n".join([*[c for c in prev if c != cmd], cmd]) + "\n")
     print(md)
     print(f"sweep wall time {sweep_wall:.0f} s with {args.jobs} jobs")
 

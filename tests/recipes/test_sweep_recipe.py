@@ -13,7 +13,7 @@ def test_sweep_runs_reports_and_resumes(tmp_path, capsys):
             "--extra", "num_envs=1", "env.horizon=60", "eval.max_nodes=15", "final_eval.rollouts_per_node=2",
             "final_eval.max_nodes=15"]
     sweep.main(args)
-    for name in ("table.md", "results.json", "learning_curves.png", "command.txt"):
+    for name in ("table.md", "results.json", "learning_curves.png", "psi_mean.png", "command.txt"):
         assert (tmp_path / name).exists(), name
     res = json.loads((tmp_path / "results.json").read_text())
     assert {r["method"] for r in res["table"]} == {"naive", "random"}

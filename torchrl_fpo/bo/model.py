@@ -95,10 +95,13 @@ def _hyperparameter_state(model: SingleTaskGP) -> dict:
 
 
 def fit_fpo_gp(model: SingleTaskGP, previous: SingleTaskGP | None = None,
-               jitters: tuple[float, ...] = (1e-8, 1e-6, 1e-4)) -> tuple[SingleTaskGP, bool]:
+               jitters: tuple[float, ...] = (1e-8, 1e-6, 1e-4), maxiter: int = 100,
+               max_attempts: int = 2) -> tuple[SingleTaskGP, bool]:
     """Fits the hyperparameters by maximum marginal likelihood, never raising.
 
-    Starts from ``previous``'s hyperparameters when given (warm start). A failed
+    Starts from ``previous``'s hyperparameters when given (warm start); L-BFGS-B
+    runs at most ``maxiter`` iterations per attempt, which bounds the cost as
+    the data grow (the warm start is usually near the optimum). A failed
     or ill-conditioned fit is retried with more Cholesky jitter; if every try
     fails, the previous hyperparameters are kept (or the initial ones) and a
     warning is logged.
@@ -114,7 +117,8 @@ def fit_fpo_gp(model: SingleTaskGP, previous: SingleTaskGP | None = None,
             with gpytorch.settings.cholesky_jitter(float_value=jitter, double_value=jitter), warnings.catch_warnings():
                 warnings.simplefilter("ignore")
                 mll = ExactMarginalLogLikelihood(model.likelihood, model)
-                fit_gpytorch_mll(mll)
+                fit_gpytorch_mll(mll, optimizer_kwargs={"options": {"maxiter": maxiter}},
+                                 max_attempts=max_attempts)
             model.eval()
             post = model.posterior(_raw_inputs(model)[:2])
             if torch.isfinite(post.mean).all() and torch.isfinite(post.variance).all():

@@ -1,0 +1,83 @@
+"""Seconds per BO step of FPO-UCB as the data grow (cliff-walker-shaped inputs: ψ ∈ R², a 1-D fingerprint).
+
+    python benchmarks/bo_scaling.py --sizes 25 100 250 500 --repeats 3
+
+For each n: the GP refit on n points warm-started from the fit on n − 1 (what
+BOSchedule.observe does every iteration), a cold fit for reference, and one
+UCB proposal (BOSchedule.propose). Writes benchmarks/results/bo_scaling.{md,json}.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shlex
+import sys
+import time
+from pathlib import Path
+
+import torch
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from torchrl_fpo.bo.model import FPOInputs, fit_fpo_gp, make_fpo_gp  # noqa: E402
+from torchrl_fpo.bo.proposal import maximize_over_psi, ucb  # noqa: E402
+
+LAYOUT = FPOInputs(psi_dim=2, fingerprint_dim=1)
+BOUNDS = torch.tensor([[0.1, 0.1], [5.0, 5.0]], dtype=torch.float64)
+
+
+def synthetic(n, seed):
+    """A J surface shaped like the cliff walker's: smooth in ψ, drifting with n/N and the fingerprint."""
+    g = torch.Generator().manual_seed(seed)
+    psi = 0.1 + 4.9 * torch.rand(n, 2, generator=g, dtype=torch.float64)
+    it = torch.linspace(0, 1, n, dtype=torch.float64).unsqueeze(-1)
+    mu = 0.8 * it + 0.05 * torch.randn(n, 1, generator=g, dtype=torch.float64)
+    sd = 0.2 + 0.05 * torch.rand(n, 1, generator=g, dtype=torch.float64)
+    mean_q = psi[:, :1] / psi.sum(-1, keepdim=True)
+    y = 450 * it - 300 * (mean_q - 0.5) ** 2 + 100 * mu + 20 * torch.randn(n, 1, generator=g, dtype=torch.float64)
+    return torch.cat([psi, it, mu, sd], -1), y
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser()
+    p.add_argument("--sizes", nargs="+", type=int, default=[25, 100, 250, 500])
+    p.add_argument("--repeats", type=int, default=3)
+    p.add_argument("--threads", type=int, default=1)
+    args = p.parse_args(argv)
+    torch.set_num_threads(args.threads)
+    rows = []
+    for n in args.sizes:
+        warm, cold, prop = [], [], []
+        for r in range(args.repeats):
+            X, Y = synthetic(n, r)
+            prev, _ = fit_fpo_gp(make_fpo_gp(X[:-1], Y[:-1], LAYOUT, BOUNDS))
+            t = time.perf_counter()
+            model, ok = fit_fpo_gp(make_fpo_gp(X, Y, LAYOUT, BOUNDS), previous=prev)
+            warm.append(time.perf_counter() - t)
+            t = time.perf_counter()
+            fit_fpo_gp(make_fpo_gp(X, Y, LAYOUT, BOUNDS))
+            cold.append(time.perf_counter() - t)
+            t = time.perf_counter()
+            maximize_over_psi(ucb(model, 2.0), LAYOUT, BOUNDS, X[-1, 2:], seed=r)
+            prop.append(time.perf_counter() - t)
+        med = lambda v: sorted(v)[len(v) // 2]  # noqa: E731
+        rows.append({"n": n, "warm_fit_s": med(warm), "cold_fit_s": med(cold), "ucb_proposal_s": med(prop),
+                     "bo_step_s": med(warm) + med(prop), "warm_over_cold": med(warm) / med(cold)})
+        print(rows[-1], flush=True)
+    md = ["| n points | warm-started refit (s) | cold fit (s) | UCB proposal (s) | BO step = refit + proposal (s) | warm / cold |",
+          "|---|---|---|---|---|---|"]
+    md += [f"| {r['n']} | {r['warm_fit_s']:.2f} | {r['cold_fit_s']:.2f} | {r['ucb_proposal_s']:.2f} | "
+           f"{r['bo_step_s']:.2f} | {r['warm_over_cold']:.2f} |" for r in rows]
+    out = ROOT / "benchmarks" / "results"
+    out.mkdir(parents=True, exist_ok=True)
+    cmd = shlex.join(["python", "benchmarks/bo_scaling.py", *(argv if argv is not None else sys.argv[1:])])
+    (out / "bo_scaling.md").write_text("\n".join(md) + f"\n\nMedian of {args.repeats} repeats, {args.threads} "
+                                       f"torch thread(s). Command: `{cmd}`\n")
+    (out / "bo_scaling.json").write_text(json.dumps({"rows": rows, "command": cmd}, indent=2))
+    print("\n".join(md))
+
+
+if __name__ == "__main__":
+    main()
