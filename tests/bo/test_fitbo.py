@@ -1,0 +1,152 @@
+import math
+
+import numpy as np
+import pytest
+import torch
+from scipy import integrate, stats
+
+from torchrl_fpo.bo.fitbo import (
+    FITBO, FITBOPriors, FITBOSampler, FITBOSamples, ard_rbf_family, build_g_model, elliptical_slice_step,
+    fitbo_information, linearised_log_likelihood, mixture_moments,
+)
+
+
+def _mixture_entropy(m, v):
+    m, s = np.asarray(m), np.sqrt(np.asarray(v))
+    pdf = lambda x: np.mean(stats.norm(m, s).pdf(x))  # noqa: E731
+    f = lambda x: -pdf(x) * np.log(pdf(x)) if pdf(x) > 0 else 0.0  # noqa: E731
+    lo, hi = (m - 12 * s).min(), (m + 12 * s).max()
+    return integrate.quad(f, lo, hi, limit=500, points=list(m))[0]
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_moment_matched_entropy_bounds_the_mixture_entropy(seed):
+    g = torch.Generator().manual_seed(seed)
+    M = 4
+    m = torch.randn(M, generator=g, dtype=torch.float64) * 2
+    v = torch.exp(torch.randn(M, generator=g, dtype=torch.float64))
+    _, V = mixture_moments(m, v)
+    h_mm = 0.5 * math.log(2 * math.pi * math.e * float(V))
+    h_mix = _mixture_entropy(m.numpy(), v.numpy())
+    assert h_mm >= h_mix - 1e-8
+    # and α is the moment-matched entropy minus the mean per-sample entropy
+    h_each = 0.5 * torch.log(2 * math.pi * math.e * v)
+    assert float(fitbo_information(m, v)) == pytest.approx(h_mm - float(h_each.mean()), abs=1e-12)
+
+
+def test_m1_is_exact_and_gives_zero():
+    m, v = torch.tensor([0.7], dtype=torch.float64), torch.tensor([0.3], dtype=torch.float64)
+    _, V = mixture_moments(m, v)
+    assert float(V) == pytest.approx(0.3)
+    assert 0.5 * math.log(2 * math.pi * math.e * 0.3) == pytest.approx(_mixture_entropy([0.7], [0.3]), abs=1e-8)
+    assert float(fitbo_information(m, v)) == pytest.approx(0.0, abs=1e-15)
+
+
+def test_information_is_nonnegative_and_grows_with_disagreement():
+    g = torch.Generator().manual_seed(0)
+    v = torch.exp(torch.randn(1000, 8, generator=g, dtype=torch.float64))
+    m = torch.randn(1000, 8, generator=g, dtype=torch.float64)
+    assert (fitbo_information(m, v) >= -1e-12).all()
+    same = torch.zeros(8, dtype=torch.float64)
+    ones = torch.ones(8, dtype=torch.float64)
+    spread = [fitbo_information(same + s * torch.linspace(-1, 1, 8, dtype=torch.float64), ones).item()
+              for s in (0.0, 0.5, 1.0, 2.0)]
+    assert spread[0] == pytest.approx(0.0, abs=1e-12) and spread == sorted(spread) and spread[-1] > spread[1]
+
+
+def test_ess_recovers_a_conjugate_gaussian_posterior():
+    """Prior N(0, 4), likelihood of y = 1.5 with noise var 1 on each of 2 dims: posterior N(1.2, 0.8)."""
+    mean, std = torch.zeros(2, dtype=torch.float64), torch.full((2,), 2.0, dtype=torch.float64)
+    log_lik = lambda z: -0.5 * ((z - 1.5) ** 2).sum(-1)  # noqa: E731
+    g = torch.Generator().manual_seed(0)
+    x = torch.zeros(400, 2, dtype=torch.float64)
+    ll = log_lik(x)
+    draws = []
+    for i in range(300):
+        x, ll = elliptical_slice_step(x, mean, std, log_lik, ll, g)
+        if i >= 50:
+            draws.append(x.clone())
+    d = torch.cat(draws)
+    assert torch.allclose(d.mean(0), torch.tensor([1.2, 1.2], dtype=torch.float64), atol=0.03)
+    assert torch.allclose(d.var(0), torch.tensor([0.8, 0.8], dtype=torch.float64), atol=0.05)
+
+
+def _toy(n=10, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    X = torch.rand(n, 1, generator=g, dtype=torch.float64)
+    y = torch.sin(6 * X).squeeze(-1) + 0.5 * X.squeeze(-1)
+    return X, (y - y.mean()) / y.std()
+
+
+def test_linearised_likelihood_matches_a_direct_computation():
+    X, y = _toy(6)
+    fam = ard_rbf_family(1)
+    z = torch.tensor([[math.log(0.25), math.log(1.3), math.log(2e-3), math.log(0.7)]], dtype=torch.float64)
+    ll = linearised_log_likelihood(z, X, y, fam.build(1).double(), fam)
+    ls, os, nz, xi = 0.25, 1.3, 2e-3, 0.7
+    K = os * torch.exp(-0.5 * (X - X.T) ** 2 / ls**2)
+    eta = y.max() + xi
+    gv = torch.sqrt(2 * (eta - y))
+    m_g = K @ torch.linalg.solve(K + nz * torch.eye(6, dtype=torch.float64), gv)
+    C = torch.diag(m_g) @ K @ torch.diag(m_g) + nz * torch.eye(6, dtype=torch.float64)
+    ref = torch.distributions.MultivariateNormal(eta - 0.5 * m_g**2, C).log_prob(y)
+    assert float(ll) == pytest.approx(float(ref), rel=1e-8)
+
+
+def test_warped_moments_match_a_direct_computation():
+    X, y = _toy(8)
+    fam = ard_rbf_family(1)
+    smp = FITBOSamples(torch.tensor([[math.log(0.2)], [math.log(0.4)]], dtype=torch.float64),
+                       torch.tensor([0.1, -0.2], dtype=torch.float64), torch.log(torch.tensor([1e-3, 5e-3])).double(),
+                       torch.log(torch.tensor([0.5, 1.5])).double())
+    model, eta, noise = build_g_model(X, y, smp, fam)
+    xq = torch.tensor([[[0.33]], [[0.9]]], dtype=torch.float64)
+    for ref_var in (False, True):
+        m, v = FITBO(model, eta, noise, reference_variance=ref_var).moments(xq)
+        j = 1
+        ls, os, nz = 0.4, math.exp(-0.2), 5e-3
+        k = lambda a, b: os * torch.exp(-0.5 * (a - b.T) ** 2 / ls**2)  # noqa: E731
+        e = float(y.max()) + 1.5
+        gv = torch.sqrt(2 * (e - y))
+        A = k(X, X) + nz * torch.eye(8, dtype=torch.float64)
+        xs = xq.reshape(-1, 1)
+        ks = k(xs, X)
+        m_g = ks @ torch.linalg.solve(A, gv)
+        v_g = os - (ks @ torch.linalg.solve(A, ks.T)).diagonal() + (nz if ref_var else 0.0)
+        assert torch.allclose(m[:, j], e - 0.5 * m_g**2, rtol=1e-6)
+        assert torch.allclose(v[:, j], m_g**2 * v_g + nz, rtol=1e-5)
+
+
+def test_acquisition_shapes_and_sign():
+    X, y = _toy(10)
+    fam = ard_rbf_family(1)
+    smp = FITBOSampler(fam, 6, burn_in=30, seed=0).sample(X, y)
+    acq = FITBO(*build_g_model(X, y, smp, fam))
+    assert acq(torch.rand(5, 1, 1, dtype=torch.float64)).shape == (5,)
+    assert acq(torch.rand(3, 4, 1, 1, dtype=torch.float64)).shape == (3, 4)
+    assert acq(torch.rand(1, 1, dtype=torch.float64)).shape == (1,)  # a t-batch is added to a lone `q x d`
+    vals = acq(torch.linspace(0, 1, 101, dtype=torch.float64).reshape(-1, 1, 1))
+    assert (vals >= -1e-10).all()
+    with pytest.raises(ValueError, match="batch shape"):
+        FITBO(acq.model, acq.eta[:2], acq.noise[:2])
+
+
+def test_sampler_is_seeded_warm_started_and_refits_xi():
+    X, y = _toy(10)
+    fam = ard_rbf_family(1)
+    a = FITBOSampler(fam, 4, burn_in=20, warm_burn_in=3, seed=1)
+    b = FITBOSampler(fam, 4, burn_in=20, warm_burn_in=3, seed=1)
+    sa, sb = a.sample(X, y), b.sample(X, y)
+    assert torch.equal(sa.flat(), sb.flat())
+    assert a.priors.log_xi_mean == pytest.approx(float(sa.log_xi.mean()))
+    state = a.state.clone()
+    a.sample(X, y)
+    assert a.calls == 2 and not torch.equal(a.state, state)  # continued, not restarted
+    with pytest.raises(ValueError, match="num_samples"):
+        FITBOSampler(fam, 0)
+
+
+def test_priors_layout():
+    mean, var = FITBOPriors().mean_and_var(2)
+    assert torch.allclose(mean, torch.tensor([math.log(0.3)] * 2 + [0.0, math.log(1e-3), 0.0], dtype=torch.float64))
+    assert torch.allclose(var, torch.tensor([3.0, 3.0, 3.0, 0.1, 0.1], dtype=torch.float64))

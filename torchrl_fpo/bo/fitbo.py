@@ -1,0 +1,362 @@
+"""FITBO (Ru, McLeod, Granziol & Osborne, ICML 2018) for maximisation, on BoTorch (SPEC §8).
+
+Model: ``f(x) = η − ½·g(x)²`` with ``g ~ GP(0, k)`` and ``η = y_max + ξ``, ``ξ > 0``
+the unknown global maximum. M joint samples of (kernel hyperparameters,
+noise, ξ) are drawn from their posterior by elliptical slice sampling on the
+logs, under log-normal priors and the linearised likelihood
+
+    y ~ N(η − ½·m_g², diag(m_g)·K·diag(m_g) + σ_n²·I),   m_g = K (K + σ_n² I)⁻¹ g,  g = √(2(η − y)).
+
+For each sample j, a GP on g (one member of a batched ``SingleTaskGP``) gives
+``m_gj, v_gj`` at x, hence ``m_j = η_j − ½·m_gj²`` and ``v_j = m_gj²·v_gj + σ²_n,j``.
+The acquisition is the moment-matched mixture's information gain
+
+    α(x) = ½·log V − (1/2M)·Σ_j log v_j,   V = (1/M)·Σ_j (v_j + m_j²) − m̄²,
+
+which is ≥ 0 (Jensen: V ≥ mean v_j ≥ exp(mean log v_j)) and grows where the samples disagree.
+
+Everything works on standardised outputs (the priors assume them) and on the
+inputs as the kernel sees them (the caller normalises, e.g. by an input transform).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+from typing import Callable
+
+import torch
+from botorch.acquisition import AcquisitionFunction
+from botorch.models import SingleTaskGP
+from botorch.models.transforms.input import InputTransform
+from botorch.utils.transforms import t_batch_mode_transform
+from gpytorch.kernels import Kernel, RBFKernel, ScaleKernel
+from gpytorch.likelihoods import GaussianLikelihood
+from gpytorch.constraints import GreaterThan
+
+from torchrl_fpo.bo.kernels import HellingerKernel
+from torchrl_fpo.bo.model import FPOInputs
+
+__all__ = [
+    "FITBOPriors", "FITBOSamples", "KernelFamily", "ard_rbf_family", "fpo_kernel_family",
+    "elliptical_slice_step", "FITBOSampler", "linearised_log_likelihood", "mixture_moments",
+    "fitbo_information", "build_g_model", "FITBO",
+]
+
+
+# -- priors and samples -------------------------------------------------------------------
+@dataclass
+class FITBOPriors:
+    """Gaussian priors on the log-hyperparameters (means and variances), SPEC §8.
+
+    ``log ℓ ~ N(log 0.3, 3)`` for every lengthscale, ``log σ² ~ N(0, 3)``,
+    ``log σ_n² ~ N(log 1e-3, 0.1)``, ``log ξ ~ N(μ_ξ, s_ξ²)`` with (μ_ξ, s_ξ)
+    refitted to the samples after each round (:meth:`refit_xi`).
+    """
+
+    log_ls_mean: float = math.log(0.3)
+    log_ls_var: float = 3.0
+    log_outputscale_mean: float = 0.0
+    log_outputscale_var: float = 3.0
+    log_noise_mean: float = math.log(1e-3)
+    log_noise_var: float = 0.1
+    log_xi_mean: float = 0.0
+    log_xi_var: float = 0.1
+
+    def mean_and_var(self, num_ls: int) -> tuple[torch.Tensor, torch.Tensor]:
+        """The ``num_ls + 3`` prior means and variances, in the order [log ℓ…, log σ², log σ_n², log ξ]."""
+        mean = [self.log_ls_mean] * num_ls + [self.log_outputscale_mean, self.log_noise_mean, self.log_xi_mean]
+        var = [self.log_ls_var] * num_ls + [self.log_outputscale_var, self.log_noise_var, self.log_xi_var]
+        return torch.tensor(mean, dtype=torch.float64), torch.tensor(var, dtype=torch.float64)
+
+    def refit_xi(self, log_xi: torch.Tensor, min_var: float = 1e-4) -> "FITBOPriors":
+        """A copy with (μ_ξ, s_ξ²) set to the mean and variance of the sampled log ξ."""
+        var = float(log_xi.var()) if log_xi.numel() > 1 else self.log_xi_var
+        return replace(self, log_xi_mean=float(log_xi.mean()), log_xi_var=max(var, min_var))
+
+
+@dataclass
+class FITBOSamples:
+    """M joint posterior samples, all ``M`` (or ``M x L``) float64 tensors, as logs."""
+
+    log_lengthscales: torch.Tensor
+    log_outputscale: torch.Tensor
+    log_noise: torch.Tensor
+    log_xi: torch.Tensor
+
+    @classmethod
+    def from_flat(cls, z: torch.Tensor) -> "FITBOSamples":
+        return cls(z[:, :-3], z[:, -3], z[:, -2], z[:, -1])
+
+    def flat(self) -> torch.Tensor:
+        return torch.cat([self.log_lengthscales, self.log_outputscale[:, None], self.log_noise[:, None],
+                          self.log_xi[:, None]], -1)
+
+    @property
+    def num_samples(self) -> int:
+        return self.log_xi.shape[0]
+
+
+# -- kernel families ----------------------------------------------------------------------
+@dataclass
+class KernelFamily:
+    """How a batch of M kernels is built and given sampled hyperparameters.
+
+    Attributes:
+        num_lengthscales: L, the number of sampled lengthscales.
+        build: ``build(M) -> Kernel`` with ``batch_shape = [M]`` (a ``ScaleKernel``).
+        assign: ``assign(kernel, lengthscales (M x L), outputscale (M))`` sets them in place.
+    """
+
+    num_lengthscales: int
+    build: Callable[[int], Kernel]
+    assign: Callable[[Kernel, torch.Tensor, torch.Tensor], None] = field(repr=False)
+
+
+def ard_rbf_family(dim: int) -> KernelFamily:
+    """σ²·SE-ARD on ``dim`` inputs (the reference code's kernel)."""
+
+    def build(M):
+        return ScaleKernel(RBFKernel(ard_num_dims=dim, batch_shape=torch.Size([M])), batch_shape=torch.Size([M]))
+
+    def assign(k, ls, os):
+        k.base_kernel.lengthscale = ls.unsqueeze(-2)
+        k.outputscale = os
+
+    return KernelFamily(dim, build, assign)
+
+
+def fpo_kernel_family(layout: FPOInputs, per_dimension: bool = False) -> KernelFamily:
+    """The FPO kernel σ²·k_ψ·k_n·k_fp (SPEC §6) with batch shape M: ψ lengthscales, then n, then fingerprint."""
+    fp_ls = layout.fingerprint_dim if per_dimension else 1
+    L = layout.psi_dim + 1 + fp_ls
+
+    def build(M):
+        b = torch.Size([M])
+        prod = (RBFKernel(ard_num_dims=layout.psi_dim, active_dims=layout.psi_cols, batch_shape=b)
+                * RBFKernel(active_dims=[layout.iteration_col], batch_shape=b)
+                * HellingerKernel(layout.fingerprint_dim, per_dimension=per_dimension,
+                                  active_dims=layout.fingerprint_cols, batch_shape=b))
+        return ScaleKernel(prod, batch_shape=b)
+
+    def assign(k, ls, os):
+        k_psi, k_n, k_fp = k.base_kernel.kernels
+        p = layout.psi_dim
+        k_psi.lengthscale = ls[:, :p].unsqueeze(-2)
+        k_n.lengthscale = ls[:, p : p + 1].unsqueeze(-2)
+        k_fp.lengthscale = ls[:, p + 1 :].unsqueeze(-2)
+        k.outputscale = os
+
+    return KernelFamily(L, build, assign)
+
+
+# -- the linearised likelihood and elliptical slice sampling ------------------------------------
+def linearised_log_likelihood(z: torch.Tensor, X: torch.Tensor, y: torch.Tensor, kernel: Kernel,
+                              family: KernelFamily) -> torch.Tensor:
+    """log N(y; η − ½·m_g², diag(m_g)·K·diag(m_g) + σ_n²·I) for each of the M rows of ``z``.
+
+    Args:
+        z: A ``M x (L + 3)`` tensor of log-hyperparameters [log ℓ…, log σ², log σ_n², log ξ].
+        X: A ``n x d`` tensor of (kernel-space) inputs.
+        y: A ``n`` tensor of standardised outputs.
+        kernel: ``family.build(M)``; its hyperparameters are overwritten.
+
+    Returns:
+        A ``M`` tensor (−inf where a Cholesky factorisation fails).
+    """
+    s = FITBOSamples.from_flat(z)
+    n = y.shape[-1]
+    family.assign(kernel, s.log_lengthscales.exp(), s.log_outputscale.exp())
+    with torch.no_grad():
+        K = kernel(X).to_dense()  # M x n x n
+    noise = s.log_noise.exp()[:, None]
+    eta = y.max() + s.log_xi.exp()[:, None]  # M x 1
+    g = torch.sqrt(2.0 * (eta - y))  # M x n
+    eye = torch.eye(n, dtype=X.dtype)
+    L_a, info_a = torch.linalg.cholesky_ex(K + noise[..., None] * eye)
+    m_g = (K @ torch.cholesky_solve(g.unsqueeze(-1), L_a)).squeeze(-1)
+    C = m_g.unsqueeze(-1) * K * m_g.unsqueeze(-2) + noise[..., None] * eye
+    L_c, info_c = torch.linalg.cholesky_ex(C)
+    r = (y - (eta - 0.5 * m_g**2)).unsqueeze(-1)
+    alpha = torch.linalg.solve_triangular(L_c, r, upper=False).squeeze(-1)
+    ll = -0.5 * (alpha**2).sum(-1) - torch.log(torch.diagonal(L_c, dim1=-2, dim2=-1)).sum(-1) \
+        - 0.5 * n * math.log(2 * math.pi)
+    bad = (info_a != 0) | (info_c != 0) | ~torch.isfinite(ll)
+    return torch.where(bad, torch.full_like(ll, -math.inf), ll)
+
+
+def elliptical_slice_step(x: torch.Tensor, prior_mean: torch.Tensor, prior_std: torch.Tensor,
+                          log_lik: Callable[[torch.Tensor], torch.Tensor], cur_ll: torch.Tensor,
+                          generator: torch.Generator, max_shrinks: int = 100) -> tuple[torch.Tensor, torch.Tensor]:
+    """One elliptical slice sampling update (Murray, Adams & MacKay 2010) of M independent chains.
+
+    The prior is ``N(prior_mean, diag(prior_std²))``; ``log_lik`` maps ``M x D`` to ``M``.
+    All chains shrink their angle brackets together (vectorised); a chain that
+    has not found an acceptable point after ``max_shrinks`` keeps its state.
+
+    Returns:
+        ``(x_new, ll_new)``.
+    """
+    M, D = x.shape
+    nu = prior_std * torch.randn(M, D, generator=generator, dtype=x.dtype)
+    log_u = torch.log(torch.rand(M, generator=generator, dtype=x.dtype))
+    threshold = cur_ll + log_u
+    phi = torch.rand(M, generator=generator, dtype=x.dtype) * 2 * math.pi
+    lo, hi = phi - 2 * math.pi, phi.clone()
+    x0 = x - prior_mean
+    done = torch.zeros(M, dtype=torch.bool)
+    x_new, ll_new = x.clone(), cur_ll.clone()
+    for _ in range(max_shrinks):
+        prop = prior_mean + x0 * torch.cos(phi)[:, None] + nu * torch.sin(phi)[:, None]
+        ll = log_lik(prop)
+        accept = ~done & (ll > threshold)
+        x_new[accept], ll_new[accept] = prop[accept], ll[accept]
+        done |= accept
+        if done.all():
+            break
+        shrink_hi = ~done & (phi > 0)
+        shrink_lo = ~done & (phi <= 0)
+        hi = torch.where(shrink_hi, phi, hi)
+        lo = torch.where(shrink_lo, phi, lo)
+        phi = torch.where(done, phi, lo + (hi - lo) * torch.rand(M, generator=generator, dtype=x.dtype))
+    return x_new, ll_new
+
+
+class FITBOSampler:
+    """Draws M joint samples by M elliptical-slice chains, warm-started across calls.
+
+    The first call starts every chain at the prior mean and runs ``burn_in``
+    steps (the reference uses 300); later calls continue from the previous
+    states with ``warm_burn_in`` steps, so the cost per call stays bounded as
+    the data grow. After each call the prior on log ξ is refitted to the samples.
+
+    Args:
+        family: The kernel family (the number of lengthscales).
+        num_samples: M.
+        burn_in, warm_burn_in: Steps of the first and of later calls.
+        priors: The log-hyperparameter priors.
+        seed: Seeds the chains.
+    """
+
+    def __init__(self, family: KernelFamily, num_samples: int = 20, *, burn_in: int = 300, warm_burn_in: int = 20,
+                 priors: FITBOPriors | None = None, seed: int = 0):
+        if not isinstance(num_samples, int) or num_samples < 1:
+            raise ValueError(f"num_samples must be a positive int, got {num_samples!r}")
+        if burn_in < 1 or warm_burn_in < 1:
+            raise ValueError(f"burn_in and warm_burn_in must be >= 1, got {burn_in}, {warm_burn_in}")
+        self.family = family
+        self.M = num_samples
+        self.burn_in, self.warm_burn_in = burn_in, warm_burn_in
+        self.priors = priors if priors is not None else FITBOPriors()
+        self.generator = torch.Generator().manual_seed(int(seed))
+        self.kernel = family.build(num_samples).to(torch.float64)
+        self.state: torch.Tensor | None = None
+        self.calls = 0
+
+    def sample(self, X: torch.Tensor, y: torch.Tensor) -> FITBOSamples:
+        """Samples given inputs ``X`` (``n x d``, kernel space) and standardised outputs ``y`` (``n``)."""
+        X, y = X.to(torch.float64), y.to(torch.float64).reshape(-1)
+        mean, var = self.priors.mean_and_var(self.family.num_lengthscales)
+        std = var.sqrt()
+        steps = self.burn_in if self.state is None else self.warm_burn_in
+        x = mean.expand(self.M, -1).clone() if self.state is None else self.state.clone()
+
+        def log_lik(z):
+            return linearised_log_likelihood(z, X, y, self.kernel, self.family)
+
+        ll = log_lik(x)
+        if not torch.isfinite(ll).all():  # e.g. a warm state that no longer fits: restart those chains
+            x[~torch.isfinite(ll)] = mean
+            ll = log_lik(x)
+        for _ in range(steps):
+            x, ll = elliptical_slice_step(x, mean, std, log_lik, ll, self.generator)
+        self.state = x
+        self.calls += 1
+        samples = FITBOSamples.from_flat(x)
+        self.priors = self.priors.refit_xi(samples.log_xi)
+        return samples
+
+
+# -- the acquisition ------------------------------------------------------------------------
+def mixture_moments(m: torch.Tensor, v: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Mean and variance of the equal-weight Gaussian mixture Σ_j N(m_j, v_j)/M over the last dim."""
+    mbar = m.mean(-1)
+    V = (v + m**2).mean(-1) - mbar**2
+    return mbar, V
+
+
+def fitbo_information(m: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
+    """α = ½·log V − (1/2M)·Σ_j log v_j: the moment-matched mixture entropy minus the mean
+    per-sample entropy (the 2πe constants cancel). ``m``, ``v``: ``... x M``."""
+    _, V = mixture_moments(m, v)
+    return 0.5 * torch.log(V) - 0.5 * torch.log(v).mean(-1)
+
+
+def build_g_model(X: torch.Tensor, y: torch.Tensor, samples: FITBOSamples, family: KernelFamily,
+                  input_transform: InputTransform | None = None) -> tuple[SingleTaskGP, torch.Tensor, torch.Tensor]:
+    """The batch of M GPs on ``g_j = √(2(η_j − y))``, hyperparameters fixed to the samples.
+
+    Args:
+        X: A ``n x d`` tensor of raw inputs (``input_transform`` maps them to kernel space).
+        y: A ``n`` tensor of standardised outputs.
+
+    Returns:
+        ``(model, eta, noise)``: a ``SingleTaskGP`` with batch shape ``[M]``, and the
+        ``M`` tensors η_j and σ²_n,j.
+    """
+    M = samples.num_samples
+    X, y = X.to(torch.float64), y.to(torch.float64).reshape(-1)
+    eta = y.max() + samples.log_xi.exp()
+    noise = samples.log_noise.exp()
+    g = torch.sqrt(2.0 * (eta[:, None] - y[None, :])).unsqueeze(-1)  # M x n x 1
+    kernel = family.build(M).to(torch.float64)
+    family.assign(kernel, samples.log_lengthscales.exp(), samples.log_outputscale.exp())
+    likelihood = GaussianLikelihood(batch_shape=torch.Size([M]), noise_constraint=GreaterThan(1e-12))
+    likelihood.noise = noise.unsqueeze(-1)
+    model = SingleTaskGP(X.expand(M, *X.shape), g, likelihood=likelihood, covar_module=kernel,
+                         outcome_transform=None, input_transform=input_transform).to(torch.float64)
+    model.mean_module.constant.data.zero_()  # g ~ GP(0, k)
+    model.eval()
+    return model, eta, noise
+
+
+class FITBO(AcquisitionFunction):
+    r"""The FITBO acquisition (moment-matched mixture form), for maximisation.
+
+    ``α(x) = ½·log V(x) − (1/2M)·Σ_j log v_j(x)`` with, for sample j,
+    ``m_j = η_j − ½·m_gj(x)²`` and ``v_j = m_gj(x)²·v_gj(x) + σ²_n,j``.
+
+    Args:
+        model: The batch of M g-GPs from :func:`build_g_model` (batch shape ``[M]``).
+        eta: A ``M`` tensor of η_j (standardised units).
+        noise: A ``M`` tensor of σ²_n,j.
+        reference_variance: Use the reference code's variant, in which ``v_gj``
+            is the noisy predictive variance of g (the noise counted inside v_g as well).
+
+    Shapes: ``X``: ``batch x 1 x d`` → ``batch``.
+    """
+
+    def __init__(self, model: SingleTaskGP, eta: torch.Tensor, noise: torch.Tensor, reference_variance: bool = False):
+        super().__init__(model=model)
+        if eta.shape != noise.shape or eta.ndim != 1:
+            raise ValueError(f"eta and noise must be two M tensors, got {tuple(eta.shape)} and {tuple(noise.shape)}")
+        if model.batch_shape != eta.shape:
+            raise ValueError(f"model must have batch shape {tuple(eta.shape)} (one GP per sample), "
+                             f"got {tuple(model.batch_shape)}")
+        self.register_buffer("eta", eta.to(torch.float64))
+        self.register_buffer("noise", noise.to(torch.float64))
+        self.reference_variance = reference_variance
+
+    def moments(self, X: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Per-sample ``m_j``, ``v_j`` at ``X`` (``batch x 1 x d``) as two ``batch x M`` tensors."""
+        post = self.model.posterior(X.unsqueeze(-3), observation_noise=self.reference_variance)  # batch x M x 1 x 1
+        m_g = post.mean.squeeze(-1).squeeze(-1)
+        v_g = post.variance.squeeze(-1).squeeze(-1).clamp_min(1e-30)
+        m = self.eta - 0.5 * m_g**2
+        v = m_g**2 * v_g + self.noise
+        return m, v
+
+    @t_batch_mode_transform(expected_q=1)
+    def forward(self, X: torch.Tensor) -> torch.Tensor:
+        m, v = self.moments(X)
+        return fitbo_information(m, v)
