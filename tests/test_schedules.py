@@ -131,3 +131,20 @@ def test_bo_schedule_bad_arguments():
         s.propose(ScheduleContext(0, 1))
     with pytest.raises(ValueError, match="finite"):
         s.observe(v.true_psi, _ctx(0, 1, 0.0, 0.0), float("nan"))
+
+
+def test_bo_schedule_with_fitbo():
+    v = BetaVariable()
+    s = BOSchedule(v, acquisition="fitbo", seed=0, num_restarts=2, raw_samples=32, fitbo_samples=4,
+                   fitbo_burn_in=10, fitbo_warm_burn_in=2)
+    for i in range(4):
+        c = _ctx(i, 4, obs_mean=0.1 * i, act_mean=0.0, seed=i)
+        psi = s.propose(c)
+        v.validate_psi(psi)
+        s.observe(psi, c, float(10 * i))
+    d = s.diagnostics()
+    for key in ("fitbo_ls_psi_alpha", "fitbo_ls_iteration", "fitbo_ls_fingerprint", "fitbo_xi", "fitbo_noise",
+                "bo_fit_s", "bo_acq_s", "bo_acq_value"):
+        assert key in d, key
+    assert d["bo_acq_value"] >= 0  # FITBO's information gain
+    assert s._sampler.calls == 4 and s.model.batch_shape == torch.Size([4])

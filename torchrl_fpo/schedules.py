@@ -18,6 +18,9 @@ from typing import Any
 
 import torch
 
+from botorch.models.transforms.input import Normalize
+
+from torchrl_fpo.bo.fitbo import FITBO, FITBOSampler, build_g_model, fpo_kernel_family
 from torchrl_fpo.bo.model import FPOInputs, fit_fpo_gp, gp_hyperparameters, make_fpo_gp
 from torchrl_fpo.bo.proposal import maximize_over_psi, ucb
 from torchrl_fpo.evaluation import ExpectedReturnResult
@@ -115,9 +118,15 @@ class BOSchedule(PsiSchedule):
     maximises the acquisition over ψ with ``[n/N, fgp(π_n)]`` fixed; with no
     data yet it returns a seeded uniform draw from the ψ domain (ψ_0).
 
+    With ``acquisition="fitbo"`` the GP is FITBO's (SPEC §8): each observe draws
+    ``fitbo_samples`` joint posterior samples of the kernel hyperparameters, the
+    noise and η (warm-started elliptical slice chains on the same product kernel,
+    ψ normalised, outputs standardised) and proposes by the moment-matched FITBO
+    acquisition.
+
     Args:
         variable: The environment variable (its ψ domain must be a box).
-        acquisition: ``"ucb"`` (κ = ``kappa``).
+        acquisition: ``"ucb"`` (κ = ``kappa``) or ``"fitbo"``.
         fingerprint: ``"state"`` (FPO(S)) or ``"action"`` (FPO(A)).
         kappa: UCB's exploration weight (paper: 2).
         per_dimension: Per-dimension Hellinger kernel instead of the joint H².
@@ -125,15 +134,18 @@ class BOSchedule(PsiSchedule):
         num_restarts, raw_samples, maxiter: The acquisition optimiser's budget.
         seed: Seeds ψ_0 and the acquisition optimiser.
         obs_key, action_key: Rollout entries fingerprinted.
+        fitbo_samples, fitbo_burn_in, fitbo_warm_burn_in: FITBO's M and chain lengths.
+        fitbo_reference_variance: FITBO with the reference code's variant of v.
     """
 
     def __init__(self, variable: EnvVariable, acquisition: str = "ucb", fingerprint: str = "state", *,
                  kappa: float = 2.0, per_dimension: bool = False, refit_every: int = 1, num_restarts: int = 8,
                  raw_samples: int = 256, maxiter: int = 200, seed: int = 0, obs_key: str = "observation",
-                 action_key: str = "action"):
+                 action_key: str = "action", fitbo_samples: int = 20, fitbo_burn_in: int = 300,
+                 fitbo_warm_burn_in: int = 20, fitbo_reference_variance: bool = False):
         super().__init__(variable)
-        if acquisition not in ("ucb",):
-            raise ValueError(f"acquisition must be 'ucb', got {acquisition!r}")
+        if acquisition not in ("ucb", "fitbo"):
+            raise ValueError(f"acquisition must be 'ucb' or 'fitbo', got {acquisition!r}")
         if fingerprint not in ("state", "action"):
             raise ValueError(f"fingerprint must be 'state' or 'action', got {fingerprint!r}")
         if not kappa >= 0:
@@ -156,6 +168,10 @@ class BOSchedule(PsiSchedule):
         self.Y: list[float] = []
         self.model = None
         self.layout = None
+        self.fitbo_samples, self.fitbo_burn_in = fitbo_samples, fitbo_burn_in
+        self.fitbo_warm_burn_in, self.fitbo_reference_variance = fitbo_warm_burn_in, fitbo_reference_variance
+        self._sampler: FITBOSampler | None = None
+        self._fitbo = None  # (g-model, eta, noise)
         self._fgp_cache: tuple[int, torch.Tensor] | None = None
         self._diag: dict[str, float] = {}
         self._fit_failures = 0
@@ -184,7 +200,8 @@ class BOSchedule(PsiSchedule):
             self._diag.update(bo_acq_s=0.0, bo_acq_value=float("nan"))
             return self.variable.sample_psi_uniform(self.generator)
         t = time.perf_counter()
-        acq = ucb(self.model, self.kappa)
+        acq = ucb(self.model, self.kappa) if self.acquisition == "ucb" else \
+            FITBO(*self._fitbo, reference_variance=self.fitbo_reference_variance)
         seed = int(torch.randint(0, 2**31 - 1, (1,), generator=self.generator))
         psi, value = maximize_over_psi(acq, self.layout, self.variable.psi_bounds, ctx,
                                        num_restarts=self.num_restarts, raw_samples=self.raw_samples, seed=seed,
@@ -204,21 +221,49 @@ class BOSchedule(PsiSchedule):
         t = time.perf_counter()
         X = torch.stack(self.X)
         Y = torch.tensor(self.Y, dtype=torch.float64).unsqueeze(-1)
+        if self.acquisition == "ucb":
+            self._fit_ucb(X, Y)
+        else:
+            self._fit_fitbo(X, Y)
+        self._diag.update(bo_fit_s=time.perf_counter() - t, bo_points=float(len(self.Y)))
+
+    def _fit_ucb(self, X: torch.Tensor, Y: torch.Tensor) -> None:
         model = make_fpo_gp(X, Y, self.layout, self.variable.psi_bounds, self.per_dimension)
         if self.model is not None and (len(self.Y) - 1) % self.refit_every != 0:
             model.load_state_dict({k: v for k, v in self.model.state_dict().items()
                                    if not k.startswith("outcome_transform")}, strict=False)
             model.eval()
-            ok = True
-            refit = False
+            ok, refit = True, False
         else:
             model, ok = fit_fpo_gp(model, previous=self.model)
             refit = True
         self._fit_failures += int(not ok)
         self.model = model
-        self._diag.update(bo_fit_s=time.perf_counter() - t, bo_points=float(len(self.Y)),
-                          bo_refit=float(refit), bo_fit_failures=float(self._fit_failures),
+        self._diag.update(bo_refit=float(refit), bo_fit_failures=float(self._fit_failures),
                           **gp_hyperparameters(model, self.layout, self.variable.psi_names))
+
+    def _fit_fitbo(self, X: torch.Tensor, Y: torch.Tensor) -> None:
+        family = fpo_kernel_family(self.layout, self.per_dimension)
+        if self._sampler is None:
+            self._sampler = FITBOSampler(family, self.fitbo_samples, burn_in=self.fitbo_burn_in,
+                                         warm_burn_in=self.fitbo_warm_burn_in, seed=self.seed)
+        y = Y.squeeze(-1)
+        y = (y - y.mean()) / y.std() if y.numel() > 1 and y.std() > 0 else y - y.mean()
+        normalize = Normalize(self.layout.dim, indices=self.layout.psi_cols,
+                              bounds=self.variable.psi_bounds.to(torch.float64))
+        normalize.eval()
+        samples = self._sampler.sample(normalize(X), y)
+        model, eta, noise = build_g_model(X, y, samples, family, input_transform=normalize)
+        self.model, self._fitbo = model, (model, eta, noise)
+        ls = samples.log_lengthscales.exp().median(0).values
+        p = self.layout.psi_dim
+        names = [f"fitbo_ls_{n}" for n in self.variable.psi_names] + ["fitbo_ls_iteration"]
+        names += ["fitbo_ls_fingerprint"] if ls.numel() == p + 2 else \
+            [f"fitbo_ls_fingerprint_{i}" for i in range(ls.numel() - p - 1)]
+        self._diag.update({n: float(v) for n, v in zip(names, ls)})
+        self._diag.update(fitbo_outputscale=float(samples.log_outputscale.exp().median()),
+                          fitbo_noise=float(samples.log_noise.exp().median()),
+                          fitbo_xi=float(samples.log_xi.exp().median()))
 
     def diagnostics(self) -> dict[str, float]:
         return dict(self._diag)

@@ -58,18 +58,20 @@ def test_recipe_runs(tmp_path, env, method, extra):
     assert summary["policy_parameters"] == 47
 
 
-@pytest.mark.parametrize("method", ["fpo_ucb_s", "fpo_ucb_a"])
+@pytest.mark.parametrize("method", ["fpo_ucb_s", "fpo_ucb_a", "fpo_fitbo_s", "fpo_fitbo_a"])
 def test_fpo_recipes_run(tmp_path, method):
+    extra = ["method.schedule.fitbo_samples=4", "method.schedule.fitbo_burn_in=10"] if "fitbo" in method else []
     cfg = _compose(["env=cliff_walker", f"method={method}", f"output_dir={tmp_path}", *TINY,
-                    "iterations=3", "method.schedule.raw_samples=32", "method.schedule.num_restarts=2"])
+                    "iterations=3", "method.schedule.raw_samples=32", "method.schedule.num_restarts=2", *extra])
     train.run(cfg, tmp_path)
     with open(tmp_path / "metrics.csv") as f:
         rows = list(csv.DictReader(f))
     assert len(rows) == 3
-    for key in ("bo_fit_s", "bo_acq_s", "schedule_s", "gp_ls_psi_alpha", "gp_ls_iteration", "gp_ls_fingerprint",
-                "gp_outputscale", "gp_noise"):
+    prefix = "fitbo" if "fitbo" in method else "gp"
+    for key in ("bo_fit_s", "bo_acq_s", "schedule_s", f"{prefix}_ls_psi_alpha", f"{prefix}_ls_iteration",
+                f"{prefix}_ls_fingerprint", f"{prefix}_outputscale", f"{prefix}_noise"):
         assert key in rows[0], key
-    assert rows[-1]["gp_noise"] != ""  # the GP exists from the first observation on
+    assert rows[-1][f"{prefix}_noise"] != ""  # the GP exists from the first observation on
 
 
 def test_fixed_without_psi_fails_clearly(tmp_path):

@@ -1,0 +1,16 @@
+# FPO-FITBO(S): ψ by BO with FITBO (moment-matched), the GP conditioned on the state fingerprint.
+name: fpo_fitbo_s
+schedule:
+  _target_: torchrl_fpo.schedules.BOSchedule
+  _partial_: true
+  acquisition: fitbo
+  fingerprint: state
+  per_dimension: false
+  num_restarts: 8
+  raw_samples: 256
+  seed: ${seed}
+  fitbo_samples: 20           # M joint posterior samples
+  fitbo_burn_in: 300          # first chain burn-in (the reference's)
+  fitbo_warm_burn_in: 20      # later calls continue the chains
+  fitbo_reference_variance: false
+processor: null
