@@ -1,0 +1,150 @@
+"""FITBO against BoTorch UCB and EI on Forrester (1-D), Branin (2-D) and Hartmann-6, with small noise.
+
+    python benchmarks/fitbo_test_functions.py --seeds 10 --evaluations 50
+
+All three maximise −f (the functions are minimisation problems). Each run
+starts from 3 uniform random points (the FITBO reference code starts from 3), then proposes one point at a time until `--evaluations`
+points are observed; observations get Gaussian noise of std `--noise` times
+the function's range. Reported: simple regret f(x̂) − f* of the best observed
+point (true value, so noise does not flatter), median and quartiles over
+seeds, and the median seconds per proposal (model fit + acquisition
+optimisation). Writes benchmarks/results/fitbo_test_functions.{md,json}.
+
+The methods share everything but the acquisition: inputs scaled to the unit
+cube, outputs standardised. UCB and EI use BoTorch's `SingleTaskGP` with its
+default priors, refitted each step; UCB has β = 4 (κ = 2, as FPO); EI is
+`LogExpectedImprovement`. FITBO uses `FITBOSampler` (M chains, warm-started)
+on an ARD SE kernel and the moment-matched `FITBO` acquisition.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import shlex
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+from botorch.acquisition import LogExpectedImprovement, UpperConfidenceBound
+from botorch.fit import fit_gpytorch_mll
+from botorch.models import SingleTaskGP
+from botorch.models.transforms.outcome import Standardize
+from botorch.optim import optimize_acqf
+from botorch.test_functions import Branin, Hartmann
+from gpytorch.mlls import ExactMarginalLogLikelihood
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from torchrl_fpo.bo.fitbo import FITBO, FITBOSampler, ard_rbf_family, build_g_model  # noqa: E402
+
+
+def forrester(x: torch.Tensor) -> torch.Tensor:
+    """(6x − 2)² sin(12x − 4) on [0, 1]; minimum −6.02074 at x ≈ 0.75725."""
+    x = x[..., 0]
+    return (6 * x - 2) ** 2 * torch.sin(12 * x - 4)
+
+
+def problems():
+    branin, hartmann = Branin(), Hartmann(dim=6)
+    return {
+        "forrester": (forrester, torch.tensor([[0.0], [1.0]], dtype=torch.float64), -6.020740055767083, 22.0),
+        "branin": (lambda x: branin(x), branin.bounds.to(torch.float64), branin.optimal_value, 300.0),
+        "hartmann6": (lambda x: hartmann(x), hartmann.bounds.to(torch.float64), hartmann.optimal_value, 3.3),
+    }
+
+
+def propose(method: str, X01: torch.Tensor, y: torch.Tensor, state: dict, seed: int, restarts: int, raw: int):
+    """One proposal in the unit cube from data (X01, y) (y to be maximised)."""
+    d = X01.shape[-1]
+    bounds = torch.stack([torch.zeros(d), torch.ones(d)]).to(torch.float64)
+    ys = (y - y.mean()) / y.std()
+    if method in ("ucb", "ei"):
+        model = SingleTaskGP(X01, y.unsqueeze(-1), outcome_transform=Standardize(m=1))
+        fit_gpytorch_mll(ExactMarginalLogLikelihood(model.likelihood, model))
+        acq = UpperConfidenceBound(model, beta=4.0) if method == "ucb" else LogExpectedImprovement(model, y.max())
+    else:
+        fam = ard_rbf_family(d)
+        if "sampler" not in state:
+            state["sampler"] = FITBOSampler(fam, state["M"], burn_in=state["burn_in"], warm_burn_in=state["warm"],
+                                            seed=seed)
+        samples = state["sampler"].sample(X01, ys)
+        acq = FITBO(*build_g_model(X01, ys, samples, fam))
+    cand, _ = optimize_acqf(acq, bounds=bounds, q=1, num_restarts=restarts, raw_samples=raw,
+                            options={"seed": seed, "maxiter": 200})
+    return cand.detach().reshape(1, d)
+
+
+def run_one(name, method, seed, evaluations, noise_frac, args):
+    f, bounds, f_star, f_range = problems()[name]
+    d = bounds.shape[1]
+    g = torch.Generator().manual_seed(1000 + seed)
+    lo, hi = bounds[0], bounds[1]
+    to_x = lambda u: lo + (hi - lo) * u  # noqa: E731
+    noise = noise_frac * f_range
+
+    def observe(u):
+        fx = f(to_x(u))
+        return -(fx + noise * torch.randn(fx.shape, generator=g, dtype=torch.float64)), fx
+
+    U = torch.rand(3, d, generator=g, dtype=torch.float64)
+    y, fx = observe(U)
+    state = {"M": args.fitbo_samples, "burn_in": args.fitbo_burn_in, "warm": args.fitbo_warm_burn_in}
+    times = []
+    while U.shape[0] < evaluations:
+        t = time.perf_counter()
+        u = propose(method, U, y, state, seed * 1000 + U.shape[0], args.restarts, args.raw_samples)
+        times.append(time.perf_counter() - t)
+        yn, fn = observe(u)
+        U, y, fx = torch.cat([U, u]), torch.cat([y, yn]), torch.cat([fx, fn])
+    best = int(torch.argmax(y))  # the point a user would pick: the best noisy observation
+    return {"problem": name, "method": method, "seed": seed, "regret": float(fx[best] - f_star),
+            "best_true_regret": float(fx.min() - f_star), "seconds_per_proposal": float(np.median(times))}
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--problems", nargs="+", default=["forrester", "branin", "hartmann6"])
+    p.add_argument("--methods", nargs="+", default=["fitbo", "ucb", "ei"])
+    p.add_argument("--seeds", type=int, default=10)
+    p.add_argument("--evaluations", type=int, default=50)
+    p.add_argument("--noise", type=float, default=0.001, help="noise std as a fraction of the function's range")
+    p.add_argument("--restarts", type=int, default=8)
+    p.add_argument("--raw-samples", type=int, default=256)
+    p.add_argument("--fitbo-samples", type=int, default=20)
+    p.add_argument("--fitbo-burn-in", type=int, default=300)
+    p.add_argument("--fitbo-warm-burn-in", type=int, default=20)
+    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "fitbo_test_functions"))
+    args = p.parse_args(argv)
+    torch.set_num_threads(args.threads)
+    rows = []
+    for name in args.problems:
+        for method in args.methods:
+            for seed in range(args.seeds):
+                rows.append(run_one(name, method, seed, args.evaluations, args.noise, args))
+                print(rows[-1], flush=True)
+    table = ["| problem | method | simple regret: Q1 / median / Q3 | seconds per proposal (median) |",
+             "|---|---|---|---|"]
+    for name in args.problems:
+        for method in args.methods:
+            r = [x for x in rows if x["problem"] == name and x["method"] == method]
+            q = np.percentile([x["regret"] for x in r], [25, 50, 75])
+            sec = np.median([x["seconds_per_proposal"] for x in r])
+            table.append(f"| {name} | {method} | {q[0]:.4g} / {q[1]:.4g} / {q[2]:.4g} | {sec:.2f} |")
+    cmd = shlex.join(["python", "benchmarks/fitbo_test_functions.py", *(argv if argv is not None else sys.argv[1:])])
+    note = (f"\n{args.seeds} seeds, {args.evaluations} evaluations (3 initial), noise std {args.noise} × range, "
+            f"{args.threads} torch thread(s). Command: `{cmd}`\n")
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    Path(f"{out}.md").write_text("\n".join(table) + "\n" + note)
+    Path(f"{out}.json").write_text(json.dumps({"rows": rows, "command": cmd, "args": vars(args)}, indent=2))
+    print("\n".join(table) + note)
+
+
+if __name__ == "__main__":
+    main()
