@@ -1,10 +1,15 @@
-"""Seconds per BO step of FPO-UCB as the data grow (cliff-walker-shaped inputs: ψ ∈ R², a 1-D fingerprint).
+"""Seconds per BO step of FPO-UCB and FPO-FITBO as the data grow
+(cliff-walker-shaped inputs: ψ ∈ R², the iteration, a 1-D state fingerprint).
 
     python benchmarks/bo_scaling.py --sizes 25 100 250 500 --repeats 3
 
-For each n: the GP refit on n points warm-started from the fit on n − 1 (what
-BOSchedule.observe does every iteration), a cold fit for reference, and one
-UCB proposal (BOSchedule.propose). Writes benchmarks/results/bo_scaling.{md,json}.
+For each n, what BOSchedule does every iteration:
+- UCB: the GP refit on n points warm-started from the fit on n − 1, a cold fit
+  for reference, and one UCB proposal;
+- FITBO: the M = 20 elliptical-slice chains continued for the warm burn-in (20
+  steps) from their state on n − 1 points (which themselves had the first
+  call's 300-step burn-in), and one FITBO proposal.
+Writes benchmarks/results/bo_scaling.{md,json}.
 """
 
 from __future__ import annotations
@@ -21,6 +26,9 @@ import torch
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from botorch.models.transforms.input import Normalize  # noqa: E402
+
+from torchrl_fpo.bo.fitbo import FITBO, FITBOSampler, build_g_model, fpo_kernel_family  # noqa: E402
 from torchrl_fpo.bo.model import FPOInputs, fit_fpo_gp, make_fpo_gp  # noqa: E402
 from torchrl_fpo.bo.proposal import maximize_over_psi, ucb  # noqa: E402
 
@@ -45,11 +53,12 @@ def main(argv=None):
     p.add_argument("--sizes", nargs="+", type=int, default=[25, 100, 250, 500])
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--no-fitbo", dest="fitbo", action="store_false", help="UCB only")
     args = p.parse_args(argv)
     torch.set_num_threads(args.threads)
     rows = []
     for n in args.sizes:
-        warm, cold, prop = [], [], []
+        warm, cold, prop, fb_sample, fb_prop = [], [], [], [], []
         for r in range(args.repeats):
             X, Y = synthetic(n, r)
             prev, _ = fit_fpo_gp(make_fpo_gp(X[:-1], Y[:-1], LAYOUT, BOUNDS))
@@ -62,14 +71,34 @@ def main(argv=None):
             t = time.perf_counter()
             maximize_over_psi(ucb(model, 2.0), LAYOUT, BOUNDS, X[-1, 2:], seed=r)
             prop.append(time.perf_counter() - t)
+            if args.fitbo:
+                fam = fpo_kernel_family(LAYOUT)
+                norm = Normalize(LAYOUT.dim, indices=LAYOUT.psi_cols, bounds=BOUNDS)
+                norm.eval()
+                ys = ((Y - Y.mean()) / Y.std()).squeeze(-1)
+                sampler = FITBOSampler(fam, 20, burn_in=300, warm_burn_in=20, seed=r)
+                sampler.sample(norm(X[:-1]), ((Y[:-1] - Y[:-1].mean()) / Y[:-1].std()).squeeze(-1))
+                t = time.perf_counter()
+                samples = sampler.sample(norm(X), ys)
+                fb_sample.append(time.perf_counter() - t)
+                t = time.perf_counter()
+                acq = FITBO(*build_g_model(X, ys, samples, fam, input_transform=norm))
+                maximize_over_psi(acq, LAYOUT, BOUNDS, X[-1, 2:], seed=r)
+                fb_prop.append(time.perf_counter() - t)
         med = lambda v: sorted(v)[len(v) // 2]  # noqa: E731
         rows.append({"n": n, "warm_fit_s": med(warm), "cold_fit_s": med(cold), "ucb_proposal_s": med(prop),
                      "bo_step_s": med(warm) + med(prop), "warm_over_cold": med(warm) / med(cold)})
+        if args.fitbo:
+            rows[-1].update(fitbo_sample_s=med(fb_sample), fitbo_proposal_s=med(fb_prop),
+                            fitbo_step_s=med(fb_sample) + med(fb_prop))
         print(rows[-1], flush=True)
-    md = ["| n points | warm-started refit (s) | cold fit (s) | UCB proposal (s) | BO step = refit + proposal (s) | warm / cold |",
-          "|---|---|---|---|---|---|"]
+    md = ["| n points | UCB: warm refit (s) | UCB: cold fit (s) | UCB: proposal (s) | UCB: BO step (s) | "
+          "FITBO: 20 chains × 20 steps (s) | FITBO: proposal (s) | FITBO: BO step (s) |",
+          "|---|---|---|---|---|---|---|---|"]
+    na = float("nan")
     md += [f"| {r['n']} | {r['warm_fit_s']:.2f} | {r['cold_fit_s']:.2f} | {r['ucb_proposal_s']:.2f} | "
-           f"{r['bo_step_s']:.2f} | {r['warm_over_cold']:.2f} |" for r in rows]
+           f"{r['bo_step_s']:.2f} | {r.get('fitbo_sample_s', na):.2f} | {r.get('fitbo_proposal_s', na):.2f} | "
+           f"{r.get('fitbo_step_s', na):.2f} |" for r in rows]
     out = ROOT / "benchmarks" / "results"
     out.mkdir(parents=True, exist_ok=True)
     cmd = shlex.join(["python", "benchmarks/bo_scaling.py", *(argv if argv is not None else sys.argv[1:])])
