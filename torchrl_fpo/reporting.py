@@ -94,20 +94,23 @@ def _curves(runs: list[dict], x: str, y: str):
     return out
 
 
-def plot_learning_curves(runs: list[dict], path: str | Path, title: str = "", x: str = "iteration") -> Path:
-    """Median and quartile band of J per method against ``x``; saves a PNG."""
+def _band_plot(series: dict[str, tuple[np.ndarray, np.ndarray]], path, xlabel: str, ylabel: str, title: str,
+               hline: tuple[float, str] | None = None) -> Path:
+    """One line (median over rows of ys) and quartile band per entry of ``series``; saves a PNG."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(7, 4.5))
-    for method, (xs, ys) in _curves(runs, x, "J").items():
+    for label, (xs, ys) in series.items():
         q1, med, q3 = np.percentile(ys, [25, 50, 75], axis=0)
-        (line,) = ax.plot(xs, med, label=f"{method} (n={ys.shape[0]})")
+        (line,) = ax.plot(xs, med, label=label)
         ax.fill_between(xs, q1, q3, color=line.get_color(), alpha=0.2)
-    ax.set_xlabel(x.replace("_", " "))
-    ax.set_ylabel("J (expected return under p(θ))")
+    if hline is not None:
+        ax.axhline(hline[0], color="k", ls="--", label=hline[1])
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
     ax.set_title(title)
     ax.legend()
     ax.grid(alpha=0.3)
@@ -117,34 +120,21 @@ def plot_learning_curves(runs: list[dict], path: str | Path, title: str = "", x:
     fig.savefig(path, dpi=120)
     plt.close(fig)
     return path
+
+
+def plot_learning_curves(runs: list[dict], path: str | Path, title: str = "", x: str = "iteration") -> Path:
+    """Median and quartile band of J per method against ``x``; saves a PNG."""
+    series = {f"{m} (n={ys.shape[0]})": (xs, ys) for m, (xs, ys) in _curves(runs, x, "J").items()}
+    return _band_plot(series, path, x.replace("_", " "), "J (expected return under p(θ))", title)
 
 
 def plot_psi_mean(runs: list[dict], path: str | Path, mean_of_psi, prior_mean: float, title: str = "",
                   label: str = "mean of q_ψ") -> Path:
     """The mean of q_ψ over iterations per method (median and quartiles), against the mean of p(θ)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(7, 4.5))
+    series = {}
     for method in sorted({r["method"] for r in runs}):
         rs = [r for r in runs if r["method"] == method and r["metrics"]]
         n = min(len(r["metrics"]) for r in rs)
         ys = np.array([[mean_of_psi(row) for row in r["metrics"][:n]] for r in rs])
-        xs = np.arange(1, n + 1)
-        q1, med, q3 = np.percentile(ys, [25, 50, 75], axis=0)
-        (line,) = ax.plot(xs, med, label=method)
-        ax.fill_between(xs, q1, q3, color=line.get_color(), alpha=0.2)
-    ax.axhline(prior_mean, color="k", ls="--", label="mean of p(θ)")
-    ax.set_xlabel("iteration")
-    ax.set_ylabel(label)
-    ax.set_title(title)
-    ax.legend()
-    ax.grid(alpha=0.3)
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+        series[method] = (np.arange(1, n + 1), ys)
+    return _band_plot(series, path, "iteration", label, title, hline=(prior_mean, "mean of p(θ)"))
