@@ -6,9 +6,10 @@
 For each n, what BOSchedule does every iteration:
 - UCB: the GP refit on n points warm-started from the fit on n − 1, a cold fit
   for reference, and one UCB proposal;
-- FITBO: the M = 20 elliptical-slice chains continued for the warm burn-in (20
-  steps) from their state on n − 1 points (which themselves had the first
-  call's 300-step burn-in), and one FITBO proposal.
+- FITBO: the M = 20 elliptical-slice chains continued for the warm burn-in (10
+  steps, on the most recent 100 points) from their state on n − 1 points
+  (which themselves had the first call's 300-step burn-in), and one FITBO
+  proposal (the g-GPs condition on all n points).
 Writes benchmarks/results/bo_scaling.{md,json}.
 """
 
@@ -76,7 +77,7 @@ def main(argv=None):
                 norm = Normalize(LAYOUT.dim, indices=LAYOUT.psi_cols, bounds=BOUNDS)
                 norm.eval()
                 ys = ((Y - Y.mean()) / Y.std()).squeeze(-1)
-                sampler = FITBOSampler(fam, 20, burn_in=300, warm_burn_in=20, seed=r)
+                sampler = FITBOSampler(fam, 20, burn_in=300, warm_burn_in=10, max_points=100, seed=r)
                 sampler.sample(norm(X[:-1]), ((Y[:-1] - Y[:-1].mean()) / Y[:-1].std()).squeeze(-1))
                 t = time.perf_counter()
                 samples = sampler.sample(norm(X), ys)
@@ -93,7 +94,7 @@ def main(argv=None):
                             fitbo_step_s=med(fb_sample) + med(fb_prop))
         print(rows[-1], flush=True)
     md = ["| n points | UCB: warm refit (s) | UCB: cold fit (s) | UCB: proposal (s) | UCB: BO step (s) | "
-          "FITBO: 20 chains × 20 steps (s) | FITBO: proposal (s) | FITBO: BO step (s) |",
+          "FITBO: 20 chains × 10 steps (s) | FITBO: proposal (s) | FITBO: BO step (s) |",
           "|---|---|---|---|---|---|---|---|"]
     na = float("nan")
     md += [f"| {r['n']} | {r['warm_fit_s']:.2f} | {r['cold_fit_s']:.2f} | {r['ucb_proposal_s']:.2f} | "

@@ -117,7 +117,8 @@ class ExpectedReturn:
 
     Args:
         make_env: ``make_env(batch_size) -> EnvBase``, a base env with that many rows
-            that accepts ``"theta"`` at reset (cached per batch size).
+            in all (one batch dimension, or several, e.g. a ``ParallelEnv`` of batched
+            envs) that accepts ``"theta"`` at reset (cached per batch size).
         variable: The task's θ.
         max_steps: The horizon (every episode ends by then).
         rollouts_per_node: m (default 5 for discrete θ, 2 for continuous).
@@ -168,7 +169,7 @@ class ExpectedReturn:
     def _env(self, batch: int) -> TransformedEnv:
         if batch not in self._envs:
             base = self.make_env(batch)
-            if tuple(base.batch_size) != (batch,):
+            if base.batch_size.numel() != batch:
                 raise ValueError(f"make_env({batch}) returned an env of batch size {tuple(base.batch_size)}")
             self._envs[batch] = TransformedEnv(base, SampleEnvVariable(self.variable))
         return self._envs[batch]
@@ -213,19 +214,21 @@ class ExpectedReturn:
         """
         K, m = theta.shape
         env = self._env(K * m)
+        shape = env.batch_size
         groups = torch.arange(m).repeat(K)
         base = env.base_env
         if hasattr(base, "set_noise_groups"):
-            base.set_noise_groups(groups)
+            base.set_noise_groups(groups.reshape(shape))
         env.set_seed(seed)
-        env.transform.fix(theta.reshape(K * m, 1))
+        env.transform.fix(theta.reshape(*shape, 1))
         gen = torch.Generator().manual_seed(seed)
         td = env.reset()
         steps = []
         alive = torch.ones(K * m, dtype=torch.bool)
-        act_shape = env.action_spec.shape[1:]
+        act_shape = env.action_spec.shape[len(shape):]
         for _ in range(self.max_steps):
-            z = None if self.deterministic else torch.randn((m, *act_shape), generator=gen)[groups]
+            z = None if self.deterministic else \
+                torch.randn((m, *act_shape), generator=gen)[groups].reshape(*shape, *act_shape)
             td = self._action(policy, td, z)
             td = env.step(td)
             steps.append(td.copy())
@@ -233,7 +236,7 @@ class ExpectedReturn:
             if not alive.any():
                 break
             td = step_mdp(td, keep_other=True)
-        out = torch.stack(steps, dim=1)
+        out = torch.stack(steps, dim=-1).reshape(K * m, len(steps))
         out.set("mask", first_episode_mask(out.get(("next", "done"))))
         if hasattr(base, "set_noise_groups"):
             base.set_noise_groups(None)

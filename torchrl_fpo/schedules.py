@@ -135,6 +135,7 @@ class BOSchedule(PsiSchedule):
         seed: Seeds ψ_0 and the acquisition optimiser.
         obs_key, action_key: Rollout entries fingerprinted.
         fitbo_samples, fitbo_burn_in, fitbo_warm_burn_in: FITBO's M and chain lengths.
+        fitbo_max_points: Observations FITBO's hyperparameter sampling uses (the most recent).
         fitbo_reference_variance: FITBO with the reference code's variant of v.
     """
 
@@ -142,7 +143,8 @@ class BOSchedule(PsiSchedule):
                  kappa: float = 2.0, per_dimension: bool = False, refit_every: int = 1, num_restarts: int = 8,
                  raw_samples: int = 256, maxiter: int = 200, seed: int = 0, obs_key: str = "observation",
                  action_key: str = "action", fitbo_samples: int = 20, fitbo_burn_in: int = 300,
-                 fitbo_warm_burn_in: int = 20, fitbo_reference_variance: bool = False):
+                 fitbo_warm_burn_in: int = 10, fitbo_max_points: int | None = 100,
+                 fitbo_reference_variance: bool = False):
         super().__init__(variable)
         if acquisition not in ("ucb", "fitbo"):
             raise ValueError(f"acquisition must be 'ucb' or 'fitbo', got {acquisition!r}")
@@ -170,6 +172,7 @@ class BOSchedule(PsiSchedule):
         self.layout = None
         self.fitbo_samples, self.fitbo_burn_in = fitbo_samples, fitbo_burn_in
         self.fitbo_warm_burn_in, self.fitbo_reference_variance = fitbo_warm_burn_in, fitbo_reference_variance
+        self.fitbo_max_points = fitbo_max_points
         self._sampler: FITBOSampler | None = None
         self._fitbo = None  # (g-model, eta, noise)
         self._fgp_cache: tuple[int, torch.Tensor] | None = None
@@ -246,7 +249,8 @@ class BOSchedule(PsiSchedule):
         family = fpo_kernel_family(self.layout, self.per_dimension)
         if self._sampler is None:
             self._sampler = FITBOSampler(family, self.fitbo_samples, burn_in=self.fitbo_burn_in,
-                                         warm_burn_in=self.fitbo_warm_burn_in, seed=self.seed)
+                                         warm_burn_in=self.fitbo_warm_burn_in, max_points=self.fitbo_max_points,
+                                         seed=self.seed)
         y = Y.squeeze(-1)
         y = (y - y.mean()) / y.std() if y.numel() > 1 and y.std() > 0 else y - y.mean()
         normalize = Normalize(self.layout.dim, indices=self.layout.psi_cols,

@@ -90,7 +90,7 @@ def whole_episode_mask(done: torch.Tensor, steps_per_row: int) -> tuple[torch.Te
 class EpisodeBatchCollector:
     """TRPO batches of whole episodes from a TorchRL :class:`~torchrl.collectors.Collector`.
 
-    The env has ``num_envs`` rows; each batch starts with a reset (so a new ψ
+    The env has ``num_envs`` rows (all its batch dimensions together); each batch starts with a reset (so a new ψ
     takes effect), and each row contributes whole episodes until it has
     ``ceil(batch_size / num_envs)`` steps (:func:`whole_episode_mask`). The
     result has ``traj_format="cat"`` layout: a flat ``[N]`` batch with each
@@ -108,10 +108,10 @@ class EpisodeBatchCollector:
             raise ValueError(f"batch_size must be a positive int, got {batch_size!r}")
         if not isinstance(horizon, int) or horizon < 1:
             raise ValueError(f"horizon must be a positive int, got {horizon!r}")
-        if env.batch_size.numel() < 1 or len(env.batch_size) != 1:
-            raise ValueError(f"env must have one batch dimension, got {tuple(env.batch_size)}")
+        if len(env.batch_size) < 1 or env.batch_size.numel() < 1:
+            raise ValueError(f"env must be batched (at least one row), got batch size {tuple(env.batch_size)}")
         self.env = env
-        self.num_envs = env.batch_size[0]
+        self.num_envs = env.batch_size.numel()  # e.g. a ParallelEnv of batched envs: [workers, rows]
         self.batch_size = batch_size
         self.horizon = horizon
         self.steps_per_row = math.ceil(batch_size / self.num_envs)
@@ -131,7 +131,8 @@ class EpisodeBatchCollector:
         self.collector.reset()
         chunks = []
         for _ in range(1 + math.ceil(self.steps_per_row / self.horizon)):
-            chunks.append(next(self._iter).clone())
+            chunk = next(self._iter).clone()
+            chunks.append(chunk.reshape(self.num_envs, chunk.shape[-1]))  # rows x time
             data = torch.cat(chunks, 1) if len(chunks) > 1 else chunks[0]
             mask, complete = whole_episode_mask(data.get(("next", "done")), self.steps_per_row)
             if complete:

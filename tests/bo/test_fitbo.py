@@ -82,7 +82,7 @@ def test_linearised_likelihood_matches_a_direct_computation():
     X, y = _toy(6)
     fam = ard_rbf_family(1)
     z = torch.tensor([[math.log(0.25), math.log(1.3), math.log(2e-3), math.log(0.7)]], dtype=torch.float64)
-    ll = linearised_log_likelihood(z, X, y, fam.build(1).double(), fam)
+    ll = linearised_log_likelihood(z, fam.distances(X), y)
     ls, os, nz, xi = 0.25, 1.3, 2e-3, 0.7
     K = os * torch.exp(-0.5 * (X - X.T) ** 2 / ls**2)
     eta = y.max() + xi
@@ -146,7 +146,39 @@ def test_sampler_is_seeded_warm_started_and_refits_xi():
         FITBOSampler(fam, 0)
 
 
+@pytest.mark.parametrize("per_dimension", [False, True])
+def test_precomputed_gram_equals_the_gpytorch_kernel(per_dimension):
+    from torchrl_fpo.bo.fitbo import fpo_kernel_family
+    from torchrl_fpo.bo.model import FPOInputs
+
+    layout = FPOInputs(psi_dim=2, fingerprint_dim=2)
+    g = torch.Generator().manual_seed(0)
+    X = torch.cat([torch.rand(9, 3, generator=g, dtype=torch.float64), torch.randn(9, 2, generator=g, dtype=torch.float64),
+                   0.2 + torch.rand(9, 2, generator=g, dtype=torch.float64)], -1)
+    for fam in (fpo_kernel_family(layout, per_dimension), ard_rbf_family(7)):
+        M = 3
+        ls = 0.2 + torch.rand(M, fam.num_lengthscales, generator=g, dtype=torch.float64)
+        os = 0.5 + torch.rand(M, generator=g, dtype=torch.float64)
+        k = fam.build(M).double()
+        fam.assign(k, ls, os)
+        with torch.no_grad():
+            ref = k(X).to_dense()
+        assert torch.allclose(fam.gram(fam.distances(X), ls, os), ref, atol=1e-12)
+
+
 def test_priors_layout():
     mean, var = FITBOPriors().mean_and_var(2)
     assert torch.allclose(mean, torch.tensor([math.log(0.3)] * 2 + [0.0, math.log(1e-3), 0.0], dtype=torch.float64))
     assert torch.allclose(var, torch.tensor([3.0, 3.0, 3.0, 0.1, 0.1], dtype=torch.float64))
+
+
+def test_sampler_uses_the_most_recent_points_only():
+    X, y = _toy(30)
+    fam = ard_rbf_family(1)
+    seen = []
+    orig = fam.distances
+    fam.distances = lambda Z: seen.append(Z.clone()) or orig(Z)
+    FITBOSampler(fam, 2, burn_in=2, max_points=12, seed=0).sample(X, y)
+    assert torch.equal(seen[0], X[-12:])
+    with pytest.raises(ValueError, match="max_points"):
+        FITBOSampler(fam, 2, max_points=1)

@@ -34,7 +34,7 @@ from gpytorch.kernels import Kernel, RBFKernel, ScaleKernel
 from gpytorch.likelihoods import GaussianLikelihood
 from gpytorch.constraints import GreaterThan
 
-from torchrl_fpo.bo.kernels import HellingerKernel
+from torchrl_fpo.bo.kernels import HellingerKernel, hellinger_squared
 from torchrl_fpo.bo.model import FPOInputs
 
 __all__ = [
@@ -100,17 +100,35 @@ class FITBOSamples:
 # -- kernel families ----------------------------------------------------------------------
 @dataclass
 class KernelFamily:
-    """How a batch of M kernels is built and given sampled hyperparameters.
+    """A kernel of the form ``k(x, x') = σ²·exp(−Σ_l D_l(x, x') / ℓ_l²)``, for M hyperparameter samples.
+
+    The ``D_l`` do not depend on the hyperparameters, so the sampler computes
+    them once per call (:attr:`distances`) and every likelihood evaluation is a
+    single ``exp`` (:meth:`gram`); the acquisition uses the equivalent GPyTorch
+    kernel (:attr:`build`, :attr:`assign`), which also gives cross-covariances.
 
     Attributes:
         num_lengthscales: L, the number of sampled lengthscales.
         build: ``build(M) -> Kernel`` with ``batch_shape = [M]`` (a ``ScaleKernel``).
         assign: ``assign(kernel, lengthscales (M x L), outputscale (M))`` sets them in place.
+        distances: ``distances(X) -> D``, an ``L x n x n`` tensor for inputs ``n x d``.
     """
 
     num_lengthscales: int
     build: Callable[[int], Kernel]
     assign: Callable[[Kernel, torch.Tensor, torch.Tensor], None] = field(repr=False)
+    distances: Callable[[torch.Tensor], torch.Tensor] = field(repr=False, default=None)
+
+    @staticmethod
+    def gram(D: torch.Tensor, lengthscales: torch.Tensor, outputscale: torch.Tensor) -> torch.Tensor:
+        """``M x n x n`` Gram matrices from ``D`` (``L x n x n``), lengthscales ``M x L``, outputscales ``M``."""
+        return outputscale[:, None, None] * torch.exp(-torch.einsum("lij,ml->mij", D, lengthscales.pow(-2)))
+
+
+def _half_sq_dists(X: torch.Tensor) -> torch.Tensor:
+    """``d x n x n``: ½·(x_ik − x_jk)² per column k (the squared-exponential's terms)."""
+    diff = X.T.unsqueeze(-1) - X.T.unsqueeze(-2)
+    return 0.5 * diff**2
 
 
 def ard_rbf_family(dim: int) -> KernelFamily:
@@ -123,7 +141,7 @@ def ard_rbf_family(dim: int) -> KernelFamily:
         k.base_kernel.lengthscale = ls.unsqueeze(-2)
         k.outputscale = os
 
-    return KernelFamily(dim, build, assign)
+    return KernelFamily(dim, build, assign, _half_sq_dists)
 
 
 def fpo_kernel_family(layout: FPOInputs, per_dimension: bool = False) -> KernelFamily:
@@ -147,32 +165,36 @@ def fpo_kernel_family(layout: FPOInputs, per_dimension: bool = False) -> KernelF
         k_fp.lengthscale = ls[:, p + 1 :].unsqueeze(-2)
         k.outputscale = os
 
-    return KernelFamily(L, build, assign)
+    def distances(X):
+        fp = X[:, layout.fingerprint_cols]
+        d = layout.fingerprint_dim
+        mu, sd = fp[:, :d], fp[:, d:]
+        h2 = hellinger_squared(mu[:, None], sd[:, None], mu[None], sd[None], per_dimension)  # n x n (x d)
+        h2 = h2.permute(2, 0, 1) if per_dimension else h2.unsqueeze(0)
+        return torch.cat([_half_sq_dists(X[:, layout.psi_cols]), _half_sq_dists(X[:, [layout.iteration_col]]), h2])
+
+    return KernelFamily(L, build, assign, distances)
 
 
 # -- the linearised likelihood and elliptical slice sampling ------------------------------------
-def linearised_log_likelihood(z: torch.Tensor, X: torch.Tensor, y: torch.Tensor, kernel: Kernel,
-                              family: KernelFamily) -> torch.Tensor:
+def linearised_log_likelihood(z: torch.Tensor, D: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
     """log N(y; η − ½·m_g², diag(m_g)·K·diag(m_g) + σ_n²·I) for each of the M rows of ``z``.
 
     Args:
         z: A ``M x (L + 3)`` tensor of log-hyperparameters [log ℓ…, log σ², log σ_n², log ξ].
-        X: A ``n x d`` tensor of (kernel-space) inputs.
+        D: The ``L x n x n`` kernel distances of the inputs (``KernelFamily.distances``).
         y: A ``n`` tensor of standardised outputs.
-        kernel: ``family.build(M)``; its hyperparameters are overwritten.
 
     Returns:
         A ``M`` tensor (−inf where a Cholesky factorisation fails).
     """
     s = FITBOSamples.from_flat(z)
     n = y.shape[-1]
-    family.assign(kernel, s.log_lengthscales.exp(), s.log_outputscale.exp())
-    with torch.no_grad():
-        K = kernel(X).to_dense()  # M x n x n
+    K = KernelFamily.gram(D, s.log_lengthscales.exp(), s.log_outputscale.exp())  # M x n x n
     noise = s.log_noise.exp()[:, None]
     eta = y.max() + s.log_xi.exp()[:, None]  # M x 1
     g = torch.sqrt(2.0 * (eta - y))  # M x n
-    eye = torch.eye(n, dtype=X.dtype)
+    eye = torch.eye(n, dtype=K.dtype)
     L_a, info_a = torch.linalg.cholesky_ex(K + noise[..., None] * eye)
     m_g = (K @ torch.cholesky_solve(g.unsqueeze(-1), L_a)).squeeze(-1)
     C = m_g.unsqueeze(-1) * K * m_g.unsqueeze(-2) + noise[..., None] * eye
@@ -227,42 +249,51 @@ class FITBOSampler:
 
     The first call starts every chain at the prior mean and runs ``burn_in``
     steps (the reference uses 300); later calls continue from the previous
-    states with ``warm_burn_in`` steps, so the cost per call stays bounded as
-    the data grow. After each call the prior on log ξ is refitted to the samples.
+    states with ``warm_burn_in`` steps. Each likelihood evaluation factorises
+    M ``n x n`` matrices twice, so the hyperparameters are sampled on the most
+    recent ``max_points`` observations only (subset of data; the g-GPs of the
+    acquisition still condition on every point): the cost per call is bounded
+    as the data grow. After each call the prior on log ξ is refitted to the samples.
 
     Args:
         family: The kernel family (the number of lengthscales).
         num_samples: M.
         burn_in, warm_burn_in: Steps of the first and of later calls.
+        max_points: Observations the likelihood uses (the most recent ones); ``None``: all.
         priors: The log-hyperparameter priors.
         seed: Seeds the chains.
     """
 
-    def __init__(self, family: KernelFamily, num_samples: int = 20, *, burn_in: int = 300, warm_burn_in: int = 20,
-                 priors: FITBOPriors | None = None, seed: int = 0):
+    def __init__(self, family: KernelFamily, num_samples: int = 20, *, burn_in: int = 300, warm_burn_in: int = 10,
+                 max_points: int | None = 100, priors: FITBOPriors | None = None, seed: int = 0):
         if not isinstance(num_samples, int) or num_samples < 1:
             raise ValueError(f"num_samples must be a positive int, got {num_samples!r}")
         if burn_in < 1 or warm_burn_in < 1:
             raise ValueError(f"burn_in and warm_burn_in must be >= 1, got {burn_in}, {warm_burn_in}")
         self.family = family
         self.M = num_samples
-        self.burn_in, self.warm_burn_in = burn_in, warm_burn_in
+        if max_points is not None and (not isinstance(max_points, int) or max_points < 2):
+            raise ValueError(f"max_points must be an int >= 2 or None, got {max_points!r}")
+        self.burn_in, self.warm_burn_in, self.max_points = burn_in, warm_burn_in, max_points
         self.priors = priors if priors is not None else FITBOPriors()
         self.generator = torch.Generator().manual_seed(int(seed))
-        self.kernel = family.build(num_samples).to(torch.float64)
         self.state: torch.Tensor | None = None
         self.calls = 0
 
     def sample(self, X: torch.Tensor, y: torch.Tensor) -> FITBOSamples:
         """Samples given inputs ``X`` (``n x d``, kernel space) and standardised outputs ``y`` (``n``)."""
         X, y = X.to(torch.float64), y.to(torch.float64).reshape(-1)
+        if self.max_points is not None and y.numel() > self.max_points:
+            X, y = X[-self.max_points :], y[-self.max_points :]
         mean, var = self.priors.mean_and_var(self.family.num_lengthscales)
         std = var.sqrt()
         steps = self.burn_in if self.state is None else self.warm_burn_in
         x = mean.expand(self.M, -1).clone() if self.state is None else self.state.clone()
 
+        D = self.family.distances(X)
+
         def log_lik(z):
-            return linearised_log_likelihood(z, X, y, self.kernel, self.family)
+            return linearised_log_likelihood(z, D, y)
 
         ll = log_lik(x)
         if not torch.isfinite(ll).all():  # e.g. a warm state that no longer fits: restart those chains

@@ -8,6 +8,7 @@ from typing import Any, Callable
 from torchrl.envs import EnvBase, TransformedEnv
 
 from torchrl_fpo.envs.cliff_walker import CliffWalkerEnv
+from torchrl_fpo.envs.mujoco import AntSRE, HalfCheetahSRE, make_mujoco_env
 from torchrl_fpo.transforms import SampleEnvVariable
 from torchrl_fpo.variables import BetaVariable, EnvVariable
 
@@ -62,6 +63,28 @@ def _resolve(name: str, options: dict) -> tuple[EnvSpec, dict]:
     if unknown:
         raise ValueError(f"unknown options for env {name!r}: {sorted(unknown)}; accepted: {sorted(spec.defaults)}")
     return spec, {**spec.defaults, **options}
+
+
+def _half_cheetah_task(bonus, ctrl_weight, tolerance, rare_prob, **_):
+    return HalfCheetahSRE(bonus=bonus, ctrl_weight=ctrl_weight, tolerance=tolerance, rare_prob=rare_prob)
+
+
+def _ant_task(penalty, speed_threshold, rare_prob, **_):
+    return AntSRE(penalty=penalty, speed_threshold=speed_threshold, rare_prob=rare_prob)
+
+
+def _mujoco_builder(task_fn):
+    def build(batch_size, seed, *, horizon, num_workers, **opts):
+        return make_mujoco_env(task_fn(**opts), batch_size, num_workers=num_workers, horizon=horizon, seed=seed)
+
+    return build
+
+
+register_env(EnvSpec("half_cheetah_sre", _mujoco_builder(_half_cheetah_task),
+                     lambda **o: _half_cheetah_task(**o).variable(),
+                     dict(bonus=1000.0, ctrl_weight=0.1, tolerance=0.5, rare_prob=0.02, horizon=500, num_workers=1)))
+register_env(EnvSpec("ant_sre", _mujoco_builder(_ant_task), lambda **o: _ant_task(**o).variable(),
+                     dict(penalty=50_000.0, speed_threshold=2.0, rare_prob=0.05, horizon=500, num_workers=1)))
 
 
 def make_base_env(name: str, batch_size: int = 1, *, seed: int | None = None, **options) -> tuple[EnvBase, EnvVariable]:

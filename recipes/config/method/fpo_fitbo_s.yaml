@@ -11,6 +11,7 @@ schedule:
   seed: ${seed}
   fitbo_samples: 20           # M joint posterior samples
   fitbo_burn_in: 300          # first chain burn-in (the reference's)
-  fitbo_warm_burn_in: 20      # later calls continue the chains
+  fitbo_warm_burn_in: 10      # later calls continue the chains
+  fitbo_max_points: 100       # hyperparameters sampled on the most recent points (bounded cost)
   fitbo_reference_variance: false
 processor: null
