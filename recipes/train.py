@@ -66,9 +66,11 @@ def run(cfg: DictConfig, run_dir: str | os.PathLike) -> dict:
     critic = make_critic(env, **cfg.env.critic)
     loss = TRPOLoss(actor, critic, **cfg.env.trpo)
 
-    # 3. J estimation with fresh rollouts under p(θ), on its own envs and seeds.
+    # 3. J estimation with fresh rollouts under p(θ), on its own envs and seeds (env.eval_options override).
+    eval_opts = {**env_opts, **OmegaConf.to_container(cfg.env.get("eval_options") or {}, resolve=True)}
+
     def eval_env(batch: int, seed_offset: int):
-        return make_base_env(cfg.env.name, batch, seed=seed + seed_offset, **env_opts)[0]
+        return make_base_env(cfg.env.name, batch, seed=seed + seed_offset, **eval_opts)[0]
 
     horizon = int(cfg.env.horizon)
     evaluator = ExpectedReturn(lambda b: eval_env(b, 10_000), variable, max_steps=horizon,

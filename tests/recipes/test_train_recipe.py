@@ -74,6 +74,23 @@ def test_fpo_recipes_run(tmp_path, method):
     assert rows[-1][f"{prefix}_noise"] != ""  # the GP exists from the first observation on
 
 
+@pytest.mark.parametrize("env,method,workers", [("half_cheetah_sre", "naive", 1), ("half_cheetah_sre", "enum", 2),
+                                                ("ant_sre", "random", 1), ("ant_sre", "fpo_ucb_s", 1)])
+def test_mujoco_recipes_run(tmp_path, env, method, workers):
+    cfg = _compose([f"env={env}", f"method={method}", f"output_dir={tmp_path}", "iterations=2", "batch_size=80",
+                    "num_envs=4", "env.horizon=20", f"env.options.num_workers={workers}", "progress=false",
+                    "final_eval.rollouts_per_node=2", "method.schedule.raw_samples=32" if "fpo" in method else "seed=0"])
+    summary = train.run(cfg, tmp_path)
+    with open(tmp_path / "metrics.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == 2 and summary["env"] == env
+    psi_col = "psi_p4" if env == "half_cheetah_sre" else "psi_p1"
+    assert psi_col in rows[0]
+    if method == "enum":
+        assert float(rows[0]["enum_steps_theta2"]) == float(rows[0]["enum_steps_theta4"]) == 40.0
+    assert summary["policy_parameters"] > 10_000  # the (100, 100) policy
+
+
 def test_fixed_without_psi_fails_clearly(tmp_path):
     cfg = _compose(["method=fixed", f"output_dir={tmp_path}", *TINY])
     with pytest.raises(Exception, match="psi"):

@@ -1,0 +1,33 @@
+# Ant SRE (SPEC §3.3): θ ∈ {0, 1}, p(θ = 1) = 0.05; a fragile episode (θ = 1) ends with −50,000 once v > 2.
+name: ant_sre
+horizon: 500
+iterations: 1000
+batch_size: 12500
+num_envs: 26                # rows; a multiple of options.num_workers
+options:                    # passed to torchrl_fpo.envs.make_env
+  penalty: 50000.0
+  speed_threshold: 2.0
+  rare_prob: 0.05
+  horizon: ${env.horizon}
+  num_workers: 2            # processes stepping the rows (one per core)
+eval_options:               # J-estimation envs: one process, so every rollout index shares its reset seed (CRN)
+  num_workers: 1
+policy:
+  hidden: [100, 100]
+  activation: relu
+  init_log_std: 0.0
+critic:
+  hidden: [100, 100]
+  activation: relu
+  in_keys: [observation, theta]
+trpo:
+  max_kl: 0.01
+  cg_iters: 10
+  cg_damping: 0.1
+  backtrack_ratio: 0.8
+  max_backtracks: 15
+  gamma: 0.99
+  lmbda: 1.0
+  critic_lr: 0.001
+  critic_epochs: 5
+  critic_minibatch: 256

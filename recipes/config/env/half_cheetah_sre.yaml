@@ -1,0 +1,34 @@
+# HalfCheetah SRE (SPEC §3.2): θ = target velocity ∈ {2, 4}, p(θ = 4) = 0.02; bonus 1000 per step near 4 when θ = 4.
+name: half_cheetah_sre
+horizon: 500
+iterations: 1000
+batch_size: 12500
+num_envs: 26                # rows; a multiple of options.num_workers
+options:                    # passed to torchrl_fpo.envs.make_env
+  bonus: 1000.0
+  ctrl_weight: 0.1
+  tolerance: 0.5
+  rare_prob: 0.02
+  horizon: ${env.horizon}
+  num_workers: 2            # processes stepping the rows (one per core)
+eval_options:               # J-estimation envs: one process, so every rollout index shares its reset seed (CRN)
+  num_workers: 1
+policy:
+  hidden: [100, 100]
+  activation: relu
+  init_log_std: 0.0
+critic:
+  hidden: [100, 100]
+  activation: relu
+  in_keys: [observation, theta]
+trpo:
+  max_kl: 0.01
+  cg_iters: 10
+  cg_damping: 0.1
+  backtrack_ratio: 0.8
+  max_backtracks: 15
+  gamma: 0.99
+  lmbda: 1.0
+  critic_lr: 0.001
+  critic_epochs: 5
+  critic_minibatch: 256

@@ -1,0 +1,7 @@
+# Enum (discrete θ only): the batch split evenly over the support, each sample weighted by p(θ_l)·N/N_l.
+name: enum
+schedule:                      # ψ is unused (θ is pinned per row); logged as the true ψ
+  _target_: torchrl_fpo.schedules.NaiveSchedule
+  _partial_: true
+processor:
+  _target_: torchrl_fpo.baselines.Enum
