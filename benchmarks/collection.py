@@ -10,8 +10,14 @@ Rows, each timed over at least `--steps` env steps (random initial policy):
 - ours-1: `EpisodeBatchCollector` over one `MujocoSREEnv` with `--rows` rows
   (whole-episode batches, θ sampled per row);
 - ours-2: the same rows split over a `ParallelEnv` of 2 workers.
-Steps/s and ratios to `torchrl` and to `raw`. Writes
-benchmarks/results/collection.{md,json}.
+Steps/s and ratios to `torchrl` and to `raw`.
+
+End to end (`--train-iterations` TRPO iterations at batch 12,500 on HalfCheetah):
+ours (`FPOTrainer`, Naive, 26 rows on 2 workers; steps/s of the TRPO batches
+over collection + update, and over the whole iteration with the J estimate)
+beside sb3-contrib's TRPO (one env, the same (100, 100) networks, n_steps
+12,500) when the `bench` extra is installed (`pip install -e '.[bench]'`).
+Writes benchmarks/results/collection.{md,json}.
 """
 
 from __future__ import annotations
@@ -83,11 +89,48 @@ def ours(task: str, rows: int, workers: int, steps: int, actor_sd) -> float:
     return rate
 
 
+def train_ours(iterations: int) -> dict:
+    from omegaconf import OmegaConf
+
+    sys.path.insert(0, str(ROOT / "recipes"))
+    from hydra import compose, initialize_config_dir
+
+    import train
+
+    with initialize_config_dir(config_dir=str(ROOT / "recipes" / "config"), version_base="1.3"):
+        cfg = compose(config_name="train", overrides=["env=half_cheetah_sre", "method=naive", f"iterations={iterations}",
+                                                      "progress=false", "final_eval.rollouts_per_node=1"])
+    out = Path("/tmp/collection_bench_ours")
+    train.run(cfg, out)
+    import csv
+
+    rows = list(csv.DictReader(open(out / "metrics.csv")))
+    steps = sum(float(r["batch_steps"]) for r in rows)
+    train_s = sum(float(r["collect_s"]) + float(r["update_s"]) for r in rows)
+    total_s = sum(float(r["collect_s"]) + float(r["update_s"]) + float(r["eval_s"]) for r in rows)
+    return {"ours_train_steps_per_s": steps / train_s, "ours_with_eval_steps_per_s": steps / total_s,
+            "num_envs": OmegaConf.to_container(cfg.env, resolve=True)["num_envs"]}
+
+
+def train_sb3(iterations: int) -> float | None:
+    try:
+        from sb3_contrib import TRPO
+    except ImportError:
+        return None
+    env = gym.make("HalfCheetah-v5", max_episode_steps=500)
+    model = TRPO("MlpPolicy", env, n_steps=12_500, batch_size=12_500, target_kl=0.01, seed=0, verbose=0,
+                 policy_kwargs=dict(net_arch=dict(pi=[100, 100], vf=[100, 100])), device="cpu")
+    t = time.perf_counter()
+    model.learn(total_timesteps=iterations * 12_500)
+    return iterations * 12_500 / (time.perf_counter() - t)
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--envs", nargs="+", default=list(TASKS))
     p.add_argument("--steps", type=int, default=10_000)
     p.add_argument("--rows", type=int, default=26)
+    p.add_argument("--train-iterations", type=int, default=3, help="0 skips the end-to-end comparison")
     args = p.parse_args(argv)
     torch.set_num_threads(1)
     results = []
@@ -106,12 +149,26 @@ def main(argv=None):
     for r in results:
         lines.append(f"| {r['env']} | {r['raw']:.0f} | {r['torchrl']:.0f} | {r['ours-1']:.0f} | {r['ours-2']:.0f} | "
                      f"{r['ours-2'] / r['torchrl']:.2f} | {r['ours-2'] / r['raw']:.2f} | {r['ours-1'] / r['raw']:.2f} |")
+    end_to_end = {}
+    if args.train_iterations > 0:
+        end_to_end = train_ours(args.train_iterations)
+        end_to_end["sb3_contrib_trpo_steps_per_s"] = train_sb3(args.train_iterations)
+        print(end_to_end, flush=True)
+        sb3 = end_to_end["sb3_contrib_trpo_steps_per_s"]
+        lines += ["", "| end to end, HalfCheetah, batch 12,500 | steps/s | ratio to sb3-contrib TRPO |", "|---|---|---|"]
+        for key, label in (("ours_train_steps_per_s", "ours: collection + TRPO update"),
+                           ("ours_with_eval_steps_per_s", "ours: the whole iteration, J estimate included")):
+            ratio = f"{end_to_end[key] / sb3:.2f}" if sb3 else "–"
+            lines.append(f"| {label} | {end_to_end[key]:.0f} | {ratio} |")
+        lines.append(f"| sb3-contrib TRPO (one env) | {sb3:.0f} | 1.00 |" if sb3 else
+                     "| sb3-contrib TRPO | not installed (`pip install -e '.[bench]'`) | – |")
     cmd = shlex.join(["python", "benchmarks/collection.py", *(argv if argv is not None else sys.argv[1:])])
     note = f"\n{args.rows} rows for ours; at least {args.steps} steps per row of the table. Command: `{cmd}`\n"
     out = ROOT / "benchmarks" / "results"
     out.mkdir(parents=True, exist_ok=True)
     (out / "collection.md").write_text("\n".join(lines) + "\n" + note)
-    (out / "collection.json").write_text(json.dumps({"results": results, "command": cmd}, indent=2))
+    (out / "collection.json").write_text(json.dumps({"results": results, "end_to_end": end_to_end, "command": cmd},
+                                                    indent=2))
     print("\n".join(lines) + note)
 
 
