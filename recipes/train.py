@@ -67,7 +67,8 @@ def run(cfg: DictConfig, run_dir: str | os.PathLike) -> dict:
     loss = TRPOLoss(actor, critic, **cfg.env.trpo)
 
     # 3. J estimation with fresh rollouts under p(θ), on its own envs and seeds (env.eval_options override).
-    eval_opts = {**env_opts, **OmegaConf.to_container(cfg.env.get("eval_options") or {}, resolve=True)}
+    overrides = cfg.env.get("eval_options")
+    eval_opts = {**env_opts, **(OmegaConf.to_container(overrides, resolve=True) if overrides else {})}
 
     def eval_env(batch: int, seed_offset: int):
         return make_base_env(cfg.env.name, batch, seed=seed + seed_offset, **eval_opts)[0]
