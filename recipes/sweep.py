@@ -57,7 +57,8 @@ def _plot_psi(env: str, runs: list[dict], path: Path) -> None:
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--env", default="cliff_walker")
-    p.add_argument("--methods", nargs="+", required=True)
+    p.add_argument("--methods", nargs="+", default=[])
+    p.add_argument("--report-only", action="store_true", help="rebuild the table and plots from the runs present")
     p.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2, 3, 4])
     p.add_argument("--iterations", type=int, default=None, help="default: the env config's")
     p.add_argument("--batch-size", type=int, default=None, help="default: the env config's")
@@ -87,7 +88,7 @@ def main(argv=None):
         return f"done {run_dir} in {time.perf_counter() - t:.0f} s"
 
     start = time.perf_counter()
-    jobs = [(m, s) for s in args.seeds for m in args.methods]
+    jobs = [] if args.report_only else [(m, s) for s in args.seeds for m in args.methods]
     with ThreadPoolExecutor(args.jobs) as pool:
         for msg in pool.map(lambda ms: one(*ms), jobs):
             print(msg, flush=True)
@@ -97,16 +98,18 @@ def main(argv=None):
     table = results_table(runs)
     md = format_markdown(table, PAPER.get(args.env))
     (out / "table.md").write_text(md + "\n")
-    (out / "results.json").write_text(json.dumps({"table": table, "sweep_wall_s": sweep_wall,
+    (out / "results.json").write_text(json.dumps({"table": table, "sweep_wall_s": None if args.report_only else sweep_wall,
                                                   "runs": [{k: v for k, v in r.items() if k not in ("metrics", "config")}
                                                            for r in runs]}, indent=2))
     plot_learning_curves(runs, out / "learning_curves.png", title=f"{args.env}: median and quartiles over seeds")
     _plot_psi(args.env, runs, out / "psi_mean.png")
-    cmd = shlex.join(["python", "recipes/sweep.py", *(argv if argv is not None else sys.argv[1:])])
-    prev = (out / "command.txt").read_text().splitlines() if (out / "command.txt").exists() else []
-    (out / "command.txt").write_text("\n".join([*[c for c in prev if c != cmd], cmd]) + "\n")
+    if not args.report_only:
+        cmd = shlex.join(["python", "recipes/sweep.py", *(argv if argv is not None else sys.argv[1:])])
+        prev = (out / "command.txt").read_text().splitlines() if (out / "command.txt").exists() else []
+        (out / "command.txt").write_text("\n".join([*[c for c in prev if c != cmd], cmd]) + "\n")
     print(md)
-    print(f"sweep wall time {sweep_wall:.0f} s with {args.jobs} jobs")
+    if not args.report_only:
+        print(f"sweep wall time {sweep_wall:.0f} s with {args.jobs} jobs")
 
 
 if __name__ == "__main__":
