@@ -1,6 +1,5 @@
 import json
 
-import numpy as np
 import pytest
 
 from torchrl_fpo.reporting import format_markdown, load_runs, plot_learning_curves, quartiles, results_table

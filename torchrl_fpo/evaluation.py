@@ -7,7 +7,7 @@ from dataclasses import dataclass
 from typing import Callable
 
 import torch
-from tensordict import TensorDict, TensorDictBase, pad
+from tensordict import TensorDictBase, pad
 from tensordict.nn import ProbabilisticTensorDictSequential
 from torchrl.envs import EnvBase, TransformedEnv
 from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp

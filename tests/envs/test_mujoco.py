@@ -139,3 +139,20 @@ def test_bad_input():
         env.reset(TensorDict({"theta": torch.tensor([[3.0], [2.0]])}, [2]))
     with pytest.raises(ValueError, match="rare_prob"):
         AntSRE(rare_prob=0.0)
+
+
+def test_expected_return_shares_initial_states_across_theta():
+    """CRN on MuJoCo: rollout j starts from the same state at every θ; enumeration covers the support."""
+    from torchrl_fpo.evaluation import ExpectedReturn
+    from torchrl_fpo.models import make_actor
+
+    task = HalfCheetahSRE()
+    env = MujocoSREEnv(task, 1)
+    actor = make_actor(env, hidden=(8,), activation="relu")
+    est = ExpectedReturn(lambda b: MujocoSREEnv(task, b, horizon=5, seed=0), task.variable(), max_steps=5,
+                         rollouts_per_node=3, seed=0)
+    res = est(actor)
+    obs0 = res.rollouts["observation"][:, 0].reshape(2, 3, -1)  # θ = 2 rows, then θ = 4 rows
+    assert torch.equal(obs0[0], obs0[1]) and not torch.equal(obs0[0, 0], obs0[0, 1])
+    assert torch.equal(res.rollouts["theta"][:, 0].reshape(2, 3), torch.tensor([[2.0] * 3, [4.0] * 3]))
+    assert res.num_steps == 6 * 5

@@ -1,7 +1,6 @@
 import pytest
 import torch
 from tensordict import TensorDict
-from torchrl.envs.utils import ExplorationType, set_exploration_type
 
 from torchrl_fpo.envs import CliffWalkerEnv, make_env
 from torchrl_fpo.evaluation import ExpectedReturn
