@@ -103,12 +103,12 @@ def _band_plot(series: dict[str, tuple[np.ndarray, np.ndarray]], path, xlabel: s
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(7, 4.5))
+    if hline is not None:  # drawn first, thin, so a method sitting on it (Naive) stays visible
+        ax.axhline(hline[0], color="k", ls=":", lw=1.0, label=hline[1], zorder=1)
     for label, (xs, ys) in series.items():
         q1, med, q3 = np.percentile(ys, [25, 50, 75], axis=0)
         (line,) = ax.plot(xs, med, label=label)
         ax.fill_between(xs, q1, q3, color=line.get_color(), alpha=0.2)
-    if hline is not None:
-        ax.axhline(hline[0], color="k", ls="--", label=hline[1])
     ax.set_xlabel(xlabel)
     ax.set_ylabel(ylabel)
     ax.set_title(title)
