@@ -9,7 +9,8 @@ For each n, what BOSchedule does every iteration:
 - FITBO: the M = 20 elliptical-slice chains continued for the warm burn-in (10
   steps, on the most recent 100 points) from their state on n − 1 points
   (which themselves had the first call's 300-step burn-in), and one FITBO
-  proposal (the g-GPs condition on all n points).
+  proposal (the g-GPs condition on the same 100 most recent points, as
+  BOSchedule does).
 Writes benchmarks/results/bo_scaling.{md,json}.
 """
 
@@ -76,14 +77,19 @@ def main(argv=None):
                 fam = fpo_kernel_family(LAYOUT)
                 norm = Normalize(LAYOUT.dim, indices=LAYOUT.psi_cols, bounds=BOUNDS)
                 norm.eval()
-                ys = ((Y - Y.mean()) / Y.std()).squeeze(-1)
+                def window(Xa, Ya):  # what BOSchedule hands FITBO: the last 100 points, y standardised on them
+                    Xw, Yw = Xa[-100:], Ya[-100:].squeeze(-1)
+                    return Xw, (Yw - Yw.mean()) / Yw.std()
+
                 sampler = FITBOSampler(fam, 20, burn_in=300, warm_burn_in=10, max_points=100, seed=r)
-                sampler.sample(norm(X[:-1]), ((Y[:-1] - Y[:-1].mean()) / Y[:-1].std()).squeeze(-1))
+                Xp, yp = window(X[:-1], Y[:-1])
+                sampler.sample(norm(Xp), yp)
+                Xw, yw = window(X, Y)
                 t = time.perf_counter()
-                samples = sampler.sample(norm(X), ys)
+                samples = sampler.sample(norm(Xw), yw)
                 fb_sample.append(time.perf_counter() - t)
                 t = time.perf_counter()
-                acq = FITBO(*build_g_model(X, ys, samples, fam, input_transform=norm))
+                acq = FITBO(*build_g_model(Xw, yw, samples, fam, input_transform=norm))
                 maximize_over_psi(acq, LAYOUT, BOUNDS, X[-1, 2:], seed=r)
                 fb_prop.append(time.perf_counter() - t)
         med = lambda v: sorted(v)[len(v) // 2]  # noqa: E731

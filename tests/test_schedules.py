@@ -148,3 +148,14 @@ def test_bo_schedule_with_fitbo():
         assert key in d, key
     assert d["bo_acq_value"] >= 0  # FITBO's information gain
     assert s._sampler.calls == 4 and s.model.batch_shape == torch.Size([4])
+
+
+def test_bo_schedule_fitbo_uses_the_recent_window():
+    v = BetaVariable()
+    s = BOSchedule(v, acquisition="fitbo", seed=0, num_restarts=2, raw_samples=16, fitbo_samples=2,
+                   fitbo_burn_in=3, fitbo_warm_burn_in=1, fitbo_max_points=3)
+    for i in range(5):
+        c = _ctx(i, 5, obs_mean=0.1 * i, act_mean=0.0, seed=i)
+        s.observe(s.propose(c), c, float(i))
+    assert s.model.train_inputs[0].shape[-2] == 3  # the g-GPs condition on the last 3 points only
+    assert len(s.X) == 5

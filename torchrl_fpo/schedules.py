@@ -135,7 +135,8 @@ class BOSchedule(PsiSchedule):
         seed: Seeds ψ_0 and the acquisition optimiser.
         obs_key, action_key: Rollout entries fingerprinted.
         fitbo_samples, fitbo_burn_in, fitbo_warm_burn_in: FITBO's M and chain lengths.
-        fitbo_max_points: Observations FITBO's hyperparameter sampling uses (the most recent).
+        fitbo_max_points: Observations FITBO uses, the most recent (``None``: all): both the
+            hyperparameter sampling and the g-GPs of the acquisition condition on this window.
         fitbo_reference_variance: FITBO with the reference code's variant of v.
     """
 
@@ -251,6 +252,10 @@ class BOSchedule(PsiSchedule):
             self._sampler = FITBOSampler(family, self.fitbo_samples, burn_in=self.fitbo_burn_in,
                                          warm_burn_in=self.fitbo_warm_burn_in, max_points=self.fitbo_max_points,
                                          seed=self.seed)
+        if self.fitbo_max_points is not None and X.shape[0] > self.fitbo_max_points:
+            # the most recent window, for the hyperparameters and the g-GPs alike: the acquisition's exact
+            # variance costs O(M·n²) per test point, so this is what bounds the proposal time
+            X, Y = X[-self.fitbo_max_points :], Y[-self.fitbo_max_points :]
         y = Y.squeeze(-1)
         y = (y - y.mean()) / y.std() if y.numel() > 1 and y.std() > 0 else y - y.mean()
         normalize = Normalize(self.layout.dim, indices=self.layout.psi_cols,
