@@ -9,11 +9,12 @@ Rows, each timed over at least `--steps` env steps (random initial policy):
   `ProbabilisticActor`;
 - ours-1: `EpisodeBatchCollector` over one `MujocoSREEnv` with `--rows` rows
   (whole-episode batches, θ sampled per row);
-- ours-2: the same rows split over a `ParallelEnv` of 2 workers.
+- ours-2: the same rows split over a `ParallelEnv` of 2 workers;
+- ours-2t: one `MujocoSREEnv` stepping its rows on 2 threads (MuJoCo releases the GIL).
 Steps/s and ratios to `torchrl` and to `raw`.
 
 End to end (`--train-iterations` TRPO iterations at batch 12,500 on HalfCheetah):
-ours (`FPOTrainer`, Naive, 26 rows on 2 workers; steps/s of the TRPO batches
+ours (`FPOTrainer`, Naive, the half_cheetah_sre config: 25 rows, one process; steps/s of the TRPO batches
 over collection + update, and over the whole iteration with the J estimate)
 beside sb3-contrib's TRPO (one env, the same (100, 100) networks, n_steps
 12,500) when the `bench` extra is installed (`pip install -e '.[bench]'`).
@@ -75,8 +76,8 @@ def torchrl_collector(env_id: str, actor, steps: int) -> float:
     return rate
 
 
-def ours(task: str, rows: int, workers: int, steps: int, actor_sd) -> float:
-    env, _ = make_env(task, rows, seed=0, num_workers=workers)
+def ours(task: str, rows: int, workers: int, steps: int, actor_sd, threads: int = 1) -> float:
+    env, _ = make_env(task, rows, seed=0, num_workers=workers, num_threads=threads)
     actor = make_actor(env, hidden=(100, 100), activation="relu")
     actor.load_state_dict(actor_sd)
     col = EpisodeBatchCollector(env, actor, batch_size=rows * 500, horizon=500)
@@ -130,6 +131,7 @@ def main(argv=None):
     p.add_argument("--envs", nargs="+", default=list(TASKS))
     p.add_argument("--steps", type=int, default=10_000)
     p.add_argument("--rows", type=int, default=26)
+    # end to end uses the env config as it is (half_cheetah_sre: 25 rows, one process, one thread)
     p.add_argument("--train-iterations", type=int, default=3, help="0 skips the end-to-end comparison")
     args = p.parse_args(argv)
     torch.set_num_threads(1)
@@ -141,14 +143,16 @@ def main(argv=None):
         r = {"env": env_id, "raw": raw(env_id, actor, args.steps),
              "torchrl": torchrl_collector(env_id, actor, args.steps),
              "ours-1": ours(TASKS[env_id], args.rows, 1, args.steps, actor.state_dict()),
-             "ours-2": ours(TASKS[env_id], args.rows, 2, args.steps, actor.state_dict())}
+             "ours-2": ours(TASKS[env_id], args.rows, 2, args.steps, actor.state_dict()),
+             "ours-2t": ours(TASKS[env_id], args.rows, 1, args.steps, actor.state_dict(), threads=2)}
         results.append(r)
         print(r, flush=True)
-    lines = ["| env | raw gymnasium (steps/s) | TorchRL Collector, one GymEnv | ours, 1 worker | ours, 2 workers | "
-             "ours-2 / TorchRL | ours-2 / raw | ours-1 / raw |", "|---|---|---|---|---|---|---|---|"]
+    lines = ["| env | raw gymnasium (steps/s) | TorchRL Collector, one GymEnv | ours: 1 process | ours: 2 workers | "
+             "ours: 2 threads | best ours / TorchRL | best ours / raw |", "|---|---|---|---|---|---|---|---|"]
     for r in results:
+        best = max(r["ours-1"], r["ours-2"], r["ours-2t"])
         lines.append(f"| {r['env']} | {r['raw']:.0f} | {r['torchrl']:.0f} | {r['ours-1']:.0f} | {r['ours-2']:.0f} | "
-                     f"{r['ours-2'] / r['torchrl']:.2f} | {r['ours-2'] / r['raw']:.2f} | {r['ours-1'] / r['raw']:.2f} |")
+                     f"{r['ours-2t']:.0f} | {best / r['torchrl']:.2f} | {best / r['raw']:.2f} |")
     end_to_end = {}
     if args.train_iterations > 0:
         end_to_end = train_ours(args.train_iterations)

@@ -156,3 +156,12 @@ def test_expected_return_shares_initial_states_across_theta():
     assert torch.equal(obs0[0], obs0[1]) and not torch.equal(obs0[0, 0], obs0[0, 1])
     assert torch.equal(res.rollouts["theta"][:, 0].reshape(2, 3), torch.tensor([[2.0] * 3, [4.0] * 3]))
     assert res.num_steps == 6 * 5
+
+
+def test_threads_give_the_same_rollout():
+    a = _rollout(MujocoSREEnv(AntSRE(), 5, horizon=20, seed=2), [0.0, 1.0, 0.0, 0.0, 1.0], 15)
+    b = _rollout(MujocoSREEnv(AntSRE(), 5, horizon=20, seed=2, num_threads=2), [0.0, 1.0, 0.0, 0.0, 1.0], 15)
+    assert torch.equal(a["next", "observation"], b["next", "observation"])
+    assert torch.equal(a["next", "reward"], b["next", "reward"])
+    with pytest.raises(ValueError, match="num_threads"):
+        MujocoSREEnv(AntSRE(), 2, num_threads=0)

@@ -9,6 +9,7 @@ them in a ``ParallelEnv`` to use two cores (:func:`make_mujoco_env`).
 from __future__ import annotations
 
 import abc
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from functools import partial
 
@@ -122,19 +123,25 @@ class MujocoSREEnv(EnvBase):
         horizon: Steps before truncation (SPEC: 500).
         seed: Seed of the row-seed generator.
         env_kwargs: Passed to ``gymnasium.make``.
+        num_threads: Step the rows on this many threads (MuJoCo's ``mj_step``
+            releases the GIL, so the physics of different rows runs in parallel).
     """
 
     _batch_locked = True
 
     def __init__(self, task: SRETask, batch_size: int = 1, *, horizon: int = 500, seed: int | None = None,
-                 env_kwargs: dict | None = None, device=None):
+                 env_kwargs: dict | None = None, num_threads: int = 1, device=None):
         if not isinstance(task, SRETask):
             raise ValueError(f"task must be an SRETask, got {type(task).__name__}")
         if not isinstance(batch_size, int) or batch_size < 1:
             raise ValueError(f"batch_size must be a positive int, got {batch_size!r}")
         if not isinstance(horizon, int) or horizon < 1:
             raise ValueError(f"horizon must be a positive int, got {horizon!r}")
+        if not isinstance(num_threads, int) or num_threads < 1:
+            raise ValueError(f"num_threads must be a positive int, got {num_threads!r}")
         super().__init__(device=device, batch_size=torch.Size([batch_size]))
+        self.num_threads = min(num_threads, batch_size)
+        self._pool = ThreadPoolExecutor(self.num_threads) if self.num_threads > 1 else None
         self.task = task
         self.horizon = horizon
         self._variable = task.variable()
@@ -228,11 +235,18 @@ class MujocoSREEnv(EnvBase):
         reward = np.zeros(n, dtype=np.float32)
         term = np.zeros(n, dtype=bool)
         vel = np.zeros(n, dtype=np.float32)
-        for i, env in enumerate(self.envs):
-            obs, r, terminated, _, info = env.step(actions[i])
-            r, terminated = self.task.reward(self._theta[i], info, actions[i], float(r), bool(terminated))
-            self._obs[i] = obs
-            reward[i], term[i], vel[i] = r, terminated, info["x_velocity"]
+
+        def step_rows(rows):  # each row's slots are written by one thread only
+            for i in rows:
+                obs, r, terminated, _, info = self.envs[i].step(actions[i])
+                r, terminated = self.task.reward(self._theta[i], info, actions[i], float(r), bool(terminated))
+                self._obs[i] = obs
+                reward[i], term[i], vel[i] = r, terminated, info["x_velocity"]
+
+        if self._pool is None:
+            step_rows(range(n))
+        else:
+            list(self._pool.map(step_rows, np.array_split(np.arange(n), self.num_threads)))
         self._count += 1
         trunc = (self._count >= self.horizon) & ~term
         t = lambda a: torch.as_tensor(a, device=self.device).unsqueeze(-1)  # noqa: E731
@@ -246,22 +260,31 @@ class MujocoSREEnv(EnvBase):
         }, batch_size=self.batch_size, device=self.device)
 
     def close(self, *, raise_if_closed: bool = True):
+        if getattr(self, "_pool", None) is not None:
+            self._pool.shutdown()
         for env in getattr(self, "envs", []):
             env.close()
         super().close(raise_if_closed=raise_if_closed)
 
 
-def make_mujoco_env(task: SRETask, batch_size: int, *, num_workers: int = 1, horizon: int = 500,
-                    seed: int | None = None) -> EnvBase:
-    """``batch_size`` rows on ``num_workers`` processes: one :class:`MujocoSREEnv`, or a
-    ``ParallelEnv`` of ``num_workers`` of them (batch ``[num_workers, batch_size / num_workers]``)."""
+def make_mujoco_env(task: SRETask, batch_size: int, *, num_workers: int = 1, num_threads: int = 1,
+                    horizon: int = 500, seed: int | None = None) -> EnvBase:
+    """``batch_size`` rows on ``num_workers`` processes × ``num_threads`` threads: one
+    :class:`MujocoSREEnv`, or a ``ParallelEnv`` of ``num_workers`` of them (batch
+    ``[num_workers, batch_size / num_workers]``).
+
+    Which is fastest depends on the task (``benchmarks/collection.py``): where the
+    physics dominates (Ant) threads use the second core; where Python does
+    (HalfCheetah), one thread is best; ``ParallelEnv`` workers lost on both here.
+    """
     if not isinstance(num_workers, int) or num_workers < 1:
         raise ValueError(f"num_workers must be a positive int, got {num_workers!r}")
     if batch_size % num_workers:
         raise ValueError(f"batch_size ({batch_size}) must be a multiple of num_workers ({num_workers})")
     if num_workers == 1:
-        return MujocoSREEnv(task, batch_size, horizon=horizon, seed=seed)
+        return MujocoSREEnv(task, batch_size, horizon=horizon, seed=seed, num_threads=num_threads)
     per = batch_size // num_workers
     base_seed = 0 if seed is None else seed
-    makers = [partial(MujocoSREEnv, task, per, horizon=horizon, seed=base_seed + 1000 * w) for w in range(num_workers)]
+    makers = [partial(MujocoSREEnv, task, per, horizon=horizon, seed=base_seed + 1000 * w, num_threads=num_threads)
+              for w in range(num_workers)]
     return ParallelEnv(num_workers, makers, mp_start_method="fork")

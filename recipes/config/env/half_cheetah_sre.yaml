@@ -3,14 +3,15 @@ name: half_cheetah_sre
 horizon: 500
 iterations: 1000
 batch_size: 12500
-num_envs: 26                # rows; a multiple of options.num_workers
+num_envs: 25                # rows (12,500 / 500); a multiple of options.num_workers
 options:                    # passed to torchrl_fpo.envs.make_env
   bonus: 1000.0
   ctrl_weight: 0.1
   tolerance: 0.5
   rare_prob: 0.02
   horizon: ${env.horizon}
-  num_workers: 2            # processes stepping the rows (one per core)
+  num_workers: 1            # processes stepping the rows (ParallelEnv workers measured slower here)
+  num_threads: 1            # threads per process (HalfCheetah is Python-bound: one thread measured fastest)
 eval_options:               # J-estimation envs: one process, so every rollout index shares its reset seed (CRN)
   num_workers: 1
 policy:
