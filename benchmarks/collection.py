@@ -86,7 +86,9 @@ def ours(task: str, rows: int, workers: int, steps: int, actor_sd, threads: int 
     while n < steps:
         n += col.collect().shape[0]
     rate = n / (time.perf_counter() - t)
-    col.shutdown()  # also closes the env (and its workers)
+    col.shutdown()
+    if not env.is_closed:
+        env.close()  # stop ParallelEnv workers before the next measurement
     return rate
 
 
@@ -143,8 +145,8 @@ def main(argv=None):
         r = {"env": env_id, "raw": raw(env_id, actor, args.steps),
              "torchrl": torchrl_collector(env_id, actor, args.steps),
              "ours-1": ours(TASKS[env_id], args.rows, 1, args.steps, actor.state_dict()),
-             "ours-2": ours(TASKS[env_id], args.rows, 2, args.steps, actor.state_dict()),
-             "ours-2t": ours(TASKS[env_id], args.rows, 1, args.steps, actor.state_dict(), threads=2)}
+             "ours-2t": ours(TASKS[env_id], args.rows, 1, args.steps, actor.state_dict(), threads=2),
+             "ours-2": ours(TASKS[env_id], args.rows, 2, args.steps, actor.state_dict())}  # workers last
         results.append(r)
         print(r, flush=True)
     lines = ["| env | raw gymnasium (steps/s) | TorchRL Collector, one GymEnv | ours: 1 process | ours: 2 workers | "

@@ -3,14 +3,14 @@ name: ant_sre
 horizon: 500
 iterations: 1000
 batch_size: 12500
-num_envs: 26                # rows (two threads of 13); a multiple of options.num_workers
+num_envs: 25                # rows (12,500 / 500); a multiple of options.num_workers
 options:                    # passed to torchrl_fpo.envs.make_env
   penalty: 50000.0
   speed_threshold: 2.0
   rare_prob: 0.05
   horizon: ${env.horizon}
   num_workers: 1            # processes stepping the rows (ParallelEnv workers measured slower here)
-  num_threads: 2            # MuJoCo releases the GIL: two threads measured 1.85x one on Ant
+  num_threads: 1            # 2 threads: 1.85x in one standalone measurement, 0.8x inside benchmarks/collection.py; unsettled
 eval_options:               # J-estimation envs: one process, so every rollout index shares its reset seed (CRN)
   num_workers: 1
 policy:
