@@ -179,3 +179,17 @@ def test_missing_advantage_is_explained():
     batch = _batch(env, actor)
     with pytest.raises(KeyError, match="compute_advantage"):
         loss(batch)
+
+
+@pytest.mark.slow
+def test_trpo_full_horizon_nosre_reaches_400():
+    """Full horizon, full batch (SPEC sizes): J > 400 within 20 iterations (measured: 501 at iteration 7)."""
+    torch.manual_seed(0)
+    env, var = make_env("cliff_walker_nosre", 20, seed=0)
+    actor, critic = make_actor(env), make_critic(env)
+    ev = ExpectedReturn(lambda b: CliffWalkerEnv(b, fall_reward=0.0, seed=1), var, max_steps=500, seed=2)
+    trainer = FPOTrainer(env=env, actor=actor, loss=TRPOLoss(actor, critic), schedule=NaiveSchedule(var),
+                         evaluator=ev, iterations=20, batch_size=10_000, horizon=500, progress=False, seed=0)
+    hist = trainer.train()
+    trainer.shutdown()
+    assert max(h["J"] for h in hist) > 400, [round(h["J"]) for h in hist]
