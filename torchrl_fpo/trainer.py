@@ -236,6 +236,7 @@ class FPOTrainer:
                 t_observe = time.perf_counter()
                 self.context = ScheduleContext(n, self.iterations, ev)
                 env_steps += batch.shape[0]
+                episodes = int(batch.get(("next", "done")).sum())
                 eval_steps += ev.num_steps
                 row = {
                     "iteration": n,
@@ -248,8 +249,8 @@ class FPOTrainer:
                     "step_fraction": float(step["step_fraction"]),
                     "improvement": float(step["improvement"]),
                     "batch_steps": batch.shape[0],
-                    "batch_episodes": int(batch.get(("next", "done")).sum()),
-                    "batch_return": float(batch.get(("next", "reward")).sum() / max(int(batch.get(("next", "done")).sum()), 1)),
+                    "batch_episodes": episodes,
+                    "batch_return": float(batch.get(("next", "reward")).sum()) / max(episodes, 1),
                     "loss_critic": float(critic["loss_critic"]),
                     "collect_s": t_collect - t_sched,
                     "update_s": t_update - t_collect,

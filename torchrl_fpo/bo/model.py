@@ -18,7 +18,7 @@ from gpytorch.priors import GammaPrior, LogNormalPrior
 
 from torchrl_fpo.bo.kernels import HellingerKernel
 
-__all__ = ["FPOInputs", "make_fpo_gp", "fit_fpo_gp", "gp_hyperparameters"]
+__all__ = ["FPOInputs", "make_fpo_gp", "fit_fpo_gp", "gp_hyperparameters", "hyperparameter_state"]
 
 log = logging.getLogger(__name__)
 
@@ -89,8 +89,8 @@ def make_fpo_gp(train_X: torch.Tensor, train_Y: torch.Tensor, layout: FPOInputs,
                         outcome_transform=Standardize(m=1)).to(torch.float64)
 
 
-def _hyperparameter_state(model: SingleTaskGP) -> dict:
-    # everything learnt, nothing derived from the data (the outcome transform's means / stds)
+def hyperparameter_state(model: SingleTaskGP) -> dict:
+    """Everything learnt, nothing derived from the data (the outcome transform's means / stds)."""
     return {k: v.clone() for k, v in model.state_dict().items() if not k.startswith("outcome_transform")}
 
 
@@ -110,8 +110,8 @@ def fit_fpo_gp(model: SingleTaskGP, previous: SingleTaskGP | None = None,
         ``(model, ok)``: the model in eval mode and whether a fit succeeded.
     """
     if previous is not None:
-        model.load_state_dict(_hyperparameter_state(previous), strict=False)
-    start = _hyperparameter_state(model)
+        model.load_state_dict(hyperparameter_state(previous), strict=False)
+    start = hyperparameter_state(model)
     for jitter in jitters:
         try:
             with gpytorch.settings.cholesky_jitter(float_value=jitter, double_value=jitter), warnings.catch_warnings():
