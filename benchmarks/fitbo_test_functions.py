@@ -10,6 +10,11 @@ point (true value, so noise does not flatter), median and quartiles over
 seeds, and the median seconds per proposal (model fit + acquisition
 optimisation). Writes benchmarks/results/fitbo_test_functions.{md,json}.
 
+Runs go `--jobs` at a time, one process and `--threads` torch threads each.
+Every finished run is appended to `<out>.runs.jsonl` and a rerun with the
+same settings skips it, so an interrupted benchmark resumes; the table is
+written once every requested run is present.
+
 The methods share everything but the acquisition: inputs scaled to the unit
 cube, outputs standardised. UCB and EI use BoTorch's `SingleTaskGP` with its
 default priors, refitted each step; UCB has β = 4 (κ = 2, as FPO); EI is
@@ -21,9 +26,11 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import shlex
 import sys
 import time
+from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -105,6 +112,16 @@ def run_one(name, method, seed, evaluations, noise_frac, args):
             "best_true_regret": float(fx.min() - f_star), "seconds_per_proposal": float(np.median(times))}
 
 
+SETTINGS = ("evaluations", "noise", "restarts", "raw_samples", "fitbo_samples", "fitbo_burn_in",
+            "fitbo_warm_burn_in", "threads")
+
+
+def _worker(job):
+    name, method, seed, args = job
+    torch.set_num_threads(args.threads)
+    return run_one(name, method, seed, args.evaluations, args.noise, args)
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--problems", nargs="+", default=["forrester", "branin", "hartmann6"])
@@ -117,16 +134,44 @@ def main(argv=None):
     p.add_argument("--fitbo-samples", type=int, default=20)
     p.add_argument("--fitbo-burn-in", type=int, default=300)
     p.add_argument("--fitbo-warm-burn-in", type=int, default=20)
-    p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--threads", type=int, default=1, help="torch threads per run")
+    p.add_argument("--jobs", type=int, default=1, help="runs in parallel (one process each)")
     p.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "fitbo_test_functions"))
     args = p.parse_args(argv)
-    torch.set_num_threads(args.threads)
-    rows = []
+    known = set(problems())
     for name in args.problems:
-        for method in args.methods:
-            for seed in range(args.seeds):
-                rows.append(run_one(name, method, seed, args.evaluations, args.noise, args))
-                print(rows[-1], flush=True)
+        if name not in known:
+            p.error(f"--problems: unknown problem {name!r}; expected some of {sorted(known)}")
+    for method in args.methods:
+        if method not in ("fitbo", "ucb", "ei"):
+            p.error(f"--methods: unknown method {method!r}; expected some of ['ei', 'fitbo', 'ucb']")
+    for flag in ("seeds", "jobs", "threads", "fitbo_samples", "restarts", "raw_samples"):
+        if getattr(args, flag) < 1:
+            p.error(f"--{flag.replace('_', '-')}: expected a positive integer, got {getattr(args, flag)}")
+    if args.evaluations < 4:
+        p.error(f"--evaluations: expected at least 4 (3 initial points and one proposal), got {args.evaluations}")
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    cache = Path(f"{out}.runs.jsonl")
+    settings = {k: getattr(args, k) for k in SETTINGS}
+    done = {}
+    if cache.exists():
+        for line in cache.read_text().splitlines():
+            row = json.loads(line)
+            if row.get("settings") == settings:
+                done[(row["problem"], row["method"], row["seed"])] = row
+    wanted = [(n, m, s) for n in args.problems for m in args.methods for s in range(args.seeds)]
+    todo = [(n, m, s, args) for (n, m, s) in wanted if (n, m, s) not in done]
+    print(f"{len(wanted) - len(todo)} of {len(wanted)} runs already in {cache}", flush=True)
+    start = time.perf_counter()
+    with ProcessPoolExecutor(args.jobs) if args.jobs > 1 else _Serial() as pool:
+        for row in pool.map(_worker, todo):
+            row["settings"] = settings
+            with open(cache, "a") as fh:  # one line per finished run: an interrupted benchmark resumes
+                fh.write(json.dumps(row) + "\n")
+            done[(row["problem"], row["method"], row["seed"])] = row
+            print({k: v for k, v in row.items() if k != "settings"}, flush=True)
+    rows = [done[k] for k in wanted]
     table = ["| problem | method | simple regret: Q1 / median / Q3 | seconds per proposal (median) |",
              "|---|---|---|---|"]
     for name in args.problems:
@@ -137,12 +182,25 @@ def main(argv=None):
             table.append(f"| {name} | {method} | {q[0]:.4g} / {q[1]:.4g} / {q[2]:.4g} | {sec:.2f} |")
     cmd = shlex.join(["python", "benchmarks/fitbo_test_functions.py", *(argv if argv is not None else sys.argv[1:])])
     note = (f"\n{args.seeds} seeds, {args.evaluations} evaluations (3 initial), noise std {args.noise} × range, "
-            f"{args.threads} torch thread(s). Command: `{cmd}`\n")
-    out = Path(args.out)
-    out.parent.mkdir(parents=True, exist_ok=True)
+            f"{args.threads} torch thread(s) per run, {args.jobs} run(s) at a time on {os.cpu_count()} CPU(s); "
+            f"this invocation ran {len(todo)} run(s) in {time.perf_counter() - start:.0f} s. Command: `{cmd}`\n")
     Path(f"{out}.md").write_text("\n".join(table) + "\n" + note)
     Path(f"{out}.json").write_text(json.dumps({"rows": rows, "command": cmd, "args": vars(args)}, indent=2))
     print("\n".join(table) + note)
+
+
+class _Serial:
+    """`ProcessPoolExecutor`'s map in this process (for --jobs 1)."""
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        return False
+
+    @staticmethod
+    def map(fn, items):
+        return map(fn, items)
 
 
 if __name__ == "__main__":
