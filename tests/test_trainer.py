@@ -57,6 +57,34 @@ def test_episode_batches_are_whole_and_sized():
     col.shutdown()
     with pytest.raises(ValueError, match="batch_size"):
         EpisodeBatchCollector(env, actor, batch_size=0, horizon=60)
+    with pytest.raises(ValueError, match="chunk_steps"):
+        EpisodeBatchCollector(env, actor, batch_size=400, horizon=60, chunk_steps=0)
+
+
+def _one_batch(chunk_steps):
+    env, var, actor, _, _ = _parts(rows=4, horizon=60)
+    col = EpisodeBatchCollector(env, actor, batch_size=400, horizon=60, chunk_steps=chunk_steps)
+    env.set_seed(3)
+    torch.manual_seed(3)
+    b = col.collect()
+    simulated = col.collector._frames  # frames the TorchRL collector produced for this batch
+    col.shutdown()
+    return b, simulated
+
+
+@pytest.mark.parametrize("chunk_steps", [1, 7, 60])
+def test_collection_stops_within_a_chunk_of_need(chunk_steps):
+    """However the collection is chunked, the batch is the same set of episodes, and little is simulated past it."""
+    b, simulated = _one_batch(chunk_steps)
+    reference, _ = _one_batch(6)
+    assert b.shape == reference.shape
+    for key in ("observation", "action", "theta", ("next", "reward"), ("next", "done")):
+        assert torch.equal(b[key], reference[key])
+    # per row, collection needed exactly up to the end of the last kept episode (the longest row)
+    done = b["next", "done"].squeeze(-1)
+    lengths = torch.diff(torch.cat([torch.tensor([-1]), done.nonzero().flatten()]))
+    assert lengths.sum() == b.shape[0] and (lengths <= 60).all()
+    assert simulated % (4 * chunk_steps) == 0 and simulated < 4 * (100 + 60 + chunk_steps)
 
 
 class Recording(PsiSchedule):

@@ -101,13 +101,24 @@ class EpisodeBatchCollector:
         policy: The behaviour policy (it writes ``loc`` / ``scale`` / ``action``).
         batch_size: Steps per batch (at least; whole episodes).
         horizon: Episode length limit of the env.
+        chunk_steps: Steps per row the collector gathers between checks for
+            completeness (default ``ceil(horizon / 10)``). Collection stops at
+            the first chunk after which every row's kept episodes have ended,
+            so at most ``chunk_steps - 1`` steps per row are simulated beyond
+            need (one horizon-sized chunk would waste up to a whole horizon
+            whenever an episode is in flight at its end, which early
+            terminations make common).
     """
 
-    def __init__(self, env: TransformedEnv, policy, batch_size: int, horizon: int):
+    def __init__(self, env: TransformedEnv, policy, batch_size: int, horizon: int, chunk_steps: int | None = None):
         if not isinstance(batch_size, int) or batch_size < 1:
             raise ValueError(f"batch_size must be a positive int, got {batch_size!r}")
         if not isinstance(horizon, int) or horizon < 1:
             raise ValueError(f"horizon must be a positive int, got {horizon!r}")
+        if chunk_steps is None:
+            chunk_steps = math.ceil(horizon / 10)
+        if not isinstance(chunk_steps, int) or chunk_steps < 1:
+            raise ValueError(f"chunk_steps must be a positive int (steps per row per collector batch), got {chunk_steps!r}")
         if len(env.batch_size) < 1 or env.batch_size.numel() < 1:
             raise ValueError(f"env must be batched (at least one row), got batch size {tuple(env.batch_size)}")
         self.env = env
@@ -115,10 +126,11 @@ class EpisodeBatchCollector:
         self.batch_size = batch_size
         self.horizon = horizon
         self.steps_per_row = math.ceil(batch_size / self.num_envs)
+        self.chunk_steps = chunk_steps
         self.collector = Collector(
             env,
             policy,
-            frames_per_batch=self.num_envs * horizon,
+            frames_per_batch=self.num_envs * chunk_steps,
             total_frames=-1,
             reset_at_each_iter=False,
             exploration_type=ExplorationType.RANDOM,
@@ -129,13 +141,15 @@ class EpisodeBatchCollector:
     def collect(self) -> TensorDictBase:
         """Resets every row (θ drawn with the sampler's current ψ) and returns a ``[N]`` batch."""
         self.collector.reset()
-        chunks = []
-        for _ in range(1 + math.ceil(self.steps_per_row / self.horizon)):
+        chunks, dones = [], []
+        # the last kept episode starts before the quota and lasts at most `horizon` steps
+        for _ in range(1 + math.ceil((self.steps_per_row + self.horizon) / self.chunk_steps)):
             chunk = next(self._iter).clone()
             chunks.append(chunk.reshape(self.num_envs, chunk.shape[-1]))  # rows x time
-            data = torch.cat(chunks, 1) if len(chunks) > 1 else chunks[0]
-            mask, complete = whole_episode_mask(data.get(("next", "done")), self.steps_per_row)
+            dones.append(chunks[-1].get(("next", "done")).reshape(self.num_envs, -1))
+            mask, complete = whole_episode_mask(torch.cat(dones, 1), self.steps_per_row)
             if complete:
+                data = torch.cat(chunks, 1) if len(chunks) > 1 else chunks[0]
                 return data[mask]
         raise RuntimeError("an episode outlived the horizon: check that the env truncates at `horizon`")
 

@@ -27,19 +27,56 @@ def test_rows_are_split_over_the_support_and_weights_enumerate():
     assert torch.allclose(w[theta == 2.0], torch.full((20,), 0.98 * 2))
     assert torch.allclose(w[theta == 4.0], torch.full((20,), 0.02 * 2))
     # the weighted mean of any per-sample quantity is Σ_l p_l · mean_l
-    x = torch.randn(40)
-    assert (w * x).mean().item() == pytest.approx(0.98 * x[theta == 2].mean().item() + 0.02 * x[theta == 4].mean().item(),
-                                                  rel=1e-5)
-    assert enum.diagnostics() == {"enum_steps_theta2": 20.0, "enum_steps_theta4": 20.0}
+    x = torch.randn(40, dtype=torch.float64, generator=torch.Generator().manual_seed(0))
+    assert (w.double() * x).mean().item() == pytest.approx(0.98 * x[theta == 2].mean().item()
+                                                           + 0.02 * x[theta == 4].mean().item(), rel=1e-6, abs=1e-9)
+    assert enum.diagnostics() == {"enum_episodes_theta2": 2.0, "enum_steps_theta2": 20.0,
+                                  "enum_episodes_theta4": 2.0, "enum_steps_theta4": 20.0}
 
 
-def test_uneven_split_still_enumerates():
+def _episodes(lengths_by_theta: list[tuple[float, int]]) -> TensorDict:
+    """A flat batch of whole episodes: one (θ, length) pair per episode, done on each episode's last step."""
+    theta, done = [], []
+    for v, n in lengths_by_theta:
+        theta += [v] * n
+        done += [False] * (n - 1) + [True]
+    return TensorDict({"theta": torch.tensor(theta).unsqueeze(-1),
+                       "next": {"done": torch.tensor(done).unsqueeze(-1)}}, [len(theta)])
+
+
+def test_weights_count_episodes_not_steps():
+    """Fragile episodes that end early must not gain weight: the surrogate is Σ_l p_l · (per-episode mean)_l."""
     enum = Enum()
     enum._probs = {0.0: 0.95, 1.0: 0.05}
-    theta = torch.tensor([0.0] * 30 + [1.0] * 10)
-    b = enum.process(TensorDict({"theta": theta.unsqueeze(-1)}, [40]), ScheduleContext(0, 1))
+    # θ = 0: 3 episodes of 10 steps; θ = 1: 5 episodes of 2 steps (interleaved, as rows are concatenated)
+    spec = [(0.0, 10), (1.0, 2), (1.0, 2), (0.0, 10), (1.0, 2), (1.0, 2), (0.0, 10), (1.0, 2)]
+    b = enum.process(_episodes(spec), ScheduleContext(0, 1))
     w = b["weight"].squeeze(-1)
-    assert w[:30].sum().item() == pytest.approx(0.95 * 40) and w[30:].sum().item() == pytest.approx(0.05 * 40)
+    theta = b["theta"].squeeze(-1)
+    assert torch.allclose(w[theta == 0], torch.full((30,), 0.95 * 8 / 3))
+    assert torch.allclose(w[theta == 1], torch.full((10,), 0.05 * 8 / 5))
+    # the step-averaged weighted sum, computed another way: per-episode sums, averaged per θ, mixed by p
+    x = torch.randn(40, dtype=torch.float64)
+    sums, i = {0.0: [], 1.0: []}, 0
+    for v, n in spec:
+        sums[v].append(float(x[i:i + n].sum()))
+        i += n
+    mixture = 0.95 * sum(sums[0.0]) / 3 + 0.05 * sum(sums[1.0]) / 5
+    assert (w.double() * x).mean().item() == pytest.approx(8 / 40 * mixture, rel=1e-6)
+    assert enum.diagnostics()["enum_episodes_theta1"] == 5.0 and enum.diagnostics()["enum_steps_theta1"] == 10.0
+
+
+def test_process_rejects_partial_or_incomplete_batches():
+    enum = Enum()
+    enum._probs = {0.0: 0.95, 1.0: 0.05}
+    partial = _episodes([(0.0, 3), (1.0, 3)])
+    partial["next", "done"][-1] = False
+    with pytest.raises(ValueError, match="whole episodes"):
+        enum.process(partial, ScheduleContext(0, 1))
+    with pytest.raises(ValueError, match=r"no episode with θ in \[1.0\]"):
+        enum.process(_episodes([(0.0, 3)]), ScheduleContext(0, 1))
+    with pytest.raises(ValueError, match="outside the support"):
+        enum.process(_episodes([(0.0, 3), (1.0, 2), (0.5, 2)]), ScheduleContext(0, 1))
 
 
 def test_enum_gradient_is_the_probability_weighted_sum():
@@ -61,8 +98,14 @@ def test_enum_gradient_is_the_probability_weighted_sum():
     grad = lambda td: flatten(torch.autograd.grad(loss(td)["loss_objective"], params))  # noqa: E731
     g_enum = grad(enum.process(batch.clone(), ScheduleContext(0, 1)))
     theta = batch["theta"].squeeze(-1)
-    g_sum = 0.98 * grad(batch[theta == 2.0].exclude("weight")) + 0.02 * grad(batch[theta == 4.0].exclude("weight"))
-    assert torch.allclose(g_enum, g_sum, rtol=1e-4, atol=1e-7)
+    done = batch["next", "done"].squeeze(-1)
+    n, m = theta.numel(), int(done.sum())
+    # per value: the per-episode gradient estimate ĝ_l = (N_l / M_l) · ∇(mean over its steps); Enum's is (M/N)·Σ p_l ĝ_l
+    g_sum = 0
+    for v, p in ((2.0, 0.98), (4.0, 0.02)):
+        rows = theta == v
+        g_sum = g_sum + p * int(rows.sum()) / int(done[rows].sum()) * grad(batch[rows].exclude("weight"))
+    assert torch.allclose(g_enum, m / n * g_sum, rtol=1e-4, atol=1e-7)
 
 
 def test_enum_needs_a_discrete_variable():
@@ -70,4 +113,4 @@ def test_enum_needs_a_discrete_variable():
     with pytest.raises(ValueError, match="discrete"):
         Enum().before_collect(env.transform, ScheduleContext(0, 1))
     with pytest.raises(RuntimeError, match="before_collect"):
-        Enum().process(TensorDict({"theta": torch.zeros(2, 1)}, [2]), ScheduleContext(0, 1))
+        Enum().process(_episodes([(0.0, 2)]), ScheduleContext(0, 1))
