@@ -252,7 +252,7 @@ class MujocoSREEnv(EnvBase):
         t = lambda a: torch.as_tensor(a, device=self.device).unsqueeze(-1)  # noqa: E731
         return TensorDict({
             "observation": torch.as_tensor(self._obs.copy(), device=self.device),
-            "theta": tensordict.get("theta"),
+            "theta": torch.as_tensor(self._theta, dtype=torch.float32, device=self.device).unsqueeze(-1),  # what the reward used
             "step_count": t(self._count.copy()),
             "x_velocity": t(vel),
             "reward": t(reward),

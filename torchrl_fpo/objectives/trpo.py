@@ -306,7 +306,7 @@ class TRPOLoss(LossModule):
         target = flat.get(self.tensor_keys.value_target)
         with torch.no_grad():
             loss_before = self._critic_loss(flat, target)
-            # keep the critic's current predictions consistent with the new scale
+            # re-standardise the targets to this batch (the network then refits to the new scale below)
             self.value_loc.copy_(target.mean())
             self.value_scale.copy_(target.std().clamp_min(1e-6) if target.numel() > 1 else torch.ones(()))
         n = flat.shape[0]
