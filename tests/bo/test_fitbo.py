@@ -71,6 +71,37 @@ def test_ess_recovers_a_conjugate_gaussian_posterior():
     assert torch.allclose(d.var(0), torch.tensor([0.8, 0.8], dtype=torch.float64), atol=0.05)
 
 
+def test_ess_evaluates_only_the_chains_still_searching():
+    """Finished chains are not re-evaluated, and the draws match evaluating every chain every round."""
+    mean, std = torch.zeros(2, dtype=torch.float64), torch.full((2,), 2.0, dtype=torch.float64)
+    sizes = []
+
+    def log_lik(z):
+        sizes.append(z.shape[0])
+        return -0.5 * (((z - 1.5) / 0.3) ** 2).sum(-1)  # a narrow likelihood: chains need several shrinks
+
+    x = torch.zeros(50, 2, dtype=torch.float64)
+    x1, ll1 = elliptical_slice_step(x, mean, std, log_lik, log_lik(x), torch.Generator().manual_seed(1))
+    rounds = sizes[1:]
+    assert rounds[0] == 50 and all(a >= b for a, b in zip(rounds, rounds[1:])) and rounds[-1] < 50
+
+    # reference: the same update written per chain, every chain evaluated in every round
+    g = torch.Generator().manual_seed(1)
+    cur = log_lik(x)
+    nu = std * torch.randn(50, 2, generator=g, dtype=torch.float64)
+    thr = cur + torch.log(torch.rand(50, generator=g, dtype=torch.float64))
+    phi = torch.rand(50, generator=g, dtype=torch.float64) * 2 * math.pi
+    lo, hi = phi - 2 * math.pi, phi.clone()
+    out, done = x.clone(), torch.zeros(50, dtype=torch.bool)
+    while not done.all():
+        prop = x * torch.cos(phi)[:, None] + nu * torch.sin(phi)[:, None]
+        ok = ~done & (log_lik(prop) > thr)
+        out[ok], done = prop[ok], done | ok
+        hi, lo = torch.where(~done & (phi > 0), phi, hi), torch.where(~done & (phi <= 0), phi, lo)
+        phi = torch.where(done, phi, lo + (hi - lo) * torch.rand(50, generator=g, dtype=torch.float64))
+    assert torch.equal(x1, out) and torch.equal(ll1, log_lik(out))
+
+
 def _toy(n=10, seed=0):
     g = torch.Generator().manual_seed(seed)
     X = torch.rand(n, 1, generator=g, dtype=torch.float64)

@@ -122,7 +122,8 @@ class KernelFamily:
     @staticmethod
     def gram(D: torch.Tensor, lengthscales: torch.Tensor, outputscale: torch.Tensor) -> torch.Tensor:
         """``M x n x n`` Gram matrices from ``D`` (``L x n x n``), lengthscales ``M x L``, outputscales ``M``."""
-        return outputscale[:, None, None] * torch.exp(-torch.einsum("lij,ml->mij", D, lengthscales.pow(-2)))
+        K = torch.einsum("lij,ml->mij", D, lengthscales.pow(-2)).neg_().exp_()  # in place: one M x n x n buffer
+        return K.mul_(outputscale[:, None, None])
 
 
 def _half_sq_dists(X: torch.Tensor) -> torch.Tensor:
@@ -194,10 +195,12 @@ def linearised_log_likelihood(z: torch.Tensor, D: torch.Tensor, y: torch.Tensor)
     noise = s.log_noise.exp()[:, None]
     eta = y.max() + s.log_xi.exp()[:, None]  # M x 1
     g = torch.sqrt(2.0 * (eta - y))  # M x n
-    eye = torch.eye(n, dtype=K.dtype)
-    L_a, info_a = torch.linalg.cholesky_ex(K + noise[..., None] * eye)
+    A = K.clone()
+    A.diagonal(dim1=-2, dim2=-1).add_(noise)  # K + σ_n²·I
+    L_a, info_a = torch.linalg.cholesky_ex(A)
     m_g = (K @ torch.cholesky_solve(g.unsqueeze(-1), L_a)).squeeze(-1)
-    C = m_g.unsqueeze(-1) * K * m_g.unsqueeze(-2) + noise[..., None] * eye
+    C = K.mul_(m_g.unsqueeze(-1)).mul_(m_g.unsqueeze(-2))  # diag(m_g)·K·diag(m_g), reusing K's buffer
+    C.diagonal(dim1=-2, dim2=-1).add_(noise)
     L_c, info_c = torch.linalg.cholesky_ex(C)
     r = (y - (eta - 0.5 * m_g**2)).unsqueeze(-1)
     alpha = torch.linalg.solve_triangular(L_c, r, upper=False).squeeze(-1)
@@ -212,9 +215,12 @@ def elliptical_slice_step(x: torch.Tensor, prior_mean: torch.Tensor, prior_std: 
                           generator: torch.Generator, max_shrinks: int = 100) -> tuple[torch.Tensor, torch.Tensor]:
     """One elliptical slice sampling update (Murray, Adams & MacKay 2010) of M independent chains.
 
-    The prior is ``N(prior_mean, diag(prior_std²))``; ``log_lik`` maps ``M x D`` to ``M``.
-    All chains shrink their angle brackets together (vectorised); a chain that
-    has not found an acceptable point after ``max_shrinks`` keeps its state.
+    The prior is ``N(prior_mean, diag(prior_std²))``; ``log_lik`` maps ``K x D`` to ``K`` for any K ≤ M.
+    All chains shrink their angle brackets together (vectorised), and each
+    round evaluates the likelihood only for the chains still searching (the
+    random draws are made for all M, so the result does not depend on which
+    chains finished first); a chain that has not found an acceptable point
+    after ``max_shrinks`` keeps its state.
 
     Returns:
         ``(x_new, ll_new)``.
@@ -230,8 +236,10 @@ def elliptical_slice_step(x: torch.Tensor, prior_mean: torch.Tensor, prior_std: 
     x_new, ll_new = x.clone(), cur_ll.clone()
     for _ in range(max_shrinks):
         prop = prior_mean + x0 * torch.cos(phi)[:, None] + nu * torch.sin(phi)[:, None]
-        ll = log_lik(prop)
-        accept = ~done & (ll > threshold)
+        searching = ~done
+        ll = torch.full_like(cur_ll, -math.inf)
+        ll[searching] = log_lik(prop[searching])
+        accept = searching & (ll > threshold)
         x_new[accept], ll_new[accept] = prop[accept], ll[accept]
         done |= accept
         if done.all():
