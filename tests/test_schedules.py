@@ -159,3 +159,16 @@ def test_bo_schedule_fitbo_uses_the_recent_window():
         s.observe(s.propose(c), c, float(i))
     assert s.model.train_inputs[0].shape[-2] == 3  # the g-GPs condition on the last 3 points only
     assert len(s.X) == 5
+
+
+def test_fingerprint_cache_follows_the_evaluation_object():
+    """The fingerprint is cached per evaluation object, never returned for another (or for none)."""
+    s = BOSchedule(BetaVariable(), seed=0)
+    a, b = _ctx(0, 10, 0.0, 0.0, seed=0), _ctx(1, 10, 5.0, 0.0, seed=1)
+    fa = s.fingerprint_of(a)
+    assert s.fingerprint_of(a) is fa  # cached
+    for _ in range(20):  # fresh evaluations, the old ones freed: each gets its own fingerprint
+        c = _ctx(1, 10, 5.0, 0.0, seed=1)
+        assert torch.allclose(s.fingerprint_of(c), s.fingerprint_of(b)) and not torch.allclose(s.fingerprint_of(c), fa)
+    with pytest.raises(ValueError, match="evaluation"):
+        s.fingerprint_of(ScheduleContext(0, 1))

@@ -176,21 +176,21 @@ class BOSchedule(PsiSchedule):
         self.fitbo_max_points = fitbo_max_points
         self._sampler: FITBOSampler | None = None
         self._fitbo = None  # (g-model, eta, noise)
-        self._fgp_cache: tuple[int, torch.Tensor] | None = None
+        self._fgp_cache: tuple[object, torch.Tensor] | None = None  # (the evaluation it came from, fingerprint)
         self._diag: dict[str, float] = {}
         self._fit_failures = 0
 
     # -- helpers ---------------------------------------------------------------------
     def fingerprint_of(self, context: ScheduleContext) -> torch.Tensor:
         """The fingerprint of the policy of ``context`` (cached per context)."""
-        if self._fgp_cache is not None and self._fgp_cache[0] == id(context.evaluation):
-            return self._fgp_cache[1]
         if context.evaluation is None:
             raise ValueError("BOSchedule needs context.evaluation (the J-rollouts) to fingerprint the policy")
+        if self._fgp_cache is not None and self._fgp_cache[0] is context.evaluation:
+            return self._fgp_cache[1]  # held by reference: an id() could be reused once the old one is freed
         rollouts = context.evaluation.rollouts
         fgp = (state_fingerprint(rollouts, self.obs_key) if self.fingerprint == "state"
                else action_fingerprint(rollouts, self.action_key))
-        self._fgp_cache = (id(context.evaluation), fgp)
+        self._fgp_cache = (context.evaluation, fgp)
         return fgp
 
     def _context_vector(self, context: ScheduleContext) -> torch.Tensor:

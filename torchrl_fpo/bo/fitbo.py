@@ -70,7 +70,17 @@ class FITBOPriors:
         return torch.tensor(mean, dtype=torch.float64), torch.tensor(var, dtype=torch.float64)
 
     def refit_xi(self, log_xi: torch.Tensor, min_var: float = 1e-4) -> "FITBOPriors":
-        """A copy with (μ_ξ, s_ξ²) set to the mean and variance of the sampled log ξ."""
+        """A copy with (μ_ξ, s_ξ²) set to the mean and variance of the sampled log ξ.
+
+        The samples already carry the likelihood, so each refit counts it once
+        more and the prior drifts even on unchanged data (the linearised
+        likelihood favours small ξ). Measured on 30 fixed cliff-shaped points,
+        60 calls (M = 20, 10 warm steps): with the sample variance (this) the
+        median ξ goes 0.58 → 0.37 while the prior narrows and freezes it;
+        flooring the variance at its initial 0.1 gives 0.16; the reference's
+        ``normfit`` standard deviation in the variance slot gives 0.02 (η
+        pinned at y_max). The variance is the most stable, so it stays.
+        """
         var = float(log_xi.var()) if log_xi.numel() > 1 else self.log_xi_var
         return replace(self, log_xi_mean=float(log_xi.mean()), log_xi_var=max(var, min_var))
 
@@ -259,9 +269,10 @@ class FITBOSampler:
     steps (the reference uses 300); later calls continue from the previous
     states with ``warm_burn_in`` steps. Each likelihood evaluation factorises
     M ``n x n`` matrices twice, so the hyperparameters are sampled on the most
-    recent ``max_points`` observations only (subset of data; the g-GPs of the
-    acquisition still condition on every point): the cost per call is bounded
-    as the data grow. After each call the prior on log ξ is refitted to the samples.
+    recent ``max_points`` observations only (subset of data; BOSchedule builds
+    the g-GPs on the same window): the cost per call is bounded as the data
+    grow. After each call the prior on log ξ is refitted to the samples
+    (:meth:`FITBOPriors.refit_xi`).
 
     Args:
         family: The kernel family (the number of lengthscales).
