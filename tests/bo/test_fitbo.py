@@ -162,6 +162,33 @@ def test_acquisition_shapes_and_sign():
         FITBO(acq.model, acq.eta[:2], acq.noise[:2])
 
 
+@pytest.mark.parametrize("reference_variance", [False, True])
+def test_batched_moments_equal_point_by_point_posteriors(reference_variance):
+    """Evaluating all t-batch points as one joint batch gives each point's own marginal (values and gradients)."""
+    X, y = _toy(12)
+    X = torch.cat([X, torch.rand(12, 1, generator=torch.Generator().manual_seed(1), dtype=torch.float64)], -1)
+    fam = ard_rbf_family(2)
+    acq = FITBO(*build_g_model(X, y, FITBOSampler(fam, 5, burn_in=30, seed=0).sample(X, y), fam),
+                reference_variance=reference_variance)
+    Xt = torch.rand(3, 4, 1, 2, generator=torch.Generator().manual_seed(2), dtype=torch.float64, requires_grad=True)
+    m, v = acq.moments(Xt)
+    assert m.shape == v.shape == (3, 4, 5)
+    for i in range(3):
+        for j in range(4):
+            post = acq.model.posterior(Xt[i, j].detach(), observation_noise=reference_variance)  # 5 x 1 x 1
+            m_g, v_g = post.mean.reshape(5), post.variance.reshape(5)
+            assert torch.allclose(m[i, j], acq.eta - 0.5 * m_g**2, atol=1e-10)
+            assert torch.allclose(v[i, j], m_g**2 * v_g + acq.noise, atol=1e-10)
+    g_joint, = torch.autograd.grad(acq(Xt).sum(), Xt)
+    g_point = torch.stack([_point_grad(acq, Xt[i, j].detach()) for i in range(3) for j in range(4)])
+    assert torch.allclose(g_joint.reshape(12, 1, 2), g_point, atol=1e-8)
+
+
+def _point_grad(acq, x):
+    x = x.clone().requires_grad_()
+    return torch.autograd.grad(acq(x).sum(), x)[0]
+
+
 def test_sampler_is_seeded_warm_started_and_refits_xi():
     X, y = _toy(10)
     fam = ard_rbf_family(1)

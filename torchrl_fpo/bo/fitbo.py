@@ -398,10 +398,17 @@ class FITBO(AcquisitionFunction):
         self.reference_variance = reference_variance
 
     def moments(self, X: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """Per-sample ``m_j``, ``v_j`` at ``X`` (``batch x 1 x d``) as two ``batch x M`` tensors."""
-        post = self.model.posterior(X.unsqueeze(-3), observation_noise=self.reference_variance)  # batch x M x 1 x 1
-        m_g = post.mean.squeeze(-1).squeeze(-1)
-        v_g = post.variance.squeeze(-1).squeeze(-1).clamp_min(1e-30)
+        """Per-sample ``m_j``, ``v_j`` at ``X`` (``batch x 1 x d``) as two ``batch x M`` tensors.
+
+        All the points go to the M GPs as one ``M x B x d`` batch and only the
+        marginal variances are read (the lazy covariance's diagonal): a
+        ``B x M x 1 x d`` layout would make every point multiply its own copy of
+        each GP's ``n x n`` cache (measured 6x slower at B = 256, n = 100).
+        """
+        batch, d = X.shape[:-2], X.shape[-1]
+        post = self.model.posterior(X.reshape(-1, d), observation_noise=self.reference_variance)  # M x B x 1
+        m_g = post.mean.squeeze(-1).transpose(-1, -2).reshape(*batch, -1)
+        v_g = post.variance.squeeze(-1).transpose(-1, -2).reshape(*batch, -1).clamp_min(1e-30)
         m = self.eta - 0.5 * m_g**2
         v = m_g**2 * v_g + self.noise
         return m, v
