@@ -5,9 +5,13 @@
 All three maximise −f (the functions are minimisation problems). Each run
 starts from 3 uniform random points (the FITBO reference code starts from 3), then proposes one point at a time until `--evaluations`
 points are observed; observations get Gaussian noise of std `--noise` times
-the function's range. Reported: simple regret f(x̂) − f* of the best observed
-point (true value, so noise does not flatter), median and quartiles over
-seeds, and the median seconds per proposal (model fit + acquisition
+the function's range. Reported, median and quartiles over seeds, two simple
+regrets f(x̂) − f* (true values, so noise does not flatter): x̂ the best
+observed point, and x̂ the recommendation, the maximiser of the posterior
+mean of one BoTorch `SingleTaskGP` fitted to all 50 observations (the same
+recommender for every method; information-based methods such as FITBO spend
+evaluations on learning where the optimum is, and their papers score the
+recommendation); and the median seconds per proposal (model fit + acquisition
 optimisation). Writes benchmarks/results/fitbo_test_functions.{md,json}.
 
 Runs go `--jobs` at a time, one process and `--threads` torch threads each.
@@ -19,7 +23,9 @@ The methods share everything but the acquisition: inputs scaled to the unit
 cube, outputs standardised. UCB and EI use BoTorch's `SingleTaskGP` with its
 default priors, refitted each step; UCB has β = 4 (κ = 2, as FPO); EI is
 `LogExpectedImprovement`. FITBO uses `FITBOSampler` (M chains, warm-started)
-on an ARD SE kernel and the moment-matched `FITBO` acquisition.
+on an ARD SE kernel and the moment-matched `FITBO` acquisition; `fitbo` samples
+with the SPEC's linearised likelihood, `fitbo-warped` with the exact
+warped-GP likelihood (`warped_log_likelihood`).
 """
 
 from __future__ import annotations
@@ -35,7 +41,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from botorch.acquisition import LogExpectedImprovement, UpperConfidenceBound
+from botorch.acquisition import LogExpectedImprovement, PosteriorMean, UpperConfidenceBound
 from botorch.fit import fit_gpytorch_mll
 from botorch.models import SingleTaskGP
 from botorch.models.transforms.outcome import Standardize
@@ -77,6 +83,7 @@ def propose(method: str, X01: torch.Tensor, y: torch.Tensor, state: dict, seed: 
         fam = ard_rbf_family(d)
         if "sampler" not in state:
             state["sampler"] = FITBOSampler(fam, state["M"], burn_in=state["burn_in"], warm_burn_in=state["warm"],
+                                            likelihood="warped" if method == "fitbo-warped" else "linearised",
                                             seed=seed)
         samples = state["sampler"].sample(X01, ys)
         acq = FITBO(*build_g_model(X01, ys, samples, fam))
@@ -107,12 +114,27 @@ def run_one(name, method, seed, evaluations, noise_frac, args):
         times.append(time.perf_counter() - t)
         yn, fn = observe(u)
         U, y, fx = torch.cat([U, u]), torch.cat([y, yn]), torch.cat([fx, fn])
-    best = int(torch.argmax(y))  # the point a user would pick: the best noisy observation
+    best = int(torch.argmax(y))  # the point a user would pick without a model: the best noisy observation
+    u_rec = recommend(U, y, seed, args.restarts, args.raw_samples)
     return {"problem": name, "method": method, "seed": seed, "regret": float(fx[best] - f_star),
+            "recommended_regret": float(f(to_x(u_rec)).reshape(()) - f_star),
             "best_true_regret": float(fx.min() - f_star), "seconds_per_proposal": float(np.median(times))}
 
 
-SETTINGS = ("evaluations", "noise", "restarts", "raw_samples", "fitbo_samples", "fitbo_burn_in",
+def recommend(X01: torch.Tensor, y: torch.Tensor, seed: int, restarts: int, raw: int) -> torch.Tensor:
+    """The maximiser of the posterior mean of a GP fitted to all the data (the same for every method)."""
+    d = X01.shape[-1]
+    model = SingleTaskGP(X01, y.unsqueeze(-1), outcome_transform=Standardize(m=1))
+    fit_gpytorch_mll(ExactMarginalLogLikelihood(model.likelihood, model))
+    bounds = torch.stack([torch.zeros(d), torch.ones(d)]).to(torch.float64)
+    cand, _ = optimize_acqf(PosteriorMean(model), bounds=bounds, q=1, num_restarts=restarts, raw_samples=raw,
+                            options={"seed": seed, "maxiter": 200})
+    return cand.detach().reshape(1, d)
+
+
+METHODS = ("fitbo", "fitbo-warped", "ucb", "ei")
+METRICS_VERSION = 2  # 2: the recommended point's regret is recorded too (cached rows of other versions rerun)
+SETTINGS = ("metrics_version", "evaluations", "noise", "restarts", "raw_samples", "fitbo_samples", "fitbo_burn_in",
             "fitbo_warm_burn_in", "threads")
 
 
@@ -125,7 +147,7 @@ def _worker(job):
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--problems", nargs="+", default=["forrester", "branin", "hartmann6"])
-    p.add_argument("--methods", nargs="+", default=["fitbo", "ucb", "ei"])
+    p.add_argument("--methods", nargs="+", default=list(METHODS))
     p.add_argument("--seeds", type=int, default=10)
     p.add_argument("--evaluations", type=int, default=50)
     p.add_argument("--noise", type=float, default=0.001, help="noise std as a fraction of the function's range")
@@ -143,8 +165,8 @@ def main(argv=None):
         if name not in known:
             p.error(f"--problems: unknown problem {name!r}; expected some of {sorted(known)}")
     for method in args.methods:
-        if method not in ("fitbo", "ucb", "ei"):
-            p.error(f"--methods: unknown method {method!r}; expected some of ['ei', 'fitbo', 'ucb']")
+        if method not in METHODS:
+            p.error(f"--methods: unknown method {method!r}; expected some of {sorted(METHODS)}")
     for flag in ("seeds", "jobs", "threads", "fitbo_samples", "restarts", "raw_samples"):
         if getattr(args, flag) < 1:
             p.error(f"--{flag.replace('_', '-')}: expected a positive integer, got {getattr(args, flag)}")
@@ -153,7 +175,7 @@ def main(argv=None):
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     cache = Path(f"{out}.runs.jsonl")
-    settings = {k: getattr(args, k) for k in SETTINGS}
+    settings = {k: getattr(args, k) for k in SETTINGS if k != "metrics_version"} | {"metrics_version": METRICS_VERSION}
     done = {}
     if cache.exists():
         for line in cache.read_text().splitlines():
@@ -172,14 +194,16 @@ def main(argv=None):
             done[(row["problem"], row["method"], row["seed"])] = row
             print({k: v for k, v in row.items() if k != "settings"}, flush=True)
     rows = [done[k] for k in wanted]
-    table = ["| problem | method | simple regret: Q1 / median / Q3 | seconds per proposal (median) |",
-             "|---|---|---|---|"]
+    table = ["| problem | method | regret of the best observation: Q1 / median / Q3 | "
+             "regret of the recommendation: Q1 / median / Q3 | seconds per proposal (median) |",
+             "|---|---|---|---|---|"]
+    quart = lambda v: " / ".join(f"{q:.3g}" for q in np.percentile(v, [25, 50, 75]))  # noqa: E731
     for name in args.problems:
         for method in args.methods:
             r = [x for x in rows if x["problem"] == name and x["method"] == method]
-            q = np.percentile([x["regret"] for x in r], [25, 50, 75])
             sec = np.median([x["seconds_per_proposal"] for x in r])
-            table.append(f"| {name} | {method} | {q[0]:.4g} / {q[1]:.4g} / {q[2]:.4g} | {sec:.2f} |")
+            table.append(f"| {name} | {method} | {quart([x['regret'] for x in r])} | "
+                         f"{quart([x['recommended_regret'] for x in r])} | {sec:.2f} |")
     cmd = shlex.join(["python", "benchmarks/fitbo_test_functions.py", *(argv if argv is not None else sys.argv[1:])])
     note = (f"\n{args.seeds} seeds, {args.evaluations} evaluations (3 initial), noise std {args.noise} × range, "
             f"{args.threads} torch thread(s) per run, {args.jobs} run(s) at a time on {os.cpu_count()} CPU(s); "

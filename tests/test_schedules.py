@@ -124,6 +124,8 @@ def test_bo_schedule_bad_arguments():
         BOSchedule(v, kappa=-1.0)
     with pytest.raises(ValueError, match="refit_every"):
         BOSchedule(v, refit_every=0)
+    with pytest.raises(ValueError, match="fitbo_likelihood"):
+        BOSchedule(v, acquisition="fitbo", fitbo_likelihood="exact")
     with pytest.raises(ValueError, match="simplex"):
         BOSchedule(DiscreteVariable([0.0, 1.0, 2.0], [0.5, 0.3, 0.2]))
     s = BOSchedule(v)

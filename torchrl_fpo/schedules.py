@@ -138,6 +138,7 @@ class BOSchedule(PsiSchedule):
         fitbo_max_points: Observations FITBO uses, the most recent (``None``: all): both the
             hyperparameter sampling and the g-GPs of the acquisition condition on this window.
         fitbo_reference_variance: FITBO with the reference code's variant of v.
+        fitbo_likelihood: The sampler's likelihood, ``"linearised"`` (SPEC §8) or ``"warped"``.
     """
 
     def __init__(self, variable: EnvVariable, acquisition: str = "ucb", fingerprint: str = "state", *,
@@ -145,7 +146,7 @@ class BOSchedule(PsiSchedule):
                  raw_samples: int = 256, maxiter: int = 200, seed: int = 0, obs_key: str = "observation",
                  action_key: str = "action", fitbo_samples: int = 20, fitbo_burn_in: int = 300,
                  fitbo_warm_burn_in: int = 10, fitbo_max_points: int | None = 100,
-                 fitbo_reference_variance: bool = False):
+                 fitbo_reference_variance: bool = False, fitbo_likelihood: str = "linearised"):
         super().__init__(variable)
         if acquisition not in ("ucb", "fitbo"):
             raise ValueError(f"acquisition must be 'ucb' or 'fitbo', got {acquisition!r}")
@@ -174,6 +175,9 @@ class BOSchedule(PsiSchedule):
         self.fitbo_samples, self.fitbo_burn_in = fitbo_samples, fitbo_burn_in
         self.fitbo_warm_burn_in, self.fitbo_reference_variance = fitbo_warm_burn_in, fitbo_reference_variance
         self.fitbo_max_points = fitbo_max_points
+        if fitbo_likelihood not in ("linearised", "warped"):
+            raise ValueError(f"fitbo_likelihood must be 'linearised' or 'warped', got {fitbo_likelihood!r}")
+        self.fitbo_likelihood = fitbo_likelihood
         self._sampler: FITBOSampler | None = None
         self._fitbo = None  # (g-model, eta, noise)
         self._fgp_cache: tuple[object, torch.Tensor] | None = None  # (the evaluation it came from, fingerprint)
@@ -250,7 +254,7 @@ class BOSchedule(PsiSchedule):
         if self._sampler is None:
             self._sampler = FITBOSampler(family, self.fitbo_samples, burn_in=self.fitbo_burn_in,
                                          warm_burn_in=self.fitbo_warm_burn_in, max_points=self.fitbo_max_points,
-                                         seed=self.seed)
+                                         likelihood=self.fitbo_likelihood, seed=self.seed)
         if self.fitbo_max_points is not None and X.shape[0] > self.fitbo_max_points:
             # the most recent window, for the hyperparameters and the g-GPs alike: the acquisition's exact
             # variance costs O(M·n²) per test point, so this is what bounds the proposal time

@@ -25,19 +25,20 @@ def test_tiny_run_writes_table_and_resumes(tmp_path, capsys):
     out = tmp_path / "fitbo"
     bench.main([*TINY, "--out", str(out)])
     rows = json.loads(Path(f"{out}.json").read_text())["rows"]
-    assert {r["method"] for r in rows} == {"fitbo", "ucb", "ei"}
+    assert {r["method"] for r in rows} == {"fitbo", "fitbo-warped", "ucb", "ei"}
     for r in rows:
         assert r["regret"] >= r["best_true_regret"] >= -1e-9  # regrets are measured against the true optimum
+        assert r["recommended_regret"] >= -1e-9
         assert r["seconds_per_proposal"] > 0
     table = Path(f"{out}.md").read_text()
-    assert "| forrester | fitbo |" in table and "Command: `python benchmarks/fitbo_test_functions.py" in table
-    assert len(Path(f"{out}.runs.jsonl").read_text().splitlines()) == 3
+    assert "| forrester | fitbo |" in table and "regret of the recommendation" in table and "Command: `python benchmarks/fitbo_test_functions.py" in table
+    assert len(Path(f"{out}.runs.jsonl").read_text().splitlines()) == 4
     capsys.readouterr()
     bench.main([*TINY, "--out", str(out)])  # same settings: every run comes from the cache
-    assert "3 of 3 runs already" in capsys.readouterr().out
+    assert "4 of 4 runs already" in capsys.readouterr().out
     assert json.loads(Path(f"{out}.json").read_text())["rows"] == rows
     bench.main([*TINY, "--evaluations", "6", "--methods", "ucb", "--out", str(out)])  # new settings: rerun
-    assert len(Path(f"{out}.runs.jsonl").read_text().splitlines()) == 4
+    assert len(Path(f"{out}.runs.jsonl").read_text().splitlines()) == 5
 
 
 @pytest.mark.parametrize("bad, msg", [(["--problems", "rosenbrock"], "--problems"), (["--methods", "pi"], "--methods"),

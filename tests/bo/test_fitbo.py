@@ -7,7 +7,7 @@ from scipy import integrate, stats
 
 from torchrl_fpo.bo.fitbo import (
     FITBO, FITBOPriors, FITBOSampler, FITBOSamples, ard_rbf_family, build_g_model, elliptical_slice_step,
-    fitbo_information, linearised_log_likelihood, mixture_moments,
+    fitbo_information, linearised_log_likelihood, mixture_moments, warped_log_likelihood,
 )
 
 
@@ -122,6 +122,50 @@ def test_linearised_likelihood_matches_a_direct_computation():
     C = torch.diag(m_g) @ K @ torch.diag(m_g) + nz * torch.eye(6, dtype=torch.float64)
     ref = torch.distributions.MultivariateNormal(eta - 0.5 * m_g**2, C).log_prob(y)
     assert float(ll) == pytest.approx(float(ref), rel=1e-8)
+
+
+def test_warped_likelihood_matches_a_direct_computation():
+    X, y = _toy(8)
+    fam = ard_rbf_family(1)
+    z = torch.tensor([[math.log(0.2), math.log(1.5), math.log(2e-3), math.log(0.4)],
+                      [math.log(0.5), math.log(0.3), math.log(1e-2), math.log(1.1)]], dtype=torch.float64)
+    ll = warped_log_likelihood(z, fam.distances(X), y)
+    for j in range(2):
+        ls, os, nz, xi = z[j].exp()
+        K = os * torch.exp(-0.5 * (X - X.T) ** 2 / ls**2) + nz * torch.eye(8, dtype=torch.float64)
+        g = torch.sqrt(2 * (y.max() + xi - y))
+        direct = torch.distributions.MultivariateNormal(torch.zeros(8, dtype=torch.float64), K).log_prob(g) \
+            - torch.log(g).sum()
+        assert ll[j].item() == pytest.approx(direct.item(), rel=1e-10)
+
+
+def test_warped_likelihood_is_a_density_in_y():
+    """One observation: ∫ exp(ll) dy over y < η is ½ (the root g > 0 carries half of g's mass)."""
+    z = torch.tensor([[0.0, math.log(1.3), math.log(1e-2), 0.0]], dtype=torch.float64)  # ℓ, σ², σ_n², log ξ
+    D = torch.zeros(1, 1, 1, dtype=torch.float64)
+    y_max = 0.7  # η = y_max + ξ only depends on the largest observation: hold it at the observed y itself
+
+    def density(y):  # the single observation is its own y_max, so parameterise by η directly
+        eta = y_max + 1.0
+        g2 = 2 * (eta - y)
+        var = 1.3 + 1e-2
+        return math.exp(-0.5 * g2 / var) / math.sqrt(2 * math.pi * var) / math.sqrt(g2)
+
+    total = integrate.quad(density, -np.inf, y_max + 1.0, limit=200)[0]
+    assert total == pytest.approx(0.5, rel=1e-6)
+    # and the implementation agrees with this density at the data (y = y_max, η = y_max + ξ, ξ = 1)
+    ll = warped_log_likelihood(z, D, torch.tensor([y_max], dtype=torch.float64))
+    assert ll.item() == pytest.approx(math.log(density(y_max)), rel=1e-10)
+
+
+def test_sampler_likelihood_choice():
+    X, y = _toy(10)
+    fam = ard_rbf_family(1)
+    lin = FITBOSampler(fam, 4, burn_in=40, seed=0).sample(X, y)
+    warp = FITBOSampler(fam, 4, burn_in=40, likelihood="warped", seed=0).sample(X, y)
+    assert not torch.equal(lin.flat(), warp.flat())
+    with pytest.raises(ValueError, match="likelihood"):
+        FITBOSampler(fam, 4, likelihood="exact")
 
 
 def test_warped_moments_match_a_direct_computation():

@@ -39,7 +39,7 @@ from torchrl_fpo.bo.model import FPOInputs
 
 __all__ = [
     "FITBOPriors", "FITBOSamples", "KernelFamily", "ard_rbf_family", "fpo_kernel_family",
-    "elliptical_slice_step", "FITBOSampler", "linearised_log_likelihood", "mixture_moments",
+    "elliptical_slice_step", "FITBOSampler", "linearised_log_likelihood", "warped_log_likelihood", "mixture_moments",
     "fitbo_information", "build_g_model", "FITBO",
 ]
 
@@ -220,6 +220,34 @@ def linearised_log_likelihood(z: torch.Tensor, D: torch.Tensor, y: torch.Tensor)
     return torch.where(bad, torch.full_like(ll, -math.inf), ll)
 
 
+def warped_log_likelihood(z: torch.Tensor, D: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+    """The exact log-likelihood of y under the warped model: log N(g; 0, K + σ_n²·I) − Σ_i log g_i.
+
+    With ``g = √(2(η − y))`` and g ~ GP(0, k) observed with noise σ_n², the
+    density of y is that of g times the Jacobian |dg/dy| = 1/g (a warped GP).
+    Unlike :func:`linearised_log_likelihood`, whose mean η − ½·m_g² is fitted
+    to the same data it scores (so it cannot tell a vanishing output scale
+    from a good one), this penalises a kernel that cannot produce the g values.
+    The root g > 0 carries half of g's Gaussian mass, so the density integrates
+    to 2⁻ⁿ: a constant, irrelevant to the hyperparameters' posterior.
+    Same arguments and return as :func:`linearised_log_likelihood`.
+    """
+    s = FITBOSamples.from_flat(z)
+    K = KernelFamily.gram(D, s.log_lengthscales.exp(), s.log_outputscale.exp())  # M x n x n
+    K.diagonal(dim1=-2, dim2=-1).add_(s.log_noise.exp()[:, None])
+    eta = y.max() + s.log_xi.exp()[:, None]
+    g = torch.sqrt(2.0 * (eta - y))  # M x n
+    L, info = torch.linalg.cholesky_ex(K)
+    alpha = torch.linalg.solve_triangular(L, g.unsqueeze(-1), upper=False).squeeze(-1)
+    ll = -0.5 * (alpha**2).sum(-1) - torch.log(torch.diagonal(L, dim1=-2, dim2=-1)).sum(-1) \
+        - torch.log(g).sum(-1) - 0.5 * y.shape[-1] * math.log(2 * math.pi)
+    bad = (info != 0) | ~torch.isfinite(ll)
+    return torch.where(bad, torch.full_like(ll, -math.inf), ll)
+
+
+LIKELIHOODS = {"linearised": linearised_log_likelihood, "warped": warped_log_likelihood}
+
+
 def elliptical_slice_step(x: torch.Tensor, prior_mean: torch.Tensor, prior_std: torch.Tensor,
                           log_lik: Callable[[torch.Tensor], torch.Tensor], cur_ll: torch.Tensor,
                           generator: torch.Generator, max_shrinks: int = 100) -> tuple[torch.Tensor, torch.Tensor]:
@@ -279,12 +307,15 @@ class FITBOSampler:
         num_samples: M.
         burn_in, warm_burn_in: Steps of the first and of later calls.
         max_points: Observations the likelihood uses (the most recent ones); ``None``: all.
+        likelihood: ``"linearised"`` (SPEC §8, the default) or ``"warped"``
+            (:func:`warped_log_likelihood`; see the README's FITBO benchmark for why).
         priors: The log-hyperparameter priors.
         seed: Seeds the chains.
     """
 
     def __init__(self, family: KernelFamily, num_samples: int = 20, *, burn_in: int = 300, warm_burn_in: int = 10,
-                 max_points: int | None = 100, priors: FITBOPriors | None = None, seed: int = 0):
+                 max_points: int | None = 100, likelihood: str = "linearised", priors: FITBOPriors | None = None,
+                 seed: int = 0):
         if not isinstance(num_samples, int) or num_samples < 1:
             raise ValueError(f"num_samples must be a positive int, got {num_samples!r}")
         if burn_in < 1 or warm_burn_in < 1:
@@ -294,6 +325,9 @@ class FITBOSampler:
         if max_points is not None and (not isinstance(max_points, int) or max_points < 2):
             raise ValueError(f"max_points must be an int >= 2 or None, got {max_points!r}")
         self.burn_in, self.warm_burn_in, self.max_points = burn_in, warm_burn_in, max_points
+        if likelihood not in LIKELIHOODS:
+            raise ValueError(f"likelihood must be one of {sorted(LIKELIHOODS)}, got {likelihood!r}")
+        self.likelihood = likelihood
         self.priors = priors if priors is not None else FITBOPriors()
         self.generator = torch.Generator().manual_seed(int(seed))
         self.state: torch.Tensor | None = None
@@ -311,8 +345,10 @@ class FITBOSampler:
 
         D = self.family.distances(X)
 
+        log_lik_fn = LIKELIHOODS[self.likelihood]
+
         def log_lik(z):
-            return linearised_log_likelihood(z, D, y)
+            return log_lik_fn(z, D, y)
 
         ll = log_lik(x)
         if not torch.isfinite(ll).all():  # e.g. a warm state that no longer fits: restart those chains

@@ -14,4 +14,5 @@ schedule:
   fitbo_warm_burn_in: 10      # later calls continue the chains
   fitbo_max_points: 100       # hyperparameters sampled on the most recent points (bounded cost)
   fitbo_reference_variance: false
+  fitbo_likelihood: linearised  # SPEC §8; 'warped': the exact warped-GP likelihood (README, FITBO benchmark)
 processor: null
