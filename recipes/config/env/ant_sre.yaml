@@ -10,7 +10,7 @@ options:                    # passed to torchrl_fpo.envs.make_env
   rare_prob: 0.05
   horizon: ${env.horizon}
   num_workers: 1            # processes stepping the rows (ParallelEnv workers measured slower here)
-  num_threads: 1            # 2 threads: 1.85x in one standalone measurement, 0.8x inside benchmarks/collection.py; unsettled
+  num_threads: 1            # 2 threads measured 1.02x one thread in benchmarks/collection.py (README, Speed)
 eval_options:               # J-estimation envs: one process, so every rollout index shares its reset seed (CRN)
   num_workers: 1
 policy:
