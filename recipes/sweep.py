@@ -52,6 +52,9 @@ PAPER_ANT = {
 PAPER = {"cliff_walker": PAPER_CLIFF, "half_cheetah_sre": PAPER_CHEETAH, "ant_sre": PAPER_ANT}
 
 
+PSI_SMOOTH = 10  # iterations averaged per point of the ψ plot
+
+
 def _plot_psi(env: str, runs: list[dict], path: Path) -> None:
     """The mean of q_ψ per iteration (the paper's Fig. 2c / 3c / 4c) against the mean of p(θ)."""
     _, variable = make_base_env(env, 1)
@@ -64,7 +67,8 @@ def _plot_psi(env: str, runs: list[dict], path: Path) -> None:
     else:
         mean = lambda row: row[names[0]] / (row[names[0]] + row[names[1]])  # noqa: E731  (Beta mean)
         prior, label = float(variable.prior.mean), "mean of q_ψ (Beta(ψ₁, ψ₂))"
-    plot_psi_mean(runs, path, mean, prior, title=f"{env}: ψ schedule (median and quartiles over seeds)", label=label)
+    plot_psi_mean(runs, path, mean, prior, title=f"{env}: ψ schedule\n{PSI_SMOOTH}-iteration moving average, "
+                  "median and quartiles over seeds", label=label, smooth=PSI_SMOOTH)
 
 
 def main(argv=None):
@@ -111,7 +115,10 @@ def main(argv=None):
     table = results_table(runs)
     md = format_markdown(table, PAPER.get(args.env))
     (out / "table.md").write_text(md + "\n")
-    (out / "results.json").write_text(json.dumps({"table": table, "sweep_wall_s": None if args.report_only else sweep_wall,
+    if args.report_only:  # keep the wall time of the last sweep that ran
+        prev = out / "results.json"
+        sweep_wall = json.loads(prev.read_text()).get("sweep_wall_s") if prev.exists() else None
+    (out / "results.json").write_text(json.dumps({"table": table, "sweep_wall_s": sweep_wall,
                                                   "runs": [{k: v for k, v in r.items() if k not in ("metrics", "config")}
                                                            for r in runs]}, indent=2))
     plot_learning_curves(runs, out / "learning_curves.png", title=f"{args.env}: median and quartiles over seeds")

@@ -2,7 +2,9 @@ import json
 
 import pytest
 
-from torchrl_fpo.reporting import format_markdown, load_runs, plot_learning_curves, quartiles, results_table
+from torchrl_fpo.reporting import (
+    format_markdown, load_runs, moving_average, plot_learning_curves, plot_psi_mean, quartiles, results_table,
+)
 
 
 def test_quartiles_by_hand():
@@ -38,3 +40,24 @@ def test_table_and_plot(tmp_path):
     assert "| random | 1 | 7.0 / 7.0 / 7.0 |" in md and md.count("\n") == 3
     png = plot_learning_curves(runs, tmp_path / "curves.png")
     assert png.stat().st_size > 5000 and png.read_bytes()[:4] == b"\x89PNG"
+
+
+def test_moving_average_against_a_loop():
+    import numpy as np
+
+    ys = np.random.default_rng(0).normal(size=(3, 20))
+    out = moving_average(ys, 4)
+    ref = np.array([[ys[r, i - 3 : i + 1].mean() for i in range(3, 20)] for r in range(3)])
+    assert out.shape == (3, 17) and np.allclose(out, ref)
+    assert np.allclose(moving_average(ys, 1), ys)
+    with pytest.raises(ValueError, match="window"):
+        moving_average(ys, 0)
+    with pytest.raises(ValueError, match="longer"):
+        moving_average(ys, 21)
+
+
+def test_psi_plot_smooths_and_survives_short_runs(tmp_path):
+    runs = [{"method": "m", "metrics": [{"psi_p1": 0.1 * i} for i in range(5)]}]
+    for smooth in (1, 3, 10):  # a window longer than the run falls back to the run's length
+        path = plot_psi_mean(runs, tmp_path / f"psi{smooth}.png", lambda row: row["psi_p1"], 0.05, smooth=smooth)
+        assert path.stat().st_size > 0

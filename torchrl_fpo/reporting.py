@@ -128,13 +128,29 @@ def plot_learning_curves(runs: list[dict], path: str | Path, title: str = "", x:
     return _band_plot(series, path, x.replace("_", " "), "J (expected return under p(θ))", title)
 
 
+def moving_average(ys: np.ndarray, window: int) -> np.ndarray:
+    """Trailing mean over ``window`` steps along the last axis (``"valid"``: ``n − window + 1`` values)."""
+    if not isinstance(window, int) or window < 1:
+        raise ValueError(f"window must be a positive int, got {window!r}")
+    ys = np.asarray(ys, dtype=float)
+    if ys.shape[-1] < window:
+        raise ValueError(f"window ({window}) is longer than the series ({ys.shape[-1]})")
+    c = np.cumsum(np.concatenate([np.zeros((*ys.shape[:-1], 1)), ys], -1), -1)
+    return (c[..., window:] - c[..., :-window]) / window
+
+
 def plot_psi_mean(runs: list[dict], path: str | Path, mean_of_psi, prior_mean: float, title: str = "",
-                  label: str = "mean of q_ψ") -> Path:
-    """The mean of q_ψ over iterations per method (median and quartiles), against the mean of p(θ)."""
+                  label: str = "mean of q_ψ", smooth: int = 1) -> Path:
+    """The mean of q_ψ over iterations per method (median and quartiles over runs), against the mean of p(θ).
+
+    ``smooth > 1`` first takes each run's trailing moving average over that many
+    iterations (a BO schedule jumps every iteration; the average shows where it dwells).
+    """
     series = {}
     for method in sorted({r["method"] for r in runs}):
         rs = [r for r in runs if r["method"] == method and r["metrics"]]
         n = min(len(r["metrics"]) for r in rs)
         ys = np.array([[mean_of_psi(row) for row in r["metrics"][:n]] for r in rs])
-        series[method] = (np.arange(1, n + 1), ys)
+        w = min(smooth, n)
+        series[method] = (np.arange(w, n + 1), moving_average(ys, w))
     return _band_plot(series, path, "iteration", label, title, hline=(prior_mean, "mean of p(θ)"))
