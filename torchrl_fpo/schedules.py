@@ -20,7 +20,7 @@ import torch
 
 from botorch.models.transforms.input import Normalize
 
-from torchrl_fpo.bo.fitbo import FITBO, FITBOSampler, build_g_model, fpo_kernel_family
+from torchrl_fpo.bo.fitbo import FITBO, LIKELIHOODS, FITBOSampler, build_g_model, fpo_kernel_family
 from torchrl_fpo.bo.model import FPOInputs, fit_fpo_gp, gp_hyperparameters, hyperparameter_state, make_fpo_gp
 from torchrl_fpo.bo.proposal import maximize_over_psi, ucb
 from torchrl_fpo.evaluation import ExpectedReturnResult
@@ -175,8 +175,8 @@ class BOSchedule(PsiSchedule):
         self.fitbo_samples, self.fitbo_burn_in = fitbo_samples, fitbo_burn_in
         self.fitbo_warm_burn_in, self.fitbo_reference_variance = fitbo_warm_burn_in, fitbo_reference_variance
         self.fitbo_max_points = fitbo_max_points
-        if fitbo_likelihood not in ("linearised", "warped"):
-            raise ValueError(f"fitbo_likelihood must be 'linearised' or 'warped', got {fitbo_likelihood!r}")
+        if fitbo_likelihood not in LIKELIHOODS:
+            raise ValueError(f"fitbo_likelihood must be one of {sorted(LIKELIHOODS)}, got {fitbo_likelihood!r}")
         self.fitbo_likelihood = fitbo_likelihood
         self._sampler: FITBOSampler | None = None
         self._fitbo = None  # (g-model, eta, noise)

@@ -200,7 +200,6 @@ def linearised_log_likelihood(z: torch.Tensor, D: torch.Tensor, y: torch.Tensor)
         A ``M`` tensor (−inf where a Cholesky factorisation fails).
     """
     s = FITBOSamples.from_flat(z)
-    n = y.shape[-1]
     K = KernelFamily.gram(D, s.log_lengthscales.exp(), s.log_outputscale.exp())  # M x n x n
     noise = s.log_noise.exp()[:, None]
     eta = y.max() + s.log_xi.exp()[:, None]  # M x 1
@@ -212,12 +211,15 @@ def linearised_log_likelihood(z: torch.Tensor, D: torch.Tensor, y: torch.Tensor)
     C = K.mul_(m_g.unsqueeze(-1)).mul_(m_g.unsqueeze(-2))  # diag(m_g)·K·diag(m_g), reusing K's buffer
     C.diagonal(dim1=-2, dim2=-1).add_(noise)
     L_c, info_c = torch.linalg.cholesky_ex(C)
-    r = (y - (eta - 0.5 * m_g**2)).unsqueeze(-1)
-    alpha = torch.linalg.solve_triangular(L_c, r, upper=False).squeeze(-1)
-    ll = -0.5 * (alpha**2).sum(-1) - torch.log(torch.diagonal(L_c, dim1=-2, dim2=-1)).sum(-1) \
-        - 0.5 * n * math.log(2 * math.pi)
-    bad = (info_a != 0) | (info_c != 0) | ~torch.isfinite(ll)
-    return torch.where(bad, torch.full_like(ll, -math.inf), ll)
+    return _gaussian_log_density(L_c, y - (eta - 0.5 * m_g**2), (info_a != 0) | (info_c != 0))
+
+
+def _gaussian_log_density(L: torch.Tensor, r: torch.Tensor, failed: torch.Tensor) -> torch.Tensor:
+    """log N(r; 0, L·Lᵀ) per batch row (``L``: ``M x n x n``, ``r``: ``M x n``); −inf where ``failed`` or not finite."""
+    alpha = torch.linalg.solve_triangular(L, r.unsqueeze(-1), upper=False).squeeze(-1)
+    ll = -0.5 * (alpha**2).sum(-1) - torch.log(torch.diagonal(L, dim1=-2, dim2=-1)).sum(-1) \
+        - 0.5 * r.shape[-1] * math.log(2 * math.pi)
+    return torch.where(failed | ~torch.isfinite(ll), torch.full_like(ll, -math.inf), ll)
 
 
 def warped_log_likelihood(z: torch.Tensor, D: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
@@ -238,11 +240,7 @@ def warped_log_likelihood(z: torch.Tensor, D: torch.Tensor, y: torch.Tensor) -> 
     eta = y.max() + s.log_xi.exp()[:, None]
     g = torch.sqrt(2.0 * (eta - y))  # M x n
     L, info = torch.linalg.cholesky_ex(K)
-    alpha = torch.linalg.solve_triangular(L, g.unsqueeze(-1), upper=False).squeeze(-1)
-    ll = -0.5 * (alpha**2).sum(-1) - torch.log(torch.diagonal(L, dim1=-2, dim2=-1)).sum(-1) \
-        - torch.log(g).sum(-1) - 0.5 * y.shape[-1] * math.log(2 * math.pi)
-    bad = (info != 0) | ~torch.isfinite(ll)
-    return torch.where(bad, torch.full_like(ll, -math.inf), ll)
+    return _gaussian_log_density(L, g, info != 0) - torch.log(g).sum(-1)  # the Jacobian |dg/dy| = 1/g
 
 
 LIKELIHOODS = {"linearised": linearised_log_likelihood, "warped": warped_log_likelihood}
