@@ -5,8 +5,9 @@
     python recipes/train.py -m env=cliff_walker method=naive,random seed='range(5)'
 
 Each run writes into its folder ``metrics.csv`` (one row per iteration),
-``summary.json`` (final J of the stochastic policy and of its mean action,
-the resolved config) and TorchRL's CSV logs under ``logs/``.
+``summary.json`` (final J of the stochastic policy and of its mean action; for
+discrete θ also the final return, episode length and velocity per θ value,
+``final_R_theta_<θ>`` etc.; the resolved config) and TorchRL's CSV logs under ``logs/``.
 """
 
 from __future__ import annotations
@@ -108,6 +109,8 @@ def run(cfg: DictConfig, run_dir: str | os.PathLike) -> dict:
         final[name] = res.value
         final[f"{name}_error"] = res.error
         final[f"{name}_steps"] = res.num_steps
+        if not deterministic:
+            final["per_node"] = res.per_node("final_")  # discrete θ: the return, length, velocity per θ_l
 
     summary = {
         "env": cfg.env.name,
@@ -121,6 +124,7 @@ def run(cfg: DictConfig, run_dir: str | os.PathLike) -> dict:
         "final_J_mean_action": final["final_J_mean_action"],
         "final_J_mean_action_error": final["final_J_mean_action_error"],
         "final_eval_steps": final["final_J_steps"] + final["final_J_mean_action_steps"],
+        **final["per_node"],
         "policy_parameters": count_parameters(actor),
         "train_wall_s": train_wall,
         "wall_s": time.perf_counter() - start,

@@ -4,6 +4,8 @@ import numpy as np
 import pytest
 import torch
 from scipy import integrate
+from tensordict import TensorDict
+from torchrl.data import Unbounded
 
 from torchrl_fpo.envs import CliffWalkerEnv
 from torchrl_fpo.evaluation import ExpectedReturn, first_episode_mask, gauss_kronrod_15, kronrod_interval
@@ -96,6 +98,45 @@ def test_enumeration_is_the_exact_sum():
     assert res.error == pytest.approx(0.0, abs=1e-9)
     assert res.rollouts.shape[0] == 2 * 5  # m = 5 per value, one batched rollout
     assert torch.allclose(res.node_weights, torch.tensor([0.98, 0.02], dtype=torch.float64))
+
+
+class _LengthVelocityEnv(ThetaReturnEnv):
+    """Episodes of length θ (an integer θ), reward 1 per step, forward velocity t at step t."""
+
+    def __init__(self, batch_size):
+        super().__init__(batch_size, lambda t: t, episode_len=0)
+        self.observation_spec["x_velocity"] = Unbounded((*self.batch_size, 1))
+
+    def _reset(self, td, **kw):
+        return super()._reset(td, **kw).set("x_velocity", torch.zeros(*self.batch_size, 1))
+
+    def _step(self, td):
+        t = td.get("t") + 1
+        last = t >= td.get("theta")
+        return TensorDict({"observation": td.get("observation"), "theta": td.get("theta"), "t": t, "x_velocity": t,
+                           "reward": torch.ones_like(t), "done": last, "terminated": last,
+                           "truncated": torch.zeros_like(last)}, self.batch_size)
+
+
+def test_per_node_diagnostics_of_an_enumeration():
+    var = DiscreteVariable([2.0, 4.0], [0.98, 0.02])
+    res = _estimator(lambda t: t**2 + 1, var)(_zero_policy)
+    assert res.per_node() == {"R_theta_2": pytest.approx(5.0), "len_theta_2": 1.0,  # one-step episodes
+                              "R_theta_4": pytest.approx(17.0), "len_theta_4": 1.0}
+    # lengths and velocities from a direct count: θ = 2 runs 2 steps (v = 1, 2), θ = 5 runs 5 (v = 1..5)
+    var = DiscreteVariable([2.0, 5.0], [0.5, 0.5])
+    est = ExpectedReturn(lambda b: _LengthVelocityEnv(b), var, max_steps=6, rollouts_per_node=3)
+    d = est(_zero_policy).per_node("final_")
+    assert d == {"final_R_theta_2": 2.0, "final_len_theta_2": 2.0, "final_v_theta_2": pytest.approx(1.5),
+                 "final_R_theta_5": 5.0, "final_len_theta_5": 5.0, "final_v_theta_5": pytest.approx(3.0)}
+    var = DiscreteVariable([-0.5, 1.0], [0.5, 0.5])
+    assert set(_estimator(lambda t: t, var)(_zero_policy).per_node()) == {
+        "R_theta_m0p5", "len_theta_m0p5", "R_theta_1", "len_theta_1"}
+
+
+def test_per_node_is_empty_for_quadrature():
+    res = _estimator(lambda t: t, BetaVariable((2.0, 1.0)), max_nodes=15)(_zero_policy)
+    assert res.per_node() == {}
 
 
 def test_first_episode_mask():

@@ -89,6 +89,8 @@ class ExpectedReturnResult:
         nodes: The θ of each node (enumeration: the support), ``K``.
         node_returns: Mean return at each node, ``K``.
         node_weights: Weight of each node in the estimate, ``K``.
+        enumeration: True for an enumeration over a discrete support (rollouts node-major,
+            ``m`` per node), False for quadrature.
     """
 
     value: float
@@ -98,6 +100,42 @@ class ExpectedReturnResult:
     nodes: torch.Tensor
     node_returns: torch.Tensor
     node_weights: torch.Tensor
+
+    enumeration: bool = True
+
+    def per_node(self, prefix: str = "") -> dict[str, float]:
+        """Per-θ diagnostics of an enumeration estimate (discrete θ), as flat scalars.
+
+        For each support value θ_l (tag: ``f"{θ_l:g}"`` with ``-`` → ``m`` and ``.`` → ``p``):
+        ``R_theta_<tag>`` the mean return R̂(θ_l), ``len_theta_<tag>`` the mean episode length
+        (short episodes at one θ show its terminations, e.g. the Ant's fragile penalty), and,
+        where the rollouts carry ``("next", "x_velocity")`` (the MuJoCo tasks),
+        ``v_theta_<tag>`` the mean forward velocity over the episodes' steps.
+
+        Args:
+            prefix: Prepended to every key (e.g. ``"final_"``).
+
+        Returns:
+            A dict of floats; empty for a quadrature estimate (its nodes change from call to call).
+        """
+        if not self.enumeration:
+            return {}
+        K, R = self.nodes.numel(), self.rollouts.shape[0]
+        if R % K:
+            raise ValueError(f"rollouts ({R} rows) are not a whole number per node ({K} nodes)")
+        mask = self.rollouts.get("mask").to(torch.float64).reshape(K, R // K, -1)
+        lengths = mask.sum(-1)  # ≥ 1: every episode has its first step
+        out = {}
+        vel = self.rollouts.get(("next", "x_velocity"), None)
+        if vel is not None:
+            v_mean = (vel.reshape(K, R // K, -1).to(torch.float64) * mask).sum((1, 2)) / lengths.sum(1)
+        for l in range(K):
+            tag = f"{float(self.nodes[l]):g}".replace("-", "m").replace(".", "p")
+            out[f"{prefix}R_theta_{tag}"] = float(self.node_returns[l])
+            out[f"{prefix}len_theta_{tag}"] = float(lengths[l].mean())
+            if vel is not None:
+                out[f"{prefix}v_theta_{tag}"] = float(v_mean[l])
+        return out
 
 
 class ExpectedReturn:
@@ -305,7 +343,7 @@ class ExpectedReturn:
         nodes = torch.cat([p["nodes"] for p in parts])
         weights = torch.cat([p["kw"] for p in parts]) * prior.log_prob(nodes).exp()
         return ExpectedReturnResult(value, err, rollouts, int(rollouts.get("mask").sum()), nodes,
-                                    torch.cat([p["means"] for p in parts]), weights)
+                                    torch.cat([p["means"] for p in parts]), weights, enumeration=False)
 
 
 def _is_plain_gaussian(policy: ProbabilisticTensorDictSequential) -> bool:

@@ -258,6 +258,7 @@ class FPOTrainer:
                     "eval_steps": eval_steps,
                     "J": ev.value,
                     "J_error": ev.error,
+                    **ev.per_node(),  # discrete θ: R̂, episode length (and velocity) per θ_l
                     **{name: float(v) for name, v in zip(self.variable.psi_names, psi)},
                     "kl": float(step["kl"]),
                     "step_fraction": float(step["step_fraction"]),

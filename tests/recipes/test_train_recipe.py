@@ -89,6 +89,15 @@ def test_mujoco_recipes_run(tmp_path, env, method, workers):
     if method == "enum":
         assert float(rows[0]["enum_steps_theta2"]) == float(rows[0]["enum_steps_theta4"]) == 40.0
     assert summary["policy_parameters"] > 10_000  # the (100, 100) policy
+    values = ("2", "4") if env == "half_cheetah_sre" else ("0", "1")
+    for v in values:  # per-θ diagnostics, every iteration and in the summary
+        for key in (f"R_theta_{v}", f"len_theta_{v}", f"v_theta_{v}"):
+            assert rows[-1][key] != "" and f"final_{key}" in summary, key
+        assert 1 <= summary[f"final_len_theta_{v}"] <= 20
+    # J is the p-weighted sum of the per-θ returns
+    p_rare = 0.02 if env == "half_cheetah_sre" else 0.05
+    J = (1 - p_rare) * summary[f"final_R_theta_{values[0]}"] + p_rare * summary[f"final_R_theta_{values[1]}"]
+    assert J == pytest.approx(summary["final_J"], rel=1e-6, abs=1e-6)
 
 
 def test_fixed_without_psi_fails_clearly(tmp_path):
