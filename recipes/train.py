@@ -93,7 +93,7 @@ def run(cfg: DictConfig, run_dir: str | os.PathLike) -> dict:
     trainer = FPOTrainer(env=env, actor=actor, loss=loss, schedule=schedule, evaluator=evaluator,
                          iterations=int(cfg.iterations), batch_size=int(cfg.batch_size), horizon=horizon,
                          processor=processor, logger=logger, on_iteration=on_iteration,
-                         progress=bool(cfg.progress), seed=seed)
+                         progress=bool(cfg.progress), seed=seed, eval_every=int(cfg.eval_every))
     trainer.train()
     trainer.shutdown()
     train_wall = time.perf_counter() - start

@@ -42,6 +42,19 @@ def test_table_and_plot(tmp_path):
     assert png.stat().st_size > 5000 and png.read_bytes()[:4] == b"\x89PNG"
 
 
+def test_curves_skip_iterations_without_an_estimate(tmp_path):
+    from torchrl_fpo.reporting import _curves
+
+    _fake_run(tmp_path, "naive", 0, 1.0, ["nan", 2.0, "nan", 4.0])
+    _fake_run(tmp_path, "naive", 1, 1.0, ["nan", 3.0, "nan", 5.0])
+    _fake_run(tmp_path, "fpo_ucb_s", 0, 1.0, [1.0, 2.0, 3.0, 4.0])
+    curves = _curves(load_runs(tmp_path), "iteration", "J")
+    xs, ys = curves["naive"]
+    assert xs.tolist() == [2, 4] and ys.tolist() == [[2.0, 4.0], [3.0, 5.0]]
+    assert curves["fpo_ucb_s"][0].tolist() == [1, 2, 3, 4]
+    assert plot_learning_curves(load_runs(tmp_path), tmp_path / "c.png").stat().st_size > 5000
+
+
 def test_moving_average_against_a_loop():
     import numpy as np
 

@@ -142,6 +142,45 @@ def test_loop_calls_the_schedule_as_specified():
     assert hist[1]["env_steps"] > hist[0]["env_steps"] and hist[1]["eval_steps"] > hist[0]["eval_steps"]
 
 
+def test_eval_every_estimates_j_on_schedule_and_the_last_iteration():
+    import math
+
+    env, var, actor, critic, ev = _parts()
+    sched = Recording(var)
+    tr = FPOTrainer(env=env, actor=actor, loss=TRPOLoss(actor, critic), schedule=sched, evaluator=ev,
+                    iterations=5, batch_size=240, horizon=60, progress=False, eval_every=2)
+    hist = tr.train()
+    tr.shutdown()
+    evaluated = [not math.isnan(h["J"]) for h in hist]
+    assert evaluated == [False, True, False, True, True]  # n = 2, 4 and the last, 5
+    assert all(math.isnan(h["J_error"]) != e for h, e in zip(hist, evaluated))
+    # eval steps grow only with an estimate; observe sees only estimated J, each with the context it came from
+    steps = [h["eval_steps"] for h in hist]
+    assert 0 < steps[0] < steps[1] == steps[2] < steps[3] < steps[4]  # steps[0]: π_0's estimate only
+    assert [o[2] for o in sched.observed] == [h["J"] for h, e in zip(hist, evaluated) if e]
+    assert [o[1] for o in sched.observed] == [1, 3, 4]
+    # between estimates the context keeps the last one
+    assert [p[1] for p in sched.proposed] == [sched.proposed[0][1]] * 2 + [hist[1]["J"]] * 2 + [hist[3]["J"]]
+
+
+def test_eval_every_must_be_one_for_a_schedule_that_needs_j():
+    class NeedsJ(Recording):
+        needs_evaluation = True
+
+    env, var, actor, critic, ev = _parts()
+    kw = dict(env=env, actor=actor, loss=TRPOLoss(actor, critic), evaluator=ev, iterations=1, batch_size=100,
+              horizon=60, progress=False)
+    with pytest.raises(ValueError, match="eval_every must be 1 with NeedsJ"):
+        FPOTrainer(schedule=NeedsJ(var), eval_every=2, **kw)
+    FPOTrainer(schedule=NeedsJ(var), eval_every=1, **kw).shutdown()
+    from torchrl_fpo.schedules import BOSchedule, NaiveSchedule
+
+    assert BOSchedule.needs_evaluation and not NaiveSchedule.needs_evaluation and not RandomSchedule.needs_evaluation
+    for bad in (0, -1, 1.5, True, "2"):
+        with pytest.raises(ValueError, match="eval_every must be an int >= 1"):
+            FPOTrainer(schedule=Recording(var), eval_every=bad, **kw)
+
+
 def test_a_processor_that_zeroes_weights_freezes_the_policy():
     class ZeroWeights(BatchProcessor):
         def process(self, batch, context):

@@ -89,8 +89,9 @@ def _curves(runs: list[dict], x: str, y: str):
     for method, rs in sorted(by_method.items()):
         n = min(len(r["metrics"]) for r in rs)
         xs = np.median([[row[x] for row in r["metrics"][:n]] for r in rs], axis=0)
-        ys = np.array([[row[y] for row in r["metrics"][:n]] for r in rs])
-        out[method] = (xs, ys)
+        ys = np.array([[row[y] for row in r["metrics"][:n]] for r in rs], dtype=float)
+        keep = np.isfinite(ys).all(0)  # iterations without an estimate (eval_every > 1) log NaN
+        out[method] = (xs[keep], ys[:, keep])
     return out
 
 

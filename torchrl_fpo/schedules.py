@@ -6,6 +6,10 @@ A schedule has two methods, called by the trainer once per iteration:
 ``context`` describes the policy the batch is collected with (its iteration
 index and its J-estimation rollouts, from which a BO schedule computes a
 fingerprint). Naive, Fixed and Random ignore the context.
+
+A schedule whose ``needs_evaluation`` is True (BO) must see J after every
+update; the others let the trainer estimate J only every ``eval_every``
+iterations (their ``observe`` is then called only after an estimate).
 """
 
 from __future__ import annotations
@@ -54,6 +58,8 @@ class ScheduleContext:
 
 class PsiSchedule(abc.ABC):
     """The ψ-strategy interface (see the module docstring)."""
+
+    needs_evaluation: bool = False  # True: observe() needs J after every update (the trainer's eval_every = 1)
 
     def __init__(self, variable: EnvVariable):
         if not isinstance(variable, EnvVariable):
@@ -140,6 +146,8 @@ class BOSchedule(PsiSchedule):
         fitbo_reference_variance: FITBO with the reference code's variant of v.
         fitbo_likelihood: The sampler's likelihood, ``"linearised"`` (SPEC §8) or ``"warped"``.
     """
+
+    needs_evaluation = True
 
     def __init__(self, variable: EnvVariable, acquisition: str = "ucb", fingerprint: str = "state", *,
                  kappa: float = 2.0, per_dimension: bool = False, refit_every: int = 1, num_restarts: int = 8,

@@ -8,8 +8,8 @@
         advantages (GAE) on the whole batch
         policy batch = processor.process(batch, context_{n-1})   # reweight / filter (Enum, EPOpt, OFFER)
         π_n     = TRPO step on the policy batch; critic fitted on the whole batch
-        J(π_n)  = ExpectedReturn(π_n)          → context_n
-        schedule.observe(ψ_{n-1}, context_{n-1}, J(π_n))
+        J(π_n)  = ExpectedReturn(π_n)          → context_n   (every `eval_every` iterations and the last)
+        schedule.observe(ψ_{n-1}, context_{n-1}, J(π_n))         (after each estimate)
 
 A method is a :class:`~torchrl_fpo.schedules.PsiSchedule` and optionally a
 :class:`BatchProcessor`; nothing else in the loop changes.
@@ -175,6 +175,9 @@ class FPOTrainer:
         on_iteration: Optional callback receiving each metrics row (a dict).
         progress: Show a tqdm bar.
         seed: Seeds torch's global RNG (action sampling) and the critic's minibatches.
+        eval_every: Estimate J after every ``eval_every``-th update (and the last); the
+            rows in between log J as NaN and the context keeps the last estimate. Must
+            be 1 for a schedule with ``needs_evaluation`` (BO observes J every iteration).
     """
 
     def __init__(
@@ -193,6 +196,7 @@ class FPOTrainer:
         on_iteration: Callable[[dict], None] | None = None,
         progress: bool = True,
         seed: int = 0,
+        eval_every: int = 1,
     ):
         if not isinstance(loss, TRPOLoss):
             raise ValueError(f"loss must be a TRPOLoss, got {type(loss).__name__}")
@@ -206,7 +210,13 @@ class FPOTrainer:
         self.loss = loss
         self.schedule = schedule
         self.evaluator = evaluator
+        if not isinstance(eval_every, int) or isinstance(eval_every, bool) or eval_every < 1:
+            raise ValueError(f"eval_every must be an int >= 1, got {eval_every!r}")
+        if schedule.needs_evaluation and eval_every != 1:
+            raise ValueError(f"eval_every must be 1 with {type(schedule).__name__}, which observes J after every "
+                             f"update; got {eval_every}")
         self.iterations = iterations
+        self.eval_every = eval_every
         self.processor = processor if processor is not None else BatchProcessor()
         self.logger = logger
         self.on_iteration = on_iteration
@@ -244,21 +254,28 @@ class FPOTrainer:
                 critic = self.loss.fit_critic(batch, generator=self.critic_generator)
                 t_update = time.perf_counter()
                 self.sampler.unfix()
-                ev = self._evaluate()
+                evaluated = n % self.eval_every == 0 or n == self.iterations
+                if evaluated:
+                    ev = self._evaluate()
                 t_eval = time.perf_counter()
-                self.schedule.observe(psi, ctx, ev.value)
+                if evaluated:
+                    self.schedule.observe(psi, ctx, ev.value)
                 t_observe = time.perf_counter()
                 self.context = ScheduleContext(n, self.iterations, ev)
                 env_steps += batch.shape[0]
                 episodes = int(batch.get(("next", "done")).sum())
-                eval_steps += ev.num_steps
+                nodes = ev.per_node()  # discrete θ: R̂, episode length (and velocity) per θ_l
+                if evaluated:
+                    eval_steps += ev.num_steps
+                else:
+                    nodes = dict.fromkeys(nodes, math.nan)
                 row = {
                     "iteration": n,
                     "env_steps": env_steps,
                     "eval_steps": eval_steps,
-                    "J": ev.value,
-                    "J_error": ev.error,
-                    **ev.per_node(),  # discrete θ: R̂, episode length (and velocity) per θ_l
+                    "J": ev.value if evaluated else math.nan,
+                    "J_error": ev.error if evaluated else math.nan,
+                    **nodes,
                     **{name: float(v) for name, v in zip(self.variable.psi_names, psi)},
                     "kl": float(step["kl"]),
                     "step_fraction": float(step["step_fraction"]),
@@ -278,11 +295,11 @@ class FPOTrainer:
                 self.history.append(row)
                 if self.logger is not None:
                     for k, v in row.items():
-                        if k != "iteration":
+                        if k != "iteration" and not (isinstance(v, float) and math.isnan(v)):  # no estimate
                             self.logger.log_scalar(k, v, step=n)
                 if self.on_iteration is not None:
                     self.on_iteration(row)
-                bar.set_postfix(J=f"{ev.value:.1f}", kl=f"{row['kl']:.4f}")
+                bar.set_postfix(J=f"{ev.value:.1f}", kl=f"{row['kl']:.4f}")  # the last estimate
         finally:
             bar.close()
         return self.history

@@ -11,6 +11,7 @@ num_envs: ${env.num_envs}         # env rows stepped together
 output_dir: null                  # default: the Hydra run folder
 progress: true                    # tqdm bar
 threads: null                     # torch intra-op threads (null: torch's default; 1 for parallel sweeps)
+eval_every: 1                     # estimate J after every k-th update (and the last); FPO's BO needs 1
 eval:                             # J estimation (SPEC §4)
   rollouts_per_node: null         # m; null: 5 for discrete θ, 2 for continuous
   max_nodes: 45                   # Gauss–Kronrod node budget (continuous θ)

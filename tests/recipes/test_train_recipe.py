@@ -100,6 +100,19 @@ def test_mujoco_recipes_run(tmp_path, env, method, workers):
     assert J == pytest.approx(summary["final_J"], rel=1e-6, abs=1e-6)
 
 
+def test_eval_every(tmp_path):
+    import math
+
+    cfg = _compose(["method=random", f"output_dir={tmp_path}", "eval_every=2", *TINY])
+    train.run(cfg, tmp_path)
+    rows, summary = _check_run(tmp_path, "cliff_walker", "random", [])
+    assert math.isnan(float(rows[0]["J"])) and not math.isnan(float(rows[1]["J"]))  # the last is always estimated
+    assert not math.isnan(summary["final_J"])
+    cfg = _compose(["method=fpo_ucb_s", f"output_dir={tmp_path / 'fpo'}", "eval_every=2", *TINY])
+    with pytest.raises(ValueError, match="eval_every must be 1 with BOSchedule"):
+        train.run(cfg, tmp_path / "fpo")
+
+
 def test_fixed_without_psi_fails_clearly(tmp_path):
     cfg = _compose(["method=fixed", f"output_dir={tmp_path}", *TINY])
     with pytest.raises(Exception, match="psi"):
