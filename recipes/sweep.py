@@ -27,7 +27,7 @@ sys.path.insert(0, str(ROOT))
 
 from torchrl_fpo.envs import make_base_env  # noqa: E402
 from torchrl_fpo.reporting import (  # noqa: E402
-    format_markdown, load_runs, plot_learning_curves, plot_psi_mean, results_table,
+    format_markdown, load_runs, per_theta_markdown, plot_learning_curves, plot_psi_mean, results_table,
 )
 
 PAPER_CLIFF = {  # SPEC §11, Table 2 of the paper: Q1 / median / Q3 over 10 seeds
@@ -114,6 +114,9 @@ def main(argv=None):
     runs = [r for r in load_runs(out / "runs") if r["env"] == args.env]  # every method run into this folder
     table = results_table(runs)
     md = format_markdown(table, PAPER.get(args.env))
+    per_theta = per_theta_markdown(runs)  # discrete θ: the final return, episode length, velocity per θ value
+    if per_theta:
+        md += "\n\nMedian over seeds of the final policy's per-θ diagnostics:\n\n" + per_theta
     (out / "table.md").write_text(md + "\n")
     if args.report_only:  # keep the wall time of the last sweep that ran
         prev = out / "results.json"

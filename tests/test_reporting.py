@@ -55,6 +55,24 @@ def test_curves_skip_iterations_without_an_estimate(tmp_path):
     assert plot_learning_curves(load_runs(tmp_path), tmp_path / "c.png").stat().st_size > 5000
 
 
+def test_per_theta_table():
+    from torchrl_fpo.reporting import per_theta_markdown
+
+    runs = [{"method": "naive", "final_R_theta_2": 1.0, "final_len_theta_2": 500.0, "final_v_theta_2": 2.0,
+             "final_R_theta_4": -10.0, "final_len_theta_4": 500.0, "final_v_theta_4": 2.5},
+            {"method": "naive", "final_R_theta_2": 3.0, "final_len_theta_2": 400.0, "final_v_theta_2": 1.0,
+             "final_R_theta_4": -20.0, "final_len_theta_4": 300.0, "final_v_theta_4": 1.5},
+            {"method": "enum", "final_R_theta_2": 5.0, "final_len_theta_2": 10.0, "final_R_theta_4": 6.0,
+             "final_len_theta_4": 20.0}]
+    md = per_theta_markdown(runs).splitlines()
+    assert md[0] == ("| method | seeds | return at θ = 2 | episode length at θ = 2 | forward velocity at θ = 2 | "
+                     "return at θ = 4 | episode length at θ = 4 | forward velocity at θ = 4 |")
+    assert md[2] == "| enum | 1 | 5.0 | 10.0 | – | 6.0 | 20.0 | – |"
+    assert md[3] == "| naive | 2 | 2.0 | 450.0 | 1.5 | -15.0 | 400.0 | 2.0 |"
+    assert per_theta_markdown([{"method": "naive", "final_J": 1.0}]) == ""
+    assert "θ = -0.5" in per_theta_markdown([{"method": "a", "final_R_theta_m0p5": 1.0}])
+
+
 def test_moving_average_against_a_loop():
     import numpy as np
 

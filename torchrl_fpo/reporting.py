@@ -10,7 +10,8 @@ from typing import Iterable, Sequence
 
 import numpy as np
 
-__all__ = ["load_runs", "quartiles", "results_table", "format_markdown", "plot_learning_curves", "plot_psi_mean"]
+__all__ = ["load_runs", "quartiles", "results_table", "format_markdown", "per_theta_markdown", "plot_learning_curves",
+           "plot_psi_mean"]
 
 
 def load_runs(root: str | Path) -> list[dict]:
@@ -77,6 +78,35 @@ def format_markdown(table: list[dict], paper: dict[str, str] | None = None) -> s
         if paper is not None:
             line += f" {paper.get(row['method'], '–')} |"
         lines.append(line)
+    return "\n".join(lines)
+
+
+_PER_THETA = (("R", "return"), ("len", "episode length"), ("v", "forward velocity"))
+
+
+def per_theta_markdown(runs: Iterable[dict]) -> str:
+    """Median over seeds of each final per-θ diagnostic (``final_R_theta_<θ>`` etc., discrete θ), per method.
+
+    Returns ``""`` when no run has them (continuous θ, or runs from before they were recorded).
+    Columns: for each θ value, the mean return, mean episode length and (MuJoCo) mean forward velocity.
+    """
+    groups: dict[str, list[dict]] = defaultdict(list)
+    for r in runs:
+        groups[r["method"]].append(r)
+    keys = [k for k in sorted({k for r in runs for k in r if k.startswith("final_R_theta_")})]
+    if not keys:
+        return ""
+    tags = [k[len("final_R_theta_"):] for k in keys]
+    cols = [(f"final_{short}_theta_{t}", f"{name} at θ = {t.replace('m', '-').replace('p', '.')}")
+            for t in tags for short, name in _PER_THETA if any(f"final_{short}_theta_{t}" in r for r in runs)]
+    lines = ["| method | seeds | " + " | ".join(label for _, label in cols) + " |", "|---|---|" + "---|" * len(cols)]
+    for method, rs in sorted(groups.items()):
+        cells = []
+        for key, _ in cols:
+            vals = [r[key] for r in rs if key in r]
+            cells.append(f"{float(np.median(vals)):.1f}" + ("" if len(vals) == len(rs) else f" ({len(vals)} runs)")
+                         if vals else "–")
+        lines.append(f"| {method} | {len(rs)} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 
