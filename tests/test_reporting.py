@@ -70,7 +70,10 @@ def test_per_theta_table():
     assert md[2] == "| enum | 1 | 5.0 | 10.0 | – | 6.0 | 20.0 | – |"
     assert md[3] == "| naive | 2 | 2.0 | 450.0 | 1.5 | -15.0 | 400.0 | 2.0 |"
     assert per_theta_markdown([{"method": "naive", "final_J": 1.0}]) == ""
-    assert "θ = -0.5" in per_theta_markdown([{"method": "a", "final_R_theta_m0p5": 1.0}])
+    head = per_theta_markdown([{"method": "a", "final_R_theta_m0p5": 1.0, "final_R_theta_10": 2.0,
+                                "final_R_theta_2": 3.0}]).splitlines()
+    assert head[0] == "| method | seeds | return at θ = -0.5 | return at θ = 2 | return at θ = 10 |"  # by value
+    assert head[2] == "| a | 1 | 1.0 | 3.0 | 2.0 |"
 
 
 def test_moving_average_against_a_loop():

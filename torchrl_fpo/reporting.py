@@ -93,12 +93,13 @@ def per_theta_markdown(runs: Iterable[dict]) -> str:
     groups: dict[str, list[dict]] = defaultdict(list)
     for r in runs:
         groups[r["method"]].append(r)
-    keys = [k for k in sorted({k for r in runs for k in r if k.startswith("final_R_theta_")})]
-    if not keys:
+    tags = {k[len("final_R_theta_"):] for r in runs for k in r if k.startswith("final_R_theta_")}
+    if not tags:
         return ""
-    tags = [k[len("final_R_theta_"):] for k in keys]
-    cols = [(f"final_{short}_theta_{t}", f"{name} at θ = {t.replace('m', '-').replace('p', '.')}")
-            for t in tags for short, name in _PER_THETA if any(f"final_{short}_theta_{t}" in r for r in runs)]
+    value = lambda t: float(t.replace("m", "-").replace("p", "."))  # noqa: E731  (the tag's θ)
+    cols = [(f"final_{short}_theta_{t}", f"{name} at θ = {value(t):g}")
+            for t in sorted(tags, key=value) for short, name in _PER_THETA
+            if any(f"final_{short}_theta_{t}" in r for r in runs)]
     lines = ["| method | seeds | " + " | ".join(label for _, label in cols) + " |", "|---|---|" + "---|" * len(cols)]
     for method, rs in sorted(groups.items()):
         cells = []
