@@ -273,9 +273,11 @@ def make_mujoco_env(task: SRETask, batch_size: int, *, num_workers: int = 1, num
     :class:`MujocoSREEnv`, or a ``ParallelEnv`` of ``num_workers`` of them (batch
     ``[num_workers, batch_size / num_workers]``).
 
-    Which is fastest depends on the task (``benchmarks/collection.py``): where the
-    physics dominates (Ant) threads use the second core; where Python does
-    (HalfCheetah), one thread is best; ``ParallelEnv`` workers lost on both here.
+    Which is fastest depends on the task and machine (``benchmarks/collection.py``).
+    On the 2-core reference machine one process with one thread was fastest, or
+    within noise of it: two threads measured 1.02× one thread on Ant (where the
+    physics dominates) and 0.92× on HalfCheetah, and two ``ParallelEnv`` workers
+    lost on both (README, Speed).
     """
     if not isinstance(num_workers, int) or num_workers < 1:
         raise ValueError(f"num_workers must be a positive int, got {num_workers!r}")
