@@ -15,7 +15,8 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
 from torchrl_fpo.transforms import SampleEnvVariable
 from torchrl_fpo.variables import EnvVariable
 
-__all__ = ["ExpectedReturn", "ExpectedReturnResult", "gauss_kronrod_15", "kronrod_interval", "first_episode_mask"]
+__all__ = ["ExpectedReturn", "ExpectedReturnResult", "gauss_kronrod_15", "kronrod_interval", "first_episode_mask",
+           "theta_tag", "theta_from_tag"]
 
 # Gauss–Kronrod (7, 15) on [-1, 1] (QUADPACK's qk15): Kronrod nodes x_k ≥ 0 and
 # weights; the Gauss nodes are x_1, x_3, x_5, x_7 (and their negatives).
@@ -75,6 +76,16 @@ def first_episode_mask(done: torch.Tensor) -> torch.Tensor:
     return (d.cumsum(1) - d) == 0
 
 
+def theta_tag(value: float) -> str:
+    """A θ value as a metric-name tag: ``f"{value:g}"`` with ``-`` → ``m`` and ``.`` → ``p`` (``-0.5`` → ``m0p5``)."""
+    return f"{float(value):g}".replace("-", "m").replace(".", "p")
+
+
+def theta_from_tag(tag: str) -> float:
+    """The inverse of :func:`theta_tag`."""
+    return float(tag.replace("m", "-").replace("p", "."))
+
+
 @dataclass
 class ExpectedReturnResult:
     """What :class:`ExpectedReturn` returns.
@@ -106,7 +117,7 @@ class ExpectedReturnResult:
     def per_node(self, prefix: str = "") -> dict[str, float]:
         """Per-θ diagnostics of an enumeration estimate (discrete θ), as flat scalars.
 
-        For each support value θ_l (tag: ``f"{θ_l:g}"`` with ``-`` → ``m`` and ``.`` → ``p``):
+        For each support value θ_l (tagged by :func:`theta_tag`):
         ``R_theta_<tag>`` the mean return R̂(θ_l), ``len_theta_<tag>`` the mean episode length
         (short episodes at one θ show its terminations, e.g. the Ant's fragile penalty), and,
         where the rollouts carry ``("next", "x_velocity")`` (the MuJoCo tasks),
@@ -130,7 +141,7 @@ class ExpectedReturnResult:
         if vel is not None:
             v_mean = (vel.reshape(K, R // K, -1).to(torch.float64) * mask).sum((1, 2)) / lengths.sum(1)
         for l in range(K):
-            tag = f"{float(self.nodes[l]):g}".replace("-", "m").replace(".", "p")
+            tag = theta_tag(self.nodes[l])
             out[f"{prefix}R_theta_{tag}"] = float(self.node_returns[l])
             out[f"{prefix}len_theta_{tag}"] = float(lengths[l].mean())
             if vel is not None:

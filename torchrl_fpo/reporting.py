@@ -10,6 +10,8 @@ from typing import Iterable, Sequence
 
 import numpy as np
 
+from torchrl_fpo.evaluation import theta_from_tag
+
 __all__ = ["load_runs", "quartiles", "results_table", "format_markdown", "per_theta_markdown", "plot_learning_curves",
            "plot_psi_mean"]
 
@@ -96,9 +98,8 @@ def per_theta_markdown(runs: Iterable[dict]) -> str:
     tags = {k[len("final_R_theta_"):] for r in runs for k in r if k.startswith("final_R_theta_")}
     if not tags:
         return ""
-    value = lambda t: float(t.replace("m", "-").replace("p", "."))  # noqa: E731  (the tag's θ)
-    cols = [(f"final_{short}_theta_{t}", f"{name} at θ = {value(t):g}")
-            for t in sorted(tags, key=value) for short, name in _PER_THETA
+    cols = [(f"final_{short}_theta_{t}", f"{name} at θ = {theta_from_tag(t):g}")
+            for t in sorted(tags, key=theta_from_tag) for short, name in _PER_THETA
             if any(f"final_{short}_theta_{t}" in r for r in runs)]
     lines = ["| method | seeds | " + " | ".join(label for _, label in cols) + " |", "|---|---|" + "---|" * len(cols)]
     for method, rs in sorted(groups.items()):

@@ -237,6 +237,7 @@ class FPOTrainer:
         ev = self._evaluate()
         eval_steps = ev.num_steps
         self.context = ScheduleContext(0, self.iterations, ev)
+        node_keys = list(ev.per_node())  # the per-θ columns, NaN in rows without an estimate
         bar = tqdm(range(1, self.iterations + 1), disable=not self.progress, desc="FPO", dynamic_ncols=True)
         try:
             for n in bar:
@@ -264,11 +265,11 @@ class FPOTrainer:
                 self.context = ScheduleContext(n, self.iterations, ev)
                 env_steps += batch.shape[0]
                 episodes = int(batch.get(("next", "done")).sum())
-                nodes = ev.per_node()  # discrete θ: R̂, episode length (and velocity) per θ_l
                 if evaluated:
                     eval_steps += ev.num_steps
+                    nodes = ev.per_node()  # discrete θ: R̂, episode length (and velocity) per θ_l
                 else:
-                    nodes = dict.fromkeys(nodes, math.nan)
+                    nodes = dict.fromkeys(node_keys, math.nan)
                 row = {
                     "iteration": n,
                     "env_steps": env_steps,
