@@ -114,6 +114,18 @@ def test_bo_schedule_refit_every():
     assert refits == [1.0, 0.0, 0.0, 1.0, 0.0, 0.0]
 
 
+def test_bo_schedule_ucb_fit_window():
+    v = DiscreteVariable([2.0, 4.0], [0.98, 0.02])
+    s = BOSchedule(v, ucb_fit_max_points=3, seed=0, num_restarts=2, raw_samples=32)
+    points = []
+    for i in range(5):
+        c = _ctx(i, 5, 0.0, 0.0, seed=i)
+        s.observe(s.propose(c), c, float(i) + 0.1 * i * i)
+        points.append(s.diagnostics()["bo_fit_points"])
+    assert points == [1.0, 2.0, 3.0, 3.0, 3.0]
+    assert s.model.train_targets.shape == (5,)  # the GP still conditions on every observation
+
+
 def test_bo_schedule_bad_arguments():
     v = BetaVariable()
     with pytest.raises(ValueError, match="acquisition"):
@@ -124,6 +136,10 @@ def test_bo_schedule_bad_arguments():
         BOSchedule(v, kappa=-1.0)
     with pytest.raises(ValueError, match="refit_every"):
         BOSchedule(v, refit_every=0)
+    with pytest.raises(ValueError, match="ucb_fit_max_points"):
+        BOSchedule(v, ucb_fit_max_points=1)
+    with pytest.raises(ValueError, match="fitbo_max_points"):
+        BOSchedule(v, acquisition="fitbo", fitbo_max_points=0.5)
     with pytest.raises(ValueError, match="fitbo_likelihood"):
         BOSchedule(v, acquisition="fitbo", fitbo_likelihood="exact")
     with pytest.raises(ValueError, match="simplex"):

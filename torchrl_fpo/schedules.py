@@ -137,6 +137,10 @@ class BOSchedule(PsiSchedule):
         kappa: UCB's exploration weight (paper: 2).
         per_dimension: Per-dimension Hellinger kernel instead of the joint H².
         refit_every: Re-optimise hyperparameters every k observations (1: always).
+        ucb_fit_max_points: Fit UCB's hyperparameters on the most recent points only
+            (``None``: all); the GP still conditions on every observation. Each
+            marginal-likelihood step costs O(n³) (and the kernel O(n²·d)), which
+            is what dominated a 1000-iteration HalfCheetah run (``fit_fpo_gp``).
         num_restarts, raw_samples, maxiter: The acquisition optimiser's budget.
         seed: Seeds ψ_0 and the acquisition optimiser.
         obs_key, action_key: Rollout entries fingerprinted.
@@ -150,7 +154,8 @@ class BOSchedule(PsiSchedule):
     needs_evaluation = True
 
     def __init__(self, variable: EnvVariable, acquisition: str = "ucb", fingerprint: str = "state", *,
-                 kappa: float = 2.0, per_dimension: bool = False, refit_every: int = 1, num_restarts: int = 8,
+                 kappa: float = 2.0, per_dimension: bool = False, refit_every: int = 1,
+                 ucb_fit_max_points: int | None = None, num_restarts: int = 8,
                  raw_samples: int = 256, maxiter: int = 200, seed: int = 0, obs_key: str = "observation",
                  action_key: str = "action", fitbo_samples: int = 20, fitbo_burn_in: int = 300,
                  fitbo_warm_burn_in: int = 10, fitbo_max_points: int | None = 100,
@@ -164,6 +169,9 @@ class BOSchedule(PsiSchedule):
             raise ValueError(f"kappa must be >= 0, got {kappa}")
         if not isinstance(refit_every, int) or refit_every < 1:
             raise ValueError(f"refit_every must be a positive int, got {refit_every!r}")
+        for name, value in (("ucb_fit_max_points", ucb_fit_max_points), ("fitbo_max_points", fitbo_max_points)):
+            if value is not None and (isinstance(value, bool) or not isinstance(value, int) or value < 2):
+                raise ValueError(f"{name} must be an int >= 2 or None, got {value!r}")
         if variable.is_discrete and variable.psi_dim > 1:
             raise ValueError("BOSchedule needs a box ψ domain: a BetaVariable or a two-valued DiscreteVariable "
                              f"(this variable's ψ is a {variable.psi_dim}-simplex)")
@@ -172,6 +180,7 @@ class BOSchedule(PsiSchedule):
         self.kappa = float(kappa)
         self.per_dimension = per_dimension
         self.refit_every = refit_every
+        self.ucb_fit_max_points = ucb_fit_max_points
         self.num_restarts, self.raw_samples, self.maxiter = num_restarts, raw_samples, maxiter
         self.seed = int(seed)
         self.generator = torch.Generator().manual_seed(self.seed)
@@ -250,11 +259,13 @@ class BOSchedule(PsiSchedule):
             model.eval()
             ok, refit = True, False
         else:
-            model, ok = fit_fpo_gp(model, previous=self.model)
+            model, ok = fit_fpo_gp(model, previous=self.model, max_points=self.ucb_fit_max_points)
             refit = True
         self._fit_failures += int(not ok)
         self.model = model
-        self._diag.update(bo_refit=float(refit), bo_fit_failures=float(self._fit_failures),
+        n, w = len(self.Y), self.ucb_fit_max_points
+        fit_points = (n if w is None else min(n, w)) if refit else 0  # the points the hyperparameters were fit on
+        self._diag.update(bo_refit=float(refit), bo_fit_failures=float(self._fit_failures), bo_fit_points=float(fit_points),
                           **gp_hyperparameters(model, self.layout, self.variable.psi_names))
 
     def _fit_fitbo(self, X: torch.Tensor, Y: torch.Tensor) -> None:

@@ -4,7 +4,7 @@ import pytest
 import torch
 from scipy import integrate, stats
 
-from torchrl_fpo.bo.kernels import HellingerKernel, hellinger_squared
+from torchrl_fpo.bo.kernels import HellingerKernel, hellinger_log_bc, hellinger_squared
 
 
 def _h2_numeric_1d(m1, s1, m2, s2):
@@ -99,3 +99,40 @@ def test_active_dims_and_errors():
         HellingerKernel(1)(torch.ones(3, 3, dtype=torch.float64)).to_dense()
     with pytest.raises(ValueError, match="fingerprint_dim"):
         HellingerKernel(0)
+
+
+@pytest.mark.parametrize("grad", [False, True])
+def test_joint_h2_is_one_minus_the_product_of_per_dimension_coefficients(grad):
+    x1, x2 = _random_fgp(6, 5, 7), _random_fgp(4, 5, 8)
+    x1.requires_grad_(grad)
+    args = (x1[:, None, :5], x1[:, None, 5:], x2[None, :, :5], x2[None, :, 5:])
+    reference = 1.0 - torch.exp(hellinger_log_bc(*args)).prod(-1)  # the SPEC's formula, term by term
+    h2 = hellinger_squared(*args)
+    assert torch.allclose(h2, reference, atol=1e-12)
+    if grad:
+        g, = torch.autograd.grad(h2.sum(), x1)
+        g_ref, = torch.autograd.grad(reference.sum(), x1)
+        assert torch.allclose(g, g_ref, atol=1e-10)
+
+
+def test_pairwise_h2_is_reused_only_for_the_same_inputs():
+    k = HellingerKernel(3).double()
+    x1, x2 = _random_fgp(8, 3, 0), _random_fgp(8, 3, 1)
+    first = k(x1, x2).to_dense()
+    cached = k._h2_cache[2]
+    with torch.no_grad():
+        k.lengthscale = 2.0  # ℓ changes what the kernel returns, not the cached H²
+    again = k(x1.clone(), x2.clone()).to_dense()
+    assert k._h2_cache[2] is cached
+    h2 = hellinger_squared(x1[:, None, :3], x1[:, None, 3:], x2[None, :, :3], x2[None, :, 3:])
+    assert torch.allclose(again, torch.exp(-h2 / 4.0)) and not torch.allclose(first, again)
+    x3 = x2.clone()
+    x3[0, 0] += 0.5  # one changed value: recomputed
+    h2_new = hellinger_squared(x1[:, None, :3], x1[:, None, 3:], x3[None, :, :3], x3[None, :, 3:])
+    assert torch.allclose(k(x1, x3).to_dense(), torch.exp(-h2_new / 4.0))
+    assert k._h2_cache[2] is not cached
+    # an input that needs a gradient is neither cached nor served from the cache
+    xg = x1.clone().requires_grad_(True)
+    k(xg, x3).to_dense().sum().backward()
+    assert xg.grad is not None and torch.isfinite(xg.grad).all() and xg.grad.abs().sum() > 0
+    assert not k._h2_cache[0].requires_grad

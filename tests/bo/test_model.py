@@ -94,3 +94,33 @@ def test_bad_shapes():
         make_fpo_gp(X[:, :4], Y, LAYOUT, BOUNDS)
     with pytest.raises(ValueError, match="train_Y"):
         make_fpo_gp(X, Y[:4], LAYOUT, BOUNDS)
+
+
+def test_fit_on_a_window_equals_a_fit_on_those_points_standardised_by_all():
+    X, Y, _ = _data(60, seed=3)
+    m, ok = fit_fpo_gp(make_fpo_gp(X, Y, LAYOUT, BOUNDS), max_points=25)
+    assert ok and m.train_targets.shape == (60,)  # conditions on every point
+    # the same fit done by hand: the last 25 points, outputs standardised with all 60 points' mean and std
+    Ys = (Y - Y.mean()) / Y.std()
+    ref, ok_ref = fit_fpo_gp(make_fpo_gp(X[-25:], Ys[-25:], LAYOUT, BOUNDS, standardize=False))
+    assert ok_ref
+    a, b = gp_hyperparameters(m, LAYOUT), gp_hyperparameters(ref, LAYOUT)
+    assert a.keys() == b.keys() and all(a[k] == pytest.approx(b[k], rel=1e-6) for k in a)
+    assert float(m.mean_module.constant.detach()) == pytest.approx(float(ref.mean_module.constant.detach()),
+                                                                    rel=1e-6, abs=1e-9)
+    # the full model predicts on the original scale, also at the points outside the window
+    assert torch.allclose(m.posterior(X[:5]).mean, Y[:5], atol=0.2 * float(Y.std()))
+
+
+def test_fit_window_no_larger_than_the_data_is_the_plain_fit():
+    X, Y, _ = _data(30, seed=4)
+    a, _ = fit_fpo_gp(make_fpo_gp(X, Y, LAYOUT, BOUNDS), max_points=30)
+    b, _ = fit_fpo_gp(make_fpo_gp(X, Y, LAYOUT, BOUNDS))
+    assert gp_hyperparameters(a, LAYOUT) == gp_hyperparameters(b, LAYOUT)
+
+
+@pytest.mark.parametrize("bad", [0, 1, 2.5, True, "100"])
+def test_fit_window_bad_argument(bad):
+    X, Y, _ = _data(10)
+    with pytest.raises(ValueError, match="max_points"):
+        fit_fpo_gp(make_fpo_gp(X, Y, LAYOUT, BOUNDS), max_points=bad)

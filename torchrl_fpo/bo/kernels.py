@@ -31,10 +31,27 @@ def hellinger_squared(mu1, s1, mu2, s2, per_dimension: bool = False) -> torch.Te
 
     ``−expm1(log BC)`` keeps H² accurate when the two Gaussians are close.
     """
-    log_bc = hellinger_log_bc(mu1, s1, mu2, s2)
     if per_dimension:
-        return -torch.expm1(log_bc)
-    return -torch.expm1(log_bc.sum(-1))
+        return -torch.expm1(hellinger_log_bc(mu1, s1, mu2, s2))
+    return -torch.expm1(_joint_log_bc(mu1, s1, mu2, s2))
+
+
+def _joint_log_bc(mu1, s1, mu2, s2) -> torch.Tensor:
+    """``Σ_k log BC_k``, the same sum as ``hellinger_log_bc(...).sum(-1)`` with fewer pairwise operations.
+
+    The ``log s`` terms are summed per side before broadcasting (they are
+    separable); only ``log(s₁² + s₂²)`` and the mean term are formed for every
+    pair. Without autograd the pairwise buffer is updated in place.
+    """
+    d = mu1.shape[-1]
+    ss = s1.square() + s2.square()
+    separable = 0.5 * (d * _LOG2 + s1.log().sum(-1) + s2.log().sum(-1))
+    if torch.is_grad_enabled() and any(t.requires_grad for t in (mu1, s1, mu2, s2)):
+        pair = 0.25 * ((mu1 - mu2).square() / ss).sum(-1) + 0.5 * ss.log().sum(-1)
+    else:
+        q = (mu1 - mu2).square_().div_(ss).mul_(0.25)
+        pair = q.add_(ss.log_().mul_(0.5)).sum(-1)
+    return separable - pair
 
 
 class HellingerKernel(Kernel):
@@ -60,6 +77,7 @@ class HellingerKernel(Kernel):
     """
 
     has_lengthscale = True
+    cache_max_numel = 2**24  # the largest H² kept for reuse (elements; 128 MiB in float64)
 
     def __init__(self, fingerprint_dim: int, per_dimension: bool = False, **kwargs):
         if not isinstance(fingerprint_dim, int) or fingerprint_dim < 1:
@@ -69,6 +87,7 @@ class HellingerKernel(Kernel):
         super().__init__(**kwargs)
         self.fingerprint_dim = fingerprint_dim
         self.per_dimension = per_dimension
+        self._h2_cache: tuple[torch.Tensor, torch.Tensor, torch.Tensor] | None = None
         if per_dimension:  # one lengthscale per fingerprint dimension (inputs have 2·d columns, so not ARD)
             shape = (*self.batch_shape, 1, fingerprint_dim)
             self.raw_lengthscale = torch.nn.Parameter(torch.zeros(shape, dtype=self.raw_lengthscale.dtype))
@@ -79,6 +98,27 @@ class HellingerKernel(Kernel):
             raise ValueError(f"HellingerKernel(fingerprint_dim={d}) needs inputs with {2 * d} columns "
                              f"[means, stds], got {x.shape[-1]}")
         return x[..., :d], x[..., d:]
+
+    def _pairwise_h2(self, x1, x2, mu1, s1, mu2, s2) -> torch.Tensor:
+        """H² for every pair, reused while the inputs stay the same.
+
+        H² depends on the data only, not on ℓ, yet GPyTorch recomputes the kernel
+        at every marginal-likelihood step of a fit, where this O(n²·d) term is
+        most of the cost. The last result is kept (when no input needs a
+        gradient, so no autograd graph is held) and reused when both inputs are
+        equal by value to the last ones (an O(n·d) check).
+        """
+        cacheable = not (x1.requires_grad or x2.requires_grad)
+        if cacheable and self._h2_cache is not None:
+            c1, c2, h2 = self._h2_cache
+            if (c1.shape == x1.shape and c2.shape == x2.shape and c1.dtype == x1.dtype and c1.device == x1.device
+                    and torch.equal(c1, x1) and torch.equal(c2, x2)):
+                return h2
+        h2 = hellinger_squared(mu1.unsqueeze(-2), s1.unsqueeze(-2), mu2.unsqueeze(-3), s2.unsqueeze(-3),
+                               self.per_dimension)
+        if cacheable and h2.numel() <= self.cache_max_numel:
+            self._h2_cache = (x1.clone(), x2.clone(), h2)
+        return h2
 
     def forward(self, x1: torch.Tensor, x2: torch.Tensor, diag: bool = False, last_dim_is_batch: bool = False,
                 **params) -> torch.Tensor:
@@ -92,8 +132,7 @@ class HellingerKernel(Kernel):
             if self.per_dimension:
                 return torch.exp(-(h2 / ls.square()).sum(-1))
             return torch.exp(-h2 / ls.square().squeeze(-1))
-        h2 = hellinger_squared(mu1.unsqueeze(-2), s1.unsqueeze(-2), mu2.unsqueeze(-3), s2.unsqueeze(-3),
-                               self.per_dimension)  # batch x n x m (x d)
+        h2 = self._pairwise_h2(x1, x2, mu1, s1, mu2, s2)  # batch x n x m (x d)
         if self.per_dimension:
             return torch.exp(-(h2 / ls.unsqueeze(-2).square()).sum(-1))
         return torch.exp(-h2 / ls.square())

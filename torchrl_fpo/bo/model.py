@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import logging
 import warnings
 from dataclasses import dataclass
@@ -58,7 +59,7 @@ class FPOInputs:
 
 
 def make_fpo_gp(train_X: torch.Tensor, train_Y: torch.Tensor, layout: FPOInputs, psi_bounds: torch.Tensor,
-                per_dimension: bool = False) -> SingleTaskGP:
+                per_dimension: bool = False, standardize: bool = True) -> SingleTaskGP:
     """A ``SingleTaskGP`` with kernel ``σ²·k_ψ(ψ, ψ')·k_n(n, n')·k_fp(fgp, fgp')``.
 
     k_ψ is an ARD squared exponential on ψ normalised to the unit cube (by
@@ -72,6 +73,8 @@ def make_fpo_gp(train_X: torch.Tensor, train_Y: torch.Tensor, layout: FPOInputs,
         layout: The column layout.
         psi_bounds: A ``2 x psi_dim`` tensor.
         per_dimension: Use the per-dimension Hellinger form.
+        standardize: Standardise the outputs (an outcome transform); ``False`` for
+            outputs already on the model's scale (:func:`fit_fpo_gp`'s window).
     """
     if train_X.ndim != 2 or train_X.shape[-1] != layout.dim:
         raise ValueError(f"train_X must be n x {layout.dim} ([psi, n/N, fingerprint]), got {tuple(train_X.shape)}")
@@ -86,7 +89,7 @@ def make_fpo_gp(train_X: torch.Tensor, train_Y: torch.Tensor, layout: FPOInputs,
     covar = ScaleKernel(k_psi * k_n * k_fp, outputscale_prior=GammaPrior(2.0, 0.15))
     normalize = Normalize(layout.dim, indices=layout.psi_cols, bounds=psi_bounds.to(torch.float64))
     return SingleTaskGP(X, Y, covar_module=covar, input_transform=normalize,
-                        outcome_transform=Standardize(m=1)).to(torch.float64)
+                        outcome_transform=Standardize(m=1) if standardize else None).to(torch.float64)
 
 
 def hyperparameter_state(model: SingleTaskGP) -> dict:
@@ -96,21 +99,49 @@ def hyperparameter_state(model: SingleTaskGP) -> dict:
 
 def fit_fpo_gp(model: SingleTaskGP, previous: SingleTaskGP | None = None,
                jitters: tuple[float, ...] = (1e-8, 1e-6, 1e-4), maxiter: int = 100,
-               max_attempts: int = 2) -> tuple[SingleTaskGP, bool]:
+               max_attempts: int = 2, max_points: int | None = None) -> tuple[SingleTaskGP, bool]:
     """Fits the hyperparameters by maximum marginal likelihood, never raising.
 
     Starts from ``previous``'s hyperparameters when given (warm start); L-BFGS-B
-    runs at most ``maxiter`` iterations per attempt, which bounds the cost as
-    the data grow (the warm start is usually near the optimum). A failed
-    or ill-conditioned fit is retried with more Cholesky jitter; if every try
-    fails, the previous hyperparameters are kept (or the initial ones) and a
-    warning is logged.
+    runs at most ``maxiter`` iterations per attempt. A failed or ill-conditioned
+    fit is retried with more Cholesky jitter; if every try fails, the previous
+    hyperparameters are kept (or the initial ones) and a warning is logged.
+
+    Each L-BFGS-B iteration costs O(n³) in the n training points, so with
+    ``max_points`` the marginal likelihood is that of the most recent
+    ``max_points`` points only (subset of data), their outputs standardised with
+    all n points' mean and standard deviation so the noise, output scale and mean
+    carry over unchanged; the returned model conditions on all n points with those
+    hyperparameters. This bounds the fit's cost at O(max_points³) per iteration
+    (plus one O(n³) factorisation for the posterior).
+
+    Args:
+        model: A model from :func:`make_fpo_gp` (modified in place and returned).
+        previous: The last fitted model, whose hyperparameters start the fit.
+        jitters: Cholesky jitters tried in turn.
+        maxiter: L-BFGS-B iterations per attempt.
+        max_attempts: ``fit_gpytorch_mll``'s attempts per jitter.
+        max_points: Fit on the most recent points only (``None``: all).
 
     Returns:
         ``(model, ok)``: the model in eval mode and whether a fit succeeded.
     """
+    if max_points is not None and (isinstance(max_points, bool) or not isinstance(max_points, int)
+                                   or max_points < 2):
+        raise ValueError(f"max_points must be an int >= 2 or None, got {max_points!r}")
     if previous is not None:
         model.load_state_dict(hyperparameter_state(previous), strict=False)
+    model.train()  # BoTorch keeps the raw inputs in train mode
+    if max_points is not None and model.train_targets.shape[-1] > max_points:
+        window = SingleTaskGP(model.train_inputs[0][-max_points:], model.train_targets[-max_points:].unsqueeze(-1),
+                              likelihood=copy.deepcopy(model.likelihood),
+                              covar_module=copy.deepcopy(model.covar_module),
+                              mean_module=copy.deepcopy(model.mean_module),
+                              input_transform=copy.deepcopy(model.input_transform), outcome_transform=None)
+        window, ok = fit_fpo_gp(window, jitters=jitters, maxiter=maxiter, max_attempts=max_attempts)
+        model.load_state_dict(hyperparameter_state(window), strict=False)
+        model.eval()
+        return model, ok
     start = hyperparameter_state(model)
     for jitter in jitters:
         try:

@@ -8,6 +8,7 @@ schedule:
   kappa: 2.0
   per_dimension: false
   refit_every: 1
+  ucb_fit_max_points: ${oc.select:env.ucb_fit_max_points,null}  # hyperparameters fit on the most recent points (null: all)
   num_restarts: 8
   raw_samples: 256
   seed: ${seed}
