@@ -1,23 +1,33 @@
-"""Seconds per BO step of FPO-UCB and FPO-FITBO as the data grow
-(cliff-walker-shaped inputs: ψ ∈ R², the iteration, a 1-D state fingerprint).
+"""Seconds per BO step of FPO-UCB and FPO-FITBO as the data grow.
 
-    python benchmarks/bo_scaling.py --sizes 25 100 250 500 --repeats 3
+    python benchmarks/bo_scaling.py --task cliff --sizes 100 500 --repeats 3
+    python benchmarks/bo_scaling.py --task half_cheetah --sizes 100 500 1000 --repeats 3
 
-For each n, what BOSchedule does every iteration:
-- UCB: the GP refit on n points warm-started from the fit on n − 1, a cold fit
-  for reference, and one UCB proposal;
+``--task`` shapes the synthetic data like that task's BO inputs: ``cliff`` ψ ∈ R²
+(a Beta's two parameters) and a 1-D state fingerprint; ``half_cheetah`` ψ ∈ [0, 1]
+(p(θ = 4)) and HalfCheetah's 17-D state fingerprint (34 columns), drifting as a
+policy learns, over the SPEC's 1000 iterations. For each n, what BOSchedule does
+every iteration:
+- UCB, three variants measured in the same run: the GP refit on n points
+  warm-started from the fit on n − 1 and one UCB proposal, with the
+  hyperparameters fit on all points (the reference), on all points without the
+  Hellinger kernel's H² reuse (what the code did before it; with it, a fit or
+  proposal computes H² only for the new point's row), and on the most
+  recent ``--fit-window`` points (``ucb_fit_max_points``; the GP conditions on all);
+  plus a cold fit on all points;
 - FITBO: the M = 20 elliptical-slice chains continued for the warm burn-in (10
   steps, on the most recent 100 points) from their state on n − 1 points
   (which themselves had the first call's 300-step burn-in), and one FITBO
   proposal (the g-GPs condition on the same 100 most recent points, as
   BOSchedule does).
-Writes benchmarks/results/bo_scaling.{md,json}.
+Writes benchmarks/results/bo_scaling[_<task>].{md,json} (no suffix for the cliff).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import shlex
 import sys
 import time
@@ -31,14 +41,17 @@ sys.path.insert(0, str(ROOT))
 from botorch.models.transforms.input import Normalize  # noqa: E402
 
 from torchrl_fpo.bo.fitbo import FITBO, FITBOSampler, build_g_model, fpo_kernel_family  # noqa: E402
+from torchrl_fpo.bo.kernels import HellingerKernel  # noqa: E402
 from torchrl_fpo.bo.model import FPOInputs, fit_fpo_gp, make_fpo_gp  # noqa: E402
 from torchrl_fpo.bo.proposal import maximize_over_psi, ucb  # noqa: E402
 
-LAYOUT = FPOInputs(psi_dim=2, fingerprint_dim=1)
-BOUNDS = torch.tensor([[0.1, 0.1], [5.0, 5.0]], dtype=torch.float64)
+TASKS = {
+    "cliff": (FPOInputs(psi_dim=2, fingerprint_dim=1), torch.tensor([[0.1, 0.1], [5.0, 5.0]], dtype=torch.float64)),
+    "half_cheetah": (FPOInputs(psi_dim=1, fingerprint_dim=17), torch.tensor([[0.0], [1.0]], dtype=torch.float64)),
+}
 
 
-def synthetic(n, seed):
+def synthetic_cliff(n, seed):
     """A J surface shaped like the cliff walker's: smooth in ψ, drifting with n/N and the fingerprint."""
     g = torch.Generator().manual_seed(seed)
     psi = 0.1 + 4.9 * torch.rand(n, 2, generator=g, dtype=torch.float64)
@@ -50,33 +63,73 @@ def synthetic(n, seed):
     return torch.cat([psi, it, mu, sd], -1), y
 
 
+def synthetic_half_cheetah(n, seed, iterations=1000):
+    """HalfCheetah-shaped: 17 state means random-walking and trending with learning, their stds
+    drifting; J from −1170 rising by 600 over the run (the range of the real FPO-UCB(S) run),
+    weakly ψ-dependent, noise 25."""
+    g = torch.Generator().manual_seed(seed)
+    d = 17
+    psi = torch.rand(n, 1, generator=g, dtype=torch.float64)
+    it = torch.arange(n, dtype=torch.float64).unsqueeze(-1) / iterations
+    walk = torch.cumsum(0.05 * torch.randn(n, d, generator=g, dtype=torch.float64), 0)
+    mu = walk + 2 * it * torch.linspace(-1, 1, d, dtype=torch.float64)
+    sd = torch.exp(-0.5 + 0.3 * torch.tanh(walk / 3) + 0.1 * torch.randn(n, d, generator=g, dtype=torch.float64))
+    y = (-1170 + 600 * it + 40 * torch.sin(3 * psi) + 30 * mu[:, :1]
+         + 25 * torch.randn(n, 1, generator=g, dtype=torch.float64))
+    return torch.cat([psi, it, mu, sd], -1), y
+
+
+SYNTHETIC = {"cliff": synthetic_cliff, "half_cheetah": synthetic_half_cheetah}
+
+
+def _ucb_step(X, Y, layout, bounds, window, seed):
+    """(warm refit s, proposal s) for one BOSchedule UCB step on n points; the step on n − 1 (fit and
+    proposal, which leave the kernel's H² for n − 1 points behind) done untimed."""
+    prev, _ = fit_fpo_gp(make_fpo_gp(X[:-1], Y[:-1], layout, bounds), max_points=window)
+    maximize_over_psi(ucb(prev, 2.0), layout, bounds, X[-2, layout.psi_dim:], seed=seed)
+    t = time.perf_counter()
+    model, _ = fit_fpo_gp(make_fpo_gp(X, Y, layout, bounds), previous=prev, max_points=window)
+    fit = time.perf_counter() - t
+    t = time.perf_counter()
+    maximize_over_psi(ucb(model, 2.0), layout, bounds, X[-1, layout.psi_dim:], seed=seed)
+    return fit, time.perf_counter() - t
+
+
 def main(argv=None):
     p = argparse.ArgumentParser()
+    p.add_argument("--task", choices=sorted(TASKS), default="cliff")
     p.add_argument("--sizes", nargs="+", type=int, default=[25, 100, 250, 500])
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--threads", type=int, default=1)
+    p.add_argument("--fit-window", type=int, default=200, help="ucb_fit_max_points of the windowed variant")
     p.add_argument("--no-fitbo", dest="fitbo", action="store_false", help="UCB only")
     args = p.parse_args(argv)
     torch.set_num_threads(args.threads)
+    layout, bounds = TASKS[args.task]
+    synthetic = SYNTHETIC[args.task]
+    variants = {"all points": (None, True), "all points, no H² reuse": (None, False),
+                f"most recent {args.fit_window}": (args.fit_window, True)}
+    med = lambda v: sorted(v)[len(v) // 2]  # noqa: E731
     rows = []
     for n in args.sizes:
-        warm, cold, prop, fb_sample, fb_prop = [], [], [], [], []
+        times = {k: ([], []) for k in variants}
+        cold, fb_sample, fb_prop = [], [], []
         for r in range(args.repeats):
             X, Y = synthetic(n, r)
-            prev, _ = fit_fpo_gp(make_fpo_gp(X[:-1], Y[:-1], LAYOUT, BOUNDS))
+            for name, (window, reuse) in variants.items():
+                HellingerKernel.cache_max_numel = 2**24 if reuse else 0
+                fit, prop = _ucb_step(X, Y, layout, bounds, window, r)
+                times[name][0].append(fit)
+                times[name][1].append(prop)
+            HellingerKernel.cache_max_numel = 2**24
             t = time.perf_counter()
-            model, ok = fit_fpo_gp(make_fpo_gp(X, Y, LAYOUT, BOUNDS), previous=prev)
-            warm.append(time.perf_counter() - t)
-            t = time.perf_counter()
-            fit_fpo_gp(make_fpo_gp(X, Y, LAYOUT, BOUNDS))
+            fit_fpo_gp(make_fpo_gp(X, Y, layout, bounds))
             cold.append(time.perf_counter() - t)
-            t = time.perf_counter()
-            maximize_over_psi(ucb(model, 2.0), LAYOUT, BOUNDS, X[-1, 2:], seed=r)
-            prop.append(time.perf_counter() - t)
             if args.fitbo:
-                fam = fpo_kernel_family(LAYOUT)
-                norm = Normalize(LAYOUT.dim, indices=LAYOUT.psi_cols, bounds=BOUNDS)
+                fam = fpo_kernel_family(layout)
+                norm = Normalize(layout.dim, indices=layout.psi_cols, bounds=bounds)
                 norm.eval()
+
                 def window(Xa, Ya):  # what BOSchedule hands FITBO: the last 100 points, y standardised on them
                     Xw, Yw = Xa[-100:], Ya[-100:].squeeze(-1)
                     return Xw, (Yw - Yw.mean()) / Yw.std()
@@ -90,29 +143,40 @@ def main(argv=None):
                 fb_sample.append(time.perf_counter() - t)
                 t = time.perf_counter()
                 acq = FITBO(*build_g_model(Xw, yw, samples, fam, input_transform=norm))
-                maximize_over_psi(acq, LAYOUT, BOUNDS, X[-1, 2:], seed=r)
+                maximize_over_psi(acq, layout, bounds, X[-1, layout.psi_dim:], seed=r)
                 fb_prop.append(time.perf_counter() - t)
-        med = lambda v: sorted(v)[len(v) // 2]  # noqa: E731
-        rows.append({"n": n, "warm_fit_s": med(warm), "cold_fit_s": med(cold), "ucb_proposal_s": med(prop),
-                     "bo_step_s": med(warm) + med(prop), "warm_over_cold": med(warm) / med(cold)})
+        ref = med(times["all points"][0]) + med(times["all points"][1])
+        row = {"n": n, "cold_fit_s": med(cold), "ucb": {}}
+        for name, (fit, prop) in times.items():
+            step = med(fit) + med(prop)
+            row["ucb"][name] = {"warm_fit_s": med(fit), "proposal_s": med(prop), "bo_step_s": step,
+                                "step_over_all_points": step / ref}
         if args.fitbo:
-            rows[-1].update(fitbo_sample_s=med(fb_sample), fitbo_proposal_s=med(fb_prop),
-                            fitbo_step_s=med(fb_sample) + med(fb_prop))
-        print(rows[-1], flush=True)
-    md = ["| n points | UCB: warm refit (s) | UCB: cold fit (s) | UCB: proposal (s) | UCB: BO step (s) | "
-          "FITBO: 20 chains × 10 steps (s) | FITBO: proposal (s) | FITBO: BO step (s) |",
-          "|---|---|---|---|---|---|---|---|"]
+            row.update(fitbo_sample_s=med(fb_sample), fitbo_proposal_s=med(fb_prop),
+                       fitbo_step_s=med(fb_sample) + med(fb_prop))
+        rows.append(row)
+        print(json.dumps(row), flush=True)
+    md = ["| n points | UCB hyperparameters fit on | warm refit (s) | proposal (s) | BO step (s) | step / all points |",
+          "|---|---|---|---|---|---|"]
+    for row in rows:
+        md += [f"| {row['n']} | {name} | {v['warm_fit_s']:.2f} | {v['proposal_s']:.2f} | {v['bo_step_s']:.2f} | "
+               f"{v['step_over_all_points']:.2f} |" for name, v in row["ucb"].items()]
+    md += ["", "| n points | UCB: cold fit, all points (s) | FITBO: 20 chains × 10 steps (s) | FITBO: proposal (s) | "
+           "FITBO: BO step (s) |", "|---|---|---|---|---|"]
     na = float("nan")
-    md += [f"| {r['n']} | {r['warm_fit_s']:.2f} | {r['cold_fit_s']:.2f} | {r['ucb_proposal_s']:.2f} | "
-           f"{r['bo_step_s']:.2f} | {r.get('fitbo_sample_s', na):.2f} | {r.get('fitbo_proposal_s', na):.2f} | "
-           f"{r.get('fitbo_step_s', na):.2f} |" for r in rows]
+    md += [f"| {r['n']} | {r['cold_fit_s']:.2f} | {r.get('fitbo_sample_s', na):.2f} | "
+           f"{r.get('fitbo_proposal_s', na):.2f} | {r.get('fitbo_step_s', na):.2f} |" for r in rows]
     out = ROOT / "benchmarks" / "results"
     out.mkdir(parents=True, exist_ok=True)
     cmd = shlex.join(["python", "benchmarks/bo_scaling.py", *(argv if argv is not None else sys.argv[1:])])
-    (out / "bo_scaling.md").write_text("\n".join(md) + f"\n\nMedian of {args.repeats} repeats, {args.threads} "
-                                       f"torch thread(s). Command: `{cmd}`\n")
-    (out / "bo_scaling.json").write_text(json.dumps({"rows": rows, "command": cmd}, indent=2))
-    print("\n".join(md))
+    load = os.getloadavg()[0]
+    note = (f"\n\nMedian of {args.repeats} repeats, {args.threads} torch thread(s), synthetic {args.task}-shaped data "
+            f"(ψ: {layout.psi_dim}-D, fingerprint: {layout.fingerprint_dim}-D). 1-min load average at the end: "
+            f"{load:.1f} on {os.cpu_count()} cores. Command: `{cmd}`\n")
+    stem = "bo_scaling" if args.task == "cliff" else f"bo_scaling_{args.task}"
+    (out / f"{stem}.md").write_text("\n".join(md) + note)
+    (out / f"{stem}.json").write_text(json.dumps({"rows": rows, "command": cmd, "load_average": load}, indent=2))
+    print("\n".join(md) + note)
 
 
 if __name__ == "__main__":

@@ -25,7 +25,8 @@ import torch
 from botorch.models.transforms.input import Normalize
 
 from torchrl_fpo.bo.fitbo import FITBO, LIKELIHOODS, FITBOSampler, build_g_model, fpo_kernel_family
-from torchrl_fpo.bo.model import FPOInputs, fit_fpo_gp, gp_hyperparameters, hyperparameter_state, make_fpo_gp
+from torchrl_fpo.bo.model import (FPOInputs, fit_fpo_gp, gp_hyperparameters, hyperparameter_state,
+                                  inherit_kernel_caches, make_fpo_gp)
 from torchrl_fpo.bo.proposal import maximize_over_psi, ucb
 from torchrl_fpo.evaluation import ExpectedReturnResult
 from torchrl_fpo.fingerprints import action_fingerprint, state_fingerprint
@@ -256,6 +257,7 @@ class BOSchedule(PsiSchedule):
         model = make_fpo_gp(X, Y, self.layout, self.variable.psi_bounds, self.per_dimension)
         if self.model is not None and (len(self.Y) - 1) % self.refit_every != 0:
             model.load_state_dict(hyperparameter_state(self.model), strict=False)
+            inherit_kernel_caches(model, self.model)
             model.eval()
             ok, refit = True, False
         else:

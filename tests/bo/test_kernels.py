@@ -136,3 +136,21 @@ def test_pairwise_h2_is_reused_only_for_the_same_inputs():
     k(xg, x3).to_dense().sum().backward()
     assert xg.grad is not None and torch.isfinite(xg.grad).all() and xg.grad.abs().sum() > 0
     assert not k._h2_cache[0].requires_grad
+
+
+@pytest.mark.parametrize("per_dimension", [False, True])
+def test_pairwise_h2_extends_a_cache_of_leading_rows(per_dimension):
+    x = _random_fgp(12, 3, 5)
+    old = HellingerKernel(3, per_dimension=per_dimension).double()
+    old(x[:9]).to_dense()  # the previous model's data: the first 9 rows
+    new = HellingerKernel(3, per_dimension=per_dimension).double()
+    new.inherit_cache(old)
+    fresh = HellingerKernel(3, per_dimension=per_dimension).double()
+    assert torch.allclose(new(x).to_dense(), fresh(x).to_dense(), atol=1e-14)
+    assert new._h2_cache[2].shape[:2] == (12, 12)
+    assert torch.allclose(new(x, x[:5]).to_dense(), fresh(x, x[:5]).to_dense(), atol=1e-14)  # a prefix both ways
+    other = x.clone()
+    other[3, 1] += 1.0  # a changed leading row is not a prefix: recomputed
+    assert torch.allclose(new(other).to_dense(), fresh(other).to_dense(), atol=1e-14)
+    with pytest.raises(TypeError, match="HellingerKernel"):
+        new.inherit_cache(object())

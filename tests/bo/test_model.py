@@ -124,3 +124,19 @@ def test_fit_window_bad_argument(bad):
     X, Y, _ = _data(10)
     with pytest.raises(ValueError, match="max_points"):
         fit_fpo_gp(make_fpo_gp(X, Y, LAYOUT, BOUNDS), max_points=bad)
+
+
+def test_inherited_kernel_cache_leaves_the_fit_unchanged():
+    from torchrl_fpo.bo.kernels import HellingerKernel
+
+    X, Y, _ = _data(40, seed=5)
+    prev, _ = fit_fpo_gp(make_fpo_gp(X[:-1], Y[:-1], LAYOUT, BOUNDS))
+    prev.posterior(X[:3])
+    warm, _ = fit_fpo_gp(make_fpo_gp(X, Y, LAYOUT, BOUNDS), previous=prev)
+    fp = next(m for m in warm.modules() if isinstance(m, HellingerKernel))
+    assert fp._h2_cache[2].shape == (40, 40)
+    no_cache = make_fpo_gp(X, Y, LAYOUT, BOUNDS)
+    no_cache.load_state_dict(model_mod.hyperparameter_state(prev), strict=False)
+    ref, _ = fit_fpo_gp(no_cache)
+    a, b = gp_hyperparameters(warm, LAYOUT), gp_hyperparameters(ref, LAYOUT)
+    assert all(a[k] == pytest.approx(b[k], rel=1e-9) for k in a)

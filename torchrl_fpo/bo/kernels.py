@@ -100,25 +100,49 @@ class HellingerKernel(Kernel):
         return x[..., :d], x[..., d:]
 
     def _pairwise_h2(self, x1, x2, mu1, s1, mu2, s2) -> torch.Tensor:
-        """H² for every pair, reused while the inputs stay the same.
+        """H² for every pair, reused while the inputs stay the same or only grow.
 
         H² depends on the data only, not on ℓ, yet GPyTorch recomputes the kernel
         at every marginal-likelihood step of a fit, where this O(n²·d) term is
         most of the cost. The last result is kept (when no input needs a
         gradient, so no autograd graph is held) and reused when both inputs are
-        equal by value to the last ones (an O(n·d) check).
+        equal by value to the last ones (an O(n·d) check); when the last ones
+        are their leading rows (BO's data after a new observation, see
+        :meth:`inherit_cache`), only the new rows and columns are computed.
         """
         cacheable = not (x1.requires_grad or x2.requires_grad)
         if cacheable and self._h2_cache is not None:
             c1, c2, h2 = self._h2_cache
-            if (c1.shape == x1.shape and c2.shape == x2.shape and c1.dtype == x1.dtype and c1.device == x1.device
-                    and torch.equal(c1, x1) and torch.equal(c2, x2)):
-                return h2
+            k, l = c1.shape[-2], c2.shape[-2]
+            if (c1.shape[:-2] == x1.shape[:-2] and c2.shape[:-2] == x2.shape[:-2] and c1.shape[-1] == x1.shape[-1]
+                    and k <= x1.shape[-2] and l <= x2.shape[-2] and c1.dtype == x1.dtype and c1.device == x1.device
+                    and torch.equal(c1, x1[..., :k, :]) and torch.equal(c2, x2[..., :l, :])):
+                if k == x1.shape[-2] and l == x2.shape[-2]:
+                    return h2
+                pair = lambda a, b: hellinger_squared(  # noqa: E731
+                    mu1[..., a, :].unsqueeze(-2), s1[..., a, :].unsqueeze(-2),
+                    mu2[..., b, :].unsqueeze(-3), s2[..., b, :].unsqueeze(-3), self.per_dimension)
+                col = -2 if self.per_dimension else -1  # H²'s column dimension (per-dimension H² ends in d)
+                top = torch.cat([h2, pair(slice(None, k), slice(l, None))], dim=col)
+                out = torch.cat([top, pair(slice(k, None), slice(None))], dim=col - 1)
+                self._store(x1, x2, out)
+                return out
         h2 = hellinger_squared(mu1.unsqueeze(-2), s1.unsqueeze(-2), mu2.unsqueeze(-3), s2.unsqueeze(-3),
                                self.per_dimension)
-        if cacheable and h2.numel() <= self.cache_max_numel:
-            self._h2_cache = (x1.clone(), x2.clone(), h2)
+        if cacheable:
+            self._store(x1, x2, h2)
         return h2
+
+    def _store(self, x1, x2, h2):
+        if h2.numel() <= self.cache_max_numel:
+            self._h2_cache = (x1.clone(), x2.clone(), h2)
+
+    def inherit_cache(self, other: HellingerKernel) -> None:
+        """Starts from ``other``'s kept H² (a kernel of the previous model: the data it saw lead this one's)."""
+        if not isinstance(other, HellingerKernel):
+            raise TypeError(f"other must be a HellingerKernel, got {type(other).__name__}")
+        if other.per_dimension == self.per_dimension and other.fingerprint_dim == self.fingerprint_dim:
+            self._h2_cache = other._h2_cache
 
     def forward(self, x1: torch.Tensor, x2: torch.Tensor, diag: bool = False, last_dim_is_batch: bool = False,
                 **params) -> torch.Tensor:

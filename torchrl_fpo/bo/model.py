@@ -19,7 +19,8 @@ from gpytorch.priors import GammaPrior, LogNormalPrior
 
 from torchrl_fpo.bo.kernels import HellingerKernel
 
-__all__ = ["FPOInputs", "make_fpo_gp", "fit_fpo_gp", "gp_hyperparameters", "hyperparameter_state"]
+__all__ = ["FPOInputs", "make_fpo_gp", "fit_fpo_gp", "gp_hyperparameters", "hyperparameter_state",
+           "inherit_kernel_caches"]
 
 log = logging.getLogger(__name__)
 
@@ -92,6 +93,13 @@ def make_fpo_gp(train_X: torch.Tensor, train_Y: torch.Tensor, layout: FPOInputs,
                         outcome_transform=Standardize(m=1) if standardize else None).to(torch.float64)
 
 
+def inherit_kernel_caches(model: SingleTaskGP, previous: SingleTaskGP) -> None:
+    """Hands ``previous``'s kept Hellinger H² to ``model`` (same kernel structure, data extended by new rows)."""
+    for new, old in zip((m for m in model.modules() if isinstance(m, HellingerKernel)),
+                        (m for m in previous.modules() if isinstance(m, HellingerKernel))):
+        new.inherit_cache(old)
+
+
 def hyperparameter_state(model: SingleTaskGP) -> dict:
     """Everything learnt, nothing derived from the data (the outcome transform's means / stds)."""
     return {k: v.clone() for k, v in model.state_dict().items() if not k.startswith("outcome_transform")}
@@ -131,6 +139,7 @@ def fit_fpo_gp(model: SingleTaskGP, previous: SingleTaskGP | None = None,
         raise ValueError(f"max_points must be an int >= 2 or None, got {max_points!r}")
     if previous is not None:
         model.load_state_dict(hyperparameter_state(previous), strict=False)
+        inherit_kernel_caches(model, previous)
     model.train()  # BoTorch keeps the raw inputs in train mode
     if max_points is not None and model.train_targets.shape[-1] > max_points:
         window = SingleTaskGP(model.train_inputs[0][-max_points:], model.train_targets[-max_points:].unsqueeze(-1),
