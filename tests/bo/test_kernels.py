@@ -154,3 +154,13 @@ def test_pairwise_h2_extends_a_cache_of_leading_rows(per_dimension):
     assert torch.allclose(new(other).to_dense(), fresh(other).to_dense(), atol=1e-14)
     with pytest.raises(TypeError, match="HellingerKernel"):
         new.inherit_cache(object())
+
+
+def test_test_versus_train_blocks_do_not_evict_the_training_h2():
+    k = HellingerKernel(2).double()
+    train, test = _random_fgp(10, 2, 0), _random_fgp(3, 2, 1)
+    k(train).to_dense()
+    kept = k._h2_cache[2]
+    k(test, train).to_dense()
+    k(test.unsqueeze(-2), train.expand(3, 10, 4)).to_dense()  # a batch of single test points, as optimize_acqf sends
+    assert k._h2_cache[2] is kept

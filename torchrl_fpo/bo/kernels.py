@@ -104,7 +104,7 @@ class HellingerKernel(Kernel):
 
         H² depends on the data only, not on ℓ, yet GPyTorch recomputes the kernel
         at every marginal-likelihood step of a fit, where this O(n²·d) term is
-        most of the cost. The last result is kept (when no input needs a
+        most of the cost. The last square result is kept (when no input needs a
         gradient, so no autograd graph is held) and reused when both inputs are
         equal by value to the last ones (an O(n·d) check); when the last ones
         are their leading rows (BO's data after a new observation, see
@@ -134,7 +134,9 @@ class HellingerKernel(Kernel):
         return h2
 
     def _store(self, x1, x2, h2):
-        if h2.numel() <= self.cache_max_numel:
+        # only square blocks (the training inputs against themselves, what a fit and a posterior's cache
+        # use): a proposal's test-vs-train blocks change every call and would evict the one worth keeping
+        if x1.shape == x2.shape and h2.numel() <= self.cache_max_numel:
             self._h2_cache = (x1.clone(), x2.clone(), h2)
 
     def inherit_cache(self, other: HellingerKernel) -> None:
