@@ -117,22 +117,22 @@ def test_joint_h2_is_one_minus_the_product_of_per_dimension_coefficients(grad):
 
 def test_pairwise_h2_is_reused_only_for_the_same_inputs():
     k = HellingerKernel(3).double()
-    x1, x2 = _random_fgp(8, 3, 0), _random_fgp(8, 3, 1)
-    first = k(x1, x2).to_dense()
+    x = _random_fgp(8, 3, 0)
+    first = k(x).to_dense()
     cached = k._h2_cache[2]
     with torch.no_grad():
         k.lengthscale = 2.0  # ℓ changes what the kernel returns, not the cached H²
-    again = k(x1.clone(), x2.clone()).to_dense()
+    again = k(x.clone()).to_dense()
     assert k._h2_cache[2] is cached
-    h2 = hellinger_squared(x1[:, None, :3], x1[:, None, 3:], x2[None, :, :3], x2[None, :, 3:])
+    h2 = hellinger_squared(x[:, None, :3], x[:, None, 3:], x[None, :, :3], x[None, :, 3:])
     assert torch.allclose(again, torch.exp(-h2 / 4.0)) and not torch.allclose(first, again)
-    x3 = x2.clone()
+    x3 = x.clone()
     x3[0, 0] += 0.5  # one changed value: recomputed
-    h2_new = hellinger_squared(x1[:, None, :3], x1[:, None, 3:], x3[None, :, :3], x3[None, :, 3:])
-    assert torch.allclose(k(x1, x3).to_dense(), torch.exp(-h2_new / 4.0))
+    h2_new = hellinger_squared(x3[:, None, :3], x3[:, None, 3:], x3[None, :, :3], x3[None, :, 3:])
+    assert torch.allclose(k(x3).to_dense(), torch.exp(-h2_new / 4.0))
     assert k._h2_cache[2] is not cached
     # an input that needs a gradient is neither cached nor served from the cache
-    xg = x1.clone().requires_grad_(True)
+    xg = x3.clone().requires_grad_(True)
     k(xg, x3).to_dense().sum().backward()
     assert xg.grad is not None and torch.isfinite(xg.grad).all() and xg.grad.abs().sum() > 0
     assert not k._h2_cache[0].requires_grad
@@ -163,4 +163,19 @@ def test_test_versus_train_blocks_do_not_evict_the_training_h2():
     kept = k._h2_cache[2]
     k(test, train).to_dense()
     k(test.unsqueeze(-2), train.expand(3, 10, 4)).to_dense()  # a batch of single test points, as optimize_acqf sends
+    k(test.unsqueeze(-2)).to_dense()  # and their test-test blocks
     assert k._h2_cache[2] is kept
+
+
+def test_a_block_repeated_over_the_batch_is_computed_once_and_equals_the_full_computation():
+    k = HellingerKernel(2).double()
+    with torch.no_grad():
+        k.lengthscale = 1.0
+    train, test = _random_fgp(10, 2, 0), _random_fgp(1, 2, 1)
+    x1, x2 = test.expand(5, 1, 4).clone(), train.expand(5, 10, 4).clone()  # the raw samples' shapes
+    h2 = hellinger_squared(x1[..., None, :2], x1[..., None, 2:], x2[..., None, :, :2], x2[..., None, :, 2:])
+    out = k(x1, x2).to_dense()
+    assert out.shape == (5, 1, 10) and torch.allclose(out, torch.exp(-h2))
+    x1[2, 0, 0] += 1.0  # entries differ: the general path
+    h2 = hellinger_squared(x1[..., None, :2], x1[..., None, 2:], x2[..., None, :, :2], x2[..., None, :, 2:])
+    assert torch.allclose(k(x1, x2).to_dense(), torch.exp(-h2))

@@ -54,6 +54,14 @@ def _joint_log_bc(mu1, s1, mu2, s2) -> torch.Tensor:
     return separable - pair
 
 
+def _same_in_every_batch(x: torch.Tensor) -> bool:
+    """Whether every batch entry of ``x`` (``batch x n x c``; no batch counts as one) equals the first."""
+    if x.dim() <= 2:
+        return True
+    flat = x.reshape(-1, *x.shape[-2:])
+    return bool((flat == flat[:1]).all())
+
+
 class HellingerKernel(Kernel):
     r"""k(x, x') = exp(−H²(x, x') / ℓ²) on packed diagonal-Gaussian fingerprints.
 
@@ -104,8 +112,8 @@ class HellingerKernel(Kernel):
 
         H² depends on the data only, not on ℓ, yet GPyTorch recomputes the kernel
         at every marginal-likelihood step of a fit, where this O(n²·d) term is
-        most of the cost. The last square result is kept (when no input needs a
-        gradient, so no autograd graph is held) and reused when both inputs are
+        most of the cost. The last symmetric result (inputs against themselves)
+        is kept (when no input needs a gradient, so no autograd graph is held) and reused when both inputs are
         equal by value to the last ones (an O(n·d) check); when the last ones
         are their leading rows (BO's data after a new observation, see
         :meth:`inherit_cache`), only the new rows and columns are computed.
@@ -127,6 +135,14 @@ class HellingerKernel(Kernel):
                 out = torch.cat([top, pair(slice(k, None), slice(None))], dim=col - 1)
                 self._store(x1, x2, out)
                 return out
+        batch = torch.broadcast_shapes(x1.shape[:-2], x2.shape[:-2])
+        if cacheable and len(batch) and _same_in_every_batch(x1) and _same_in_every_batch(x2):
+            # one block repeated over the batch: a proposal's raw samples put the same fingerprint (the fixed
+            # context) against copies of the training inputs, so compute it once (no gradient is asked for)
+            first = (0,) * len(batch)
+            one = self._pairwise_h2(x1[first if x1.dim() > 2 else ...], x2[first if x2.dim() > 2 else ...],
+                                    *(t[first if t.dim() > 2 else ...] for t in (mu1, s1, mu2, s2)))
+            return one.expand(*batch, *one.shape)
         h2 = hellinger_squared(mu1.unsqueeze(-2), s1.unsqueeze(-2), mu2.unsqueeze(-3), s2.unsqueeze(-3),
                                self.per_dimension)
         if cacheable:
@@ -134,9 +150,11 @@ class HellingerKernel(Kernel):
         return h2
 
     def _store(self, x1, x2, h2):
-        # only square blocks (the training inputs against themselves, what a fit and a posterior's cache
-        # use): a proposal's test-vs-train blocks change every call and would evict the one worth keeping
-        if x1.shape == x2.shape and h2.numel() <= self.cache_max_numel:
+        # only symmetric blocks of several rows (the training inputs against themselves, what a fit and a
+        # posterior's cache use): a proposal's test-vs-train and single test-point blocks change every call
+        # and would evict the one worth keeping
+        if (x1.shape == x2.shape and x1.shape[-2] > 1 and h2.numel() <= self.cache_max_numel
+                and torch.equal(x1, x2)):
             self._h2_cache = (x1.clone(), x2.clone(), h2)
 
     def inherit_cache(self, other: HellingerKernel) -> None:
