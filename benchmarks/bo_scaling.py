@@ -11,8 +11,9 @@ every iteration:
 - UCB, three variants measured in the same run: the GP refit on n points
   warm-started from the fit on n − 1 and one UCB proposal, with the
   hyperparameters fit on all points (the reference), on all points without the
-  Hellinger kernel's H² reuse (what the code did before it; with it, a fit or
-  proposal computes H² only for the new point's row), and on the most
+  Hellinger kernel's kept H² (recomputed at every kernel call, as before it was
+  kept; with it, a fit or proposal computes H² only for the new point's row;
+  the cheaper H² formula and the repeated-block shortcut are in both), and on the most
   recent ``--fit-window`` points (``ucb_fit_max_points``; the GP conditions on all);
   plus a cold fit on all points;
 - FITBO: the M = 20 elliptical-slice chains continued for the warm burn-in (10
