@@ -140,3 +140,14 @@ def test_inherited_kernel_cache_leaves_the_fit_unchanged():
     ref, _ = fit_fpo_gp(no_cache)
     a, b = gp_hyperparameters(warm, LAYOUT), gp_hyperparameters(ref, LAYOUT)
     assert all(a[k] == pytest.approx(b[k], rel=1e-9) for k in a)
+
+
+def test_window_hyperparameters_that_fail_on_all_points_fall_back_to_the_previous(monkeypatch):
+    X, Y, _ = _data(60, seed=6)
+    prev, _ = fit_fpo_gp(make_fpo_gp(X[:-1], Y[:-1], LAYOUT, BOUNDS))
+    # the window (25 points) fits fine; the full model (60) is made to look ill-conditioned
+    monkeypatch.setattr(model_mod, "_posterior_is_finite", lambda m: m.train_targets.shape[-1] <= 25)
+    with pytest.warns(RuntimeWarning, match="window"):
+        m, ok = fit_fpo_gp(make_fpo_gp(X, Y, LAYOUT, BOUNDS), previous=prev, max_points=25)
+    assert not ok and m.train_targets.shape == (60,)
+    assert gp_hyperparameters(m, LAYOUT) == gp_hyperparameters(prev, LAYOUT)

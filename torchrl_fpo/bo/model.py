@@ -147,9 +147,18 @@ def fit_fpo_gp(model: SingleTaskGP, previous: SingleTaskGP | None = None,
                               covar_module=copy.deepcopy(model.covar_module),
                               mean_module=copy.deepcopy(model.mean_module),
                               input_transform=copy.deepcopy(model.input_transform), outcome_transform=None)
+        start = hyperparameter_state(model)
         window, ok = fit_fpo_gp(window, jitters=jitters, maxiter=maxiter, max_attempts=max_attempts)
         model.load_state_dict(hyperparameter_state(window), strict=False)
         model.eval()
+        if ok and not _posterior_is_finite(model):  # fitted on the window, ill-conditioned on all the points
+            msg = "FPO GP: the window's hyperparameters fail on all points; keeping the previous ones"
+            log.warning(msg)
+            warnings.warn(msg, RuntimeWarning, stacklevel=2)
+            model.train()
+            model.load_state_dict(start, strict=False)
+            model.eval()
+            ok = False
         return model, ok
     start = hyperparameter_state(model)
     for jitter in jitters:
@@ -160,8 +169,7 @@ def fit_fpo_gp(model: SingleTaskGP, previous: SingleTaskGP | None = None,
                 fit_gpytorch_mll(mll, optimizer_kwargs={"options": {"maxiter": maxiter}},
                                  max_attempts=max_attempts)
             model.eval()
-            post = model.posterior(_raw_inputs(model)[:2])
-            if torch.isfinite(post.mean).all() and torch.isfinite(post.variance).all():
+            if _posterior_is_finite(model):
                 return model, True
         except Exception as err:  # noqa: BLE001 - any numerical failure: retry, then fall back
             log.debug("GP fit failed with jitter %g: %s", jitter, err)
@@ -171,6 +179,15 @@ def fit_fpo_gp(model: SingleTaskGP, previous: SingleTaskGP | None = None,
     warnings.warn(msg, RuntimeWarning, stacklevel=2)
     model.eval()
     return model, False
+
+
+def _posterior_is_finite(model: SingleTaskGP) -> bool:
+    try:
+        post = model.posterior(_raw_inputs(model)[:2])
+        return bool(torch.isfinite(post.mean).all() and torch.isfinite(post.variance).all())
+    except Exception as err:  # noqa: BLE001 - a failed factorisation counts as not finite
+        log.debug("FPO GP posterior failed: %s", err)
+        return False
 
 
 def _raw_inputs(model: SingleTaskGP) -> torch.Tensor:
