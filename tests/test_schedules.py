@@ -1,6 +1,7 @@
 import pytest
 import torch
 
+import torchrl_fpo.bo.model as model_mod
 from torchrl_fpo.schedules import FixedSchedule, NaiveSchedule, PsiSchedule, RandomSchedule, ScheduleContext
 from torchrl_fpo.variables import BetaVariable, DiscreteVariable
 
@@ -114,7 +115,15 @@ def test_bo_schedule_refit_every():
     assert refits == [1.0, 0.0, 0.0, 1.0, 0.0, 0.0]
 
 
-def test_bo_schedule_ucb_fit_window():
+def test_bo_schedule_ucb_fit_window(monkeypatch):
+    import torchrl_fpo.schedules as schedules_mod
+
+    fitted_on = []  # the training points of every model whose marginal likelihood was optimised
+    real_mll_fit = model_mod.fit_gpytorch_mll
+    monkeypatch.setattr(model_mod, "fit_gpytorch_mll",
+                        lambda mll, **kw: (fitted_on.append(mll.model.train_targets.shape[-1]),
+                                           real_mll_fit(mll, **kw))[1])
+    assert schedules_mod.fit_fpo_gp is model_mod.fit_fpo_gp
     v = DiscreteVariable([2.0, 4.0], [0.98, 0.02])
     s = BOSchedule(v, ucb_fit_max_points=3, seed=0, num_restarts=2, raw_samples=32)
     points = []
@@ -123,6 +132,7 @@ def test_bo_schedule_ucb_fit_window():
         s.observe(s.propose(c), c, float(i) + 0.1 * i * i)
         points.append(s.diagnostics()["bo_fit_points"])
     assert points == [1.0, 2.0, 3.0, 3.0, 3.0]
+    assert fitted_on == [1, 2, 3, 3, 3]
     assert s.model.train_targets.shape == (5,)  # the GP still conditions on every observation
 
 

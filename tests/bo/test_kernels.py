@@ -176,6 +176,10 @@ def test_a_block_repeated_over_the_batch_is_computed_once_and_equals_the_full_co
     h2 = hellinger_squared(x1[..., None, :2], x1[..., None, 2:], x2[..., None, :, :2], x2[..., None, :, 2:])
     out = k(x1, x2).to_dense()
     assert out.shape == (5, 1, 10) and torch.allclose(out, torch.exp(-h2))
+    # inputs of different batch ranks, several test rows
+    y1, y2 = _random_fgp(2, 2, 3).expand(3, 2, 4).clone(), train.expand(2, 3, 10, 4).clone()
+    g = hellinger_squared(y1[..., None, :2], y1[..., None, 2:], y2[..., None, :, :2], y2[..., None, :, 2:])
+    assert torch.allclose(k(y1, y2).to_dense(), torch.exp(-g))
     x1[2, 0, 0] += 1.0  # entries differ: the general path
     h2 = hellinger_squared(x1[..., None, :2], x1[..., None, 2:], x2[..., None, :, :2], x2[..., None, :, 2:])
     assert torch.allclose(k(x1, x2).to_dense(), torch.exp(-h2))

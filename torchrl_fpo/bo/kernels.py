@@ -29,11 +29,11 @@ def hellinger_log_bc(mu1: torch.Tensor, s1: torch.Tensor, mu2: torch.Tensor, s2:
 def hellinger_squared(mu1, s1, mu2, s2, per_dimension: bool = False) -> torch.Tensor:
     """H² between diagonal Gaussians: ``1 − Π_k BC_k`` (joint), or the ``d`` values ``1 − BC_k``.
 
-    ``−expm1(log BC)`` keeps H² accurate when the two Gaussians are close.
+    ``−expm1(log BC)`` keeps H² accurate when the two Gaussians are close (up to the
+    round-off of log BC, summed over d terms; a result a hair below 0 is clamped to 0).
     """
-    if per_dimension:
-        return -torch.expm1(hellinger_log_bc(mu1, s1, mu2, s2))
-    return -torch.expm1(_joint_log_bc(mu1, s1, mu2, s2))
+    log_bc = hellinger_log_bc(mu1, s1, mu2, s2) if per_dimension else _joint_log_bc(mu1, s1, mu2, s2)
+    return (-torch.expm1(log_bc)).clamp_min(0.0)  # round-off can leave log BC a hair above 0
 
 
 def _joint_log_bc(mu1, s1, mu2, s2) -> torch.Tensor:
@@ -58,8 +58,7 @@ def _same_in_every_batch(x: torch.Tensor) -> bool:
     """Whether every batch entry of ``x`` (``batch x n x c``; no batch counts as one) equals the first."""
     if x.dim() <= 2:
         return True
-    flat = x.reshape(-1, *x.shape[-2:])
-    return bool((flat == flat[:1]).all())
+    return bool((x == x[(0,) * (x.dim() - 2)]).all())  # broadcast: no copy of an expanded input
 
 
 class HellingerKernel(Kernel):
@@ -139,9 +138,8 @@ class HellingerKernel(Kernel):
         if cacheable and len(batch) and _same_in_every_batch(x1) and _same_in_every_batch(x2):
             # one block repeated over the batch: a proposal's raw samples put the same fingerprint (the fixed
             # context) against copies of the training inputs, so compute it once (no gradient is asked for)
-            first = (0,) * len(batch)
-            one = self._pairwise_h2(x1[first if x1.dim() > 2 else ...], x2[first if x2.dim() > 2 else ...],
-                                    *(t[first if t.dim() > 2 else ...] for t in (mu1, s1, mu2, s2)))
+            first = lambda t: t[(0,) * (t.dim() - 2)]  # noqa: E731 - each input's own batch rank
+            one = self._pairwise_h2(first(x1), first(x2), *(first(t) for t in (mu1, s1, mu2, s2)))
             return one.expand(*batch, *one.shape)
         h2 = hellinger_squared(mu1.unsqueeze(-2), s1.unsqueeze(-2), mu2.unsqueeze(-3), s2.unsqueeze(-3),
                                self.per_dimension)
@@ -156,6 +154,10 @@ class HellingerKernel(Kernel):
         if (x1.shape == x2.shape and x1.shape[-2] > 1 and h2.numel() <= self.cache_max_numel
                 and torch.equal(x1, x2)):
             self._h2_cache = (x1.clone(), x2.clone(), h2)
+
+    def clear_cache(self) -> None:
+        """Drops the kept H²."""
+        self._h2_cache = None
 
     def inherit_cache(self, other: HellingerKernel) -> None:
         """Starts from ``other``'s kept H² (a kernel of the previous model: the data it saw lead this one's)."""

@@ -147,6 +147,9 @@ def fit_fpo_gp(model: SingleTaskGP, previous: SingleTaskGP | None = None,
                               covar_module=copy.deepcopy(model.covar_module),
                               mean_module=copy.deepcopy(model.mean_module),
                               input_transform=copy.deepcopy(model.input_transform), outcome_transform=None)
+        for k in window.modules():  # the copied H² is of all points, never the window's: drop it
+            if isinstance(k, HellingerKernel):
+                k.clear_cache()
         start = hyperparameter_state(model)
         window, ok = fit_fpo_gp(window, jitters=jitters, maxiter=maxiter, max_attempts=max_attempts)
         model.load_state_dict(hyperparameter_state(window), strict=False)
