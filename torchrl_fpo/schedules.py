@@ -25,8 +25,7 @@ import torch
 from botorch.models.transforms.input import Normalize
 
 from torchrl_fpo.bo.fitbo import FITBO, LIKELIHOODS, FITBOSampler, build_g_model, fpo_kernel_family
-from torchrl_fpo.bo.model import (FPOInputs, fit_fpo_gp, gp_hyperparameters, hyperparameter_state,
-                                  inherit_kernel_caches, make_fpo_gp)
+from torchrl_fpo.bo.model import FPOInputs, check_max_points, fit_fpo_gp, gp_hyperparameters, make_fpo_gp, warm_start
 from torchrl_fpo.bo.proposal import maximize_over_psi, ucb
 from torchrl_fpo.evaluation import ExpectedReturnResult
 from torchrl_fpo.fingerprints import action_fingerprint, state_fingerprint
@@ -170,9 +169,8 @@ class BOSchedule(PsiSchedule):
             raise ValueError(f"kappa must be >= 0, got {kappa}")
         if not isinstance(refit_every, int) or refit_every < 1:
             raise ValueError(f"refit_every must be a positive int, got {refit_every!r}")
-        for name, value in (("ucb_fit_max_points", ucb_fit_max_points), ("fitbo_max_points", fitbo_max_points)):
-            if value is not None and (isinstance(value, bool) or not isinstance(value, int) or value < 2):
-                raise ValueError(f"{name} must be an int >= 2 or None, got {value!r}")
+        check_max_points("ucb_fit_max_points", ucb_fit_max_points)
+        check_max_points("fitbo_max_points", fitbo_max_points)
         if variable.is_discrete and variable.psi_dim > 1:
             raise ValueError("BOSchedule needs a box ψ domain: a BetaVariable or a two-valued DiscreteVariable "
                              f"(this variable's ψ is a {variable.psi_dim}-simplex)")
@@ -256,8 +254,7 @@ class BOSchedule(PsiSchedule):
     def _fit_ucb(self, X: torch.Tensor, Y: torch.Tensor) -> None:
         model = make_fpo_gp(X, Y, self.layout, self.variable.psi_bounds, self.per_dimension)
         if self.model is not None and (len(self.Y) - 1) % self.refit_every != 0:
-            model.load_state_dict(hyperparameter_state(self.model), strict=False)
-            inherit_kernel_caches(model, self.model)
+            warm_start(model, self.model)
             model.eval()
             ok, refit = True, False
         else:

@@ -35,7 +35,7 @@ from gpytorch.likelihoods import GaussianLikelihood
 from gpytorch.constraints import GreaterThan
 
 from torchrl_fpo.bo.kernels import HellingerKernel, hellinger_squared
-from torchrl_fpo.bo.model import FPOInputs
+from torchrl_fpo.bo.model import FPOInputs, check_max_points
 
 __all__ = [
     "FITBOPriors", "FITBOSamples", "KernelFamily", "ard_rbf_family", "fpo_kernel_family",
@@ -320,8 +320,7 @@ class FITBOSampler:
             raise ValueError(f"burn_in and warm_burn_in must be >= 1, got {burn_in}, {warm_burn_in}")
         self.family = family
         self.M = num_samples
-        if max_points is not None and (not isinstance(max_points, int) or max_points < 2):
-            raise ValueError(f"max_points must be an int >= 2 or None, got {max_points!r}")
+        check_max_points("max_points", max_points)
         self.burn_in, self.warm_burn_in, self.max_points = burn_in, warm_burn_in, max_points
         if likelihood not in LIKELIHOODS:
             raise ValueError(f"likelihood must be one of {sorted(LIKELIHOODS)}, got {likelihood!r}")

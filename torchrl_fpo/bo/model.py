@@ -20,7 +20,7 @@ from gpytorch.priors import GammaPrior, LogNormalPrior
 from torchrl_fpo.bo.kernels import HellingerKernel
 
 __all__ = ["FPOInputs", "make_fpo_gp", "fit_fpo_gp", "gp_hyperparameters", "hyperparameter_state",
-           "inherit_kernel_caches"]
+           "inherit_kernel_caches", "warm_start", "check_max_points"]
 
 log = logging.getLogger(__name__)
 
@@ -93,6 +93,18 @@ def make_fpo_gp(train_X: torch.Tensor, train_Y: torch.Tensor, layout: FPOInputs,
                         outcome_transform=Standardize(m=1) if standardize else None).to(torch.float64)
 
 
+def check_max_points(name: str, value) -> None:
+    """Raises unless ``value`` is ``None`` or an int >= 2 (a window of observations)."""
+    if value is not None and (isinstance(value, bool) or not isinstance(value, int) or value < 2):
+        raise ValueError(f"{name} must be an int >= 2 or None, got {value!r}")
+
+
+def warm_start(model: SingleTaskGP, previous: SingleTaskGP) -> None:
+    """Starts ``model`` from ``previous``: its hyperparameters and its kernels' kept H²."""
+    model.load_state_dict(hyperparameter_state(previous), strict=False)
+    inherit_kernel_caches(model, previous)
+
+
 def inherit_kernel_caches(model: SingleTaskGP, previous: SingleTaskGP) -> None:
     """Hands ``previous``'s kept Hellinger H² to ``model`` (same kernel structure, data extended by new rows)."""
     for new, old in zip((m for m in model.modules() if isinstance(m, HellingerKernel)),
@@ -134,12 +146,9 @@ def fit_fpo_gp(model: SingleTaskGP, previous: SingleTaskGP | None = None,
     Returns:
         ``(model, ok)``: the model in eval mode and whether a fit succeeded.
     """
-    if max_points is not None and (isinstance(max_points, bool) or not isinstance(max_points, int)
-                                   or max_points < 2):
-        raise ValueError(f"max_points must be an int >= 2 or None, got {max_points!r}")
+    check_max_points("max_points", max_points)
     if previous is not None:
-        model.load_state_dict(hyperparameter_state(previous), strict=False)
-        inherit_kernel_caches(model, previous)
+        warm_start(model, previous)
     model.train()  # BoTorch keeps the raw inputs in train mode
     if max_points is not None and model.train_targets.shape[-1] > max_points:
         window = SingleTaskGP(model.train_inputs[0][-max_points:], model.train_targets[-max_points:].unsqueeze(-1),
