@@ -96,6 +96,13 @@ class EpisodeBatchCollector:
     result has ``traj_format="cat"`` layout: a flat ``[N]`` batch with each
     trajectory contiguous and ending with ``("next", "done")``.
 
+    Rows keep stepping until the last row's kept episodes end; the steps after a
+    row's own last kept episode are discarded. Where the base env offers
+    ``set_episode_quota`` (:class:`~torchrl_fpo.envs.mujoco.MujocoSREEnv`), the
+    collector sets it to the per-row quota for the batch, so those rows are
+    frozen rather than simulated: the batch is the same, its physics cost is
+    that of the kept steps.
+
     Args:
         env: The batched env (with a :class:`SampleEnvVariable`).
         policy: The behaviour policy (it writes ``loc`` / ``scale`` / ``action``).
@@ -137,21 +144,30 @@ class EpisodeBatchCollector:
             auto_register_policy_transforms=False,
         )
         self._iter = iter(self.collector)
+        # an env that can skip the steps the mask would discard (MujocoSREEnv, MujocoParallelEnv)
+        base = getattr(env, "base_env", env)
+        self._quota_env = base if callable(getattr(type(base), "set_episode_quota", None)) else None
 
     def collect(self) -> TensorDictBase:
         """Resets every row (θ drawn with the sampler's current ψ) and returns a ``[N]`` batch."""
-        self.collector.reset()
-        chunks, dones = [], []
-        # the last kept episode starts before the quota and lasts at most `horizon` steps
-        for _ in range(1 + math.ceil((self.steps_per_row + self.horizon) / self.chunk_steps)):
-            chunk = next(self._iter).clone()
-            chunks.append(chunk.reshape(self.num_envs, chunk.shape[-1]))  # rows x time
-            dones.append(chunks[-1].get(("next", "done")).reshape(self.num_envs, -1))
-            mask, complete = whole_episode_mask(torch.cat(dones, 1), self.steps_per_row)
-            if complete:
-                data = torch.cat(chunks, 1) if len(chunks) > 1 else chunks[0]
-                return data[mask]
-        raise RuntimeError("an episode outlived the horizon: check that the env truncates at `horizon`")
+        if self._quota_env is not None:
+            self._quota_env.set_episode_quota(self.steps_per_row)
+        try:
+            self.collector.reset()
+            chunks, dones = [], []
+            # the last kept episode starts before the quota and lasts at most `horizon` steps
+            for _ in range(1 + math.ceil((self.steps_per_row + self.horizon) / self.chunk_steps)):
+                chunk = next(self._iter).clone()
+                chunks.append(chunk.reshape(self.num_envs, chunk.shape[-1]))  # rows x time
+                dones.append(chunks[-1].get(("next", "done")).reshape(self.num_envs, -1))
+                mask, complete = whole_episode_mask(torch.cat(dones, 1), self.steps_per_row)
+                if complete:
+                    data = torch.cat(chunks, 1) if len(chunks) > 1 else chunks[0]
+                    return data[mask]
+            raise RuntimeError("an episode outlived the horizon: check that the env truncates at `horizon`")
+        finally:
+            if self._quota_env is not None:
+                self._quota_env.set_episode_quota(None)
 
     def shutdown(self):
         self.collector.shutdown()

@@ -70,9 +70,9 @@ def test_half_cheetah_bonus_branch():
     assert torch.allclose(r[1], base[1] + 1000.0, atol=1e-3)
     # and the rule itself on hand-made velocities
     task = HalfCheetahSRE()
-    assert task.reward(4.0, {"x_velocity": 4.3}, np.zeros(6), 0.0, False)[0] == pytest.approx(1000 - 0.3)
-    assert task.reward(4.0, {"x_velocity": 4.6}, np.zeros(6), 0.0, False)[0] == pytest.approx(-0.6)
-    assert task.reward(2.0, {"x_velocity": 4.0}, np.ones(6), 0.0, False)[0] == pytest.approx(-2.0 - 0.6)
+    r, term = task.reward(np.array([4.0, 4.0, 2.0]), np.array([4.3, 4.6, 4.0]),
+                          np.stack([np.zeros(6), np.zeros(6), np.ones(6)]), np.zeros(3), np.zeros(3, bool))
+    assert r == pytest.approx([1000 - 0.3, -0.6, -2.0 - 0.6]) and not term.any()
 
 
 def test_ant_matches_gymnasium_when_not_fragile():
@@ -99,9 +99,9 @@ def test_ant_fragile_penalty_and_termination():
     assert td["next", "terminated"][1, 0] and not td["next", "terminated"][0, 0]
     assert -50_000 - 100 < r[1, 0].item() < -50_000 + 100
     task = AntSRE()
-    assert task.reward(1.0, {"x_velocity": 2.5}, None, 3.0, False) == (3.0 - 50_000.0, True)
-    assert task.reward(1.0, {"x_velocity": 1.5}, None, 3.0, False) == (3.0, False)
-    assert task.reward(0.0, {"x_velocity": 9.0}, None, 3.0, False) == (3.0, False)
+    r, term = task.reward(np.array([1.0, 1.0, 0.0, 0.0]), np.array([2.5, 1.5, 9.0, 0.0]), np.zeros((4, 8)),
+                          np.full(4, 3.0), np.array([False, False, False, True]))
+    assert r.tolist() == [3.0 - 50_000.0, 3.0, 3.0, 3.0] and term.tolist() == [True, False, False, True]
 
 
 def test_truncation_partial_reset_and_theta_per_episode():
@@ -165,3 +165,121 @@ def test_threads_give_the_same_rollout():
     assert torch.equal(a["next", "reward"], b["next", "reward"])
     with pytest.raises(ValueError, match="num_threads"):
         MujocoSREEnv(AntSRE(), 2, num_threads=0)
+
+
+def _row_states(env):
+    return np.stack([np.concatenate([e.data.qpos, e.data.qvel, e.data.cfrc_ext.ravel()]) for e in env.envs])
+
+
+@pytest.mark.parametrize("task,kwargs", [
+    (AntSRE(), {}),
+    # non-default gymnasium options are read from the env, not assumed
+    (AntSRE(), {"ctrl_cost_weight": 0.3, "contact_cost_weight": 2e-3, "healthy_reward": 0.5,
+                "healthy_z_range": (0.3, 0.9), "contact_force_range": (-0.5, 0.7), "frame_skip": 3,
+                "include_cfrc_ext_in_observation": False}),
+    (HalfCheetahSRE(), {}),
+    (HalfCheetahSRE(), {"ctrl_cost_weight": 0.3, "forward_reward_weight": 2.0, "frame_skip": 4,
+                        "exclude_current_positions_from_observation": False}),
+])
+def test_direct_stepper_equals_gymnasium_step_bit_for_bit(task, kwargs):
+    """The direct stepper against each env's own gymnasium ``step``: same seeds, same actions, over
+    episodes that end early (Ant's unhealthy and fragile terminations) and are reset; with threads too."""
+    theta = [0.0, 1.0, 0.0, 1.0] if isinstance(task, AntSRE) else [2.0, 4.0, 2.0, 4.0]
+    make = lambda **kw: TransformedEnv(  # noqa: E731
+        MujocoSREEnv(task, 4, horizon=40, seed=11, env_kwargs=kwargs, **kw),
+        SampleEnvVariable(task.variable(), psi=[0.5], seed=3))
+    envs = [make(stepper="gymnasium"), make(stepper="direct"), make(stepper="direct", num_threads=2)]
+    assert [e.base_env.stepper for e in envs] == ["gymnasium", "direct", "direct"]
+    outs = []
+    for env in envs:
+        torch.manual_seed(0)
+        outs.append(env.rollout(120, lambda td: td.set("action", 1.5 * torch.randn(4, env.action_spec.shape[-1])),
+                                break_when_any_done=False))
+    ref, ends = outs[0], outs[0]["next", "done"].sum().item()
+    assert ends >= 12  # every row truncated at 40 at least, some earlier
+    if isinstance(task, AntSRE):
+        assert (ref["next", "terminated"] & (ref["next", "step_count"] < 40)).any()
+    for out in outs[1:]:
+        for key in (("next", "observation"), ("next", "reward"), ("next", "terminated"), ("next", "truncated"),
+                    ("next", "x_velocity"), "theta"):
+            assert torch.equal(out[key], ref[key]), key
+    assert np.array_equal(_row_states(envs[0].base_env), _row_states(envs[1].base_env))
+    assert np.array_equal(_row_states(envs[0].base_env), _row_states(envs[2].base_env))
+
+
+def test_stepper_choice_and_bad_input():
+    assert MujocoSREEnv(AntSRE(), 1).stepper == "direct"
+    assert MujocoSREEnv(AntSRE(), 1, stepper="gymnasium").stepper == "gymnasium"
+    assert MujocoSREEnv(AntSRE(), 1, env_kwargs={"render_mode": "rgb_array"}).stepper == "gymnasium"
+    with pytest.raises(ValueError, match="stepper='direct' supports"):
+        MujocoSREEnv(AntSRE(), 1, stepper="direct", env_kwargs={"render_mode": "rgb_array"})
+    with pytest.raises(ValueError, match="stepper must be"):
+        MujocoSREEnv(AntSRE(), 1, stepper="fast")
+    with pytest.raises(ValueError, match="quota must be a positive int or None"):
+        MujocoSREEnv(AntSRE(), 1).set_episode_quota(0)
+
+
+@pytest.mark.parametrize("stepper", ["direct", "gymnasium"])
+def test_a_row_stepped_past_its_end_is_frozen(stepper):
+    env = MujocoSREEnv(HalfCheetahSRE(), 2, horizon=3, seed=0, stepper=stepper)
+    td = env.reset()
+    for _ in range(3):
+        td = env.step(td.set("action", torch.ones(2, 6)))["next"].set("action", torch.ones(2, 6))
+    assert td["truncated"].all() and env.simulated_steps == 6
+    state = _row_states(env)
+    nxt = env.step(td.clone())["next"]  # no reset: nothing is simulated, the outputs repeat
+    assert env.simulated_steps == 6 and np.array_equal(_row_states(env), state)
+    assert torch.equal(nxt["observation"], td["observation"]) and (nxt["reward"] == 0).all()
+    assert nxt["truncated"].all() and nxt["done"].all() and torch.equal(nxt["step_count"], td["step_count"])
+    env.reset(TensorDict({"_reset": torch.tensor([[True], [False]])}, [2]))
+    env.step(td.clone())
+    assert env.simulated_steps == 7  # the reset row runs again, the other stays frozen
+
+
+def test_episode_quota_freezes_rows_past_it():
+    env = MujocoSREEnv(AntSRE(), 2, horizon=4, seed=0)
+    env.set_episode_quota(6)
+    td = env.reset()
+    a = torch.zeros(2, 8)
+    for t in range(12):
+        out = env.step_and_maybe_reset(td.set("action", a))[1]
+        td = out
+    # episodes start at 0 and 4 (< 6) and run to 8; the reset at 8 starts nothing: 8 simulated steps per row
+    assert env.simulated_steps == 16
+    env.set_episode_quota(None)
+    env.step_and_maybe_reset(td.set("action", a))
+    assert env.simulated_steps == 16  # still frozen: only a reset unfreezes
+    env.reset()
+    env.step(env.reset().set("action", a))
+    assert env.simulated_steps == 18
+
+
+@pytest.mark.parametrize("workers", [1, 2])
+def test_episode_batches_unchanged_by_the_quota_and_cheaper(workers, monkeypatch):
+    """The kept batch with the quota (frozen rows) equals the batch without it; the physics is that of the
+    kept steps only. Ant with a low healthy ceiling so that episodes end early and at different times."""
+    from torchrl_fpo.models import make_actor
+    from torchrl_fpo.trainer import EpisodeBatchCollector
+
+    def collect(use_quota):
+        task = AntSRE()
+        env = TransformedEnv(make_mujoco_env(task, 4, num_workers=workers, horizon=30, seed=1),
+                             SampleEnvVariable(task.variable(), psi=[0.3], seed=2))
+        torch.manual_seed(0)
+        actor = make_actor(env, hidden=(8,), activation="relu")
+        col = EpisodeBatchCollector(env, actor, batch_size=4 * 30, horizon=30, chunk_steps=10)
+        if not use_quota:
+            col._quota_env = None
+        batch = col.collect()
+        base = env.base_env
+        sims = base.simulated_steps if workers == 1 else sum(base.simulated_steps)
+        col.shutdown()
+        if not env.is_closed:
+            env.close()
+        return batch, sims
+
+    with_quota, sims_q = collect(True)
+    without, sims = collect(False)
+    for key in ("observation", "action", ("next", "reward"), ("next", "done"), "theta"):
+        assert torch.equal(with_quota[key], without[key]), key
+    assert sims_q == with_quota.shape[0] < sims  # exactly the kept steps were simulated

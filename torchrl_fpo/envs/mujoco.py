@@ -14,15 +14,18 @@ from dataclasses import dataclass
 from functools import partial
 
 import gymnasium as gym
+import mujoco
 import numpy as np
 import torch
 from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
+from gymnasium.envs.mujoco import ant_v5, half_cheetah_v5
 from torchrl.envs import EnvBase, ParallelEnv
+from torchrl.envs.batched_envs import _dispatch_caller_parallel
 
 from torchrl_fpo.variables import DiscreteVariable
 
-__all__ = ["SRETask", "HalfCheetahSRE", "AntSRE", "MujocoSREEnv", "make_mujoco_env"]
+__all__ = ["SRETask", "HalfCheetahSRE", "AntSRE", "MujocoSREEnv", "MujocoParallelEnv", "make_mujoco_env"]
 
 
 class SRETask(abc.ABC):
@@ -35,9 +38,16 @@ class SRETask(abc.ABC):
         """The task's θ."""
 
     @abc.abstractmethod
-    def reward(self, theta: np.ndarray, info: dict, action: np.ndarray, env_reward: float,
-               env_terminated: bool) -> tuple[float, bool]:
-        """``(reward, terminated)`` of one transition of one row."""
+    def reward(self, theta: np.ndarray, x_velocity: np.ndarray, action: np.ndarray, env_reward: np.ndarray,
+               env_terminated: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(reward, terminated)`` of one transition of each of ``n`` rows.
+
+        Args:
+            theta, x_velocity, env_reward: ``[n]`` float arrays (θ of the row's episode, the
+                torso's forward velocity, the gymnasium env's own reward).
+            action: The executed (clipped) actions, ``[n, action_dim]``.
+            env_terminated: ``[n]`` bool, the gymnasium env's own termination.
+        """
 
 
 @dataclass
@@ -70,12 +80,11 @@ class HalfCheetahSRE(SRETask):
     def variable(self):
         return DiscreteVariable(list(self.values), [1 - self.rare_prob, self.rare_prob], rare_index=1)
 
-    def reward(self, theta, info, action, env_reward, env_terminated):
-        v = float(info["x_velocity"])
-        r = -abs(v - theta) - self.ctrl_weight * float(np.dot(action, action))
-        if theta == self.rare_value and abs(v - self.rare_value) < self.tolerance:
-            r += self.bonus
-        return r, False
+    def reward(self, theta, x_velocity, action, env_reward, env_terminated):
+        v = np.asarray(x_velocity, dtype=np.float64)
+        r = -np.abs(v - theta) - self.ctrl_weight * np.sum(np.square(action), axis=-1)
+        hit = (np.asarray(theta) == self.rare_value) & (np.abs(v - self.rare_value) < self.tolerance)
+        return r + self.bonus * hit, np.zeros(v.shape, dtype=bool)
 
 
 @dataclass
@@ -98,10 +107,126 @@ class AntSRE(SRETask):
     def variable(self):
         return DiscreteVariable([0.0, 1.0], [1 - self.rare_prob, self.rare_prob], rare_index=1)
 
-    def reward(self, theta, info, action, env_reward, env_terminated):
-        if theta == 1.0 and float(info["x_velocity"]) > self.speed_threshold:
-            return env_reward - self.penalty, True
-        return env_reward, env_terminated
+    def reward(self, theta, x_velocity, action, env_reward, env_terminated):
+        broken = (np.asarray(theta) == 1.0) & (np.asarray(x_velocity) > self.speed_threshold)
+        return np.where(broken, np.asarray(env_reward, dtype=np.float64) - self.penalty, env_reward), \
+            np.asarray(env_terminated, dtype=bool) | broken
+
+
+class _DirectStepper(abc.ABC):
+    """Steps the rows of a batch straight on their MuJoCo ``(model, data)``: the
+    calls gymnasium's ``MujocoEnv.do_simulation`` makes (``mj_step`` with
+    ``nstep=frame_skip``, then ``mj_rnePostConstraint``), with the observation,
+    reward and termination of the gymnasium env's ``step`` computed for all rows
+    at once in numpy. Reads every weight and option from the unwrapped env, so a
+    ``gymnasium.make`` keyword is honoured; the result equals gymnasium's
+    ``step`` bit for bit (tests). Only the per-row physics runs row by row, with
+    the GIL released inside ``mj_step``, so rows split over threads run in parallel.
+    """
+
+    env_class: type
+
+    def __init__(self, envs: list):
+        e = envs[0]
+        self.models = [env.model for env in envs]
+        self.datas = [env.data for env in envs]
+        self.frame_skip = int(e.frame_skip)
+        self.dt = float(e.dt)
+        self.forward_weight = e._forward_reward_weight
+        self.ctrl_weight = e._ctrl_cost_weight
+        self.exclude_positions = bool(e._exclude_current_positions_from_observation)
+        n = len(envs)
+        self.qpos = np.zeros((n, e.model.nq))
+        self.qvel = np.zeros((n, e.model.nv))
+        self.before = np.zeros((n, 2))
+        self.after = np.zeros((n, 2))
+
+    @classmethod
+    def supports(cls, env) -> bool:
+        return type(env) is cls.env_class and env.render_mode is None
+
+    def step_rows(self, rows, actions: np.ndarray) -> None:
+        """Advances the rows ``rows`` yields (an iterable shared between threads) by one env
+        step each; fills their slots of the per-row buffers."""
+        for i in rows:
+            d = self.datas[i]
+            self._record_before(i, d)
+            d.ctrl[:] = actions[i]
+            mujoco.mj_step(self.models[i], d, nstep=self.frame_skip)
+            mujoco.mj_rnePostConstraint(self.models[i], d)
+            self.qpos[i] = d.qpos
+            self.qvel[i] = d.qvel
+            self._record_after(i, d)
+
+    @abc.abstractmethod
+    def _record_before(self, i, d): ...
+
+    @abc.abstractmethod
+    def _record_after(self, i, d): ...
+
+    @abc.abstractmethod
+    def outcome(self, rows: np.ndarray, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """``(observation, env_reward, env_terminated, x_velocity)`` of ``rows`` after :meth:`step_rows`."""
+
+
+class _DirectHalfCheetah(_DirectStepper):
+    env_class = half_cheetah_v5.HalfCheetahEnv
+
+    def _record_before(self, i, d):
+        self.before[i, 0] = d.qpos[0]
+
+    def _record_after(self, i, d):
+        pass
+
+    def outcome(self, rows, actions):
+        qpos, qvel = self.qpos[rows], self.qvel[rows]
+        x_velocity = (qpos[:, 0] - self.before[rows, 0]) / self.dt
+        reward = self.forward_weight * x_velocity - self.ctrl_weight * np.sum(np.square(actions), axis=1)
+        obs = np.concatenate((qpos[:, 1:] if self.exclude_positions else qpos, qvel), axis=1)
+        return obs, reward, np.zeros(len(rows), dtype=bool), x_velocity
+
+
+class _DirectAnt(_DirectStepper):
+    env_class = ant_v5.AntEnv
+
+    def __init__(self, envs):
+        super().__init__(envs)
+        e = envs[0]
+        self.body = e.data.body(e._main_body).id
+        self.contact_weight = e._contact_cost_weight
+        self.healthy_reward = e._healthy_reward
+        self.terminate_when_unhealthy = bool(e._terminate_when_unhealthy)
+        self.z_range = e._healthy_z_range
+        self.force_range = e._contact_force_range
+        self.include_cfrc = bool(e._include_cfrc_ext_in_observation)
+        self.cfrc = np.zeros((len(envs), e.model.nbody, 6))
+
+    def _record_before(self, i, d):
+        self.before[i] = d.xpos[self.body, :2]
+
+    def _record_after(self, i, d):
+        self.after[i] = d.xpos[self.body, :2]
+        self.cfrc[i] = d.cfrc_ext
+
+    def outcome(self, rows, actions):
+        n = len(rows)
+        qpos, qvel = self.qpos[rows], self.qvel[rows]
+        xy_velocity = (self.after[rows] - self.before[rows]) / self.dt
+        x_velocity = xy_velocity[:, 0]
+        forces = np.clip(self.cfrc[rows], *self.force_range)
+        z = qpos[:, 2]
+        healthy = (np.isfinite(qpos).all(1) & np.isfinite(qvel).all(1) & (self.z_range[0] <= z)
+                   & (z <= self.z_range[1]))
+        rewards = x_velocity * self.forward_weight + healthy * self.healthy_reward
+        costs = (self.ctrl_weight * np.sum(np.square(actions), axis=1)
+                 + self.contact_weight * np.sum(np.square(forces).reshape(n, -1), axis=1))
+        parts = [qpos[:, 2:] if self.exclude_positions else qpos, qvel]
+        if self.include_cfrc:
+            parts.append(forces[:, 1:].reshape(n, -1))
+        return np.concatenate(parts, axis=1), rewards - costs, ~healthy & self.terminate_when_unhealthy, x_velocity
+
+
+_DIRECT_STEPPERS = (_DirectHalfCheetah, _DirectAnt)
 
 
 class MujocoSREEnv(EnvBase):
@@ -117,6 +242,13 @@ class MujocoSREEnv(EnvBase):
     Partial resets reset only the rows in ``"_reset"``, each with a seed drawn
     from the env's generator (so ``set_seed`` fixes every row's initial states).
 
+    Rows that need no physics are *frozen*: not simulated, their step repeating
+    the observation and done flags with reward 0. A row freezes when it is
+    stepped after its episode ended without a reset (whatever such steps return
+    lies past the episode), and, after :meth:`set_episode_quota`, when a reset
+    comes once the row's clock has reached the quota (no new episode starts, so
+    whole-episode batches do not simulate the steps they would throw away).
+
     Args:
         task: An :class:`SRETask` (``HalfCheetahSRE()``, ``AntSRE()``).
         batch_size: Number of rows (gymnasium envs).
@@ -125,12 +257,17 @@ class MujocoSREEnv(EnvBase):
         env_kwargs: Passed to ``gymnasium.make``.
         num_threads: Step the rows on this many threads (MuJoCo's ``mj_step``
             releases the GIL, so the physics of different rows runs in parallel).
+        stepper: ``"direct"`` (step each row's MuJoCo data directly and compute
+            observations and rewards for all rows at once; the same numbers as
+            gymnasium's ``step``, at a fraction of its Python cost; HalfCheetah-v5
+            and Ant-v5), ``"gymnasium"`` (call each env's ``step``), or
+            ``"auto"``: direct where supported.
     """
 
     _batch_locked = True
 
     def __init__(self, task: SRETask, batch_size: int = 1, *, horizon: int = 500, seed: int | None = None,
-                 env_kwargs: dict | None = None, num_threads: int = 1, device=None):
+                 env_kwargs: dict | None = None, num_threads: int = 1, stepper: str = "auto", device=None):
         if not isinstance(task, SRETask):
             raise ValueError(f"task must be an SRETask, got {type(task).__name__}")
         if not isinstance(batch_size, int) or batch_size < 1:
@@ -139,19 +276,34 @@ class MujocoSREEnv(EnvBase):
             raise ValueError(f"horizon must be a positive int, got {horizon!r}")
         if not isinstance(num_threads, int) or num_threads < 1:
             raise ValueError(f"num_threads must be a positive int, got {num_threads!r}")
+        if stepper not in ("auto", "direct", "gymnasium"):
+            raise ValueError(f"stepper must be 'auto', 'direct' or 'gymnasium', got {stepper!r}")
         super().__init__(device=device, batch_size=torch.Size([batch_size]))
         self.num_threads = min(num_threads, batch_size)
-        self._pool = ThreadPoolExecutor(self.num_threads) if self.num_threads > 1 else None
+        # the calling thread steps rows too: num_threads - 1 helpers
+        self._pool = ThreadPoolExecutor(self.num_threads - 1) if self.num_threads > 1 else None
         self.task = task
         self.horizon = horizon
         self._variable = task.variable()
         self.envs = [gym.make(task.env_id, **(env_kwargs or {})).unwrapped for _ in range(batch_size)]
+        direct = next((c for c in _DIRECT_STEPPERS if c.supports(self.envs[0])), None)
+        if stepper == "direct" and direct is None:
+            raise ValueError(f"stepper='direct' supports {[c.env_class.__name__ for c in _DIRECT_STEPPERS]} "
+                             f"without rendering, got {type(self.envs[0]).__name__} for {task.env_id!r}")
+        self._direct = direct(self.envs) if direct is not None and stepper != "gymnasium" else None
+        self.stepper = "direct" if self._direct is not None else "gymnasium"
         space = self.envs[0].action_space
         self._low, self._high = space.low.astype(np.float64), space.high.astype(np.float64)
         self._rng = np.random.default_rng(0 if seed is None else seed)
         self._theta = np.zeros(batch_size)
         self._count = np.zeros(batch_size, dtype=np.int64)
         self._obs = np.zeros((batch_size, self.envs[0].observation_space.shape[0]), dtype=np.float32)
+        self._term = np.zeros(batch_size, dtype=bool)  # the done flags of each row's last step
+        self._trunc = np.zeros(batch_size, dtype=bool)
+        self._frozen = np.zeros(batch_size, dtype=bool)
+        self._quota: int | None = None
+        self._clock = 0  # steps since set_episode_quota
+        self.simulated_steps = 0  # row-steps whose physics ran (frozen rows excluded)
         self._groups: np.ndarray | None = None
         self._make_specs()
 
@@ -195,6 +347,18 @@ class MujocoSREEnv(EnvBase):
     def variable(self) -> DiscreteVariable:
         return self._variable
 
+    def set_episode_quota(self, quota: int | None) -> None:
+        """From now on, a row whose clock (steps since this call) has reached
+        ``quota`` starts no new episode: its resets leave it frozen until a reset
+        that comes after ``set_episode_quota(None)`` or a new quota. Whole-episode
+        batches (:class:`~torchrl_fpo.trainer.EpisodeBatchCollector`) call it with
+        their per-row quota, so the episodes they keep are the ones they would
+        keep without it, and the ones they would discard are not simulated."""
+        if quota is not None and (not isinstance(quota, int) or isinstance(quota, bool) or quota < 1):
+            raise ValueError(f"quota must be a positive int or None, got {quota!r}")
+        self._quota = quota
+        self._clock = 0
+
     def _set_seed(self, seed: int | None):
         self._rng = np.random.default_rng(seed)
 
@@ -216,10 +380,16 @@ class MujocoSREEnv(EnvBase):
             seeds = self._rng.integers(0, 2**31 - 1, size=len(rows))
         else:
             seeds = self._rng.integers(0, 2**31 - 1, size=int(self._groups.max()) + 1)[self._groups[rows]]
+        # past the quota a reset starts no episode (its seed is drawn all the same, so the
+        # seeds of the episodes that do start are those they would get without a quota)
+        freeze = self._quota is not None and self._clock >= self._quota
         for i, s in zip(rows, seeds):
-            self._obs[i], _ = self.envs[i].reset(seed=int(s))
+            if not freeze:
+                self._obs[i], _ = self.envs[i].reset(seed=int(s))
             self._theta[i] = theta_np[i]
             self._count[i] = 0
+        self._frozen[rows] = freeze
+        self._term[rows] = self._trunc[rows] = False
         zeros = torch.zeros((n, 1), dtype=torch.bool, device=self.device)
         return TensorDict({
             "observation": torch.as_tensor(self._obs.copy(), device=self.device),
@@ -229,26 +399,52 @@ class MujocoSREEnv(EnvBase):
             "done": zeros, "terminated": zeros.clone(), "truncated": zeros.clone(),
         }, batch_size=self.batch_size, device=self.device)
 
+    def _map_rows(self, fn, rows: np.ndarray) -> None:
+        """``fn(rows)`` on the threads: each thread (the caller's one of them) takes the next row from
+        one shared iterator until none is left, so a row whose physics is slow (contacts) holds up
+        nobody. Each row is stepped by one thread only and writes only its own slots."""
+        if self._pool is None or len(rows) < 2:
+            fn(rows)
+            return
+        shared = iter(rows.tolist())  # next() on a list iterator is atomic under the GIL
+        helpers = [self._pool.submit(fn, shared) for _ in range(min(self.num_threads, len(rows)) - 1)]
+        fn(shared)
+        for h in helpers:
+            h.result()
+
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         n = self.batch_size[0]
         actions = np.clip(tensordict.get("action").cpu().numpy().astype(np.float64), self._low, self._high)
+        self._frozen |= self._term | self._trunc  # stepped past its end without a reset
+        rows = np.nonzero(~self._frozen)[0]
         reward = np.zeros(n, dtype=np.float32)
-        term = np.zeros(n, dtype=bool)
         vel = np.zeros(n, dtype=np.float32)
+        if len(rows):
+            theta = self._theta[rows]
+            if self._direct is not None:
+                self._map_rows(lambda shared: self._direct.step_rows(shared, actions), rows)
+                obs, env_r, env_term, v = self._direct.outcome(rows, actions[rows])
+            else:
+                obs = np.zeros((len(rows), self._obs.shape[1]))
+                env_r, v = np.zeros(len(rows)), np.zeros(len(rows))
+                env_term = np.zeros(len(rows), dtype=bool)
+                slot = {i: k for k, i in enumerate(rows.tolist())}
 
-        def step_rows(rows):  # each row's slots are written by one thread only
-            for i in rows:
-                obs, r, terminated, _, info = self.envs[i].step(actions[i])
-                r, terminated = self.task.reward(self._theta[i], info, actions[i], float(r), bool(terminated))
-                self._obs[i] = obs
-                reward[i], term[i], vel[i] = r, terminated, info["x_velocity"]
+                def step_rows(shared):
+                    for i in shared:
+                        k = slot[i]
+                        obs[k], env_r[k], env_term[k], _, info = self.envs[i].step(actions[i])
+                        v[k] = info["x_velocity"]
 
-        if self._pool is None:
-            step_rows(range(n))
-        else:
-            list(self._pool.map(step_rows, np.array_split(np.arange(n), self.num_threads)))
-        self._count += 1
-        trunc = (self._count >= self.horizon) & ~term
+                self._map_rows(step_rows, rows)
+            r, term = self.task.reward(theta, v, actions[rows], env_r, env_term)
+            self._obs[rows] = obs
+            reward[rows], vel[rows] = r, v
+            self._count[rows] += 1
+            self._term[rows] = term
+            self._trunc[rows] = (self._count[rows] >= self.horizon) & ~term
+            self.simulated_steps += len(rows)
+        self._clock += 1
         t = lambda a: torch.as_tensor(a, device=self.device).unsqueeze(-1)  # noqa: E731
         return TensorDict({
             "observation": torch.as_tensor(self._obs.copy(), device=self.device),
@@ -256,7 +452,7 @@ class MujocoSREEnv(EnvBase):
             "step_count": t(self._count.copy()),
             "x_velocity": t(vel),
             "reward": t(reward),
-            "done": t(term | trunc), "terminated": t(term), "truncated": t(trunc),
+            "done": t(self._term | self._trunc), "terminated": t(self._term.copy()), "truncated": t(self._trunc.copy()),
         }, batch_size=self.batch_size, device=self.device)
 
     def close(self, *, raise_if_closed: bool = True):
@@ -265,6 +461,15 @@ class MujocoSREEnv(EnvBase):
         for env in getattr(self, "envs", []):
             env.close()
         super().close(raise_if_closed=raise_if_closed)
+
+
+class MujocoParallelEnv(ParallelEnv):
+    """A ``ParallelEnv`` of :class:`MujocoSREEnv` workers that forwards :meth:`set_episode_quota` to each."""
+
+    def set_episode_quota(self, quota: int | None) -> None:
+        if self.is_closed:
+            raise RuntimeError("set_episode_quota needs the workers started (reset the env first)")
+        _dispatch_caller_parallel("set_episode_quota", self)(quota)
 
 
 def make_mujoco_env(task: SRETask, batch_size: int, *, num_workers: int = 1, num_threads: int = 1,
@@ -289,4 +494,4 @@ def make_mujoco_env(task: SRETask, batch_size: int, *, num_workers: int = 1, num
     base_seed = 0 if seed is None else seed
     makers = [partial(MujocoSREEnv, task, per, horizon=horizon, seed=base_seed + 1000 * w, num_threads=num_threads)
               for w in range(num_workers)]
-    return ParallelEnv(num_workers, makers, mp_start_method="fork")
+    return MujocoParallelEnv(num_workers, makers, mp_start_method="fork")
