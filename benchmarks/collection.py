@@ -8,9 +8,12 @@ Rows, each timed over at least `--steps` env steps (random initial policy):
 - torchrl: TorchRL's `Collector` over one `GymEnv` with the same policy as a
   `ProbabilisticActor`;
 - ours-1: `EpisodeBatchCollector` over one `MujocoSREEnv` with `--rows` rows
-  (whole-episode batches, θ sampled per row);
-- ours-2: the same rows split over a `ParallelEnv` of 2 workers;
-- ours-2t: one `MujocoSREEnv` stepping its rows on 2 threads (MuJoCo releases the GIL).
+  (whole-episode batches, θ sampled per row; the direct stepper; rows past their
+  quota frozen), counting only the steps the batches keep;
+- ours-2t: the same env stepping its rows on 2 threads (MuJoCo releases the GIL);
+- ours-2p: the same env with its rows split between this process and one worker
+  process (`num_processes=2`, shared memory);
+- ours-2: the same rows split over a TorchRL `ParallelEnv` of 2 workers.
 Steps/s and ratios to `torchrl` and to `raw`.
 
 End to end (`--train-iterations` TRPO iterations at batch 12,500 on HalfCheetah):
@@ -76,8 +79,8 @@ def torchrl_collector(env_id: str, actor, steps: int) -> float:
     return rate
 
 
-def ours(task: str, rows: int, workers: int, steps: int, actor_sd, threads: int = 1) -> float:
-    env, _ = make_env(task, rows, seed=0, num_workers=workers, num_threads=threads)
+def ours(task: str, rows: int, workers: int, steps: int, actor_sd, threads: int = 1, processes: int = 1) -> float:
+    env, _ = make_env(task, rows, seed=0, num_workers=workers, num_threads=threads, num_processes=processes)
     actor = make_actor(env, hidden=(100, 100), activation="relu")
     actor.load_state_dict(actor_sd)
     col = EpisodeBatchCollector(env, actor, batch_size=rows * 500, horizon=500)
@@ -133,6 +136,7 @@ def main(argv=None):
     p.add_argument("--envs", nargs="+", default=list(TASKS))
     p.add_argument("--steps", type=int, default=10_000)
     p.add_argument("--rows", type=int, default=26)
+    p.add_argument("--repeats", type=int, default=3, help="rounds over all variants; the table gives medians")
     # end to end uses the env config as it is (half_cheetah_sre: 25 rows, one process, one thread)
     p.add_argument("--train-iterations", type=int, default=3, help="0 skips the end-to-end comparison")
     args = p.parse_args(argv)
@@ -142,19 +146,28 @@ def main(argv=None):
         torch.manual_seed(0)
         probe, _ = make_env(TASKS[env_id], 1, seed=0)
         actor = make_actor(probe, hidden=(100, 100), activation="relu")
-        r = {"env": env_id, "raw": raw(env_id, actor, args.steps),
-             "torchrl": torchrl_collector(env_id, actor, args.steps),
-             "ours-1": ours(TASKS[env_id], args.rows, 1, args.steps, actor.state_dict()),
-             "ours-2t": ours(TASKS[env_id], args.rows, 1, args.steps, actor.state_dict(), threads=2),
-             "ours-2": ours(TASKS[env_id], args.rows, 2, args.steps, actor.state_dict())}  # workers last
+        sd, task = actor.state_dict(), TASKS[env_id]
+        variants = {"raw": lambda: raw(env_id, actor, args.steps),
+                    "torchrl": lambda: torchrl_collector(env_id, actor, args.steps),
+                    "ours-1": lambda: ours(task, args.rows, 1, args.steps, sd),
+                    "ours-2t": lambda: ours(task, args.rows, 1, args.steps, sd, threads=2),
+                    "ours-2p": lambda: ours(task, args.rows, 1, args.steps, sd, processes=2),
+                    "ours-2": lambda: ours(task, args.rows, 2, args.steps, sd)}
+        # round robin: a slow spell of the (shared, virtual) machine hits every variant alike
+        runs = {k: [] for k in variants}
+        for _ in range(args.repeats):
+            for k, f in variants.items():
+                runs[k].append(f())
+        r = {"env": env_id, **{k: float(np.median(v)) for k, v in runs.items()}, "runs": runs}
         results.append(r)
         print(r, flush=True)
-    lines = ["| env | raw gymnasium (steps/s) | TorchRL Collector, one GymEnv | ours: 1 process | ours: 2 workers | "
-             "ours: 2 threads | best ours / TorchRL | best ours / raw |", "|---|---|---|---|---|---|---|---|"]
+    lines = ["| env | raw gymnasium (steps/s) | TorchRL Collector, one GymEnv | ours: 1 process, 1 thread | "
+             "ours: 2 threads | ours: 2 processes | ours: ParallelEnv, 2 workers | best ours / TorchRL | "
+             "best ours / raw |", "|---|---|---|---|---|---|---|---|---|"]
     for r in results:
-        best = max(r["ours-1"], r["ours-2"], r["ours-2t"])
-        lines.append(f"| {r['env']} | {r['raw']:.0f} | {r['torchrl']:.0f} | {r['ours-1']:.0f} | {r['ours-2']:.0f} | "
-                     f"{r['ours-2t']:.0f} | {best / r['torchrl']:.2f} | {best / r['raw']:.2f} |")
+        best = max(r["ours-1"], r["ours-2"], r["ours-2t"], r["ours-2p"])
+        lines.append(f"| {r['env']} | {r['raw']:.0f} | {r['torchrl']:.0f} | {r['ours-1']:.0f} | {r['ours-2t']:.0f} | "
+                     f"{r['ours-2p']:.0f} | {r['ours-2']:.0f} | {best / r['torchrl']:.2f} | {best / r['raw']:.2f} |")
     end_to_end = {}
     if args.train_iterations > 0:
         end_to_end = train_ours(args.train_iterations)
@@ -169,7 +182,8 @@ def main(argv=None):
         lines.append(f"| sb3-contrib TRPO (one env) | {sb3:.0f} | 1.00 |" if sb3 else
                      "| sb3-contrib TRPO | not installed (`pip install -e '.[bench]'`) | – |")
     cmd = shlex.join(["python", "benchmarks/collection.py", *(argv if argv is not None else sys.argv[1:])])
-    note = f"\n{args.rows} rows for ours; at least {args.steps} steps per row of the table. Command: `{cmd}`\n"
+    note = (f"\n{args.rows} rows for ours; each figure the median of {args.repeats} rounds over all variants, each "
+            f"measurement at least {args.steps} steps. Command: `{cmd}`\n")
     out = ROOT / "benchmarks" / "results"
     out.mkdir(parents=True, exist_ok=True)
     (out / "collection.md").write_text("\n".join(lines) + "\n" + note)

@@ -188,8 +188,9 @@ def test_direct_stepper_equals_gymnasium_step_bit_for_bit(task, kwargs):
     make = lambda **kw: TransformedEnv(  # noqa: E731
         MujocoSREEnv(task, 4, horizon=40, seed=11, env_kwargs=kwargs, **kw),
         SampleEnvVariable(task.variable(), psi=[0.5], seed=3))
-    envs = [make(stepper="gymnasium"), make(stepper="direct"), make(stepper="direct", num_threads=2)]
-    assert [e.base_env.stepper for e in envs] == ["gymnasium", "direct", "direct"]
+    envs = [make(stepper="gymnasium"), make(stepper="direct"), make(stepper="direct", num_threads=2),
+            make(stepper="gymnasium", num_processes=2), make(stepper="direct", num_processes=3, num_threads=2)]
+    assert [e.base_env.stepper for e in envs] == ["gymnasium", "direct", "direct", "gymnasium", "direct"]
     outs = []
     for env in envs:
         torch.manual_seed(0)
@@ -205,6 +206,8 @@ def test_direct_stepper_equals_gymnasium_step_bit_for_bit(task, kwargs):
             assert torch.equal(out[key], ref[key]), key
     assert np.array_equal(_row_states(envs[0].base_env), _row_states(envs[1].base_env))
     assert np.array_equal(_row_states(envs[0].base_env), _row_states(envs[2].base_env))
+    for env in envs:
+        env.close()
 
 
 def test_stepper_choice_and_bad_input():
@@ -217,6 +220,21 @@ def test_stepper_choice_and_bad_input():
         MujocoSREEnv(AntSRE(), 1, stepper="fast")
     with pytest.raises(ValueError, match="quota must be a positive int or None"):
         MujocoSREEnv(AntSRE(), 1).set_episode_quota(0)
+    with pytest.raises(ValueError, match="num_processes must be an int in"):
+        MujocoSREEnv(AntSRE(), 2, num_processes=3)
+
+
+def test_worker_processes_stop_on_close_and_report_errors():
+    env = MujocoSREEnv(HalfCheetahSRE(), 4, horizon=5, num_processes=2)
+    assert len(env.envs) == 2 and env.num_processes == 2
+    (worker,) = env._workers
+    td = env.reset()
+    env.step(td.set("action", torch.zeros(4, 6)))
+    worker.send("step", "not rows")  # a command the worker cannot run: its traceback comes back
+    with pytest.raises(RuntimeError, match="worker process \\(rows 2..3\\) failed"):
+        worker.wait()
+    env.close()
+    assert not worker.proc.is_alive()
 
 
 @pytest.mark.parametrize("stepper", ["direct", "gymnasium"])
@@ -263,7 +281,8 @@ def test_episode_batches_unchanged_by_the_quota_and_cheaper(workers, monkeypatch
 
     def collect(use_quota):
         task = AntSRE()
-        env = TransformedEnv(make_mujoco_env(task, 4, num_workers=workers, horizon=30, seed=1),
+        env = TransformedEnv(make_mujoco_env(task, 4, num_workers=workers, horizon=30, seed=1,
+                                             num_processes=2 if workers == 1 else 1),
                              SampleEnvVariable(task.variable(), psi=[0.3], seed=2))
         torch.manual_seed(0)
         actor = make_actor(env, hidden=(8,), activation="relu")

@@ -9,9 +9,12 @@ them in a ``ParallelEnv`` to use two cores (:func:`make_mujoco_env`).
 from __future__ import annotations
 
 import abc
+import multiprocessing as mp
+import traceback
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from functools import partial
+from multiprocessing import shared_memory
 
 import gymnasium as gym
 import mujoco
@@ -229,6 +232,156 @@ class _DirectAnt(_DirectStepper):
 _DIRECT_STEPPERS = (_DirectHalfCheetah, _DirectAnt)
 
 
+class _RowGroup:
+    """The gymnasium envs of a block of rows, stepped in the process that holds them (local row indices)."""
+
+    def __init__(self, env_id: str, n: int, env_kwargs: dict, stepper: str, num_threads: int):
+        self.envs = [gym.make(env_id, **env_kwargs).unwrapped for _ in range(n)]
+        direct = next((c for c in _DIRECT_STEPPERS if c.supports(self.envs[0])), None)
+        if stepper == "direct" and direct is None:
+            raise ValueError(f"stepper='direct' supports {[c.env_class.__name__ for c in _DIRECT_STEPPERS]} "
+                             f"without rendering, got {type(self.envs[0]).__name__} for {env_id!r}")
+        self.direct = direct(self.envs) if direct is not None and stepper != "gymnasium" else None
+        self.num_threads = min(num_threads, n)
+        # the calling thread steps rows too: num_threads - 1 helpers
+        self.pool = ThreadPoolExecutor(self.num_threads - 1) if self.num_threads > 1 else None
+        self.obs_dim = self.envs[0].observation_space.shape[0]
+
+    def _map_rows(self, fn, rows: np.ndarray) -> None:
+        """``fn(rows)`` on the threads: each thread (the caller's one of them) takes the next row from
+        one shared iterator until none is left, so a row whose physics is slow (contacts) holds up
+        nobody. Each row is stepped by one thread only and writes only its own slots."""
+        if self.pool is None or len(rows) < 2:
+            fn(rows)
+            return
+        shared = iter(rows.tolist())  # next() on a list iterator is atomic under the GIL
+        helpers = [self.pool.submit(fn, shared) for _ in range(min(self.num_threads, len(rows)) - 1)]
+        fn(shared)
+        for h in helpers:
+            h.result()
+
+    def reset(self, rows: np.ndarray, seeds: np.ndarray) -> np.ndarray:
+        return np.stack([self.envs[i].reset(seed=int(s))[0] for i, s in zip(rows.tolist(), seeds.tolist())])
+
+    def step(self, rows: np.ndarray, actions: np.ndarray):
+        """``(observation, env_reward, env_terminated, x_velocity)`` of ``rows`` (``actions``: every row's)."""
+        if self.direct is not None:
+            self._map_rows(lambda shared: self.direct.step_rows(shared, actions), rows)
+            return self.direct.outcome(rows, actions[rows])
+        k = len(rows)
+        obs, env_r, v, env_term = np.zeros((k, self.obs_dim)), np.zeros(k), np.zeros(k), np.zeros(k, dtype=bool)
+        slot = {i: j for j, i in enumerate(rows.tolist())}
+
+        def step_rows(shared):
+            for i in shared:
+                j = slot[i]
+                obs[j], env_r[j], env_term[j], _, info = self.envs[i].step(actions[i])
+                v[j] = info["x_velocity"]
+
+        self._map_rows(step_rows, rows)
+        return obs, env_r, env_term, v
+
+    def close(self):
+        if self.pool is not None:
+            self.pool.shutdown()
+        for env in self.envs:
+            env.close()
+
+
+class _SharedRows:
+    """A worker's rows' actions (in) and step results (out), in one shared-memory block."""
+
+    def __init__(self, n: int, act_dim: int, obs_dim: int, name: str | None = None):
+        widths = {"actions": act_dim, "obs": obs_dim, "reward": 1, "terminated": 1, "x_velocity": 1}
+        size = 8 * n * sum(widths.values())
+        self.shm = shared_memory.SharedMemory(name=name, create=name is None, size=size if name is None else 0)
+        self.owner = name is None
+        offset = 0
+        for key, w in widths.items():
+            a = np.ndarray((n, w), dtype=np.float64, buffer=self.shm.buf, offset=offset)
+            setattr(self, key, a if w > 1 else a[:, 0])
+            offset += 8 * n * w
+
+    def close(self):
+        for key in ("actions", "obs", "reward", "terminated", "x_velocity"):
+            setattr(self, key, None)  # drop the views before the buffer
+        self.shm.close()
+        if self.owner:
+            self.shm.unlink()
+
+
+def _row_worker(conn, env_id, n, env_kwargs, stepper, num_threads, shm_name, act_dim):
+    """A worker process: owns the gymnasium envs of its rows, steps and resets them on command."""
+    try:
+        group = _RowGroup(env_id, n, env_kwargs, stepper, num_threads)
+        buf = _SharedRows(n, act_dim, group.obs_dim, name=shm_name)
+        conn.send(("ok", None))
+    except BaseException:
+        conn.send(("error", traceback.format_exc()))
+        return
+    while True:
+        cmd, payload = conn.recv()
+        try:
+            if cmd == "step":
+                rows = payload
+                obs, r, term, v = group.step(rows, buf.actions)
+                buf.obs[rows], buf.reward[rows], buf.terminated[rows], buf.x_velocity[rows] = obs, r, term, v
+            elif cmd == "reset":
+                rows, seeds = payload
+                buf.obs[rows] = group.reset(rows, seeds)
+            elif cmd == "close":
+                group.close()
+                buf.close()
+                conn.send(("ok", None))
+                return
+            conn.send(("ok", None))
+        except BaseException:
+            conn.send(("error", traceback.format_exc()))
+
+
+class _RowWorker:
+    """The parent's handle on one worker process and its shared block (rows ``offset ... offset + n - 1``)."""
+
+    def __init__(self, offset, n, env_id, env_kwargs, stepper, num_threads, act_dim, obs_dim):
+        self.offset, self.n = offset, n
+        self.buf = _SharedRows(n, act_dim, obs_dim)
+        ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
+        self.conn, child = ctx.Pipe()
+        self.proc = ctx.Process(target=_row_worker, daemon=True, name=f"MujocoSREEnv-rows-{offset}",
+                                args=(child, env_id, n, env_kwargs, stepper, num_threads, self.buf.shm.name, act_dim))
+        self.proc.start()
+        child.close()
+        self.pending = False
+        self.wait()
+
+    def send(self, cmd, payload):
+        self.conn.send((cmd, payload))
+        self.pending = True
+
+    def wait(self):
+        self.pending = False
+        status, info = self.conn.recv()
+        if status == "error":
+            raise RuntimeError(f"a MujocoSREEnv worker process (rows {self.offset}..{self.offset + self.n - 1}) "
+                               f"failed:\n{info}")
+
+    def close(self):
+        try:
+            if self.proc.is_alive():
+                if self.pending:
+                    self.wait()
+                self.send("close", None)
+                self.wait()
+        except (EOFError, OSError, RuntimeError):
+            pass
+        finally:
+            self.proc.join(timeout=5)
+            if self.proc.is_alive():
+                self.proc.kill()
+            self.conn.close()
+            self.buf.close()
+
+
 class MujocoSREEnv(EnvBase):
     """``batch_size`` gymnasium MuJoCo envs stepped together as one batched TorchRL env.
 
@@ -257,6 +410,13 @@ class MujocoSREEnv(EnvBase):
         env_kwargs: Passed to ``gymnasium.make``.
         num_threads: Step the rows on this many threads (MuJoCo's ``mj_step``
             releases the GIL, so the physics of different rows runs in parallel).
+        num_processes: Split the rows into this many contiguous blocks: this
+            process steps the first, each other block lives in a worker process
+            (forked at construction, its envs built there) that steps it at the
+            same time, with actions and results passed through shared memory.
+            The rows' seeds, θ and freezing stay in this process, so the data
+            does not depend on ``num_processes`` (tested). ``close()`` stops the
+            workers, and ``envs`` holds only this process's rows.
         stepper: ``"direct"`` (step each row's MuJoCo data directly and compute
             observations and rewards for all rows at once; the same numbers as
             gymnasium's ``step``, at a fraction of its Python cost; HalfCheetah-v5
@@ -267,7 +427,8 @@ class MujocoSREEnv(EnvBase):
     _batch_locked = True
 
     def __init__(self, task: SRETask, batch_size: int = 1, *, horizon: int = 500, seed: int | None = None,
-                 env_kwargs: dict | None = None, num_threads: int = 1, stepper: str = "auto", device=None):
+                 env_kwargs: dict | None = None, num_threads: int = 1, num_processes: int = 1,
+                 stepper: str = "auto", device=None):
         if not isinstance(task, SRETask):
             raise ValueError(f"task must be an SRETask, got {type(task).__name__}")
         if not isinstance(batch_size, int) or batch_size < 1:
@@ -278,20 +439,29 @@ class MujocoSREEnv(EnvBase):
             raise ValueError(f"num_threads must be a positive int, got {num_threads!r}")
         if stepper not in ("auto", "direct", "gymnasium"):
             raise ValueError(f"stepper must be 'auto', 'direct' or 'gymnasium', got {stepper!r}")
+        if not isinstance(num_processes, int) or not 1 <= num_processes <= batch_size:
+            raise ValueError(f"num_processes must be an int in [1, batch_size={batch_size}], got {num_processes!r}")
         super().__init__(device=device, batch_size=torch.Size([batch_size]))
-        self.num_threads = min(num_threads, batch_size)
-        # the calling thread steps rows too: num_threads - 1 helpers
-        self._pool = ThreadPoolExecutor(self.num_threads - 1) if self.num_threads > 1 else None
         self.task = task
         self.horizon = horizon
         self._variable = task.variable()
-        self.envs = [gym.make(task.env_id, **(env_kwargs or {})).unwrapped for _ in range(batch_size)]
-        direct = next((c for c in _DIRECT_STEPPERS if c.supports(self.envs[0])), None)
-        if stepper == "direct" and direct is None:
-            raise ValueError(f"stepper='direct' supports {[c.env_class.__name__ for c in _DIRECT_STEPPERS]} "
-                             f"without rendering, got {type(self.envs[0]).__name__} for {task.env_id!r}")
-        self._direct = direct(self.envs) if direct is not None and stepper != "gymnasium" else None
-        self.stepper = "direct" if self._direct is not None else "gymnasium"
+        kwargs = dict(env_kwargs or {})
+        blocks = np.array_split(np.arange(batch_size), num_processes)  # this process steps the first block
+        self._local = _RowGroup(task.env_id, len(blocks[0]), kwargs, stepper, num_threads)
+        self.envs = self._local.envs
+        self.stepper = "direct" if self._local.direct is not None else "gymnasium"
+        self.num_threads = self._local.num_threads
+        self.num_processes = num_processes
+        act_dim = self.envs[0].action_space.shape[0]
+        self._workers: list[_RowWorker] = []
+        try:
+            for b in blocks[1:]:
+                self._workers.append(_RowWorker(int(b[0]), len(b), task.env_id, kwargs, stepper, num_threads,
+                                                act_dim, self._local.obs_dim))
+        except BaseException:
+            for w in self._workers:
+                w.close()
+            raise
         space = self.envs[0].action_space
         self._low, self._high = space.low.astype(np.float64), space.high.astype(np.float64)
         self._rng = np.random.default_rng(0 if seed is None else seed)
@@ -383,11 +553,10 @@ class MujocoSREEnv(EnvBase):
         # past the quota a reset starts no episode (its seed is drawn all the same, so the
         # seeds of the episodes that do start are those they would get without a quota)
         freeze = self._quota is not None and self._clock >= self._quota
-        for i, s in zip(rows, seeds):
-            if not freeze:
-                self._obs[i], _ = self.envs[i].reset(seed=int(s))
-            self._theta[i] = theta_np[i]
-            self._count[i] = 0
+        if not freeze and len(rows):
+            self._run_rows(rows, "reset", seeds)
+        self._theta[rows] = theta_np[rows]
+        self._count[rows] = 0
         self._frozen[rows] = freeze
         self._term[rows] = self._trunc[rows] = False
         zeros = torch.zeros((n, 1), dtype=torch.bool, device=self.device)
@@ -399,18 +568,39 @@ class MujocoSREEnv(EnvBase):
             "done": zeros, "terminated": zeros.clone(), "truncated": zeros.clone(),
         }, batch_size=self.batch_size, device=self.device)
 
-    def _map_rows(self, fn, rows: np.ndarray) -> None:
-        """``fn(rows)`` on the threads: each thread (the caller's one of them) takes the next row from
-        one shared iterator until none is left, so a row whose physics is slow (contacts) holds up
-        nobody. Each row is stepped by one thread only and writes only its own slots."""
-        if self._pool is None or len(rows) < 2:
-            fn(rows)
-            return
-        shared = iter(rows.tolist())  # next() on a list iterator is atomic under the GIL
-        helpers = [self._pool.submit(fn, shared) for _ in range(min(self.num_threads, len(rows)) - 1)]
-        fn(shared)
-        for h in helpers:
-            h.result()
+    def _run_rows(self, rows: np.ndarray, cmd: str, arg: np.ndarray):
+        """Resets (``arg``: their seeds) or steps (``arg``: every row's action) the given rows, each in the
+        process that holds it, the workers' blocks at the same time as this one's. A reset writes the rows'
+        observations into ``_obs``; a step returns ``(observation, env_reward, env_terminated, x_velocity)``
+        of the rows, in their order."""
+        busy = []
+        for w in self._workers:
+            sel = (rows >= w.offset) & (rows < w.offset + w.n)
+            if sel.any():
+                local = rows[sel] - w.offset
+                if cmd == "step":
+                    w.buf.actions[:] = arg[w.offset:w.offset + w.n]
+                    w.send("step", local)
+                else:
+                    w.send("reset", (local, arg[sel]))
+                busy.append((w, sel, local))
+        mine = rows < len(self.envs)
+        if cmd == "reset":
+            if mine.any():
+                self._obs[rows[mine]] = self._local.reset(rows[mine], arg[mine])
+            for w, sel, local in busy:
+                w.wait()
+                self._obs[rows[sel]] = w.buf.obs[local]
+            return None
+        k = len(rows)
+        obs, env_r, env_term, v = np.zeros((k, self._obs.shape[1])), np.zeros(k), np.zeros(k, bool), np.zeros(k)
+        if mine.any():
+            obs[mine], env_r[mine], env_term[mine], v[mine] = self._local.step(rows[mine], arg[:len(self.envs)])
+        for w, sel, local in busy:
+            w.wait()
+            obs[sel], env_r[sel], v[sel] = w.buf.obs[local], w.buf.reward[local], w.buf.x_velocity[local]
+            env_term[sel] = w.buf.terminated[local] > 0.5
+        return obs, env_r, env_term, v
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         n = self.batch_size[0]
@@ -421,22 +611,7 @@ class MujocoSREEnv(EnvBase):
         vel = np.zeros(n, dtype=np.float32)
         if len(rows):
             theta = self._theta[rows]
-            if self._direct is not None:
-                self._map_rows(lambda shared: self._direct.step_rows(shared, actions), rows)
-                obs, env_r, env_term, v = self._direct.outcome(rows, actions[rows])
-            else:
-                obs = np.zeros((len(rows), self._obs.shape[1]))
-                env_r, v = np.zeros(len(rows)), np.zeros(len(rows))
-                env_term = np.zeros(len(rows), dtype=bool)
-                slot = {i: k for k, i in enumerate(rows.tolist())}
-
-                def step_rows(shared):
-                    for i in shared:
-                        k = slot[i]
-                        obs[k], env_r[k], env_term[k], _, info = self.envs[i].step(actions[i])
-                        v[k] = info["x_velocity"]
-
-                self._map_rows(step_rows, rows)
+            obs, env_r, env_term, v = self._run_rows(rows, "step", actions)
             r, term = self.task.reward(theta, v, actions[rows], env_r, env_term)
             self._obs[rows] = obs
             reward[rows], vel[rows] = r, v
@@ -456,10 +631,11 @@ class MujocoSREEnv(EnvBase):
         }, batch_size=self.batch_size, device=self.device)
 
     def close(self, *, raise_if_closed: bool = True):
-        if getattr(self, "_pool", None) is not None:
-            self._pool.shutdown()
-        for env in getattr(self, "envs", []):
-            env.close()
+        for w in getattr(self, "_workers", []):
+            w.close()
+        self._workers = []
+        if getattr(self, "_local", None) is not None:
+            self._local.close()
         super().close(raise_if_closed=raise_if_closed)
 
 
@@ -473,7 +649,7 @@ class MujocoParallelEnv(ParallelEnv):
 
 
 def make_mujoco_env(task: SRETask, batch_size: int, *, num_workers: int = 1, num_threads: int = 1,
-                    horizon: int = 500, seed: int | None = None) -> EnvBase:
+                    num_processes: int = 1, horizon: int = 500, seed: int | None = None) -> EnvBase:
     """``batch_size`` rows on ``num_workers`` processes × ``num_threads`` threads: one
     :class:`MujocoSREEnv`, or a ``ParallelEnv`` of ``num_workers`` of them (batch
     ``[num_workers, batch_size / num_workers]``).
@@ -489,9 +665,11 @@ def make_mujoco_env(task: SRETask, batch_size: int, *, num_workers: int = 1, num
     if batch_size % num_workers:
         raise ValueError(f"batch_size ({batch_size}) must be a multiple of num_workers ({num_workers})")
     if num_workers == 1:
-        return MujocoSREEnv(task, batch_size, horizon=horizon, seed=seed, num_threads=num_threads)
+        return MujocoSREEnv(task, batch_size, horizon=horizon, seed=seed, num_threads=num_threads,
+                            num_processes=num_processes)
     per = batch_size // num_workers
     base_seed = 0 if seed is None else seed
-    makers = [partial(MujocoSREEnv, task, per, horizon=horizon, seed=base_seed + 1000 * w, num_threads=num_threads)
+    makers = [partial(MujocoSREEnv, task, per, horizon=horizon, seed=base_seed + 1000 * w, num_threads=num_threads,
+                      num_processes=num_processes)
               for w in range(num_workers)]
     return MujocoParallelEnv(num_workers, makers, mp_start_method="fork")

@@ -74,9 +74,9 @@ def _ant_task(penalty, speed_threshold, rare_prob, **_):
 
 
 def _mujoco_builder(task_fn):
-    def build(batch_size, seed, *, horizon, num_workers, num_threads, **opts):
+    def build(batch_size, seed, *, horizon, num_workers, num_threads, num_processes, **opts):
         return make_mujoco_env(task_fn(**opts), batch_size, num_workers=num_workers, num_threads=num_threads,
-                               horizon=horizon, seed=seed)
+                               num_processes=num_processes, horizon=horizon, seed=seed)
 
     return build
 
@@ -84,10 +84,10 @@ def _mujoco_builder(task_fn):
 register_env(EnvSpec("half_cheetah_sre", _mujoco_builder(_half_cheetah_task),
                      lambda **o: _half_cheetah_task(**o).variable(),
                      dict(bonus=1000.0, ctrl_weight=0.1, tolerance=0.5, rare_prob=0.02, horizon=500, num_workers=1,
-                          num_threads=1)))
+                          num_threads=1, num_processes=1)))
 register_env(EnvSpec("ant_sre", _mujoco_builder(_ant_task), lambda **o: _ant_task(**o).variable(),
                      dict(penalty=50_000.0, speed_threshold=2.0, rare_prob=0.05, horizon=500, num_workers=1,
-                          num_threads=1)))
+                          num_threads=1, num_processes=1)))
 
 
 def make_base_env(name: str, batch_size: int = 1, *, seed: int | None = None, **options) -> tuple[EnvBase, EnvVariable]:
