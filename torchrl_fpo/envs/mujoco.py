@@ -650,15 +650,15 @@ class MujocoParallelEnv(ParallelEnv):
 
 def make_mujoco_env(task: SRETask, batch_size: int, *, num_workers: int = 1, num_threads: int = 1,
                     num_processes: int = 1, horizon: int = 500, seed: int | None = None) -> EnvBase:
-    """``batch_size`` rows on ``num_workers`` processes × ``num_threads`` threads: one
-    :class:`MujocoSREEnv`, or a ``ParallelEnv`` of ``num_workers`` of them (batch
+    """``batch_size`` rows: one :class:`MujocoSREEnv` (its rows on ``num_threads`` threads in each of
+    ``num_processes`` processes), or a :class:`MujocoParallelEnv` of ``num_workers`` of them (batch
     ``[num_workers, batch_size / num_workers]``).
 
     Which is fastest depends on the task and machine (``benchmarks/collection.py``).
-    On the 2-core reference machine one process with one thread was fastest, or
-    within noise of it: two threads measured 1.02× one thread on Ant (where the
-    physics dominates) and 0.92× on HalfCheetah, and two ``ParallelEnv`` workers
-    lost on both (README, Speed).
+    On the 2-vCPU reference machine one process with one thread was fastest in
+    the collector loop: on Ant two threads measured 0.78×, two processes 0.72×,
+    two ``ParallelEnv`` workers 0.70×; on HalfCheetah threads and processes tied
+    and workers lost (README, Speed).
     """
     if not isinstance(num_workers, int) or num_workers < 1:
         raise ValueError(f"num_workers must be a positive int, got {num_workers!r}")
