@@ -140,6 +140,8 @@ def main(argv=None):
     # end to end uses the env config as it is (half_cheetah_sre: 25 rows, one process, one thread)
     p.add_argument("--train-iterations", type=int, default=3, help="0 skips the end-to-end comparison")
     args = p.parse_args(argv)
+    if args.repeats < 1:
+        p.error(f"--repeats must be >= 1, got {args.repeats}")
     torch.set_num_threads(1)
     results = []
     for env_id in args.envs:

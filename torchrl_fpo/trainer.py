@@ -152,6 +152,7 @@ class EpisodeBatchCollector:
         """Resets every row (θ drawn with the sampler's current ψ) and returns a ``[N]`` batch."""
         if self._quota_env is not None:
             self._quota_env.set_episode_quota(self.steps_per_row)
+        failed = False
         try:
             self.collector.reset()
             chunks, dones = [], []
@@ -165,9 +166,16 @@ class EpisodeBatchCollector:
                     data = torch.cat(chunks, 1) if len(chunks) > 1 else chunks[0]
                     return data[mask]
             raise RuntimeError("an episode outlived the horizon: check that the env truncates at `horizon`")
+        except BaseException:
+            failed = True
+            raise
         finally:
             if self._quota_env is not None:
-                self._quota_env.set_episode_quota(None)
+                try:
+                    self._quota_env.set_episode_quota(None)
+                except Exception:
+                    if not failed:  # else the first error is the one to see
+                        raise
 
     def shutdown(self):
         self.collector.shutdown()

@@ -177,6 +177,8 @@ def _row_states(env):
     (AntSRE(), {"ctrl_cost_weight": 0.3, "contact_cost_weight": 2e-3, "healthy_reward": 0.5,
                 "healthy_z_range": (0.3, 0.9), "contact_force_range": (-0.5, 0.7), "frame_skip": 3,
                 "include_cfrc_ext_in_observation": False}),
+    (AntSRE(), {"terminate_when_unhealthy": False, "main_body": "torso", "forward_reward_weight": 0.7,
+                "exclude_current_positions_from_observation": False, "reset_noise_scale": 0.3}),
     (HalfCheetahSRE(), {}),
     (HalfCheetahSRE(), {"ctrl_cost_weight": 0.3, "forward_reward_weight": 2.0, "frame_skip": 4,
                         "exclude_current_positions_from_observation": False}),
@@ -198,7 +200,7 @@ def test_direct_stepper_equals_gymnasium_step_bit_for_bit(task, kwargs):
                                 break_when_any_done=False))
     ref, ends = outs[0], outs[0]["next", "done"].sum().item()
     assert ends >= 12  # every row truncated at 40 at least, some earlier
-    if isinstance(task, AntSRE):
+    if isinstance(task, AntSRE):  # early ends: unhealthy (where it terminates) or fragile (θ = 1)
         assert (ref["next", "terminated"] & (ref["next", "step_count"] < 40)).any()
     for out in outs[1:]:
         for key in (("next", "observation"), ("next", "reward"), ("next", "terminated"), ("next", "truncated"),
@@ -222,6 +224,39 @@ def test_stepper_choice_and_bad_input():
         MujocoSREEnv(AntSRE(), 1).set_episode_quota(0)
     with pytest.raises(ValueError, match="num_processes must be an int in"):
         MujocoSREEnv(AntSRE(), 2, num_processes=3)
+    with pytest.raises(ValueError, match="num_processes must be an int in"):
+        MujocoSREEnv(AntSRE(), 2, num_processes=True)
+    with pytest.raises(ValueError, match=r"num_processes must be an int in \[1, 2\] \(the rows of each of the 2"):
+        make_mujoco_env(AntSRE(), 4, num_workers=2, num_processes=3)
+
+
+def test_a_failed_step_leaves_no_worker_a_reply_behind():
+    """The parent's own block fails after the workers' blocks were stepped: every reply is still read,
+    so the next steps equal a one-process env given the same partial step."""
+    env = MujocoSREEnv(HalfCheetahSRE(), 6, horizon=50, seed=4, num_processes=3)
+    ref = MujocoSREEnv(HalfCheetahSRE(), 6, horizon=50, seed=4)
+    g = torch.Generator().manual_seed(0)
+    act = lambda: torch.rand(6, 6, generator=g) * 2 - 1  # noqa: E731
+    td, tr = env.reset(), ref.reset()
+    a = act()
+    env.step(td.set("action", a)), ref.step(tr.set("action", a))
+
+    def fail(*args):
+        raise RuntimeError("boom")
+
+    own_step, env._local.step = env._local.step, fail
+    a = act()
+    with pytest.raises(RuntimeError, match="boom"):
+        env.step(td.set("action", a))
+    env._local.step = own_step
+    assert not any(w.pending for w in env._workers)
+    ref._local.step(np.arange(2, 6), a.double().numpy())  # the same partial step: rows 2..5 only
+    for _ in range(3):
+        a = act()
+        out, expected = env.step(td.set("action", a))["next"], ref.step(tr.set("action", a))["next"]
+        assert torch.equal(out["observation"], expected["observation"])
+        assert torch.equal(out["reward"], expected["reward"])
+    env.close()
 
 
 def test_worker_processes_stop_on_close_and_report_errors():
@@ -233,8 +268,10 @@ def test_worker_processes_stop_on_close_and_report_errors():
     worker.send("step", "not rows")  # a command the worker cannot run: its traceback comes back
     with pytest.raises(RuntimeError, match="worker process \\(rows 2..3\\) failed"):
         worker.wait()
-    env.close()
-    assert not worker.proc.is_alive()
+    with pytest.raises(RuntimeError, match="before its last reply was read"):
+        worker.send("step", "not rows") or worker.send("step", "again")
+    env.close()  # drains the unread error report, then stops the worker the normal way
+    assert not worker.proc.is_alive() and worker.proc.exitcode == 0
 
 
 @pytest.mark.parametrize("stepper", ["direct", "gymnasium"])
@@ -252,6 +289,21 @@ def test_a_row_stepped_past_its_end_is_frozen(stepper):
     env.reset(TensorDict({"_reset": torch.tensor([[True], [False]])}, [2]))
     env.step(td.clone())
     assert env.simulated_steps == 7  # the reset row runs again, the other stays frozen
+
+
+def test_rows_the_quota_froze_restart_once_it_is_lifted():
+    env = MujocoSREEnv(HalfCheetahSRE(), 2, horizon=3, seed=0)
+    env.set_episode_quota(1)
+    td = env.reset()
+    for _ in range(6):
+        td = env.step_and_maybe_reset(td.set("action", torch.zeros(2, 6)))[1]
+    assert env.simulated_steps == 6 and env._frozen.all()  # one episode of 3 steps per row, then frozen
+    env.set_episode_quota(None)
+    out, td = env.step_and_maybe_reset(td.set("action", torch.zeros(2, 6)))
+    assert out["next", "truncated"].all() and env.simulated_steps == 6  # reported done, not simulated
+    for _ in range(3):
+        td = env.step_and_maybe_reset(td.set("action", torch.zeros(2, 6)))[1]
+    assert env.simulated_steps == 12 and not env._frozen.any()
 
 
 def test_episode_quota_freezes_rows_past_it():
@@ -275,7 +327,8 @@ def test_episode_quota_freezes_rows_past_it():
 @pytest.mark.parametrize("workers", [1, 2])
 def test_episode_batches_unchanged_by_the_quota_and_cheaper(workers, monkeypatch):
     """The kept batch with the quota (frozen rows) equals the batch without it; the physics is that of the
-    kept steps only. Ant with a low healthy ceiling so that episodes end early and at different times."""
+    kept steps only, in the next batch too (the rows the quota froze are reset). Ant under a random
+    initial policy: its episodes end early (unhealthy or fragile), at different times (asserted)."""
     from torchrl_fpo.models import make_actor
     from torchrl_fpo.trainer import EpisodeBatchCollector
 
@@ -289,16 +342,21 @@ def test_episode_batches_unchanged_by_the_quota_and_cheaper(workers, monkeypatch
         col = EpisodeBatchCollector(env, actor, batch_size=4 * 30, horizon=30, chunk_steps=10)
         if not use_quota:
             col._quota_env = None
-        batch = col.collect()
         base = env.base_env
-        sims = base.simulated_steps if workers == 1 else sum(base.simulated_steps)
+        sim = lambda: base.simulated_steps if workers == 1 else sum(base.simulated_steps)  # noqa: E731
+        first = col.collect()
+        sims = [sim()]
+        second = col.collect()
+        sims.append(sim() - sims[0])
         col.shutdown()
         if not env.is_closed:
             env.close()
-        return batch, sims
+        return first, second, sims
 
-    with_quota, sims_q = collect(True)
-    without, sims = collect(False)
+    first_q, second_q, sims_q = collect(True)
+    first, _, sims = collect(False)
     for key in ("observation", "action", ("next", "reward"), ("next", "done"), "theta"):
-        assert torch.equal(with_quota[key], without[key]), key
-    assert sims_q == with_quota.shape[0] < sims  # exactly the kept steps were simulated
+        assert torch.equal(first_q[key], first[key]), key
+    assert first[("next", "terminated")].any()
+    assert sims_q[0] == first_q.shape[0] < sims[0]  # exactly the kept steps were simulated
+    assert sims_q[1] == second_q.shape[0]  # and in the next batch, after the frozen rows were reset

@@ -256,9 +256,12 @@ class _RowGroup:
             return
         shared = iter(rows.tolist())  # next() on a list iterator is atomic under the GIL
         helpers = [self.pool.submit(fn, shared) for _ in range(min(self.num_threads, len(rows)) - 1)]
-        fn(shared)
-        for h in helpers:
-            h.result()
+        try:
+            fn(shared)
+        finally:  # never leave a helper stepping rows into the next call
+            errors = [h.exception() for h in helpers]
+        if errors and any(errors):
+            raise next(e for e in errors if e is not None)
 
     def reset(self, rows: np.ndarray, seeds: np.ndarray) -> np.ndarray:
         return np.stack([self.envs[i].reset(seed=int(s))[0] for i, s in zip(rows.tolist(), seeds.tolist())])
@@ -351,25 +354,34 @@ class _RowWorker:
                                 args=(child, env_id, n, env_kwargs, stepper, num_threads, self.buf.shm.name, act_dim))
         self.proc.start()
         child.close()
-        self.pending = False
-        self.wait()
+        self.pending = True  # its start-up report
+        try:
+            self.wait()
+        except BaseException:
+            self.close()
+            raise
 
     def send(self, cmd, payload):
+        if self.pending:  # one command at a time: a reply left unread would put every later one out of step
+            raise RuntimeError("a MujocoSREEnv worker was sent a command before its last reply was read")
         self.conn.send((cmd, payload))
         self.pending = True
 
     def wait(self):
-        self.pending = False
         status, info = self.conn.recv()
+        self.pending = False
         if status == "error":
             raise RuntimeError(f"a MujocoSREEnv worker process (rows {self.offset}..{self.offset + self.n - 1}) "
                                f"failed:\n{info}")
 
     def close(self):
         try:
-            if self.proc.is_alive():
-                if self.pending:
+            if self.pending and self.proc.is_alive():
+                try:
                     self.wait()
+                except RuntimeError:
+                    pass  # the reply was an error report: the worker still takes commands
+            if self.proc.is_alive():
                 self.send("close", None)
                 self.wait()
         except (EOFError, OSError, RuntimeError):
@@ -378,6 +390,7 @@ class _RowWorker:
             self.proc.join(timeout=5)
             if self.proc.is_alive():
                 self.proc.kill()
+                self.proc.join()
             self.conn.close()
             self.buf.close()
 
@@ -439,8 +452,9 @@ class MujocoSREEnv(EnvBase):
             raise ValueError(f"num_threads must be a positive int, got {num_threads!r}")
         if stepper not in ("auto", "direct", "gymnasium"):
             raise ValueError(f"stepper must be 'auto', 'direct' or 'gymnasium', got {stepper!r}")
-        if not isinstance(num_processes, int) or not 1 <= num_processes <= batch_size:
-            raise ValueError(f"num_processes must be an int in [1, batch_size={batch_size}], got {num_processes!r}")
+        if not isinstance(num_processes, int) or isinstance(num_processes, bool) or not 1 <= num_processes <= batch_size:
+            raise ValueError(f"num_processes must be an int in [1, batch_size={batch_size}] (rows of this env), "
+                             f"got {num_processes!r}")
         super().__init__(device=device, batch_size=torch.Size([batch_size]))
         self.task = task
         self.horizon = horizon
@@ -448,12 +462,12 @@ class MujocoSREEnv(EnvBase):
         kwargs = dict(env_kwargs or {})
         blocks = np.array_split(np.arange(batch_size), num_processes)  # this process steps the first block
         self._local = _RowGroup(task.env_id, len(blocks[0]), kwargs, stepper, num_threads)
+        self._workers: list[_RowWorker] = []
         self.envs = self._local.envs
         self.stepper = "direct" if self._local.direct is not None else "gymnasium"
         self.num_threads = self._local.num_threads
         self.num_processes = num_processes
         act_dim = self.envs[0].action_space.shape[0]
-        self._workers: list[_RowWorker] = []
         try:
             for b in blocks[1:]:
                 self._workers.append(_RowWorker(int(b[0]), len(b), task.env_id, kwargs, stepper, num_threads,
@@ -461,6 +475,7 @@ class MujocoSREEnv(EnvBase):
         except BaseException:
             for w in self._workers:
                 w.close()
+            self._local.close()
             raise
         space = self.envs[0].action_space
         self._low, self._high = space.low.astype(np.float64), space.high.astype(np.float64)
@@ -523,9 +538,14 @@ class MujocoSREEnv(EnvBase):
         that comes after ``set_episode_quota(None)`` or a new quota. Whole-episode
         batches (:class:`~torchrl_fpo.trainer.EpisodeBatchCollector`) call it with
         their per-row quota, so the episodes they keep are the ones they would
-        keep without it, and the ones they would discard are not simulated."""
-        if quota is not None and (not isinstance(quota, int) or isinstance(quota, bool) or quota < 1):
-            raise ValueError(f"quota must be a positive int or None, got {quota!r}")
+        keep without it, and the ones they would discard are not simulated. Rows
+        the previous quota froze report ``truncated`` at their next step (not
+        simulated), so that they are reset."""
+        _check_quota(quota)
+        # rows frozen by the previous quota report truncated=True at their next step, so an
+        # auto-resetting consumer restarts them (they would otherwise never be done again)
+        held = self._frozen & ~(self._term | self._trunc)
+        self._trunc[held] = True
         self._quota = quota
         self._clock = 0
 
@@ -585,22 +605,29 @@ class MujocoSREEnv(EnvBase):
                     w.send("reset", (local, arg[sel]))
                 busy.append((w, sel, local))
         mine = rows < len(self.envs)
-        if cmd == "reset":
-            if mine.any():
-                self._obs[rows[mine]] = self._local.reset(rows[mine], arg[mine])
-            for w, sel, local in busy:
-                w.wait()
-                self._obs[rows[sel]] = w.buf.obs[local]
-            return None
         k = len(rows)
         obs, env_r, env_term, v = np.zeros((k, self._obs.shape[1])), np.zeros(k), np.zeros(k, bool), np.zeros(k)
-        if mine.any():
-            obs[mine], env_r[mine], env_term[mine], v[mine] = self._local.step(rows[mine], arg[:len(self.envs)])
-        for w, sel, local in busy:
-            w.wait()
-            obs[sel], env_r[sel], v[sel] = w.buf.obs[local], w.buf.reward[local], w.buf.x_velocity[local]
-            env_term[sel] = w.buf.terminated[local] > 0.5
-        return obs, env_r, env_term, v
+        try:
+            if cmd == "reset" and mine.any():
+                self._obs[rows[mine]] = self._local.reset(rows[mine], arg[mine])
+            elif cmd == "step" and mine.any():
+                obs[mine], env_r[mine], env_term[mine], v[mine] = self._local.step(rows[mine], arg[:len(self.envs)])
+        finally:  # read every reply, whatever failed, so that no worker is left a reply behind
+            errors = []
+            for w, sel, local in busy:
+                try:
+                    w.wait()
+                except BaseException as e:  # noqa: PERF203
+                    errors.append(e)
+                    continue
+                if cmd == "reset":
+                    self._obs[rows[sel]] = w.buf.obs[local]
+                else:
+                    obs[sel], env_r[sel], v[sel] = w.buf.obs[local], w.buf.reward[local], w.buf.x_velocity[local]
+                    env_term[sel] = w.buf.terminated[local] > 0.5
+        if errors:
+            raise errors[0]
+        return None if cmd == "reset" else (obs, env_r, env_term, v)
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
         n = self.batch_size[0]
@@ -639,10 +666,16 @@ class MujocoSREEnv(EnvBase):
         super().close(raise_if_closed=raise_if_closed)
 
 
+def _check_quota(quota) -> None:
+    if quota is not None and (not isinstance(quota, int) or isinstance(quota, bool) or quota < 1):
+        raise ValueError(f"quota must be a positive int or None, got {quota!r}")
+
+
 class MujocoParallelEnv(ParallelEnv):
     """A ``ParallelEnv`` of :class:`MujocoSREEnv` workers that forwards :meth:`set_episode_quota` to each."""
 
     def set_episode_quota(self, quota: int | None) -> None:
+        _check_quota(quota)  # here: a worker's error would only reach this process as a dead pipe
         if self.is_closed:
             raise RuntimeError("set_episode_quota needs the workers started (reset the env first)")
         _dispatch_caller_parallel("set_episode_quota", self)(quota)
@@ -668,6 +701,9 @@ def make_mujoco_env(task: SRETask, batch_size: int, *, num_workers: int = 1, num
         return MujocoSREEnv(task, batch_size, horizon=horizon, seed=seed, num_threads=num_threads,
                             num_processes=num_processes)
     per = batch_size // num_workers
+    if not isinstance(num_processes, int) or isinstance(num_processes, bool) or not 1 <= num_processes <= per:
+        raise ValueError(f"num_processes must be an int in [1, {per}] (the rows of each of the {num_workers} "
+                         f"worker envs), got {num_processes!r}")
     base_seed = 0 if seed is None else seed
     makers = [partial(MujocoSREEnv, task, per, horizon=horizon, seed=base_seed + 1000 * w, num_threads=num_threads,
                       num_processes=num_processes)
