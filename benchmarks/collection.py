@@ -3,6 +3,10 @@
     python benchmarks/collection.py --steps 10000
 
 Rows, each timed over at least `--steps` env steps (random initial policy):
+- physics / physics-2t: the physics of an env step alone (`mj_step` with
+  `nstep=frame_skip` and `mj_rnePostConstraint`, random controls, no policy),
+  on one thread and on two threads with an env each: the ceiling of any
+  collector here, and what the second core adds to bare MuJoCo;
 - raw: one gymnasium env, `env.step` in a Python loop, the policy's torch MLP
   called on each single observation (the reference: what a hand-written loop gets);
 - torchrl: TorchRL's `Collector` over one `GymEnv` with the same policy as a
@@ -47,6 +51,37 @@ from torchrl_fpo.models import make_actor  # noqa: E402
 from torchrl_fpo.trainer import EpisodeBatchCollector  # noqa: E402
 
 TASKS = {"HalfCheetah-v5": "half_cheetah_sre", "Ant-v5": "ant_sre"}
+
+
+def physics(env_id: str, steps: int, threads: int = 1) -> float:
+    """The physics alone: ``mj_step(nstep=frame_skip)`` + ``mj_rnePostConstraint`` (what one env step
+    simulates) under random controls, no policy, no observation; on ``threads`` threads, each with its
+    own env, all together (MuJoCo releases the GIL). Steps/s: a ceiling for any collector on this machine."""
+    import threading
+
+    import mujoco
+
+    envs = [gym.make(env_id).unwrapped for _ in range(threads)]
+    per = -(-steps // threads)
+
+    def run(env, seed):
+        rng = np.random.default_rng(seed)
+        env.reset(seed=seed)
+        m, d, low, high = env.model, env.data, env.action_space.low, env.action_space.high
+        for i in range(per):
+            d.ctrl[:] = rng.uniform(low, high)
+            mujoco.mj_step(m, d, nstep=env.frame_skip)
+            mujoco.mj_rnePostConstraint(m, d)
+            if (i + 1) % 500 == 0:
+                env.reset(seed=seed + i)
+
+    workers = [threading.Thread(target=run, args=(e, k)) for k, e in enumerate(envs)]
+    t = time.perf_counter()
+    for w in workers:
+        w.start()
+    for w in workers:
+        w.join()
+    return per * threads / (time.perf_counter() - t)
 
 
 def raw(env_id: str, actor, steps: int) -> float:
@@ -149,7 +184,9 @@ def main(argv=None):
         probe, _ = make_env(TASKS[env_id], 1, seed=0)
         actor = make_actor(probe, hidden=(100, 100), activation="relu")
         sd, task = actor.state_dict(), TASKS[env_id]
-        variants = {"raw": lambda: raw(env_id, actor, args.steps),
+        variants = {"physics": lambda: physics(env_id, args.steps),
+                    "physics-2t": lambda: physics(env_id, args.steps, threads=2),
+                    "raw": lambda: raw(env_id, actor, args.steps),
                     "torchrl": lambda: torchrl_collector(env_id, actor, args.steps),
                     "ours-1": lambda: ours(task, args.rows, 1, args.steps, sd),
                     "ours-2t": lambda: ours(task, args.rows, 1, args.steps, sd, threads=2),
@@ -170,6 +207,12 @@ def main(argv=None):
         best = max(r["ours-1"], r["ours-2"], r["ours-2t"], r["ours-2p"])
         lines.append(f"| {r['env']} | {r['raw']:.0f} | {r['torchrl']:.0f} | {r['ours-1']:.0f} | {r['ours-2t']:.0f} | "
                      f"{r['ours-2p']:.0f} | {r['ours-2']:.0f} | {best / r['torchrl']:.2f} | {best / r['raw']:.2f} |")
+    lines += ["", "| env | physics alone, 1 thread (steps/s) | physics alone, 2 threads | 2 threads / 1 | "
+              "1-thread physics / TorchRL Collector | best ours / 1-thread physics |", "|---|---|---|---|---|---|"]
+    for r in results:
+        best = max(r["ours-1"], r["ours-2"], r["ours-2t"], r["ours-2p"])
+        lines.append(f"| {r['env']} | {r['physics']:.0f} | {r['physics-2t']:.0f} | {r['physics-2t'] / r['physics']:.2f} | "
+                     f"{r['physics'] / r['torchrl']:.2f} | {best / r['physics']:.2f} |")
     end_to_end = {}
     if args.train_iterations > 0:
         end_to_end = train_ours(args.train_iterations)

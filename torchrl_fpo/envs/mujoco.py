@@ -14,7 +14,7 @@ import traceback
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from functools import partial
-from multiprocessing import shared_memory
+from multiprocessing import resource_tracker, shared_memory
 
 import gymnasium as gym
 import mujoco
@@ -297,8 +297,15 @@ class _SharedRows:
     def __init__(self, n: int, act_dim: int, obs_dim: int, name: str | None = None):
         widths = {"actions": act_dim, "obs": obs_dim, "reward": 1, "terminated": 1, "x_velocity": 1}
         size = 8 * n * sum(widths.values())
-        self.shm = shared_memory.SharedMemory(name=name, create=name is None, size=size if name is None else 0)
         self.owner = name is None
+        if self.owner:
+            self.shm = shared_memory.SharedMemory(create=True, size=size)
+        else:  # attach without registering with the resource tracker: the creator unlinks it
+            try:
+                self.shm = shared_memory.SharedMemory(name=name, track=False)  # Python >= 3.13
+            except TypeError:
+                self.shm = shared_memory.SharedMemory(name=name)
+                resource_tracker.unregister(self.shm._name, "shared_memory")
         offset = 0
         for key, w in widths.items():
             a = np.ndarray((n, w), dtype=np.float64, buffer=self.shm.buf, offset=offset)
