@@ -696,9 +696,9 @@ def make_mujoco_env(task: SRETask, batch_size: int, *, num_workers: int = 1, num
 
     Which is fastest depends on the task and machine (``benchmarks/collection.py``).
     On the 2-vCPU reference machine one process with one thread was fastest in
-    the collector loop: on Ant two threads measured 0.78×, two processes 0.72×,
-    two ``ParallelEnv`` workers 0.70×; on HalfCheetah threads and processes tied
-    and workers lost (README, Speed).
+    the collector loop (two runs): on Ant two threads measured 0.78–0.84×, two
+    processes 0.71–0.72×, two ``ParallelEnv`` workers 0.59–0.70×; on HalfCheetah
+    threads 0.88–1.01×, processes 0.83–0.98×, workers about 0.5× (README, Speed).
     """
     if not isinstance(num_workers, int) or num_workers < 1:
         raise ValueError(f"num_workers must be a positive int, got {num_workers!r}")
