@@ -198,19 +198,20 @@ def main(argv=None):
             for k, f in variants.items():
                 runs[k].append(f())
         r = {"env": env_id, **{k: float(np.median(v)) for k, v in runs.items()}, "runs": runs}
+        r["best_ours"] = max(r["ours-1"], r["ours-2"], r["ours-2t"], r["ours-2p"])
         results.append(r)
         print(r, flush=True)
     lines = ["| env | raw gymnasium (steps/s) | TorchRL Collector, one GymEnv | ours: 1 process, 1 thread | "
              "ours: 2 threads | ours: 2 processes | ours: ParallelEnv, 2 workers | best ours / TorchRL | "
              "best ours / raw |", "|---|---|---|---|---|---|---|---|---|"]
     for r in results:
-        best = max(r["ours-1"], r["ours-2"], r["ours-2t"], r["ours-2p"])
+        best = r["best_ours"]
         lines.append(f"| {r['env']} | {r['raw']:.0f} | {r['torchrl']:.0f} | {r['ours-1']:.0f} | {r['ours-2t']:.0f} | "
                      f"{r['ours-2p']:.0f} | {r['ours-2']:.0f} | {best / r['torchrl']:.2f} | {best / r['raw']:.2f} |")
     lines += ["", "| env | physics alone, 1 thread (steps/s) | physics alone, 2 threads | 2 threads / 1 | "
               "1-thread physics / TorchRL Collector | best ours / 1-thread physics |", "|---|---|---|---|---|---|"]
     for r in results:
-        best = max(r["ours-1"], r["ours-2"], r["ours-2t"], r["ours-2p"])
+        best = r["best_ours"]
         lines.append(f"| {r['env']} | {r['physics']:.0f} | {r['physics-2t']:.0f} | {r['physics-2t'] / r['physics']:.2f} | "
                      f"{r['physics'] / r['torchrl']:.2f} | {best / r['physics']:.2f} |")
     end_to_end = {}

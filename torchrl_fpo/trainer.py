@@ -17,6 +17,8 @@ A method is a :class:`~torchrl_fpo.schedules.PsiSchedule` and optionally a
 
 from __future__ import annotations
 
+import contextlib
+
 import math
 import time
 from typing import Callable
@@ -150,32 +152,31 @@ class EpisodeBatchCollector:
 
     def collect(self) -> TensorDictBase:
         """Resets every row (θ drawn with the sampler's current ψ) and returns a ``[N]`` batch."""
-        if self._quota_env is not None:
-            self._quota_env.set_episode_quota(self.steps_per_row)
-        failed = False
+        if self._quota_env is None:
+            return self._collect()
+        self._quota_env.set_episode_quota(self.steps_per_row)
         try:
-            self.collector.reset()
-            chunks, dones = [], []
-            # the last kept episode starts before the quota and lasts at most `horizon` steps
-            for _ in range(1 + math.ceil((self.steps_per_row + self.horizon) / self.chunk_steps)):
-                chunk = next(self._iter).clone()
-                chunks.append(chunk.reshape(self.num_envs, chunk.shape[-1]))  # rows x time
-                dones.append(chunks[-1].get(("next", "done")).reshape(self.num_envs, -1))
-                mask, complete = whole_episode_mask(torch.cat(dones, 1), self.steps_per_row)
-                if complete:
-                    data = torch.cat(chunks, 1) if len(chunks) > 1 else chunks[0]
-                    return data[mask]
-            raise RuntimeError("an episode outlived the horizon: check that the env truncates at `horizon`")
+            batch = self._collect()
         except BaseException:
-            failed = True
+            with contextlib.suppress(Exception):  # the first error is the one to see
+                self._quota_env.set_episode_quota(None)
             raise
-        finally:
-            if self._quota_env is not None:
-                try:
-                    self._quota_env.set_episode_quota(None)
-                except Exception:
-                    if not failed:  # else the first error is the one to see
-                        raise
+        self._quota_env.set_episode_quota(None)
+        return batch
+
+    def _collect(self) -> TensorDictBase:
+        self.collector.reset()
+        chunks, dones = [], []
+        # the last kept episode starts before the quota and lasts at most `horizon` steps
+        for _ in range(1 + math.ceil((self.steps_per_row + self.horizon) / self.chunk_steps)):
+            chunk = next(self._iter).clone()
+            chunks.append(chunk.reshape(self.num_envs, chunk.shape[-1]))  # rows x time
+            dones.append(chunks[-1].get(("next", "done")).reshape(self.num_envs, -1))
+            mask, complete = whole_episode_mask(torch.cat(dones, 1), self.steps_per_row)
+            if complete:
+                data = torch.cat(chunks, 1) if len(chunks) > 1 else chunks[0]
+                return data[mask]
+        raise RuntimeError("an episode outlived the horizon: check that the env truncates at `horizon`")
 
     def shutdown(self):
         self.collector.shutdown()

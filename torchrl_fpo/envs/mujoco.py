@@ -2,8 +2,10 @@
 
 One :class:`MujocoSREEnv` steps ``batch_size`` unwrapped gymnasium envs in a
 single TorchRL step (the framework's per-step cost is paid once per batch, not
-once per env), with its own per-row partial resets and per-row θ. Run two of
-them in a ``ParallelEnv`` to use two cores (:func:`make_mujoco_env`).
+once per env), with its own per-row partial resets and per-row θ, stepping the
+rows' MuJoCo data directly (the direct stepper) and skipping the rows whose steps
+would be discarded (frozen rows). Its rows can run on threads, on forked row
+processes, or as a ``ParallelEnv`` of several such envs (:func:`make_mujoco_env`).
 """
 
 from __future__ import annotations
@@ -21,8 +23,8 @@ import mujoco
 import numpy as np
 import torch
 from tensordict import TensorDict, TensorDictBase
-from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from gymnasium.envs.mujoco import ant_v5, half_cheetah_v5
+from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase, ParallelEnv
 from torchrl.envs.batched_envs import _dispatch_caller_parallel
 
@@ -142,7 +144,6 @@ class _DirectStepper(abc.ABC):
         self.qpos = np.zeros((n, e.model.nq))
         self.qvel = np.zeros((n, e.model.nv))
         self.before = np.zeros((n, 2))
-        self.after = np.zeros((n, 2))
 
     @classmethod
     def supports(cls, env) -> bool:
@@ -202,6 +203,7 @@ class _DirectAnt(_DirectStepper):
         self.z_range = e._healthy_z_range
         self.force_range = e._contact_force_range
         self.include_cfrc = bool(e._include_cfrc_ext_in_observation)
+        self.after = np.zeros((len(envs), 2))
         self.cfrc = np.zeros((len(envs), e.model.nbody, 6))
 
     def _record_before(self, i, d):
@@ -260,8 +262,9 @@ class _RowGroup:
             fn(shared)
         finally:  # never leave a helper stepping rows into the next call
             errors = [h.exception() for h in helpers]
-        if errors and any(errors):
-            raise next(e for e in errors if e is not None)
+        first = next((e for e in errors if e is not None), None)
+        if first is not None:
+            raise first
 
     def reset(self, rows: np.ndarray, seeds: np.ndarray) -> np.ndarray:
         return np.stack([self.envs[i].reset(seed=int(s))[0] for i, s in zip(rows.tolist(), seeds.tolist())])
@@ -459,9 +462,7 @@ class MujocoSREEnv(EnvBase):
             raise ValueError(f"num_threads must be a positive int, got {num_threads!r}")
         if stepper not in ("auto", "direct", "gymnasium"):
             raise ValueError(f"stepper must be 'auto', 'direct' or 'gymnasium', got {stepper!r}")
-        if not isinstance(num_processes, int) or isinstance(num_processes, bool) or not 1 <= num_processes <= batch_size:
-            raise ValueError(f"num_processes must be an int in [1, batch_size={batch_size}] (rows of this env), "
-                             f"got {num_processes!r}")
+        _check_num_processes(num_processes, batch_size, f"batch_size={batch_size}", "rows of this env")
         super().__init__(device=device, batch_size=torch.Size([batch_size]))
         self.task = task
         self.horizon = horizon
@@ -673,6 +674,11 @@ class MujocoSREEnv(EnvBase):
         super().close(raise_if_closed=raise_if_closed)
 
 
+def _check_num_processes(num_processes, rows: int, upper: str, what: str) -> None:
+    if not isinstance(num_processes, int) or isinstance(num_processes, bool) or not 1 <= num_processes <= rows:
+        raise ValueError(f"num_processes must be an int in [1, {upper}] ({what}), got {num_processes!r}")
+
+
 def _check_quota(quota) -> None:
     if quota is not None and (not isinstance(quota, int) or isinstance(quota, bool) or quota < 1):
         raise ValueError(f"quota must be a positive int or None, got {quota!r}")
@@ -708,9 +714,8 @@ def make_mujoco_env(task: SRETask, batch_size: int, *, num_workers: int = 1, num
         return MujocoSREEnv(task, batch_size, horizon=horizon, seed=seed, num_threads=num_threads,
                             num_processes=num_processes)
     per = batch_size // num_workers
-    if not isinstance(num_processes, int) or isinstance(num_processes, bool) or not 1 <= num_processes <= per:
-        raise ValueError(f"num_processes must be an int in [1, {per}] (the rows of each of the {num_workers} "
-                         f"worker envs), got {num_processes!r}")
+    # checked here: in a worker the error would only reach this process as a dead pipe
+    _check_num_processes(num_processes, per, str(per), f"the rows of each of the {num_workers} worker envs")
     base_seed = 0 if seed is None else seed
     makers = [partial(MujocoSREEnv, task, per, horizon=horizon, seed=base_seed + 1000 * w, num_threads=num_threads,
                       num_processes=num_processes)
