@@ -15,19 +15,26 @@ from __future__ import annotations
 import csv
 import json
 import os
+import shutil
 import sys
 import time
+import warnings
 from pathlib import Path
 
 import hydra
 import torch
+import yaml
 from hydra.core.hydra_config import HydraConfig
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 from torchrl.record.loggers import CSVLogger
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # run from a checkout without installing
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))  # run from a checkout without installing
 
+from torchrl_fpo.checkpoint import (  # noqa: E402
+    RunCheckpointer, RunLock, config_differences, flatten_config, load_policy, provenance, read_json_lines,
+)
 from torchrl_fpo.envs import make_base_env, make_env  # noqa: E402
 from torchrl_fpo.evaluation import ExpectedReturn  # noqa: E402
 from torchrl_fpo.models import count_parameters, make_actor, make_critic  # noqa: E402
@@ -48,94 +55,205 @@ def write_metrics(path: Path, rows: list[dict]) -> None:
     os.replace(tmp, path)
 
 
+# Keys that may differ between a run's saved config and the command resuming it: they change neither
+# the numbers nor the budget already spent (iterations may be raised to extend a run).
+RESUME_NEUTRAL_KEYS = {"progress", "threads", "output_dir", "resume", "checkpoint_every", "iterations",
+                       "env.iterations", "env.options.num_threads", "env.options.num_processes"}
+RUN_FILES = ("config.yaml", "metrics.csv", "summary.json", "final_policy.pt", "checkpoints", "logs",
+             "resume_log.jsonl")
+
+
+def _check_run_options(cfg: DictConfig) -> None:
+    if cfg.resume not in ("auto", "never"):
+        raise ValueError(f"resume must be 'auto' (continue from the folder's latest checkpoint) or 'never' "
+                         f"(move the old folder aside and start over), got {cfg.resume!r}")
+    k = cfg.checkpoint_every
+    if isinstance(k, bool) or not isinstance(k, int) or k < 0:
+        raise ValueError(f"checkpoint_every must be an int >= 0 (iterations between checkpoints; 0: none), got {k!r}")
+    n = cfg.iterations
+    if isinstance(n, bool) or not isinstance(n, int) or n < 0:
+        raise ValueError(f"iterations must be an int >= 0, got {n!r}")
+
+
+def _move_aside(run_dir: Path, lock: RunLock) -> RunLock:
+    """resume=never: an existing run folder is renamed ``<name>.old-<time>`` and a fresh one started."""
+    if not any((run_dir / f).exists() for f in RUN_FILES):
+        return lock
+    aside = run_dir.with_name(f"{run_dir.name}.old-{time.strftime('%Y%m%d-%H%M%S')}")
+    run_dir.rename(aside)
+    new = RunLock(run_dir).acquire()
+    lock.release()
+    if (aside / ".hydra").is_dir():  # this command's own Hydra record belongs to the new run
+        shutil.move(str(aside / ".hydra"), str(run_dir / ".hydra"))
+    print(f"resume=never: moved the previous run to {aside}")
+    return new
+
+
+def _write_atomic(path: Path, text: str) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
 def run(cfg: DictConfig, run_dir: str | os.PathLike) -> dict:
-    """Builds everything from ``cfg``, trains, evaluates, and writes the run folder. Returns the summary."""
+    """Builds everything from ``cfg``, trains (resuming from the folder's checkpoint), evaluates, and
+    writes the run folder. Returns the summary."""
     start = time.perf_counter()
     run_dir = Path(run_dir)
-    run_dir.mkdir(parents=True, exist_ok=True)
-    seed = int(cfg.seed)
-    if cfg.get("threads"):
-        torch.set_num_threads(int(cfg.threads))
-    torch.manual_seed(seed)
-    env_opts = OmegaConf.to_container(cfg.env.options, resolve=True)
+    _check_run_options(cfg)
+    lock = RunLock(run_dir).acquire()  # one process per run folder
+    trainer = None
+    try:
+        if cfg.resume == "never":
+            lock = _move_aside(run_dir, lock)
+        config = OmegaConf.to_container(cfg, resolve=True)
+        saved = yaml.safe_load((run_dir / "config.yaml").read_text()) if (run_dir / "config.yaml").exists() else None
+        if saved is not None:
+            diffs = config_differences(saved, config, RESUME_NEUTRAL_KEYS)
+            if diffs:
+                show = ", ".join(f"{k}: {flatten_config(saved).get(k, '<absent>')!r} -> "
+                                 f"{flatten_config(config).get(k, '<absent>')!r}" for k in diffs[:10])
+                raise ValueError(f"output_dir {run_dir} holds a run with another config ({show}); resume it with "
+                                 "the same settings, or pass resume=never to move it aside and start over")
 
-    # 1. The training env: `num_envs` rows, θ ~ q_ψ drawn by SampleEnvVariable at every reset.
-    env, variable = make_env(cfg.env.name, int(cfg.num_envs), seed=seed, **env_opts)
+        seed = int(cfg.seed)
+        if cfg.get("threads"):
+            torch.set_num_threads(int(cfg.threads))
+        torch.manual_seed(seed)
+        env_opts = OmegaConf.to_container(cfg.env.options, resolve=True)
 
-    # 2. Policy (never sees θ) and critic (sees θ), and the TRPO loss.
-    actor = make_actor(env, **cfg.env.policy)
-    critic = make_critic(env, **cfg.env.critic)
-    loss = TRPOLoss(actor, critic, **cfg.env.trpo)
+        # 1. The training env: `num_envs` rows, θ ~ q_ψ drawn by SampleEnvVariable at every reset.
+        env, variable = make_env(cfg.env.name, int(cfg.num_envs), seed=seed, **env_opts)
 
-    # 3. J estimation with fresh rollouts under p(θ), on its own envs and seeds (env.eval_options override).
-    overrides = cfg.env.get("eval_options")
-    eval_opts = {**env_opts, **(OmegaConf.to_container(overrides, resolve=True) if overrides else {})}
+        # 2. Policy (never sees θ) and critic (sees θ), and the TRPO loss.
+        actor = make_actor(env, **cfg.env.policy)
+        critic = make_critic(env, **cfg.env.critic)
+        loss = TRPOLoss(actor, critic, **cfg.env.trpo)
 
-    def eval_env(batch: int, seed_offset: int):
-        return make_base_env(cfg.env.name, batch, seed=seed + seed_offset, **eval_opts)[0]
+        # 3. J estimation with fresh rollouts under p(θ), on its own envs and seeds (env.eval_options override).
+        overrides = cfg.env.get("eval_options")
+        eval_opts = {**env_opts, **(OmegaConf.to_container(overrides, resolve=True) if overrides else {})}
 
-    horizon = int(cfg.env.horizon)
-    evaluator = ExpectedReturn(lambda b: eval_env(b, 10_000), variable, max_steps=horizon,
-                               seed=seed + 20_000, **cfg.eval)
+        def eval_env(batch: int, seed_offset: int):
+            return make_base_env(cfg.env.name, batch, seed=seed + seed_offset, **eval_opts)[0]
 
-    # 4. The method: a ψ schedule, and optionally a batch processor (Enum, EPOpt, OFFER).
-    schedule = instantiate(cfg.method.schedule)(variable)
-    processor = instantiate(cfg.method.processor) if cfg.method.get("processor") else None
+        horizon = int(cfg.env.horizon)
+        evaluator = ExpectedReturn(lambda b: eval_env(b, 10_000), variable, max_steps=horizon,
+                                   seed=seed + 20_000, **cfg.eval)
 
-    # 5. Train; metrics.csv is rewritten after every iteration so a killed run keeps its rows.
-    logger = CSVLogger(exp_name="logs", log_dir=str(run_dir))
-    rows: list[dict] = []
+        # 4. The method: a ψ schedule, and optionally a batch processor (Enum, EPOpt, OFFER).
+        schedule = instantiate(cfg.method.schedule)(variable)
+        processor = instantiate(cfg.method.processor) if cfg.method.get("processor") else None
 
-    def on_iteration(row):
-        rows.append(row)
+        # 5. Resume from the folder's latest checkpoint, if any (the config matched above).
+        rows: list[dict] = []
+        every = int(cfg.checkpoint_every)
+        iterations = int(cfg.iterations)
+
+        def on_iteration(row):
+            rows.append(row)
+            write_metrics(run_dir / "metrics.csv", rows)
+            n = row["iteration"]
+            if every and (n % every == 0 or n == iterations):
+                checkpointer.save(n)
+
+        trainer = FPOTrainer(env=env, actor=actor, loss=loss, schedule=schedule, evaluator=evaluator,
+                             iterations=iterations, batch_size=int(cfg.batch_size), horizon=horizon,
+                             processor=processor, logger=None, on_iteration=on_iteration,
+                             progress=bool(cfg.progress), seed=seed, eval_every=int(cfg.eval_every))
+        checkpointer = RunCheckpointer(run_dir / "checkpoints", trainer.checkpoint_components())
+        resumed = checkpointer.load_latest() if saved is not None else None
+        if saved is not None:
+            if resumed is not None and resumed != iterations and schedule.depends_on_num_iterations and \
+                    int(saved["iterations"]) != iterations:
+                warnings.warn(f"iterations changed from {saved['iterations']} to {iterations}: "
+                              f"{type(schedule).__name__} reads n/N, so this run differs from one started with "
+                              f"{iterations} iterations", RuntimeWarning, stacklevel=2)
+            with open(run_dir / "resume_log.jsonl", "a") as f:
+                f.write(json.dumps({"time": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "from_iteration": resumed or 0,
+                                    "iterations": iterations}) + "\n")
+        if resumed is None:  # a fresh start: nothing of an earlier, uncheckpointed attempt is kept
+            for name in ("metrics.csv", "summary.json", "final_policy.pt", "logs"):
+                p = run_dir / name
+                shutil.rmtree(p) if p.is_dir() else p.unlink(missing_ok=True)
+        else:
+            shutil.rmtree(run_dir / "logs", ignore_errors=True)  # rebuilt from the restored rows below
+        _write_atomic(run_dir / "config.yaml", OmegaConf.to_yaml(cfg, resolve=True))
+        trainer.logger = CSVLogger(exp_name="logs", log_dir=str(run_dir))
+        for row in trainer.history:  # TorchRL's CSV logs: exactly the restored rows, no duplicates
+            trainer.log_row(row)
+        rows.extend(trainer.history)
         write_metrics(run_dir / "metrics.csv", rows)
+        summary_path = run_dir / "summary.json"
+        if resumed == iterations and summary_path.exists():
+            summary = json.loads(summary_path.read_text())
+            if summary.get("iterations") == iterations:
+                print(f"[{cfg.env.name} / {cfg.method.name} / seed {seed}] already finished: final J = "
+                      f"{summary['final_J']:.1f} -> {run_dir}")
+                return summary
 
-    trainer = FPOTrainer(env=env, actor=actor, loss=loss, schedule=schedule, evaluator=evaluator,
-                         iterations=int(cfg.iterations), batch_size=int(cfg.batch_size), horizon=horizon,
-                         processor=processor, logger=logger, on_iteration=on_iteration,
-                         progress=bool(cfg.progress), seed=seed, eval_every=int(cfg.eval_every))
-    trainer.train()
-    trainer.shutdown()
-    train_wall = time.perf_counter() - start
+        # 6. Train; metrics.csv is rewritten after every iteration, a checkpoint every `checkpoint_every`.
+        trainer.train()
+        trainer.shutdown()
+        train_wall = trainer.history[-1]["wall_s"] if trainer.history else 0.0
 
-    # 6. Final evaluation: the policy as trained (stochastic) and its mean action, more rollouts.
-    m_final = cfg.final_eval.rollouts_per_node or (50 if variable.is_discrete else 20)
-    final = {}
-    for name, deterministic, offset in (("final_J", False, 30_000), ("final_J_mean_action", True, 40_000)):
-        ev = ExpectedReturn(lambda b, o=offset: eval_env(b, o), variable, max_steps=horizon,
-                            rollouts_per_node=int(m_final), max_nodes=int(cfg.final_eval.max_nodes),
-                            seed=seed + offset, deterministic=deterministic)
-        res = ev(actor)
-        final[name] = res.value
-        final[f"{name}_error"] = res.error
-        final[f"{name}_steps"] = res.num_steps
-        if not deterministic:
-            final["per_node"] = res.per_node("final_")  # discrete θ: the return, length, velocity per θ_l
+        # 7. Final evaluation of the saved weights: the policy as trained (stochastic) and its mean action.
+        policy_path = run_dir / "final_policy.pt"
+        tmp = policy_path.with_name(policy_path.name + ".tmp")
+        torch.save(actor.state_dict(), tmp)
+        os.replace(tmp, policy_path)
+        policy = load_policy(run_dir)
+        m_final = cfg.final_eval.rollouts_per_node
+        if m_final is None:
+            m_final = 50 if variable.is_discrete else 20
+        final = {}
+        for name, deterministic, offset in (("final_J", False, 30_000), ("final_J_mean_action", True, 40_000)):
+            ev = ExpectedReturn(lambda b, o=offset: eval_env(b, o), variable, max_steps=horizon,
+                                rollouts_per_node=int(m_final), max_nodes=int(cfg.final_eval.max_nodes),
+                                seed=seed + offset, deterministic=deterministic)
+            try:
+                res = ev(policy)
+            finally:
+                ev.close()
+            final[name] = res.value
+            final[f"{name}_error"] = res.error
+            final[f"{name}_steps"] = res.num_steps
+            if not deterministic:
+                final["per_node"] = res.per_node("final_")  # discrete θ: the return, length, velocity per θ_l
 
-    summary = {
-        "env": cfg.env.name,
-        "method": cfg.method.name,
-        "seed": seed,
-        "iterations": int(cfg.iterations),
-        "env_steps": rows[-1]["env_steps"] if rows else 0,
-        "eval_steps": rows[-1]["eval_steps"] if rows else 0,
-        "final_J": final["final_J"],
-        "final_J_error": final["final_J_error"],
-        "final_J_mean_action": final["final_J_mean_action"],
-        "final_J_mean_action_error": final["final_J_mean_action_error"],
-        "final_eval_steps": final["final_J_steps"] + final["final_J_mean_action_steps"],
-        **final["per_node"],
-        "policy_parameters": count_parameters(actor),
-        "train_wall_s": train_wall,
-        "wall_s": time.perf_counter() - start,
-        "config": OmegaConf.to_container(cfg, resolve=True),
-    }
-    with open(run_dir / "summary.json", "w") as f:
-        json.dump(summary, f, indent=2)
-    print(f"[{cfg.env.name} / {cfg.method.name} / seed {seed}] final J = {summary['final_J']:.1f} "
-          f"± {summary['final_J_error']:.1f} (mean action {summary['final_J_mean_action']:.1f}), "
-          f"{summary['env_steps']} env steps, {summary['wall_s']:.0f} s -> {run_dir}")
-    return summary
+        summary = {
+            "env": cfg.env.name,
+            "method": cfg.method.name,
+            "seed": seed,
+            "iterations": iterations,
+            "env_steps": rows[-1]["env_steps"] if rows else 0,
+            "eval_steps": rows[-1]["eval_steps"] if rows else 0,
+            "final_J": final["final_J"],
+            "final_J_error": final["final_J_error"],
+            "final_J_mean_action": final["final_J_mean_action"],
+            "final_J_mean_action_error": final["final_J_mean_action_error"],
+            "final_eval_steps": final["final_J_steps"] + final["final_J_mean_action_steps"],
+            **final["per_node"],
+            "policy_parameters": count_parameters(actor),
+            "train_wall_s": train_wall,
+            "wall_s": time.perf_counter() - start,
+            "provenance": {**provenance(ROOT), "resumes": len(read_json_lines(run_dir / "resume_log.jsonl"))},
+            "config": OmegaConf.to_container(cfg, resolve=True),
+        }
+        _write_atomic(summary_path, json.dumps(summary, indent=2))
+        print(f"[{cfg.env.name} / {cfg.method.name} / seed {seed}] final J = {summary['final_J']:.1f} "
+              f"± {summary['final_J_error']:.1f} (mean action {summary['final_J_mean_action']:.1f}), "
+              f"{summary['env_steps']} env steps, {summary['wall_s']:.0f} s -> {run_dir}")
+        return summary
+    finally:
+        if trainer is not None:
+            trainer.shutdown()
+        lock.release()
+
+
+# hydra.run.dir is output_dir when one is given, so that Hydra writes nothing outside it
+OmegaConf.register_new_resolver("first_given", lambda *values: next((v for v in values if v is not None), None),
+                                replace=True)
 
 
 @hydra.main(config_path="config", config_name="train", version_base="1.3")

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 from typing import Callable
 
 import torch
-from tensordict import TensorDictBase, pad
+from tensordict import TensorDict, TensorDictBase, pad
 from tensordict.nn import ProbabilisticTensorDictSequential
 from torchrl.envs import EnvBase, TransformedEnv
 from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
@@ -149,6 +149,26 @@ class ExpectedReturnResult:
         return out
 
 
+    def state_dict(self) -> dict:
+        """The result as plain tensors and numbers (a checkpoint's copy; :meth:`from_state_dict` inverts it)."""
+        return {"value": self.value, "error": self.error, "num_steps": self.num_steps, "enumeration": self.enumeration,
+                "nodes": self.nodes.clone(), "node_returns": self.node_returns.clone(),
+                "node_weights": self.node_weights.clone(),
+                "rollouts": self.rollouts.to_dict(), "rollouts_batch_size": list(self.rollouts.batch_size)}
+
+    @classmethod
+    def from_state_dict(cls, state: dict) -> "ExpectedReturnResult":
+        """The result :meth:`state_dict` describes."""
+        missing = {"value", "error", "num_steps", "enumeration", "nodes", "node_returns", "node_weights", "rollouts",
+                   "rollouts_batch_size"} - set(state)
+        if missing:
+            raise ValueError(f"state is missing {sorted(missing)} (an ExpectedReturnResult state)")
+        rollouts = TensorDict.from_dict(state["rollouts"], batch_size=torch.Size(state["rollouts_batch_size"]))
+        return cls(float(state["value"]), float(state["error"]), rollouts, int(state["num_steps"]),
+                   state["nodes"].clone(), state["node_returns"].clone(), state["node_weights"].clone(),
+                   enumeration=bool(state["enumeration"]))
+
+
 class ExpectedReturn:
     """Estimates J(π) under p(θ) with fresh, batched rollouts.
 
@@ -213,6 +233,30 @@ class ExpectedReturn:
         self._seeds = torch.Generator().manual_seed(int(seed))
         self._envs: dict[int, TransformedEnv] = {}
         self._warned = False
+
+    # -- state and lifetime --------------------------------------------------------
+    def state_dict(self) -> dict:
+        """The estimate-seed generator's state: every rollout's noise follows from it (the envs are reseeded
+        at each rollout), so it is all that decides the next estimates."""
+        return {"seeds": self._seeds.get_state()}
+
+    def load_state_dict(self, state: dict) -> None:
+        if not isinstance(state, dict) or "seeds" not in state:
+            raise ValueError("state must hold 'seeds' (an ExpectedReturn state)")
+        self._seeds.set_state(state["seeds"])
+
+    def close(self) -> None:
+        """Closes the rollout envs (and any worker processes they hold); later calls build new ones."""
+        envs, self._envs = self._envs, {}
+        errors = []
+        for env in envs.values():
+            try:
+                if not env.is_closed:
+                    env.close()
+            except Exception as e:  # noqa: BLE001 - close every env, report the first failure
+                errors.append(e)
+        if errors:
+            raise errors[0]
 
     # -- rollouts ------------------------------------------------------------------
     def _env(self, batch: int) -> TransformedEnv:

@@ -17,15 +17,19 @@ from __future__ import annotations
 import abc
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from typing import Any
 
 import torch
 
 from botorch.models.transforms.input import Normalize
 
-from torchrl_fpo.bo.fitbo import FITBO, LIKELIHOODS, FITBOSampler, build_g_model, fpo_kernel_family
-from torchrl_fpo.bo.model import FPOInputs, check_max_points, fit_fpo_gp, gp_hyperparameters, make_fpo_gp, warm_start
+from torchrl_fpo.bo.fitbo import (
+    FITBO, LIKELIHOODS, FITBOPriors, FITBOSamples, FITBOSampler, build_g_model, fpo_kernel_family,
+)
+from torchrl_fpo.bo.model import (
+    FPOInputs, check_max_points, fit_fpo_gp, gp_hyperparameters, hyperparameter_state, make_fpo_gp, warm_start,
+)
 from torchrl_fpo.bo.proposal import maximize_over_psi, ucb
 from torchrl_fpo.evaluation import ExpectedReturnResult
 from torchrl_fpo.fingerprints import action_fingerprint, state_fingerprint
@@ -60,6 +64,7 @@ class PsiSchedule(abc.ABC):
     """The ψ-strategy interface (see the module docstring)."""
 
     needs_evaluation: bool = False  # True: observe() needs J after every update (the trainer's eval_every = 1)
+    depends_on_num_iterations: bool = False  # True: proposals read n/N (a run extended to a larger N differs)
 
     def __init__(self, variable: EnvVariable):
         if not isinstance(variable, EnvVariable):
@@ -76,6 +81,15 @@ class PsiSchedule(abc.ABC):
     def diagnostics(self) -> dict[str, float]:
         """Extra per-iteration numbers for the metrics file (e.g. GP hyperparameters)."""
         return {}
+
+    def state_dict(self) -> dict:
+        """Everything the next proposals depend on beyond the constructor's arguments (none here)."""
+        return {}
+
+    def load_state_dict(self, state: dict) -> None:
+        """Restores a :meth:`state_dict` (built by a schedule constructed with the same arguments)."""
+        if state:
+            raise ValueError(f"{type(self).__name__} has no state, got keys {sorted(state)}")
 
 
 class NaiveSchedule(PsiSchedule):
@@ -112,6 +126,14 @@ class RandomSchedule(PsiSchedule):
             e = -torch.log(torch.rand(self.variable.psi_dim, generator=self.generator, dtype=torch.float64))
             return e / e.sum()
         return self.variable.sample_psi_uniform(self.generator)
+
+    def state_dict(self) -> dict:
+        return {"generator": self.generator.get_state()}
+
+    def load_state_dict(self, state: dict) -> None:
+        if set(state) != {"generator"}:
+            raise ValueError(f"a RandomSchedule state holds 'generator', got keys {sorted(state)}")
+        self.generator.set_state(state["generator"])
 
 
 class BOSchedule(PsiSchedule):
@@ -152,6 +174,7 @@ class BOSchedule(PsiSchedule):
     """
 
     needs_evaluation = True
+    depends_on_num_iterations = True  # the GP's iteration input is n/N
 
     def __init__(self, variable: EnvVariable, acquisition: str = "ucb", fingerprint: str = "state", *,
                  kappa: float = 2.0, per_dimension: bool = False, refit_every: int = 1,
@@ -273,18 +296,9 @@ class BOSchedule(PsiSchedule):
             self._sampler = FITBOSampler(family, self.fitbo_samples, burn_in=self.fitbo_burn_in,
                                          warm_burn_in=self.fitbo_warm_burn_in, max_points=self.fitbo_max_points,
                                          likelihood=self.fitbo_likelihood, seed=self.seed)
-        if self.fitbo_max_points is not None and X.shape[0] > self.fitbo_max_points:
-            # the most recent window, for the hyperparameters and the g-GPs alike: the acquisition's exact
-            # variance costs O(M·n²) per test point, so this is what bounds the proposal time
-            X, Y = X[-self.fitbo_max_points :], Y[-self.fitbo_max_points :]
-        y = Y.squeeze(-1)
-        y = (y - y.mean()) / y.std() if y.numel() > 1 and y.std() > 0 else y - y.mean()
-        normalize = Normalize(self.layout.dim, indices=self.layout.psi_cols,
-                              bounds=self.variable.psi_bounds.to(torch.float64))
-        normalize.eval()
+        X, y, normalize = self._fitbo_data(X, Y)
         samples = self._sampler.sample(normalize(X), y)
-        model, eta, noise = build_g_model(X, y, samples, family, input_transform=normalize)
-        self.model, self._fitbo = model, (model, eta, noise)
+        self._build_fitbo(X, y, normalize, samples)
         ls = samples.log_lengthscales.exp().median(0).values
         p = self.layout.psi_dim
         names = [f"fitbo_ls_{n}" for n in self.variable.psi_names] + ["fitbo_ls_iteration"]
@@ -295,5 +309,86 @@ class BOSchedule(PsiSchedule):
                           fitbo_noise=float(samples.log_noise.exp().median()),
                           fitbo_xi=float(samples.log_xi.exp().median()))
 
+    def _fitbo_data(self, X: torch.Tensor, Y: torch.Tensor):
+        """FITBO's window of the data, its standardised outputs and the ψ normalisation."""
+        if self.fitbo_max_points is not None and X.shape[0] > self.fitbo_max_points:
+            # the most recent window, for the hyperparameters and the g-GPs alike: the acquisition's exact
+            # variance costs O(M·n²) per test point, so this is what bounds the proposal time
+            X, Y = X[-self.fitbo_max_points :], Y[-self.fitbo_max_points :]
+        y = Y.squeeze(-1)
+        y = (y - y.mean()) / y.std() if y.numel() > 1 and y.std() > 0 else y - y.mean()
+        normalize = Normalize(self.layout.dim, indices=self.layout.psi_cols,
+                              bounds=self.variable.psi_bounds.to(torch.float64))
+        normalize.eval()
+        return X, y, normalize
+
+    def _build_fitbo(self, X, y, normalize, samples) -> None:
+        family = fpo_kernel_family(self.layout, self.per_dimension)
+        model, eta, noise = build_g_model(X, y, samples, family, input_transform=normalize)
+        self.model, self._fitbo = model, (model, eta, noise)
+
     def diagnostics(self) -> dict[str, float]:
         return dict(self._diag)
+
+    # -- checkpointing -------------------------------------------------------------------
+    def state_dict(self) -> dict:
+        """The data, the generator, the GP's hyperparameters (UCB) or FITBO's chains, priors and generator.
+
+        Everything derived from these (the GP's posterior, the outcome
+        standardisation, FITBO's g-GPs, the fingerprint of the current context)
+        is rebuilt by :meth:`load_state_dict`, the same numbers as before.
+        """
+        state = {
+            "X": torch.stack(self.X) if self.X else torch.zeros(0, dtype=torch.float64),
+            "Y": torch.tensor(self.Y, dtype=torch.float64),
+            "layout": None if self.layout is None else [self.layout.psi_dim, self.layout.fingerprint_dim],
+            "generator": self.generator.get_state(),
+            "fit_failures": self._fit_failures,
+            "diag": dict(self._diag),
+            "gp": None,
+            "fitbo": None,
+        }
+        if self.acquisition == "ucb" and self.model is not None:
+            state["gp"] = hyperparameter_state(self.model)
+        if self._sampler is not None:
+            s = self._sampler
+            state["fitbo"] = {"chains": None if s.state is None else s.state.clone(), "priors": asdict(s.priors),
+                              "generator": s.generator.get_state(), "calls": s.calls}
+        return state
+
+    def load_state_dict(self, state: dict) -> None:
+        keys = {"X", "Y", "layout", "generator", "fit_failures", "diag", "gp", "fitbo"}
+        if set(state) != keys:
+            raise ValueError(f"a BOSchedule state holds {sorted(keys)}, got keys {sorted(state)}")
+        if (state["gp"] is not None) != (self.acquisition == "ucb" and len(state["Y"]) > 0) or \
+                (state["fitbo"] is not None and self.acquisition != "fitbo"):
+            raise ValueError(f"the state is not of a BOSchedule with acquisition={self.acquisition!r}")
+        self.X = list(state["X"].to(torch.float64).unbind(0)) if len(state["Y"]) else []
+        self.Y = [float(v) for v in state["Y"]]
+        self.layout = None if state["layout"] is None else FPOInputs(*[int(v) for v in state["layout"]])
+        self.generator.set_state(state["generator"])
+        self._fit_failures = int(state["fit_failures"])
+        self._diag = {k: float(v) for k, v in state["diag"].items()}
+        self._fgp_cache = None
+        self.model, self._fitbo, self._sampler = None, None, None
+        if not self.Y:
+            return
+        X = torch.stack(self.X)
+        Y = torch.tensor(self.Y, dtype=torch.float64).unsqueeze(-1)
+        if self.acquisition == "ucb":
+            model = make_fpo_gp(X, Y, self.layout, self.variable.psi_bounds, self.per_dimension)
+            model.load_state_dict(state["gp"], strict=False)
+            model.eval()
+            self.model = model
+            return
+        f = state["fitbo"]
+        family = fpo_kernel_family(self.layout, self.per_dimension)
+        self._sampler = FITBOSampler(family, self.fitbo_samples, burn_in=self.fitbo_burn_in,
+                                     warm_burn_in=self.fitbo_warm_burn_in, max_points=self.fitbo_max_points,
+                                     likelihood=self.fitbo_likelihood, seed=self.seed,
+                                     priors=FITBOPriors(**{k: float(v) for k, v in f["priors"].items()}))
+        self._sampler.state = None if f["chains"] is None else f["chains"].to(torch.float64).clone()
+        self._sampler.generator.set_state(f["generator"])
+        self._sampler.calls = int(f["calls"])
+        Xw, y, normalize = self._fitbo_data(X, Y)
+        self._build_fitbo(Xw, y, normalize, FITBOSamples.from_flat(self._sampler.state))

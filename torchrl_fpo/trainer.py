@@ -18,7 +18,7 @@ A method is a :class:`~torchrl_fpo.schedules.PsiSchedule` and optionally a
 from __future__ import annotations
 
 import contextlib
-
+import json
 import math
 import time
 from typing import Callable
@@ -56,6 +56,14 @@ class BatchProcessor:
 
     def diagnostics(self) -> dict[str, float]:
         return {}
+
+    def state_dict(self) -> dict:
+        """What later batches depend on beyond the constructor's arguments (none here)."""
+        return {}
+
+    def load_state_dict(self, state: dict) -> None:
+        if state:
+            raise ValueError(f"{type(self).__name__} has no state, got keys {sorted(state)}")
 
 
 def whole_episode_mask(done: torch.Tensor, steps_per_row: int) -> tuple[torch.Tensor, torch.Tensor]:
@@ -252,90 +260,192 @@ class FPOTrainer:
         self.collector = EpisodeBatchCollector(env, actor, batch_size, horizon)
         self.history: list[dict] = []
         self.context: ScheduleContext | None = None
+        self._env_steps = 0
+        self._eval_steps = 0
+        self._node_keys: list[str] = []  # the per-θ columns, NaN in rows without an estimate
+        self._wall_before = 0.0  # training seconds of earlier processes (a resumed run)
+        self._clock: float | None = None
+        self._shut_down = False
+
+    @property
+    def iteration(self) -> int:
+        """The index n of the current policy π_n (0 before any update)."""
+        return 0 if self.context is None else self.context.iteration
 
     def _evaluate(self) -> ExpectedReturnResult:
         return self.evaluator(self.actor)
 
-    def train(self) -> list[dict]:
-        start = time.perf_counter()
-        env_steps = 0
+    def _wall(self) -> float:
+        return self._wall_before + (time.perf_counter() - self._clock)
+
+    def start(self) -> None:
+        """Estimates J(π_0) (the first context) unless the run already has a context (resumed)."""
+        if self._clock is None:
+            self._clock = time.perf_counter()
+        if self.context is not None:
+            return
         ev = self._evaluate()
-        eval_steps = ev.num_steps
+        self._eval_steps = ev.num_steps
         self.context = ScheduleContext(0, self.iterations, ev)
-        node_keys = list(ev.per_node())  # the per-θ columns, NaN in rows without an estimate
-        bar = tqdm(range(1, self.iterations + 1), disable=not self.progress, desc="FPO", dynamic_ncols=True)
+        self._node_keys = list(ev.per_node())
+
+    def step(self) -> dict:
+        """One iteration of the loop: ψ, a batch, the TRPO step, J (when due), the schedule's observation.
+
+        Returns:
+            The iteration's metrics row (also appended to :attr:`history` and logged).
+        """
+        self.start()
+        ctx = self.context
+        n = ctx.iteration + 1
+        if n > self.iterations:
+            raise RuntimeError(f"the run has finished its {self.iterations} iterations")
+        t0 = time.perf_counter()
+        psi = self.variable.validate_psi(self.schedule.propose(ctx), "the schedule's psi")
+        t_sched = time.perf_counter()
+        self.sampler.set_psi(psi)
+        self.processor.before_collect(self.sampler, ctx)
+        batch = self.collector.collect()
+        t_collect = time.perf_counter()
+        self.loss.compute_advantage(batch)
+        policy_batch = self.processor.process(batch, ctx)
+        step = self.loss.actor_step(policy_batch)
+        critic = self.loss.fit_critic(batch, generator=self.critic_generator)
+        t_update = time.perf_counter()
+        self.sampler.unfix()
+        evaluated = n % self.eval_every == 0 or n == self.iterations
+        ev = self._evaluate() if evaluated else ctx.evaluation
+        t_eval = time.perf_counter()
+        if evaluated:
+            self.schedule.observe(psi, ctx, ev.value)
+        t_observe = time.perf_counter()
+        self.context = ScheduleContext(n, self.iterations, ev)
+        self._env_steps += batch.shape[0]
+        episodes = int(batch.get(("next", "done")).sum())
+        if evaluated:
+            self._eval_steps += ev.num_steps
+            nodes = ev.per_node()  # discrete θ: R̂, episode length (and velocity) per θ_l
+        else:
+            nodes = dict.fromkeys(self._node_keys, math.nan)
+        row = {
+            "iteration": n,
+            "env_steps": self._env_steps,
+            "eval_steps": self._eval_steps,
+            "J": ev.value if evaluated else math.nan,
+            "J_error": ev.error if evaluated else math.nan,
+            **nodes,
+            **{name: float(v) for name, v in zip(self.variable.psi_names, psi)},
+            "kl": float(step["kl"]),
+            "step_fraction": float(step["step_fraction"]),
+            "improvement": float(step["improvement"]),
+            "batch_steps": batch.shape[0],
+            "batch_episodes": episodes,
+            "batch_return": float(batch.get(("next", "reward")).sum()) / max(episodes, 1),
+            "loss_critic": float(critic["loss_critic"]),
+            "collect_s": t_collect - t_sched,
+            "update_s": t_update - t_collect,
+            "eval_s": t_eval - t_update,
+            "schedule_s": (t_sched - t0) + (t_observe - t_eval),
+            **self.schedule.diagnostics(),
+            **self.processor.diagnostics(),
+            "wall_s": self._wall(),
+        }
+        self.history.append(row)
+        self.log_row(row)
+        if self.on_iteration is not None:
+            self.on_iteration(row)
+        return row
+
+    def log_row(self, row: dict) -> None:
+        """Writes one metrics row to the logger (NaN entries, iterations without an estimate, are skipped)."""
+        if self.logger is None:
+            return
+        n = row["iteration"]
+        for k, v in row.items():
+            if k != "iteration" and not (isinstance(v, float) and math.isnan(v)):
+                self.logger.log_scalar(k, v, step=n)
+
+    def train(self) -> list[dict]:
+        """Runs the remaining iterations (all of them, or those after a loaded state) and returns the history."""
+        self.start()
+        bar = tqdm(total=self.iterations, initial=self.iteration, disable=not self.progress, desc="FPO",
+                   dynamic_ncols=True)
         try:
-            for n in bar:
-                ctx = self.context
-                t0 = time.perf_counter()
-                psi = self.variable.validate_psi(self.schedule.propose(ctx), "the schedule's psi")
-                t_sched = time.perf_counter()
-                self.sampler.set_psi(psi)
-                self.processor.before_collect(self.sampler, ctx)
-                batch = self.collector.collect()
-                t_collect = time.perf_counter()
-                self.loss.compute_advantage(batch)
-                policy_batch = self.processor.process(batch, ctx)
-                step = self.loss.actor_step(policy_batch)
-                critic = self.loss.fit_critic(batch, generator=self.critic_generator)
-                t_update = time.perf_counter()
-                self.sampler.unfix()
-                evaluated = n % self.eval_every == 0 or n == self.iterations
-                if evaluated:
-                    ev = self._evaluate()
-                t_eval = time.perf_counter()
-                if evaluated:
-                    self.schedule.observe(psi, ctx, ev.value)
-                t_observe = time.perf_counter()
-                self.context = ScheduleContext(n, self.iterations, ev)
-                env_steps += batch.shape[0]
-                episodes = int(batch.get(("next", "done")).sum())
-                if evaluated:
-                    eval_steps += ev.num_steps
-                    nodes = ev.per_node()  # discrete θ: R̂, episode length (and velocity) per θ_l
-                else:
-                    nodes = dict.fromkeys(node_keys, math.nan)
-                row = {
-                    "iteration": n,
-                    "env_steps": env_steps,
-                    "eval_steps": eval_steps,
-                    "J": ev.value if evaluated else math.nan,
-                    "J_error": ev.error if evaluated else math.nan,
-                    **nodes,
-                    **{name: float(v) for name, v in zip(self.variable.psi_names, psi)},
-                    "kl": float(step["kl"]),
-                    "step_fraction": float(step["step_fraction"]),
-                    "improvement": float(step["improvement"]),
-                    "batch_steps": batch.shape[0],
-                    "batch_episodes": episodes,
-                    "batch_return": float(batch.get(("next", "reward")).sum()) / max(episodes, 1),
-                    "loss_critic": float(critic["loss_critic"]),
-                    "collect_s": t_collect - t_sched,
-                    "update_s": t_update - t_collect,
-                    "eval_s": t_eval - t_update,
-                    "schedule_s": (t_sched - t0) + (t_observe - t_eval),
-                    **self.schedule.diagnostics(),
-                    **self.processor.diagnostics(),
-                    "wall_s": time.perf_counter() - start,
-                }
-                self.history.append(row)
-                if self.logger is not None:
-                    for k, v in row.items():
-                        if k != "iteration" and not (isinstance(v, float) and math.isnan(v)):  # no estimate
-                            self.logger.log_scalar(k, v, step=n)
-                if self.on_iteration is not None:
-                    self.on_iteration(row)
-                bar.set_postfix(J=f"{ev.value:.1f}", kl=f"{row['kl']:.4f}")  # the last estimate
+            while self.iteration < self.iterations:
+                row = self.step()
+                bar.update(1)
+                bar.set_postfix(J=f"{self.context.evaluation.value:.1f}", kl=f"{row['kl']:.4f}")  # the last estimate
         finally:
             bar.close()
         return self.history
+
+    # -- checkpointing -------------------------------------------------------------------
+    def state_dict(self) -> dict:
+        """The loop's own state: the iteration's context (with the J-rollouts the next fingerprint needs),
+        the step counters, the metrics rows, the critic's minibatch generator and the training time so far.
+
+        The other parts keep their own (:meth:`checkpoint_components`)."""
+        if self.context is None:
+            raise RuntimeError("the trainer has no state before start() (the first J estimate)")
+        return {
+            "iteration": self.context.iteration,
+            "num_iterations": self.iterations,
+            "evaluation": self.context.evaluation.state_dict(),
+            "env_steps": self._env_steps,
+            "eval_steps": self._eval_steps,
+            "node_keys": list(self._node_keys),
+            "history": json.dumps(self.history),  # ints stay ints, floats (NaN too) round-trip exactly
+            "critic_generator": self.critic_generator.get_state(),
+            "wall_s": self._wall() if self._clock is not None else self._wall_before,
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        """Restores a :meth:`state_dict`; the run continues at iteration ``state["iteration"] + 1``.
+
+        ``iterations`` may be larger than the saved run's (an extended run); a schedule with
+        ``depends_on_num_iterations`` (BO: its GP input n/N) then continues on the new N.
+        """
+        keys = {"iteration", "num_iterations", "evaluation", "env_steps", "eval_steps", "node_keys", "history",
+                "critic_generator", "wall_s"}
+        if set(state) != keys:
+            raise ValueError(f"a trainer state holds {sorted(keys)}, got keys {sorted(state)}")
+        n = int(state["iteration"])
+        if n > self.iterations:
+            raise ValueError(f"iterations ({self.iterations}) is below the {n} iterations the saved run has done")
+        history = json.loads(state["history"])
+        if len(history) != n:
+            raise ValueError(f"the saved history has {len(history)} rows for iteration {n}")
+        self.context = ScheduleContext(n, self.iterations, ExpectedReturnResult.from_state_dict(state["evaluation"]))
+        self._env_steps, self._eval_steps = int(state["env_steps"]), int(state["eval_steps"])
+        self._node_keys = list(state["node_keys"])
+        self.history = history
+        self.critic_generator.set_state(state["critic_generator"])
+        self._wall_before, self._clock = float(state["wall_s"]), None
+
+    def checkpoint_components(self) -> dict[str, object]:
+        """Every stateful part of the run, by name, each with ``state_dict`` / ``load_state_dict``: this
+        loop, the loss (actor, critic, their buffers and the critic's optimiser), the training env's
+        transforms (the θ sampler) and base env (its random state), the schedule, the processor and the
+        J estimator. Process-global RNGs are not included (:mod:`torchrl_fpo.checkpoint` adds them)."""
+        return {"trainer": self, "loss": self.loss, "env_transform": self.env.transform,
+                "env": self.env.base_env, "schedule": self.schedule, "processor": self.processor,
+                "evaluator": self.evaluator}
 
     @property
     def variable(self):
         return self.sampler.variable
 
     def shutdown(self):
-        self.collector.shutdown()
+        """Stops the collector and closes the J estimator's envs (no worker outlives the run); idempotent."""
+        if self._shut_down:
+            return
+        self._shut_down = True
+        try:
+            self.collector.shutdown()
+        finally:
+            close = getattr(self.evaluator, "close", None)
+            if close is not None:
+                close()
 
 
 def _find_sampler(env) -> SampleEnvVariable:

@@ -149,5 +149,25 @@ class SampleEnvVariable(Transform):
             state_spec[self.theta_key] = self._theta_spec(state_spec)
         return state_spec
 
+    # -- checkpointing (nn.Module's extra state: part of state_dict / load_state_dict) -----------
+    def get_extra_state(self) -> dict:
+        """ψ, the generator's state, the per-row θ buffer and the fixed θ (``None`` where unset)."""
+        return {
+            "psi": self._psi.clone(),
+            "generator": self.generator.get_state(),
+            "theta": None if self._theta is None else self._theta.clone(),
+            "fixed": None if self._fixed is None else self._fixed.clone(),
+        }
+
+    def set_extra_state(self, state: dict) -> None:
+        missing = {"psi", "generator", "theta", "fixed"} - set(state)
+        if missing:
+            raise ValueError(f"state is missing {sorted(missing)} (a SampleEnvVariable state holds psi, generator, "
+                             "theta and fixed)")
+        self._psi = self.variable.validate_psi(state["psi"], "state['psi']")
+        self.generator.set_state(state["generator"])
+        self._theta = None if state["theta"] is None else state["theta"].clone()
+        self._fixed = None if state["fixed"] is None else state["fixed"].clone()
+
     def __repr__(self) -> str:
         return f"{type(self).__name__}(variable={self.variable!r}, psi={self._psi.tolist()}, fixed={self.is_fixed})"

@@ -8,7 +8,9 @@ seed: 0
 iterations: ${env.iterations}     # N, TRPO iterations
 batch_size: ${env.batch_size}     # steps per TRPO batch (whole episodes)
 num_envs: ${env.num_envs}         # env rows stepped together
-output_dir: null                  # default: the Hydra run folder
+output_dir: null                  # default: the Hydra run folder; rerunning into the same folder resumes
+resume: auto                      # auto: continue from the folder's latest checkpoint; never: move it aside, start over
+checkpoint_every: 10              # iterations between checkpoints (the last two kept; 0: none)
 progress: true                    # tqdm bar
 threads: null                     # torch intra-op threads (null: torch's default; 1 for parallel sweeps)
 eval_every: 1                     # estimate J after every k-th update (and the last); FPO's BO needs 1
@@ -21,10 +23,13 @@ final_eval:                       # the final evaluation of the trained policy
   max_nodes: 45
 
 hydra:
-  run:
-    dir: runs/${env.name}/${method.name}/seed${seed}_${now:%Y%m%d-%H%M%S}
+  run:                            # output_dir if given (Hydra writes nothing outside it), else a new folder
+    dir: ${first_given:${output_dir},runs/${env.name}/${method.name}/seed${seed}_${now:%Y%m%d-%H%M%S}}
   sweep:
     dir: multirun/${now:%Y%m%d-%H%M%S}
     subdir: ${hydra.job.override_dirname}
   job:
     chdir: false
+    config:
+      override_dirname:             # a multirun job's folder: the same for a rerun with other progress/threads
+        exclude_keys: [progress, threads, resume, checkpoint_every]

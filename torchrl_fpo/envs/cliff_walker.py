@@ -128,6 +128,18 @@ class CliffWalkerEnv(EnvBase):
             draw = draw[self._noise_groups]
         return draw
 
+    # -- checkpointing (nn.Module's extra state: part of state_dict / load_state_dict) -----------
+    def get_extra_state(self) -> dict:
+        """The noise generator's state and the noise groups (``None``: independent rows)."""
+        return {"rng": self.rng.get_state(),
+                "noise_groups": None if self._noise_groups is None else self._noise_groups.clone()}
+
+    def set_extra_state(self, state: dict) -> None:
+        if set(state) != {"rng", "noise_groups"}:
+            raise ValueError(f"state must hold 'rng' and 'noise_groups', got keys {sorted(state)}")
+        self.rng.set_state(state["rng"])
+        self.set_noise_groups(state["noise_groups"])
+
     # -- EnvBase -----------------------------------------------------------------------
     def _set_seed(self, seed: int | None):
         if seed is None:

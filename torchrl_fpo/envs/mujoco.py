@@ -28,6 +28,7 @@ from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase, ParallelEnv
 from torchrl.envs.batched_envs import _dispatch_caller_parallel
 
+from torchrl_fpo.rng import numpy_rng_state, set_numpy_rng_state
 from torchrl_fpo.variables import DiscreteVariable
 
 __all__ = ["SRETask", "HalfCheetahSRE", "AntSRE", "MujocoSREEnv", "MujocoParallelEnv", "make_mujoco_env"]
@@ -559,6 +560,25 @@ class MujocoSREEnv(EnvBase):
 
     def _set_seed(self, seed: int | None):
         self._rng = np.random.default_rng(seed)
+
+    # -- checkpointing (nn.Module's extra state: part of state_dict / load_state_dict) -----------
+    def get_extra_state(self) -> dict:
+        """The row-seed generator's state, the noise groups and the simulated-step counter.
+
+        The rows' physics is not saved: every batch and every J-rollout starts by
+        resetting all rows with seeds from this generator, so it is all that
+        decides the next episodes.
+        """
+        return {"rng": numpy_rng_state(self._rng),
+                "noise_groups": None if self._groups is None else torch.as_tensor(self._groups),
+                "simulated_steps": int(self.simulated_steps)}
+
+    def set_extra_state(self, state: dict) -> None:
+        if set(state) != {"rng", "noise_groups", "simulated_steps"}:
+            raise ValueError(f"state must hold 'rng', 'noise_groups' and 'simulated_steps', got keys {sorted(state)}")
+        set_numpy_rng_state(self._rng, state["rng"])
+        self.set_noise_groups(state["noise_groups"])
+        self.simulated_steps = int(state["simulated_steps"])
 
     def _reset(self, tensordict: TensorDictBase | None, **kwargs) -> TensorDictBase:
         n = self.batch_size[0]

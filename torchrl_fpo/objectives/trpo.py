@@ -129,6 +129,22 @@ class TRPOLoss(LossModule):
         self.critic_optimizer = torch.optim.Adam(self.critic_network.parameters(), lr=critic_lr)
         self.make_value_estimator()
 
+    # -- checkpointing ----------------------------------------------------------------
+    def get_extra_state(self) -> dict:
+        """The critic optimiser's state (``state_dict()`` also holds both networks and the target
+        location / scale buffers, so a loaded state resumes the critic's fit exactly)."""
+        return {"critic_optimizer": self.critic_optimizer.state_dict()}
+
+    def set_extra_state(self, state: dict) -> None:
+        if not isinstance(state, dict) or "critic_optimizer" not in state:
+            raise ValueError("state must hold 'critic_optimizer' (a TRPOLoss extra state)")
+        self.critic_optimizer.load_state_dict(state["critic_optimizer"])
+
+    def __repr__(self) -> str:
+        return (f"{type(self).__name__}(max_kl={self.max_kl}, cg_iters={self.cg_iters}, cg_damping={self.cg_damping}, "
+                f"gamma={self.gamma}, lmbda={self.lmbda}, critic_epochs={self.critic_epochs}, "
+                f"critic_minibatch={self.critic_minibatch})")
+
     # -- value estimation -----------------------------------------------------------
     def _forward_value_estimator_keys(self, **kwargs) -> None:
         if self._value_estimator is not None:

@@ -1,0 +1,243 @@
+"""Run state on disk: rotated, atomic checkpoints of every stateful part, a run-folder lock, config checks.
+
+A run is restorable from the ``state_dict()`` of each of its parts
+(:meth:`FPOTrainer.checkpoint_components <torchrl_fpo.trainer.FPOTrainer.checkpoint_components>`)
+plus the process-global RNGs (TorchRL's :class:`~torchrl.checkpoint.GlobalRNGState`).
+:class:`RunCheckpointer` saves them with TorchRL's :class:`~torchrl.checkpoint.Checkpoint`
+as one archive per step (written to a temporary name, then renamed: a kill
+leaves either the old or the new file, never half of one), keeps the newest
+``keep_last``, and loads the newest one that reads back whole, warning about and
+skipping any that do not. State is stored as tensors plus a JSON schema (no
+pickle); nothing read back is executed.
+"""
+
+from __future__ import annotations
+
+import fcntl
+import json
+import os
+import platform
+import re
+import shutil
+import subprocess
+import warnings
+from pathlib import Path
+from typing import Any, Mapping
+
+from torchrl.checkpoint import Checkpoint, GlobalRNGState, StateDictCheckpointAdapter
+
+__all__ = ["RunCheckpointer", "RunLock", "RunLockedError", "config_differences", "flatten_config", "provenance",
+           "read_json_lines", "load_policy", "PREFIX"]
+
+PREFIX = "checkpoint"
+_NAME = re.compile(rf"^{PREFIX}-(\d+)\.torchrl$")
+
+
+class RunCheckpointer:
+    """Saves and restores a run's components under ``directory``.
+
+    Args:
+        directory: Where the checkpoints live (``<run>/checkpoints``).
+        components: Name → object with ``state_dict()`` / ``load_state_dict()``.
+            ``"rng"`` (the process-global RNGs) is added.
+        keep_last: How many checkpoints to keep (older ones are deleted after a save).
+    """
+
+    def __init__(self, directory: str | os.PathLike, components: Mapping[str, Any], keep_last: int = 2):
+        if isinstance(keep_last, bool) or not isinstance(keep_last, int) or keep_last < 1:
+            raise ValueError(f"keep_last must be an int >= 1, got {keep_last!r}")
+        if "rng" in components:
+            raise ValueError("components must not use the name 'rng' (the process-global RNGs)")
+        for name, c in components.items():
+            if not (callable(getattr(c, "state_dict", None)) and callable(getattr(c, "load_state_dict", None))):
+                raise ValueError(f"component {name!r} ({type(c).__name__}) has no state_dict / load_state_dict")
+        self.directory = Path(directory)
+        self.keep_last = keep_last
+        self._checkpoint = Checkpoint(format="archive", strict="error")
+        adapter = StateDictCheckpointAdapter()  # tensors + a JSON schema: loads without unpickling anything
+        for name, c in {**components, "rng": GlobalRNGState()}.items():
+            self._checkpoint.register(name, c, adapter=adapter)
+
+    def path(self, step: int) -> Path:
+        """The file of the checkpoint at ``step``."""
+        return self.directory / f"{PREFIX}-{step:012d}.torchrl"
+
+    def steps(self) -> list[int]:
+        """The steps of the checkpoint files present, ascending (whole or not)."""
+        if not self.directory.is_dir():
+            return []
+        return sorted(int(m.group(1)) for p in self.directory.iterdir() if (m := _NAME.match(p.name)))
+
+    def save(self, step: int, metadata: Mapping[str, Any] | None = None) -> Path:
+        """Writes the checkpoint of ``step`` atomically, then deletes all but the newest ``keep_last``."""
+        if isinstance(step, bool) or not isinstance(step, int) or step < 0:
+            raise ValueError(f"step must be an int >= 0, got {step!r}")
+        self.directory.mkdir(parents=True, exist_ok=True)
+        path = self._checkpoint.save(self.path(step), metadata={"step": step, **(metadata or {})})
+        for old in self.steps()[: -self.keep_last]:
+            self.path(old).unlink(missing_ok=True)
+        return path
+
+    def load_latest(self) -> int | None:
+        """Restores every component from the newest checkpoint that loads; returns its step (``None``: none did).
+
+        A checkpoint that cannot be read (truncated, corrupt, or of other components) gives a
+        ``RuntimeWarning`` naming the file, and the previous one is tried.
+        """
+        self.remove_partial_writes()
+        for step in reversed(self.steps()):
+            path = self.path(step)
+            try:
+                self._checkpoint.load(path)
+            except Exception as err:  # noqa: BLE001 - any unreadable file: say which, fall back
+                warnings.warn(f"checkpoint {path} could not be loaded ({type(err).__name__}: {err}); "
+                              "trying the previous one", RuntimeWarning, stacklevel=2)
+                continue
+            return step
+        return None
+
+    def remove_partial_writes(self) -> None:
+        """Deletes the temporary files of writes that a kill interrupted."""
+        if self.directory.is_dir():
+            for p in self.directory.iterdir():
+                if p.name.startswith(f".{PREFIX}-"):
+                    shutil.rmtree(p) if p.is_dir() else p.unlink(missing_ok=True)
+
+
+class RunLockedError(RuntimeError):
+    """Another process is training in the run folder."""
+
+
+class RunLock:
+    """An exclusive lock on a run folder (``<folder>/.lock``), held while a process trains there.
+
+    The operating system releases it when the process ends, however it ends
+    (SIGKILL included), so a stale lock never blocks a resume. A second process
+    gets :class:`RunLockedError` naming the holder's PID.
+    """
+
+    def __init__(self, folder: str | os.PathLike):
+        self.folder = Path(folder)
+        self._fd: int | None = None
+
+    def acquire(self) -> "RunLock":
+        self.folder.mkdir(parents=True, exist_ok=True)
+        fd = os.open(self.folder / ".lock", os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.read(fd, 64).decode(errors="replace").strip() or "unknown"
+            os.close(fd)
+            raise RunLockedError(f"run folder {self.folder} is in use by another process (PID {holder}); "
+                                 "wait for it to finish or stop it") from None
+        os.ftruncate(fd, 0)
+        os.write(fd, f"{os.getpid()}\n".encode())
+        self._fd = fd
+        return self
+
+    def release(self) -> None:
+        if self._fd is not None:
+            fcntl.flock(self._fd, fcntl.LOCK_UN)
+            os.close(self._fd)
+            self._fd = None
+
+    def __enter__(self) -> "RunLock":
+        return self.acquire()
+
+    def __exit__(self, *exc) -> None:
+        self.release()
+
+
+def flatten_config(config: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
+    """A nested config as ``{"a.b.c": value}`` (lists are values)."""
+    out: dict[str, Any] = {}
+    for k, v in config.items():
+        key = f"{prefix}{k}"
+        if isinstance(v, Mapping):
+            out.update(flatten_config(v, f"{key}."))
+        else:
+            out[key] = v
+    return out
+
+
+def config_differences(saved: Mapping[str, Any], new: Mapping[str, Any], ignore: set[str] = frozenset()) -> list[str]:
+    """The dotted keys whose values differ between two resolved configs (or exist in one only), minus ``ignore``."""
+    a, b = flatten_config(saved), flatten_config(new)
+    return sorted(k for k in set(a) | set(b) if k not in ignore and (k not in a or k not in b or a[k] != b[k]))
+
+
+def _git(root: Path, *args: str) -> str | None:
+    try:
+        out = subprocess.run(["git", "-C", str(root), *args], capture_output=True, text=True, timeout=10)
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return out.stdout.strip() if out.returncode == 0 else None
+
+
+def provenance(root: str | os.PathLike | None = None) -> dict[str, Any]:
+    """Where and with what a run ran: the git commit of ``root`` (and whether its tree had uncommitted
+    changes; ``None`` outside a git checkout), the versions of the stack, Python, the platform, CPUs."""
+    from importlib import metadata
+
+    versions = {}
+    for name in ("torch", "torchrl", "tensordict", "botorch", "gpytorch", "mujoco", "gymnasium", "hydra-core", "numpy"):
+        try:
+            versions[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            versions[name] = None
+    root = Path(root) if root is not None else Path(__file__).resolve().parents[1]
+    commit = _git(root, "rev-parse", "HEAD")
+    status = _git(root, "status", "--porcelain", "--untracked-files=no") if commit else None
+    return {
+        "git_commit": commit,
+        "git_dirty": None if status is None else bool(status),
+        "versions": versions,
+        "python": platform.python_version(),
+        "platform": platform.platform(),
+        "cpu": platform.processor() or platform.machine(),
+        "cpu_count": os.cpu_count(),
+    }
+
+
+def read_json_lines(path: str | os.PathLike) -> list[dict]:
+    """The records of a JSON-lines file (a truncated last line, from a kill, is skipped)."""
+    p = Path(path)
+    if not p.exists():
+        return []
+    out = []
+    for line in p.read_text().splitlines():
+        try:
+            out.append(json.loads(line))
+        except json.JSONDecodeError:
+            continue
+    return out
+
+
+def load_policy(run_dir: str | os.PathLike, file: str = "final_policy.pt"):
+    """The trained policy of a run folder: the actor its ``config.yaml`` describes, with the weights of ``file``.
+
+    ``policy = load_policy("runs/cliff_walker/fpo_ucb_s/seed0")`` gives a ``ProbabilisticActor`` (reading
+    ``"observation"``); the weights are read with ``torch.load(..., weights_only=True)``.
+    """
+    import torch
+    import yaml
+
+    from torchrl_fpo.envs import make_env
+    from torchrl_fpo.models import make_actor
+
+    run_dir = Path(run_dir)
+    for needed in ("config.yaml", file):
+        if not (run_dir / needed).is_file():
+            raise FileNotFoundError(f"run_dir {run_dir} has no {needed} (a run folder written by recipes/train.py)")
+    config = yaml.safe_load((run_dir / "config.yaml").read_text())
+    options = dict(config["env"]["options"])
+    for layout in ("num_workers", "num_threads", "num_processes"):  # one row: one process, one thread
+        if layout in options:
+            options[layout] = 1
+    env, _ = make_env(config["env"]["name"], 1, **options)
+    try:
+        actor = make_actor(env, **config["env"]["policy"])
+    finally:
+        env.close()
+    actor.load_state_dict(torch.load(run_dir / file, weights_only=True))
+    return actor
