@@ -169,9 +169,6 @@ def run(cfg: DictConfig, run_dir: str | os.PathLike) -> dict:
                 warnings.warn(f"iterations changed from {saved['iterations']} to {iterations}: "
                               f"{type(schedule).__name__} reads n/N, so this run differs from one started with "
                               f"{iterations} iterations", RuntimeWarning, stacklevel=2)
-            with open(run_dir / "resume_log.jsonl", "a") as f:
-                f.write(json.dumps({"time": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "from_iteration": resumed or 0,
-                                    "iterations": iterations}) + "\n")
         if resumed is None:  # a fresh start: nothing of an earlier, uncheckpointed attempt is kept
             for name in ("metrics.csv", "summary.json", "final_policy.pt", "logs"):
                 p = run_dir / name
@@ -191,6 +188,10 @@ def run(cfg: DictConfig, run_dir: str | os.PathLike) -> dict:
                 print(f"[{cfg.env.name} / {cfg.method.name} / seed {seed}] already finished: final J = "
                       f"{summary['final_J']:.1f} -> {run_dir}")
                 return summary
+        if saved is not None:  # a resumed (or, with no checkpoint to load, restarted) run
+            with open(run_dir / "resume_log.jsonl", "a") as f:
+                f.write(json.dumps({"time": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "from_iteration": resumed or 0,
+                                    "iterations": iterations}) + "\n")
 
         # 6. Train; metrics.csv is rewritten after every iteration, a checkpoint every `checkpoint_every`.
         trainer.train()
