@@ -4,8 +4,12 @@
         --iterations 200 --jobs 2 --out benchmarks/results/cliff_walker_naive_random
 
 Each run is `recipes/train.py` in its own process (one torch thread each, `--jobs`
-at a time) writing to `<out>/runs/<method>/seed<k>`; a run whose summary.json
-exists is skipped, so an interrupted sweep resumes. At the end `<out>` holds
+at a time) writing to `<out>/runs/<method>/seed<k>`. Before anything runs, every
+run folder is checked: a finished run with the same settings is skipped, an
+unfinished one resumes from its latest checkpoint, and a folder trained with other
+settings stops the sweep with the differing keys named. Each run holds its
+folder's lock (a second sweep on the same runs fails on them) and ends when the
+sweep process dies (on Linux), however it dies. At the end `<out>` holds
 `table.md`, `results.json`, `learning_curves.png` and `command.txt`; the table covers every run in `<out>/runs`
 (so sweeps of further methods into the same folder extend it), `command.txt`
 lists each sweep command that contributed.
@@ -15,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import shlex
 import subprocess
 import sys
@@ -24,8 +29,14 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "recipes"))
 
+import yaml  # noqa: E402
+
+from torchrl_fpo.checkpoint import config_differences  # noqa: E402
 from torchrl_fpo.envs import make_base_env  # noqa: E402
+from train import RESUME_NEUTRAL_KEYS  # noqa: E402  (recipes/train.py; also registers its config resolver)
+
 from torchrl_fpo.reporting import (  # noqa: E402
     format_markdown, load_runs, per_theta_markdown, plot_learning_curves, plot_psi_mean, results_table,
 )
@@ -71,6 +82,37 @@ def _plot_psi(env: str, runs: list[dict], path: Path) -> None:
                   "median and quartiles over seeds", label=label, smooth=PSI_SMOOTH)
 
 
+def _composed_config(overrides: list[str]) -> dict:
+    """The resolved config train.py would run with these overrides (Hydra's compose API)."""
+    from hydra import compose, initialize_config_dir
+    from omegaconf import OmegaConf
+
+    with initialize_config_dir(config_dir=str(ROOT / "recipes" / "config"), version_base="1.3"):
+        return OmegaConf.to_container(compose("train", overrides=overrides), resolve=True)
+
+
+def _check_folder(run_dir: Path, overrides: list[str]) -> str:
+    """``"finished"``, ``"resume"`` or ``"new"`` for a run folder; raises if it holds a run with another config."""
+    saved_path = run_dir / "config.yaml"
+    if not saved_path.exists():
+        return "new"
+    saved = yaml.safe_load(saved_path.read_text())
+    new = _composed_config(overrides)
+    diffs = config_differences(saved, new, RESUME_NEUTRAL_KEYS)
+    if diffs:
+        raise ValueError(f"{run_dir} holds a run trained with other settings (differing: {', '.join(diffs[:10])}); "
+                         "sweep into another --out, or delete that run folder")
+    summary = run_dir / "summary.json"
+    if summary.exists() and json.loads(summary.read_text()).get("iterations") == new["iterations"]:
+        return "finished"
+    return "resume"  # unfinished, or extended to more iterations
+
+
+def _tail(path: Path, lines: int = 15) -> str:
+    text = path.read_text(errors="replace").splitlines() if path.exists() else []
+    return "\n".join("    " + line for line in text[-lines:])
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--env", default="cliff_walker")
@@ -83,31 +125,52 @@ def main(argv=None):
     p.add_argument("--out", required=True)
     p.add_argument("--extra", nargs="*", default=[], help="more Hydra overrides for every run")
     args = p.parse_args(argv)
+    config_dir = ROOT / "recipes" / "config"
+    envs = sorted(f.stem for f in (config_dir / "env").glob("*.yaml"))
+    methods = sorted(f.stem for f in (config_dir / "method").glob("*.yaml"))
+    if args.env not in envs:
+        p.error(f"--env must be one of {envs}, got {args.env!r}")
+    unknown = [m for m in args.methods if m not in methods]
+    if unknown:
+        p.error(f"--methods must be among {methods}, got {unknown}")
+    if not args.methods and not args.report_only:
+        p.error("--methods needs at least one method (or pass --report-only to rebuild the report)")
+    if args.jobs < 1:
+        p.error(f"--jobs must be >= 1 (runs at a time), got {args.jobs}")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
 
-    def one(method, seed):
+    def overrides_of(method, seed):
         run_dir = out / "runs" / method / f"seed{seed}"
-        if (run_dir / "summary.json").exists():
-            return f"skip {run_dir}"
-        cmd = [sys.executable, str(ROOT / "recipes" / "train.py"), f"env={args.env}", f"method={method}",
-               f"seed={seed}", f"output_dir={run_dir}", "progress=false", "threads=1", *args.extra]
+        ov = [f"env={args.env}", f"method={method}", f"seed={seed}", f"output_dir={run_dir}", "progress=false",
+              "threads=1", *args.extra]
         if args.iterations is not None:
-            cmd.append(f"iterations={args.iterations}")
+            ov.append(f"iterations={args.iterations}")
         if args.batch_size is not None:
-            cmd.append(f"batch_size={args.batch_size}")
+            ov.append(f"batch_size={args.batch_size}")
+        return run_dir, ov
+
+    def one(method, seed, state):
+        run_dir, overrides = overrides_of(method, seed)
+        if state == "finished":
+            return f"skip {run_dir} (finished)"
+        cmd = [sys.executable, str(ROOT / "recipes" / "train.py"), *overrides]
         run_dir.mkdir(parents=True, exist_ok=True)
         t = time.perf_counter()
-        with open(run_dir / "stdout.txt", "w") as log:
-            rc = subprocess.call(cmd, stdout=log, stderr=subprocess.STDOUT, cwd=ROOT)
+        env = {**os.environ, "TORCHRL_FPO_PARENT_PID": str(os.getpid())}  # the run ends if the sweep dies
+        with open(run_dir / "stdout.txt", "a") as log:  # a resumed run appends to its log
+            rc = subprocess.call(cmd, stdout=log, stderr=subprocess.STDOUT, cwd=ROOT, env=env)
         if rc != 0:
-            raise RuntimeError(f"run failed ({rc}): {shlex.join(cmd)}; see {run_dir / 'stdout.txt'}")
-        return f"done {run_dir} in {time.perf_counter() - t:.0f} s"
+            raise RuntimeError(f"run failed (exit code {rc}): {shlex.join(cmd)}\nlast lines of "
+                               f"{run_dir / 'stdout.txt'}:\n{_tail(run_dir / 'stdout.txt')}")
+        return f"{'resumed' if state == 'resume' else 'done'} {run_dir} in {time.perf_counter() - t:.0f} s"
 
     start = time.perf_counter()
-    jobs = [] if args.report_only else [(m, s) for s in args.seeds for m in args.methods]
+    grid = [] if args.report_only else [(m, s) for s in args.seeds for m in args.methods]
+    # every folder checked before anything runs: a folder trained with other settings stops the sweep
+    jobs = [(m, s, _check_folder(overrides_of(m, s)[0], overrides_of(m, s)[1])) for m, s in grid]
     with ThreadPoolExecutor(args.jobs) as pool:
-        for msg in pool.map(lambda ms: one(*ms), jobs):
+        for msg in pool.map(lambda job: one(*job), jobs):
             print(msg, flush=True)
     sweep_wall = time.perf_counter() - start
 

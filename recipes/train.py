@@ -16,6 +16,7 @@ import csv
 import json
 import os
 import shutil
+import signal
 import sys
 import time
 import warnings
@@ -257,8 +258,22 @@ OmegaConf.register_new_resolver("first_given", lambda *values: next((v for v in 
                                 replace=True)
 
 
+def _die_with_parent() -> None:
+    """Launched by a sweep (``TORCHRL_FPO_PARENT_PID``): end when the sweep's process ends (Linux)."""
+    parent = os.environ.get("TORCHRL_FPO_PARENT_PID")
+    if not parent or not sys.platform.startswith("linux"):
+        return
+    import ctypes
+
+    PR_SET_PDEATHSIG = 1
+    ctypes.CDLL(None, use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
+    if os.getppid() != int(parent):  # the sweep died before the signal was armed
+        sys.exit(f"the sweep (PID {parent}) that launched this run has ended")
+
+
 @hydra.main(config_path="config", config_name="train", version_base="1.3")
 def main(cfg: DictConfig) -> None:
+    _die_with_parent()
     run_dir = cfg.output_dir or HydraConfig.get().runtime.output_dir
     run(cfg, run_dir)
 

@@ -1,6 +1,12 @@
 import json
+import os
+import signal
+import subprocess
 import sys
+import time
 from pathlib import Path
+
+import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT / "recipes"))
@@ -35,3 +41,62 @@ def test_sweep_on_a_discrete_mujoco_task(tmp_path):
     assert (tmp_path / "psi_mean.png").stat().st_size > 0
     rows = json.loads((tmp_path / "results.json").read_text())["runs"]
     assert {r["method"] for r in rows} == {"naive", "enum"}
+
+
+def small(out, iterations, *extra):
+    """A tiny one-run Naive sweep's arguments (``extra``: more overrides)."""
+    return ["--env", "cliff_walker", "--methods", "naive", "--seeds", "0", "--batch-size", "300", "--jobs", "1",
+            "--iterations", str(iterations), "--out", str(out), "--extra", "num_envs=1", "env.horizon=60",
+            "eval.max_nodes=15", "final_eval.rollouts_per_node=2", "final_eval.max_nodes=15", "checkpoint_every=1",
+            *extra]
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    # a zombie (exited, not yet reaped) counts as ended
+    stat = Path(f"/proc/{pid}/stat")
+    return not (stat.exists() and stat.read_text().split(")")[1].split()[0] == "Z")
+
+
+def test_killing_a_sweep_ends_its_runs_and_a_locked_run_is_refused(tmp_path):
+    args = small(tmp_path, 200)
+    proc = subprocess.Popen([sys.executable, str(ROOT / "recipes" / "sweep.py"), *args], cwd=ROOT,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    run_dir = tmp_path / "runs" / "naive" / "seed0"
+    deadline = time.monotonic() + 120
+    while not (run_dir / "checkpoints").is_dir():  # the run has started training
+        assert proc.poll() is None and time.monotonic() < deadline
+        time.sleep(0.05)
+    child = int((run_dir / ".lock").read_text())
+    assert _alive(child)
+    with pytest.raises(RuntimeError, match="is in use by another process"):  # a second sweep on the same runs
+        sweep.main(args)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    deadline = time.monotonic() + 30
+    while _alive(child):
+        assert time.monotonic() < deadline, "the run outlived its sweep"
+        time.sleep(0.05)
+
+
+def test_a_sweep_refuses_runs_trained_with_other_settings(tmp_path, capsys):
+    sweep.main(small(tmp_path, 1))
+    with pytest.raises(ValueError, match=r"trained with other settings \(differing: eval.max_nodes\)"):
+        sweep.main(small(tmp_path, 1, "eval.max_nodes=45"))
+    capsys.readouterr()
+    sweep.main(small(tmp_path, 2))  # more iterations: extended, not redone
+    assert "resumed " in capsys.readouterr().out
+    assert json.loads((tmp_path / "runs" / "naive" / "seed0" / "summary.json").read_text())["iterations"] == 2
+
+
+def test_a_failed_run_shows_its_error_and_bad_arguments_are_named(tmp_path, capsys):
+    with pytest.raises(RuntimeError, match="max_kl must be a number > 0"):
+        sweep.main(small(tmp_path, 1, "env.trpo.max_kl=-1"))
+    for bad, message in ((["--methods", "nope"], "--methods must be among"), ([], "--methods needs at least one"),
+                         (["--methods", "naive", "--jobs", "0"], "--jobs must be >= 1")):
+        with pytest.raises(SystemExit):
+            sweep.main(["--out", str(tmp_path), *bad])
+        assert message in capsys.readouterr().err
