@@ -131,3 +131,23 @@ def test_cli(tmp_path):
         assert len(list(csv.DictReader(f))) == 3
     summary = json.loads((out / "summary.json").read_text())
     assert summary["iterations"] == 3 and "final J" in res.stdout
+    assert [p.name for p in tmp_path.iterdir()] == ["run"]  # Hydra's own output went into output_dir too
+    assert (out / ".hydra" / "config.yaml").exists()
+    prov = summary["provenance"]
+    assert prov["versions"]["torch"].startswith("2.") and prov["cpu_count"] >= 1 and prov["resumes"] == 0
+    assert isinstance(prov["git_commit"], str) and len(prov["git_commit"]) == 40  # the tests run in a checkout
+
+
+def test_multirun_resumes_into_a_fixed_sweep_dir(tmp_path):
+    """Hydra's multirun with a fixed ``hydra.sweep.dir``: one folder per job, and a rerun resumes (here: skips)."""
+    cmd = [sys.executable, str(ROOT / "recipes" / "train.py"), "-m", "env=cliff_walker", "method=naive,random",
+           f"hydra.sweep.dir={tmp_path / 'sweep'}", *TINY, "iterations=1", "threads=1"]
+    res = subprocess.run(cmd, capture_output=True, text=True, cwd=tmp_path, timeout=300)
+    assert res.returncode == 0, res.stderr[-3000:]
+    folders = sorted(p.name for p in (tmp_path / "sweep").iterdir() if p.is_dir())
+    assert folders == [f"batch_size=600,env.horizon=100,env=cliff_walker,eval.max_nodes=15,final_eval.max_nodes=15,"
+                       f"final_eval.rollouts_per_node=2,iterations=1,method={m},num_envs=2" for m in ("naive", "random")]
+    assert all((tmp_path / "sweep" / f / "summary.json").exists() for f in folders)
+    res = subprocess.run([*cmd, "progress=true"], capture_output=True, text=True, cwd=tmp_path, timeout=300)
+    assert res.returncode == 0, res.stderr[-3000:]
+    assert res.stdout.count("already finished") == 2  # progress is not part of the folder name
