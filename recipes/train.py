@@ -20,6 +20,7 @@ import signal
 import sys
 import time
 import warnings
+from dataclasses import dataclass
 from pathlib import Path
 
 import hydra
@@ -96,6 +97,56 @@ def _write_atomic(path: Path, text: str) -> None:
     os.replace(tmp, path)
 
 
+@dataclass
+class Built:
+    """What :func:`build` makes: the trainer (holding env, loss, schedule, evaluator), the actor, θ's
+    variable, the J-estimation env factory ``eval_env(batch, seed_offset)`` and the horizon."""
+
+    trainer: FPOTrainer
+    actor: object
+    variable: object
+    eval_env: object
+    horizon: int
+
+
+def build(cfg: DictConfig, on_iteration=None) -> Built:
+    """Every part of a run, from ``cfg``, in a fixed order (the global seed first)."""
+    seed = int(cfg.seed)
+    if cfg.get("threads"):
+        torch.set_num_threads(int(cfg.threads))
+    torch.manual_seed(seed)
+    env_opts = OmegaConf.to_container(cfg.env.options, resolve=True)
+
+    # 1. The training env: `num_envs` rows, θ ~ q_ψ drawn by SampleEnvVariable at every reset.
+    env, variable = make_env(cfg.env.name, int(cfg.num_envs), seed=seed, **env_opts)
+
+    # 2. Policy (never sees θ) and critic (sees θ), and the TRPO loss.
+    actor = make_actor(env, **cfg.env.policy)
+    critic = make_critic(env, **cfg.env.critic)
+    loss = TRPOLoss(actor, critic, **cfg.env.trpo)
+
+    # 3. J estimation with fresh rollouts under p(θ), on its own envs and seeds (env.eval_options override).
+    overrides = cfg.env.get("eval_options")
+    eval_opts = {**env_opts, **(OmegaConf.to_container(overrides, resolve=True) if overrides else {})}
+
+    def eval_env(batch: int, seed_offset: int):
+        return make_base_env(cfg.env.name, batch, seed=seed + seed_offset, **eval_opts)[0]
+
+    horizon = int(cfg.env.horizon)
+    evaluator = ExpectedReturn(lambda b: eval_env(b, 10_000), variable, max_steps=horizon,
+                               seed=seed + 20_000, **cfg.eval)
+
+    # 4. The method: a ψ schedule, and optionally a batch processor (Enum, EPOpt, OFFER).
+    schedule = instantiate(cfg.method.schedule)(variable)
+    processor = instantiate(cfg.method.processor) if cfg.method.get("processor") else None
+
+    trainer = FPOTrainer(env=env, actor=actor, loss=loss, schedule=schedule, evaluator=evaluator,
+                         iterations=int(cfg.iterations), batch_size=int(cfg.batch_size), horizon=horizon,
+                         processor=processor, logger=None, on_iteration=on_iteration,
+                         progress=bool(cfg.progress), seed=seed, eval_every=int(cfg.eval_every))
+    return Built(trainer, actor, variable, eval_env, horizon)
+
+
 def run(cfg: DictConfig, run_dir: str | os.PathLike) -> dict:
     """Builds everything from ``cfg``, trains (resuming from the folder's checkpoint), evaluates, and
     writes the run folder. Returns the summary."""
@@ -117,36 +168,6 @@ def run(cfg: DictConfig, run_dir: str | os.PathLike) -> dict:
                 raise ValueError(f"output_dir {run_dir} holds a run with another config ({show}); resume it with "
                                  "the same settings, or pass resume=never to move it aside and start over")
 
-        seed = int(cfg.seed)
-        if cfg.get("threads"):
-            torch.set_num_threads(int(cfg.threads))
-        torch.manual_seed(seed)
-        env_opts = OmegaConf.to_container(cfg.env.options, resolve=True)
-
-        # 1. The training env: `num_envs` rows, θ ~ q_ψ drawn by SampleEnvVariable at every reset.
-        env, variable = make_env(cfg.env.name, int(cfg.num_envs), seed=seed, **env_opts)
-
-        # 2. Policy (never sees θ) and critic (sees θ), and the TRPO loss.
-        actor = make_actor(env, **cfg.env.policy)
-        critic = make_critic(env, **cfg.env.critic)
-        loss = TRPOLoss(actor, critic, **cfg.env.trpo)
-
-        # 3. J estimation with fresh rollouts under p(θ), on its own envs and seeds (env.eval_options override).
-        overrides = cfg.env.get("eval_options")
-        eval_opts = {**env_opts, **(OmegaConf.to_container(overrides, resolve=True) if overrides else {})}
-
-        def eval_env(batch: int, seed_offset: int):
-            return make_base_env(cfg.env.name, batch, seed=seed + seed_offset, **eval_opts)[0]
-
-        horizon = int(cfg.env.horizon)
-        evaluator = ExpectedReturn(lambda b: eval_env(b, 10_000), variable, max_steps=horizon,
-                                   seed=seed + 20_000, **cfg.eval)
-
-        # 4. The method: a ψ schedule, and optionally a batch processor (Enum, EPOpt, OFFER).
-        schedule = instantiate(cfg.method.schedule)(variable)
-        processor = instantiate(cfg.method.processor) if cfg.method.get("processor") else None
-
-        # 5. Resume from the folder's latest checkpoint, if any (the config matched above).
         rows: list[dict] = []
         every = int(cfg.checkpoint_every)
         iterations = int(cfg.iterations)
@@ -158,10 +179,11 @@ def run(cfg: DictConfig, run_dir: str | os.PathLike) -> dict:
             if every and (n % every == 0 or n == iterations):
                 checkpointer.save(n)
 
-        trainer = FPOTrainer(env=env, actor=actor, loss=loss, schedule=schedule, evaluator=evaluator,
-                             iterations=iterations, batch_size=int(cfg.batch_size), horizon=horizon,
-                             processor=processor, logger=None, on_iteration=on_iteration,
-                             progress=bool(cfg.progress), seed=seed, eval_every=int(cfg.eval_every))
+        built = build(cfg, on_iteration)
+        trainer, actor, variable, schedule = built.trainer, built.actor, built.variable, built.trainer.schedule
+        eval_env, horizon, seed = built.eval_env, built.horizon, int(cfg.seed)
+
+        # 5. Resume from the folder's latest checkpoint, if any (the config matched above).
         checkpointer = RunCheckpointer(run_dir / "checkpoints", trainer.checkpoint_components())
         resumed = checkpointer.load_latest() if saved is not None else None
         if saved is not None:
