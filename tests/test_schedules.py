@@ -200,3 +200,45 @@ def test_fingerprint_cache_follows_the_evaluation_object():
         assert torch.allclose(s.fingerprint_of(c), s.fingerprint_of(b)) and not torch.allclose(s.fingerprint_of(c), fa)
     with pytest.raises(ValueError, match="evaluation"):
         s.fingerprint_of(ScheduleContext(0, 1))
+
+
+def test_random_schedule_state_dict():
+    v = BetaVariable()
+    a = RandomSchedule(v, seed=1)
+    a.propose(None)
+    b = RandomSchedule(v, seed=2)
+    b.load_state_dict(a.state_dict())
+    assert torch.equal(a.propose(None), b.propose(None))
+    with pytest.raises(ValueError, match="has no state"):
+        NaiveSchedule(v).load_state_dict({"generator": None})
+
+
+@pytest.mark.parametrize("kwargs", [dict(acquisition="ucb"), dict(acquisition="ucb", ucb_fit_max_points=3),
+                                    dict(acquisition="fitbo", fitbo_samples=3, fitbo_burn_in=5, fitbo_warm_burn_in=2,
+                                         fitbo_max_points=4)])
+def test_bo_schedule_state_dict_continues_exactly(kwargs):
+    """A schedule restored mid-run proposes and observes exactly as the one it was saved from."""
+    v = BetaVariable()
+    make = lambda: BOSchedule(v, seed=0, num_restarts=2, raw_samples=32, **kwargs)  # noqa: E731
+    live = make()
+    ctxs = [_ctx(i, 10, obs_mean=0.1 * i, act_mean=0.0, seed=i) for i in range(8)]
+    for i in range(5):
+        live.observe(live.propose(ctxs[i]), ctxs[i], float(i * i))
+    restored = make()
+    restored.load_state_dict(live.state_dict())
+    assert restored.diagnostics() == live.diagnostics()
+    for i in range(5, 8):  # the global RNG the same for both (a failed fit retries from a prior draw)
+        torch.manual_seed(i)
+        a = live.propose(ctxs[i])
+        torch.manual_seed(i)
+        b = restored.propose(ctxs[i])
+        assert torch.equal(a, b)
+        torch.manual_seed(i)
+        live.observe(a, ctxs[i], float(i))
+        torch.manual_seed(i)
+        restored.observe(b, ctxs[i], float(i))
+    da, db = live.diagnostics(), restored.diagnostics()
+    assert {k: v for k, v in da.items() if not k.endswith("_s")} == {k: v for k, v in db.items() if not k.endswith("_s")}
+    with pytest.raises(ValueError, match="acquisition="):
+        BOSchedule(v, acquisition="fitbo" if kwargs["acquisition"] == "ucb" else "ucb").load_state_dict(
+            live.state_dict())

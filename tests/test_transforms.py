@@ -10,7 +10,7 @@ from torchrl.collectors import Collector
 from torchrl.envs import Compose, ParallelEnv, SerialEnv, StepCounter, TransformedEnv
 from torchrl.envs.utils import check_env_specs
 
-from torchrl_fpo.envs import CliffWalkerEnv
+from torchrl_fpo.envs import CliffWalkerEnv, make_env
 from torchrl_fpo.transforms import SampleEnvVariable
 from torchrl_fpo.variables import BetaVariable, DiscreteVariable
 
@@ -184,3 +184,20 @@ def test_bad_psi_raises(psi):
 def test_bad_variable_raises():
     with pytest.raises(ValueError, match="variable must be an EnvVariable"):
         SampleEnvVariable("beta")
+
+
+def test_state_dict_restores_psi_generator_and_theta():
+    env, var = make_env("cliff_walker", 4, seed=0)
+    env.transform.set_psi([0.5, 3.0])
+    env.reset()
+    env.transform.fix(torch.tensor([0.1, 0.2, 0.3, 0.4]))
+    state = env.transform.state_dict()
+    other, _ = make_env("cliff_walker", 4, seed=7)
+    other.transform.load_state_dict(state)
+    assert torch.equal(other.transform.psi, env.transform.psi)
+    assert torch.equal(other.transform.theta, env.transform.theta) and other.transform.is_fixed
+    env.transform.unfix()
+    other.transform.unfix()
+    assert torch.equal(env.reset()["theta"], other.reset()["theta"])  # the same generator state
+    with pytest.raises(ValueError, match="missing"):
+        other.transform.set_extra_state({"psi": torch.ones(2)})

@@ -284,6 +284,11 @@ class BOSchedule(PsiSchedule):
             model, ok = fit_fpo_gp(model, previous=self.model, max_points=self.ucb_fit_max_points)
             refit = True
         self._fit_failures += int(not ok)
+        # drop the posterior caches the fit's checks built: GPyTorch builds them at the first posterior call,
+        # and their last bits depend on that call, so the model is left as a function of its data and
+        # hyperparameters alone (a model rebuilt from a checkpoint then predicts exactly the same numbers)
+        model.train()
+        model.eval()
         self.model = model
         n, w = len(self.Y), self.ucb_fit_max_points
         fit_points = (n if w is None else min(n, w)) if refit else 0  # the points the hyperparameters were fit on

@@ -115,3 +115,15 @@ def test_make_env_rejects_unknown():
         make_env("nope")
     with pytest.raises(ValueError, match="unknown options"):
         make_env("cliff_walker", fall_rewrd=1.0)
+
+
+def test_state_dict_restores_the_noise():
+    env = CliffWalkerEnv(4, seed=3)
+    env.set_noise_groups(torch.tensor([0, 0, 1, 1]))
+    env.reset()
+    state = env.state_dict()
+    a = env.reset()["observation"]
+    other = CliffWalkerEnv(4, seed=99)
+    other.load_state_dict(state)
+    assert torch.equal(other.reset()["observation"], a)
+    assert torch.equal(other._noise_groups, torch.tensor([0, 0, 1, 1]))

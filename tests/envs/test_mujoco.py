@@ -360,3 +360,49 @@ def test_episode_batches_unchanged_by_the_quota_and_cheaper(workers, monkeypatch
     assert first[("next", "terminated")].any()
     assert sims_q[0] == first_q.shape[0] < sims[0]  # exactly the kept steps were simulated
     assert sims_q[1] == second_q.shape[0]  # and in the next batch, after the frozen rows were reset
+
+
+def test_row_workers_end_when_their_process_is_killed():
+    """A forked row worker must not outlive the process that owns it, even one killed by SIGKILL."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    code = ("import time\nfrom torchrl_fpo.envs.mujoco import MujocoSREEnv, HalfCheetahSRE\n"
+            "env = MujocoSREEnv(HalfCheetahSRE(), 4, num_processes=3)\n"
+            "print(' '.join(str(w.proc.pid) for w in env._workers), flush=True)\ntime.sleep(120)\n")
+    proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    pids = [int(p) for p in proc.stdout.readline().split()]
+    assert len(pids) == 2
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+
+    def alive(pid):
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            return False
+        with open(f"/proc/{pid}/stat") as f:
+            return f.read().split(")")[1].split()[0] != "Z"  # a zombie has ended
+
+    deadline = time.monotonic() + 20
+    while any(alive(p) for p in pids):
+        assert time.monotonic() < deadline, "a row worker outlived its process"
+        time.sleep(0.05)
+
+
+def test_state_dict_restores_the_row_seeds():
+    env = MujocoSREEnv(HalfCheetahSRE(), 3, seed=5)
+    env.reset()
+    state = env.state_dict()
+    a = env.reset()["observation"]
+    other = MujocoSREEnv(HalfCheetahSRE(), 3, seed=123)
+    other.load_state_dict(state)
+    assert torch.equal(other.reset()["observation"], a)
+    assert other.simulated_steps == env.simulated_steps
+    with pytest.raises(ValueError, match="state must hold"):
+        other.set_extra_state({"rng": state["_extra_state"]["rng"]})
+    env.close()
+    other.close()

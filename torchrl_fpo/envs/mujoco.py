@@ -324,8 +324,13 @@ class _SharedRows:
             self.shm.unlink()
 
 
-def _row_worker(conn, env_id, n, env_kwargs, stepper, num_threads, shm_name, act_dim):
-    """A worker process: owns the gymnasium envs of its rows, steps and resets them on command."""
+def _row_worker(conn, env_id, n, env_kwargs, stepper, num_threads, shm_name, act_dim, parent_end=None):
+    """A worker process: owns the gymnasium envs of its rows, steps and resets them on command.
+
+    It ends when its parent does, however the parent ends: a forked worker closes its copy of the
+    parent's end of the pipe, so the parent's death reads as end-of-file here."""
+    if parent_end is not None:
+        parent_end.close()
     try:
         group = _RowGroup(env_id, n, env_kwargs, stepper, num_threads)
         buf = _SharedRows(n, act_dim, group.obs_dim, name=shm_name)
@@ -334,7 +339,12 @@ def _row_worker(conn, env_id, n, env_kwargs, stepper, num_threads, shm_name, act
         conn.send(("error", traceback.format_exc()))
         return
     while True:
-        cmd, payload = conn.recv()
+        try:
+            cmd, payload = conn.recv()
+        except (EOFError, OSError):  # the parent has gone
+            group.close()
+            buf.close()
+            return
         try:
             if cmd == "step":
                 rows = payload
@@ -359,10 +369,12 @@ class _RowWorker:
     def __init__(self, offset, n, env_id, env_kwargs, stepper, num_threads, act_dim, obs_dim):
         self.offset, self.n = offset, n
         self.buf = _SharedRows(n, act_dim, obs_dim)
-        ctx = mp.get_context("fork" if "fork" in mp.get_all_start_methods() else "spawn")
+        fork = "fork" in mp.get_all_start_methods()
+        ctx = mp.get_context("fork" if fork else "spawn")
         self.conn, child = ctx.Pipe()
         self.proc = ctx.Process(target=_row_worker, daemon=True, name=f"MujocoSREEnv-rows-{offset}",
-                                args=(child, env_id, n, env_kwargs, stepper, num_threads, self.buf.shm.name, act_dim))
+                                args=(child, env_id, n, env_kwargs, stepper, num_threads, self.buf.shm.name, act_dim,
+                                      self.conn if fork else None))
         self.proc.start()
         child.close()
         self.pending = True  # its start-up report
