@@ -127,3 +127,24 @@ def test_state_dict_restores_the_noise():
     other.load_state_dict(state)
     assert torch.equal(other.reset()["observation"], a)
     assert torch.equal(other._noise_groups, torch.tensor([0, 0, 1, 1]))
+
+
+def test_noise_of_a_group_is_the_same_at_any_batch_size():
+    """Common random numbers across quadrature rounds: a 15-node and a 30-node round (m = 2) replay the same
+    initial state and per-step noise for each rollout index."""
+    trajectories = {}
+    for K in (15, 30):
+        env = CliffWalkerEnv(2 * K, seed=0)  # action 0 does not move: s_t is s_0 plus the noise so far
+        env.set_noise_groups(torch.arange(2).repeat(K))
+        env.set_seed(1234)
+        td = env.reset(TensorDict({"theta": torch.ones(2 * K, 1)}, [2 * K]))
+        states = [td["observation"]]
+        for _ in range(5):
+            td = env.step(td.set("action", torch.zeros(2 * K, 1)))["next"]
+            states.append(td["observation"])
+        trajectories[K] = torch.cat(states, -1)  # rows x steps
+    a, b = trajectories[15], trajectories[30]
+    for g in (0, 1):
+        assert torch.equal(a[g::2], a[g].expand(15, -1)) and torch.equal(b[g::2], b[g].expand(30, -1))
+        assert torch.equal(a[g], b[g])  # step by step, the same stream
+    assert not torch.equal(a[0], a[1])

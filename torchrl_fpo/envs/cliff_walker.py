@@ -77,6 +77,8 @@ class CliffWalkerEnv(EnvBase):
         self.variable = variable if variable is not None else BetaVariable((2.0, 1.0))
         self.rng = torch.Generator(device=self.device if self.device is not None else "cpu")
         self._noise_groups: torch.Tensor | None = None
+        self._group_rngs: list[torch.Generator] | None = None
+        self._seed = 0
         self._make_specs()
         self.set_seed(0 if seed is None else seed)
 
@@ -105,9 +107,15 @@ class CliffWalkerEnv(EnvBase):
         the same initial state and the same transition noise (common random
         numbers, used by :class:`~torchrl_fpo.evaluation.ExpectedReturn`).
 
+        Each group draws from its own generator, seeded from the env's seed and
+        the group id at :meth:`set_seed` (or when the groups are set), so the
+        noise a row sees at its k-th draw depends only on (seed, group, k): two
+        envs of different batch sizes given the same seed and groups replay the
+        same streams for the groups they share.
+
         Args:
             groups: A ``batch`` int64 tensor of group ids in ``[0, batch)``, or ``None``
-                for independent rows.
+                for independent rows (drawn from the env's single generator).
         """
         if groups is not None:
             groups = torch.as_tensor(groups)
@@ -120,31 +128,46 @@ class CliffWalkerEnv(EnvBase):
                 raise ValueError(f"groups must lie in [0, {self.batch_size[0]}), got [{groups.min()}, {groups.max()}]")
             groups = groups.to(torch.int64)
         self._noise_groups = groups
+        self._seed_groups()
+
+    def _seed_groups(self) -> None:
+        if self._noise_groups is None:
+            self._group_rngs = None
+            return
+        device = self.rng.device
+        self._group_rngs = [torch.Generator(device=device).manual_seed((self._seed * 1_000_003 + g) % 2**63)
+                            for g in range(int(self._noise_groups.max()) + 1)]
 
     def _noise(self, fn) -> torch.Tensor:
-        n = self.batch_size[0]
-        draw = fn((n, 1))
-        if self._noise_groups is not None:
-            draw = draw[self._noise_groups]
-        return draw
+        if self._noise_groups is None:
+            return fn((self.batch_size[0], 1), self.rng)
+        per_group = torch.cat([fn((1, 1), g) for g in self._group_rngs])  # one draw per group, its own stream
+        return per_group[self._noise_groups]
 
     # -- checkpointing (nn.Module's extra state: part of state_dict / load_state_dict) -----------
     def get_extra_state(self) -> dict:
-        """The noise generator's state and the noise groups (``None``: independent rows)."""
-        return {"rng": self.rng.get_state(),
-                "noise_groups": None if self._noise_groups is None else self._noise_groups.clone()}
+        """The noise generators' states (the env's, and each noise group's) and the noise groups."""
+        return {"rng": self.rng.get_state(), "seed": self._seed,
+                "noise_groups": None if self._noise_groups is None else self._noise_groups.clone(),
+                "group_rngs": None if self._group_rngs is None else [g.get_state() for g in self._group_rngs]}
 
     def set_extra_state(self, state: dict) -> None:
-        if set(state) != {"rng", "noise_groups"}:
-            raise ValueError(f"state must hold 'rng' and 'noise_groups', got keys {sorted(state)}")
+        if set(state) != {"rng", "seed", "noise_groups", "group_rngs"}:
+            raise ValueError(f"state must hold 'rng', 'seed', 'noise_groups' and 'group_rngs', got keys {sorted(state)}")
         self.rng.set_state(state["rng"])
+        self._seed = int(state["seed"])
         self.set_noise_groups(state["noise_groups"])
+        if state["group_rngs"] is not None:
+            for g, st in zip(self._group_rngs, state["group_rngs"]):
+                g.set_state(st)
 
     # -- EnvBase -----------------------------------------------------------------------
     def _set_seed(self, seed: int | None):
         if seed is None:
             seed = int(torch.empty((), dtype=torch.int64).random_())
-        self.rng.manual_seed(int(seed))
+        self._seed = int(seed)
+        self.rng.manual_seed(self._seed)
+        self._seed_groups()
 
     def _reset(self, tensordict: TensorDictBase | None, **kwargs) -> TensorDictBase:
         B = self.batch_size
@@ -157,7 +180,7 @@ class CliffWalkerEnv(EnvBase):
                 raise ValueError(f"theta must have shape {(*B, 1)}, got {tuple(theta.shape)}")
             if (theta < 0).any() or (theta > 1).any():
                 raise ValueError(f"theta must lie in [0, 1], got values in [{theta.min()}, {theta.max()}]")
-        u = self._noise(lambda shape: torch.rand(shape, generator=self.rng, device=self.rng.device))
+        u = self._noise(lambda shape, gen: torch.rand(shape, generator=gen, device=gen.device))
         s0 = self.init_low + (self.init_high - self.init_low) * u
         return TensorDict(
             {
@@ -177,7 +200,7 @@ class CliffWalkerEnv(EnvBase):
         theta = tensordict.get("theta")
         a = tensordict.get("action")
         count = tensordict.get("step_count") + 1
-        eps = self._noise(lambda shape: torch.randn(shape, generator=self.rng, device=self.rng.device))
+        eps = self._noise(lambda shape, gen: torch.randn(shape, generator=gen, device=gen.device))
         s_next = s + self.step_size * torch.sign(a) + self.noise_std * eps
         fell = s_next >= 1.0 + theta
         reward = torch.where(fell, torch.full_like(s_next, self.fall_reward), s_next)
