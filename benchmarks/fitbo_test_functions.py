@@ -134,6 +134,9 @@ def recommend(X01: torch.Tensor, y: torch.Tensor, seed: int, restarts: int, raw:
 
 METHODS = ("fitbo", "fitbo-warped", "ucb", "ei")
 METRICS_VERSION = 2  # 2: the recommended point's regret is recorded too (cached rows of other versions rerun)
+# a method's own version: cached rows of another version rerun (fitbo-warped 2: the likelihood normalised by the
+# orthant probability)
+METHOD_VERSIONS = {"fitbo-warped": 2}
 SETTINGS = ("metrics_version", "evaluations", "noise", "restarts", "raw_samples", "fitbo_samples", "fitbo_burn_in",
             "fitbo_warm_burn_in", "threads")
 
@@ -180,7 +183,7 @@ def main(argv=None):
     if cache.exists():
         for line in cache.read_text().splitlines():
             row = json.loads(line)
-            if row.get("settings") == settings:
+            if row.get("settings") == settings and row.get("method_version", 1) == METHOD_VERSIONS.get(row["method"], 1):
                 done[(row["problem"], row["method"], row["seed"])] = row
     wanted = [(n, m, s) for n in args.problems for m in args.methods for s in range(args.seeds)]
     todo = [(n, m, s, args) for (n, m, s) in wanted if (n, m, s) not in done]
@@ -189,6 +192,7 @@ def main(argv=None):
     with ProcessPoolExecutor(args.jobs) if args.jobs > 1 else _Serial() as pool:
         for row in pool.map(_worker, todo):
             row["settings"] = settings
+            row["method_version"] = METHOD_VERSIONS.get(row["method"], 1)
             with open(cache, "a") as fh:  # one line per finished run: an interrupted benchmark resumes
                 fh.write(json.dumps(row) + "\n")
             done[(row["problem"], row["method"], row["seed"])] = row

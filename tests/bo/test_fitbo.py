@@ -1,3 +1,4 @@
+import itertools
 import math
 
 import numpy as np
@@ -6,8 +7,9 @@ import torch
 from scipy import integrate, stats
 
 from torchrl_fpo.bo.fitbo import (
-    FITBO, FITBOPriors, FITBOSampler, FITBOSamples, ard_rbf_family, build_g_model, elliptical_slice_step,
-    fitbo_information, linearised_log_likelihood, mixture_moments, warped_log_likelihood,
+    FITBO, FITBOPriors, FITBOSampler, FITBOSamples, KernelFamily, ard_rbf_family, build_g_model, elliptical_slice_step,
+    fitbo_information, linearised_log_likelihood, log_orthant_probability, mixture_moments, sign_sum_log_likelihood,
+    warped_log_likelihood,
 )
 
 
@@ -124,23 +126,95 @@ def test_linearised_likelihood_matches_a_direct_computation():
     assert float(ll) == pytest.approx(float(ref), rel=1e-8)
 
 
+def _orthant_closed_form(S):
+    """log P(g > 0), g ~ N(0, S), for n = 2 and 3 (Sheppard's formula and its three-dimensional analogue)."""
+    d = S.diagonal().sqrt()
+    R = S / d[:, None] / d[None, :]
+    if S.shape[0] == 2:
+        return math.log(0.25 + math.asin(R[0, 1]) / (2 * math.pi))
+    return math.log(1 / 8 + (math.asin(R[0, 1]) + math.asin(R[0, 2]) + math.asin(R[1, 2])) / (4 * math.pi))
+
+
+@pytest.mark.parametrize("n", [2, 3])
+def test_orthant_probability_matches_closed_forms(n):
+    g = torch.Generator().manual_seed(n)
+    for _ in range(5):
+        A = torch.randn(n, n, generator=g, dtype=torch.float64)
+        S = A @ A.T + 0.1 * torch.eye(n, dtype=torch.float64)
+        est = log_orthant_probability(torch.linalg.cholesky(S)).item()
+        assert est == pytest.approx(_orthant_closed_form(S), abs=0.01)
+
+
+def test_orthant_probability_limits_and_monte_carlo():
+    n = 8
+    x = torch.linspace(0, 1, n, dtype=torch.float64)
+    eye = torch.eye(n, dtype=torch.float64)
+    assert log_orthant_probability(eye.unsqueeze(0)).item() == pytest.approx(-n * math.log(2), abs=1e-9)
+    for ls in (0.1, 0.3, 1.0, 3.0):
+        K = torch.exp(-0.5 * (x[:, None] - x[None]) ** 2 / ls**2) + 1e-3 * eye
+        est = log_orthant_probability(torch.linalg.cholesky(K)).item()
+        samples = torch.distributions.MultivariateNormal(torch.zeros(n, dtype=torch.float64), K).sample((400_000,))
+        mc = math.log((samples > 0).all(-1).double().mean().item())
+        assert est == pytest.approx(mc, abs=0.05), ls
+    # deterministic: the same factor gives the same number (a slice sampler's likelihood must be a function)
+    L = torch.linalg.cholesky(K).expand(3, n, n)
+    assert torch.equal(log_orthant_probability(L), log_orthant_probability(L.clone()))
+
+
+def _warped_z():
+    return torch.tensor([[math.log(0.2), math.log(1.5), math.log(2e-3), math.log(0.4)],
+                         [math.log(0.5), math.log(0.3), math.log(1e-2), math.log(1.1)]], dtype=torch.float64)
+
+
 def test_warped_likelihood_matches_a_direct_computation():
     X, y = _toy(8)
     fam = ard_rbf_family(1)
-    z = torch.tensor([[math.log(0.2), math.log(1.5), math.log(2e-3), math.log(0.4)],
-                      [math.log(0.5), math.log(0.3), math.log(1e-2), math.log(1.1)]], dtype=torch.float64)
+    z = _warped_z()
     ll = warped_log_likelihood(z, fam.distances(X), y)
     for j in range(2):
         ls, os, nz, xi = z[j].exp()
         K = os * torch.exp(-0.5 * (X - X.T) ** 2 / ls**2) + nz * torch.eye(8, dtype=torch.float64)
         g = torch.sqrt(2 * (y.max() + xi - y))
         direct = torch.distributions.MultivariateNormal(torch.zeros(8, dtype=torch.float64), K).log_prob(g) \
-            - torch.log(g).sum()
+            - torch.log(g).sum() - log_orthant_probability(torch.linalg.cholesky(K)).item()
         assert ll[j].item() == pytest.approx(direct.item(), rel=1e-10)
 
 
+def test_sign_sum_likelihood_matches_a_loop_over_patterns():
+    X, y = _toy(5)
+    fam = ard_rbf_family(1)
+    z = _warped_z()
+    ll = sign_sum_log_likelihood(z, fam.distances(X), y)
+    for j in range(2):
+        ls, os, nz, xi = z[j].exp()
+        K = os * torch.exp(-0.5 * (X - X.T) ** 2 / ls**2) + nz * torch.eye(5, dtype=torch.float64)
+        g = torch.sqrt(2 * (y.max() + xi - y))
+        mvn = torch.distributions.MultivariateNormal(torch.zeros(5, dtype=torch.float64), K)
+        total = sum(math.exp(mvn.log_prob(g * torch.tensor(s, dtype=torch.float64)).item())
+                    for s in itertools.product((1.0, -1.0), repeat=5))
+        assert ll[j].item() == pytest.approx(math.log(total) - torch.log(g).sum().item(), rel=1e-10)
+    with pytest.raises(ValueError, match="n must be <= 16"):
+        sign_sum_log_likelihood(z, torch.zeros(1, 17, 17, dtype=torch.float64), torch.zeros(17, dtype=torch.float64))
+
+
+def test_warped_likelihood_against_the_brute_force_sign_sum():
+    """n = 8: the orthant-normalised likelihood equals the either-sign model's (summed over the 2⁸ sign
+    patterns) for independent and for fully correlated values; the positive root alone, unnormalised
+    (the score before), is off by the orthant's log-probability there: n·log 2 and log 2 nats."""
+    X, y = _toy(8)
+    D = ard_rbf_family(1).distances(X)
+    for ls, orthant in ((0.003, -8 * math.log(2)), (30.0, -math.log(2))):
+        z = torch.tensor([[math.log(ls), 0.0, math.log(1e-3), math.log(0.5)]], dtype=torch.float64)
+        ref = sign_sum_log_likelihood(z, D, y).item()
+        assert warped_log_likelihood(z, D, y).item() == pytest.approx(ref, abs=0.05)
+        K = KernelFamily.gram(D, z[:, :1].exp(), z[:, 1].exp()) + 1e-3 * torch.eye(8, dtype=torch.float64)
+        log_p = log_orthant_probability(torch.linalg.cholesky(K)).item()
+        assert log_p == pytest.approx(orthant, abs=0.05)
+        assert warped_log_likelihood(z, D, y).item() + log_p - ref == pytest.approx(orthant, abs=0.05)
+
+
 def test_warped_likelihood_is_a_density_in_y():
-    """One observation: ∫ exp(ll) dy over y < η is ½ (the root g > 0 carries half of g's mass)."""
+    """One observation: ∫ exp(ll) dy over y < η is 1 (the orthant g > 0 holds half of g's mass: normalised)."""
     z = torch.tensor([[0.0, math.log(1.3), math.log(1e-2), 0.0]], dtype=torch.float64)  # ℓ, σ², σ_n², log ξ
     D = torch.zeros(1, 1, 1, dtype=torch.float64)
     y_max = 0.7  # η = y_max + ξ only depends on the largest observation: hold it at the observed y itself
@@ -149,13 +223,29 @@ def test_warped_likelihood_is_a_density_in_y():
         eta = y_max + 1.0
         g2 = 2 * (eta - y)
         var = 1.3 + 1e-2
-        return math.exp(-0.5 * g2 / var) / math.sqrt(2 * math.pi * var) / math.sqrt(g2)
+        return 2 * math.exp(-0.5 * g2 / var) / math.sqrt(2 * math.pi * var) / math.sqrt(g2)
 
     total = integrate.quad(density, -np.inf, y_max + 1.0, limit=200)[0]
-    assert total == pytest.approx(0.5, rel=1e-6)
+    assert total == pytest.approx(1.0, rel=1e-6)
     # and the implementation agrees with this density at the data (y = y_max, η = y_max + ξ, ξ = 1)
     ll = warped_log_likelihood(z, D, torch.tensor([y_max], dtype=torch.float64))
     assert ll.item() == pytest.approx(math.log(density(y_max)), rel=1e-10)
+
+
+def test_warped_likelihood_is_a_density_in_two_correlated_observations():
+    """n = 2 with correlation: the normalised density integrates to 1 over y < η (numerically)."""
+    rho_var, var = 0.8, 1.0 + 1e-2
+    S = torch.tensor([[var, rho_var], [rho_var, var]], dtype=torch.float64)
+    log_p = log_orthant_probability(torch.linalg.cholesky(S)).item()
+    mvn = torch.distributions.MultivariateNormal(torch.zeros(2, dtype=torch.float64), S)
+    eta = 1.0
+
+    def density(y2, y1):
+        g = torch.tensor([math.sqrt(2 * (eta - y1)), math.sqrt(2 * (eta - y2))], dtype=torch.float64)
+        return math.exp(mvn.log_prob(g).item() - math.log(g[0] * g[1]) - log_p)
+
+    total = integrate.dblquad(density, -12.0, eta, -12.0, eta, epsabs=1e-6)[0]
+    assert total == pytest.approx(1.0, abs=0.01)
 
 
 def test_sampler_likelihood_choice():

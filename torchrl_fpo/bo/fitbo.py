@@ -39,7 +39,8 @@ from torchrl_fpo.bo.model import FPOInputs, check_max_points
 
 __all__ = [
     "FITBOPriors", "FITBOSamples", "KernelFamily", "ard_rbf_family", "fpo_kernel_family",
-    "elliptical_slice_step", "FITBOSampler", "linearised_log_likelihood", "warped_log_likelihood", "mixture_moments",
+    "elliptical_slice_step", "FITBOSampler", "linearised_log_likelihood", "warped_log_likelihood",
+    "log_orthant_probability", "sign_sum_log_likelihood", "mixture_moments",
     "fitbo_information", "build_g_model", "FITBO",
 ]
 
@@ -222,16 +223,72 @@ def _gaussian_log_density(L: torch.Tensor, r: torch.Tensor, failed: torch.Tensor
     return torch.where(failed | ~torch.isfinite(ll), torch.full_like(ll, -math.inf), ll)
 
 
-def warped_log_likelihood(z: torch.Tensor, D: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
-    """The exact log-likelihood of y under the warped model: log N(g; 0, K + σ_n²·I) − Σ_i log g_i.
+_SOBOL: dict[tuple[int, int], torch.Tensor] = {}
 
-    With ``g = √(2(η − y))`` and g ~ GP(0, k) observed with noise σ_n², the
-    density of y is that of g times the Jacobian |dg/dy| = 1/g (a warped GP).
-    Unlike :func:`linearised_log_likelihood`, whose mean η − ½·m_g² is fitted
-    to the same data it scores (so it cannot tell a vanishing output scale
-    from a good one), this penalises a kernel that cannot produce the g values.
-    The root g > 0 carries half of g's Gaussian mass, so the density integrates
-    to 2⁻ⁿ: a constant, irrelevant to the hyperparameters' posterior.
+
+def _orthant_points(n: int, num_points: int) -> torch.Tensor:
+    """``num_points x n`` scrambled Sobol points in (0, 1), fixed per (n, num_points) (a deterministic rule)."""
+    key = (n, num_points)
+    if key not in _SOBOL:
+        pts = torch.quasirandom.SobolEngine(n, scramble=True, seed=0).draw(num_points, dtype=torch.float64)
+        _SOBOL[key] = pts.clamp(1e-12, 1 - 1e-12)
+    return _SOBOL[key]
+
+
+def log_orthant_probability(L: torch.Tensor, num_points: int = 256) -> torch.Tensor:
+    """log P(g > 0) for g ~ N(0, L·Lᵀ), by the GHK (Geweke–Hajivassiliou–Keane) estimator on fixed QMC points.
+
+    With g = L·u, u ~ N(0, I), the event g > 0 is, dimension by dimension,
+    u_i > a_i = −(Σ_{j<i} L_ij·u_j) / L_ii. GHK draws each u_i from N(0, 1)
+    truncated to that set (by inverting Φ at a point of a scrambled Sobol
+    sequence) and averages Π_i P(u_i > a_i) over the points:
+    ``P ≈ (1/N)·Σ_k Π_i Φ(−a_i^(k))``. The points are fixed, so the result is a
+    deterministic function of L (as a slice sampler needs). Measured against
+    closed forms (n = 2, 3), Monte Carlo (n ≤ 30) and 8192 points (n = 100) on
+    squared-exponential kernels, the error with 256 points is within ~0.05 nats
+    for n ≤ 8 and up to ~0.4 nats at n = 100 (tests, and the module's README entry).
+
+    Args:
+        L: A ``batch x n x n`` lower Cholesky factor.
+        num_points: N, the QMC points.
+
+    Returns:
+        A ``batch`` tensor.
+    """
+    n = L.shape[-1]
+    w = _orthant_points(n, num_points).to(L.dtype)
+    batch = L.shape[:-2]
+    u = torch.zeros(*batch, num_points, n, dtype=L.dtype)
+    log_p = torch.zeros(*batch, num_points, dtype=L.dtype)
+    diag = L.diagonal(dim1=-2, dim2=-1)
+    for i in range(n):
+        a = -(u[..., :i] @ L[..., i, :i].unsqueeze(-1)).squeeze(-1) / diag[..., i, None]
+        log_tail = torch.special.log_ndtr(-a)  # log P(u_i > a_i)
+        log_p += log_tail
+        # u_i ~ N(0, 1) truncated to (a_i, ∞): Φ⁻¹(Φ(a) + w·Φ(−a)) = −Φ⁻¹((1 − w)·Φ(−a))
+        u[..., i] = -torch.special.ndtri(((1 - w[:, i]) * log_tail.exp()).clamp_min(1e-300))
+    return torch.logsumexp(log_p, -1) - math.log(num_points)
+
+
+def warped_log_likelihood(z: torch.Tensor, D: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+    """The log-likelihood of y under the warped model with g > 0:
+    log N(g; 0, K + σ_n²·I) − Σ_i log g_i − log P(g > 0).
+
+    The model: g ~ N(0, K + σ_n²·I) (a GP observed with noise) restricted to the
+    positive orthant, and y = η − ½·g², one-to-one there, so the density of y is
+    that of g times the Jacobian |dg/dy| = 1/g, divided by the orthant's
+    probability, which depends on the kernel (from 2⁻ⁿ for independent values to
+    ½ for fully correlated ones) and so must be kept: without it the likelihood
+    favours long lengthscales by up to n·log 2 − log 2 nats. The orthant
+    probability is the GHK estimate of :func:`log_orthant_probability`.
+
+    This is not the model that lets g take either sign (whose density sums
+    N(s ⊙ g; 0, K + σ_n²·I) over the 2ⁿ sign patterns s, intractable beyond
+    small n): the two agree for independent and for fully correlated values and
+    differ in between (measured by brute force over the 2ⁿ patterns at n = 8: see
+    the tests). Unlike :func:`linearised_log_likelihood`, whose mean η − ½·m_g²
+    is fitted to the same data it scores (so it cannot tell a vanishing output
+    scale from a good one), this penalises a kernel that cannot produce the g values.
     Same arguments and return as :func:`linearised_log_likelihood`.
     """
     s = FITBOSamples.from_flat(z)
@@ -240,7 +297,31 @@ def warped_log_likelihood(z: torch.Tensor, D: torch.Tensor, y: torch.Tensor) -> 
     eta = y.max() + s.log_xi.exp()[:, None]
     g = torch.sqrt(2.0 * (eta - y))  # M x n
     L, info = torch.linalg.cholesky_ex(K)
-    return _gaussian_log_density(L, g, info != 0) - torch.log(g).sum(-1)  # the Jacobian |dg/dy| = 1/g
+    failed = info != 0
+    L_safe = torch.where(failed[:, None, None], torch.eye(L.shape[-1], dtype=L.dtype), L)
+    return (_gaussian_log_density(L, g, failed) - torch.log(g).sum(-1)  # the Jacobian |dg/dy| = 1/g
+            - log_orthant_probability(L_safe))
+
+
+def sign_sum_log_likelihood(z: torch.Tensor, D: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
+    """The warped model with g of either sign, by brute force over the 2ⁿ sign patterns (small n only):
+    log Σ_s N(s ⊙ g; 0, K + σ_n²·I) − Σ_i log g_i. A reference for :func:`warped_log_likelihood`."""
+    n = y.numel()
+    if n > 16:
+        raise ValueError(f"sign_sum_log_likelihood enumerates 2^n sign patterns: n must be <= 16, got {n}")
+    s = FITBOSamples.from_flat(z)
+    K = KernelFamily.gram(D, s.log_lengthscales.exp(), s.log_outputscale.exp())
+    K.diagonal(dim1=-2, dim2=-1).add_(s.log_noise.exp()[:, None])
+    eta = y.max() + s.log_xi.exp()[:, None]
+    g = torch.sqrt(2.0 * (eta - y))  # M x n
+    bits = (torch.arange(2**n)[:, None] >> torch.arange(n)) & 1
+    signs = (1 - 2 * bits).to(g.dtype)  # 2^n x n
+    L, info = torch.linalg.cholesky_ex(K)
+    alpha = torch.linalg.solve_triangular(L.unsqueeze(1), (signs * g.unsqueeze(1)).unsqueeze(-1),
+                                          upper=False).squeeze(-1)  # M x 2^n x n
+    log_norm = -torch.log(L.diagonal(dim1=-2, dim2=-1)).sum(-1) - 0.5 * n * math.log(2 * math.pi)
+    ll = torch.logsumexp(-0.5 * (alpha**2).sum(-1), -1) + log_norm - torch.log(g).sum(-1)
+    return torch.where((info != 0) | ~torch.isfinite(ll), torch.full_like(ll, -math.inf), ll)
 
 
 LIKELIHOODS = {"linearised": linearised_log_likelihood, "warped": warped_log_likelihood}
