@@ -214,7 +214,7 @@ def run(cfg: DictConfig, run_dir: str | os.PathLike) -> dict:
         if saved is not None:  # a resumed (or, with no checkpoint to load, restarted) run
             with open(run_dir / "resume_log.jsonl", "a") as f:
                 f.write(json.dumps({"time": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "from_iteration": resumed or 0,
-                                    "iterations": iterations}) + "\n")
+                                    "iterations": iterations, "git_commit": provenance(ROOT)["git_commit"]}) + "\n")
 
         # 6. Train; metrics.csv is rewritten after every iteration, a checkpoint every `checkpoint_every`.
         trainer.train()

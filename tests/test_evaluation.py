@@ -193,3 +193,23 @@ def test_wrong_batch_size_env_is_reported():
     est = ExpectedReturn(lambda b: ThetaReturnEnv(1, lambda t: t), BetaVariable(), max_steps=2)
     with pytest.raises(ValueError, match="batch size"):
         est(_zero_policy)
+
+
+def test_quadrature_rounds_share_the_env_noise():
+    """The 15-node round and a bisection round of one estimate replay the same per-step noise for each
+    rollout index: with a policy that never moves, every rollout j sees s_t = s_0 + its noise, whatever round."""
+    import torch
+    from tensordict.nn import TensorDictModule
+
+    from torchrl_fpo.envs import CliffWalkerEnv
+    from torchrl_fpo.variables import BetaVariable
+
+    still = TensorDictModule(lambda obs: torch.zeros_like(obs), in_keys=["observation"], out_keys=["action"])
+    est = ExpectedReturn(lambda b: CliffWalkerEnv(b), BetaVariable((2.0, 1.0)), max_steps=30, rollouts_per_node=2,
+                         max_nodes=45, deterministic=True)
+    theta = torch.full((15, 2), 0.9)
+    a = est.rollout(still, theta, seed=11)
+    b = est.rollout(still, torch.full((30, 2), 0.9), seed=11)
+    for j in (0, 1):
+        assert torch.equal(a["observation"][j], b["observation"][j])  # step by step, across batch sizes
+        assert torch.equal(a["observation"][j::2], a["observation"][j].expand(15, -1, -1))

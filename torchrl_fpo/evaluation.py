@@ -182,7 +182,9 @@ class ExpectedReturn:
     Common random numbers: the rollouts with the same index at every node share
     their action noise and, where the env offers ``set_noise_groups`` (the cliff
     walker does), their env noise and initial state; every round of one estimate
-    replays the same noise, and each call draws a new seed.
+    replays the same noise (the env's noise of a group depends on the seed, the
+    group and the step only, not on the round's batch size), and each call draws
+    a new seed.
 
     Args:
         make_env: ``make_env(batch_size) -> EnvBase``, a base env with that many rows
