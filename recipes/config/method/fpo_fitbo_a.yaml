@@ -14,5 +14,5 @@ schedule:
   fitbo_warm_burn_in: 10      # later calls continue the chains
   fitbo_max_points: 100       # hyperparameters sampled on the most recent points (bounded cost)
   fitbo_reference_variance: false
-  fitbo_likelihood: linearised  # SPEC §8; 'warped': the exact warped-GP likelihood (README, FITBO benchmark)
+  fitbo_likelihood: linearised  # FITBO's linearised likelihood; 'warped': the positive-g model normalised by the orthant probability (fpo_fitbo_*_warped)
 processor: null
