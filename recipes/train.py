@@ -72,9 +72,11 @@ def _check_run_options(cfg: DictConfig) -> None:
     k = cfg.checkpoint_every
     if isinstance(k, bool) or not isinstance(k, int) or k < 0:
         raise ValueError(f"checkpoint_every must be an int >= 0 (iterations between checkpoints; 0: none), got {k!r}")
-    n = cfg.iterations
-    if isinstance(n, bool) or not isinstance(n, int) or n < 0:
-        raise ValueError(f"iterations must be an int >= 0, got {n!r}")
+    for key, low in (("iterations", 0), ("seed", None), ("num_envs", 1), ("batch_size", 1), ("eval_every", 1)):
+        v = cfg[key]
+        if isinstance(v, bool) or not isinstance(v, int) or (low is not None and v < low):
+            bound = f" >= {low}" if low is not None else ""
+            raise ValueError(f"{key} must be an int{bound}, got {v!r}")
 
 
 def _move_aside(run_dir: Path, lock: RunLock) -> RunLock:

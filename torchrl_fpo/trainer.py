@@ -235,6 +235,9 @@ class FPOTrainer:
             raise ValueError(f"loss must be a TRPOLoss, got {type(loss).__name__}")
         if not isinstance(schedule, PsiSchedule):
             raise ValueError(f"schedule must be a PsiSchedule, got {type(schedule).__name__}")
+        if not callable(evaluator):
+            raise ValueError(f"evaluator must be an ExpectedReturn (or a callable policy -> ExpectedReturnResult), "
+                             f"got {type(evaluator).__name__}")
         if not isinstance(iterations, int) or iterations < 0:
             raise ValueError(f"iterations must be an int >= 0, got {iterations!r}")
         self.sampler = _find_sampler(env)

@@ -193,3 +193,14 @@ def test_trpo_full_horizon_nosre_reaches_400():
     hist = trainer.train()
     trainer.shutdown()
     assert max(h["J"] for h in hist) > 400, [round(h["J"]) for h in hist]
+
+
+def test_loss_rejects_nan_constants_and_the_actor_as_critic(cliff4):
+    actor, critic = make_actor(cliff4), make_critic(cliff4)
+    with pytest.raises(ValueError, match="max_kl must be a finite number > 0"):
+        TRPOLoss(actor, critic, max_kl=float("nan"))
+    with pytest.raises(ValueError, match="critic_lr must be a finite number > 0"):
+        TRPOLoss(actor, critic, critic_lr=float("inf"))
+    with pytest.raises(ValueError, match="critic_network must be a TensorDictModule writing a value"):
+        TRPOLoss(actor, actor)
+    assert repr(TRPOLoss(actor, critic)).startswith("TRPOLoss(max_kl=0.01")

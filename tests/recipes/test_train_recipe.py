@@ -156,3 +156,16 @@ def test_multirun_resumes_into_a_fixed_sweep_dir(tmp_path):
     res = subprocess.run([*cmd, "progress=true"], capture_output=True, text=True, cwd=tmp_path, timeout=300)
     assert res.returncode == 0, res.stderr[-3000:]
     assert res.stdout.count("already finished") == 2  # progress is not part of the folder name
+
+
+@pytest.mark.parametrize("override,message", [("seed=abc", "seed must be an int, got 'abc'"),
+                                              ("num_envs=0", "num_envs must be an int >= 1, got 0"),
+                                              ("batch_size=-5", "batch_size must be an int >= 1, got -5"),
+                                              ("resume=maybe", "resume must be 'auto'"),
+                                              ("checkpoint_every=-1", "checkpoint_every must be an int >= 0"),
+                                              ("final_eval.rollouts_per_node=0", "rollouts_per_node must be a positive int"),
+                                              ("env.trpo.max_kl=nan", "max_kl must be a finite number > 0")])
+def test_bad_options_are_named(tmp_path, override, message):
+    cfg = _compose(["env=cliff_walker", "method=naive", f"output_dir={tmp_path}", *TINY, "iterations=1", override])
+    with pytest.raises(ValueError, match=message.replace("(", r"\(").replace(")", r"\)")):
+        train.run(cfg, tmp_path)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import torch
@@ -19,9 +20,9 @@ __all__ = ["TRPOLoss"]
 
 
 def _positive(name, value, *, integer=False, allow_zero=False):
-    ok = isinstance(value, int) if integer else isinstance(value, (int, float))
+    ok = isinstance(value, int) if integer else isinstance(value, (int, float)) and math.isfinite(value)
     if not ok or isinstance(value, bool) or (value < 0 if allow_zero else value <= 0):
-        kind = "an int" if integer else "a number"
+        kind = "an int" if integer else "a finite number"
         bound = ">= 0" if allow_zero else "> 0"
         raise ValueError(f"{name} must be {kind} {bound}, got {value!r}")
 
@@ -94,8 +95,11 @@ class TRPOLoss(LossModule):
                 f"actor_network must be a ProbabilisticActor / ProbabilisticTensorDictSequential, "
                 f"got {type(actor_network).__name__}"
             )
-        if not isinstance(critic_network, TensorDictModule):
-            raise ValueError(f"critic_network must be a TensorDictModule, got {type(critic_network).__name__}")
+        if not isinstance(critic_network, TensorDictModule) or isinstance(critic_network, ProbabilisticTensorDictSequential):
+            raise ValueError(f"critic_network must be a TensorDictModule writing a value (not a policy), got "
+                             f"{type(critic_network).__name__}")
+        if critic_network is actor_network or not critic_network.out_keys:
+            raise ValueError("critic_network must be a separate value network with an out_key (e.g. 'state_value')")
         _positive("max_kl", max_kl)
         _positive("cg_iters", cg_iters, integer=True)
         _positive("cg_damping", cg_damping, allow_zero=True)
