@@ -41,13 +41,13 @@ from torchrl_fpo.reporting import (  # noqa: E402
     format_markdown, load_runs, per_theta_markdown, plot_learning_curves, plot_psi_mean, results_table,
 )
 
-PAPER_CLIFF = {  # SPEC §11, Table 2 of the paper: Q1 / median / Q3 over 10 seeds
+PAPER_CLIFF = {  # the paper's Table 2: Q1 / median / Q3 over 10 seeds
     "fpo_ucb_s": "427.1 / 441.5 / 450.0", "fpo_ucb_a": "335.2 / 432.6 / 440.4",
     "fpo_fitbo_s": "428.1 / 443.6 / 453.1", "fpo_fitbo_a": "372.2 / 438.2 / 451.5",
     "naive": "−1478.7 / −135.5 / 243", "epopt": "−44.4 / 282.1 / 354.4", "random": "345.8 / 358.9 / 373.4",
     "aloq": "33.5 / 57.2 / 77.2",
 }
-# The MuJoCo columns used the paper's own reward constants, which it does not give (SPEC §11): only the ordering compares.
+# The MuJoCo columns used the paper's own reward constants, which it does not give: only the ordering compares.
 PAPER_CHEETAH = {
     "fpo_ucb_s": "3913.7 / 5464.0 / 5905.5", "fpo_ucb_a": "4435.6 / 5231.8 / 5897.6",
     "fpo_fitbo_s": "2973.9 / 3187.2 / 3923.7", "fpo_fitbo_a": "3686.2 / 4091.1 / 7247.3",

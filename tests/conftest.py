@@ -63,3 +63,23 @@ def beta21():
 @pytest.fixture
 def cliff4():
     return CliffWalkerEnv(4, seed=0)
+
+
+class NaNRewardCliffWalker(CliffWalkerEnv):
+    """A cliff walker whose reward turns NaN once a row passes ``s > nan_above`` (a simulator that blew up)."""
+
+    def __init__(self, *args, nan_above: float = 0.3, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.nan_above = nan_above
+
+    def _step(self, tensordict):
+        out = super()._step(tensordict)
+        r = out.get("reward")
+        out.set("reward", torch.where(out.get("observation") > self.nan_above, torch.full_like(r, float("nan")), r))
+        return out
+
+
+@pytest.fixture
+def nan_reward_cliff():
+    """``make(batch_size)``: a batched cliff walker with NaN rewards past s = 0.3, as an env factory."""
+    return lambda batch_size, **kw: NaNRewardCliffWalker(batch_size, **kw)

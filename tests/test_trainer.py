@@ -7,6 +7,7 @@ from torchrl_fpo.models import make_actor, make_critic
 from torchrl_fpo.objectives import TRPOLoss
 from torchrl_fpo.objectives.functional import flatten
 from torchrl_fpo.schedules import PsiSchedule, RandomSchedule
+from torchrl_fpo.variables import BetaVariable
 from torchrl_fpo.trainer import BatchProcessor, EpisodeBatchCollector, FPOTrainer, whole_episode_mask
 
 
@@ -222,3 +223,32 @@ def test_bad_arguments():
         FPOTrainer(**{**kw, "schedule": "naive"})
     with pytest.raises(ValueError, match="loss"):
         FPOTrainer(**{**kw, "loss": None})
+
+
+def test_nan_from_the_env_is_an_error_naming_the_key_and_iteration(nan_reward_cliff):
+    from torchrl.envs import TransformedEnv
+
+    from torchrl_fpo.transforms import SampleEnvVariable
+
+    torch.manual_seed(0)
+    var = BetaVariable((2.0, 1.0))
+    env = TransformedEnv(nan_reward_cliff(4, horizon=60, seed=0), SampleEnvVariable(var, seed=0))
+    actor, critic = make_actor(env), make_critic(env)
+    ev = ExpectedReturn(lambda b: CliffWalkerEnv(b, horizon=60, seed=1), var, max_steps=60, max_nodes=15, seed=3)
+    tr = FPOTrainer(env=env, actor=actor, loss=TRPOLoss(actor, critic), schedule=RandomSchedule(var), evaluator=ev,
+                    iterations=2, batch_size=240, horizon=60, progress=False)
+    with pytest.raises(ValueError, match=r"iteration 1: the training batch has non-finite values in 'next/reward'"):
+        tr.train()
+    tr.shutdown()
+    # in the J-rollouts (the first estimate, of π_0)
+    ev_nan = ExpectedReturn(lambda b: nan_reward_cliff(b, horizon=60, seed=1, nan_above=0.0), var, max_steps=60,
+                            max_nodes=15, seed=3)
+    env2, _ = make_env("cliff_walker", 4, seed=0, horizon=60)
+    tr = FPOTrainer(env=env2, actor=actor, loss=TRPOLoss(actor, critic), schedule=RandomSchedule(var),
+                    evaluator=ev_nan, iterations=1, batch_size=240, horizon=60, progress=False)
+    with pytest.raises(ValueError, match=r"iteration 0: the J-rollouts has non-finite values in 'next/reward'"):
+        tr.train()
+    tr.shutdown()
+    with pytest.raises(ValueError, match="evaluator must be"):
+        FPOTrainer(env=env2, actor=actor, loss=TRPOLoss(actor, critic), schedule=RandomSchedule(var), evaluator=None,
+                   iterations=1, batch_size=240, horizon=60, progress=False)

@@ -42,8 +42,13 @@ def make_actor(
     ``"loc"``, ``"scale"`` and ``"action"``. On the cliff walker with
     ``hidden=(5, 5)`` it has 47 parameters, as in the paper.
     """
+    spec = env.action_spec
+    if not spec.dtype.is_floating_point or type(spec).__name__ not in ("Bounded", "Unbounded", "BoundedContinuous",
+                                                                       "UnboundedContinuous"):
+        raise ValueError(f"make_actor builds a Gaussian policy for a continuous action space; the env's action spec is "
+                         f"{type(spec).__name__} of dtype {spec.dtype}")
     obs_dim = env.observation_spec[obs_key].shape[-1]
-    act_dim = env.action_spec.shape[-1]
+    act_dim = spec.shape[-1]
     net = nn.Sequential(
         MLP(in_features=obs_dim, out_features=act_dim, num_cells=list(_check_hidden(hidden)),
             activation_class=_activation(activation)),

@@ -275,8 +275,12 @@ class FPOTrainer:
         """The index n of the current policy π_n (0 before any update)."""
         return 0 if self.context is None else self.context.iteration
 
-    def _evaluate(self) -> ExpectedReturnResult:
-        return self.evaluator(self.actor)
+    def _evaluate(self, iteration: int) -> ExpectedReturnResult:
+        ev = self.evaluator(self.actor)
+        if not math.isfinite(ev.value):
+            _check_finite(ev.rollouts, iteration, "the J-rollouts")
+            raise ValueError(f"iteration {iteration}: the J estimate is {ev.value} (not finite)")
+        return ev
 
     def _wall(self) -> float:
         return self._wall_before + (time.perf_counter() - self._clock)
@@ -287,7 +291,7 @@ class FPOTrainer:
             self._clock = time.perf_counter()
         if self.context is not None:
             return
-        ev = self._evaluate()
+        ev = self._evaluate(0)
         self._eval_steps = ev.num_steps
         self.context = ScheduleContext(0, self.iterations, ev)
         self._node_keys = list(ev.per_node())
@@ -309,6 +313,7 @@ class FPOTrainer:
         self.sampler.set_psi(psi)
         self.processor.before_collect(self.sampler, ctx)
         batch = self.collector.collect()
+        _check_finite(batch, n, "the training batch")
         t_collect = time.perf_counter()
         self.loss.compute_advantage(batch)
         policy_batch = self.processor.process(batch, ctx)
@@ -317,7 +322,7 @@ class FPOTrainer:
         t_update = time.perf_counter()
         self.sampler.unfix()
         evaluated = n % self.eval_every == 0 or n == self.iterations
-        ev = self._evaluate() if evaluated else ctx.evaluation
+        ev = self._evaluate(n) if evaluated else ctx.evaluation
         t_eval = time.perf_counter()
         if evaluated:
             self.schedule.observe(psi, ctx, ev.value)
@@ -449,6 +454,15 @@ class FPOTrainer:
             close = getattr(self.evaluator, "close", None)
             if close is not None:
                 close()
+
+
+def _check_finite(td: TensorDictBase, iteration: int, what: str) -> None:
+    """Raises naming the entry if a float entry of ``td`` holds NaN or inf (the env produced it)."""
+    for key, value in td.items(include_nested=True, leaves_only=True):
+        if value.dtype.is_floating_point and not torch.isfinite(value).all():
+            name = key if isinstance(key, str) else "/".join(key)
+            raise ValueError(f"iteration {iteration}: {what} has non-finite values in {name!r} "
+                             f"({int((~torch.isfinite(value)).sum())} of {value.numel()}): check the env")
 
 
 def _find_sampler(env) -> SampleEnvVariable:

@@ -148,3 +148,10 @@ def test_noise_of_a_group_is_the_same_at_any_batch_size():
         assert torch.equal(a[g::2], a[g].expand(15, -1)) and torch.equal(b[g::2], b[g].expand(30, -1))
         assert torch.equal(a[g], b[g])  # step by step, the same stream
     assert not torch.equal(a[0], a[1])
+
+
+def test_an_action_of_the_wrong_shape_is_an_error():
+    env = CliffWalkerEnv(3, seed=0)
+    td = env.reset()
+    with pytest.raises(ValueError, match=r"action must have shape \(3, 1\)"):
+        env.step(td.set("action", torch.zeros(3, 2)))

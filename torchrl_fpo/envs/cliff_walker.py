@@ -199,6 +199,8 @@ class CliffWalkerEnv(EnvBase):
         s = tensordict.get("observation")
         theta = tensordict.get("theta")
         a = tensordict.get("action")
+        if a.shape != (*self.batch_size, 1):
+            raise ValueError(f"action must have shape {(*self.batch_size, 1)} (one number per row), got {tuple(a.shape)}")
         count = tensordict.get("step_count") + 1
         eps = self._noise(lambda shape, gen: torch.randn(shape, generator=gen, device=gen.device))
         s_next = s + self.step_size * torch.sign(a) + self.noise_std * eps
