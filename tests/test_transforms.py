@@ -64,8 +64,9 @@ def test_inside_compose():
     assert (td["theta"][:, :10] == td["theta"][:, :1]).all()
 
 
-def test_works_on_env_without_native_theta():
-    """An env that neither lists θ in its specs nor outputs it still gets it from the transform."""
+def test_an_env_that_ignores_theta_is_an_error_unless_allowed():
+    """An env that does not list θ in its state spec would never see it: an error at the first reset; with
+    allow_unconsumed=True (θ for the critic only) it still gets θ in its outputs from the transform."""
 
     class NoTheta(ThetaReturnEnv):
         def __init__(self, b):
@@ -73,7 +74,12 @@ def test_works_on_env_without_native_theta():
             del self.observation_spec["theta"]
             del self.state_spec["theta"]
 
-    env = TransformedEnv(NoTheta(3), SampleEnvVariable(BetaVariable(), seed=0))
+    with pytest.raises(ValueError, match="does not list 'theta' in its state spec, so the θ drawn here would never"):
+        TransformedEnv(NoTheta(3), SampleEnvVariable(BetaVariable(), seed=0)).reset()
+    serial = SerialEnv(2, partial(NoTheta, 3))
+    with pytest.raises(ValueError, match="base env SerialEnv does not list 'theta'"):
+        TransformedEnv(serial, SampleEnvVariable(BetaVariable(), seed=0)).reset()
+    env = TransformedEnv(NoTheta(3), SampleEnvVariable(BetaVariable(), seed=0, allow_unconsumed=True))
     check_env_specs(env)
     td = env.rollout(3)
     assert (td["next", "theta"] == env.transform.theta.unsqueeze(1)).all()

@@ -28,6 +28,11 @@ class SampleEnvVariable(Transform):
         psi: Initial ψ (default: ``variable.true_psi``, i.e. θ ~ p(θ)).
         seed: Seed of the sampler's generator (default: 0).
         theta_key: The key θ is written to.
+        allow_unconsumed: At the first reset the base env must list ``theta_key``
+            in its state spec (the declaration that its reset reads θ; a
+            ``SerialEnv`` / ``ParallelEnv`` carries its workers'), or a
+            ``ValueError`` says that θ would never reach the simulator. ``True``
+            skips the check, for uses where θ only informs the critic.
 
     Examples:
         >>> env = TransformedEnv(CliffWalkerEnv(8), SampleEnvVariable(BetaVariable((2, 1)), seed=0))
@@ -35,9 +40,14 @@ class SampleEnvVariable(Transform):
         >>> td = env.reset()                    # td["theta"] has shape [8, 1]
     """
 
-    def __init__(self, variable: EnvVariable, psi=None, seed: int | None = None, theta_key: str = "theta"):
+    def __init__(self, variable: EnvVariable, psi=None, seed: int | None = None, theta_key: str = "theta",
+                 allow_unconsumed: bool = False):
         if not isinstance(variable, EnvVariable):
             raise ValueError(f"variable must be an EnvVariable, got {type(variable).__name__}")
+        if not isinstance(allow_unconsumed, bool):
+            raise ValueError(f"allow_unconsumed must be a bool, got {allow_unconsumed!r}")
+        self.allow_unconsumed = allow_unconsumed
+        self._consumption_checked = False
         super().__init__(in_keys=[], out_keys=[theta_key])
         self.variable = variable
         self.theta_key = theta_key
@@ -113,7 +123,22 @@ class SampleEnvVariable(Transform):
             return fixed.clone()
         return self.variable.sample(self._psi, batch, generator=self.generator)
 
+    def _check_consumed(self) -> None:
+        """The base env must declare that it reads θ at reset (``theta_key`` in its state spec)."""
+        self._consumption_checked = True
+        if self.allow_unconsumed:
+            return
+        base = getattr(self.parent, "base_env", self.parent)
+        if self.theta_key not in base.state_spec.keys(True, True):
+            raise ValueError(
+                f"the base env {type(base).__name__} does not list {self.theta_key!r} in its state spec, so the θ "
+                f"drawn here would never reach the simulator: read tensordict[{self.theta_key!r}] in the env's "
+                f"reset and add it to its state_spec (a SerialEnv / ParallelEnv passes it to its workers), or pass "
+                "allow_unconsumed=True if θ only informs the critic")
+
     def _reset_env_preprocess(self, tensordict: TensorDictBase | None) -> TensorDictBase:
+        if not self._consumption_checked:
+            self._check_consumed()
         batch = self.parent.batch_size
         if tensordict is None:
             tensordict = TensorDict(batch_size=batch, device=self.parent.device)
