@@ -12,6 +12,7 @@ from tensordict.nn import ProbabilisticTensorDictSequential
 from torchrl.envs import EnvBase, TransformedEnv
 from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
 
+from torchrl_fpo.protocols import SupportsNoiseGroups, supports
 from torchrl_fpo.transforms import SampleEnvVariable
 from torchrl_fpo.variables import EnvVariable
 
@@ -312,7 +313,8 @@ class ExpectedReturn:
         shape = env.batch_size
         groups = torch.arange(m).repeat(K)
         base = env.base_env
-        if hasattr(base, "set_noise_groups"):
+        crn = supports(base, SupportsNoiseGroups)
+        if crn:
             base.set_noise_groups(groups.reshape(shape))
         env.set_seed(seed)
         env.transform.fix(theta.reshape(*shape, 1))
@@ -333,7 +335,7 @@ class ExpectedReturn:
             td = step_mdp(td, keep_other=True)
         out = torch.stack(steps, dim=-1).reshape(K * m, len(steps))
         out.set("mask", first_episode_mask(out.get(("next", "done"))))
-        if hasattr(base, "set_noise_groups"):
+        if crn:
             base.set_noise_groups(None)
         return out
 

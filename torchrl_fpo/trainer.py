@@ -32,6 +32,7 @@ from tqdm.auto import tqdm
 
 from torchrl_fpo.evaluation import ExpectedReturn, ExpectedReturnResult
 from torchrl_fpo.objectives import TRPOLoss
+from torchrl_fpo.protocols import SupportsEpisodeQuota, supports
 from torchrl_fpo.schedules import PsiSchedule, ScheduleContext
 from torchrl_fpo.transforms import SampleEnvVariable
 
@@ -156,7 +157,7 @@ class EpisodeBatchCollector:
         self._iter = iter(self.collector)
         # an env that can skip the steps the mask would discard (MujocoSREEnv, MujocoParallelEnv)
         base = getattr(env, "base_env", env)
-        self._quota_env = base if callable(getattr(type(base), "set_episode_quota", None)) else None
+        self._quota_env = base if supports(base, SupportsEpisodeQuota) else None
 
     def collect(self) -> TensorDictBase:
         """Resets every row (θ drawn with the sampler's current ψ) and returns a ``[N]`` batch."""
