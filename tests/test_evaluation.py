@@ -206,10 +206,24 @@ def test_quadrature_rounds_share_the_env_noise():
 
     still = TensorDictModule(lambda obs: torch.zeros_like(obs), in_keys=["observation"], out_keys=["action"])
     est = ExpectedReturn(lambda b: CliffWalkerEnv(b), BetaVariable((2.0, 1.0)), max_steps=30, rollouts_per_node=2,
-                         max_nodes=45, deterministic=True)
+                         max_nodes=45, deterministic=True, allow_truncation=True)
     theta = torch.full((15, 2), 0.9)
     a = est.rollout(still, theta, seed=11)
     b = est.rollout(still, torch.full((30, 2), 0.9), seed=11)
     for j in (0, 1):
         assert torch.equal(a["observation"][j], b["observation"][j])  # step by step, across batch sizes
         assert torch.equal(a["observation"][j::2], a["observation"][j].expand(15, -1, -1))
+
+
+def test_max_steps_below_the_horizon_is_an_error_unless_allowed():
+    from torchrl_fpo.envs import CliffWalkerEnv
+    from torchrl_fpo.models import make_actor
+    from torchrl_fpo.variables import BetaVariable
+
+    var = BetaVariable((2.0, 1.0))
+    actor = make_actor(CliffWalkerEnv(1))
+    short = ExpectedReturn(lambda b: CliffWalkerEnv(b, horizon=50), var, max_steps=20, max_nodes=15)
+    with pytest.raises(ValueError, match="max_steps=20 ended 30 of 30 episodes before they were done"):
+        short(actor)
+    ok = ExpectedReturn(lambda b: CliffWalkerEnv(b, horizon=50), var, max_steps=20, max_nodes=15, allow_truncation=True)
+    assert ok(actor).rollouts.shape == (30, 20)

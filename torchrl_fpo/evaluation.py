@@ -198,6 +198,8 @@ class ExpectedReturn:
         max_nodes: The node budget (a multiple of 15 minus 15 must be even: 15, 45, 75, ...).
         seed: Seed of the estimate seeds.
         deterministic: Evaluate the mean action instead of sampling.
+        allow_truncation: Score episodes still running after ``max_steps`` as if they ended
+            there; otherwise that is an error (``max_steps`` below the env's horizon).
     """
 
     def __init__(
@@ -211,6 +213,7 @@ class ExpectedReturn:
         max_nodes: int = 45,
         seed: int = 0,
         deterministic: bool = False,
+        allow_truncation: bool = False,
     ):
         if not callable(make_env):
             raise ValueError(f"make_env must be callable (batch_size -> EnvBase), got {type(make_env).__name__}")
@@ -233,6 +236,7 @@ class ExpectedReturn:
         self.tol = float(tol)
         self.max_nodes = max_nodes
         self.deterministic = deterministic
+        self.allow_truncation = bool(allow_truncation)
         self._seeds = torch.Generator().manual_seed(int(seed))
         self._envs: dict[int, TransformedEnv] = {}
         self._warned = False
@@ -333,6 +337,9 @@ class ExpectedReturn:
             if not alive.any():
                 break
             td = step_mdp(td, keep_other=True)
+        if alive.any() and not self.allow_truncation:
+            raise ValueError(f"max_steps={self.max_steps} ended {int(alive.sum())} of {K * m} episodes before they were "
+                             "done: set max_steps to the env's horizon, or allow_truncation=True to score them there")
         out = torch.stack(steps, dim=-1).reshape(K * m, len(steps))
         out.set("mask", first_episode_mask(out.get(("next", "done"))))
         if crn:
