@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import sys
+
 import torch
 from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Composite, Unbounded
@@ -124,8 +126,16 @@ class SampleEnvVariable(Transform):
         return self.variable.sample(self._psi, batch, generator=self.generator)
 
     def _check_consumed(self) -> None:
-        """The base env must declare that it reads θ at reset (``theta_key`` in its state spec)."""
+        """The base env must declare that it reads θ at reset (``theta_key`` in its state spec), and the
+        sampler must not run inside a ``ParallelEnv`` worker (every worker would hold a copy of one generator)."""
         self._consumption_checked = True
+        frame = sys._getframe()
+        while frame is not None:
+            if frame.f_code.co_name == "_run_worker_pipe_shared_mem":
+                raise ValueError("SampleEnvVariable runs inside a ParallelEnv worker, where every worker draws θ "
+                                 "from a copy of the same generator (the same θ in every worker): put it on the "
+                                 "outer env, TransformedEnv(ParallelEnv(...), SampleEnvVariable(...))")
+            frame = frame.f_back
         if self.allow_unconsumed:
             return
         base = getattr(self.parent, "base_env", self.parent)
