@@ -83,3 +83,20 @@ class NaNRewardCliffWalker(CliffWalkerEnv):
 def nan_reward_cliff():
     """``make(batch_size)``: a batched cliff walker with NaN rewards past s = 0.3, as an env factory."""
     return lambda batch_size, **kw: NaNRewardCliffWalker(batch_size, **kw)
+
+
+def _set_pendulum_mass(pendulum, theta):
+    pendulum.m = 0.5 + float(theta)
+
+
+@pytest.fixture
+def pendulum_maker():
+    """``make()``: one gymnasium Pendulum-v1 through TorchRL's GymEnv whose mass is 0.5 + θ (SetThetaAtReset)."""
+    from torchrl.envs import GymEnv, TransformedEnv
+
+    from torchrl_fpo.adapters import SetThetaAtReset
+
+    def make():
+        return TransformedEnv(GymEnv("Pendulum-v1"), SetThetaAtReset(_set_pendulum_mass))
+
+    return make
