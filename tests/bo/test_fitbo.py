@@ -166,15 +166,20 @@ def _warped_z():
                          [math.log(0.5), math.log(0.3), math.log(1e-2), math.log(1.1)]], dtype=torch.float64)
 
 
+def _direct_gram_and_g(X, y, z):
+    """K + σ_n²·I of a 1-D squared exponential and g = √(2(η − y)), written out from one row of log-hyperparameters."""
+    ls, os, nz, xi = z.exp()
+    K = os * torch.exp(-0.5 * (X - X.T) ** 2 / ls**2) + nz * torch.eye(X.shape[0], dtype=torch.float64)
+    return K, torch.sqrt(2 * (y.max() + xi - y))
+
+
 def test_warped_likelihood_matches_a_direct_computation():
     X, y = _toy(8)
     fam = ard_rbf_family(1)
     z = _warped_z()
     ll = warped_log_likelihood(z, fam.distances(X), y)
     for j in range(2):
-        ls, os, nz, xi = z[j].exp()
-        K = os * torch.exp(-0.5 * (X - X.T) ** 2 / ls**2) + nz * torch.eye(8, dtype=torch.float64)
-        g = torch.sqrt(2 * (y.max() + xi - y))
+        K, g = _direct_gram_and_g(X, y, z[j])
         direct = torch.distributions.MultivariateNormal(torch.zeros(8, dtype=torch.float64), K).log_prob(g) \
             - torch.log(g).sum() - log_orthant_probability(torch.linalg.cholesky(K)).item()
         assert ll[j].item() == pytest.approx(direct.item(), rel=1e-10)
@@ -186,9 +191,7 @@ def test_sign_sum_likelihood_matches_a_loop_over_patterns():
     z = _warped_z()
     ll = sign_sum_log_likelihood(z, fam.distances(X), y)
     for j in range(2):
-        ls, os, nz, xi = z[j].exp()
-        K = os * torch.exp(-0.5 * (X - X.T) ** 2 / ls**2) + nz * torch.eye(5, dtype=torch.float64)
-        g = torch.sqrt(2 * (y.max() + xi - y))
+        K, g = _direct_gram_and_g(X, y, z[j])
         mvn = torch.distributions.MultivariateNormal(torch.zeros(5, dtype=torch.float64), K)
         total = sum(math.exp(mvn.log_prob(g * torch.tensor(s, dtype=torch.float64)).item())
                     for s in itertools.product((1.0, -1.0), repeat=5))

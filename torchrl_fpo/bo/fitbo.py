@@ -270,6 +270,15 @@ def log_orthant_probability(L: torch.Tensor, num_points: int = 256) -> torch.Ten
     return torch.logsumexp(log_p, -1) - math.log(num_points)
 
 
+def _warped_gram_and_g(z: torch.Tensor, D: torch.Tensor, y: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """K + σ_n²·I (``M x n x n``) and g = √(2(η − y)) (``M x n``) for each row of log-hyperparameters."""
+    s = FITBOSamples.from_flat(z)
+    K = KernelFamily.gram(D, s.log_lengthscales.exp(), s.log_outputscale.exp())  # M x n x n
+    K.diagonal(dim1=-2, dim2=-1).add_(s.log_noise.exp()[:, None])
+    eta = y.max() + s.log_xi.exp()[:, None]
+    return K, torch.sqrt(2.0 * (eta - y))
+
+
 def warped_log_likelihood(z: torch.Tensor, D: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
     """The log-likelihood of y under the warped model with g > 0:
     log N(g; 0, K + σ_n²·I) − Σ_i log g_i − log P(g > 0).
@@ -291,11 +300,7 @@ def warped_log_likelihood(z: torch.Tensor, D: torch.Tensor, y: torch.Tensor) -> 
     scale from a good one), this penalises a kernel that cannot produce the g values.
     Same arguments and return as :func:`linearised_log_likelihood`.
     """
-    s = FITBOSamples.from_flat(z)
-    K = KernelFamily.gram(D, s.log_lengthscales.exp(), s.log_outputscale.exp())  # M x n x n
-    K.diagonal(dim1=-2, dim2=-1).add_(s.log_noise.exp()[:, None])
-    eta = y.max() + s.log_xi.exp()[:, None]
-    g = torch.sqrt(2.0 * (eta - y))  # M x n
+    K, g = _warped_gram_and_g(z, D, y)
     L, info = torch.linalg.cholesky_ex(K)
     failed = info != 0
     L_safe = torch.where(failed[:, None, None], torch.eye(L.shape[-1], dtype=L.dtype), L)
@@ -309,11 +314,7 @@ def sign_sum_log_likelihood(z: torch.Tensor, D: torch.Tensor, y: torch.Tensor) -
     n = y.numel()
     if n > 16:
         raise ValueError(f"sign_sum_log_likelihood enumerates 2^n sign patterns: n must be <= 16, got {n}")
-    s = FITBOSamples.from_flat(z)
-    K = KernelFamily.gram(D, s.log_lengthscales.exp(), s.log_outputscale.exp())
-    K.diagonal(dim1=-2, dim2=-1).add_(s.log_noise.exp()[:, None])
-    eta = y.max() + s.log_xi.exp()[:, None]
-    g = torch.sqrt(2.0 * (eta - y))  # M x n
+    K, g = _warped_gram_and_g(z, D, y)
     bits = (torch.arange(2**n)[:, None] >> torch.arange(n)) & 1
     signs = (1 - 2 * bits).to(g.dtype)  # 2^n x n
     L, info = torch.linalg.cholesky_ex(K)
