@@ -252,3 +252,13 @@ def test_nan_from_the_env_is_an_error_naming_the_key_and_iteration(nan_reward_cl
     with pytest.raises(ValueError, match="evaluator must be"):
         FPOTrainer(env=env2, actor=actor, loss=TRPOLoss(actor, critic), schedule=RandomSchedule(var), evaluator=None,
                    iterations=1, batch_size=240, horizon=60, progress=False)
+
+
+def test_an_actor_for_another_observation_size_is_named():
+    env, var, _, critic, ev = _parts()
+    from torchrl.testing.mocking_classes import ContinuousActionVecMockEnv
+
+    wrong = make_actor(ContinuousActionVecMockEnv())  # reads a 7-D observation, the cliff walker has 1
+    with pytest.raises(ValueError, match=r"actor cannot act on this env's observations \{'observation': \(4, 1\)\}"):
+        FPOTrainer(env=env, actor=wrong, loss=TRPOLoss(wrong, critic), schedule=RandomSchedule(var), evaluator=ev,
+                   iterations=1, batch_size=240, horizon=60, progress=False)

@@ -242,6 +242,7 @@ class FPOTrainer:
         if not isinstance(iterations, int) or iterations < 0:
             raise ValueError(f"iterations must be an int >= 0, got {iterations!r}")
         self.sampler = _find_sampler(env)
+        _check_actor_reads(actor, env)
         self.env = env
         self.actor = actor
         self.loss = loss
@@ -455,6 +456,18 @@ class FPOTrainer:
             close = getattr(self.evaluator, "close", None)
             if close is not None:
                 close()
+
+
+def _check_actor_reads(actor, env) -> None:
+    """A dry run of the actor on a fake step of the env: a mismatch is reported here, naming the shapes."""
+    fake = env.fake_tensordict()
+    try:
+        with torch.no_grad():
+            actor(fake.select(*actor.in_keys, strict=False).clone())
+    except (RuntimeError, KeyError, ValueError) as err:
+        shapes = {str(k): tuple(fake.get(k).shape) for k in actor.in_keys if k in fake.keys(True)}
+        raise ValueError(f"actor cannot act on this env's observations {shapes} (in_keys {actor.in_keys}): "
+                         f"{type(err).__name__}: {err}") from err
 
 
 def _check_finite(td: TensorDictBase, iteration: int, what: str) -> None:
