@@ -51,3 +51,42 @@ def test_bad_use_is_named(pendulum_maker):
     with pytest.raises(ValueError, match="theta_dim must be a positive int"):
         SetThetaAtReset(lambda s, t: None, theta_dim=0)
     assert repr(single.transform) == "SetThetaAtReset(set_theta=_set_pendulum_mass, theta_dim=1)"
+
+
+def _hopper(targets, scale=False):
+    from torchrl_fpo.adapters import MujocoModelFields
+
+    return TransformedEnv(GymEnv("Hopper-v5"), SetThetaAtReset(MujocoModelFields(targets, scale=scale),
+                                                               theta_dim=len(targets)))
+
+
+def test_mujoco_model_fields_per_row():
+    from functools import partial
+
+    env = TransformedEnv(SerialEnv(2, partial(_hopper, ["body_mass:torso"], True)),
+                         SampleEnvVariable(BetaVariable((2.0, 2.0)), seed=1))
+    try:
+        theta = env.reset()["theta"].flatten()
+        models = [e.transform.simulator().model for e in env.base_env._envs]
+        nominal = 3.66519143
+        for model, t in zip(models, theta):
+            assert float(model.body("torso").mass[0]) == pytest.approx(nominal * float(t), rel=1e-6)
+        env.rollout(5)
+    finally:
+        env.close()
+
+
+def test_mujoco_model_fields_set_friction_and_gravity_and_name_mistakes():
+    from torchrl_fpo.adapters import MujocoModelFields
+
+    hopper = GymEnv("Hopper-v5")
+    sim = hopper._env.unwrapped
+    MujocoModelFields(["geom_friction:floor:0", "opt.gravity:2"])(sim, torch.tensor([0.3, -4.0]))
+    assert sim.model.geom("floor").friction[0] == pytest.approx(0.3) and sim.model.opt.gravity[2] == pytest.approx(-4.0)
+    with pytest.raises(ValueError, match=r"no body named 'head'; the model has \['world', 'torso'"):
+        MujocoModelFields(["body_mass:head"])(sim, torch.tensor([1.0]))
+    with pytest.raises(ValueError, match="is not a model field"):
+        MujocoModelFields(["bogus_field:torso"])(sim, torch.tensor([1.0]))
+    with pytest.raises(ValueError, match="theta has 2 entries for 1 targets"):
+        MujocoModelFields(["body_mass:torso"])(sim, torch.tensor([1.0, 2.0]))
+    hopper.close()

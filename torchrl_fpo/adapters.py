@@ -24,7 +24,7 @@ from tensordict import TensorDictBase
 from torchrl.data import Composite, Unbounded
 from torchrl.envs.transforms import Transform
 
-__all__ = ["SetThetaAtReset"]
+__all__ = ["SetThetaAtReset", "MujocoModelFields"]
 
 
 class SetThetaAtReset(Transform):
@@ -81,3 +81,91 @@ class SetThetaAtReset(Transform):
     def __repr__(self) -> str:
         name = getattr(self.set_theta, "__name__", type(self.set_theta).__name__)
         return f"{type(self).__name__}(set_theta={name}, theta_dim={self.theta_dim})"
+
+
+_OBJECTS = {"body": "mjOBJ_BODY", "geom": "mjOBJ_GEOM", "actuator": "mjOBJ_ACTUATOR", "jnt": "mjOBJ_JOINT",
+            "dof": "mjOBJ_JOINT", "site": "mjOBJ_SITE"}
+_MASS_FIELDS = ("body_mass", "body_inertia", "body_ipos", "body_iquat")  # mj_setConst refreshes what follows
+
+
+class MujocoModelFields:
+    """A ``set_theta`` for :class:`SetThetaAtReset` that writes θ into MuJoCo model fields by name.
+
+    Each entry of θ goes to one target, written as ``"<field>:<name>[:<component>]"``
+    (``"body_mass:torso"``, ``"geom_friction:floor:0"``, ``"actuator_gear:thigh_joint:0"``,
+    ``"dof_damping:foot_joint"``: a joint's degree of freedom) or ``"opt.<field>[:<component>]"``
+    (``"opt.gravity:2"``). With ``scale=True`` θ multiplies the field's value at
+    the first call (θ = 1: the nominal model), otherwise θ is the value. After a
+    mass or inertia change ``mujoco.mj_setConst`` refreshes the derived constants.
+
+    Args:
+        targets: One target per θ entry.
+        scale: Multiply the nominal values instead of setting them.
+
+    Example::
+
+        adapter = SetThetaAtReset(MujocoModelFields(["body_mass:torso"], scale=True))
+        make = lambda: TransformedEnv(GymEnv("Hopper-v5"), adapter)   # one adapter per env: make it inside
+    """
+
+    def __init__(self, targets, scale: bool = False):
+        targets = [targets] if isinstance(targets, str) else list(targets)
+        if not targets or not all(isinstance(t, str) for t in targets):
+            raise ValueError(f"targets must be one or more strings like 'body_mass:torso', got {targets!r}")
+        self.targets = targets
+        self.scale = bool(scale)
+        self._resolved = None  # per target: (holder, attribute, index)
+        self._nominal = None
+
+    def _resolve(self, model):
+        import mujoco
+
+        out = []
+        for target in self.targets:
+            parts = target.split(":")
+            if parts[0].startswith("opt."):
+                attr = parts[0][4:]
+                if not hasattr(model.opt, attr):
+                    raise ValueError(f"target {target!r}: model.opt has no field {attr!r}")
+                index = tuple(int(p) for p in parts[1:])
+                out.append((model.opt, attr, index))
+                continue
+            if len(parts) not in (2, 3):
+                raise ValueError(f"target {target!r} must be '<field>:<name>[:<component>]' or 'opt.<field>[:<component>]'")
+            field, name = parts[0], parts[1]
+            kind = field.split("_")[0]
+            if kind not in _OBJECTS or not hasattr(model, field):
+                raise ValueError(f"target {target!r}: {field!r} is not a model field of a body, geom, actuator, "
+                                 "joint (jnt_/dof_) or site")
+            obj = getattr(mujoco.mjtObj, _OBJECTS[kind])
+            i = mujoco.mj_name2id(model, obj, name)
+            if i < 0:
+                count = {"body": model.nbody, "geom": model.ngeom, "actuator": model.nu, "jnt": model.njnt,
+                         "dof": model.njnt, "site": model.nsite}[kind]
+                names = [mujoco.mj_id2name(model, obj, k) for k in range(count)]
+                raise ValueError(f"target {target!r}: no {kind} named {name!r}; the model has {names}")
+            if kind == "dof":
+                i = int(model.jnt_dofadr[i])
+            out.append((model, field, (i, *(int(p) for p in parts[2:]))))
+        return out
+
+    def __call__(self, simulator, theta: torch.Tensor) -> None:
+        import mujoco
+
+        model, data = simulator.model, simulator.data
+        if self._resolved is None:
+            self._resolved = self._resolve(model)
+            self._nominal = [float(getattr(h, a)[i]) if i else float(getattr(h, a)) for h, a, i in self._resolved]
+        if theta.numel() != len(self._resolved):
+            raise ValueError(f"theta has {theta.numel()} entries for {len(self._resolved)} targets {self.targets}")
+        for (holder, attr, index), nominal, value in zip(self._resolved, self._nominal, theta.tolist()):
+            v = nominal * value if self.scale else value
+            if index:
+                getattr(holder, attr)[index] = v
+            else:
+                setattr(holder, attr, v)
+        if any(t.split(":")[0] in _MASS_FIELDS for t in self.targets):
+            mujoco.mj_setConst(model, data)
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}({self.targets!r}, scale={self.scale})"
