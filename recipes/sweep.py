@@ -35,7 +35,7 @@ import yaml  # noqa: E402
 
 from torchrl_fpo.checkpoint import config_differences  # noqa: E402
 from torchrl_fpo.envs import make_base_env  # noqa: E402
-from train import RESUME_NEUTRAL_KEYS  # noqa: E402  (recipes/train.py; also registers its config resolver)
+from train import RESUME_NEUTRAL_KEYS, import_task_modules  # noqa: E402  (recipes/train.py; also registers its config resolver)
 
 from torchrl_fpo.reporting import (  # noqa: E402
     format_markdown, load_runs, per_theta_markdown, plot_learning_curves, plot_psi_mean, results_table,
@@ -68,7 +68,10 @@ PSI_SMOOTH = 10  # iterations averaged per point of the ψ plot
 
 def _plot_psi(env: str, runs: list[dict], path: Path) -> None:
     """The mean of q_ψ per iteration (the paper's Fig. 2c / 3c / 4c) against the mean of p(θ)."""
-    _, variable = make_base_env(env, 1)
+    import_task_modules(runs[0]["config"].get("imports") if runs else None)  # a task registered by the runs' modules
+    options = {k: v for k, v in (runs[0]["config"]["env"]["options"] if runs else {}).items()
+               if k not in ("num_workers", "num_threads", "num_processes")}
+    _, variable = make_base_env(env, 1, **options)
     names = variable.psi_names
     if variable.is_discrete:
         if len(names) != 1:

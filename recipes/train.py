@@ -13,6 +13,7 @@ discrete θ also the final return, episode length and velocity per θ value,
 from __future__ import annotations
 
 import csv
+import importlib
 import json
 import os
 import shutil
@@ -111,8 +112,20 @@ class Built:
     horizon: int
 
 
+def import_task_modules(modules) -> None:
+    """Imports the ``imports`` modules (where a user's tasks call ``register_env``)."""
+    if modules is None:
+        return
+    if isinstance(modules, str) or not all(isinstance(m, str) for m in modules):
+        raise ValueError(f"imports must be a list of module names, got {modules!r}")
+    for m in modules:
+        importlib.import_module(m)
+
+
 def build(cfg: DictConfig, on_iteration=None) -> Built:
     """Every part of a run, from ``cfg``, in a fixed order (the global seed first)."""
+    imports = cfg.get("imports")
+    import_task_modules(OmegaConf.to_container(imports) if OmegaConf.is_config(imports) else imports)
     seed = int(cfg.seed)
     if cfg.get("threads"):
         torch.set_num_threads(int(cfg.threads))

@@ -230,6 +230,10 @@ def load_policy(run_dir: str | os.PathLike, file: str = "final_policy.pt"):
         if not (run_dir / needed).is_file():
             raise FileNotFoundError(f"run_dir {run_dir} has no {needed} (a run folder written by recipes/train.py)")
     config = yaml.safe_load((run_dir / "config.yaml").read_text())
+    import importlib
+
+    for module in config.get("imports") or []:  # where the run's task was registered
+        importlib.import_module(module)
     options = dict(config["env"]["options"])
     for layout in ("num_workers", "num_threads", "num_processes"):  # one row: one process, one thread
         if layout in options:

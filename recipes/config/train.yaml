@@ -4,6 +4,7 @@ defaults:
   - method: naive
   - _self_
 
+imports: []                       # modules imported first, e.g. one that calls torchrl_fpo.envs.register_env for your task
 seed: 0
 iterations: ${env.iterations}     # N, TRPO iterations
 batch_size: ${env.batch_size}     # steps per TRPO batch (whole episodes)

@@ -169,3 +169,41 @@ def test_bad_options_are_named(tmp_path, override, message):
     cfg = _compose(["env=cliff_walker", "method=naive", f"output_dir={tmp_path}", *TINY, "iterations=1", override])
     with pytest.raises(ValueError, match=message.replace("(", r"\(").replace(")", r"\)")):
         train.run(cfg, tmp_path)
+
+
+def test_a_users_registered_task_runs_by_name(tmp_path):
+    """A task of the user's own: a module that calls register_env, an env config in the user's config folder,
+    and the recipe run by name with ``imports`` and Hydra's search path (no change to the package)."""
+    (tmp_path / "my_tasks.py").write_text(
+        "from torchrl_fpo.envs import CliffWalkerEnv, register_env\n"
+        "from torchrl_fpo.envs.registry import EnvSpec\n"
+        "from torchrl_fpo.variables import BetaVariable\n"
+        "def build(batch_size, seed, *, cliff_shift, horizon):\n"
+        "    return CliffWalkerEnv(batch_size, horizon=horizon, seed=seed, variable=BetaVariable((2.0, 2.0)),\n"
+        "                          init_low=cliff_shift, init_high=cliff_shift)\n"
+        "register_env(EnvSpec('shifted_cliff', build, lambda **o: BetaVariable((2.0, 2.0)),\n"
+        "                     dict(cliff_shift=0.0, horizon=60)))\n")
+    configs = tmp_path / "configs" / "env"
+    configs.mkdir(parents=True)
+    env_yaml = (ROOT / "recipes" / "config" / "env" / "cliff_walker.yaml").read_text()
+    env_yaml = env_yaml.replace("name: cliff_walker", "name: shifted_cliff")
+    start = env_yaml.index("options:")
+    end = env_yaml.index("policy:")
+    env_yaml = env_yaml[:start] + "options:\n  cliff_shift: 0.02\n  horizon: ${env.horizon}\n" + env_yaml[end:]
+    (configs / "shifted_cliff.yaml").write_text(env_yaml)
+    out = tmp_path / "run"
+    cmd = [sys.executable, str(ROOT / "recipes" / "train.py"), "env=shifted_cliff", "method=random",
+           "imports=[my_tasks]", f"hydra.searchpath=[file://{tmp_path / 'configs'}]", f"output_dir={out}",
+           *TINY, "iterations=1", "threads=1"]
+    env = {**__import__("os").environ, "PYTHONPATH": str(tmp_path)}
+    res = subprocess.run(cmd, capture_output=True, text=True, cwd=tmp_path, timeout=300, env=env)
+    assert res.returncode == 0, res.stderr[-3000:]
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["env"] == "shifted_cliff" and summary["config"]["env"]["options"]["cliff_shift"] == 0.02
+    assert summary["config"]["imports"] == ["my_tasks"]
+
+
+def test_imports_must_be_module_names(tmp_path):
+    cfg = _compose(["env=cliff_walker", "method=naive", f"output_dir={tmp_path}", *TINY, "imports=torchrl_fpo"])
+    with pytest.raises(ValueError, match="imports must be a list of module names"):
+        train.run(cfg, tmp_path)
