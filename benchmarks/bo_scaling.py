@@ -21,7 +21,7 @@ every iteration:
   (which themselves had the first call's 300-step burn-in), and one FITBO
   proposal (the g-GPs condition on the same 100 most recent points, as
   BOSchedule does).
-Writes benchmarks/results/bo_scaling[_<task>].{md,json} (no suffix for the cliff).
+Writes ``<out>.md`` and ``<out>.json`` (default ``benchmarks/results/bo_scaling[_<task>]``, no suffix for the cliff).
 """
 
 from __future__ import annotations
@@ -99,6 +99,8 @@ def _ucb_step(X, Y, layout, bounds, window, seed):
 def main(argv=None):
     p = argparse.ArgumentParser()
     p.add_argument("--task", choices=sorted(TASKS), default="cliff")
+    p.add_argument("--out", default=None, help="output prefix (writes <out>.md and <out>.json); default "
+                   "benchmarks/results/bo_scaling (cliff) or bo_scaling_<task>")
     p.add_argument("--sizes", nargs="+", type=int, default=[25, 100, 250, 500])
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--threads", type=int, default=1)
@@ -167,16 +169,16 @@ def main(argv=None):
     na = float("nan")
     md += [f"| {r['n']} | {r['cold_fit_s']:.2f} | {r.get('fitbo_sample_s', na):.2f} | "
            f"{r.get('fitbo_proposal_s', na):.2f} | {r.get('fitbo_step_s', na):.2f} |" for r in rows]
-    out = ROOT / "benchmarks" / "results"
-    out.mkdir(parents=True, exist_ok=True)
     cmd = shlex.join(["python", "benchmarks/bo_scaling.py", *(argv if argv is not None else sys.argv[1:])])
     load = os.getloadavg()[0]
     note = (f"\n\nMedian of {args.repeats} repeats, {args.threads} torch thread(s), synthetic {args.task}-shaped data "
             f"(ψ: {layout.psi_dim}-D, fingerprint: {layout.fingerprint_dim}-D). 1-min load average at the end: "
             f"{load:.1f} on {os.cpu_count()} cores. Command: `{cmd}`\n")
     stem = "bo_scaling" if args.task == "cliff" else f"bo_scaling_{args.task}"
-    (out / f"{stem}.md").write_text("\n".join(md) + note)
-    (out / f"{stem}.json").write_text(json.dumps({"rows": rows, "command": cmd, "load_average": load}, indent=2))
+    out = Path(args.out) if args.out else ROOT / "benchmarks" / "results" / stem
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.with_suffix(".md").write_text("\n".join(md) + note)
+    out.with_suffix(".json").write_text(json.dumps({"rows": rows, "command": cmd, "load_average": load}, indent=2))
     print("\n".join(md) + note)
 
 

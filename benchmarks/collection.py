@@ -25,7 +25,7 @@ ours (`FPOTrainer`, Naive, the half_cheetah_sre config: 25 rows, one process; st
 over collection + update, and over the whole iteration with the J estimate)
 beside sb3-contrib's TRPO (one env, the same (100, 100) networks, n_steps
 12,500) when the `bench` extra is installed (`pip install -e '.[bench]'`).
-Writes benchmarks/results/collection.{md,json}.
+Writes ``<out>.md`` and ``<out>.json`` (default ``benchmarks/results/collection``).
 """
 
 from __future__ import annotations
@@ -169,6 +169,8 @@ def train_sb3(iterations: int) -> float | None:
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--envs", nargs="+", default=list(TASKS))
+    p.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "collection"),
+                   help="output prefix (writes <out>.md and <out>.json)")
     p.add_argument("--steps", type=int, default=10_000)
     p.add_argument("--rows", type=int, default=26)
     p.add_argument("--repeats", type=int, default=3, help="rounds over all variants; the table gives medians")
@@ -230,10 +232,10 @@ def main(argv=None):
     cmd = shlex.join(["python", "benchmarks/collection.py", *(argv if argv is not None else sys.argv[1:])])
     note = (f"\n{args.rows} rows for ours; each figure the median of {args.repeats} rounds over all variants, each "
             f"measurement at least {args.steps} steps. Command: `{cmd}`\n")
-    out = ROOT / "benchmarks" / "results"
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "collection.md").write_text("\n".join(lines) + "\n" + note)
-    (out / "collection.json").write_text(json.dumps({"results": results, "end_to_end": end_to_end, "command": cmd},
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.with_suffix(".md").write_text("\n".join(lines) + "\n" + note)
+    out.with_suffix(".json").write_text(json.dumps({"results": results, "end_to_end": end_to_end, "command": cmd},
                                                     indent=2))
     print("\n".join(lines) + note)
 
