@@ -62,6 +62,8 @@ def write_metrics(path: Path, rows: list[dict]) -> None:
 # the numbers nor the budget already spent (iterations may be raised to extend a run).
 RESUME_NEUTRAL_KEYS = {"progress", "threads", "output_dir", "resume", "checkpoint_every", "iterations",
                        "env.iterations", "env.options.num_threads", "env.options.num_processes"}
+# Options added to the config after runs may have been written: the value that reproduces a run without them.
+ADDED_KEYS = {"imports": []}
 RUN_FILES = ("config.yaml", "metrics.csv", "summary.json", "final_policy.pt", "checkpoints", "logs",
              "resume_log.jsonl")
 
@@ -176,7 +178,7 @@ def run(cfg: DictConfig, run_dir: str | os.PathLike) -> dict:
         config = OmegaConf.to_container(cfg, resolve=True)
         saved = yaml.safe_load((run_dir / "config.yaml").read_text()) if (run_dir / "config.yaml").exists() else None
         if saved is not None:
-            diffs = config_differences(saved, config, RESUME_NEUTRAL_KEYS)
+            diffs = config_differences(saved, config, RESUME_NEUTRAL_KEYS, ADDED_KEYS)
             if diffs:
                 show = ", ".join(f"{k}: {flatten_config(saved).get(k, '<absent>')!r} -> "
                                  f"{flatten_config(config).get(k, '<absent>')!r}" for k in diffs[:10])

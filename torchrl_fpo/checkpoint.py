@@ -160,9 +160,16 @@ def flatten_config(config: Mapping[str, Any], prefix: str = "") -> dict[str, Any
     return out
 
 
-def config_differences(saved: Mapping[str, Any], new: Mapping[str, Any], ignore: set[str] = frozenset()) -> list[str]:
-    """The dotted keys whose values differ between two resolved configs (or exist in one only), minus ``ignore``."""
+def config_differences(saved: Mapping[str, Any], new: Mapping[str, Any], ignore: set[str] = frozenset(),
+                       added: Mapping[str, Any] | None = None) -> list[str]:
+    """The dotted keys whose values differ between two resolved configs (or exist in one only), minus ``ignore``.
+
+    ``added`` maps keys introduced after ``saved`` was written to the value that means what their absence
+    meant (a config written before them reads as having that value), so adding an option does not make
+    older runs unresumable."""
     a, b = flatten_config(saved), flatten_config(new)
+    for k, v in (added or {}).items():
+        a.setdefault(k, v)
     return sorted(k for k in set(a) | set(b) if k not in ignore and (k not in a or k not in b or a[k] != b[k]))
 
 

@@ -236,3 +236,21 @@ def test_final_policy_loads_with_the_documented_one_liner(naive_reference):
     assert all(torch.equal(policy.state_dict()[k], v) for k, v in weights.items())
     out = policy(__import__("tensordict").TensorDict({"observation": torch.zeros(3, 1)}, [3]))
     assert out["action"].shape == (3, 1)
+
+
+def test_a_run_written_before_an_option_existed_still_resumes(naive_reference, tmp_path):
+    """A config.yaml without an option added later (here ``imports``) reads as having its neutral value."""
+    import shutil
+
+    import yaml
+
+    test = tmp_path / "run"
+    short = [o if not o.startswith("iterations=") else "iterations=3" for o in CASES["cliff-naive"]]
+    run_to_end(test, short)
+    config = yaml.safe_load((test / "config.yaml").read_text())
+    del config["imports"]
+    (test / "config.yaml").write_text(yaml.safe_dump(config))
+    res = run_to_end(test, CASES["cliff-naive"])  # extended to 4 iterations: not refused
+    assert "final J" in res.stdout
+    assert metrics(test) == metrics(naive_reference)
+    shutil.rmtree(test)
