@@ -150,7 +150,8 @@ def test_killed_and_resumed_run_equals_the_uninterrupted_run(case, tmp_path):
         res = run_to_end(test, overrides)
         reference.result()
     assert_same_run(ref, test)
-    assert json.loads((test / "summary.json").read_text())["provenance"]["resumes"] == processes
+    # every resumed process is logged once it has loaded its checkpoint; only the random kill can come earlier
+    assert json.loads((test / "summary.json").read_text())["provenance"]["resumes"] in (processes - 1, processes)
     assert not any(p.name.startswith(".") for p in (test / "checkpoints").iterdir()), "a partial write was left"
     assert "final J" in res.stdout
 
