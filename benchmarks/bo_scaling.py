@@ -6,7 +6,7 @@
 ``--task`` shapes the synthetic data like that task's BO inputs: ``cliff`` ψ ∈ R²
 (a Beta's two parameters) and a 1-D state fingerprint; ``half_cheetah`` ψ ∈ [0, 1]
 (p(θ = 4)) and HalfCheetah's 17-D state fingerprint (34 columns), drifting as a
-policy learns, over the SPEC's 1000 iterations. For each n, what BOSchedule does
+policy learns, over the paper's 1000 iterations. For each n, what BOSchedule does
 every iteration:
 - UCB, three variants measured in the same run: the GP refit on n points
   warm-started from the fit on n − 1 and one UCB proposal, with the

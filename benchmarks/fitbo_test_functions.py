@@ -24,7 +24,7 @@ cube, outputs standardised. UCB and EI use BoTorch's `SingleTaskGP` with its
 default priors, refitted each step; UCB has β = 4 (κ = 2, as FPO); EI is
 `LogExpectedImprovement`. FITBO uses `FITBOSampler` (M chains, warm-started)
 on an ARD SE kernel and the moment-matched `FITBO` acquisition; `fitbo` samples
-with the SPEC's linearised likelihood, `fitbo-warped` with the exact
+with FITBO's linearised likelihood, `fitbo-warped` with the warped (orthant-normalised)
 warped-GP likelihood (`warped_log_likelihood`).
 """
 

@@ -1,4 +1,4 @@
-"""ExpectedReturn: J(π) = E_{θ~p}[R(π, θ)] by enumeration or adaptive Gauss–Kronrod (SPEC §4)."""
+"""ExpectedReturn: J(π) = E_{θ~p}[R(π, θ)] by enumeration or adaptive Gauss–Kronrod."""
 
 from __future__ import annotations
 

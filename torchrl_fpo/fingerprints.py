@@ -1,4 +1,4 @@
-"""Policy fingerprints (paper §3.3, SPEC §5): a diagonal Gaussian fitted to the
+"""Policy fingerprints (paper §3.3): a diagonal Gaussian fitted to the
 states (S) or executed actions (A) of the J-estimation rollouts.
 
 A fingerprint is packed as one float64 vector ``[μ₁ … μ_d, s₁ … s_d]`` (size

@@ -137,7 +137,7 @@ class RandomSchedule(PsiSchedule):
 
 
 class BOSchedule(PsiSchedule):
-    """FPO: ψ by Bayesian optimisation, conditioned on the policy's fingerprint (SPEC §1, §6, §7).
+    """FPO: ψ by Bayesian optimisation, conditioned on the policy's fingerprint.
 
     The data are ``x = [ψ_{n-1}, (n-1)/N, fgp(π_{n-1})] → J(π_n)``. Each
     :meth:`observe` adds one point and refits the GP (warm-started; the
@@ -146,7 +146,7 @@ class BOSchedule(PsiSchedule):
     maximises the acquisition over ψ with ``[n/N, fgp(π_n)]`` fixed; with no
     data yet it returns a seeded uniform draw from the ψ domain (ψ_0).
 
-    With ``acquisition="fitbo"`` the GP is FITBO's (SPEC §8): each observe draws
+    With ``acquisition="fitbo"`` the GP is FITBO's: each observe draws
     ``fitbo_samples`` joint posterior samples of the kernel hyperparameters, the
     noise and η (warm-started elliptical slice chains on the same product kernel,
     ψ normalised, outputs standardised) and proposes by the moment-matched FITBO
@@ -170,7 +170,7 @@ class BOSchedule(PsiSchedule):
         fitbo_max_points: Observations FITBO uses, the most recent (``None``: all): both the
             hyperparameter sampling and the g-GPs of the acquisition condition on this window.
         fitbo_reference_variance: FITBO with the reference code's variant of v.
-        fitbo_likelihood: The sampler's likelihood, ``"linearised"`` (SPEC §8) or ``"warped"``.
+        fitbo_likelihood: The sampler's likelihood, ``"linearised"`` or ``"warped"``.
     """
 
     needs_evaluation = True

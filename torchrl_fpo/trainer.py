@@ -1,4 +1,4 @@
-"""The FPO loop (SPEC §1), written once for every method.
+"""The FPO loop, written once for every method.
 
     evaluate π_0                               → context_0 (iteration 0, its rollouts)
     for n = 1..N:

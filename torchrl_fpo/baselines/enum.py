@@ -1,4 +1,4 @@
-"""Enum (SPEC §10): the gradient of J by enumerating a discrete θ."""
+"""Enum: the gradient of J by enumerating a discrete θ."""
 
 from __future__ import annotations
 
@@ -20,7 +20,7 @@ class Enum(BatchProcessor):
     with θ = θ_l gets the weight ``p(θ_l)·M / M_l`` (M episodes in the batch,
     M_l of them with θ_l). TRPO's surrogate averages over the N steps, so the
     weighted surrogate's gradient is ``(M/N) · Σ_l p(θ_l) · ĝ_l`` with ĝ_l the
-    per-episode policy-gradient estimate for θ_l: the SPEC's ``p(θ_l)·L`` on
+    per-episode policy-gradient estimate for θ_l: the ``p(θ_l)·L`` on
     every trajectory when the split is even, and still Σ_l p_l ∇J(θ_l) (up to
     the global step scale TRPO normalises away) when early terminations make
     episodes of one θ shorter than another's. Weighting by step counts

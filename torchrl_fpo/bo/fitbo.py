@@ -1,4 +1,4 @@
-"""FITBO (Ru, McLeod, Granziol & Osborne, ICML 2018) for maximisation, on BoTorch (SPEC §8).
+"""FITBO (Ru, McLeod, Granziol & Osborne, ICML 2018) for maximisation, on BoTorch.
 
 Model: ``f(x) = η − ½·g(x)²`` with ``g ~ GP(0, k)`` and ``η = y_max + ξ``, ``ξ > 0``
 the unknown global maximum. M joint samples of (kernel hyperparameters,
@@ -48,7 +48,7 @@ __all__ = [
 # -- priors and samples -------------------------------------------------------------------
 @dataclass
 class FITBOPriors:
-    """Gaussian priors on the log-hyperparameters (means and variances), SPEC §8.
+    """Gaussian priors on the log-hyperparameters (means and variances).
 
     ``log ℓ ~ N(log 0.3, 3)`` for every lengthscale, ``log σ² ~ N(0, 3)``,
     ``log σ_n² ~ N(log 1e-3, 0.1)``, ``log ξ ~ N(μ_ξ, s_ξ²)`` with (μ_ξ, s_ξ)
@@ -157,7 +157,7 @@ def ard_rbf_family(dim: int) -> KernelFamily:
 
 
 def fpo_kernel_family(layout: FPOInputs, per_dimension: bool = False) -> KernelFamily:
-    """The FPO kernel σ²·k_ψ·k_n·k_fp (SPEC §6) with batch shape M: ψ lengthscales, then n, then fingerprint."""
+    """The FPO kernel σ²·k_ψ·k_n·k_fp with batch shape M: ψ lengthscales, then n, then fingerprint."""
     fp_ls = layout.fingerprint_dim if per_dimension else 1
     L = layout.psi_dim + 1 + fp_ls
 
@@ -387,7 +387,7 @@ class FITBOSampler:
         num_samples: M.
         burn_in, warm_burn_in: Steps of the first and of later calls.
         max_points: Observations the likelihood uses (the most recent ones); ``None``: all.
-        likelihood: ``"linearised"`` (SPEC §8, the default) or ``"warped"``
+        likelihood: ``"linearised"`` (the default) or ``"warped"``
             (:func:`warped_log_likelihood`; see the README's FITBO benchmark for why).
         priors: The log-hyperparameter priors.
         seed: Seeds the chains.

@@ -1,4 +1,4 @@
-"""The Hellinger fingerprint kernel (SPEC §6.1)."""
+"""The Hellinger fingerprint kernel."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""The FPO GP (SPEC §6): J(π_{n+1}) as a function of [ψ, n/N, fingerprint(π_n)]."""
+"""The FPO GP: J(π_{n+1}) as a function of [ψ, n/N, fingerprint(π_n)]."""
 
 from __future__ import annotations
 

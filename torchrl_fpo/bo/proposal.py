@@ -1,4 +1,4 @@
-"""Maximising an acquisition over ψ with the context [n/N, fingerprint] fixed (SPEC §7)."""
+"""Maximising an acquisition over ψ with the context [n/N, fingerprint] fixed."""
 
 from __future__ import annotations
 

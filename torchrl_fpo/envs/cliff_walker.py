@@ -1,4 +1,4 @@
-"""The cliff walker (paper §5.1, SPEC §3.1) as a batched, pure-torch TorchRL env."""
+"""The cliff walker (paper §5.1.1) as a batched, pure-torch TorchRL env."""
 
 from __future__ import annotations
 

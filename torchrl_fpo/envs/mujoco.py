@@ -1,4 +1,4 @@
-"""The MuJoCo SRE tasks (SPEC §3.2, §3.3) as batched TorchRL envs over gymnasium's MuJoCo envs.
+"""The MuJoCo SRE tasks as batched TorchRL envs over gymnasium's MuJoCo envs.
 
 One :class:`MujocoSREEnv` steps ``batch_size`` unwrapped gymnasium envs in a
 single TorchRL step (the framework's per-step cost is paid once per batch, not
@@ -58,7 +58,7 @@ class SRETask(abc.ABC):
 
 @dataclass
 class HalfCheetahSRE(SRETask):
-    """HalfCheetah SRE (SPEC §3.2): θ = target velocity ∈ {2, 4}, p(θ = 4) = 0.02.
+    """HalfCheetah SRE: θ = target velocity ∈ {2, 4}, p(θ = 4) = 0.02.
 
     ``r = −|v − θ| − ctrl_weight·‖a‖² + 1[θ = rare_value]·bonus·1[|v − rare_value| < tolerance]``,
     v the forward velocity (``info["x_velocity"]``). No early termination.
@@ -95,7 +95,7 @@ class HalfCheetahSRE(SRETask):
 
 @dataclass
 class AntSRE(SRETask):
-    """Ant SRE (SPEC §3.3): θ ∈ {0, 1}, p(θ = 1) = 0.05 (a "fragile" episode).
+    """Ant SRE: θ ∈ {0, 1}, p(θ = 1) = 0.05 (a "fragile" episode).
 
     The env's own reward and termination; when θ = 1 and the torso's x velocity
     exceeds ``speed_threshold``, the step gets ``−penalty`` and the episode terminates.
@@ -441,7 +441,7 @@ class MujocoSREEnv(EnvBase):
     Args:
         task: An :class:`SRETask` (``HalfCheetahSRE()``, ``AntSRE()``).
         batch_size: Number of rows (gymnasium envs).
-        horizon: Steps before truncation (SPEC: 500).
+        horizon: Steps before truncation (default 500).
         seed: Seed of the row-seed generator.
         env_kwargs: Passed to ``gymnasium.make``.
         num_threads: Step the rows on this many threads (MuJoCo's ``mj_step``

@@ -28,7 +28,7 @@ def _positive(name, value, *, integer=False, allow_zero=False):
 
 
 class TRPOLoss(LossModule):
-    """TRPO with a θ-aware critic trained on standardised targets (SPEC §9).
+    """TRPO with a θ-aware critic trained on standardised targets.
 
     The policy step maximises the importance-weighted surrogate
     ``L(θ) = mean_i w_i · π_θ(a_i|s_i)/π_old(a_i|s_i) · Â_i`` subject to

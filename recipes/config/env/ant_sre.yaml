@@ -1,4 +1,4 @@
-# Ant SRE (SPEC §3.3): θ ∈ {0, 1}, p(θ = 1) = 0.05; a fragile episode (θ = 1) ends with −50,000 once v > 2.
+# Ant SRE: θ ∈ {0, 1}, p(θ = 1) = 0.05; a fragile episode (θ = 1) ends with −50,000 once v > 2.
 name: ant_sre
 horizon: 500
 iterations: 1000

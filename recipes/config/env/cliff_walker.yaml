@@ -1,4 +1,4 @@
-# Cliff walker (SPEC §3.1): θ ~ Beta(2, 1), cliff at 1 + θ, fall reward -5000.
+# Cliff walker: θ ~ Beta(2, 1), cliff at 1 + θ, fall reward -5000.
 name: cliff_walker
 horizon: 500
 iterations: 500

@@ -1,4 +1,4 @@
-# HalfCheetah SRE (SPEC §3.2): θ = target velocity ∈ {2, 4}, p(θ = 4) = 0.02; bonus 1000 per step near 4 when θ = 4.
+# HalfCheetah SRE: θ = target velocity ∈ {2, 4}, p(θ = 4) = 0.02; bonus 1000 per step near 4 when θ = 4.
 name: half_cheetah_sre
 horizon: 500
 iterations: 1000
