@@ -33,9 +33,9 @@ sys.path.insert(0, str(ROOT / "recipes"))
 
 import yaml  # noqa: E402
 
-from torchrl_fpo.checkpoint import config_differences  # noqa: E402
+from torchrl_fpo.checkpoint import config_differences, upgrade_config  # noqa: E402
 from torchrl_fpo.envs import make_base_env  # noqa: E402
-from train import ADDED_KEYS, RESUME_NEUTRAL_KEYS, import_task_modules  # noqa: E402  (recipes/train.py; also registers its config resolver)
+from train import RESUME_NEUTRAL_KEYS, import_task_modules  # noqa: E402  (recipes/train.py; also registers its config resolver)
 
 from torchrl_fpo.reporting import (  # noqa: E402
     format_markdown, load_runs, per_theta_markdown, plot_learning_curves, plot_psi_mean, results_table,
@@ -99,9 +99,9 @@ def _check_folder(run_dir: Path, overrides: list[str]) -> str:
     saved_path = run_dir / "config.yaml"
     if not saved_path.exists():
         return "new"
-    saved = yaml.safe_load(saved_path.read_text())
+    saved = upgrade_config(yaml.safe_load(saved_path.read_text()))
     new = _composed_config(overrides)
-    diffs = config_differences(saved, new, RESUME_NEUTRAL_KEYS, ADDED_KEYS)
+    diffs = config_differences(saved, new, RESUME_NEUTRAL_KEYS)
     if diffs:
         raise ValueError(f"{run_dir} holds a run trained with other settings (differing: {', '.join(diffs[:10])}); "
                          "sweep into another --out, or delete that run folder")

@@ -30,6 +30,7 @@ import yaml
 from hydra.core.hydra_config import HydraConfig
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
+from torchrl.envs import StepCounter
 from torchrl.record.loggers import CSVLogger
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -37,10 +38,11 @@ sys.path.insert(0, str(ROOT))  # run from a checkout without installing
 
 from torchrl_fpo.checkpoint import (  # noqa: E402
     RunCheckpointer, RunLock, config_differences, flatten_config, load_policy, provenance, read_json_lines,
+    upgrade_config,
 )
 from torchrl_fpo.envs import make_base_env, make_env  # noqa: E402
 from torchrl_fpo.evaluation import ExpectedReturn  # noqa: E402
-from torchrl_fpo.models import count_parameters, make_actor, make_critic  # noqa: E402
+from torchrl_fpo.models import count_parameters, make_actor, make_critic, make_obs_norm  # noqa: E402
 from torchrl_fpo.objectives import TRPOLoss  # noqa: E402
 from torchrl_fpo.trainer import FPOTrainer  # noqa: E402
 
@@ -62,8 +64,8 @@ def write_metrics(path: Path, rows: list[dict]) -> None:
 # the numbers nor the budget already spent (iterations may be raised to extend a run).
 RESUME_NEUTRAL_KEYS = {"progress", "threads", "output_dir", "resume", "checkpoint_every", "iterations",
                        "env.iterations", "env.options.num_threads", "env.options.num_processes"}
-# Options added to the config after runs may have been written: the value that reproduces a run without them.
-ADDED_KEYS = {"imports": []}
+# TRPO settings read by build() itself; the rest of the `trpo` group goes to TRPOLoss.
+TRPO_BUILD_KEYS = ("init_log_std", "obs_norm", "obs_norm_clip", "critic_time")
 RUN_FILES = ("config.yaml", "metrics.csv", "summary.json", "final_policy.pt", "checkpoints", "logs",
              "resume_log.jsonl")
 
@@ -137,10 +139,19 @@ def build(cfg: DictConfig, on_iteration=None) -> Built:
     # 1. The training env: `num_envs` rows, θ ~ q_ψ drawn by SampleEnvVariable at every reset.
     env, variable = make_env(cfg.env.name, int(cfg.num_envs), seed=seed, **env_opts)
 
-    # 2. Policy (never sees θ) and critic (sees θ), and the TRPO loss.
-    actor = make_actor(env, **cfg.env.policy)
-    critic = make_critic(env, **cfg.env.critic)
-    loss = TRPOLoss(actor, critic, **cfg.env.trpo)
+    # 2. Policy (never sees θ) and critic (sees θ; with trpo.critic_time also the time left, from a
+    #    StepCounter), sharing the observation normaliser if trpo.obs_norm; and the TRPO loss.
+    trpo = OmegaConf.to_container(cfg.trpo, resolve=True)
+    horizon = int(cfg.env.horizon)
+    if not isinstance(trpo["critic_time"], bool):
+        raise ValueError(f"trpo.critic_time must be a bool, got {trpo['critic_time']!r}")
+    if trpo["critic_time"] and "step_count" not in env.observation_spec.keys():
+        env.append_transform(StepCounter())  # the built-in tasks count steps themselves
+    obs_norm = make_obs_norm(env, trpo["obs_norm"], trpo["obs_norm_clip"])
+    actor = make_actor(env, **cfg.env.policy, init_log_std=trpo["init_log_std"], obs_norm=obs_norm)
+    critic = make_critic(env, **cfg.env.critic, obs_norm=obs_norm,
+                         time_horizon=horizon if trpo["critic_time"] else None)
+    loss = TRPOLoss(actor, critic, **{k: v for k, v in trpo.items() if k not in TRPO_BUILD_KEYS})
 
     # 3. J estimation with fresh rollouts under p(θ), on its own envs and seeds (env.eval_options override).
     overrides = cfg.env.get("eval_options")
@@ -149,7 +160,6 @@ def build(cfg: DictConfig, on_iteration=None) -> Built:
     def eval_env(batch: int, seed_offset: int):
         return make_base_env(cfg.env.name, batch, seed=seed + seed_offset, **eval_opts)[0]
 
-    horizon = int(cfg.env.horizon)
     evaluator = ExpectedReturn(lambda b: eval_env(b, 10_000), variable, max_steps=horizon,
                                seed=seed + 20_000, **cfg.eval)
 
@@ -178,7 +188,8 @@ def run(cfg: DictConfig, run_dir: str | os.PathLike) -> dict:
         config = OmegaConf.to_container(cfg, resolve=True)
         saved = yaml.safe_load((run_dir / "config.yaml").read_text()) if (run_dir / "config.yaml").exists() else None
         if saved is not None:
-            diffs = config_differences(saved, config, RESUME_NEUTRAL_KEYS, ADDED_KEYS)
+            saved = upgrade_config(saved)  # a run written before a config change reads as today's layout
+            diffs = config_differences(saved, config, RESUME_NEUTRAL_KEYS)
             if diffs:
                 show = ", ".join(f"{k}: {flatten_config(saved).get(k, '<absent>')!r} -> "
                                  f"{flatten_config(config).get(k, '<absent>')!r}" for k in diffs[:10])

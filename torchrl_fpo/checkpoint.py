@@ -26,7 +26,8 @@ from typing import Any, Mapping
 
 from torchrl.checkpoint import Checkpoint, GlobalRNGState, StateDictCheckpointAdapter
 
-__all__ = ["RunCheckpointer", "RunLock", "RunLockedError", "config_differences", "flatten_config", "provenance",
+__all__ = ["RunCheckpointer", "RunLock", "RunLockedError", "config_differences", "flatten_config", "upgrade_config",
+           "CONFIG_MOVES", "CONFIG_ADDED", "provenance",
            "read_json_lines", "load_policy", "PREFIX"]
 
 PREFIX = "checkpoint"
@@ -160,6 +161,51 @@ def flatten_config(config: Mapping[str, Any], prefix: str = "") -> dict[str, Any
     return out
 
 
+def unflatten_config(flat: Mapping[str, Any]) -> dict[str, Any]:
+    """The inverse of :func:`flatten_config`."""
+    out: dict[str, Any] = {}
+    for key, v in flat.items():
+        node = out
+        *parents, leaf = key.split(".")
+        for p in parents:
+            node = node.setdefault(p, {})
+        node[leaf] = v
+    return out
+
+
+# The run config's layout changes, oldest first: a run folder written before a change reads as the
+# new layout. CONFIG_MOVES maps an old dotted prefix to its new place; CONFIG_ADDED maps an option
+# added later to the value that reproduces a run written without it.
+CONFIG_MOVES = {
+    "env.trpo": "trpo",                             # TRPO's settings became the `trpo` config group
+    "env.policy.init_log_std": "trpo.init_log_std",
+}
+CONFIG_ADDED = {
+    "imports": [],
+    "trpo.bootstrap_truncated": True,               # the behaviour before the option existed
+    "trpo.obs_norm": False,
+    "trpo.obs_norm_clip": 10.0,
+    "trpo.critic_time": False,
+}
+
+
+def upgrade_config(config: Mapping[str, Any]) -> dict[str, Any]:
+    """A saved run config in today's layout (:data:`CONFIG_MOVES`, then :data:`CONFIG_ADDED` for absent keys).
+
+    A config already in today's layout comes back unchanged."""
+    flat = flatten_config(config)
+    moved: dict[str, Any] = {}
+    for key, v in flat.items():
+        for old, new in CONFIG_MOVES.items():
+            if key == old or key.startswith(old + "."):
+                key = new + key[len(old):]
+                break
+        moved[key] = v
+    for key, v in CONFIG_ADDED.items():
+        moved.setdefault(key, v)
+    return unflatten_config(moved)
+
+
 def config_differences(saved: Mapping[str, Any], new: Mapping[str, Any], ignore: set[str] = frozenset(),
                        added: Mapping[str, Any] | None = None) -> list[str]:
     """The dotted keys whose values differ between two resolved configs (or exist in one only), minus ``ignore``.
@@ -230,13 +276,13 @@ def load_policy(run_dir: str | os.PathLike, file: str = "final_policy.pt"):
     import yaml
 
     from torchrl_fpo.envs import make_env
-    from torchrl_fpo.models import make_actor
+    from torchrl_fpo.models import make_actor, make_obs_norm
 
     run_dir = Path(run_dir)
     for needed in ("config.yaml", file):
         if not (run_dir / needed).is_file():
             raise FileNotFoundError(f"run_dir {run_dir} has no {needed} (a run folder written by recipes/train.py)")
-    config = yaml.safe_load((run_dir / "config.yaml").read_text())
+    config = upgrade_config(yaml.safe_load((run_dir / "config.yaml").read_text()))
     import importlib
 
     for module in config.get("imports") or []:  # where the run's task was registered
@@ -247,7 +293,9 @@ def load_policy(run_dir: str | os.PathLike, file: str = "final_policy.pt"):
             options[layout] = 1
     env, _ = make_env(config["env"]["name"], 1, **options)
     try:
-        actor = make_actor(env, **config["env"]["policy"])
+        trpo = config["trpo"]
+        actor = make_actor(env, **config["env"]["policy"], init_log_std=trpo["init_log_std"],
+                           obs_norm=make_obs_norm(env, trpo["obs_norm"], trpo["obs_norm_clip"]))
     finally:
         env.close()
     actor.load_state_dict(torch.load(run_dir / file, weights_only=True))

@@ -11,7 +11,9 @@ from torch import nn
 from torchrl.envs import EnvBase
 from torchrl.modules import MLP, IndependentNormal, ProbabilisticActor
 
-__all__ = ["ConcatMLP", "GaussianHead", "make_actor", "make_critic", "count_parameters"]
+from torchrl_fpo.normalization import RunningObservationNorm
+
+__all__ = ["ConcatMLP", "GaussianHead", "TimeToGo", "make_actor", "make_critic", "make_obs_norm", "count_parameters"]
 
 _ACTIVATIONS = {"tanh": nn.Tanh, "relu": nn.ReLU}
 
@@ -35,12 +37,15 @@ def make_actor(
     activation: str = "tanh",
     init_log_std: float = 0.0,
     obs_key: str = "observation",
+    obs_norm: nn.Module | None = None,
 ) -> ProbabilisticActor:
     """A Gaussian policy: an MLP for the mean and a state-independent log-std.
 
     The policy reads only ``obs_key`` (never ``"theta"``) and writes
     ``"loc"``, ``"scale"`` and ``"action"``. On the cliff walker with
-    ``hidden=(5, 5)`` it has 47 parameters, as in the paper.
+    ``hidden=(5, 5)`` it has 47 parameters, as in the paper. ``obs_norm`` (e.g. a
+    :class:`~torchrl_fpo.normalization.RunningObservationNorm`) is applied to the
+    observation before the MLP; it adds no trainable parameters.
     """
     spec = env.action_spec
     if not spec.dtype.is_floating_point or type(spec).__name__ not in ("Bounded", "Unbounded", "BoundedContinuous",
@@ -49,7 +54,9 @@ def make_actor(
                          f"{type(spec).__name__} of dtype {spec.dtype}")
     obs_dim = env.observation_spec[obs_key].shape[-1]
     act_dim = spec.shape[-1]
+    _check_norm(obs_norm, obs_dim, "obs_norm")
     net = nn.Sequential(
+        *([obs_norm] if obs_norm is not None else []),
         MLP(in_features=obs_dim, out_features=act_dim, num_cells=list(_check_hidden(hidden)),
             activation_class=_activation(activation)),
         AddStateIndependentNormalScale(act_dim, init_value=float(init_log_std)),
@@ -86,34 +93,95 @@ class GaussianHead(TensorDictModuleBase):
         return tensordict
 
 
+def _check_norm(norm, dim: int, name: str) -> None:
+    if norm is None:
+        return
+    if not isinstance(norm, nn.Module):
+        raise ValueError(f"{name} must be an nn.Module (e.g. RunningObservationNorm) or None, got {type(norm).__name__}")
+    if getattr(norm, "dim", dim) != dim:
+        raise ValueError(f"{name} normalises {norm.dim} features but the observation has {dim}")
+
+
 def make_critic(
     env: EnvBase,
     hidden: Sequence[int] = (64, 64),
     activation: str = "tanh",
     in_keys: Sequence[str] = ("observation", "theta"),
+    obs_norm: nn.Module | None = None,
+    time_horizon: int | None = None,
+    time_key: str = "step_count",
 ) -> TensorDictModule:
-    """A value MLP over the concatenation of ``in_keys`` (by default the observation and θ)."""
+    """A value MLP over the concatenation of ``in_keys`` (by default the observation and θ).
+
+    Args:
+        obs_norm: Applied to the ``"observation"`` input (the policy's normaliser, shared).
+        time_horizon: If given, the critic also reads ``time_key`` (the step index t within the
+            episode, e.g. from TorchRL's ``StepCounter``) as the feature ``(H − t) / H``: the
+            value of a finite-horizon return depends on the time left. Only the critic gets it.
+    """
     in_keys = list(in_keys)
+    if time_horizon is not None:
+        if isinstance(time_horizon, bool) or not isinstance(time_horizon, int) or time_horizon < 1:
+            raise ValueError(f"time_horizon must be a positive int (the episode length H) or None, got {time_horizon!r}")
+        if time_key in in_keys:
+            raise ValueError(f"in_keys already holds {time_key!r}; with time_horizon the critic adds it itself")
+        in_keys.append(time_key)
     spec = env.observation_spec
     missing = [k for k in in_keys if k not in spec.keys()]
     if missing:
-        raise ValueError(f"in_keys {missing} are not in the env's observation spec (has {list(spec.keys())})")
+        hint = " (append torchrl.envs.StepCounter() to the env for the time feature)" if time_key in missing else ""
+        raise ValueError(f"in_keys {missing} are not in the env's observation spec (has {list(spec.keys())}){hint}")
     in_dim = sum(spec[k].shape[-1] for k in in_keys)
-
-    net = ConcatMLP(in_dim, hidden, activation)
+    if obs_norm is not None:
+        if "observation" not in in_keys:
+            raise ValueError("obs_norm needs 'observation' among the critic's in_keys")
+        _check_norm(obs_norm, spec["observation"].shape[-1], "obs_norm")
+    transforms = [obs_norm if k == "observation" else None for k in in_keys]
+    if time_horizon is not None:
+        transforms[-1] = TimeToGo(time_horizon)
+    net = ConcatMLP(in_dim, hidden, activation, transforms if any(t is not None for t in transforms) else None)
     return TensorDictModule(net, in_keys=in_keys, out_keys=["state_value"])
 
 
-class ConcatMLP(nn.Module):
-    """An MLP on the concatenation of its inputs (cast to float32), one output."""
+class TimeToGo(nn.Module):
+    """Maps the step index t to the fraction of the episode left, ``(H − t) / H``."""
 
-    def __init__(self, in_dim: int, hidden: Sequence[int], activation: str = "tanh"):
+    def __init__(self, horizon: int):
+        super().__init__()
+        self.horizon = int(horizon)
+
+    def forward(self, t: torch.Tensor) -> torch.Tensor:
+        return (self.horizon - t.to(torch.float32)) / self.horizon
+
+    def extra_repr(self) -> str:
+        return f"horizon={self.horizon}"
+
+
+class ConcatMLP(nn.Module):
+    """An MLP on the concatenation of its inputs (cast to float32), one output.
+
+    ``transforms`` holds one module or ``None`` per input, applied to that input first.
+    """
+
+    def __init__(self, in_dim: int, hidden: Sequence[int], activation: str = "tanh", transforms=None):
         super().__init__()
         self.mlp = MLP(in_features=in_dim, out_features=1, num_cells=list(_check_hidden(hidden)),
                        activation_class=_activation(activation))
+        self.transforms = nn.ModuleList([t if t is not None else nn.Identity() for t in transforms or []])
 
     def forward(self, *xs: torch.Tensor) -> torch.Tensor:
+        if self.transforms:
+            xs = [t(x) for t, x in zip(self.transforms, xs)]
         return self.mlp(torch.cat([x.to(torch.float32) for x in xs], -1))
+
+
+def make_obs_norm(env: EnvBase, enabled: bool, clip: float = 10.0, obs_key: str = "observation"):
+    """A :class:`RunningObservationNorm` for the env's ``obs_key`` if ``enabled``, else ``None``."""
+    if not isinstance(enabled, bool):
+        raise ValueError(f"obs_norm must be a bool, got {enabled!r}")
+    if not enabled:
+        return None
+    return RunningObservationNorm(env.observation_spec[obs_key].shape[-1], in_key=obs_key, clip=clip)
 
 
 def count_parameters(module: nn.Module) -> int:

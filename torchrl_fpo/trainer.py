@@ -8,6 +8,7 @@
         advantages (GAE) on the whole batch
         policy batch = processor.process(batch, context_{n-1})   # reweight / filter (Enum, EPOpt, OFFER)
         π_n     = TRPO step on the policy batch; critic fitted on the whole batch
+        observation normalisers (if any) updated with the batch's observations
         J(π_n)  = ExpectedReturn(π_n)          → context_n   (every `eval_every` iterations and the last)
         schedule.observe(ψ_{n-1}, context_{n-1}, J(π_n))         (after each estimate)
 
@@ -31,6 +32,7 @@ from torchrl.envs.utils import ExplorationType
 from tqdm.auto import tqdm
 
 from torchrl_fpo.evaluation import ExpectedReturn, ExpectedReturnResult
+from torchrl_fpo.normalization import normalizers_of
 from torchrl_fpo.objectives import TRPOLoss
 from torchrl_fpo.protocols import SupportsEpisodeQuota, supports
 from torchrl_fpo.schedules import PsiSchedule, ScheduleContext
@@ -263,6 +265,8 @@ class FPOTrainer:
         torch.manual_seed(self.seed)
         self.critic_generator = torch.Generator().manual_seed(self.seed)
         self.collector = EpisodeBatchCollector(env, actor, batch_size, horizon)
+        # observation normalisers in the actor / critic: updated once per iteration, after the update
+        self.normalizers = normalizers_of(actor, loss.critic_network)
         self.history: list[dict] = []
         self.context: ScheduleContext | None = None
         self._env_steps = 0
@@ -321,6 +325,8 @@ class FPOTrainer:
         policy_batch = self.processor.process(batch, ctx)
         step = self.loss.actor_step(policy_batch)
         critic = self.loss.fit_critic(batch, generator=self.critic_generator)
+        for norm in self.normalizers:  # the next batch and the J-rollouts below see the new statistics
+            norm.update(batch.get(norm.in_key))
         t_update = time.perf_counter()
         self.sampler.unfix()
         evaluated = n % self.eval_every == 0 or n == self.iterations

@@ -16,7 +16,7 @@ from typing import Sequence
 import torch
 from torch import distributions as D
 
-__all__ = ["EnvVariable", "BetaVariable", "DiscreteVariable", "DiscreteSupport"]
+__all__ = ["EnvVariable", "BetaVariable", "DiscreteVariable", "ConstantVariable", "DiscreteSupport"]
 
 
 def _as_float_tensor(value, name: str) -> torch.Tensor:
@@ -294,6 +294,50 @@ class DiscreteVariable(EnvVariable):
 
     def __repr__(self):
         return f"DiscreteVariable(values={self._values.tolist()}, probs={self._probs.tolist()})"
+
+
+class ConstantVariable(EnvVariable):
+    """θ fixed at one value: a task without an environment variable (ψ is empty, ``psi_dim = 0``).
+
+    It lets the standard tasks run through the same loop, sampler and J estimator as the SRE tasks;
+    only the schedules that do not need a ψ to choose (Naive) make sense with it.
+    """
+
+    is_discrete = True
+    psi_dim = 0
+
+    def __init__(self, value: float = 0.0):
+        v = _as_float_tensor(value, "value")
+        if v.numel() != 1:
+            raise ValueError(f"value must be one number, got {v.tolist()}")
+        self._values = v.reshape(1)
+        self._probs = torch.ones(1, dtype=torch.float64)
+
+    @property
+    def prior(self):
+        return _DiscreteValues(self._values, self._probs)
+
+    def _proposal(self, psi):
+        return _DiscreteValues(self._values, self._probs)
+
+    @property
+    def psi_bounds(self):
+        return torch.zeros(2, 0, dtype=torch.float64)
+
+    @property
+    def true_psi(self):
+        return torch.zeros(0, dtype=torch.float64)
+
+    @property
+    def support(self):
+        return DiscreteSupport(self._values.clone(), self._probs.clone())
+
+    @property
+    def psi_names(self):
+        return []
+
+    def __repr__(self):
+        return f"ConstantVariable(value={self._values.item():g})"
 
 
 class _DiscreteValues(D.Distribution):

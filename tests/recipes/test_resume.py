@@ -178,10 +178,10 @@ def test_a_corrupt_checkpoint_is_skipped_with_a_warning(naive_reference, tmp_pat
 
 def test_a_different_config_is_refused_naming_the_keys(naive_reference, tmp_path):
     before = (naive_reference / "metrics.csv").read_text()
-    res = run_to_end(naive_reference, [*CASES["cliff-naive"], "eval.max_nodes=45", "env.trpo.max_kl=0.02"],
+    res = run_to_end(naive_reference, [*CASES["cliff-naive"], "eval.max_nodes=45", "trpo.max_kl=0.02"],
                      check=False)
     assert res.returncode != 0
-    assert "eval.max_nodes: 15 -> 45" in res.stderr and "env.trpo.max_kl: 0.01 -> 0.02" in res.stderr
+    assert "eval.max_nodes: 15 -> 45" in res.stderr and "trpo.max_kl: 0.01 -> 0.02" in res.stderr
     assert (naive_reference / "metrics.csv").read_text() == before
 
 

@@ -164,7 +164,7 @@ def test_multirun_resumes_into_a_fixed_sweep_dir(tmp_path):
                                               ("resume=maybe", "resume must be 'auto'"),
                                               ("checkpoint_every=-1", "checkpoint_every must be an int >= 0"),
                                               ("final_eval.rollouts_per_node=0", "rollouts_per_node must be a positive int"),
-                                              ("env.trpo.max_kl=nan", "max_kl must be a finite number > 0")])
+                                              ("trpo.max_kl=nan", "max_kl must be a finite number > 0")])
 def test_bad_options_are_named(tmp_path, override, message):
     cfg = _compose(["env=cliff_walker", "method=naive", f"output_dir={tmp_path}", *TINY, "iterations=1", override])
     with pytest.raises(ValueError, match=message.replace("(", r"\(").replace(")", r"\)")):

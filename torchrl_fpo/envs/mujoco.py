@@ -29,9 +29,9 @@ from torchrl.envs import EnvBase, ParallelEnv
 from torchrl.envs.batched_envs import _dispatch_caller_parallel
 
 from torchrl_fpo.rng import numpy_rng_state, set_numpy_rng_state
-from torchrl_fpo.variables import DiscreteVariable
+from torchrl_fpo.variables import ConstantVariable, DiscreteVariable
 
-__all__ = ["SRETask", "HalfCheetahSRE", "AntSRE", "MujocoSREEnv", "MujocoParallelEnv", "make_mujoco_env"]
+__all__ = ["SRETask", "StandardTask", "HalfCheetahSRE", "AntSRE", "MujocoSREEnv", "MujocoParallelEnv", "make_mujoco_env"]
 
 
 class SRETask(abc.ABC):
@@ -54,6 +54,24 @@ class SRETask(abc.ABC):
             action: The executed (clipped) actions, ``[n, action_dim]``.
             env_terminated: ``[n]`` bool, the gymnasium env's own termination.
         """
+
+
+@dataclass
+class StandardTask(SRETask):
+    """The gymnasium task itself: its own reward and termination, θ a constant 0 (no rare event).
+
+    ``StandardTask("HalfCheetah-v5")`` and ``StandardTask("Ant-v5")`` are the standard benchmarks,
+    stepped by the same batched env as the SRE tasks (directly; another gymnasium MuJoCo task whose
+    ``info`` reports ``"x_velocity"`` runs through gymnasium's own ``step``).
+    """
+
+    env_id: str = "HalfCheetah-v5"
+
+    def variable(self):
+        return ConstantVariable(0.0)
+
+    def reward(self, theta, x_velocity, action, env_reward, env_terminated):
+        return np.asarray(env_reward, dtype=np.float64), np.asarray(env_terminated, dtype=bool)
 
 
 @dataclass

@@ -8,7 +8,7 @@ from typing import Any, Callable
 from torchrl.envs import EnvBase, TransformedEnv
 
 from torchrl_fpo.envs.cliff_walker import CliffWalkerEnv
-from torchrl_fpo.envs.mujoco import AntSRE, HalfCheetahSRE, make_mujoco_env
+from torchrl_fpo.envs.mujoco import AntSRE, HalfCheetahSRE, StandardTask, make_mujoco_env
 from torchrl_fpo.transforms import SampleEnvVariable
 from torchrl_fpo.variables import BetaVariable, EnvVariable
 
@@ -88,6 +88,13 @@ register_env(EnvSpec("half_cheetah_sre", _mujoco_builder(_half_cheetah_task),
 register_env(EnvSpec("ant_sre", _mujoco_builder(_ant_task), lambda **o: _ant_task(**o).variable(),
                      dict(penalty=50_000.0, speed_threshold=2.0, rare_prob=0.05, horizon=500, num_workers=1,
                           num_threads=1, num_processes=1)))
+
+
+_STANDARD_DEFAULTS = dict(horizon=1000, num_workers=1, num_threads=1, num_processes=1)
+register_env(EnvSpec("half_cheetah", _mujoco_builder(lambda **_: StandardTask("HalfCheetah-v5")),
+                     lambda **_: StandardTask("HalfCheetah-v5").variable(), dict(_STANDARD_DEFAULTS)))
+register_env(EnvSpec("ant", _mujoco_builder(lambda **_: StandardTask("Ant-v5")),
+                     lambda **_: StandardTask("Ant-v5").variable(), dict(_STANDARD_DEFAULTS)))
 
 
 def make_base_env(name: str, batch_size: int = 1, *, seed: int | None = None, **options) -> tuple[EnvBase, EnvVariable]:

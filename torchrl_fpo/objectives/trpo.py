@@ -55,6 +55,11 @@ class TRPOLoss(LossModule):
         cg_iters, cg_damping: Conjugate-gradient iterations and damping.
         backtrack_ratio, max_backtracks: Line search shrink factor and tries.
         gamma, lmbda: Discount and GAE λ.
+        bootstrap_truncated: Whether a truncated (time-limit, not terminated) transition
+            bootstraps from the critic's value of its next state. ``True`` treats the time
+            limit as an interruption of an unending task; ``False`` treats it as the end of
+            the objective, which is right where J is the sum of rewards up to the horizon
+            (every task here): the return after the horizon is zero, not V(s_H).
         normalize_advantage: Centre and scale advantages per batch (rllab's ``center_adv``).
         critic_lr, critic_epochs, critic_minibatch: The critic's Adam fit per batch.
     """
@@ -85,6 +90,7 @@ class TRPOLoss(LossModule):
         max_backtracks: int = 15,
         gamma: float = 0.99,
         lmbda: float = 1.0,
+        bootstrap_truncated: bool = True,
         normalize_advantage: bool = True,
         critic_lr: float = 1e-3,
         critic_epochs: int = 5,
@@ -113,6 +119,8 @@ class TRPOLoss(LossModule):
             raise ValueError(f"gamma must lie in (0, 1], got {gamma}")
         if not 0 <= lmbda <= 1:
             raise ValueError(f"lmbda must lie in [0, 1], got {lmbda}")
+        if not isinstance(bootstrap_truncated, bool):
+            raise ValueError(f"bootstrap_truncated must be a bool, got {bootstrap_truncated!r}")
         if "theta" in [k if isinstance(k, str) else k[-1] for k in actor_network.in_keys]:
             raise ValueError("actor_network must not read 'theta': the policy never sees the environment variable")
         super().__init__()
@@ -125,6 +133,7 @@ class TRPOLoss(LossModule):
         self.max_backtracks = max_backtracks
         self.gamma = float(gamma)
         self.lmbda = float(lmbda)
+        self.bootstrap_truncated = bootstrap_truncated
         self.normalize_advantage = normalize_advantage
         self.critic_epochs = critic_epochs
         self.critic_minibatch = critic_minibatch
@@ -146,7 +155,7 @@ class TRPOLoss(LossModule):
 
     def __repr__(self) -> str:
         return (f"{type(self).__name__}(max_kl={self.max_kl}, cg_iters={self.cg_iters}, cg_damping={self.cg_damping}, "
-                f"gamma={self.gamma}, lmbda={self.lmbda}, critic_epochs={self.critic_epochs}, "
+                f"gamma={self.gamma}, lmbda={self.lmbda}, bootstrap_truncated={self.bootstrap_truncated}, critic_epochs={self.critic_epochs}, "
                 f"critic_minibatch={self.critic_minibatch})")
 
     # -- value estimation -----------------------------------------------------------
@@ -158,7 +167,8 @@ class TRPOLoss(LossModule):
                 value=self.tensor_keys.value,
                 reward=self.tensor_keys.reward,
                 done=self.tensor_keys.done,
-                terminated=self.tensor_keys.terminated,
+                # without bootstrapping at truncation every episode end is terminal for GAE
+                terminated=self.tensor_keys.terminated if self.bootstrap_truncated else self.tensor_keys.done,
             )
 
     def make_value_estimator(self, value_type: ValueEstimators = None, **hyperparams):
@@ -182,7 +192,7 @@ class TRPOLoss(LossModule):
 
         Works on ``[N]`` (trajectories concatenated, ``traj_format="cat"``) and
         ``[B, T]`` batches; a transition that is truncated (not terminated)
-        bootstraps from the value of its next state.
+        bootstraps from the value of its next state if ``bootstrap_truncated``.
         """
         vkey = self.tensor_keys.value
         tensordict.set(vkey, self.value(tensordict))

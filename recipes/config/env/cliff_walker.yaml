@@ -1,4 +1,6 @@
 # Cliff walker: θ ~ Beta(2, 1), cliff at 1 + θ, fall reward -5000.
+defaults:
+  - override /trpo@_global_.trpo: rllab   # the paper's TRPO settings (see recipes/config/trpo/)
 name: cliff_walker
 horizon: 500
 iterations: 500
@@ -14,19 +16,7 @@ options:                  # passed to torchrl_fpo.envs.make_env
 policy:
   hidden: [5, 5]          # 47 parameters, as in the paper
   activation: tanh
-  init_log_std: 0.0
 critic:
   hidden: [64, 64]
   activation: tanh
   in_keys: [observation, theta]
-trpo:
-  max_kl: 0.01
-  cg_iters: 10
-  cg_damping: 0.1
-  backtrack_ratio: 0.8
-  max_backtracks: 15
-  gamma: 0.99
-  lmbda: 1.0
-  critic_lr: 0.001
-  critic_epochs: 5
-  critic_minibatch: 256

@@ -20,19 +20,7 @@ eval_options:               # J-estimation envs: one process, so every rollout i
 policy:
   hidden: [100, 100]
   activation: relu
-  init_log_std: 0.0
 critic:
   hidden: [100, 100]
   activation: relu
   in_keys: [observation, theta]
-trpo:
-  max_kl: 0.01
-  cg_iters: 10
-  cg_damping: 0.1
-  backtrack_ratio: 0.8
-  max_backtracks: 15
-  gamma: 0.99
-  lmbda: 1.0
-  critic_lr: 0.001
-  critic_epochs: 5
-  critic_minibatch: 256
