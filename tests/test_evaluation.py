@@ -169,7 +169,7 @@ def test_common_random_numbers_on_the_cliff_walker():
 
 
 def test_cliff_walker_threshold_policy_reference():
-    """SPEC §3.1: 'go right while s < 1' reaches J ≈ 475 (numpy simulation)."""
+    """The cliff walker: 'go right while s < 1' reaches J ≈ 475 (numpy simulation)."""
 
     def threshold(td):
         return td.set("action", torch.where(td["observation"] < 1.0, 1.0, -1.0))

@@ -262,3 +262,85 @@ def test_an_actor_for_another_observation_size_is_named():
     with pytest.raises(ValueError, match=r"actor cannot act on this env's observations \{'observation': \(4, 1\)\}"):
         FPOTrainer(env=env, actor=wrong, loss=TRPOLoss(wrong, critic), schedule=RandomSchedule(var), evaluator=ev,
                    iterations=1, batch_size=240, horizon=60, progress=False)
+
+
+def _normalised_parts(seed=0, rows=4, horizon=60):
+    from torchrl_fpo.normalization import RunningObservationNorm
+
+    torch.manual_seed(seed)
+    env, var = make_env("cliff_walker", rows, seed=seed, horizon=horizon)
+    norm = RunningObservationNorm(env.observation_spec["observation"].shape[-1])
+    actor = make_actor(env, obs_norm=norm)
+    critic = make_critic(env, obs_norm=norm, time_horizon=horizon)
+    ev = ExpectedReturn(lambda b: CliffWalkerEnv(b, horizon=horizon, seed=1), var, max_steps=horizon,
+                        max_nodes=15, seed=3)
+    return env, var, actor, critic, ev, norm
+
+
+def test_observation_statistics_are_frozen_within_a_batch_and_updated_once_after_it():
+    env, var, actor, critic, ev, norm = _normalised_parts()
+    loss = TRPOLoss(actor, critic, bootstrap_truncated=False)
+    tr = FPOTrainer(env=env, actor=actor, loss=loss, schedule=RandomSchedule(var, seed=0), evaluator=ev,
+                    iterations=2, batch_size=240, horizon=60, progress=False)
+    assert tr.normalizers == [norm]  # the one instance the actor and critic share
+    seen: list = []
+    norm.register_forward_hook(lambda m, args, out: seen.append(int(m.count)))
+    batches = []
+
+    def marked(name, fn):
+        def call(*a, **k):
+            seen.append(name)
+            out = fn(*a, **k)
+            if name == "collect":
+                batches.append(out)
+            return out
+        return call
+
+    tr.collector.collect = marked("collect", tr.collector.collect)
+    loss.actor_step = marked("actor_step", loss.actor_step)
+    loss.fit_critic = marked("fit_critic", loss.fit_critic)
+    tr.evaluator = marked("evaluate", tr.evaluator)
+
+    def phases():  # the statistics' sample counts seen in each phase of the iteration
+        out, name = {}, None
+        for x in seen:
+            if isinstance(x, str):
+                name = x
+            else:
+                out.setdefault(name, set()).add(x)
+        seen.clear()
+        return out
+
+    tr.start()  # J(π_0): identity statistics
+    assert phases() == {"evaluate": {0}}
+    tr.step()
+    n1 = batches[0].shape[0]
+    # collection, the policy step and the critic fit saw the statistics before the batch; the
+    # J-rollouts of π_1 saw them with the batch merged in
+    assert phases() == {"collect": {0}, "actor_step": {0}, "fit_critic": {0}, "evaluate": {n1}}
+    obs = batches[0]["observation"].double()
+    assert torch.allclose(norm.mean, obs.mean(0)) and torch.allclose(norm.var, obs.var(0, unbiased=False))
+    tr.step()
+    n2 = batches[1].shape[0]
+    assert phases() == {"collect": {n1}, "actor_step": {n1}, "fit_critic": {n1}, "evaluate": {n1 + n2}}
+    # the statistics are part of the saved state (the actor's buffers, inside the loss)
+    counts = [v for k, v in tr.loss.state_dict().items() if k.startswith("actor_network.") and k.endswith(".count")]
+    assert counts == [torch.tensor(n1 + n2, dtype=torch.float64)]
+    tr.shutdown()
+
+
+def test_the_time_feature_reaches_only_the_critic():
+    env, var, actor, critic, ev, norm = _normalised_parts()
+    assert "step_count" not in [k if isinstance(k, str) else k[-1] for k in actor.in_keys]
+    assert critic.in_keys == ["observation", "theta", "step_count"]
+    td = env.fake_tensordict()[0:1].clone()
+    td["observation"] = torch.full_like(td["observation"], 0.3)
+    values, actions = [], []
+    for t in (0, 30, 59):
+        td["step_count"] = torch.full_like(td["step_count"], t)
+        values.append(critic(td.clone())["state_value"].item())
+        actions.append(actor.module[0](td.clone())["loc"].clone())
+    assert len(set(values)) == 3  # the critic's value depends on the time left
+    assert all(torch.equal(a, actions[0]) for a in actions)  # the policy's does not
+    with pytest.raises(ValueError, match="StepCounter"):  # an env that does not count its steps
+        make_critic(env, in_keys=["observation"], time_horizon=60, time_key="no_such_key")

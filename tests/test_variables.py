@@ -90,3 +90,21 @@ def test_discrete_many_values():
 def test_discrete_bad_constructor(kw, match):
     with pytest.raises(ValueError, match=match):
         DiscreteVariable(**kw)
+
+
+def test_constant_variable_has_no_psi_and_one_value():
+    from torchrl_fpo.variables import ConstantVariable
+
+    var = ConstantVariable(3.0)
+    assert var.psi_dim == 0 and var.psi_names == [] and var.true_psi.shape == (0,)
+    assert var.psi_bounds.shape == (2, 0)
+    assert torch.equal(var.validate_psi([]), torch.zeros(0, dtype=torch.float64))
+    theta = var.sample(var.true_psi, (4,), generator=torch.Generator().manual_seed(0))
+    assert theta.shape == (4, 1) and (theta == 3.0).all()
+    assert var.support.values.tolist() == [3.0] and var.support.probs.tolist() == [1.0]
+    with pytest.raises(ValueError, match="must have shape"):
+        var.validate_psi([0.5])
+    with pytest.raises(ValueError, match="one number"):
+        ConstantVariable([1.0, 2.0])
+    with pytest.raises(ValueError, match="must take values in"):
+        var.validate_theta(torch.tensor([[2.0]]))

@@ -106,7 +106,7 @@ def test_joint_h2_is_one_minus_the_product_of_per_dimension_coefficients(grad):
     x1, x2 = _random_fgp(6, 5, 7), _random_fgp(4, 5, 8)
     x1.requires_grad_(grad)
     args = (x1[:, None, :5], x1[:, None, 5:], x2[None, :, :5], x2[None, :, 5:])
-    reference = 1.0 - torch.exp(hellinger_log_bc(*args)).prod(-1)  # the SPEC's formula, term by term
+    reference = 1.0 - torch.exp(hellinger_log_bc(*args)).prod(-1)  # the kernel's formula, term by term
     h2 = hellinger_squared(*args)
     assert torch.allclose(h2, reference, atol=1e-12)
     if grad:

@@ -1,4 +1,4 @@
-"""The MuJoCo SRE tasks on short real rollouts (SPEC §3.2, §3.3)."""
+"""The MuJoCo SRE tasks on short real rollouts (the paper's appendix: HalfCheetah and Ant SRE)."""
 
 import gymnasium as gym
 import numpy as np
@@ -406,3 +406,22 @@ def test_state_dict_restores_the_row_seeds():
         other.set_extra_state({"rng": state["_extra_state"]["rng"]})
     env.close()
     other.close()
+
+
+@pytest.mark.parametrize("env_id", ["HalfCheetah-v5", "Ant-v5"])
+def test_standard_task_is_gymnasiums_own_reward_and_termination(env_id):
+    from torchrl_fpo.envs.mujoco import StandardTask
+
+    env = MujocoSREEnv(StandardTask(env_id), 1, horizon=80, seed=5)
+    td = _rollout(env, [0.0], 80, seed=1)
+    ref = gym.make(env_id).unwrapped
+    seed = int(np.random.default_rng(5).integers(0, 2**31 - 1, size=1)[0])
+    obs, _ = ref.reset(seed=seed)
+    assert np.allclose(td["observation"][0, 0].numpy(), obs, atol=1e-6)
+    for t in range(80):
+        obs, r, term, _, _ = ref.step(np.clip(td["action"][0, t].double().numpy(), -1, 1))
+        assert td["next", "reward"][0, t].item() == pytest.approx(r, rel=1e-5, abs=1e-4)
+        assert bool(td["next", "terminated"][0, t]) == term
+        if term:
+            break
+    check_env_specs(env)

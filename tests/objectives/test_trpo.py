@@ -117,6 +117,44 @@ def test_gae_on_concatenated_trajectories():
     assert torch.allclose(td["advantage"].squeeze(-1), expected - 2, atol=1e-5)
 
 
+
+def test_without_bootstrapping_a_truncated_episode_ends_at_the_horizon():
+    """bootstrap_truncated=False: the same batch as above, but the truncated trajectory's last step
+    is terminal (the return after the horizon is 0, not V)."""
+    env, _, actor, critic = _setup()
+    loss = TRPOLoss(actor, critic, gamma=0.9, lmbda=1.0, bootstrap_truncated=False)
+    torch.nn.init.zeros_(critic.module.mlp[-1].weight)
+    torch.nn.init.constant_(critic.module.mlp[-1].bias, 0.5)
+    loss.value_loc.fill_(1.0)
+    loss.value_scale.fill_(2.0)  # V ≡ 2
+    r = torch.tensor([1.0, 2.0, 3.0, 4.0, 5.0])
+    done = torch.tensor([False, False, True, False, True])
+    term = torch.tensor([False, False, True, False, False])
+    N = 5
+    td = TensorDict({
+        "observation": torch.zeros(N, 1), "theta": torch.zeros(N, 1),
+        "next": {"observation": torch.zeros(N, 1), "theta": torch.zeros(N, 1), "reward": r.unsqueeze(-1),
+                 "done": done.unsqueeze(-1), "terminated": term.unsqueeze(-1)},
+    }, [N])
+    loss.compute_advantage(td)
+    g = 0.9
+    expected = torch.tensor([1 + g * 2 + g * g * 3, 2 + g * 3, 3.0, 4 + g * 5, 5.0])
+    assert torch.allclose(td["value_target"].squeeze(-1), expected, atol=1e-5)
+    assert torch.equal(td["next", "terminated"].squeeze(-1), term)  # the batch itself is unchanged
+    # GAE λ < 1 on the same batch, by the recursion A_t = δ_t + γλ A_{t+1} within each trajectory
+    loss = TRPOLoss(actor, critic, gamma=0.9, lmbda=0.5, bootstrap_truncated=False)
+    loss.value_loc.fill_(1.0)
+    loss.value_scale.fill_(2.0)
+    loss.compute_advantage(td)
+    v, lam = 2.0, 0.5
+    adv = [0.0] * N
+    for t in reversed(range(N)):
+        last = bool(done[t])
+        delta = r[t].item() + (0.0 if last else g * v) - v
+        adv[t] = delta + (0.0 if last else g * lam * adv[t + 1])
+    assert torch.allclose(td["advantage"].squeeze(-1), torch.tensor(adv), atol=1e-5)
+
+
 def test_critic_fits_standardised_targets():
     """Targets of a large scale that depend on the observation and θ: the fit must explain them."""
     env, _, actor, critic = _setup()
@@ -156,6 +194,7 @@ def test_trpo_learns_the_nosre_cliff_walker():
     (dict(max_kl=0.0), "max_kl"), (dict(cg_iters=0), "cg_iters"), (dict(backtrack_ratio=1.0), "backtrack_ratio"),
     (dict(gamma=1.5), "gamma"), (dict(lmbda=-0.1), "lmbda"), (dict(critic_lr=-1.0), "critic_lr"),
     (dict(max_backtracks=2.5), "max_backtracks"), (dict(cg_damping=-1.0), "cg_damping"),
+    (dict(bootstrap_truncated=1), "bootstrap_truncated must be a bool"),
 ])
 def test_bad_arguments(kw, match):
     env, _, actor, critic = _setup()
@@ -183,7 +222,7 @@ def test_missing_advantage_is_explained():
 
 @pytest.mark.slow
 def test_trpo_full_horizon_nosre_reaches_400():
-    """Full horizon, full batch (SPEC sizes): J > 400 within 20 iterations (measured: 501 at iteration 7)."""
+    """Full horizon, full batch (the paper's sizes): J > 400 within 20 iterations (measured: 501 at iteration 7)."""
     torch.manual_seed(0)
     env, var = make_env("cliff_walker_nosre", 20, seed=0)
     actor, critic = make_actor(env), make_critic(env)

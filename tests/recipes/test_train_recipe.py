@@ -25,18 +25,18 @@ def _compose(overrides):
         return compose(config_name="train", overrides=overrides)
 
 
-def _check_run(run_dir: Path, env: str, method: str, psi_cols):
+def _check_run(run_dir: Path, env: str, method: str, psi_cols, iterations=2):
     with open(run_dir / "metrics.csv") as f:
         rows = list(csv.DictReader(f))
-    assert len(rows) == 2
+    assert len(rows) == iterations
     for key in REQUIRED_METRICS + psi_cols:
         assert key in rows[0], key
         float(rows[0][key])
     summary = json.loads((run_dir / "summary.json").read_text())
     for key in REQUIRED_SUMMARY:
         assert key in summary, key
-    assert summary["env"] == env and summary["method"] == method and summary["iterations"] == 2
-    assert summary["env_steps"] == int(rows[-1]["env_steps"]) >= 2 * 600
+    assert summary["env"] == env and summary["method"] == method and summary["iterations"] == iterations
+    assert summary["env_steps"] == int(rows[-1]["env_steps"]) >= iterations * 600
     assert summary["config"]["env"]["horizon"] == 100
     assert (run_dir / "logs" / "scalars" / "J.csv").exists()  # TorchRL's CSV logger
     return rows, summary
@@ -80,7 +80,8 @@ def test_fpo_recipes_run(tmp_path, method):
 
 
 @pytest.mark.parametrize("env,method,workers", [("half_cheetah_sre", "naive", 1), ("half_cheetah_sre", "enum", 2),
-                                                ("ant_sre", "random", 1), ("ant_sre", "fpo_ucb_s", 1)])
+                                                ("ant_sre", "random", 1), ("ant_sre", "fpo_ucb_s", 1),
+                                                ("half_cheetah_sre", "epopt", 1)])
 def test_mujoco_recipes_run(tmp_path, env, method, workers):
     cfg = _compose([f"env={env}", f"method={method}", f"output_dir={tmp_path}", "iterations=2", "batch_size=80",
                     "num_envs=4", "env.horizon=20", f"env.options.num_workers={workers}", "progress=false",
@@ -93,6 +94,9 @@ def test_mujoco_recipes_run(tmp_path, env, method, workers):
     assert psi_col in rows[0]
     if method == "enum":
         assert float(rows[0]["enum_steps_theta2"]) == float(rows[0]["enum_steps_theta4"]) == 40.0
+    if method == "epopt":  # HalfCheetah's default: the upper tail, ε = 0.8
+        assert summary["config"]["method"]["processor"]["tail"] == "upper"
+        assert summary["config"]["method"]["epsilon"] == 0.8
     assert summary["policy_parameters"] > 10_000  # the (100, 100) policy
     values = ("2", "4") if env == "half_cheetah_sre" else ("0", "1")
     for v in values:  # per-θ diagnostics, every iteration and in the summary
@@ -103,6 +107,15 @@ def test_mujoco_recipes_run(tmp_path, env, method, workers):
     p_rare = 0.02 if env == "half_cheetah_sre" else 0.05
     J = (1 - p_rare) * summary[f"final_R_theta_{values[0]}"] + p_rare * summary[f"final_R_theta_{values[1]}"]
     assert J == pytest.approx(summary["final_J"], rel=1e-6, abs=1e-6)
+
+
+def test_epopt_recipe_on_the_cliff_walker_keeps_the_lower_tail_after_its_warmup(tmp_path):
+    cfg = _compose(["method=epopt", f"output_dir={tmp_path}", *TINY, "iterations=3", "method.processor.warmup=1"])
+    summary = train.run(cfg, tmp_path)
+    rows, _ = _check_run(tmp_path, "cliff_walker", "epopt", ["psi_alpha", "psi_beta"], iterations=3)
+    assert float(rows[0]["epopt_kept_fraction"]) == 1.0 and float(rows[2]["epopt_kept_fraction"]) < 1.0
+    assert summary["config"]["method"]["processor"] == {"_target_": "torchrl_fpo.baselines.EPOpt", "epsilon": 0.2,
+                                                       "tail": "lower", "warmup": 1}
 
 
 def test_eval_every(tmp_path):

@@ -4,6 +4,9 @@ horizon: 500
 iterations: 1000
 batch_size: 12500
 num_envs: 25                # rows (12,500 / 500); a multiple of options.num_workers
+epopt:                      # EPOpt here keeps the top 20 % (the rare event is a bonus), as the paper did
+  epsilon: 0.8
+  tail: upper
 ucb_fit_max_points: 200     # FPO-UCB fits its GP hyperparameters on the most recent 200 points: at 1000
                             # iterations the full fit grew to seconds per iteration (benchmarks/bo_scaling.py)
 options:                    # passed to torchrl_fpo.envs.make_env

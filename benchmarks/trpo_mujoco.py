@@ -1,0 +1,289 @@
+"""Our TRPO against sb3-contrib's on the standard MuJoCo tasks, one sweep, one machine, one commit.
+
+    python benchmarks/trpo_mujoco.py --tasks HalfCheetah-v5 Ant-v5 --seeds 0 1 2 --steps 1000000 --jobs 2
+
+Systems, each trained for ``--steps`` env steps, one torch thread, one process per run:
+- ``ours``: ``recipes/train.py env=<half_cheetah|ant> method=naive`` with the default ``trpo`` group
+  (observation normalisation, a critic that sees the time left, GAE λ 0.95, no bootstrap at the
+  horizon), stepped by our batched MuJoCo env, in the recipe's own loop (``FPOTrainer``);
+- ``ours_rllab``: the same with ``trpo=rllab`` (the paper's settings);
+- ``sb3``: sb3-contrib's ``TRPO`` with rl-zoo's MuJoCo hyperparameters (``VecNormalize`` of
+  observations and rewards, 2 envs × 1,024 steps per update, GAE λ 0.95, 20 critic epochs of
+  minibatch 128 at lr 1e-3, 25 CG steps, damping 0.1, target KL 0.04 on HalfCheetah and 0.01 on Ant;
+  its default 64×64 tanh networks).
+
+One evaluation protocol for every system: every ``--eval-every`` env steps and at the end, the
+deterministic policy (the Gaussian's mean, clipped to the action space; sb3: ``predict(...,
+deterministic=True)`` on the normalised observation) runs 10 episodes of the gymnasium env (its own
+1,000-step limit) from fixed seeds; the score is the mean episode return. The evaluation's time is
+excluded from the wall time, which is the training process's own time (collection and updates, and
+for ours the recipe's J estimates). Steps/s = env steps / wall time.
+
+Each run writes ``<out>/<task>/<system>/seed<k>.json``; a finished run is kept, an unfinished one
+restarts. The report (``<out>.md``, learning-curve plots ``<out>_<task>.png``: median and
+quartiles over seeds) covers every run present.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import shlex
+import subprocess
+import sys
+import time
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import torch
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "recipes"))
+
+from torchrl_fpo.checkpoint import provenance  # noqa: E402
+
+TASKS = {"HalfCheetah-v5": "half_cheetah", "Ant-v5": "ant"}
+SYSTEMS = ("ours", "ours_rllab", "sb3")
+EVAL_EPISODES = 10
+EVAL_SEED = 1_000_000  # episode k of an evaluation starts from seed EVAL_SEED + k, for every system
+
+
+def evaluate(act, env_id: str) -> float:
+    """Mean return of ``EVAL_EPISODES`` episodes of ``act(obs) -> action`` (clipped to the action space)."""
+    env = gym.make(env_id)
+    low, high = env.action_space.low, env.action_space.high
+    total = 0.0
+    for k in range(EVAL_EPISODES):
+        obs, _ = env.reset(seed=EVAL_SEED + k)
+        done = False
+        while not done:
+            obs, r, term, trunc, _ = env.step(np.clip(act(obs), low, high))
+            total += float(r)
+            done = term or trunc
+    env.close()
+    return total / EVAL_EPISODES
+
+
+class _Curve:
+    """Evaluations at every ``every`` env steps, their time kept apart from the training time."""
+
+    def __init__(self, env_id: str, every: int):
+        self.env_id, self.every = env_id, every
+        self.points: list[tuple[int, float]] = []
+        self.eval_s = 0.0
+        self.next = every
+
+    def maybe(self, steps: int, act, final: bool = False) -> None:
+        if steps >= self.next or final:
+            t = time.perf_counter()
+            self.points.append((int(steps), evaluate(act, self.env_id)))
+            self.eval_s += time.perf_counter() - t
+            while self.next <= steps:
+                self.next += self.every
+
+
+def train_ours(env_id: str, seed: int, steps: int, every: int, rllab: bool) -> dict:
+    from hydra import compose, initialize_config_dir
+    from omegaconf import OmegaConf
+    import train
+
+    task = TASKS[env_id]
+    with initialize_config_dir(config_dir=str(ROOT / "recipes" / "config"), version_base="1.3"):
+        probe = compose(config_name="train", overrides=[f"env={task}"])
+        iterations = 2 * math.ceil(steps / int(probe.batch_size))  # an upper bound: the loop stops at `steps`
+        cfg = compose(config_name="train", overrides=[
+            f"env={task}", "method=naive", f"seed={seed}", f"iterations={iterations}", f"eval_every={iterations}",
+            "progress=false", "threads=1", "output_dir=unused", *(["trpo=rllab"] if rllab else [])])
+    built = train.build(cfg)
+    trainer, actor = built.trainer, built.actor
+    head = actor.module[0]  # writes the Gaussian's loc / scale
+
+    def act(obs):
+        with torch.no_grad():
+            td = {"observation": torch.as_tensor(obs, dtype=torch.float32).unsqueeze(0)}
+            from tensordict import TensorDict
+            return head(TensorDict(td, [1]))["loc"][0].numpy().astype(np.float64)
+
+    curve = _Curve(env_id, every)
+    start = time.perf_counter()
+    trainer.start()
+    env_steps = 0
+    while env_steps < steps:
+        row = trainer.step()
+        env_steps = row["env_steps"]
+        curve.maybe(env_steps, act)
+    wall = time.perf_counter() - start - curve.eval_s
+    if not curve.points or curve.points[-1][0] != env_steps:
+        curve.maybe(env_steps, act, final=True)
+    trainer.shutdown()
+    return {"env_steps": env_steps, "iterations": trainer.iteration, "wall_s": wall, "curve": curve.points,
+            "config": {"trpo": OmegaConf.to_container(cfg.trpo), "batch_size": int(cfg.batch_size),
+                       "num_envs": int(cfg.num_envs), "policy": OmegaConf.to_container(cfg.env.policy),
+                       "critic": OmegaConf.to_container(cfg.env.critic)}}
+
+
+def sb3_hyperparameters(env_id: str) -> dict:
+    """rl-zoo's TRPO settings for the MuJoCo tasks (its hyperparams/trpo.yml, the v4 entries)."""
+    return dict(n_envs=2, n_steps=1024, batch_size=128, gamma=0.99, gae_lambda=0.95, sub_sampling_factor=1,
+                cg_max_steps=25, cg_damping=0.1, n_critic_updates=20, learning_rate=1e-3,
+                target_kl=0.04 if env_id.startswith("HalfCheetah") else 0.01, normalize=True)
+
+
+def train_sb3(env_id: str, seed: int, steps: int, every: int) -> dict:
+    from sb3_contrib import TRPO
+    from stable_baselines3.common.callbacks import BaseCallback
+    from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    hp = sb3_hyperparameters(env_id)
+    env = VecNormalize(make_vec_env(env_id, n_envs=hp["n_envs"], seed=seed), gamma=hp["gamma"])
+    kwargs = {k: v for k, v in hp.items() if k not in ("n_envs", "normalize")}
+    model = TRPO("MlpPolicy", env, seed=seed, device="cpu", verbose=0, **kwargs)
+    curve = _Curve(env_id, every)
+
+    def act(obs):
+        a, _ = model.predict(env.normalize_obs(obs[None]), deterministic=True)
+        return a[0]
+
+    class Evaluate(BaseCallback):
+        def _on_step(self) -> bool:
+            curve.maybe(self.num_timesteps, act)
+            return True
+
+    start = time.perf_counter()
+    model.learn(total_timesteps=steps, callback=Evaluate())
+    wall = time.perf_counter() - start - curve.eval_s
+    if not curve.points or curve.points[-1][0] != model.num_timesteps:
+        curve.maybe(model.num_timesteps, act, final=True)
+    env.close()
+    return {"env_steps": int(model.num_timesteps), "iterations": int(model.num_timesteps // (hp["n_envs"] * hp["n_steps"])),
+            "wall_s": wall, "curve": curve.points, "config": hp}
+
+
+def one(env_id: str, system: str, seed: int, steps: int, every: int, path: Path) -> None:
+    torch.set_num_threads(1)
+    torch.manual_seed(seed)
+    if system == "sb3":
+        res = train_sb3(env_id, seed, steps, every)
+    else:
+        res = train_ours(env_id, seed, steps, every, rllab=system == "ours_rllab")
+    res.update(task=env_id, system=system, seed=seed, final_return=res["curve"][-1][1],
+               steps_per_s=res["env_steps"] / res["wall_s"], budget=steps)
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps(res, indent=1))
+    os.replace(tmp, path)
+
+
+def _load(out: Path) -> list[dict]:
+    return [json.loads(p.read_text()) for p in sorted(out.glob("*/*/seed*.json"))]
+
+
+def report(out: Path, command: str) -> str:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    runs = _load(out)
+    prov = provenance(ROOT)
+    lines = [
+        "# TRPO on the standard MuJoCo tasks: ours against sb3-contrib",
+        "",
+        f"Generated by `{command}` at commit `{prov['git_commit']}` ({prov['cpu']}, {os.cpu_count()} CPUs; "
+        f"torch {prov['versions']['torch']}, mujoco {prov['versions']['mujoco']}, gymnasium "
+        f"{prov['versions']['gymnasium']}). Final return: the deterministic policy's mean return over "
+        f"{EVAL_EPISODES} episodes at the end of training (the same protocol for every system). Wall time: "
+        "training only (the evaluations excluded), one torch thread per run, runs two at a time on the 2 CPUs.",
+        "",
+        "| task | system | seeds | env steps | final return, median | quartiles | per seed | steps/s (median) | wall s (median) |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for task in TASKS:
+        fig, ax = plt.subplots(figsize=(6, 4))
+        for system in SYSTEMS:
+            rs = [r for r in runs if r["task"] == task and r["system"] == system]
+            if not rs:
+                continue
+            final = np.array([r["final_return"] for r in rs])
+            q1, med, q3 = np.percentile(final, [25, 50, 75])
+            lines.append(f"| {task} | {system} | {len(rs)} | {int(np.median([r['env_steps'] for r in rs])):,} | "
+                         f"{med:.0f} | {q1:.0f} – {q3:.0f} | {', '.join(f'{v:.0f}' for v in final)} | "
+                         f"{np.median([r['steps_per_s'] for r in rs]):.0f} | {np.median([r['wall_s'] for r in rs]):.0f} |")
+            grid = np.linspace(0, min(r["curve"][-1][0] for r in rs), 41)[1:]
+            ys = np.array([np.interp(grid, *zip(*r["curve"])) for r in rs])
+            lo, mid, hi = np.percentile(ys, [25, 50, 75], axis=0)
+            ax.plot(grid, mid, label=f"{system} ({len(rs)} seeds)")
+            ax.fill_between(grid, lo, hi, alpha=0.25)
+        ax.set_xlabel("env steps")
+        ax.set_ylabel(f"return (deterministic, {EVAL_EPISODES} episodes)")
+        ax.set_title(task)
+        ax.legend()
+        fig.tight_layout()
+        fig.savefig(f"{out}_{task}.png", dpi=110)
+        plt.close(fig)
+    text = "\n".join(lines) + "\n"
+    Path(f"{out}.md").write_text(text)
+    return text
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--tasks", nargs="+", default=list(TASKS), choices=list(TASKS))
+    p.add_argument("--systems", nargs="+", default=list(SYSTEMS), choices=list(SYSTEMS))
+    p.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
+    p.add_argument("--steps", type=int, default=1_000_000)
+    p.add_argument("--eval-every", type=int, default=100_000)
+    p.add_argument("--jobs", type=int, default=2)
+    p.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "trpo_mujoco"))
+    p.add_argument("--report-only", action="store_true")
+    p.add_argument("--one", nargs=3, metavar=("TASK", "SYSTEM", "SEED"), help=argparse.SUPPRESS)
+    args = p.parse_args(argv)
+    for name in ("steps", "eval_every", "jobs"):
+        if getattr(args, name) < 1:
+            p.error(f"--{name.replace('_', '-')} must be >= 1, got {getattr(args, name)}")
+    out = Path(args.out)
+    if args.one:
+        task, system, seed = args.one
+        path = out / task / system / f"seed{seed}.json"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        one(task, system, int(seed), args.steps, args.eval_every, path)
+        return
+    if "sb3" in args.systems:
+        try:
+            import sb3_contrib  # noqa: F401
+        except ImportError:
+            p.error("the sb3 system needs the bench extra: pip install -e '.[bench]'")
+
+    def launch(job):
+        task, system, seed = job
+        path = out / task / system / f"seed{seed}.json"
+        if path.exists() and json.loads(path.read_text()).get("budget") == args.steps:
+            return f"skip {path} (finished)"
+        cmd = [sys.executable, __file__, "--one", task, system, str(seed), "--steps", str(args.steps),
+               "--eval-every", str(args.eval_every), "--out", str(out)]
+        t = time.perf_counter()
+        log = out / task / system / f"seed{seed}.log"
+        log.parent.mkdir(parents=True, exist_ok=True)
+        with open(log, "w") as f:
+            rc = subprocess.call(cmd, stdout=f, stderr=subprocess.STDOUT, env={**os.environ, "OMP_NUM_THREADS": "1"})
+        if rc != 0:
+            raise RuntimeError(f"run failed ({rc}): {shlex.join(cmd)}; see {log}")
+        return f"done {path} in {time.perf_counter() - t:.0f} s"
+
+    if not args.report_only:
+        # seed-major, so that every system has its first seeds before any has its last
+        jobs = [(t, s, seed) for seed in args.seeds for t in args.tasks for s in args.systems]
+        with ThreadPoolExecutor(args.jobs) as pool:
+            for msg in pool.map(launch, jobs):
+                print(msg, flush=True)
+    command = "python benchmarks/trpo_mujoco.py " + shlex.join(sys.argv[1:] if argv is None else argv)
+    print(report(out, command))
+
+
+if __name__ == "__main__":
+    main()

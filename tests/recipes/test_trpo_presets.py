@@ -1,0 +1,89 @@
+"""The trpo config group: rllab reproduces the numbers of the code before the group existed; the
+standard MuJoCo tasks run with the default; old run configs upgrade to today's layout."""
+
+import csv
+import json
+import math
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+import yaml
+from hydra import compose, initialize_config_dir
+from omegaconf import OmegaConf
+
+ROOT = Path(__file__).resolve().parents[2]
+sys.path.insert(0, str(ROOT / "recipes"))
+import train  # noqa: E402
+
+from torchrl_fpo.checkpoint import config_differences, load_policy, upgrade_config  # noqa: E402
+from torchrl_fpo.normalization import RunningObservationNorm  # noqa: E402
+
+GOLDEN = json.loads((Path(__file__).parent / "data" / "rllab_golden.json").read_text())
+
+
+def _compose(overrides):
+    with initialize_config_dir(config_dir=str(ROOT / "recipes" / "config"), version_base="1.3"):
+        return compose(config_name="train", overrides=overrides)
+
+
+@pytest.mark.parametrize("name", sorted(GOLDEN["runs"]))
+def test_rllab_reproduces_the_previous_code(tmp_path, name):
+    ref = GOLDEN["runs"][name]
+    cfg = _compose([*ref["overrides"], "trpo=rllab", f"output_dir={tmp_path}", "progress=false", "threads=1"])
+    summary = train.run(cfg, tmp_path)
+    rows = list(csv.DictReader(open(tmp_path / "metrics.csv")))
+    for col, values in ref["metrics"].items():
+        got = [float(r[col]) for r in rows]
+        assert got == pytest.approx(values, rel=1e-9, abs=1e-12, nan_ok=True), col
+    assert summary["final_J"] == pytest.approx(ref["final_J"], rel=1e-9)
+    assert summary["final_J_mean_action"] == pytest.approx(ref["final_J_mean_action"], rel=1e-9)
+
+
+def test_the_cliff_walker_keeps_rllab_and_the_mujoco_tasks_use_the_default():
+    rllab = OmegaConf.to_container(_compose(["trpo=rllab"]).trpo)
+    default = OmegaConf.to_container(_compose(["trpo=default"]).trpo)
+    assert rllab != default
+    for env in ("cliff_walker", "cliff_walker_nosre"):
+        assert OmegaConf.to_container(_compose([f"env={env}"]).trpo) == rllab
+        assert OmegaConf.to_container(_compose([f"env={env}", "trpo=default"]).trpo) == default  # CLI wins
+    for env in ("half_cheetah", "ant", "half_cheetah_sre", "ant_sre"):
+        assert OmegaConf.to_container(_compose([f"env={env}"]).trpo) == default
+    assert rllab["lmbda"] == 1.0 and rllab["bootstrap_truncated"] and not rllab["obs_norm"] and not rllab["critic_time"]
+
+
+@pytest.mark.parametrize("env", ["half_cheetah", "ant"])
+def test_standard_task_smoke_run_and_its_policy_loads_with_the_statistics(tmp_path, env):
+    cfg = _compose([f"env={env}", "method=naive", "iterations=2", "batch_size=200", "num_envs=2", "env.horizon=100",
+                    "eval_every=1", "eval.rollouts_per_node=1", "final_eval.rollouts_per_node=1",
+                    f"output_dir={tmp_path}", "progress=false", "threads=1"])
+    summary = train.run(cfg, tmp_path)
+    rows = list(csv.DictReader(open(tmp_path / "metrics.csv")))
+    assert len(rows) == 2 and all(math.isfinite(float(r["J"])) for r in rows)
+    assert [c for c in rows[0] if c.startswith("psi")] == []  # θ is a constant: no ψ
+    assert math.isfinite(summary["final_J_mean_action"]) and summary["config"]["trpo"]["obs_norm"]
+    policy = load_policy(tmp_path)
+    norms = [m for m in policy.modules() if isinstance(m, RunningObservationNorm)]
+    assert len(norms) == 1 and int(norms[0].count) == int(rows[-1]["env_steps"])  # updated after each batch
+
+
+def test_a_config_written_before_the_trpo_group_reads_as_rllab():
+    old = {"seed": 0, "env": {"name": "cliff_walker", "policy": {"hidden": [5, 5], "activation": "tanh", "init_log_std": 0.0},
+                              "trpo": {"max_kl": 0.01, "lmbda": 1.0}}}
+    new = upgrade_config(old)
+    assert new["trpo"] == {"max_kl": 0.01, "lmbda": 1.0, "init_log_std": 0.0, "bootstrap_truncated": True,
+                           "obs_norm": False, "obs_norm_clip": 10.0, "critic_time": False}
+    assert "trpo" not in new["env"] and new["env"]["policy"] == {"hidden": [5, 5], "activation": "tanh"}
+    assert new["imports"] == []
+    assert upgrade_config(new) == new  # today's layout is left as it is
+
+
+def test_a_committed_run_of_the_old_layout_matches_todays_config():
+    run = ROOT / "experiments" / "cliff_walker_fitbo" / "runs" / "fpo_fitbo_s" / "seed0" / "config.yaml"
+    saved = yaml.safe_load(run.read_text())
+    assert "trpo" in saved["env"]  # written before the trpo group
+    cfg = _compose(["env=cliff_walker", "method=fpo_fitbo_s", "seed=0", f"output_dir={saved['output_dir']}",
+                    "progress=false", "threads=1"])
+    assert config_differences(upgrade_config(saved), OmegaConf.to_container(cfg, resolve=True),
+                              train.RESUME_NEUTRAL_KEYS) == []
