@@ -51,6 +51,9 @@ class BatchProcessor:
     whole batch.
     """
 
+    def bind(self, actor, loss: TRPOLoss) -> None:
+        """Called once by the trainer with the policy and the loss (OFFER reads per-episode gradients)."""
+
     def before_collect(self, sampler: SampleEnvVariable, context: ScheduleContext) -> None:
         pass
 
@@ -206,7 +209,8 @@ class FPOTrainer:
         iterations: N.
         batch_size: Steps per TRPO batch (whole episodes).
         horizon: The env's episode length limit.
-        processor: Optional :class:`BatchProcessor`.
+        processor: Optional :class:`BatchProcessor`. A schedule that is itself a
+            ``BatchProcessor`` (OFFER) serves as the processor when none is given.
         logger: Optional TorchRL logger; every metric is logged as a scalar.
         on_iteration: Optional callback receiving each metrics row (a dict).
         progress: Show a tqdm bar.
@@ -257,7 +261,10 @@ class FPOTrainer:
                              f"update; got {eval_every}")
         self.iterations = iterations
         self.eval_every = eval_every
+        if processor is None and isinstance(schedule, BatchProcessor):
+            processor = schedule  # one object that picks ψ and reweights the batch (OFFER)
         self.processor = processor if processor is not None else BatchProcessor()
+        self.processor.bind(actor, loss)
         self.logger = logger
         self.on_iteration = on_iteration
         self.progress = progress

@@ -81,7 +81,7 @@ def test_fpo_recipes_run(tmp_path, method):
 
 @pytest.mark.parametrize("env,method,workers", [("half_cheetah_sre", "naive", 1), ("half_cheetah_sre", "enum", 2),
                                                 ("ant_sre", "random", 1), ("ant_sre", "fpo_ucb_s", 1),
-                                                ("half_cheetah_sre", "epopt", 1)])
+                                                ("half_cheetah_sre", "epopt", 1), ("half_cheetah_sre", "offer", 1)])
 def test_mujoco_recipes_run(tmp_path, env, method, workers):
     cfg = _compose([f"env={env}", f"method={method}", f"output_dir={tmp_path}", "iterations=2", "batch_size=80",
                     "num_envs=4", "env.horizon=20", f"env.options.num_workers={workers}", "progress=false",
@@ -116,6 +116,16 @@ def test_epopt_recipe_on_the_cliff_walker_keeps_the_lower_tail_after_its_warmup(
     assert float(rows[0]["epopt_kept_fraction"]) == 1.0 and float(rows[2]["epopt_kept_fraction"]) < 1.0
     assert summary["config"]["method"]["processor"] == {"_target_": "torchrl_fpo.baselines.EPOpt", "epsilon": 0.2,
                                                        "tail": "lower", "warmup": 1}
+
+
+def test_offer_recipe_on_the_cliff_walker_moves_psi_and_weights_the_batch(tmp_path):
+    cfg = _compose(["method=offer", f"output_dir={tmp_path}", *TINY, "iterations=3"])
+    train.run(cfg, tmp_path)
+    rows, _ = _check_run(tmp_path, "cliff_walker", "offer", ["psi_alpha", "psi_beta"], iterations=3)
+    assert (float(rows[0]["psi_alpha"]), float(rows[0]["psi_beta"])) == (2.0, 1.0)  # starts at p(θ)
+    assert (rows[1]["psi_alpha"], rows[1]["psi_beta"]) != (rows[0]["psi_alpha"], rows[0]["psi_beta"])
+    assert float(rows[0]["offer_weight_mean"]) == pytest.approx(1.0)  # q = p: every weight is 1
+    assert float(rows[2]["offer_second_moment"]) > 0
 
 
 def test_eval_every(tmp_path):

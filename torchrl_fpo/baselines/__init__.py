@@ -2,5 +2,6 @@
 
 from torchrl_fpo.baselines.enum import Enum
 from torchrl_fpo.baselines.epopt import EPOpt, episode_returns
+from torchrl_fpo.baselines.offer import OFFER, second_moment_step
 
-__all__ = ["Enum", "EPOpt", "episode_returns"]
+__all__ = ["Enum", "EPOpt", "OFFER", "episode_returns", "second_moment_step"]
