@@ -10,8 +10,8 @@ finished are kept; an unfinished run resumes from its checkpoint.
 
 writes ``benchmarks/results/trpo_ablation/<task>/<arm>/seed<k>/`` (run folders) and
 ``benchmarks/results/trpo_ablation_<task>.md`` (the table over all runs present, with the command).
-The arms were chosen before any run and are tried on the standard tasks only: never on the SRE tasks
-or on the cliff walker.
+The arms are tried on the standard tasks only, never on the SRE tasks or on the cliff walker; the
+first round (one seed each) picked which arms got more seeds and which combinations were added.
 """
 
 from __future__ import annotations
@@ -49,6 +49,9 @@ ARMS: dict[str, tuple[list[str], str]] = {
     "log_std_-0.5": (["trpo.init_log_std=-0.5"], "initial log-std −0.5"),
     "cg_damping_0.01": (["trpo.cg_damping=0.01"], "CG damping 0.01"),
     "max_kl_0.02": (["trpo.max_kl=0.02"], "trust region δ 0.02"),
+    "max_kl_0.04": (["trpo.max_kl=0.04"], "trust region δ 0.04"),
+    "max_kl_0.02_no_time": (["trpo.max_kl=0.02", "trpo.critic_time=false", "trpo.bootstrap_truncated=true"],
+                            "δ 0.02, and the critic does not see time (the horizon bootstraps)"),
     "tanh_64": (["env.policy.hidden=[64,64]", "env.policy.activation=tanh", "env.critic.hidden=[64,64]",
                  "env.critic.activation=tanh"], "64×64 tanh networks"),
 }
