@@ -163,7 +163,24 @@ def build(cfg: DictConfig, on_iteration=None) -> Built:
     evaluator = ExpectedReturn(lambda b: eval_env(b, 10_000), variable, max_steps=horizon,
                                seed=seed + 20_000, **cfg.eval)
 
-    # 4. The method: a ψ schedule, and optionally a batch processor (Enum, EPOpt, OFFER).
+    # 4. The method: a ψ schedule, and optionally a batch processor (Enum, EPOpt, OFFER); or ALOQ's own loop.
+    if cfg.method.get("loop") == "aloq":
+        from torchrl_fpo.baselines import ALOQ, ALOQTrainer
+
+        a = cfg.method.aloq
+        dim = count_parameters(actor)
+        aloq = ALOQ(variable, dim, bound=float(a.bound), init_points=int(a.init_points),
+                    quadrature_nodes=int(a.quadrature_nodes), theta_grid=int(a.theta_grid),
+                    num_restarts=int(a.num_restarts), raw_samples=int(a.raw_samples), seed=seed)
+        rollouts = ExpectedReturn(lambda b: eval_env(b, 50_000), variable, max_steps=horizon, rollouts_per_node=1,
+                                  seed=seed + 60_000)
+        trainer = ALOQTrainer(actor=actor, variable=variable, rollouts=rollouts, evaluator=evaluator,
+                              iterations=int(cfg.iterations), eval_every=int(cfg.eval_every), aloq=aloq, seed=seed,
+                              progress=bool(cfg.progress), on_iteration=on_iteration)
+        env.close()
+        return Built(trainer, actor, variable, eval_env, horizon)
+    elif cfg.method.get("loop") is not None:
+        raise ValueError(f"method.loop must be 'aloq' or absent (the FPO loop), got {cfg.method.loop!r}")
     schedule = instantiate(cfg.method.schedule)(variable)
     processor = instantiate(cfg.method.processor) if cfg.method.get("processor") else None
 

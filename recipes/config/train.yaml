@@ -15,7 +15,7 @@ resume: auto                      # auto: continue from the folder's latest chec
 checkpoint_every: 10              # iterations between checkpoints (the last two kept; 0: none)
 progress: true                    # tqdm bar
 threads: null                     # torch intra-op threads (null: torch's default; 1 for parallel sweeps)
-eval_every: ${oc.select:env.eval_every,1}  # estimate J after every k-th update (and the last); FPO's BO needs 1
+eval_every: ${oc.select:method.eval_every,${oc.select:env.eval_every,1}}  # estimate J after every k-th update (and the last); FPO's BO needs 1
 eval:                             # J estimation
   rollouts_per_node: null         # m; null: 5 for discrete θ, 2 for continuous
   max_nodes: 45                   # Gauss–Kronrod node budget (continuous θ)

@@ -230,3 +230,44 @@ def test_imports_must_be_module_names(tmp_path):
     cfg = _compose(["env=cliff_walker", "method=naive", f"output_dir={tmp_path}", *TINY, "imports=torchrl_fpo"])
     with pytest.raises(ValueError, match="imports must be a list of module names"):
         train.run(cfg, tmp_path)
+
+
+ALOQ_TINY = ["method=aloq", "iterations=4", "eval_every=2", "env.horizon=60", "method.aloq.init_points=2",
+             "method.aloq.num_restarts=1", "method.aloq.raw_samples=16", "eval.max_nodes=15",
+             "final_eval.rollouts_per_node=2", "final_eval.max_nodes=15", "progress=false"]
+
+
+def test_aloq_recipe_runs_its_own_loop_with_the_same_columns(tmp_path):
+    cfg = _compose([f"output_dir={tmp_path}", *ALOQ_TINY])
+    summary = train.run(cfg, tmp_path)
+    with open(tmp_path / "metrics.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert [int(r["iteration"]) for r in rows] == [1, 2, 3, 4]
+    for key in ("env_steps", "eval_steps", "J", "J_error", "aloq_theta", "aloq_return", "wall_s"):
+        assert key in rows[0], key
+    assert rows[0]["J"] == "nan" and float(rows[1]["J"]) == float(rows[1]["J"])  # every 2nd rollout, and the last
+    assert int(rows[-1]["env_steps"]) <= 4 * 60  # one rollout per iteration
+    assert summary["method"] == "aloq" and summary["policy_parameters"] == 47
+
+
+def test_aloq_resumes_exactly(tmp_path):
+    from torchrl_fpo.checkpoint import RunCheckpointer
+
+    def rows_of(built, n):
+        return [built.trainer.step() for _ in range(n)]
+
+    straight = train.build(_compose([f"output_dir={tmp_path}", *ALOQ_TINY]))
+    ref = rows_of(straight, 4)
+    straight.trainer.shutdown()
+    first = train.build(_compose([f"output_dir={tmp_path}", *ALOQ_TINY]))
+    rows_of(first, 2)
+    ck = RunCheckpointer(tmp_path / "ck", first.trainer.checkpoint_components())
+    ck.save(2)
+    first.trainer.shutdown()
+    second = train.build(_compose([f"output_dir={tmp_path}", *ALOQ_TINY]))
+    assert RunCheckpointer(tmp_path / "ck", second.trainer.checkpoint_components()).load_latest() == 2
+    rest = rows_of(second, 2)
+    second.trainer.shutdown()
+    drop = ("wall_s", "aloq_fit_s", "aloq_acq_s", "collect_s", "eval_s")
+    assert [{k: v for k, v in r.items() if k not in drop} for r in rest] == \
+        [{k: v for k, v in r.items() if k not in drop} for r in ref[2:]]
