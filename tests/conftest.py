@@ -88,6 +88,29 @@ class QuadraticThetaEnv(EnvBase):
         pass
 
 
+class ThetaLengthEnv(ThetaReturnEnv):
+    """One row whose episode lasts ``1 + θ`` steps (θ a whole number), counting the steps it is asked for."""
+
+    def __init__(self, log: list):
+        super().__init__(1, lambda th: th)
+        self.log = log
+
+    def _reset(self, td, **kw):
+        out = super()._reset(td, **kw)
+        self.episode_len = 1 + int(out.get("theta").item())
+        return out
+
+    def _step(self, td):
+        self.log.append(int(td.get("theta").item()))
+        return super()._step(td)
+
+
+@pytest.fixture
+def theta_length_env():
+    """``make(log) -> ThetaLengthEnv``: each step the env takes appends its θ to ``log``."""
+    return ThetaLengthEnv
+
+
 @pytest.fixture
 def quadratic_theta_env():
     """``make(batch_size)`` of :class:`QuadraticThetaEnv`."""

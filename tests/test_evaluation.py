@@ -227,3 +227,19 @@ def test_max_steps_below_the_horizon_is_an_error_unless_allowed():
         short(actor)
     ok = ExpectedReturn(lambda b: CliffWalkerEnv(b, horizon=50), var, max_steps=20, max_nodes=15, allow_truncation=True)
     assert ok(actor).rollouts.shape == (30, 20)
+
+
+def test_rows_whose_episode_ended_are_not_stepped(theta_length_env):
+    """In a SerialEnv of one-row envs whose episodes last 1 + θ steps, each row is stepped exactly that often."""
+    from functools import partial
+
+    from torchrl.envs import SerialEnv
+
+    log: list[int] = []
+    var = DiscreteVariable([0.0, 3.0], [0.5, 0.5])
+    est = ExpectedReturn(lambda b: SerialEnv(b, partial(theta_length_env, log)), var, max_steps=4,
+                         rollouts_per_node=2)
+    res = est(_zero_policy)
+    assert res.value == pytest.approx(0.5 * 0.0 + 0.5 * 3.0)
+    assert sorted(log).count(0) == 2 * 1 and sorted(log).count(3) == 2 * 4  # no step after an episode's end
+    est.close()

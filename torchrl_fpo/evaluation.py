@@ -331,7 +331,10 @@ class ExpectedReturn:
             z = None if self.deterministic else \
                 torch.randn((m, *act_shape), generator=gen)[groups].reshape(*shape, *act_shape)
             td = self._action(policy, td, z)
+            if not alive.all():  # rows whose episode ended are not stepped (batched envs honour "_step")
+                td.set("_step", alive.reshape(shape))
             td = env.step(td)
+            td.pop("_step", None)
             steps.append(td.copy())
             alive = alive & ~td.get(("next", "done")).reshape(-1)
             if not alive.any():
