@@ -81,7 +81,8 @@ def test_fpo_recipes_run(tmp_path, method):
 
 @pytest.mark.parametrize("env,method,workers", [("half_cheetah_sre", "naive", 1), ("half_cheetah_sre", "enum", 2),
                                                 ("ant_sre", "random", 1), ("ant_sre", "fpo_ucb_s", 1),
-                                                ("half_cheetah_sre", "epopt", 1), ("half_cheetah_sre", "offer", 1)])
+                                                ("half_cheetah_sre", "epopt", 1), ("half_cheetah_sre", "offer", 1),
+                                                ("ant_sre", "fixed_0.3", 1)])
 def test_mujoco_recipes_run(tmp_path, env, method, workers):
     cfg = _compose([f"env={env}", f"method={method}", f"output_dir={tmp_path}", "iterations=2", "batch_size=80",
                     "num_envs=4", "env.horizon=20", f"env.options.num_workers={workers}", "progress=false",
@@ -94,6 +95,8 @@ def test_mujoco_recipes_run(tmp_path, env, method, workers):
     assert psi_col in rows[0]
     if method == "enum":
         assert float(rows[0]["enum_steps_theta2"]) == float(rows[0]["enum_steps_theta4"]) == 40.0
+    if method == "fixed_0.3":  # the Ant grid: ψ = P(fragile) pinned
+        assert all(float(r["psi_p1"]) == 0.3 for r in rows)
     if method == "epopt":  # HalfCheetah's default: the upper tail, ε = 0.8
         assert summary["config"]["method"]["processor"]["tail"] == "upper"
         assert summary["config"]["method"]["epsilon"] == 0.8
