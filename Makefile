@@ -1,20 +1,21 @@
 # Set-up and entry points. On a fresh machine with only Python:
 #   make demo   # creates .venv, installs the pinned CPU torch first, then the package; runs the demo
 #   make test   # same set-up, then the default (fast) test suite
+#   make docs   # same set-up, then the documentation site (with the API reference) into site/
 PYTHON ?= python3
 VENV   ?= .venv
 PY     := $(VENV)/bin/python
 TORCH  := torch==2.13.0
 STAMP  := $(VENV)/.installed
 
-.PHONY: install demo test test-slow clean
+.PHONY: install demo test test-slow docs clean
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
 	# torch first and pinned: a bare `torch` requirement would pull a multi-GB CUDA build
 	$(PY) -m pip install --quiet $(TORCH)
-	$(PY) -m pip install --quiet -e '.[test]'
+	$(PY) -m pip install --quiet -e '.[test,docs]'
 	touch $(STAMP)
 
 install: $(STAMP)
@@ -28,5 +29,8 @@ test: $(STAMP)
 test-slow: $(STAMP)
 	$(PY) -m pytest -q -m slow
 
+docs: $(STAMP)   # the site (docs/ and the API reference from the docstrings) into site/; warnings fail
+	$(VENV)/bin/mkdocs build --strict --quiet
+
 clean:
-	rm -rf $(VENV) runs multirun outputs demo_output
+	rm -rf $(VENV) runs multirun outputs demo_output site

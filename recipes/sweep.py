@@ -38,7 +38,8 @@ from torchrl_fpo.envs import make_base_env  # noqa: E402
 from train import RESUME_NEUTRAL_KEYS, import_task_modules  # noqa: E402  (recipes/train.py; also registers its config resolver)
 
 from torchrl_fpo.reporting import (  # noqa: E402
-    format_markdown, load_runs, per_theta_markdown, plot_learning_curves, plot_psi_mean, results_table,
+    experiment_readme, format_markdown, load_runs, per_theta_markdown, plot_learning_curves, plot_psi_mean,
+    results_table, unfinished_runs,
 )
 
 PAPER_CLIFF = {  # the paper's Table 2: Q1 / median / Q3 over 10 seeds
@@ -127,6 +128,8 @@ def main(argv=None):
     p.add_argument("--jobs", type=int, default=2)
     p.add_argument("--out", required=True)
     p.add_argument("--extra", nargs="*", default=[], help="more Hydra overrides for every run")
+    p.add_argument("--title", default=None, help="the heading of the folder's generated README.md (an about.md "
+                   "in --out, if any, is included under it)")
     args = p.parse_args(argv)
     config_dir = ROOT / "recipes" / "config"
     envs = sorted(f.stem for f in (config_dir / "env").glob("*.yaml"))
@@ -196,6 +199,12 @@ def main(argv=None):
         cmd = shlex.join(["python", "recipes/sweep.py", *(argv if argv is not None else sys.argv[1:])])
         prev = (out / "command.txt").read_text().splitlines() if (out / "command.txt").exists() else []
         (out / "command.txt").write_text("\n".join([*[c for c in prev if c != cmd], cmd]) + "\n")
+    commands = (out / "command.txt").read_text().splitlines() if (out / "command.txt").exists() else []
+    title = args.title or f"{args.env}: " + ", ".join(sorted({r["method"] for r in runs}))
+    (out / "README.md").write_text(experiment_readme(
+        title, runs, md, commands, unfinished_runs(out / "runs"),
+        images=[p for p in ("learning_curves.png", "psi_mean.png") if (out / p).exists()],
+        about=(out / "about.md").read_text() if (out / "about.md").exists() else ""))
     print(md)
     if not args.report_only:
         print(f"sweep wall time {sweep_wall:.0f} s with {args.jobs} jobs")

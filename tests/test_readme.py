@@ -14,8 +14,30 @@ def _block_after(heading: str) -> str:
 
 def test_bring_your_own_simulator_runs_as_written():
     scope: dict = {}
-    exec(compile(_block_after("### Bring your own simulator"), "README.md", "exec"), scope)  # noqa: S102
+    exec(compile(_block_after("## Bring your own simulator"), "README.md", "exec"), scope)  # noqa: S102
     env, td = scope["env"], scope["td"]
     masses = [e.transform.simulator().m for e in env.base_env._envs]
     assert masses == [0.5 + float(t) for t in td["theta"].flatten()]
     env.close()
+
+
+def test_quickstart_runs_as_written(capsys):
+    scope: dict = {}
+    exec(compile(_block_after("## Quickstart"), "README.md", "exec"), scope)  # noqa: S102
+    lines = capsys.readouterr().out.strip().splitlines()
+    assert [line.split()[0] for line in lines] == ["1", "2", "3", "4", "5"]
+    assert all("J = " in line and "psi = (" in line for line in lines)
+    assert len({line.split("psi = ")[1] for line in lines}) > 1  # the BO moved ψ
+
+
+def test_add_your_own_method_runs_as_written():
+    import torch
+
+    from torchrl_fpo.schedules import ScheduleContext
+    from torchrl_fpo.variables import BetaVariable
+
+    scope: dict = {}
+    exec(compile(_block_after("## Add your own method"), "README.md", "exec"), scope)  # noqa: S102
+    schedule = scope["LowCliffEveryOther"](BetaVariable((2.0, 1.0)))
+    assert schedule.propose(ScheduleContext(0, 10)).tolist() == [2.0, 1.0]
+    assert torch.equal(schedule.propose(ScheduleContext(1, 10)), torch.tensor([0.5, 3.0], dtype=torch.float64))

@@ -95,3 +95,20 @@ def test_psi_plot_smooths_and_survives_short_runs(tmp_path):
     for smooth in (1, 3, 10):  # a window longer than the run falls back to the run's length
         path = plot_psi_mean(runs, tmp_path / f"psi{smooth}.png", lambda row: row["psi_p1"], 0.05, smooth=smooth)
         assert path.stat().st_size > 0
+
+
+def test_an_unfinished_run_is_listed_not_tabled(tmp_path):
+    import yaml
+
+    from torchrl_fpo.reporting import experiment_readme, unfinished_runs
+
+    d = tmp_path / "runs" / "naive" / "seed3"
+    d.mkdir(parents=True)
+    (d / "config.yaml").write_text(yaml.safe_dump({"method": {"name": "naive"}, "seed": 3, "iterations": 500}))
+    (d / "metrics.csv").write_text("iteration,J\n1,2.0\n2,3.0\n")
+    (tmp_path / "runs" / "naive" / "seed3" / ".hydra").mkdir()
+    (tmp_path / "runs" / "naive" / "seed3" / ".hydra" / "config.yaml").write_text("x: 1\n")
+    unfinished = unfinished_runs(tmp_path / "runs")
+    assert unfinished == [{"method": "naive", "seed": 3, "iterations_done": 2, "iterations": 500, "path": str(d)}]
+    page = experiment_readme("T", [], "| table |", ["python recipes/sweep.py ..."], unfinished, about="What it is.")
+    assert "- naive seed 3: 2 of 500 iterations" in page and page.startswith("# T") and "What it is." in page

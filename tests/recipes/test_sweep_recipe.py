@@ -25,6 +25,10 @@ def test_sweep_runs_reports_and_resumes(tmp_path, capsys):
     assert {r["method"] for r in res["table"]} == {"naive", "random"}
     assert "| naive | 1 |" in (tmp_path / "table.md").read_text()
     assert "recipes/sweep.py" in (tmp_path / "command.txt").read_text()
+    page = (tmp_path / "README.md").read_text()  # the generated page: table, seeds, command, provenance
+    assert "| naive | 1 |" in page and "Seeds per method: naive [0]; random [0]" in page
+    assert (tmp_path / "command.txt").read_text().strip() in page and "Commits the runs were started at" in page
+    assert "Unfinished" not in page
     capsys.readouterr()
     sweep.main(args)  # everything is there: nothing reruns
     assert capsys.readouterr().out.count("skip ") == 2
