@@ -39,7 +39,7 @@ from train import RESUME_NEUTRAL_KEYS, import_task_modules  # noqa: E402  (recip
 
 from torchrl_fpo.reporting import (  # noqa: E402
     experiment_readme, format_markdown, load_runs, per_theta_markdown, plot_learning_curves, plot_psi_mean,
-    results_table, unfinished_runs,
+    plot_velocity_histograms, results_table, unfinished_runs,
 )
 
 PAPER_CLIFF = {  # the paper's Table 2: Q1 / median / Q3 over 10 seeds
@@ -65,6 +65,9 @@ PAPER = {"cliff_walker": PAPER_CLIFF, "half_cheetah_sre": PAPER_CHEETAH, "ant_sr
 
 
 PSI_SMOOTH = 10  # iterations averaged per point of the ψ plot
+# The velocity histograms of the final policies (the paper's appendix): at the common θ (no early end),
+# with the velocities that matter marked (HalfCheetah: the rare target 4 ± 0.5; Ant: the fragile threshold 2).
+VELOCITY_MARKS = {"half_cheetah_sre": (2.0, (3.5, 4.0, 4.5)), "ant_sre": (0.0, (2.0,))}
 
 
 def _plot_psi(env: str, runs: list[dict], path: Path) -> None:
@@ -195,6 +198,10 @@ def main(argv=None):
                                                            for r in runs]}, indent=2))
     plot_learning_curves(runs, out / "learning_curves.png", title=f"{args.env}: median and quartiles over seeds")
     _plot_psi(args.env, runs, out / "psi_mean.png")
+    if args.env in VELOCITY_MARKS and runs and all((Path(r["path"]) / "final_policy.pt").exists() for r in runs):
+        theta, marks = VELOCITY_MARKS[args.env]
+        plot_velocity_histograms(runs, out / "velocities.png", theta, marks=marks,
+                                 title=f"{args.env}: forward velocity of the final policies")
     if not args.report_only:
         cmd = shlex.join(["python", "recipes/sweep.py", *(argv if argv is not None else sys.argv[1:])])
         prev = (out / "command.txt").read_text().splitlines() if (out / "command.txt").exists() else []
@@ -203,7 +210,7 @@ def main(argv=None):
     title = args.title or f"{args.env}: " + ", ".join(sorted({r["method"] for r in runs}))
     (out / "README.md").write_text(experiment_readme(
         title, runs, md, commands, unfinished_runs(out / "runs"),
-        images=[p for p in ("learning_curves.png", "psi_mean.png") if (out / p).exists()],
+        images=[p for p in ("learning_curves.png", "psi_mean.png", "velocities.png") if (out / p).exists()],
         about=(out / "about.md").read_text() if (out / "about.md").exists() else ""))
     print(md)
     if not args.report_only:

@@ -13,7 +13,7 @@ import numpy as np
 from torchrl_fpo.evaluation import theta_from_tag
 
 __all__ = ["load_runs", "quartiles", "results_table", "format_markdown", "per_theta_markdown", "plot_learning_curves",
-           "plot_psi_mean", "unfinished_runs", "experiment_readme"]
+           "plot_psi_mean", "unfinished_runs", "experiment_readme", "final_velocities", "plot_velocity_histograms"]
 
 
 def load_runs(root: str | Path) -> list[dict]:
@@ -187,6 +187,58 @@ def plot_psi_mean(runs: list[dict], path: str | Path, mean_of_psi, prior_mean: f
         w = min(smooth, n)
         series[method] = (np.arange(w, n + 1), moving_average(ys, w))
     return _band_plot(series, path, "iteration", label, title, hline=(prior_mean, "mean of p(θ)"))
+
+
+def final_velocities(run: dict, theta: float, episodes: int = 5, seed: int = 70_000) -> np.ndarray:
+    """Forward velocities of every step of ``episodes`` episodes of a run's final policy (as trained,
+    stochastic) at θ = ``theta``, on fresh rows of the run's task (``x_velocity``, the MuJoCo tasks)."""
+    from torchrl_fpo.checkpoint import load_policy
+    from torchrl_fpo.envs import make_base_env
+    from torchrl_fpo.evaluation import ExpectedReturn
+
+    import torch
+
+    cfg = run["config"]
+    options = {k: (1 if k in ("num_workers", "num_threads", "num_processes") else v)
+               for k, v in cfg["env"]["options"].items()}
+    _, variable = make_base_env(cfg["env"]["name"], 1, **options)
+    ev = ExpectedReturn(lambda b: make_base_env(cfg["env"]["name"], b, seed=int(run["seed"]) + seed, **options)[0],
+                        variable, max_steps=int(cfg["env"]["horizon"]), rollouts_per_node=episodes)
+    try:
+        td = ev.rollout(load_policy(run["path"]), torch.full((1, episodes), float(theta)), int(run["seed"]) + seed)
+    finally:
+        ev.close()
+    if ("next", "x_velocity") not in td.keys(True):
+        raise ValueError(f"the task {cfg['env']['name']!r} does not report x_velocity")
+    return td.get(("next", "x_velocity")).squeeze(-1)[td.get("mask")].numpy()
+
+
+def plot_velocity_histograms(runs: list[dict], path: str | Path, theta: float, title: str = "",
+                             episodes: int = 5, marks: Sequence[float] = ()) -> Path:
+    """One histogram of forward velocity per method (the paper's appendix figures): every step of
+    ``episodes`` episodes of each seed's final policy at θ = ``theta``, seeds pooled; ``marks`` are drawn
+    as vertical lines (e.g. the rare target velocity, the fragile threshold)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    methods = sorted({r["method"] for r in runs})
+    fig, axes = plt.subplots(len(methods), 1, figsize=(7, 1.6 * len(methods) + 1), sharex=True, squeeze=False)
+    for ax, method in zip(axes[:, 0], methods):
+        rs = [r for r in runs if r["method"] == method]
+        v = np.concatenate([final_velocities(r, theta, episodes) for r in rs])
+        ax.hist(v, bins=80, density=True, color="C0", alpha=0.8)
+        for m in marks:
+            ax.axvline(m, color="k", ls=":", lw=1)
+        ax.set_ylabel(f"{method}\n(n={len(rs)})")
+    axes[-1, 0].set_xlabel(f"forward velocity (m/s), final policies at θ = {theta:g}, {episodes} episodes per seed")
+    fig.suptitle(title)
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
 
 
 def unfinished_runs(root: str | Path) -> list[dict]:

@@ -45,6 +45,20 @@ def test_sweep_on_a_discrete_mujoco_task(tmp_path):
     assert (tmp_path / "psi_mean.png").stat().st_size > 0
     rows = json.loads((tmp_path / "results.json").read_text())["runs"]
     assert {r["method"] for r in rows} == {"naive", "enum"}
+    assert (tmp_path / "velocities.png").stat().st_size > 0  # the final policies' velocity histograms
+    assert "velocities.png" in (tmp_path / "README.md").read_text()
+
+
+def test_final_velocities_are_the_steps_of_the_final_policy(tmp_path):
+    from torchrl_fpo.reporting import final_velocities, load_runs
+
+    sweep.main(["--env", "half_cheetah_sre", "--methods", "naive", "--seeds", "0", "--iterations", "1",
+                "--batch-size", "40", "--jobs", "1", "--out", str(tmp_path),
+                "--extra", "num_envs=2", "env.horizon=20", "final_eval.rollouts_per_node=1"])
+    run = load_runs(tmp_path / "runs")[0]
+    v = final_velocities(run, theta=2.0, episodes=3)
+    assert v.shape == (3 * 20,) and abs(v).max() < 20  # every step of three 20-step episodes, plausible speeds
+    assert (final_velocities(run, theta=2.0, episodes=3) == v).all()  # seeded
 
 
 def small(out, iterations, *extra):
