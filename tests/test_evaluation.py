@@ -134,6 +134,19 @@ def test_per_node_diagnostics_of_an_enumeration():
         "R_theta_m0p5", "len_theta_m0p5", "R_theta_1", "len_theta_1"}
 
 
+def test_per_node_counts_rare_event_steps_per_episode():
+    from torchrl_fpo.envs.mujoco import HalfCheetahSRE, MujocoSREEnv
+    from torchrl_fpo.models import make_actor
+
+    task = HalfCheetahSRE(tolerance=100.0)  # every θ = 4 step is a bonus step
+    est = ExpectedReturn(lambda b: MujocoSREEnv(task, b, horizon=15, seed=0), task.variable(), max_steps=15,
+                         rollouts_per_node=2)
+    res = est(make_actor(MujocoSREEnv(task, 1, horizon=15), hidden=(4,)))
+    d = res.per_node()
+    assert d["events_theta_4"] == 15.0 and d["events_theta_2"] == 0.0
+    est.close()
+
+
 def test_per_node_is_empty_for_quadrature():
     res = _estimator(lambda t: t, BetaVariable((2.0, 1.0)), max_nodes=15)(_zero_policy)
     assert res.per_node() == {}

@@ -122,7 +122,9 @@ class ExpectedReturnResult:
         ``R_theta_<tag>`` the mean return R̂(θ_l), ``len_theta_<tag>`` the mean episode length
         (short episodes at one θ show its terminations, e.g. the Ant's fragile penalty), and,
         where the rollouts carry ``("next", "x_velocity")`` (the MuJoCo tasks),
-        ``v_theta_<tag>`` the mean forward velocity over the episodes' steps.
+        ``v_theta_<tag>`` the mean forward velocity over the episodes' steps, and where they carry
+        ``("next", "sre_event")``, ``events_theta_<tag>`` the mean number of rare-event steps per
+        episode (HalfCheetah SRE: bonus steps; Ant SRE: the fraction of episodes the penalty ended).
 
         Args:
             prefix: Prepended to every key (e.g. ``"final_"``).
@@ -141,12 +143,17 @@ class ExpectedReturnResult:
         vel = self.rollouts.get(("next", "x_velocity"), None)
         if vel is not None:
             v_mean = (vel.reshape(K, R // K, -1).to(torch.float64) * mask).sum((1, 2)) / lengths.sum(1)
+        ev = self.rollouts.get(("next", "sre_event"), None)
+        if ev is not None:
+            events = (ev.reshape(K, R // K, -1).to(torch.float64) * mask).sum(-1).mean(1)
         for l in range(K):
             tag = theta_tag(self.nodes[l])
             out[f"{prefix}R_theta_{tag}"] = float(self.node_returns[l])
             out[f"{prefix}len_theta_{tag}"] = float(lengths[l].mean())
             if vel is not None:
                 out[f"{prefix}v_theta_{tag}"] = float(v_mean[l])
+            if ev is not None:
+                out[f"{prefix}events_theta_{tag}"] = float(events[l])
         return out
 
 

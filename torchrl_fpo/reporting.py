@@ -83,7 +83,8 @@ def format_markdown(table: list[dict], paper: dict[str, str] | None = None) -> s
     return "\n".join(lines)
 
 
-_PER_THETA = (("R", "return"), ("len", "episode length"), ("v", "forward velocity"))
+_PER_THETA = (("R", "return"), ("len", "episode length"), ("v", "forward velocity"),
+              ("events", "rare-event steps per episode"))
 
 
 def per_theta_markdown(runs: Iterable[dict]) -> str:

@@ -68,6 +68,8 @@ def test_half_cheetah_bonus_branch():
     r = td["next", "reward"].squeeze(-1).double()
     assert torch.allclose(r[0], base[0], atol=1e-3)
     assert torch.allclose(r[1], base[1] + 1000.0, atol=1e-3)
+    # "sre_event" marks exactly the bonus steps
+    assert td["next", "sre_event"][1].all() and not td["next", "sre_event"][0].any()
     # and the rule itself on hand-made velocities
     task = HalfCheetahSRE()
     r, term = task.reward(np.array([4.0, 4.0, 2.0]), np.array([4.3, 4.6, 4.0]),
@@ -98,10 +100,12 @@ def test_ant_fragile_penalty_and_termination():
     r = td["next", "reward"].squeeze(-1)
     assert td["next", "terminated"][1, 0] and not td["next", "terminated"][0, 0]
     assert -50_000 - 100 < r[1, 0].item() < -50_000 + 100
+    assert td["next", "sre_event"][:, 0].tolist() == [[False], [True]]  # the penalty step
     task = AntSRE()
     r, term = task.reward(np.array([1.0, 1.0, 0.0, 0.0]), np.array([2.5, 1.5, 9.0, 0.0]), np.zeros((4, 8)),
                           np.full(4, 3.0), np.array([False, False, False, True]))
     assert r.tolist() == [3.0 - 50_000.0, 3.0, 3.0, 3.0] and term.tolist() == [True, False, False, True]
+    assert task.event(np.array([1.0, 1.0, 0.0]), np.array([2.5, 1.5, 9.0])).tolist() == [True, False, False]
 
 
 def test_truncation_partial_reset_and_theta_per_episode():

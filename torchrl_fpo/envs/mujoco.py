@@ -55,6 +55,11 @@ class SRETask(abc.ABC):
             env_terminated: ``[n]`` bool, the gymnasium env's own termination.
         """
 
+    def event(self, theta: np.ndarray, x_velocity: np.ndarray) -> np.ndarray:
+        """``[n]`` bool: whether each transition is the significant rare event (a bonus step, a fragile
+        penalty), for diagnostics (the env's ``"sre_event"``); none by default."""
+        return np.zeros(np.shape(x_velocity), dtype=bool)
+
 
 @dataclass
 class StandardTask(SRETask):
@@ -107,8 +112,12 @@ class HalfCheetahSRE(SRETask):
     def reward(self, theta, x_velocity, action, env_reward, env_terminated):
         v = np.asarray(x_velocity, dtype=np.float64)
         r = -np.abs(v - theta) - self.ctrl_weight * np.sum(np.square(action), axis=-1)
-        hit = (np.asarray(theta) == self.rare_value) & (np.abs(v - self.rare_value) < self.tolerance)
-        return r + self.bonus * hit, np.zeros(v.shape, dtype=bool)
+        return r + self.bonus * self.event(theta, v), np.zeros(v.shape, dtype=bool)
+
+    def event(self, theta, x_velocity):
+        """A bonus step: θ is the rare target and the velocity is within ``tolerance`` of it."""
+        v = np.asarray(x_velocity, dtype=np.float64)
+        return (np.asarray(theta) == self.rare_value) & (np.abs(v - self.rare_value) < self.tolerance)
 
 
 @dataclass
@@ -132,9 +141,13 @@ class AntSRE(SRETask):
         return DiscreteVariable([0.0, 1.0], [1 - self.rare_prob, self.rare_prob], rare_index=1)
 
     def reward(self, theta, x_velocity, action, env_reward, env_terminated):
-        broken = (np.asarray(theta) == 1.0) & (np.asarray(x_velocity) > self.speed_threshold)
+        broken = self.event(theta, x_velocity)
         return np.where(broken, np.asarray(env_reward, dtype=np.float64) - self.penalty, env_reward), \
             np.asarray(env_terminated, dtype=bool) | broken
+
+    def event(self, theta, x_velocity):
+        """The fragile penalty: a fragile episode (θ = 1) faster than ``speed_threshold``."""
+        return (np.asarray(theta) == 1.0) & (np.asarray(x_velocity) > self.speed_threshold)
 
 
 class _DirectStepper(abc.ABC):
@@ -441,7 +454,8 @@ class MujocoSREEnv(EnvBase):
 
     Keys: ``"observation"`` (the gymnasium observation), ``"theta"`` (in the state
     spec: given at reset, e.g. by :class:`~torchrl_fpo.transforms.SampleEnvVariable`;
-    without one, drawn from p(θ)), ``"step_count"``, ``"x_velocity"``, and the
+    without one, drawn from p(θ)), ``"step_count"``, ``"x_velocity"``, ``"sre_event"``
+    (the task's rare event on this step: a bonus step, a fragile penalty), and the
     done keys. Episodes are truncated after ``horizon`` steps. Actions are
     clipped to the action space before stepping (the executed action is what
     the control penalty sees); the clipped action is not written back.
@@ -541,6 +555,7 @@ class MujocoSREEnv(EnvBase):
             theta=theta.clone(),
             step_count=Bounded(0, self.horizon, shape=(*B, 1), dtype=torch.int64, device=self.device),
             x_velocity=Unbounded(shape=(*B, 1), dtype=f32, device=self.device),
+            sre_event=Categorical(2, shape=(*B, 1), dtype=torch.bool, device=self.device),
             shape=B, device=self.device,
         )
         self.state_spec = Composite(theta=theta.clone(), shape=B, device=self.device)
@@ -643,6 +658,7 @@ class MujocoSREEnv(EnvBase):
             "theta": torch.as_tensor(self._theta, dtype=torch.float32, device=self.device).unsqueeze(-1),
             "step_count": torch.as_tensor(self._count.copy(), device=self.device).unsqueeze(-1),
             "x_velocity": torch.zeros((n, 1), dtype=torch.float32, device=self.device),
+            "sre_event": zeros.clone(),
             "done": zeros, "terminated": zeros.clone(), "truncated": zeros.clone(),
         }, batch_size=self.batch_size, device=self.device)
 
@@ -694,12 +710,13 @@ class MujocoSREEnv(EnvBase):
         rows = np.nonzero(~self._frozen)[0]
         reward = np.zeros(n, dtype=np.float32)
         vel = np.zeros(n, dtype=np.float32)
+        event = np.zeros(n, dtype=bool)
         if len(rows):
             theta = self._theta[rows]
             obs, env_r, env_term, v = self._run_rows(rows, "step", actions)
             r, term = self.task.reward(theta, v, actions[rows], env_r, env_term)
             self._obs[rows] = obs
-            reward[rows], vel[rows] = r, v
+            reward[rows], vel[rows], event[rows] = r, v, self.task.event(theta, v)
             self._count[rows] += 1
             self._term[rows] = term
             self._trunc[rows] = (self._count[rows] >= self.horizon) & ~term
@@ -711,6 +728,7 @@ class MujocoSREEnv(EnvBase):
             "theta": torch.as_tensor(self._theta, dtype=torch.float32, device=self.device).unsqueeze(-1),  # what the reward used
             "step_count": t(self._count.copy()),
             "x_velocity": t(vel),
+            "sre_event": t(event),
             "reward": t(reward),
             "done": t(self._term | self._trunc), "terminated": t(self._term.copy()), "truncated": t(self._trunc.copy()),
         }, batch_size=self.batch_size, device=self.device)
