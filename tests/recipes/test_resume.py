@@ -240,7 +240,8 @@ def test_final_policy_loads_with_the_documented_one_liner(naive_reference):
 
 
 def test_a_run_written_before_an_option_existed_still_resumes(naive_reference, tmp_path):
-    """A config.yaml without an option added later (here ``imports``) reads as having its neutral value."""
+    """A config.yaml without options added later (``imports``, the new ``trpo`` keys) and in the layout from
+    before the ``trpo`` group (TRPO's settings under ``env.trpo``) reads as today's config."""
     import shutil
 
     import yaml
@@ -250,6 +251,11 @@ def test_a_run_written_before_an_option_existed_still_resumes(naive_reference, t
     run_to_end(test, short)
     config = yaml.safe_load((test / "config.yaml").read_text())
     del config["imports"]
+    trpo = config.pop("trpo")
+    config["env"]["policy"]["init_log_std"] = trpo.pop("init_log_std")
+    for added in ("bootstrap_truncated", "obs_norm", "obs_norm_clip", "critic_time"):
+        del trpo[added]
+    config["env"]["trpo"] = trpo
     (test / "config.yaml").write_text(yaml.safe_dump(config))
     res = run_to_end(test, CASES["cliff-naive"])  # extended to 4 iterations: not refused
     assert "final J" in res.stdout
