@@ -1,6 +1,6 @@
 import pytest
 import torch
-from torchrl.data import Categorical, Composite, OneHot, Unbounded
+from torchrl.data import Categorical, OneHot
 from torchrl.testing.mocking_classes import ContinuousActionVecMockEnv, DiscreteActionVecMockEnv
 
 from torchrl_fpo.models import make_actor

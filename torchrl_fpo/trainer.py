@@ -5,6 +5,7 @@
         ψ_{n-1} = schedule.propose(context_{n-1})
         processor.before_collect(sampler, context_{n-1})
         batch   = whole episodes with π_{n-1}, θ ~ q_ψ at every reset
+        processor.after_collect(sampler, context_{n-1})
         advantages (GAE) on the whole batch
         policy batch = processor.process(batch, context_{n-1})   # reweight / filter (Enum, EPOpt, OFFER)
         π_n     = TRPO step on the policy batch; critic fitted on the whole batch
@@ -18,7 +19,6 @@ A method is a :class:`~torchrl_fpo.schedules.PsiSchedule` and optionally a
 
 from __future__ import annotations
 
-import contextlib
 import json
 import math
 import time
@@ -26,174 +26,21 @@ from typing import Callable
 
 import torch
 from tensordict import TensorDictBase
-from torchrl.collectors import Collector
 from torchrl.envs import TransformedEnv
-from torchrl.envs.utils import ExplorationType
 from tqdm.auto import tqdm
+
+from torchrl_fpo.collectors import EpisodeBatchCollector, whole_episode_mask
 
 from torchrl_fpo.evaluation import ExpectedReturn, ExpectedReturnResult
 from torchrl_fpo.normalization import normalizers_of
 from torchrl_fpo.objectives import TRPOLoss
-from torchrl_fpo.protocols import SupportsEpisodeQuota, supports
+from torchrl_fpo.processors import BatchProcessor
 from torchrl_fpo.schedules import PsiSchedule, ScheduleContext
 from torchrl_fpo.transforms import SampleEnvVariable
 
+# BatchProcessor, EpisodeBatchCollector and whole_episode_mask live in processors.py / collectors.py;
+# they are re-exported here, where the loop that uses them is.
 __all__ = ["BatchProcessor", "EpisodeBatchCollector", "FPOTrainer", "whole_episode_mask"]
-
-
-class BatchProcessor:
-    """Changes what the TRPO step sees; the default changes nothing.
-
-    ``before_collect`` may pin θ per env row (``sampler.fix``, Enum) or set ψ;
-    ``process`` receives the batch with advantages computed and returns the
-    batch for the policy step: a subset (EPOpt) or the same samples with a
-    ``"weight"`` entry (Enum, OFFER). The critic is always fitted on the
-    whole batch.
-    """
-
-    def bind(self, actor, loss: TRPOLoss) -> None:
-        """Called once by the trainer with the policy and the loss (OFFER reads per-episode gradients)."""
-
-    def before_collect(self, sampler: SampleEnvVariable, context: ScheduleContext) -> None:
-        pass
-
-    def process(self, batch: TensorDictBase, context: ScheduleContext) -> TensorDictBase:
-        return batch
-
-    def diagnostics(self) -> dict[str, float]:
-        return {}
-
-    def state_dict(self) -> dict:
-        """What later batches depend on beyond the constructor's arguments (none here)."""
-        return {}
-
-    def load_state_dict(self, state: dict) -> None:
-        if state:
-            raise ValueError(f"{type(self).__name__} has no state, got keys {sorted(state)}")
-
-
-def whole_episode_mask(done: torch.Tensor, steps_per_row: int) -> tuple[torch.Tensor, torch.Tensor]:
-    """Which steps of a ``B x T`` collection form the batch, rllab-style.
-
-    Each row runs episodes back to back from ``t = 0``; an episode is kept, whole,
-    if it starts before the row has ``steps_per_row`` kept steps. Whether an
-    episode is kept never depends on its own length, so the batch is an
-    unbiased sample of episodes.
-
-    Args:
-        done: A ``B x T`` (or ``B x T x 1``) bool tensor of ``("next", "done")``.
-        steps_per_row: The per-row quota.
-
-    Returns:
-        ``(mask, complete)``: the ``B x T`` mask of kept steps, and whether
-        every kept episode has finished within the ``T`` steps (if not, collect more).
-    """
-    d = done.reshape(done.shape[0], done.shape[1])
-    B, T = d.shape
-    t = torch.arange(T).expand(B, T)
-    prev_done = torch.zeros_like(d)
-    prev_done[:, 1:] = d[:, :-1]
-    start = torch.where(prev_done, t, torch.zeros_like(t)).cummax(1).values  # start index of each step's episode
-    episode = d.to(torch.int64).cumsum(1) - d.to(torch.int64)
-    finished = episode < d.sum(1, keepdim=True)
-    wanted = start < steps_per_row
-    # complete once every row's in-flight episode (after its last done) starts at or past the quota
-    last_done = torch.where(d, t, torch.full_like(t, -1)).max(1).values
-    complete = bool((last_done + 1 >= steps_per_row).all())
-    return wanted & finished, complete
-
-
-class EpisodeBatchCollector:
-    """TRPO batches of whole episodes from a TorchRL :class:`~torchrl.collectors.Collector`.
-
-    The env has ``num_envs`` rows (all its batch dimensions together); each batch starts with a reset (so a new ψ
-    takes effect), and each row contributes whole episodes until it has
-    ``ceil(batch_size / num_envs)`` steps (:func:`whole_episode_mask`). The
-    result has ``traj_format="cat"`` layout: a flat ``[N]`` batch with each
-    trajectory contiguous and ending with ``("next", "done")``.
-
-    Rows keep stepping until the last row's kept episodes end; the steps after a
-    row's own last kept episode are discarded. Where the base env offers
-    ``set_episode_quota`` (:class:`~torchrl_fpo.envs.mujoco.MujocoSREEnv`), the
-    collector sets it to the per-row quota for the batch, so those rows are
-    frozen rather than simulated: the batch is the same, its physics cost is
-    that of the kept steps.
-
-    Args:
-        env: The batched env (with a :class:`SampleEnvVariable`).
-        policy: The behaviour policy (it writes ``loc`` / ``scale`` / ``action``).
-        batch_size: Steps per batch (at least; whole episodes).
-        horizon: Episode length limit of the env.
-        chunk_steps: Steps per row the collector gathers between checks for
-            completeness (default ``ceil(horizon / 10)``). Collection stops at
-            the first chunk after which every row's kept episodes have ended,
-            so at most ``chunk_steps - 1`` steps per row are simulated beyond
-            need (one horizon-sized chunk would waste up to a whole horizon
-            whenever an episode is in flight at its end, which early
-            terminations make common).
-    """
-
-    def __init__(self, env: TransformedEnv, policy, batch_size: int, horizon: int, chunk_steps: int | None = None):
-        if not isinstance(batch_size, int) or batch_size < 1:
-            raise ValueError(f"batch_size must be a positive int, got {batch_size!r}")
-        if not isinstance(horizon, int) or horizon < 1:
-            raise ValueError(f"horizon must be a positive int, got {horizon!r}")
-        if chunk_steps is None:
-            chunk_steps = math.ceil(horizon / 10)
-        if not isinstance(chunk_steps, int) or chunk_steps < 1:
-            raise ValueError(f"chunk_steps must be a positive int (steps per row per collector batch), got {chunk_steps!r}")
-        if len(env.batch_size) < 1 or env.batch_size.numel() < 1:
-            raise ValueError(f"env must be batched (at least one row), got batch size {tuple(env.batch_size)}")
-        self.env = env
-        self.num_envs = env.batch_size.numel()  # e.g. a ParallelEnv of batched envs: [workers, rows]
-        self.batch_size = batch_size
-        self.horizon = horizon
-        self.steps_per_row = math.ceil(batch_size / self.num_envs)
-        self.chunk_steps = chunk_steps
-        self.collector = Collector(
-            env,
-            policy,
-            frames_per_batch=self.num_envs * chunk_steps,
-            total_frames=-1,
-            reset_at_each_iter=False,
-            exploration_type=ExplorationType.RANDOM,
-            auto_register_policy_transforms=False,
-        )
-        self._iter = iter(self.collector)
-        # an env that can skip the steps the mask would discard (MujocoSREEnv, MujocoParallelEnv)
-        base = getattr(env, "base_env", env)
-        self._quota_env = base if supports(base, SupportsEpisodeQuota) else None
-
-    def collect(self) -> TensorDictBase:
-        """Resets every row (θ drawn with the sampler's current ψ) and returns a ``[N]`` batch."""
-        if self._quota_env is None:
-            return self._collect()
-        self._quota_env.set_episode_quota(self.steps_per_row)
-        try:
-            batch = self._collect()
-        except BaseException:
-            with contextlib.suppress(Exception):  # the first error is the one to see
-                self._quota_env.set_episode_quota(None)
-            raise
-        self._quota_env.set_episode_quota(None)
-        return batch
-
-    def _collect(self) -> TensorDictBase:
-        self.collector.reset()
-        chunks, dones = [], []
-        # the last kept episode starts before the quota and lasts at most `horizon` steps
-        for _ in range(1 + math.ceil((self.steps_per_row + self.horizon) / self.chunk_steps)):
-            chunk = next(self._iter).clone()
-            chunks.append(chunk.reshape(self.num_envs, chunk.shape[-1]))  # rows x time
-            dones.append(chunks[-1].get(("next", "done")).reshape(self.num_envs, -1))
-            mask, complete = whole_episode_mask(torch.cat(dones, 1), self.steps_per_row)
-            if complete:
-                data = torch.cat(chunks, 1) if len(chunks) > 1 else chunks[0]
-                return data[mask]
-        raise RuntimeError("an episode outlived the horizon: check that the env truncates at `horizon`")
-
-    def shutdown(self):
-        self.collector.shutdown()
 
 
 class FPOTrainer:
@@ -326,6 +173,7 @@ class FPOTrainer:
         self.sampler.set_psi(psi)
         self.processor.before_collect(self.sampler, ctx)
         batch = self.collector.collect()
+        self.processor.after_collect(self.sampler, ctx)
         _check_finite(batch, n, "the training batch")
         t_collect = time.perf_counter()
         self.loss.compute_advantage(batch)
@@ -335,7 +183,6 @@ class FPOTrainer:
         for norm in self.normalizers:  # the next batch and the J-rollouts below see the new statistics
             norm.update(batch.get(norm.in_key))
         t_update = time.perf_counter()
-        self.sampler.unfix()
         evaluated = n % self.eval_every == 0 or n == self.iterations
         ev = self._evaluate(n) if evaluated else ctx.evaluation
         t_eval = time.perf_counter()

@@ -1,8 +1,6 @@
-import math
 
 import pytest
 import torch
-from torch import distributions as D
 
 from tests.conftest import ThetaReturnEnv
 from torchrl_fpo.baselines import OFFER, second_moment_step

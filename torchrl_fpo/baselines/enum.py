@@ -6,7 +6,7 @@ import torch
 from tensordict import TensorDictBase
 
 from torchrl_fpo.schedules import ScheduleContext
-from torchrl_fpo.trainer import BatchProcessor
+from torchrl_fpo.processors import BatchProcessor
 from torchrl_fpo.transforms import SampleEnvVariable
 
 __all__ = ["Enum"]
@@ -47,6 +47,9 @@ class Enum(BatchProcessor):
             raise ValueError(f"Enum needs at least one env row per θ value ({values.numel()}), the env has {n}")
         sampler.fix(values[torch.arange(n) % values.numel()].reshape(*batch, 1))
         self._probs = {float(v): float(p) for v, p in zip(values.tolist(), variable.support.probs.tolist())}
+
+    def after_collect(self, sampler: SampleEnvVariable, context: ScheduleContext) -> None:
+        sampler.unfix()  # the J-rollouts and any later batch draw θ again
 
     def process(self, batch: TensorDictBase, context: ScheduleContext) -> TensorDictBase:
         if self._probs is None:

@@ -8,7 +8,7 @@ import torch
 from tensordict import TensorDictBase
 
 from torchrl_fpo.schedules import ScheduleContext
-from torchrl_fpo.trainer import BatchProcessor
+from torchrl_fpo.processors import BatchProcessor
 
 __all__ = ["EPOpt", "episode_returns"]
 

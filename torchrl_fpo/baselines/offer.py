@@ -30,7 +30,7 @@ from tensordict import TensorDictBase
 
 from torchrl_fpo.baselines.epopt import episode_returns
 from torchrl_fpo.schedules import PsiSchedule, ScheduleContext
-from torchrl_fpo.trainer import BatchProcessor
+from torchrl_fpo.processors import BatchProcessor
 from torchrl_fpo.variables import DiscreteVariable, EnvVariable
 
 __all__ = ["OFFER", "fisher_information", "second_moment_step"]
