@@ -256,3 +256,39 @@ def test_rows_whose_episode_ended_are_not_stepped(theta_length_env):
     assert res.value == pytest.approx(0.5 * 0.0 + 0.5 * 3.0)
     assert sorted(log).count(0) == 2 * 1 and sorted(log).count(3) == 2 * 4  # no step after an episode's end
     est.close()
+
+
+@pytest.mark.parametrize("fn,a,b", [(lambda x: np.exp(-3 * x) * np.sin(7 * x), 0.0, 2.0),
+                                    (lambda x: np.abs(x - 0.3) ** 0.5, 0.0, 1.0),
+                                    (lambda x: 1.0 / (1.0 + 25 * x**2), -1.0, 1.0)])
+def test_adaptive_gauss_kronrod_against_scipy_without_any_env(fn, a, b):
+    from torchrl_fpo.evaluation import adaptive_gauss_kronrod
+
+    exact, _ = integrate.quad(fn, a, b, limit=200, epsabs=1e-13)
+    seen = []
+
+    def f(x):
+        seen.append(x.numel())
+        return torch.as_tensor(fn(x.numpy()))
+
+    q = adaptive_gauss_kronrod(f, a, b, max_nodes=255)
+    assert abs(q.value - exact) <= max(q.error, 1e-12)  # the estimate bounds the true error
+    assert abs(q.value - exact) < 1e-4
+    assert seen == [15] + [30] * (q.calls - 1) and sum(seen) <= 255
+    assert len(q.intervals) == q.calls and q.nodes.numel() == 15 * len(q.intervals)  # each bisection: one more
+    lefts = [lo for lo, _ in q.intervals]
+    assert lefts == sorted(lefts) and q.intervals[0][0] == a and q.intervals[-1][1] == b
+    # tol stops early; max_nodes=15 is one interval
+    assert adaptive_gauss_kronrod(f, a, b, max_nodes=255, tol=1e-2).calls <= q.calls
+    assert adaptive_gauss_kronrod(f, a, b, max_nodes=15).calls == 1
+
+
+def test_adaptive_gauss_kronrod_bad_arguments():
+    from torchrl_fpo.evaluation import adaptive_gauss_kronrod
+
+    with pytest.raises(ValueError, match="a < b"):
+        adaptive_gauss_kronrod(torch.sin, 1.0, 0.0)
+    with pytest.raises(ValueError, match="max_nodes must be 15"):
+        adaptive_gauss_kronrod(torch.sin, 0.0, 1.0, max_nodes=30)
+    with pytest.raises(ValueError, match="tol must be"):
+        adaptive_gauss_kronrod(torch.sin, 0.0, 1.0, tol=-1.0)

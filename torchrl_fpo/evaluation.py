@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import warnings
 from dataclasses import dataclass
 from typing import Callable
@@ -16,8 +17,8 @@ from torchrl_fpo.protocols import SupportsNoiseGroups, supports
 from torchrl_fpo.transforms import SampleEnvVariable
 from torchrl_fpo.variables import EnvVariable
 
-__all__ = ["ExpectedReturn", "ExpectedReturnResult", "gauss_kronrod_15", "kronrod_interval", "first_episode_mask",
-           "theta_tag", "theta_from_tag"]
+__all__ = ["ExpectedReturn", "ExpectedReturnResult", "QuadratureResult", "adaptive_gauss_kronrod", "gauss_kronrod_15",
+           "kronrod_interval", "first_episode_mask", "theta_tag", "theta_from_tag"]
 
 # Gauss–Kronrod (7, 15) on [-1, 1] (QUADPACK's qk15): Kronrod nodes x_k ≥ 0 and
 # weights; the Gauss nodes are x_1, x_3, x_5, x_7 (and their negatives).
@@ -62,6 +63,81 @@ def kronrod_interval(a: float, b: float) -> tuple[torch.Tensor, torch.Tensor, to
     nodes, kw, gw = gauss_kronrod_15()
     c, h = 0.5 * (a + b), 0.5 * (b - a)
     return c + h * nodes, h * kw, h * gw
+
+
+@dataclass
+class QuadratureResult:
+    """What :func:`adaptive_gauss_kronrod` returns.
+
+    Attributes:
+        value: Σ over the final intervals of their K15 sums.
+        error: Σ over the final intervals of |K15 − G7|.
+        intervals: The final intervals ``(a, b)``, in order along ``[a, b]``.
+        nodes, weights, values: The final intervals' nodes, K15 weights and integrand values
+            (``15 · len(intervals)`` each, interval by interval).
+        sources: For each final interval, ``(call, offset)``: which call of ``f`` evaluated it and
+            where its 15 nodes start in that call's batch.
+        calls: How many times ``f`` was called (1 + one per bisection).
+    """
+
+    value: float
+    error: float
+    intervals: list[tuple[float, float]]
+    nodes: torch.Tensor
+    weights: torch.Tensor
+    values: torch.Tensor
+    sources: list[tuple[int, int]]
+    calls: int
+
+
+def adaptive_gauss_kronrod(f: Callable[[torch.Tensor], torch.Tensor], a: float, b: float, *, max_nodes: int = 45,
+                           tol: float = 0.0) -> QuadratureResult:
+    """∫_a^b f by adaptive G7–K15: start with one interval, then bisect the interval with the largest
+    ``|K15 − G7|`` (both halves evaluated in one call of ``f``) until the summed error is ≤ ``tol`` or
+    another bisection would exceed ``max_nodes`` evaluations.
+
+    Args:
+        f: The integrand, called on a 1-D float64 tensor of nodes (15 or 30 per call) and returning
+            their values (a batched ``f``, e.g. one batched rollout per call).
+        a, b: The interval, ``a < b``.
+        max_nodes: The budget of evaluations: 15 + 30·k.
+        tol: Stop when the error estimate is at most this (0: spend the budget).
+    """
+    if not (math.isfinite(a) and math.isfinite(b) and a < b):
+        raise ValueError(f"the interval must be finite with a < b, got [{a}, {b}]")
+    if not isinstance(max_nodes, int) or isinstance(max_nodes, bool) or max_nodes < 15 or (max_nodes - 15) % 30:
+        raise ValueError(f"max_nodes must be 15 + 30·k (k ≥ 0: one interval, then two per bisection), got {max_nodes!r}")
+    if not tol >= 0:
+        raise ValueError(f"tol must be >= 0, got {tol}")
+    calls = 0
+
+    def evaluate(intervals):
+        nonlocal calls
+        rules = [kronrod_interval(lo, hi) for lo, hi in intervals]
+        fx = f(torch.cat([r[0] for r in rules]))
+        parts = []
+        for i, (x, kw, gw) in enumerate(rules):
+            fi = fx[15 * i : 15 * (i + 1)]
+            parts.append(dict(interval=intervals[i], nodes=x, kw=kw, values=fi, source=(calls, 15 * i),
+                              K=float((kw * fi).sum()), G=float((gw * fi).sum())))
+        calls += 1
+        return parts
+
+    parts = evaluate([(float(a), float(b))])
+    used = 15
+    while True:
+        err = sum(abs(p["K"] - p["G"]) for p in parts)
+        if err <= tol or used + 30 > max_nodes:
+            break
+        worst = max(range(len(parts)), key=lambda i: abs(parts[i]["K"] - parts[i]["G"]))
+        lo, hi = parts[worst]["interval"]
+        mid = 0.5 * (lo + hi)
+        parts = parts[:worst] + evaluate([(lo, mid), (mid, hi)]) + parts[worst + 1 :]
+        used += 30
+    return QuadratureResult(
+        value=sum(p["K"] for p in parts), error=err, intervals=[p["interval"] for p in parts],
+        nodes=torch.cat([p["nodes"] for p in parts]), weights=torch.cat([p["kw"] for p in parts]),
+        values=torch.cat([p["values"] for p in parts]), sources=[p["source"] for p in parts], calls=calls)
 
 
 def first_episode_mask(done: torch.Tensor) -> torch.Tensor:
@@ -384,42 +460,21 @@ class ExpectedReturn:
     def _quadrature(self, policy, seed: int) -> ExpectedReturnResult:
         lo, hi = self.variable.support
         prior = self.variable.prior
+        tds, means = [], []
 
-        def evaluate(intervals):
-            rules = [kronrod_interval(a, b) for a, b in intervals]
-            nodes = torch.cat([r[0] for r in rules])
+        def integrand(nodes):  # p(θ) · R̂(θ), one batched rollout per call (m rollouts per node)
             theta = nodes.to(torch.float32).reshape(-1, 1).expand(-1, self.m)
-            td = self.rollout(policy, theta, seed)
-            means = self._returns(td).reshape(-1, self.m).mean(1)
-            f = prior.log_prob(nodes).exp() * means
-            out = []
-            for i, (x, kw, gw) in enumerate(rules):
-                fi = f[15 * i : 15 * (i + 1)]
-                out.append(dict(interval=intervals[i], nodes=x, kw=kw, means=means[15 * i : 15 * (i + 1)],
-                                K=float((kw * fi).sum()), G=float((gw * fi).sum())))
-            return out, td
+            tds.append(self.rollout(policy, theta, seed))
+            means.append(self._returns(tds[-1]).reshape(-1, self.m).mean(1))
+            return prior.log_prob(nodes).exp() * means[-1]
 
-        parts, td = evaluate([(float(lo), float(hi))])
-        tds = [td]
-        used = 15
-        while True:
-            err = sum(abs(p["K"] - p["G"]) for p in parts)
-            if err <= self.tol or used + 30 > self.max_nodes:
-                break
-            worst = max(range(len(parts)), key=lambda i: abs(parts[i]["K"] - parts[i]["G"]))
-            a, b = parts[worst]["interval"]
-            mid = 0.5 * (a + b)
-            new, td = evaluate([(a, mid), (mid, b)])
-            tds.append(td)
-            parts = parts[:worst] + new + parts[worst + 1 :]
-            used += 30
-        value = sum(p["K"] for p in parts)
+        q = adaptive_gauss_kronrod(integrand, float(lo), float(hi), max_nodes=self.max_nodes, tol=self.tol)
         T = max(t.shape[1] for t in tds)
         rollouts = torch.cat([pad(t, [0, 0, 0, T - t.shape[1]]) if t.shape[1] < T else t for t in tds], 0)
-        nodes = torch.cat([p["nodes"] for p in parts])
-        weights = torch.cat([p["kw"] for p in parts]) * prior.log_prob(nodes).exp()
-        return ExpectedReturnResult(value, err, rollouts, int(rollouts.get("mask").sum()), nodes,
-                                    torch.cat([p["means"] for p in parts]), weights, enumeration=False)
+        node_means = torch.cat([means[c][o : o + 15] for c, o in q.sources])
+        weights = q.weights * prior.log_prob(q.nodes).exp()
+        return ExpectedReturnResult(q.value, q.error, rollouts, int(rollouts.get("mask").sum()), q.nodes,
+                                    node_means, weights, enumeration=False)
 
 
 def _is_plain_gaussian(policy: ProbabilisticTensorDictSequential) -> bool:
