@@ -1,4 +1,5 @@
-"""Environments: the cliff walker and (later) the MuJoCo SRE tasks; :func:`make_env` builds them by name."""
+"""Environments: the cliff walker (pure torch) and the MuJoCo tasks (:mod:`torchrl_fpo.envs.mujoco`, imported
+only when used; the ``mujoco`` extra); :func:`make_env` builds them by name."""
 
 from torchrl_fpo.envs.cliff_walker import CliffWalkerEnv
 from torchrl_fpo.envs.registry import ENV_REGISTRY, EnvSpec, make_base_env, make_env, register_env

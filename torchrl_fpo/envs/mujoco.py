@@ -1,6 +1,7 @@
 """The MuJoCo SRE tasks as batched TorchRL envs over gymnasium's MuJoCo envs.
 
-One :class:`MujocoSREEnv` steps ``batch_size`` unwrapped gymnasium envs in a
+The tasks themselves (θ's variable, reward and termination; numpy only) are in
+:mod:`torchrl_fpo.envs.sre` and re-exported here. One :class:`MujocoSREEnv` steps ``batch_size`` unwrapped gymnasium envs in a
 single TorchRL step (the framework's per-step cost is paid once per batch, not
 once per env), with its own per-row partial resets and per-row θ, stepping the
 rows' MuJoCo data directly (the direct stepper) and skipping the rows whose steps
@@ -14,7 +15,6 @@ import abc
 import multiprocessing as mp
 import traceback
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass
 from functools import partial
 from multiprocessing import resource_tracker, shared_memory
 
@@ -28,126 +28,11 @@ from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase, ParallelEnv
 from torchrl.envs.batched_envs import _dispatch_caller_parallel
 
+from torchrl_fpo.envs.sre import AntSRE, HalfCheetahSRE, SRETask, StandardTask
 from torchrl_fpo.rng import numpy_rng_state, set_numpy_rng_state
-from torchrl_fpo.variables import ConstantVariable, DiscreteVariable
+from torchrl_fpo.variables import DiscreteVariable
 
 __all__ = ["SRETask", "StandardTask", "HalfCheetahSRE", "AntSRE", "MujocoSREEnv", "MujocoParallelEnv", "make_mujoco_env"]
-
-
-class SRETask(abc.ABC):
-    """The θ-dependent part of a task: its variable and how θ changes reward and termination."""
-
-    env_id: str
-
-    @abc.abstractmethod
-    def variable(self) -> DiscreteVariable:
-        """The task's θ."""
-
-    @abc.abstractmethod
-    def reward(self, theta: np.ndarray, x_velocity: np.ndarray, action: np.ndarray, env_reward: np.ndarray,
-               env_terminated: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """``(reward, terminated)`` of one transition of each of ``n`` rows.
-
-        Args:
-            theta, x_velocity, env_reward: ``[n]`` float arrays (θ of the row's episode, the
-                torso's forward velocity, the gymnasium env's own reward).
-            action: The executed (clipped) actions, ``[n, action_dim]``.
-            env_terminated: ``[n]`` bool, the gymnasium env's own termination.
-        """
-
-    def event(self, theta: np.ndarray, x_velocity: np.ndarray) -> np.ndarray:
-        """``[n]`` bool: whether each transition is the significant rare event (a bonus step, a fragile
-        penalty), for diagnostics (the env's ``"sre_event"``); none by default."""
-        return np.zeros(np.shape(x_velocity), dtype=bool)
-
-
-@dataclass
-class StandardTask(SRETask):
-    """The gymnasium task itself: its own reward and termination, θ a constant 0 (no rare event).
-
-    ``StandardTask("HalfCheetah-v5")`` and ``StandardTask("Ant-v5")`` are the standard benchmarks,
-    stepped by the same batched env as the SRE tasks (directly; another gymnasium MuJoCo task whose
-    ``info`` reports ``"x_velocity"`` runs through gymnasium's own ``step``).
-    """
-
-    env_id: str = "HalfCheetah-v5"
-
-    def variable(self):
-        return ConstantVariable(0.0)
-
-    def reward(self, theta, x_velocity, action, env_reward, env_terminated):
-        return np.asarray(env_reward, dtype=np.float64), np.asarray(env_terminated, dtype=bool)
-
-
-@dataclass
-class HalfCheetahSRE(SRETask):
-    """HalfCheetah SRE: θ = target velocity ∈ {2, 4}, p(θ = 4) = 0.02.
-
-    ``r = −|v − θ| − ctrl_weight·‖a‖² + 1[θ = rare_value]·bonus·1[|v − rare_value| < tolerance]``,
-    v the forward velocity (``info["x_velocity"]``). No early termination.
-    """
-
-    bonus: float = 1000.0
-    ctrl_weight: float = 0.1
-    tolerance: float = 0.5
-    values: tuple[float, float] = (2.0, 4.0)
-    rare_prob: float = 0.02
-    env_id: str = "HalfCheetah-v5"
-
-    def __post_init__(self):
-        if len(self.values) != 2:
-            raise ValueError(f"values must be two target velocities (common, rare), got {self.values}")
-        if not 0 < self.rare_prob < 1:
-            raise ValueError(f"rare_prob must lie in (0, 1), got {self.rare_prob}")
-        if self.tolerance <= 0:
-            raise ValueError(f"tolerance must be > 0, got {self.tolerance}")
-
-    @property
-    def rare_value(self) -> float:
-        return float(self.values[1])
-
-    def variable(self):
-        return DiscreteVariable(list(self.values), [1 - self.rare_prob, self.rare_prob], rare_index=1)
-
-    def reward(self, theta, x_velocity, action, env_reward, env_terminated):
-        v = np.asarray(x_velocity, dtype=np.float64)
-        r = -np.abs(v - theta) - self.ctrl_weight * np.sum(np.square(action), axis=-1)
-        return r + self.bonus * self.event(theta, v), np.zeros(v.shape, dtype=bool)
-
-    def event(self, theta, x_velocity):
-        """A bonus step: θ is the rare target and the velocity is within ``tolerance`` of it."""
-        v = np.asarray(x_velocity, dtype=np.float64)
-        return (np.asarray(theta) == self.rare_value) & (np.abs(v - self.rare_value) < self.tolerance)
-
-
-@dataclass
-class AntSRE(SRETask):
-    """Ant SRE: θ ∈ {0, 1}, p(θ = 1) = 0.05 (a "fragile" episode).
-
-    The env's own reward and termination; when θ = 1 and the torso's x velocity
-    exceeds ``speed_threshold``, the step gets ``−penalty`` and the episode terminates.
-    """
-
-    penalty: float = 50_000.0
-    speed_threshold: float = 2.0
-    rare_prob: float = 0.05
-    env_id: str = "Ant-v5"
-
-    def __post_init__(self):
-        if not 0 < self.rare_prob < 1:
-            raise ValueError(f"rare_prob must lie in (0, 1), got {self.rare_prob}")
-
-    def variable(self):
-        return DiscreteVariable([0.0, 1.0], [1 - self.rare_prob, self.rare_prob], rare_index=1)
-
-    def reward(self, theta, x_velocity, action, env_reward, env_terminated):
-        broken = self.event(theta, x_velocity)
-        return np.where(broken, np.asarray(env_reward, dtype=np.float64) - self.penalty, env_reward), \
-            np.asarray(env_terminated, dtype=bool) | broken
-
-    def event(self, theta, x_velocity):
-        """The fragile penalty: a fragile episode (θ = 1) faster than ``speed_threshold``."""
-        return (np.asarray(theta) == 1.0) & (np.asarray(x_velocity) > self.speed_threshold)
 
 
 class _DirectStepper(abc.ABC):

@@ -8,7 +8,7 @@ from typing import Any, Callable
 from torchrl.envs import EnvBase, TransformedEnv
 
 from torchrl_fpo.envs.cliff_walker import CliffWalkerEnv
-from torchrl_fpo.envs.mujoco import AntSRE, HalfCheetahSRE, StandardTask, make_mujoco_env
+from torchrl_fpo.envs.sre import AntSRE, HalfCheetahSRE, StandardTask
 from torchrl_fpo.transforms import SampleEnvVariable
 from torchrl_fpo.variables import BetaVariable, EnvVariable
 
@@ -75,6 +75,8 @@ def _ant_task(penalty, speed_threshold, rare_prob, **_):
 
 def _mujoco_builder(task_fn):
     def build(batch_size, seed, *, horizon, num_workers, num_threads, num_processes, **opts):
+        from torchrl_fpo.envs.mujoco import make_mujoco_env  # MuJoCo only when a MuJoCo task is built
+
         return make_mujoco_env(task_fn(**opts), batch_size, num_workers=num_workers, num_threads=num_threads,
                                num_processes=num_processes, horizon=horizon, seed=seed)
 
