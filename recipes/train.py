@@ -31,7 +31,7 @@ from hydra.core.hydra_config import HydraConfig
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 from torchrl.envs import StepCounter
-from torchrl.record.loggers import CSVLogger
+from torchrl.record.loggers import CSVLogger, get_logger
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))  # run from a checkout without installing
@@ -63,11 +63,24 @@ def write_metrics(path: Path, rows: list[dict]) -> None:
 # Keys that may differ between a run's saved config and the command resuming it: they change neither
 # the numbers nor the budget already spent (iterations may be raised to extend a run).
 RESUME_NEUTRAL_KEYS = {"progress", "threads", "output_dir", "resume", "checkpoint_every", "iterations",
-                       "env.iterations", "env.options.num_threads", "env.options.num_processes"}
+                       "env.iterations", "env.options.num_threads", "env.options.num_processes", "logger.backend",
+                       "logger.wandb_kwargs.project", "logger.wandb_kwargs.mode"}
+LOGGERS = ("csv", "tensorboard", "wandb")
 # TRPO settings read by build() itself; the rest of the `trpo` group goes to TRPOLoss.
 TRPO_BUILD_KEYS = ("init_log_std", "obs_norm", "obs_norm_clip", "critic_time")
 RUN_FILES = ("config.yaml", "metrics.csv", "summary.json", "final_policy.pt", "checkpoints", "logs",
              "resume_log.jsonl")
+
+
+def make_logger(cfg: DictConfig, run_dir: Path):
+    """The run's TorchRL logger (``logger.backend``), writing under ``<run_dir>/logs``."""
+    lcfg = OmegaConf.to_container(cfg.logger, resolve=True) if cfg.get("logger") is not None else {"backend": "csv"}
+    backend = lcfg.pop("backend")
+    if backend not in LOGGERS:
+        raise ValueError(f"logger.backend must be one of {LOGGERS}, got {backend!r}")
+    if backend == "csv":
+        return CSVLogger(exp_name="logs", log_dir=str(run_dir))
+    return get_logger(backend, logger_name=str(run_dir), experiment_name="logs", **lcfg)
 
 
 def _check_run_options(cfg: DictConfig) -> None:
@@ -244,7 +257,7 @@ def run(cfg: DictConfig, run_dir: str | os.PathLike) -> dict:
         else:
             shutil.rmtree(run_dir / "logs", ignore_errors=True)  # rebuilt from the restored rows below
         _write_atomic(run_dir / "config.yaml", OmegaConf.to_yaml(cfg, resolve=True))
-        trainer.logger = CSVLogger(exp_name="logs", log_dir=str(run_dir))
+        trainer.logger = make_logger(cfg, run_dir)
         for row in trainer.history:  # TorchRL's CSV logs: exactly the restored rows, no duplicates
             trainer.log_row(row)
         rows.extend(trainer.history)

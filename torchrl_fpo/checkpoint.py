@@ -186,6 +186,7 @@ CONFIG_ADDED = {
     "trpo.obs_norm": False,
     "trpo.obs_norm_clip": 10.0,
     "trpo.critic_time": False,
+    "logger.backend": "csv",
 }
 
 

@@ -3,6 +3,7 @@ defaults:
   - trpo: default                 # TRPO's settings; trpo=rllab: the paper's (the cliff walker's default)
   - env: cliff_walker
   - method: naive
+  - logger: csv                   # TorchRL's loggers: csv, tensorboard, wandb (metrics.csv is always written)
   - _self_
 
 imports: []                       # modules imported first, e.g. one that calls torchrl_fpo.envs.register_env for your task

@@ -274,3 +274,16 @@ def test_aloq_resumes_exactly(tmp_path):
     drop = ("wall_s", "aloq_fit_s", "aloq_acq_s", "collect_s", "eval_s")
     assert [{k: v for k, v in r.items() if k not in drop} for r in rest] == \
         [{k: v for k, v in r.items() if k not in drop} for r in ref[2:]]
+
+
+def test_the_logger_group(tmp_path):
+    cfg = _compose(["method=naive", f"output_dir={tmp_path}", *TINY])
+    assert cfg.logger.backend == "csv"
+    train.run(cfg, tmp_path)
+    assert (tmp_path / "logs" / "scalars" / "kl.csv").exists()
+    with pytest.raises(ValueError, match="logger.backend must be one of"):
+        train.make_logger(_compose(["method=naive", "logger.backend=nope"]), tmp_path)
+    pytest.importorskip("tensorboard")
+    cfg = _compose(["method=naive", "logger=tensorboard", f"output_dir={tmp_path / 'tb'}", *TINY])
+    train.run(cfg, tmp_path / "tb")
+    assert any((tmp_path / "tb" / "logs").rglob("events.out.tfevents*"))

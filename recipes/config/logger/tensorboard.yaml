@@ -1,0 +1,2 @@
+# TorchRL's TensorboardLogger under <run>/logs/ (needs `pip install tensorboard`)
+backend: tensorboard
