@@ -108,3 +108,12 @@ def test_constant_variable_has_no_psi_and_one_value():
         ConstantVariable([1.0, 2.0])
     with pytest.raises(ValueError, match="must take values in"):
         var.validate_theta(torch.tensor([[2.0]]))
+
+
+def test_a_discrete_value_not_exact_in_float32_is_recognised():
+    """θ travels as float32: 0.1 arrives as 0.10000000149..., and must still be the support's 0.1."""
+    var = DiscreteVariable([0.1, 1.0], [0.05, 0.95], rare_index=0)
+    theta = torch.tensor([[0.1], [1.0]], dtype=torch.float32)
+    var.validate_theta(theta)
+    lp = var.prior.log_prob(theta.double().flatten())
+    assert torch.allclose(lp, torch.log(torch.tensor([0.05, 0.95], dtype=torch.float64)))

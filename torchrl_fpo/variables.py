@@ -19,6 +19,12 @@ from torch import distributions as D
 __all__ = ["EnvVariable", "BetaVariable", "DiscreteVariable", "ConstantVariable", "DiscreteSupport"]
 
 
+def _same_value(theta: torch.Tensor, values: torch.Tensor) -> torch.Tensor:
+    """``[..., L]``: whether each θ is each support value, compared in float32 (θ travels as float32, so a
+    value like 0.1 arrives as the nearest float32, not as the float64 0.1)."""
+    return theta.to(torch.float32).unsqueeze(-1) == values.to(torch.float32)
+
+
 def _as_float_tensor(value, name: str) -> torch.Tensor:
     try:
         t = torch.as_tensor(value, dtype=torch.float64)
@@ -139,7 +145,7 @@ class EnvVariable(abc.ABC):
         t = _as_float_tensor(theta, name)
         if self.is_discrete:
             vals = self.support.values.to(torch.float64)
-            ok = (t.unsqueeze(-1) == vals).any(-1)
+            ok = _same_value(t, vals).any(-1)
             if not ok.all():
                 raise ValueError(f"{name} must take values in {vals.tolist()}, got {t.unique().tolist()}")
         else:
@@ -354,9 +360,10 @@ class _DiscreteValues(D.Distribution):
         return self.values[self.cat.sample(sample_shape)]
 
     def log_prob(self, value):
-        idx = (value.unsqueeze(-1) == self.values).to(torch.int64).argmax(-1)
+        same = _same_value(value, self.values)
+        idx = same.to(torch.int64).argmax(-1)
         lp = self.cat.log_prob(idx)
-        member = (value.unsqueeze(-1) == self.values).any(-1)
+        member = same.any(-1)
         return torch.where(member, lp, torch.full_like(lp, -float("inf")))
 
     @property
