@@ -10,7 +10,7 @@ trpo:
   critic_lr: 0.001
   critic_epochs: 10
   critic_minibatch: 256
-  init_log_std: 0.0
+  init_log_std: -1.0
   obs_norm: true
   obs_norm_clip: 10.0
   critic_time: true
@@ -48,12 +48,14 @@ method:
     _target_: torchrl_fpo.schedules.NaiveSchedule
     _partial_: true
   processor: null
+logger:
+  backend: csv
 imports: []
 seed: 0
 iterations: 200
 batch_size: 5000
 num_envs: 5
-output_dir: /work/main/benchmarks/results/trpo_ablation/half_cheetah/default/seed0
+output_dir: /work/main/benchmarks/results/trpo_ablation/half_cheetah/log_std_-1/seed0
 resume: auto
 checkpoint_every: 10
 progress: false
