@@ -4,8 +4,8 @@
 
 Systems, each trained for ``--steps`` env steps, one torch thread, one process per run:
 - ``ours``: ``recipes/train.py env=<half_cheetah|ant> method=naive`` with the default ``trpo`` group
-  (observation normalisation, a critic that sees the time left, GAE λ 0.95, no bootstrap at the
-  horizon), stepped by our batched MuJoCo env, in the recipe's own loop (``FPOTrainer``);
+  (observation normalisation, an initial log-std of −1, a critic that sees the time left, GAE λ 0.95,
+  no bootstrap at the horizon), stepped by our batched MuJoCo env, in the recipe's own loop (``FPOTrainer``);
 - ``ours_rllab``: the same with ``trpo=rllab`` (the paper's settings);
 - ``sb3``: sb3-contrib's ``TRPO`` with rl-zoo's MuJoCo hyperparameters (``VecNormalize`` of
   observations and rewards, 2 envs × 1,024 steps per update, GAE λ 0.95, 20 critic epochs of
