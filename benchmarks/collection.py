@@ -56,7 +56,7 @@ TASKS = {"HalfCheetah-v5": "half_cheetah_sre", "Ant-v5": "ant_sre"}
 def physics(env_id: str, steps: int, threads: int = 1) -> float:
     """The physics alone: ``mj_step(nstep=frame_skip)`` + ``mj_rnePostConstraint`` (what one env step
     simulates) under random controls, no policy, no observation; on ``threads`` threads, each with its
-    own env, all together (MuJoCo releases the GIL). Steps/s: a ceiling for any collector on this machine."""
+    own env, all together (MuJoCo releases the GIL). Steps/s: a ceiling for any collector on the CPU it runs on."""
     import threading
 
     import mujoco
