@@ -6,7 +6,7 @@ strict: true
 nav:
   - Home: index.md
   - Algorithm: algorithm.md
-  - Design: design.md
+  - Architecture: architecture.md
   - Performance: performance.md
   - API:
       - Variables and the θ transform: api/variables.md

@@ -55,27 +55,15 @@ class ThetaReturnEnv(EnvBase):
         pass
 
 
-class QuadraticThetaEnv(EnvBase):
-    """A one-step env with a scalar action: reward ``−(a − θ)²``, so E_θ[R] is best at ``a = E[θ]``."""
-
-    _batch_locked = True
+class QuadraticThetaEnv(ThetaReturnEnv):
+    """A one-step env with a scalar action: reward ``−(a − θ)²``, so E_θ[R] is best at ``a = E[θ]``
+    (the observation is 1, so a linear policy's action is its weight plus its bias)."""
 
     def __init__(self, batch_size: int):
-        super().__init__(batch_size=torch.Size([batch_size]))
-        B = self.batch_size
-        self.observation_spec = Composite(observation=Unbounded((*B, 1)), theta=Unbounded((*B, 1)), shape=B)
-        self.state_spec = Composite(theta=Unbounded((*B, 1)), shape=B)
-        self.action_spec = Unbounded((*B, 1))
-        self.reward_spec = Unbounded((*B, 1))
-        flag = Categorical(2, (*B, 1), dtype=torch.bool)
-        self.done_spec = Composite(done=flag.clone(), terminated=flag.clone(), truncated=flag.clone(), shape=B)
+        super().__init__(batch_size, lambda th: th)
 
     def _reset(self, td, **kw):
-        B = self.batch_size
-        theta = td.get("theta") if td is not None and "theta" in td.keys() else torch.zeros(*B, 1)
-        z = torch.zeros(*B, 1, dtype=torch.bool)
-        return TensorDict({"observation": torch.ones(*B, 1), "theta": theta.clone(), "done": z,
-                           "terminated": z.clone(), "truncated": z.clone()}, B)
+        return super()._reset(td, **kw).set("observation", torch.ones(*self.batch_size, 1))
 
     def _step(self, td):
         done = torch.ones(*self.batch_size, 1, dtype=torch.bool)

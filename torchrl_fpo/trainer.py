@@ -228,12 +228,7 @@ class FPOTrainer:
 
     def log_row(self, row: dict) -> None:
         """Writes one metrics row to the logger (NaN entries, iterations without an estimate, are skipped)."""
-        if self.logger is None:
-            return
-        n = row["iteration"]
-        for k, v in row.items():
-            if k != "iteration" and not (isinstance(v, float) and math.isnan(v)):
-                self.logger.log_scalar(k, v, step=n)
+        log_metrics_row(self.logger, row)
 
     def train(self) -> list[dict]:
         """Runs the remaining iterations (all of them, or those after a loaded state) and returns the history."""
@@ -316,6 +311,15 @@ class FPOTrainer:
             close = getattr(self.evaluator, "close", None)
             if close is not None:
                 close()
+
+
+def log_metrics_row(logger, row: dict) -> None:
+    """Writes a metrics row's scalars to a TorchRL logger at step ``row["iteration"]`` (NaN entries skipped)."""
+    if logger is None:
+        return
+    for k, v in row.items():
+        if k != "iteration" and not (isinstance(v, float) and math.isnan(v)):
+            logger.log_scalar(k, v, step=row["iteration"])
 
 
 def _check_actor_reads(actor, env) -> None:

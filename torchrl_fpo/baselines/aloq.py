@@ -328,11 +328,9 @@ class ALOQTrainer:
         return row
 
     def log_row(self, row: dict) -> None:
-        if self.logger is None:
-            return
-        for k, v in row.items():
-            if k != "iteration" and not (isinstance(v, float) and math.isnan(v)):
-                self.logger.log_scalar(k, v, step=row["iteration"])
+        from torchrl_fpo.trainer import log_metrics_row
+
+        log_metrics_row(self.logger, row)
 
     def train(self) -> list[dict]:
         self.start()
