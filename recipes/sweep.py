@@ -35,6 +35,7 @@ import yaml  # noqa: E402
 
 from torchrl_fpo.checkpoint import config_differences, upgrade_config  # noqa: E402
 from torchrl_fpo.envs import make_base_env  # noqa: E402
+from torchrl_fpo.variables import BetaVariable  # noqa: E402
 from train import RESUME_NEUTRAL_KEYS, import_task_modules  # noqa: E402  (recipes/train.py; also registers its config resolver)
 
 from torchrl_fpo.reporting import (  # noqa: E402
@@ -77,6 +78,8 @@ def _plot_psi(env: str, runs: list[dict], path: Path) -> None:
                if k not in ("num_workers", "num_threads", "num_processes")}
     _, variable = make_base_env(env, 1, **options)
     names = variable.psi_names
+    if variable.theta_dim != 1 or not (variable.is_discrete or isinstance(variable, BetaVariable)):
+        return  # the plot shows one number per ψ: q(rare value) or the Beta's mean
     if variable.is_discrete:
         if len(names) != 1:
             return

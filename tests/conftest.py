@@ -22,15 +22,17 @@ class ThetaReturnEnv(EnvBase):
 
     _batch_locked = True
 
-    def __init__(self, batch_size: int, f: Callable[[torch.Tensor], torch.Tensor], episode_len: int = 1):
+    def __init__(self, batch_size: int, f: Callable[[torch.Tensor], torch.Tensor], episode_len: int = 1,
+                 theta_dim: int = 1):
         super().__init__(batch_size=torch.Size([batch_size]))
         self.f = f
         self.episode_len = episode_len
+        self.theta_dim = theta_dim
         B = self.batch_size
         self.observation_spec = Composite(
-            observation=Unbounded((*B, 1)), theta=Unbounded((*B, 1)), t=Unbounded((*B, 1)), shape=B
+            observation=Unbounded((*B, 1)), theta=Unbounded((*B, theta_dim)), t=Unbounded((*B, 1)), shape=B
         )
-        self.state_spec = Composite(theta=Unbounded((*B, 1)), shape=B)
+        self.state_spec = Composite(theta=Unbounded((*B, theta_dim)), shape=B)
         self.action_spec = Unbounded((*B, 1))
         self.reward_spec = Unbounded((*B, 1))
         flag = Categorical(2, (*B, 1), dtype=torch.bool)
@@ -38,7 +40,7 @@ class ThetaReturnEnv(EnvBase):
 
     def _reset(self, td, **kw):
         B = self.batch_size
-        theta = td.get("theta") if td is not None and "theta" in td.keys() else torch.zeros(*B, 1)
+        theta = td.get("theta") if td is not None and "theta" in td.keys() else torch.zeros(*B, self.theta_dim)
         z = torch.zeros(*B, 1, dtype=torch.bool)
         return TensorDict({"observation": torch.zeros(*B, 1), "theta": theta.clone(), "t": torch.zeros(*B, 1),
                            "done": z, "terminated": z.clone(), "truncated": z.clone()}, B)
@@ -103,6 +105,16 @@ def theta_length_env():
 def quadratic_theta_env():
     """``make(batch_size)`` of :class:`QuadraticThetaEnv`."""
     return QuadraticThetaEnv
+
+
+@pytest.fixture
+def theta_return_env():
+    """``make(batch_size, f, theta_dim=1, episode_len=1)``: a :class:`ThetaReturnEnv` whose every episode
+    returns ``f(θ)`` (``f`` maps ``[B, theta_dim]`` float64 to ``[B, 1]``)."""
+    def make(batch_size, f, theta_dim=1, episode_len=1):
+        return ThetaReturnEnv(batch_size, f, episode_len=episode_len, theta_dim=theta_dim)
+
+    return make
 
 
 @pytest.fixture

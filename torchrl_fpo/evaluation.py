@@ -15,7 +15,7 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
 
 from torchrl_fpo.protocols import SupportsNoiseGroups, supports
 from torchrl_fpo.transforms import SampleEnvVariable
-from torchrl_fpo.variables import EnvVariable
+from torchrl_fpo.variables import EnvVariable, ProductVariable
 
 __all__ = ["ExpectedReturn", "ExpectedReturnResult", "QuadratureResult", "adaptive_gauss_kronrod", "gauss_kronrod_15",
            "kronrod_interval", "first_episode_mask", "theta_tag", "theta_from_tag"]
@@ -153,14 +153,17 @@ def first_episode_mask(done: torch.Tensor) -> torch.Tensor:
     return (d.cumsum(1) - d) == 0
 
 
-def theta_tag(value: float) -> str:
-    """A θ value as a metric-name tag: ``f"{value:g}"`` with ``-`` → ``m`` and ``.`` → ``p`` (``-0.5`` → ``m0p5``)."""
-    return f"{float(value):g}".replace("-", "m").replace(".", "p")
+def theta_tag(value) -> str:
+    """A θ value as a metric-name tag: ``f"{value:g}"`` with ``-`` → ``m`` and ``.`` → ``p`` (``-0.5`` → ``m0p5``);
+    a θ of several entries joins theirs with ``_`` (``(1, 0.2)`` → ``1_0p2``)."""
+    t = torch.as_tensor(value).reshape(-1)
+    return "_".join(f"{float(v):g}".replace("-", "m").replace(".", "p") for v in t.tolist())
 
 
-def theta_from_tag(tag: str) -> float:
-    """The inverse of :func:`theta_tag`."""
-    return float(tag.replace("m", "-").replace("p", "."))
+def theta_from_tag(tag: str) -> float | tuple[float, ...]:
+    """The inverse of :func:`theta_tag`: a float, or a tuple of floats for a θ of several entries."""
+    values = tuple(float(t.replace("m", "-").replace("p", ".")) for t in tag.split("_"))
+    return values[0] if len(values) == 1 else values
 
 
 @dataclass
@@ -174,11 +177,12 @@ class ExpectedReturnResult:
         rollouts: All rollouts as a ``R x T`` TensorDict with a ``"mask"`` entry
             marking each row's episode steps (``T`` ≤ the horizon).
         num_steps: Number of episode steps in ``rollouts`` (``mask.sum()``).
-        nodes: The θ of each node (enumeration: the support), ``K``.
+        nodes: The θ of each node (enumeration: the support), ``K`` (``K x theta_dim`` for a
+            :class:`~torchrl_fpo.variables.ProductVariable`).
         node_returns: Mean return at each node, ``K``.
         node_weights: Weight of each node in the estimate, ``K``.
         enumeration: True for an enumeration over a discrete support (rollouts node-major,
-            ``m`` per node), False for quadrature.
+            ``m`` per node), False for quadrature or quasi-Monte Carlo.
     """
 
     value: float
@@ -210,7 +214,7 @@ class ExpectedReturnResult:
         """
         if not self.enumeration:
             return {}
-        K, R = self.nodes.numel(), self.rollouts.shape[0]
+        K, R = self.nodes.shape[0], self.rollouts.shape[0]
         if R % K:
             raise ValueError(f"rollouts ({R} rows) are not a whole number per node ({K} nodes)")
         mask = self.rollouts.get("mask").to(torch.float64).reshape(K, R // K, -1)
@@ -263,6 +267,17 @@ class ExpectedReturn:
     ``|K15 − G7|`` is bisected until the total falls below ``tol`` or
     ``max_nodes`` is used.
 
+    A :class:`~torchrl_fpo.variables.ProductVariable` θ = (θ_1, …, θ_k) of independent
+    parts: its discrete parts are enumerated (every combination of their values) and
+    its c continuous parts integrated by the tensor-product G7–K15 rule over their
+    supports (15^c nodes per combination; the error estimate |K15⊗ − G7⊗|, the
+    tensor-product Kronrod sum against the tensor-product Gauss sum) when c ≤ 3, and
+    above that by randomised quasi-Monte Carlo: ``qmc_replicates`` independently
+    scrambled Sobol sets of ``qmc_points`` points each, uniform on the support box and
+    weighted by p(θ); the estimate is their mean and the error the half-width of its
+    95 % Student-t confidence interval over the replicates. ``product_rule`` picks
+    the rule by hand. All of one estimate's nodes run in one batched rollout.
+
     Common random numbers: the rollouts with the same index at every node share
     their action noise and, where the env offers ``set_noise_groups`` (the cliff
     walker does), their env noise and initial state; every round of one estimate
@@ -283,6 +298,10 @@ class ExpectedReturn:
         deterministic: Evaluate the mean action instead of sampling.
         allow_truncation: Score episodes still running after ``max_steps`` as if they ended
             there; otherwise that is an error (``max_steps`` below the env's horizon).
+        product_rule: For a ``ProductVariable`` with continuous parts: ``"auto"`` (tensor
+            product up to 3 continuous parts, else QMC), ``"tensor"`` or ``"qmc"``.
+        qmc_points, qmc_replicates: The QMC rule's points per replicate (a power of 2, for
+            Sobol's balance) and replicates (≥ 2, for the confidence interval).
     """
 
     def __init__(
@@ -297,6 +316,9 @@ class ExpectedReturn:
         seed: int = 0,
         deterministic: bool = False,
         allow_truncation: bool = False,
+        product_rule: str = "auto",
+        qmc_points: int = 64,
+        qmc_replicates: int = 4,
     ):
         if not callable(make_env):
             raise ValueError(f"make_env must be callable (batch_size -> EnvBase), got {type(make_env).__name__}")
@@ -310,8 +332,15 @@ class ExpectedReturn:
             raise ValueError(f"rollouts_per_node must be a positive int, got {rollouts_per_node!r}")
         if not tol >= 0:
             raise ValueError(f"tol must be >= 0, got {tol}")
-        if not variable.is_discrete and (not isinstance(max_nodes, int) or max_nodes < 15 or (max_nodes - 15) % 30):
+        scalar_quadrature = not variable.is_discrete and not isinstance(variable, ProductVariable)
+        if scalar_quadrature and (not isinstance(max_nodes, int) or max_nodes < 15 or (max_nodes - 15) % 30):
             raise ValueError(f"max_nodes must be 15 + 30·k (k ≥ 0: one interval, then two per bisection), got {max_nodes!r}")
+        if product_rule not in ("auto", "tensor", "qmc"):
+            raise ValueError(f"product_rule must be 'auto', 'tensor' or 'qmc', got {product_rule!r}")
+        if isinstance(qmc_points, bool) or not isinstance(qmc_points, int) or qmc_points < 1 or qmc_points & (qmc_points - 1):
+            raise ValueError(f"qmc_points must be a power of 2 (Sobol points are balanced in those), got {qmc_points!r}")
+        if isinstance(qmc_replicates, bool) or not isinstance(qmc_replicates, int) or qmc_replicates < 2:
+            raise ValueError(f"qmc_replicates must be an int >= 2 (the confidence interval needs two), got {qmc_replicates!r}")
         self.make_env = make_env
         self.variable = variable
         self.max_steps = max_steps
@@ -320,6 +349,7 @@ class ExpectedReturn:
         self.max_nodes = max_nodes
         self.deterministic = deterministic
         self.allow_truncation = bool(allow_truncation)
+        self.product_rule, self.qmc_points, self.qmc_replicates = product_rule, qmc_points, qmc_replicates
         self._seeds = torch.Generator().manual_seed(int(seed))
         self._envs: dict[int, TransformedEnv] = {}
         self._warned = False
@@ -389,13 +419,19 @@ class ExpectedReturn:
 
         Args:
             policy: The policy (a ``ProbabilisticActor`` or any TensorDict callable).
-            theta: A ``K x m`` tensor of θ (K nodes, m rollouts each).
+            theta: A ``K x m`` tensor of θ (K nodes, m rollouts each), ``K x m x theta_dim``
+                for a θ of several entries.
             seed: The noise seed of this estimate.
 
         Returns:
             A ``K·m x T`` TensorDict with ``"mask"``.
         """
-        K, m = theta.shape
+        d = self.variable.theta_dim
+        if theta.ndim == 2 and d == 1:
+            theta = theta.unsqueeze(-1)
+        if theta.ndim != 3 or theta.shape[-1] != d:
+            raise ValueError(f"theta must have shape (K, m) or (K, m, {d}), got {tuple(theta.shape)}")
+        K, m = theta.shape[:2]
         env = self._env(K * m)
         shape = env.batch_size
         groups = torch.arange(m).repeat(K)
@@ -404,7 +440,7 @@ class ExpectedReturn:
         if crn:
             base.set_noise_groups(groups.reshape(shape))
         env.set_seed(seed)
-        env.transform.fix(theta.reshape(*shape, 1))
+        env.transform.fix(theta.reshape(*shape, d))
         gen = torch.Generator().manual_seed(seed)
         td = env.reset()
         steps = []
@@ -437,6 +473,8 @@ class ExpectedReturn:
         seed = int(torch.randint(0, 2**31 - 1, (1,), generator=self._seeds))
         if self.variable.is_discrete:
             return self._enumerate(policy, seed)
+        if isinstance(self.variable, ProductVariable):
+            return self._product(policy, seed)
         return self._quadrature(policy, seed)
 
     @staticmethod
@@ -446,8 +484,9 @@ class ExpectedReturn:
 
     def _enumerate(self, policy, seed: int) -> ExpectedReturnResult:
         support = self.variable.support
-        K = support.values.numel()
-        theta = support.values.to(torch.float32).reshape(K, 1).expand(K, self.m)
+        d = self.variable.theta_dim
+        K = support.values.shape[0]
+        theta = support.values.to(torch.float32).reshape(K, 1, d).expand(K, self.m, d)
         td = self.rollout(policy, theta, seed)
         ret = self._returns(td).reshape(K, self.m)
         p = support.probs.to(torch.float64)
@@ -475,6 +514,65 @@ class ExpectedReturn:
         weights = q.weights * prior.log_prob(q.nodes).exp()
         return ExpectedReturnResult(q.value, q.error, rollouts, int(rollouts.get("mask").sum()), q.nodes,
                                     node_means, weights, enumeration=False)
+
+
+    def _product(self, policy, seed: int) -> ExpectedReturnResult:
+        """A ProductVariable with continuous parts: enumeration × tensor-product G7–K15, or × RQMC."""
+        var = self.variable
+        disc = [i for i, p in enumerate(var.parts) if p.is_discrete]
+        cont = [i for i, p in enumerate(var.parts) if not p.is_discrete]
+        if disc:
+            supports = [var.parts[i].support for i in disc]
+            d_values = torch.cartesian_prod(*[s.values.to(torch.float64) for s in supports]).reshape(-1, len(disc))
+            d_probs = torch.cartesian_prod(*[s.probs.to(torch.float64) for s in supports]).reshape(-1, len(disc)).prod(1)
+        else:
+            d_values, d_probs = torch.zeros(1, 0, dtype=torch.float64), torch.ones(1, dtype=torch.float64)
+        bounds = [tuple(float(v) for v in var.parts[i].support) for i in cont]
+        priors = [var.parts[i].prior for i in cont]
+        rule = self.product_rule if self.product_rule != "auto" else ("tensor" if len(cont) <= 3 else "qmc")
+
+        def density(x):  # Π p_i(x_i) over the continuous parts, x: [n, c]
+            return torch.stack([p.log_prob(x[:, j]) for j, p in enumerate(priors)], -1).sum(-1).exp()
+
+        if rule == "tensor":
+            rules = [kronrod_interval(lo, hi) for lo, hi in bounds]
+            x = torch.cartesian_prod(*[r[0] for r in rules]).reshape(-1, len(cont))
+            wk = torch.cartesian_prod(*[r[1] for r in rules]).reshape(-1, len(cont)).prod(1)
+            wg = torch.cartesian_prod(*[r[2] for r in rules]).reshape(-1, len(cont)).prod(1)
+            c_weights = torch.stack([wk, wg]) * density(x)  # [2, G]: Kronrod and Gauss weights times p
+            groups = 1
+        else:
+            from torch.quasirandom import SobolEngine
+
+            lo = torch.tensor([b[0] for b in bounds], dtype=torch.float64)
+            hi = torch.tensor([b[1] for b in bounds], dtype=torch.float64)
+            u = torch.cat([SobolEngine(len(cont), scramble=True, seed=seed + r).draw(self.qmc_points, dtype=torch.float64)
+                           for r in range(self.qmc_replicates)])
+            x = lo + (hi - lo) * u
+            c_weights = (torch.prod(hi - lo) / self.qmc_points * density(x)).unsqueeze(0)  # [1, R·n]
+            groups = self.qmc_replicates
+        L, G = d_values.shape[0], x.shape[0]
+        nodes = torch.empty(L, G, var.theta_dim, dtype=torch.float64)
+        if disc:
+            nodes[:, :, disc] = d_values.unsqueeze(1).expand(L, G, len(disc))
+        nodes[:, :, cont] = x.unsqueeze(0).expand(L, G, len(cont))
+        nodes = nodes.reshape(L * G, var.theta_dim)
+        weights = (d_probs.reshape(1, L, 1) * c_weights.unsqueeze(1)).reshape(c_weights.shape[0], L * G)
+        theta = nodes.to(torch.float32).unsqueeze(1).expand(L * G, self.m, var.theta_dim)
+        td = self.rollout(policy, theta, seed)
+        means = self._returns(td).reshape(L * G, self.m).mean(1)
+        if rule == "tensor":
+            value = float((weights[0] * means).sum())
+            error = abs(value - float((weights[1] * means).sum()))
+        else:
+            from scipy.stats import t as student_t
+
+            per_rep = (weights[0] * means).reshape(L, groups, self.qmc_points).sum((0, 2))  # one estimate per replicate
+            value = float(per_rep.mean())
+            error = float(student_t.ppf(0.975, groups - 1) * per_rep.std(unbiased=True) / math.sqrt(groups))
+            weights = weights / groups  # Σ w R̂ = the mean over replicates
+        return ExpectedReturnResult(value, error, td, int(td.get("mask").sum()), nodes, means, weights[0],
+                                    enumeration=False)
 
 
 def _is_plain_gaussian(policy: ProbabilisticTensorDictSequential) -> bool:

@@ -87,6 +87,10 @@ _PER_THETA = (("R", "return"), ("len", "episode length"), ("v", "forward velocit
               ("events", "rare-event steps per episode"))
 
 
+def _theta_label(value) -> str:
+    return f"{value:g}" if isinstance(value, float) else "(" + ", ".join(f"{v:g}" for v in value) + ")"
+
+
 def per_theta_markdown(runs: Iterable[dict]) -> str:
     """Median over seeds of each final per-θ diagnostic (``final_R_theta_<θ>`` etc., discrete θ), per method.
 
@@ -99,7 +103,7 @@ def per_theta_markdown(runs: Iterable[dict]) -> str:
     tags = {k[len("final_R_theta_"):] for r in runs for k in r if k.startswith("final_R_theta_")}
     if not tags:
         return ""
-    cols = [(f"final_{short}_theta_{t}", f"{name} at θ = {theta_from_tag(t):g}")
+    cols = [(f"final_{short}_theta_{t}", f"{name} at θ = {_theta_label(theta_from_tag(t))}")
             for t in sorted(tags, key=theta_from_tag) for short, name in _PER_THETA
             if any(f"final_{short}_theta_{t}" in r for r in runs)]
     lines = ["| method | seeds | " + " | ".join(label for _, label in cols) + " |", "|---|---|" + "---|" * len(cols)]

@@ -111,10 +111,9 @@ class FixedSchedule(PsiSchedule):
 
 
 class RandomSchedule(PsiSchedule):
-    """ψ ~ Uniform(ψ domain), redrawn every iteration from a seeded generator.
-
-    For a discrete θ with more than two values the uniform draw on the box is
-    not a probability vector, so a flat Dirichlet draw is used instead.
+    """ψ ~ Uniform(ψ domain), redrawn every iteration from a seeded generator
+    (:meth:`~torchrl_fpo.variables.EnvVariable.sample_psi_uniform`: for a discrete θ
+    with more than two values a flat Dirichlet draw on the simplex).
     """
 
     def __init__(self, variable: EnvVariable, seed: int = 0):
@@ -122,9 +121,6 @@ class RandomSchedule(PsiSchedule):
         self.generator = torch.Generator().manual_seed(int(seed))
 
     def propose(self, context):
-        if self.variable.is_discrete and self.variable.psi_dim > 1:
-            e = -torch.log(torch.rand(self.variable.psi_dim, generator=self.generator, dtype=torch.float64))
-            return e / e.sum()
         return self.variable.sample_psi_uniform(self.generator)
 
     def state_dict(self) -> dict:
@@ -194,9 +190,9 @@ class BOSchedule(PsiSchedule):
             raise ValueError(f"refit_every must be a positive int, got {refit_every!r}")
         check_max_points("ucb_fit_max_points", ucb_fit_max_points)
         check_max_points("fitbo_max_points", fitbo_max_points)
-        if variable.is_discrete and variable.psi_dim > 1:
-            raise ValueError("BOSchedule needs a box ψ domain: a BetaVariable or a two-valued DiscreteVariable "
-                             f"(this variable's ψ is a {variable.psi_dim}-simplex)")
+        if not variable.psi_is_box:
+            raise ValueError("BOSchedule needs a box ψ domain (a BetaVariable, a two-valued DiscreteVariable, or a "
+                             f"ProductVariable of them); {variable!r} has a ψ on a simplex")
         self.acquisition = acquisition
         self.fingerprint = fingerprint
         self.kappa = float(kappa)

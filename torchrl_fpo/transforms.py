@@ -40,6 +40,9 @@ class SampleEnvVariable(Transform):
         >>> env = TransformedEnv(CliffWalkerEnv(8), SampleEnvVariable(BetaVariable((2, 1)), seed=0))
         >>> env.transform.set_psi([0.5, 0.5])   # used from the next reset on
         >>> td = env.reset()                    # td["theta"] has shape [8, 1]
+
+    θ has ``variable.theta_dim`` entries per row (one for a scalar θ, one per part of a
+    :class:`~torchrl_fpo.variables.ProductVariable`).
     """
 
     def __init__(self, variable: EnvVariable, psi=None, seed: int | None = None, theta_key: str = "theta",
@@ -67,7 +70,7 @@ class SampleEnvVariable(Transform):
 
     @property
     def theta(self) -> torch.Tensor | None:
-        """The θ of the current episode of each row (``[*batch, 1]``), ``None`` before the first reset."""
+        """The θ of the current episode of each row (``[*batch, theta_dim]``), ``None`` before the first reset."""
         return None if self._theta is None else self._theta.clone()
 
     @property
@@ -87,23 +90,27 @@ class SampleEnvVariable(Transform):
         self.generator.manual_seed(int(seed))
 
     def fix(self, theta) -> None:
-        """Pins θ from the next reset on: a scalar for every row, or one value per row.
+        """Pins θ from the next reset on: one θ for every row, or one per row.
 
         Args:
-            theta: A scalar, or a ``batch`` / ``[*batch, 1]`` tensor of values in the support.
+            theta: For a scalar θ: a scalar, or a ``batch`` / ``[*batch, 1]`` tensor; for a
+                ``theta_dim``-entry θ: a ``theta_dim`` vector or a ``[*batch, theta_dim]`` tensor.
+                Values must lie in the support.
         """
+        d = self.variable.theta_dim
         t = self.variable.validate_theta(theta)
         batch = self._batch_size()
-        if t.ndim == 0:
-            t = t.expand(*batch, 1) if batch is not None else t
-        else:
-            if batch is not None:
-                if t.shape == batch:
-                    t = t.unsqueeze(-1)
-                if t.shape != (*batch, 1):
-                    raise ValueError(
-                        f"theta must be a scalar or have shape {tuple(batch)} or {(*batch, 1)}, got {tuple(t.shape)}"
-                    )
+        if d == 1 and t.ndim == 0:
+            t = t.reshape(1)
+        elif d == 1 and batch is not None and t.shape == batch:
+            t = t.unsqueeze(-1)  # a scalar θ per row, given without its last dimension
+        if batch is not None:
+            if t.shape == (d,):
+                t = t.expand(*batch, d)
+            if t.shape != (*batch, d):
+                one = "a scalar" if d == 1 else f"a ({d},) vector"
+                raise ValueError(f"theta must be {one} or have shape {(*batch, d)}"
+                                 + (f" or {tuple(batch)}" if d == 1 else "") + f", got {tuple(t.shape)}")
         self._fixed = t.clone()
 
     def unfix(self) -> None:
@@ -117,18 +124,17 @@ class SampleEnvVariable(Transform):
 
     def _draw(self, batch: torch.Size) -> torch.Tensor:
         if self._fixed is not None:
-            fixed = self._fixed
-            if fixed.ndim == 0:
-                return fixed.expand(*batch, 1).clone()
-            if fixed.shape != (*batch, 1):
-                raise ValueError(f"the fixed theta has shape {tuple(fixed.shape)}, the env needs {(*batch, 1)}")
+            fixed, d = self._fixed, self.variable.theta_dim
+            if fixed.shape == (d,):
+                return fixed.expand(*batch, d).clone()
+            if fixed.shape != (*batch, d):
+                raise ValueError(f"the fixed theta has shape {tuple(fixed.shape)}, the env needs {(*batch, d)}")
             return fixed.clone()
         return self.variable.sample(self._psi, batch, generator=self.generator)
 
     def _check_consumed(self) -> None:
         """The base env must declare that it reads θ at reset (``theta_key`` in its state spec), and the
         sampler must not run inside a ``ParallelEnv`` worker (every worker would hold a copy of one generator)."""
-        self._consumption_checked = True
         frame = sys._getframe()
         while frame is not None:
             if frame.f_code.co_name == "_run_worker_pipe_shared_mem":
@@ -137,14 +143,21 @@ class SampleEnvVariable(Transform):
                                  "outer env, TransformedEnv(ParallelEnv(...), SampleEnvVariable(...))")
             frame = frame.f_back
         if self.allow_unconsumed:
+            self._consumption_checked = True
             return
         base = getattr(self.parent, "base_env", self.parent)
-        if self.theta_key not in base.state_spec.keys(True, True):
+        if self.theta_key in base.state_spec.keys(True, True):
+            d, shape = self.variable.theta_dim, base.state_spec[self.theta_key].shape
+            if shape[-1:] != (d,):
+                raise ValueError(f"the base env {type(base).__name__} reads {self.theta_key!r} of shape {tuple(shape)} "
+                                 f"at reset, but the variable's θ has {d} entries per row ({self.variable!r})")
+        else:
             raise ValueError(
                 f"the base env {type(base).__name__} does not list {self.theta_key!r} in its state spec, so the θ "
                 f"drawn here would never reach the simulator: read tensordict[{self.theta_key!r}] in the env's "
                 f"reset and add it to its state_spec (a SerialEnv / ParallelEnv passes it to its workers), or pass "
                 "allow_unconsumed=True if θ only informs the critic")
+        self._consumption_checked = True  # only once it passed: a failed check fails again at the next reset
 
     def _reset_env_preprocess(self, tensordict: TensorDictBase | None) -> TensorDictBase:
         if not self._consumption_checked:
@@ -172,7 +185,7 @@ class SampleEnvVariable(Transform):
         return next_tensordict
 
     def _theta_spec(self, spec: Composite) -> Unbounded:
-        return Unbounded(shape=(*spec.shape, 1), dtype=torch.float32, device=spec.device)
+        return Unbounded(shape=(*spec.shape, self.variable.theta_dim), dtype=torch.float32, device=spec.device)
 
     def transform_observation_spec(self, observation_spec: Composite) -> Composite:
         if self.theta_key not in observation_spec.keys():
@@ -202,7 +215,8 @@ class SampleEnvVariable(Transform):
         self._psi = self.variable.validate_psi(state["psi"], "state['psi']")
         self.generator.set_state(state["generator"])
         self._theta = None if state["theta"] is None else state["theta"].clone()
-        self._fixed = None if state["fixed"] is None else state["fixed"].clone()
+        fixed = state["fixed"]
+        self._fixed = None if fixed is None else (fixed.reshape(1) if fixed.ndim == 0 else fixed).clone()
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}(variable={self.variable!r}, psi={self._psi.tolist()}, fixed={self.is_fixed})"

@@ -3,8 +3,10 @@
 An :class:`EnvVariable` is everything the rest of the library needs to know
 about θ: the prior p(θ), the proposal family q_ψ(θ), the domain of ψ, the ψ
 that reproduces the prior, and (for discrete θ) the support with its
-probabilities. θ always has shape ``[*batch, 1]`` here (one scalar per
-episode); ψ is a 1-D tensor of length ``psi_dim``.
+probabilities. θ has shape ``[*batch, theta_dim]``: one scalar per episode
+(``theta_dim = 1``) for the basic variables, one entry per part for a
+:class:`ProductVariable` of independent parts (mass × friction, say); ψ is a
+1-D tensor of length ``psi_dim``.
 """
 
 from __future__ import annotations
@@ -16,7 +18,8 @@ from typing import Sequence
 import torch
 from torch import distributions as D
 
-__all__ = ["EnvVariable", "BetaVariable", "DiscreteVariable", "ConstantVariable", "DiscreteSupport"]
+__all__ = ["EnvVariable", "BetaVariable", "DiscreteVariable", "ConstantVariable", "ProductVariable",
+           "DiscreteSupport"]
 
 
 def _same_value(theta: torch.Tensor, values: torch.Tensor) -> torch.Tensor:
@@ -40,7 +43,8 @@ class DiscreteSupport:
     """The finite support of a discrete θ.
 
     Attributes:
-        values: A ``L`` tensor of the θ values.
+        values: A ``L`` tensor of the θ values (``L x theta_dim`` for a :class:`ProductVariable`:
+            every combination of its parts' values, the first part varying slowest).
         probs: A ``L`` tensor of their probabilities under p(θ).
     """
 
@@ -49,12 +53,16 @@ class DiscreteSupport:
 
 
 class EnvVariable(abc.ABC):
-    """A scalar environment variable θ with a true distribution and a sampling family."""
+    """An environment variable θ with a true distribution and a sampling family."""
 
     #: Number of entries of ψ.
     psi_dim: int
     #: True when θ takes finitely many values.
     is_discrete: bool
+    #: Number of entries of θ (1: a scalar per episode).
+    theta_dim: int = 1
+    #: True when every ψ in the box :attr:`psi_bounds` is valid (False for a probability vector on a simplex).
+    psi_is_box: bool = True
 
     @property
     @abc.abstractmethod
@@ -141,8 +149,11 @@ class EnvVariable(abc.ABC):
         return lo + (hi - lo) * u
 
     def validate_theta(self, theta, name: str = "theta") -> torch.Tensor:
-        """Checks that every θ lies in the support; returns a float32 tensor."""
+        """Checks that every θ lies in the support; returns a float32 tensor (of the given shape)."""
         t = _as_float_tensor(theta, name)
+        return self._check_theta_values(t, name).to(torch.float32)
+
+    def _check_theta_values(self, t: torch.Tensor, name: str) -> torch.Tensor:
         if self.is_discrete:
             vals = self.support.values.to(torch.float64)
             ok = _same_value(t, vals).any(-1)
@@ -152,7 +163,7 @@ class EnvVariable(abc.ABC):
             lo, hi = self.support
             if (t < lo).any() or (t > hi).any():
                 raise ValueError(f"{name} must lie in [{lo}, {hi}], got values in [{t.min()}, {t.max()}]")
-        return t.to(torch.float32)
+        return t
 
 
 class BetaVariable(EnvVariable):
@@ -252,6 +263,7 @@ class DiscreteVariable(EnvVariable):
                 raise ValueError("rare_index is only meaningful for two values")
             self.rare_index = None
             self.psi_dim = vals.numel()
+        self.psi_is_box = self.binary  # more values: ψ is a probability vector (the simplex, not the box)
 
     def _probs_from_psi(self, psi: torch.Tensor) -> torch.Tensor:
         if self.binary:
@@ -266,6 +278,14 @@ class DiscreteVariable(EnvVariable):
         if not self.binary and abs(float(t.sum()) - 1.0) > 1e-6:
             raise ValueError(f"{name} must be a probability vector summing to 1, got sum {float(t.sum())}")
         return t
+
+    def sample_psi_uniform(self, generator: torch.Generator | None = None) -> torch.Tensor:
+        """A ψ drawn uniformly from the ψ domain: the interval for two values, a flat Dirichlet draw on the
+        simplex for more."""
+        if self.binary:
+            return super().sample_psi_uniform(generator)
+        e = -torch.log(torch.rand(self.psi_dim, generator=generator, dtype=torch.float64))
+        return e / e.sum()
 
     def probs_of(self, psi) -> torch.Tensor:
         """The ``L`` probabilities of the support under q_ψ."""
@@ -344,6 +364,149 @@ class ConstantVariable(EnvVariable):
 
     def __repr__(self):
         return f"ConstantVariable(value={self._values.item():g})"
+
+
+class ProductVariable(EnvVariable):
+    """θ = (θ_1, …, θ_k) with independent parts: p(θ) = Π p_i(θ_i), q_ψ(θ) = Π q_{ψ_i}(θ_i), ψ = (ψ_1, …, ψ_k).
+
+    θ has shape ``[*batch, k]`` (column i is part i), ψ is the concatenation of the
+    parts' ψ with each part's bounds, and each piece of ψ is validated by its part
+    (a bad piece is reported with the part's name). θ is discrete when every part
+    is; its support is then every combination of the parts' values.
+
+    Args:
+        parts: The scalar variables, at least two (a ``ProductVariable`` among them
+            contributes its parts).
+        names: One name per part (default ``theta0``, ``theta1``, ...), used in ψ's
+            column names (``psi_<name>_<the part's name>``, e.g. ``psi_mass_alpha``) and in errors.
+
+    Example::
+
+        theta = ProductVariable([BetaVariable((2, 2)), DiscreteVariable([1.0, 0.2], [0.95, 0.05])],
+                                names=["mass", "friction"])     # ψ = (α, β, q(friction = 0.2))
+    """
+
+    def __init__(self, parts, names=None):
+        try:
+            parts = list(parts)
+        except TypeError as err:
+            raise ValueError(f"parts must be a sequence of EnvVariables, got {type(parts).__name__}") from err
+        if names is not None:
+            if isinstance(names, str) or len(list(names)) != len(parts):
+                raise ValueError(f"names must hold one name per part ({len(parts)}), got {names!r}")
+            names = list(names)
+        flat_parts, flat_names = [], []
+        for i, part in enumerate(parts):
+            if not isinstance(part, EnvVariable):
+                raise ValueError(f"parts[{i}] must be an EnvVariable, got {type(part).__name__}")
+            if isinstance(part, ProductVariable):
+                prefix = "" if names is None else f"{names[i]}_"
+                flat_parts += part.parts
+                flat_names += [prefix + n for n in part.names]
+            else:
+                flat_parts.append(part)
+                flat_names.append(f"theta{i}" if names is None else names[i])
+        if len(flat_parts) < 2:
+            raise ValueError(f"parts must hold at least two variables (one is the variable itself), got {len(flat_parts)}")
+        for n in flat_names:
+            if not isinstance(n, str) or not n or not n.replace("_", "").isalnum():
+                raise ValueError(f"names must be non-empty strings of letters, digits and '_', got {n!r}")
+        if len(set(flat_names)) != len(flat_names):
+            raise ValueError(f"names must be distinct, got {flat_names}")
+        self.parts: list[EnvVariable] = flat_parts
+        self.names: list[str] = flat_names
+        self.theta_dim = len(flat_parts)
+        self.psi_dim = sum(p.psi_dim for p in flat_parts)
+        self.is_discrete = all(p.is_discrete for p in flat_parts)
+        self.psi_is_box = all(p.psi_is_box for p in flat_parts)
+        ends = torch.tensor([p.psi_dim for p in flat_parts]).cumsum(0).tolist()
+        self._slices = [slice(e - p.psi_dim, e) for e, p in zip(ends, flat_parts)]
+
+    def split_psi(self, psi) -> list[torch.Tensor]:
+        """ψ's pieces, one per part (validated)."""
+        t = self.validate_psi(psi)
+        return [t[s] for s in self._slices]
+
+    def validate_psi(self, psi, name: str = "psi") -> torch.Tensor:
+        t = _as_float_tensor(psi, name)
+        if t.ndim == 0:
+            t = t.reshape(1)
+        if t.shape != (self.psi_dim,):
+            raise ValueError(f"{name} must have shape ({self.psi_dim},) for {self!r} (the parts' ψ concatenated: "
+                             f"{self.psi_names}), got shape {tuple(t.shape)}")
+        for part, s, n in zip(self.parts, self._slices, self.names):
+            part.validate_psi(t[s], f"{name}[{s.start}:{s.stop}] (part {n!r})")
+        return t
+
+    @property
+    def prior(self) -> D.Distribution:
+        return _ProductDistribution([p.prior for p in self.parts])
+
+    def _proposal(self, psi):
+        return _ProductDistribution([p._proposal(psi[s]) for p, s in zip(self.parts, self._slices)])
+
+    def sample(self, psi, shape: Sequence[int], generator: torch.Generator | None = None) -> torch.Tensor:
+        """Draws θ ~ q_ψ part by part (each part's draw as :meth:`EnvVariable.sample`): ``[*shape, k]`` float32."""
+        pieces = self.split_psi(psi)
+        return torch.cat([p.sample(x, shape, generator) for p, x in zip(self.parts, pieces)], -1)
+
+    def sample_psi_uniform(self, generator: torch.Generator | None = None) -> torch.Tensor:
+        return torch.cat([p.sample_psi_uniform(generator) for p in self.parts])
+
+    @property
+    def psi_bounds(self):
+        return torch.cat([p.psi_bounds.to(torch.float64) for p in self.parts], 1)
+
+    @property
+    def true_psi(self):
+        return torch.cat([p.true_psi.to(torch.float64) for p in self.parts])
+
+    @property
+    def support(self):
+        """A :class:`DiscreteSupport` over every combination of values (``L x k`` values) when every part is
+        discrete; otherwise the list of the parts' supports."""
+        supports = [p.support for p in self.parts]
+        if not self.is_discrete:
+            return supports
+        values = torch.cartesian_prod(*[s.values.to(torch.float64) for s in supports]).reshape(-1, self.theta_dim)
+        probs = torch.cartesian_prod(*[s.probs.to(torch.float64) for s in supports]).reshape(-1, self.theta_dim)
+        return DiscreteSupport(values, probs.prod(-1))
+
+    @property
+    def psi_names(self):
+        return [f"psi_{n}_{c[4:] if c.startswith('psi_') else c}" for p, n in zip(self.parts, self.names)
+                for c in p.psi_names]
+
+    def _check_theta_values(self, t: torch.Tensor, name: str) -> torch.Tensor:
+        if t.ndim == 0 or t.shape[-1] != self.theta_dim:
+            raise ValueError(f"{name} must have a last dimension of {self.theta_dim} (one entry per part "
+                             f"{self.names}), got shape {tuple(t.shape)}")
+        for i, (part, n) in enumerate(zip(self.parts, self.names)):
+            part._check_theta_values(t[..., i], f"{name}[..., {i}] (part {n!r})")
+        return t
+
+    def __repr__(self):
+        return "ProductVariable(" + ", ".join(f"{n}={p!r}" for n, p in zip(self.names, self.parts)) + ")"
+
+
+class _ProductDistribution(D.Distribution):
+    """Independent scalar distributions side by side: samples ``[..., k]``, log-densities summed."""
+
+    arg_constraints = {}
+
+    def __init__(self, dists: list[D.Distribution]):
+        self.dists = dists
+        super().__init__(batch_shape=torch.Size(), event_shape=torch.Size([len(dists)]), validate_args=False)
+
+    def sample(self, sample_shape=torch.Size()):
+        return torch.stack([d.sample(sample_shape).to(torch.float64) for d in self.dists], -1)
+
+    def log_prob(self, value):
+        return sum(d.log_prob(value[..., i]) for i, d in enumerate(self.dists))
+
+    @property
+    def mean(self):
+        return torch.stack([torch.as_tensor(d.mean, dtype=torch.float64) for d in self.dists])
 
 
 class _DiscreteValues(D.Distribution):

@@ -47,7 +47,7 @@ def _episodes(lengths_by_theta: list[tuple[float, int]]) -> TensorDict:
 def test_weights_count_episodes_not_steps():
     """Fragile episodes that end early must not gain weight: the surrogate is Σ_l p_l · (per-episode mean)_l."""
     enum = Enum()
-    enum._probs = {0.0: 0.95, 1.0: 0.05}
+    enum._probs = {(0.0,): 0.95, (1.0,): 0.05}
     # θ = 0: 3 episodes of 10 steps; θ = 1: 5 episodes of 2 steps (interleaved, as rows are concatenated)
     spec = [(0.0, 10), (1.0, 2), (1.0, 2), (0.0, 10), (1.0, 2), (1.0, 2), (0.0, 10), (1.0, 2)]
     b = enum.process(_episodes(spec), ScheduleContext(0, 1))
@@ -68,12 +68,12 @@ def test_weights_count_episodes_not_steps():
 
 def test_process_rejects_partial_or_incomplete_batches():
     enum = Enum()
-    enum._probs = {0.0: 0.95, 1.0: 0.05}
+    enum._probs = {(0.0,): 0.95, (1.0,): 0.05}
     partial = _episodes([(0.0, 3), (1.0, 3)])
     partial["next", "done"][-1] = False
     with pytest.raises(ValueError, match="whole episodes"):
         enum.process(partial, ScheduleContext(0, 1))
-    with pytest.raises(ValueError, match=r"no episode with θ in \[1.0\]"):
+    with pytest.raises(ValueError, match=r"no episode with θ in \[1\]"):
         enum.process(_episodes([(0.0, 3)]), ScheduleContext(0, 1))
     with pytest.raises(ValueError, match="outside the support"):
         enum.process(_episodes([(0.0, 3), (1.0, 2), (0.5, 2)]), ScheduleContext(0, 1))
@@ -114,3 +114,30 @@ def test_enum_needs_a_discrete_variable():
         Enum().before_collect(env.transform, ScheduleContext(0, 1))
     with pytest.raises(RuntimeError, match="before_collect"):
         Enum().process(_episodes([(0.0, 2)]), ScheduleContext(0, 1))
+
+
+def test_a_discrete_product_enumerates_every_combination(theta_return_env):
+    """θ = (a, b) with a ∈ {0, 1}, b ∈ {1, 3}: four combinations, rows assigned in turn, weights p(a)·p(b)·M/M_l."""
+    from torchrl.envs import TransformedEnv
+
+    from torchrl_fpo.transforms import SampleEnvVariable
+    from torchrl_fpo.variables import DiscreteVariable, ProductVariable
+
+    var = ProductVariable([DiscreteVariable([0.0, 1.0], [0.9, 0.1]), DiscreteVariable([1.0, 3.0], [0.75, 0.25])])
+    env = TransformedEnv(theta_return_env(8, lambda t: t[:, :1], theta_dim=2, episode_len=2), SampleEnvVariable(var))
+    enum = Enum()
+    enum.before_collect(env.transform, ScheduleContext(0, 1))
+    theta = env.reset()["theta"]
+    support = var.support
+    assert torch.equal(theta, support.values.to(torch.float32)[torch.arange(8) % 4])
+    flat = theta.repeat_interleave(2, 0)  # two steps per episode, one episode per row
+    done = torch.tensor([False, True] * 8).unsqueeze(-1)
+    b = enum.process(TensorDict({"theta": flat, "next": {"done": done}}, [16]), ScheduleContext(0, 1))
+    for value, p in zip(support.values.to(torch.float32), support.probs):
+        rows = (flat == value).all(-1)
+        assert torch.allclose(b["weight"].squeeze(-1)[rows], torch.full((4,), float(p) * 8 / 2))
+    assert enum.diagnostics()["enum_episodes_theta1_3"] == 2.0
+    with pytest.raises(ValueError, match=r"no episode with θ in \[\(1, 3\)\]"):
+        keep = ~(flat == torch.tensor([1.0, 3.0])).all(-1)
+        enum.process(TensorDict({"theta": flat[keep], "next": {"done": done[keep]}}, [int(keep.sum())]),
+                     ScheduleContext(0, 1))

@@ -429,3 +429,88 @@ def test_standard_task_is_gymnasiums_own_reward_and_termination(env_id):
         if term:
             break
     check_env_specs(env)
+
+
+def _reference_rows(env_id, targets, theta, seeds, actions, scale):
+    """Each row alone: a gymnasium env with its model fields set by hand, reset with the row's seed and
+    stepped with the row's actions; returns the observations ``[rows, steps, obs_dim]``."""
+    import mujoco
+
+    out = []
+    for row, seed in enumerate(seeds):
+        ref = gym.make(env_id).unwrapped
+        for k, target in enumerate(targets):
+            field, name, *component = target.split(":")
+            kind = {"body": mujoco.mjtObj.mjOBJ_BODY, "geom": mujoco.mjtObj.mjOBJ_GEOM}[field.split("_")[0]]
+            index = (mujoco.mj_name2id(ref.model, kind, name), *map(int, component))
+            values = getattr(ref.model, field)
+            v = float(np.float32(theta[row][k]))  # θ travels as float32
+            values[index] = values[index] * v if scale else v
+        mujoco.mj_setConst(ref.model, ref.data)
+        ref.reset(seed=int(seed))
+        obs = []
+        for a in actions[row]:
+            o, *_ = ref.step(np.clip(a, -1, 1))
+            obs.append(o)
+        out.append(np.stack(obs))
+    return np.stack(out)
+
+
+@pytest.mark.parametrize("env_id,stepper,processes", [("HalfCheetah-v5", "direct", 1), ("HalfCheetah-v5", "direct", 2),
+                                                      ("Hopper-v5", "gymnasium", 2)])
+def test_model_fields_per_row_equal_a_model_changed_by_hand(env_id, stepper, processes):
+    """θ = (torso mass factor, foot friction) per row, in this process and in a row worker: each row steps
+    exactly like a gymnasium env whose model was changed by hand (same seed, same actions)."""
+    from torchrl_fpo.envs.sre import ModelFieldTask
+    from torchrl_fpo.variables import BetaVariable, DiscreteVariable, ProductVariable
+
+    foot = "ffoot" if env_id.startswith("Half") else "foot_geom"
+    targets = ("body_mass:torso", f"geom_friction:{foot}:0")
+    var = ProductVariable([BetaVariable((2.0, 2.0)), DiscreteVariable([1.0, 0.05], [0.9, 0.1])], names=["m", "mu"])
+    task = ModelFieldTask(env_id, var, targets, scale=True)  # θ: factors of the nominal mass and friction
+    env = MujocoSREEnv(task, 4, horizon=30, seed=7, stepper=stepper, num_processes=processes)
+    assert env.stepper == stepper and env.observation_spec["theta"].shape == (4, 2)
+    theta = [[0.3, 1.0], [0.9, 0.05], [0.5, 1.0], [0.7, 0.05]]
+    seeds = np.random.default_rng(7).integers(0, 2**31 - 1, size=4)
+    g = torch.Generator().manual_seed(0)
+    actions = 1.2 * torch.randn(4, 25, env.action_spec.shape[-1], generator=g)
+    td = env.reset(TensorDict({"theta": torch.tensor(theta)}, [4]))
+    obs = []
+    for t in range(25):
+        td = env.step(td.set("action", actions[:, t]))
+        obs.append(td["next", "observation"].numpy())
+        if td["next", "done"].any():  # Hopper falls (unhealthy): compare up to there
+            break
+        td = env._step_mdp(td)
+    steps = len(obs)
+    ref = _reference_rows(env_id, targets, theta, seeds, actions[:, :steps].double().numpy(), scale=True)
+    assert np.array_equal(np.stack(obs, 1), ref.astype(np.float32))
+    nominal = float(gym.make(env_id).unwrapped.model.body("torso").mass[0])
+    assert [float(e.model.body("torso").mass[0]) for e in env.envs] == \
+        pytest.approx([nominal * t[0] for t in theta[:len(env.envs)]])
+    plain = _reference_rows(env_id, (), [[]] * 4, seeds, actions[:, :steps].double().numpy(), scale=True)
+    assert not np.allclose(plain, ref, atol=1e-3)  # the fields changed the physics
+    env.close()
+
+
+def test_model_field_task_scale_and_bad_input():
+    from torchrl_fpo.envs.sre import ModelFieldTask
+    from torchrl_fpo.variables import BetaVariable
+
+    task = ModelFieldTask("HalfCheetah-v5", BetaVariable((2.0, 2.0)), ("body_mass:torso",), scale=True)
+    env = MujocoSREEnv(task, 2, horizon=10, seed=0)
+    nominal = float(env.envs[0].model.body("torso").mass[0])
+    env.reset(TensorDict({"theta": torch.tensor([[0.5], [0.25]])}, [2]))
+    env.reset(TensorDict({"theta": torch.tensor([[0.5], [0.75]])}, [2]))  # a factor of the nominal, not compounded
+    assert [float(e.model.body("torso").mass[0]) for e in env.envs] == pytest.approx([0.5 * nominal, 0.75 * nominal])
+    with pytest.raises(ValueError, match="must lie in"):
+        env.reset(TensorDict({"theta": torch.tensor([[0.5], [1.5]])}, [2]))
+    env.close()
+    with pytest.raises(ValueError, match="one field per entry"):
+        ModelFieldTask("Hopper-v5", BetaVariable(), ("body_mass:torso", "body_mass:foot"))
+    with pytest.raises(ValueError, match="theta must be an EnvVariable"):
+        ModelFieldTask("Hopper-v5", None, ("body_mass:torso",))
+    with pytest.raises(ValueError, match="opt.timestep"):
+        ModelFieldTask("Hopper-v5", BetaVariable(), ("opt.timestep",))
+    with pytest.raises(ValueError, match="no body named 'tail'"):
+        MujocoSREEnv(ModelFieldTask("Hopper-v5", BetaVariable(), ("body_mass:tail",)), 1).reset()

@@ -2,6 +2,7 @@
 
 import csv
 import json
+import math
 import subprocess
 import sys
 from pathlib import Path
@@ -227,6 +228,47 @@ def test_a_users_registered_task_runs_by_name(tmp_path):
     summary = json.loads((out / "summary.json").read_text())
     assert summary["env"] == "shifted_cliff" and summary["config"]["env"]["options"]["cliff_shift"] == 0.02
     assert summary["config"]["imports"] == ["my_tasks"]
+
+
+@pytest.mark.filterwarnings("ignore::DeprecationWarning")
+def test_a_users_mujoco_task_with_a_two_part_theta_runs_fpo(tmp_path):
+    """A user's MuJoCo task by name: Hopper-v5 with θ = (torso mass factor ∈ {1, 2}, foot friction factor ~ Beta)
+    written into each row's model (ModelFieldTask, registered with mujoco_task), trained by FPO-UCB(S): ψ has the
+    three columns of the two parts and J is estimated over the product (enumeration × Gauss–Kronrod)."""
+    pytest.importorskip("mujoco")
+    (tmp_path / "my_mj_tasks.py").write_text(
+        "from torchrl_fpo.envs import register_env\n"
+        "from torchrl_fpo.envs.registry import mujoco_task\n"
+        "from torchrl_fpo.envs.sre import ModelFieldTask\n"
+        "from torchrl_fpo.variables import BetaVariable, DiscreteVariable, ProductVariable\n"
+        "def task(heavy_prob):\n"
+        "    theta = ProductVariable([DiscreteVariable([1.0, 2.0], [1 - heavy_prob, heavy_prob]),\n"
+        "                             BetaVariable((2.0, 2.0))], names=['mass', 'friction'])\n"
+        "    return ModelFieldTask('Hopper-v5', theta, ('body_mass:torso', 'geom_friction:foot_geom:0'), scale=True)\n"
+        "register_env(mujoco_task('hopper_mass_friction', task, heavy_prob=0.1))\n")
+    configs = tmp_path / "configs" / "env"
+    configs.mkdir(parents=True)
+    env_yaml = (ROOT / "recipes" / "config" / "env" / "half_cheetah.yaml").read_text()
+    env_yaml = env_yaml.replace("name: half_cheetah", "name: hopper_mass_friction").replace(
+        "options:                    # passed to torchrl_fpo.envs.make_env\n",
+        "options:                    # passed to torchrl_fpo.envs.make_env\n  heavy_prob: 0.1\n").replace(
+        "eval_every: 10", "eval_every: 1")
+    (configs / "hopper_mass_friction.yaml").write_text(env_yaml)
+    out = tmp_path / "run"
+    cmd = [sys.executable, str(ROOT / "recipes" / "train.py"), "env=hopper_mass_friction", "method=fpo_ucb_s",
+           "imports=[my_mj_tasks]", f"hydra.searchpath=[file://{tmp_path / 'configs'}]", f"output_dir={out}",
+           *TINY, "env.horizon=40", "eval.rollouts_per_node=1", "method.schedule.num_restarts=2",
+           "method.schedule.raw_samples=32", "threads=1"]
+    env = {**__import__("os").environ, "PYTHONPATH": str(tmp_path)}
+    res = subprocess.run(cmd, capture_output=True, text=True, cwd=tmp_path, timeout=300, env=env)
+    assert res.returncode == 0, res.stderr[-3000:]
+    with open(out / "metrics.csv") as f:
+        rows = list(csv.DictReader(f))
+    cols = ["psi_mass_p2", "psi_friction_alpha", "psi_friction_beta"]
+    assert len(rows) == 2 and all(c in rows[0] for c in cols)
+    assert [tuple(r[c] for c in cols) for r in rows][0] != [tuple(r[c] for c in cols) for r in rows][1]
+    summary = json.loads((out / "summary.json").read_text())
+    assert math.isfinite(summary["final_J"]) and summary["final_J_error"] >= 0
 
 
 def test_imports_must_be_module_names(tmp_path):

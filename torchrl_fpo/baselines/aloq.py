@@ -109,6 +109,9 @@ class ALOQ:
                 raise ValueError(f"{name} must be an int >= {low}, got {v!r}")
         if isinstance(bound, bool) or not isinstance(bound, (int, float)) or not (bound > 0 and math.isfinite(bound)):
             raise ValueError(f"bound must be a finite number > 0, got {bound!r}")
+        if variable.theta_dim != 1:
+            raise ValueError(f"ALOQ models the return over (policy parameters, θ) with a scalar θ; {variable!r} has "
+                             f"{variable.theta_dim} entries (its quadrature and θ choice would need a grid over each)")
         self.variable, self.dim, self.bound = variable, dim, float(bound)
         self.init_points, self.num_restarts, self.raw_samples = init_points, num_restarts, raw_samples
         self.nodes, self.weights = quadrature_rule(variable, quadrature_nodes)

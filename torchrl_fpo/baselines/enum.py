@@ -27,13 +27,16 @@ class Enum(BatchProcessor):
     instead would scale each ĝ_l by 1 / (its mean episode length) and
     over-weight the θ whose episodes end early (Ant's fragile episodes).
 
+    A θ of several entries (a discrete :class:`~torchrl_fpo.variables.ProductVariable`)
+    enumerates every combination of its parts' values.
+
     Args:
         theta_key: The batch entry holding θ.
     """
 
     def __init__(self, theta_key: str = "theta"):
         self.theta_key = theta_key
-        self._probs: dict[float, float] | None = None
+        self._probs: dict[tuple[float, ...], float] | None = None
         self._diag: dict[str, float] = {}
 
     def before_collect(self, sampler: SampleEnvVariable, context: ScheduleContext) -> None:
@@ -41,12 +44,13 @@ class Enum(BatchProcessor):
         if not variable.is_discrete:
             raise ValueError(f"Enum needs a discrete θ, got {type(variable).__name__}")
         batch = sampler.parent.batch_size
-        values = variable.support.values.to(torch.float32)
-        n = batch.numel()
-        if n < values.numel():
-            raise ValueError(f"Enum needs at least one env row per θ value ({values.numel()}), the env has {n}")
-        sampler.fix(values[torch.arange(n) % values.numel()].reshape(*batch, 1))
-        self._probs = {float(v): float(p) for v, p in zip(values.tolist(), variable.support.probs.tolist())}
+        d = variable.theta_dim
+        values = variable.support.values.to(torch.float32).reshape(-1, d)
+        L, n = values.shape[0], batch.numel()
+        if n < L:
+            raise ValueError(f"Enum needs at least one env row per θ value ({L}), the env has {n}")
+        sampler.fix(values[torch.arange(n) % L].reshape(*batch, d))
+        self._probs = {tuple(v): float(p) for v, p in zip(values.tolist(), variable.support.probs.tolist())}
 
     def after_collect(self, sampler: SampleEnvVariable, context: ScheduleContext) -> None:
         sampler.unfix()  # the J-rollouts and any later batch draw θ again
@@ -54,30 +58,42 @@ class Enum(BatchProcessor):
     def process(self, batch: TensorDictBase, context: ScheduleContext) -> TensorDictBase:
         if self._probs is None:
             raise RuntimeError("Enum.process runs after before_collect, which assigns θ to the env rows")
-        theta = batch.get(self.theta_key).reshape(-1)
+        theta = batch.get(self.theta_key)
+        theta = theta.reshape(-1, theta.shape[-1])
         ends = batch.get(("next", "done")).reshape(-1)
-        if theta.numel() == 0 or not bool(ends[-1]):
+        if theta.shape[0] == 0 or not bool(ends[-1]):
             raise ValueError("Enum.process needs a batch of whole episodes (a flat batch whose last step is done)")
         probs = self._probs
-        values = theta.unique().tolist()
-        for v in values:
+        values, index = torch.unique(theta, dim=0, return_inverse=True)
+        keys = [tuple(v) for v in values.tolist()]
+        for v in keys:
             if v not in probs:
-                raise ValueError(f"batch has θ = {v}, outside the support {sorted(probs)}")
-        missing = sorted(set(probs) - set(values))
+                raise ValueError(f"batch has θ = {_label(v)}, outside the support {_labels(sorted(probs))}")
+        missing = sorted(set(probs) - set(keys))
         if missing:
-            raise ValueError(f"batch has no episode with θ in {missing}: Enum needs every support value")
+            raise ValueError(f"batch has no episode with θ in {_labels(missing)}: Enum needs every "
+                             "support value")
         episodes = int(ends.sum())
-        weight = torch.zeros_like(theta)
+        weight = torch.zeros(theta.shape[0], dtype=theta.dtype)
         diag = {}
-        for v in values:
-            rows = theta == v
+        for i, v in enumerate(keys):
+            rows = index == i
             m_l = int((ends & rows).sum())
             weight[rows] = probs[v] * episodes / m_l
-            diag[f"enum_episodes_theta{v:g}"] = float(m_l)
-            diag[f"enum_steps_theta{v:g}"] = float(rows.sum())
+            tag = "_".join(f"{x:g}" for x in v)
+            diag[f"enum_episodes_theta{tag}"] = float(m_l)
+            diag[f"enum_steps_theta{tag}"] = float(rows.sum())
         batch.set("weight", weight.reshape(*batch.shape, 1))
         self._diag = diag
         return batch
 
     def diagnostics(self) -> dict[str, float]:
         return dict(self._diag)
+
+
+def _label(value: tuple[float, ...]) -> str:
+    return f"{value[0]:g}" if len(value) == 1 else "(" + ", ".join(f"{x:g}" for x in value) + ")"
+
+
+def _labels(values) -> str:
+    return "[" + ", ".join(_label(v) for v in values) + "]"

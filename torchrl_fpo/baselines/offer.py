@@ -18,7 +18,8 @@ of how ψ parametrises q (log M is steep in a binary ψ near 0, where q(rare) �
 
 Proj clipping ψ to its bounds shrunk by ``margin`` of their width on each side (q_ψ must keep every θ
 possible for the weights to exist). The paper ran OFFER on HalfCheetah SRE; it applies wherever
-∇_ψ log q_ψ exists, which autograd gives for the binary discrete θ and the Beta family alike.
+∇_ψ log q_ψ exists, which autograd gives for the binary discrete θ and the Beta family alike, and for a
+product of them (its F the block-diagonal of the parts').
 """
 
 from __future__ import annotations
@@ -31,25 +32,37 @@ from tensordict import TensorDictBase
 from torchrl_fpo.baselines.epopt import episode_returns
 from torchrl_fpo.schedules import PsiSchedule, ScheduleContext
 from torchrl_fpo.processors import BatchProcessor
-from torchrl_fpo.variables import DiscreteVariable, EnvVariable
+from torchrl_fpo.variables import DiscreteVariable, EnvVariable, ProductVariable
 
 __all__ = ["OFFER", "fisher_information", "second_moment_step"]
 
 
+def _thetas(variable: EnvVariable, theta: torch.Tensor) -> torch.Tensor:
+    """θ of n episodes as the variable's densities take them: ``[n]`` for a scalar θ, ``[n, theta_dim]`` otherwise."""
+    d = variable.theta_dim
+    theta = theta.to(torch.float64)
+    return theta.reshape(-1) if d == 1 else theta.reshape(-1, d)
+
+
 def _score(variable: EnvVariable, psi: torch.Tensor, theta: torch.Tensor) -> torch.Tensor:
     """∇_ψ log q_ψ(θ) for each θ (``[n, psi_dim]``), by autograd through the proposal (one Jacobian)."""
-    theta = theta.reshape(-1).to(torch.float64)
+    theta = _thetas(variable, theta)
     psi = psi.detach().to(torch.float64)
-    values, index = torch.unique(theta, return_inverse=True)  # discrete θ: a few values, many episodes
-    grad = torch.func.grad(lambda p, t: variable._proposal(p).log_prob(t.reshape(1)).sum())
+    values, index = torch.unique(theta, dim=0, return_inverse=True)  # discrete θ: a few values, many episodes
+    grad = torch.func.grad(lambda p, t: variable._proposal(p).log_prob(t.unsqueeze(0)).sum())
     return torch.stack([grad(psi, v) for v in values])[index]
 
 
 def fisher_information(variable: EnvVariable, psi: torch.Tensor) -> torch.Tensor:
-    """F(ψ) of q_ψ, ``[psi_dim, psi_dim]``: the Hessian in ψ' of KL(q_ψ ‖ q_ψ') at ψ' = ψ."""
+    """F(ψ) of q_ψ, ``[psi_dim, psi_dim]``: the Hessian in ψ' of KL(q_ψ ‖ q_ψ') at ψ' = ψ (for a product of
+    independent parts, the block-diagonal of the parts' F)."""
     from torch import distributions as D
 
     psi = psi.detach().to(torch.float64)
+    if isinstance(variable, ProductVariable):
+        blocks = [fisher_information(part, piece) for part, piece in zip(variable.parts, variable.split_psi(psi))
+                  if part.psi_dim]
+        return torch.block_diag(*blocks)
     if isinstance(variable, DiscreteVariable):  # KL between the categoricals, written out (differentiable)
         def kl(p):
             a, b = variable._probs_from_psi(psi), variable._probs_from_psi(p)
@@ -64,7 +77,7 @@ def second_moment_step(variable: EnvVariable, psi: torch.Tensor, theta: torch.Te
                        beta: float, margin: float) -> tuple[torch.Tensor, float, torch.Tensor]:
     """One OFFER update from episodes with environment variables ``theta`` drawn from q_ψ and squared
     gradient norms ``sq_norms``: ``(new ψ, M̂, F⁻¹ d / M̂)`` (see the module docstring)."""
-    theta = theta.reshape(-1).to(torch.float64)
+    theta = _thetas(variable, theta)
     w = torch.exp(variable.prior.log_prob(theta) - variable.proposal(psi).log_prob(theta))
     terms = w**2 * sq_norms.reshape(-1).to(torch.float64)
     m_hat = terms.mean()
@@ -80,8 +93,8 @@ class OFFER(PsiSchedule, BatchProcessor):
     """OFFER: a ψ schedule and a batch processor in one object (the trainer uses it as both).
 
     Args:
-        variable: θ's variable: a binary :class:`DiscreteVariable` or a continuous family whose
-            proposal is differentiable in ψ (the Beta of the cliff walker).
+        variable: θ's variable: a binary :class:`DiscreteVariable`, a continuous family whose
+            proposal is differentiable in ψ (the Beta of the cliff walker), or a product of them.
         beta: The natural-gradient step size on log M (default 0.05).
         margin: ψ stays this fraction of its range inside its bounds.
         psi0: The first ψ (default: the true ψ, so OFFER starts as Naive).
@@ -91,9 +104,9 @@ class OFFER(PsiSchedule, BatchProcessor):
         PsiSchedule.__init__(self, variable)
         if variable.psi_dim == 0:
             raise ValueError(f"OFFER needs a ψ to adapt; {variable!r} has none")
-        if isinstance(variable, DiscreteVariable) and not variable.binary:
-            raise ValueError("OFFER supports a discrete θ with two values (ψ a probability); got "
-                             f"{variable.psi_dim} values, whose ψ would need a projection onto the simplex")
+        if not variable.psi_is_box:
+            raise ValueError(f"OFFER needs a box ψ domain (a discrete θ with two values, ψ a probability); {variable!r} "
+                             "has a ψ on a simplex, which would need a projection onto it")
         for name, value, low, high in (("beta", beta, 0, math.inf), ("margin", margin, 0, 0.5)):
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not low < value < high:
                 raise ValueError(f"{name} must be a number in ({low}, {high}), got {value!r}")
@@ -140,7 +153,8 @@ class OFFER(PsiSchedule, BatchProcessor):
         _, episode = episode_returns(batch)
         starts = torch.ones_like(episode, dtype=torch.bool)
         starts[1:] = episode[1:] != episode[:-1]
-        theta = batch.get("theta").reshape(-1)[starts].to(torch.float64)
+        theta = batch.get("theta")
+        theta = _thetas(self.variable, theta.reshape(-1, theta.shape[-1])[starts])
         psi = self.psi
         w = torch.exp(self.variable.prior.log_prob(theta) - self.variable.proposal(psi).log_prob(theta))
         batch.set("weight", w[episode].to(torch.float32).reshape(*batch.shape, 1))
@@ -148,7 +162,7 @@ class OFFER(PsiSchedule, BatchProcessor):
         self.psi, m_hat, direction = second_moment_step(self.variable, psi, theta, sq, self.beta, self.margin)
         self._diag = {"offer_second_moment": m_hat, "offer_weight_mean": float(w.mean()),
                       "offer_weight_max": float(w.max()), "offer_direction_norm": float(direction.norm()),
-                      "offer_episodes": float(theta.numel())}
+                      "offer_episodes": float(theta.shape[0])}
         return batch
 
     def diagnostics(self) -> dict[str, float]:

@@ -7,6 +7,9 @@ once per env), with its own per-row partial resets and per-row θ, stepping the
 rows' MuJoCo data directly (the direct stepper) and skipping the rows whose steps
 would be discarded (frozen rows). Its rows can run on threads, on forked row
 processes, or as a ``ParallelEnv`` of several such envs (:func:`make_mujoco_env`).
+Every row holds its own MuJoCo model, so a task whose θ sets model fields
+(:class:`~torchrl_fpo.envs.sre.ModelFieldTask`: masses, frictions, gears, ...)
+gives each row its own physics, written at the row's reset.
 """
 
 from __future__ import annotations
@@ -28,11 +31,13 @@ from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase, ParallelEnv
 from torchrl.envs.batched_envs import _dispatch_caller_parallel
 
-from torchrl_fpo.envs.sre import AntSRE, HalfCheetahSRE, SRETask, StandardTask
+from torchrl_fpo.adapters import MujocoModelFields
+from torchrl_fpo.envs.sre import AntSRE, HalfCheetahSRE, ModelFieldTask, SRETask, StandardTask
 from torchrl_fpo.rng import numpy_rng_state, set_numpy_rng_state
-from torchrl_fpo.variables import DiscreteVariable
+from torchrl_fpo.variables import EnvVariable
 
-__all__ = ["SRETask", "StandardTask", "HalfCheetahSRE", "AntSRE", "MujocoSREEnv", "MujocoParallelEnv", "make_mujoco_env"]
+__all__ = ["SRETask", "StandardTask", "ModelFieldTask", "HalfCheetahSRE", "AntSRE", "MujocoSREEnv", "MujocoParallelEnv",
+           "make_mujoco_env"]
 
 
 class _DirectStepper(abc.ABC):
@@ -154,8 +159,12 @@ _DIRECT_STEPPERS = (_DirectHalfCheetah, _DirectAnt)
 class _RowGroup:
     """The gymnasium envs of a block of rows, stepped in the process that holds them (local row indices)."""
 
-    def __init__(self, env_id: str, n: int, env_kwargs: dict, stepper: str, num_threads: int):
+    def __init__(self, env_id: str, n: int, env_kwargs: dict, stepper: str, num_threads: int,
+                 fields: tuple[tuple[str, ...], bool] = ((), False)):
         self.envs = [gym.make(env_id, **env_kwargs).unwrapped for _ in range(n)]
+        targets, scale = fields
+        # one adapter per row: each row's model is its own, with its own nominal values
+        self.fields = [MujocoModelFields(list(targets), scale=scale) for _ in range(n)] if targets else None
         direct = next((c for c in _DIRECT_STEPPERS if c.supports(self.envs[0])), None)
         if stepper == "direct" and direct is None:
             raise ValueError(f"stepper='direct' supports {[c.env_class.__name__ for c in _DIRECT_STEPPERS]} "
@@ -183,7 +192,12 @@ class _RowGroup:
         if first is not None:
             raise first
 
-    def reset(self, rows: np.ndarray, seeds: np.ndarray) -> np.ndarray:
+    def reset(self, rows: np.ndarray, seeds: np.ndarray, theta: np.ndarray | None = None) -> np.ndarray:
+        """Resets ``rows`` with their seeds, first writing each row's θ (``[len(rows), theta_dim]``) into its
+        model where the task has model fields."""
+        if self.fields is not None:
+            for j, i in enumerate(rows.tolist()):
+                self.fields[i](self.envs[i], torch.as_tensor(theta[j]))
         return np.stack([self.envs[i].reset(seed=int(s))[0] for i, s in zip(rows.tolist(), seeds.tolist())])
 
     def step(self, rows: np.ndarray, actions: np.ndarray):
@@ -240,7 +254,7 @@ class _SharedRows:
             self.shm.unlink()
 
 
-def _row_worker(conn, env_id, n, env_kwargs, stepper, num_threads, shm_name, act_dim, parent_end=None):
+def _row_worker(conn, env_id, n, env_kwargs, stepper, num_threads, shm_name, act_dim, fields, parent_end=None):
     """A worker process: owns the gymnasium envs of its rows, steps and resets them on command.
 
     It ends when its parent does, however the parent ends: a forked worker closes its copy of the
@@ -248,7 +262,7 @@ def _row_worker(conn, env_id, n, env_kwargs, stepper, num_threads, shm_name, act
     if parent_end is not None:
         parent_end.close()
     try:
-        group = _RowGroup(env_id, n, env_kwargs, stepper, num_threads)
+        group = _RowGroup(env_id, n, env_kwargs, stepper, num_threads, fields)
         buf = _SharedRows(n, act_dim, group.obs_dim, name=shm_name)
         conn.send(("ok", None))
     except BaseException:
@@ -267,8 +281,8 @@ def _row_worker(conn, env_id, n, env_kwargs, stepper, num_threads, shm_name, act
                 obs, r, term, v = group.step(rows, buf.actions)
                 buf.obs[rows], buf.reward[rows], buf.terminated[rows], buf.x_velocity[rows] = obs, r, term, v
             elif cmd == "reset":
-                rows, seeds = payload
-                buf.obs[rows] = group.reset(rows, seeds)
+                rows, seeds, theta = payload
+                buf.obs[rows] = group.reset(rows, seeds, theta)
             elif cmd == "close":
                 group.close()
                 buf.close()
@@ -282,7 +296,7 @@ def _row_worker(conn, env_id, n, env_kwargs, stepper, num_threads, shm_name, act
 class _RowWorker:
     """The parent's handle on one worker process and its shared block (rows ``offset ... offset + n - 1``)."""
 
-    def __init__(self, offset, n, env_id, env_kwargs, stepper, num_threads, act_dim, obs_dim):
+    def __init__(self, offset, n, env_id, env_kwargs, stepper, num_threads, act_dim, obs_dim, fields):
         self.offset, self.n = offset, n
         self.buf = _SharedRows(n, act_dim, obs_dim)
         fork = "fork" in mp.get_all_start_methods()
@@ -290,7 +304,7 @@ class _RowWorker:
         self.conn, child = ctx.Pipe()
         self.proc = ctx.Process(target=_row_worker, daemon=True, name=f"MujocoSREEnv-rows-{offset}",
                                 args=(child, env_id, n, env_kwargs, stepper, num_threads, self.buf.shm.name, act_dim,
-                                      self.conn if fork else None))
+                                      fields, self.conn if fork else None))
         self.proc.start()
         child.close()
         self.pending = True  # its start-up report
@@ -337,9 +351,10 @@ class _RowWorker:
 class MujocoSREEnv(EnvBase):
     """``batch_size`` gymnasium MuJoCo envs stepped together as one batched TorchRL env.
 
-    Keys: ``"observation"`` (the gymnasium observation), ``"theta"`` (in the state
-    spec: given at reset, e.g. by :class:`~torchrl_fpo.transforms.SampleEnvVariable`;
-    without one, drawn from p(θ)), ``"step_count"``, ``"x_velocity"``, ``"sre_event"``
+    Keys: ``"observation"`` (the gymnasium observation), ``"theta"`` (``theta_dim``
+    entries, in the state spec: given at reset, e.g. by
+    :class:`~torchrl_fpo.transforms.SampleEnvVariable`; without one, drawn from p(θ);
+    written into each row's model fields before its reset where the task has them), ``"step_count"``, ``"x_velocity"``, ``"sre_event"``
     (the task's rare event on this step: a bonus step, a fragile penalty), and the
     done keys. Episodes are truncated after ``horizon`` steps. Actions are
     clipped to the action space before stepping (the executed action is what
@@ -399,7 +414,8 @@ class MujocoSREEnv(EnvBase):
         self._variable = task.variable()
         kwargs = dict(env_kwargs or {})
         blocks = np.array_split(np.arange(batch_size), num_processes)  # this process steps the first block
-        self._local = _RowGroup(task.env_id, len(blocks[0]), kwargs, stepper, num_threads)
+        fields = (tuple(task.model_targets), bool(task.model_scale))
+        self._local = _RowGroup(task.env_id, len(blocks[0]), kwargs, stepper, num_threads, fields)
         self._workers: list[_RowWorker] = []
         self.envs = self._local.envs
         self.stepper = "direct" if self._local.direct is not None else "gymnasium"
@@ -409,7 +425,7 @@ class MujocoSREEnv(EnvBase):
         try:
             for b in blocks[1:]:
                 self._workers.append(_RowWorker(int(b[0]), len(b), task.env_id, kwargs, stepper, num_threads,
-                                                act_dim, self._local.obs_dim))
+                                                act_dim, self._local.obs_dim, fields))
         except BaseException:
             for w in self._workers:
                 w.close()
@@ -418,7 +434,8 @@ class MujocoSREEnv(EnvBase):
         space = self.envs[0].action_space
         self._low, self._high = space.low.astype(np.float64), space.high.astype(np.float64)
         self._rng = np.random.default_rng(0 if seed is None else seed)
-        self._theta = np.zeros(batch_size)
+        self._theta_dim = self._variable.theta_dim
+        self._theta = np.zeros((batch_size, self._theta_dim))
         self._count = np.zeros(batch_size, dtype=np.int64)
         self._obs = np.zeros((batch_size, self.envs[0].observation_space.shape[0]), dtype=np.float32)
         self._term = np.zeros(batch_size, dtype=bool)  # the done flags of each row's last step
@@ -434,7 +451,7 @@ class MujocoSREEnv(EnvBase):
         B, f32 = self.batch_size, torch.float32
         obs_dim = self._obs.shape[1]
         act_dim = self._low.shape[0]
-        theta = Unbounded(shape=(*B, 1), dtype=f32, device=self.device)
+        theta = Unbounded(shape=(*B, self._theta_dim), dtype=f32, device=self.device)
         self.observation_spec = Composite(
             observation=Unbounded(shape=(*B, obs_dim), dtype=f32, device=self.device),
             theta=theta.clone(),
@@ -468,7 +485,7 @@ class MujocoSREEnv(EnvBase):
         self._groups = groups
 
     @property
-    def variable(self) -> DiscreteVariable:
+    def variable(self) -> EnvVariable:
         return self._variable
 
     def set_episode_quota(self, quota: int | None) -> None:
@@ -515,15 +532,15 @@ class MujocoSREEnv(EnvBase):
         reset = tensordict.get("_reset", None) if tensordict is not None else None
         rows = np.arange(n) if reset is None else np.nonzero(reset.reshape(n).cpu().numpy())[0]
         theta = tensordict.get("theta", None) if tensordict is not None else None
+        d = self._theta_dim
         if theta is None:
             theta_np = self._variable.sample(self._variable.true_psi, (n,),
                                              generator=torch.Generator().manual_seed(
-                                                 int(self._rng.integers(2**62)))).reshape(n).numpy()
+                                                 int(self._rng.integers(2**62)))).reshape(n, d).numpy()
         else:
-            theta_np = theta.reshape(n).cpu().numpy().astype(np.float64)
-            vals = self._variable.support.values.numpy()
-            if not np.isin(theta_np[rows], vals).all():
-                raise ValueError(f"theta must take values in {vals.tolist()}, got {np.unique(theta_np[rows]).tolist()}")
+            theta = theta.reshape(n, d)
+            self._variable.validate_theta(theta[torch.as_tensor(rows)] if d > 1 else theta[torch.as_tensor(rows), 0])
+            theta_np = theta.cpu().numpy().astype(np.float64)
         if self._groups is None:
             seeds = self._rng.integers(0, 2**31 - 1, size=len(rows))
         else:
@@ -532,7 +549,7 @@ class MujocoSREEnv(EnvBase):
         # seeds of the episodes that do start are those they would get without a quota)
         freeze = self._quota is not None and self._clock >= self._quota
         if not freeze and len(rows):
-            self._run_rows(rows, "reset", seeds)
+            self._run_rows(rows, "reset", seeds, theta_np[rows])
         self._theta[rows] = theta_np[rows]
         self._count[rows] = 0
         self._frozen[rows] = freeze
@@ -540,15 +557,15 @@ class MujocoSREEnv(EnvBase):
         zeros = torch.zeros((n, 1), dtype=torch.bool, device=self.device)
         return TensorDict({
             "observation": torch.as_tensor(self._obs.copy(), device=self.device),
-            "theta": torch.as_tensor(self._theta, dtype=torch.float32, device=self.device).unsqueeze(-1),
+            "theta": torch.as_tensor(self._theta, dtype=torch.float32, device=self.device),
             "step_count": torch.as_tensor(self._count.copy(), device=self.device).unsqueeze(-1),
             "x_velocity": torch.zeros((n, 1), dtype=torch.float32, device=self.device),
             "sre_event": zeros.clone(),
             "done": zeros, "terminated": zeros.clone(), "truncated": zeros.clone(),
         }, batch_size=self.batch_size, device=self.device)
 
-    def _run_rows(self, rows: np.ndarray, cmd: str, arg: np.ndarray):
-        """Resets (``arg``: their seeds) or steps (``arg``: every row's action) the given rows, each in the
+    def _run_rows(self, rows: np.ndarray, cmd: str, arg: np.ndarray, theta: np.ndarray | None = None):
+        """Resets (``arg``: their seeds, ``theta``: their θ) or steps (``arg``: every row's action) the given rows, each in the
         process that holds it, the workers' blocks at the same time as this one's. A reset writes the rows'
         observations into ``_obs``; a step returns ``(observation, env_reward, env_terminated, x_velocity)``
         of the rows, in their order."""
@@ -561,14 +578,14 @@ class MujocoSREEnv(EnvBase):
                     w.buf.actions[:] = arg[w.offset:w.offset + w.n]
                     w.send("step", local)
                 else:
-                    w.send("reset", (local, arg[sel]))
+                    w.send("reset", (local, arg[sel], theta[sel]))
                 busy.append((w, sel, local))
         mine = rows < len(self.envs)
         k = len(rows)
         obs, env_r, env_term, v = np.zeros((k, self._obs.shape[1])), np.zeros(k), np.zeros(k, bool), np.zeros(k)
         try:
             if cmd == "reset" and mine.any():
-                self._obs[rows[mine]] = self._local.reset(rows[mine], arg[mine])
+                self._obs[rows[mine]] = self._local.reset(rows[mine], arg[mine], theta[mine])
             elif cmd == "step" and mine.any():
                 obs[mine], env_r[mine], env_term[mine], v[mine] = self._local.step(rows[mine], arg[:len(self.envs)])
         finally:  # read every reply, whatever failed, so that no worker is left a reply behind
@@ -597,7 +614,7 @@ class MujocoSREEnv(EnvBase):
         vel = np.zeros(n, dtype=np.float32)
         event = np.zeros(n, dtype=bool)
         if len(rows):
-            theta = self._theta[rows]
+            theta = self._theta[rows] if self._theta_dim > 1 else self._theta[rows, 0]
             obs, env_r, env_term, v = self._run_rows(rows, "step", actions)
             r, term = self.task.reward(theta, v, actions[rows], env_r, env_term)
             self._obs[rows] = obs
@@ -610,7 +627,7 @@ class MujocoSREEnv(EnvBase):
         t = lambda a: torch.as_tensor(a, device=self.device).unsqueeze(-1)  # noqa: E731
         return TensorDict({
             "observation": torch.as_tensor(self._obs.copy(), device=self.device),
-            "theta": torch.as_tensor(self._theta, dtype=torch.float32, device=self.device).unsqueeze(-1),  # what the reward used
+            "theta": torch.as_tensor(self._theta, dtype=torch.float32, device=self.device),  # what the reward used
             "step_count": t(self._count.copy()),
             "x_velocity": t(vel),
             "sre_event": t(event),

@@ -12,7 +12,7 @@ from torchrl_fpo.envs.sre import AntSRE, HalfCheetahSRE, StandardTask
 from torchrl_fpo.transforms import SampleEnvVariable
 from torchrl_fpo.variables import BetaVariable, EnvVariable
 
-__all__ = ["EnvSpec", "ENV_REGISTRY", "register_env", "make_env", "make_base_env"]
+__all__ = ["EnvSpec", "ENV_REGISTRY", "register_env", "mujoco_task", "make_env", "make_base_env"]
 
 
 @dataclass
@@ -65,38 +65,52 @@ def _resolve(name: str, options: dict) -> tuple[EnvSpec, dict]:
     return spec, {**spec.defaults, **options}
 
 
-def _half_cheetah_task(bonus, ctrl_weight, tolerance, rare_prob, **_):
+def _half_cheetah_task(bonus, ctrl_weight, tolerance, rare_prob):
     return HalfCheetahSRE(bonus=bonus, ctrl_weight=ctrl_weight, tolerance=tolerance, rare_prob=rare_prob)
 
 
-def _ant_task(penalty, speed_threshold, rare_prob, **_):
+def _ant_task(penalty, speed_threshold, rare_prob):
     return AntSRE(penalty=penalty, speed_threshold=speed_threshold, rare_prob=rare_prob)
 
 
-def _mujoco_builder(task_fn):
+_ROW_OPTIONS = ("horizon", "num_workers", "num_threads", "num_processes")  # the batched env's, not the task's
+
+
+def mujoco_task(name: str, make_task: Callable[..., Any], **defaults) -> EnvSpec:
+    """An :class:`EnvSpec` for a MuJoCo task stepped by the batched MuJoCo env (``MujocoSREEnv``).
+
+    Args:
+        name: The registry name.
+        make_task: ``make_task(**task_options) -> SRETask`` (a ``ModelFieldTask``, an SRE task, ...).
+        **defaults: The task's options with their defaults, and the env's: ``horizon`` (default 1000),
+            ``num_workers``, ``num_threads``, ``num_processes`` (default 1 each).
+
+    Example::
+
+        register_env(mujoco_task("hopper_mass", lambda: ModelFieldTask(
+            "Hopper-v5", BetaVariable((2.0, 2.0)), ("body_mass:torso",), scale=True)))
+    """
+    if not callable(make_task):
+        raise ValueError(f"make_task must be callable (**options) -> SRETask, got {type(make_task).__name__}")
+    options = {"horizon": 1000, "num_workers": 1, "num_threads": 1, "num_processes": 1, **defaults}
+
+    def task(opts):
+        return make_task(**{k: v for k, v in opts.items() if k not in _ROW_OPTIONS})
+
     def build(batch_size, seed, *, horizon, num_workers, num_threads, num_processes, **opts):
         from torchrl_fpo.envs.mujoco import make_mujoco_env  # MuJoCo only when a MuJoCo task is built
 
-        return make_mujoco_env(task_fn(**opts), batch_size, num_workers=num_workers, num_threads=num_threads,
+        return make_mujoco_env(task(opts), batch_size, num_workers=num_workers, num_threads=num_threads,
                                num_processes=num_processes, horizon=horizon, seed=seed)
 
-    return build
+    return EnvSpec(name, build, lambda **o: task(o).variable(), options)
 
 
-register_env(EnvSpec("half_cheetah_sre", _mujoco_builder(_half_cheetah_task),
-                     lambda **o: _half_cheetah_task(**o).variable(),
-                     dict(bonus=1000.0, ctrl_weight=0.1, tolerance=0.5, rare_prob=0.02, horizon=500, num_workers=1,
-                          num_threads=1, num_processes=1)))
-register_env(EnvSpec("ant_sre", _mujoco_builder(_ant_task), lambda **o: _ant_task(**o).variable(),
-                     dict(penalty=50_000.0, speed_threshold=2.0, rare_prob=0.05, horizon=500, num_workers=1,
-                          num_threads=1, num_processes=1)))
-
-
-_STANDARD_DEFAULTS = dict(horizon=1000, num_workers=1, num_threads=1, num_processes=1)
-register_env(EnvSpec("half_cheetah", _mujoco_builder(lambda **_: StandardTask("HalfCheetah-v5")),
-                     lambda **_: StandardTask("HalfCheetah-v5").variable(), dict(_STANDARD_DEFAULTS)))
-register_env(EnvSpec("ant", _mujoco_builder(lambda **_: StandardTask("Ant-v5")),
-                     lambda **_: StandardTask("Ant-v5").variable(), dict(_STANDARD_DEFAULTS)))
+register_env(mujoco_task("half_cheetah_sre", _half_cheetah_task, bonus=1000.0, ctrl_weight=0.1, tolerance=0.5,
+                         rare_prob=0.02, horizon=500))
+register_env(mujoco_task("ant_sre", _ant_task, penalty=50_000.0, speed_threshold=2.0, rare_prob=0.05, horizon=500))
+register_env(mujoco_task("half_cheetah", lambda: StandardTask("HalfCheetah-v5")))
+register_env(mujoco_task("ant", lambda: StandardTask("Ant-v5")))
 
 
 def make_base_env(name: str, batch_size: int = 1, *, seed: int | None = None, **options) -> tuple[EnvBase, EnvVariable]:

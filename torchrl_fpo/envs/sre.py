@@ -11,15 +11,20 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from torchrl_fpo.variables import ConstantVariable, DiscreteVariable
+from torchrl_fpo.variables import ConstantVariable, DiscreteVariable, EnvVariable
 
-__all__ = ["SRETask", "StandardTask", "HalfCheetahSRE", "AntSRE"]
+__all__ = ["SRETask", "StandardTask", "ModelFieldTask", "HalfCheetahSRE", "AntSRE"]
 
 
 class SRETask(abc.ABC):
-    """The θ-dependent part of a task: its variable and how θ changes reward and termination."""
+    """The θ-dependent part of a task: its variable and how θ changes reward, termination and the model."""
 
     env_id: str
+    #: Model fields each row's θ sets at its reset, one per entry of θ (the syntax of
+    #: :class:`~torchrl_fpo.adapters.MujocoModelFields`); empty: θ changes only reward and termination.
+    model_targets: tuple[str, ...] = ()
+    #: Whether θ multiplies the fields' nominal values (True) or is their value.
+    model_scale: bool = False
 
     @abc.abstractmethod
     def variable(self) -> DiscreteVariable:
@@ -32,7 +37,8 @@ class SRETask(abc.ABC):
 
         Args:
             theta, x_velocity, env_reward: ``[n]`` float arrays (θ of the row's episode, the
-                torso's forward velocity, the gymnasium env's own reward).
+                torso's forward velocity, the gymnasium env's own reward); θ is ``[n, theta_dim]``
+                for a θ of several entries.
             action: The executed (clipped) actions, ``[n, action_dim]``.
             env_terminated: ``[n]`` bool, the gymnasium env's own termination.
         """
@@ -56,6 +62,55 @@ class StandardTask(SRETask):
 
     def variable(self):
         return ConstantVariable(0.0)
+
+    def reward(self, theta, x_velocity, action, env_reward, env_terminated):
+        return np.asarray(env_reward, dtype=np.float64), np.asarray(env_terminated, dtype=bool)
+
+
+@dataclass
+class ModelFieldTask(SRETask):
+    """A gymnasium MuJoCo task whose θ sets model fields of each row at its reset: a body's mass, a
+    geom's friction, an actuator's gear, gravity, ... The task's own reward and termination.
+
+    Each entry of θ goes to one of ``targets`` (``"body_mass:torso"``, ``"geom_friction:foot_geom:0"``,
+    ``"opt.gravity:2"``: see :class:`~torchrl_fpo.adapters.MujocoModelFields`), as its value, or with
+    ``scale=True`` as a factor of its nominal value. Every row holds its own MuJoCo model, so rows with
+    different θ step side by side in one batch; derived constants are refreshed after a mass change.
+
+    Args:
+        env_id: The gymnasium id (``"Hopper-v5"``; its ``info`` must report ``"x_velocity"``).
+        theta: θ's variable (``theta_dim`` entries, one per target).
+        targets: The model fields.
+        scale: Multiply the nominal values instead of setting them.
+
+    Example::
+
+        task = ModelFieldTask("HalfCheetah-v5", BetaVariable((2.0, 2.0)), ("body_mass:torso",), scale=True)
+        env = MujocoSREEnv(task, 10)       # θ ∈ [0, 1] scales the torso's mass per row
+    """
+
+    env_id: str = "Hopper-v5"
+    theta: EnvVariable = None
+    targets: tuple[str, ...] = ()
+    scale: bool = False
+
+    def __post_init__(self):
+        if not isinstance(self.theta, EnvVariable):
+            raise ValueError(f"theta must be an EnvVariable, got {type(self.theta).__name__}")
+        targets = (self.targets,) if isinstance(self.targets, str) else tuple(self.targets)
+        if not targets or not all(isinstance(t, str) and t for t in targets):
+            raise ValueError(f"targets must be one or more strings like 'body_mass:torso', got {self.targets!r}")
+        if len(targets) != self.theta.theta_dim:
+            raise ValueError(f"targets must hold one field per entry of θ ({self.theta.theta_dim}), got {list(targets)}")
+        if any(t.split(":")[0] == "opt.timestep" for t in targets):
+            raise ValueError("targets: 'opt.timestep' cannot vary per row (the env's dt and the batched stepper "
+                             "assume one timestep)")
+        self.targets = targets
+        self.model_targets = targets
+        self.model_scale = bool(self.scale)
+
+    def variable(self):
+        return self.theta
 
     def reward(self, theta, x_velocity, action, env_reward, env_terminated):
         return np.asarray(env_reward, dtype=np.float64), np.asarray(env_terminated, dtype=bool)
