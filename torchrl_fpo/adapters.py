@@ -96,7 +96,8 @@ class MujocoModelFields:
     ``"dof_damping:foot_joint"``: a joint's degree of freedom) or ``"opt.<field>[:<component>]"``
     (``"opt.gravity:2"``). With ``scale=True`` θ multiplies the field's value at
     the first call (θ = 1: the nominal model), otherwise θ is the value. After a
-    mass or inertia change ``mujoco.mj_setConst`` refreshes the derived constants.
+    mass or inertia change ``mujoco.mj_setConst`` refreshes the derived constants
+    (only when a value changed: a row whose θ repeats costs nothing).
 
     Args:
         targets: One target per θ entry.
@@ -158,13 +159,19 @@ class MujocoModelFields:
             self._nominal = [float(getattr(h, a)[i]) if i else float(getattr(h, a)) for h, a, i in self._resolved]
         if theta.numel() != len(self._resolved):
             raise ValueError(f"theta has {theta.numel()} entries for {len(self._resolved)} targets {self.targets}")
-        for (holder, attr, index), nominal, value in zip(self._resolved, self._nominal, theta.tolist()):
+        refresh = False
+        for (holder, attr, index), nominal, value, target in zip(self._resolved, self._nominal, theta.tolist(),
+                                                                 self.targets):
             v = nominal * value if self.scale else value
+            old = float(getattr(holder, attr)[index]) if index else float(getattr(holder, attr))
+            if v == old:
+                continue
             if index:
                 getattr(holder, attr)[index] = v
             else:
                 setattr(holder, attr, v)
-        if any(t.split(":")[0] in _MASS_FIELDS for t in self.targets):
+            refresh |= target.split(":")[0] in _MASS_FIELDS
+        if refresh:  # derived constants follow the masses; skipped when no mass changed
             mujoco.mj_setConst(model, data)
 
     def __repr__(self) -> str:
