@@ -25,6 +25,9 @@ SECTIONS = [
     ("collection.md", "Collection",
      "MuJoCo collection with the (100, 100) policy in the loop against a hand-written gymnasium loop, TorchRL's "
      "collector over one GymEnv and the bare physics; end to end against sb3-contrib (`python benchmarks/collection.py`)."),
+    ("model_fields.md", "Per-row model fields",
+     "The batched MuJoCo env with θ written into two model fields of each row at every reset, against the same env "
+     "without them (`python benchmarks/model_fields.py`)."),
     ("bo_scaling_half_cheetah.md", "BO time as the data grow: HalfCheetah-shaped inputs",
      "UCB's refit and proposal and FITBO's step at n points (`python benchmarks/bo_scaling.py --task half_cheetah`)."),
     ("bo_scaling.md", "BO time as the data grow: cliff-walker-shaped inputs",
