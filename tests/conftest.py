@@ -57,6 +57,45 @@ class ThetaReturnEnv(EnvBase):
         pass
 
 
+class LengthVelocityEnv(ThetaReturnEnv):
+    """Episodes of length θ (an integer θ), reward 1 per step, forward velocity t at step t."""
+
+    def __init__(self, batch_size):
+        super().__init__(batch_size, lambda t: t, episode_len=0)
+        self.observation_spec["x_velocity"] = Unbounded((*self.batch_size, 1))
+
+    def _reset(self, td, **kw):
+        return super()._reset(td, **kw).set("x_velocity", torch.zeros(*self.batch_size, 1))
+
+    def _step(self, td):
+        t = td.get("t") + 1
+        last = t >= td.get("theta")
+        return TensorDict({"observation": td.get("observation"), "theta": td.get("theta"), "t": t, "x_velocity": t,
+                           "reward": torch.ones_like(t), "done": last, "terminated": last,
+                           "truncated": torch.zeros_like(last)}, self.batch_size)
+
+
+class NoThetaEnv(ThetaReturnEnv):
+    """A ThetaReturnEnv that does not declare θ (neither read at reset nor in its outputs)."""
+
+    def __init__(self, batch_size):
+        super().__init__(batch_size, lambda th: th, episode_len=3)
+        del self.observation_spec["theta"]
+        del self.state_spec["theta"]
+
+
+@pytest.fixture
+def length_velocity_env():
+    """``make(batch_size)``: episodes of length θ (an integer θ), reward 1 per step, forward velocity t at step t."""
+    return LengthVelocityEnv
+
+
+@pytest.fixture
+def no_theta_env():
+    """``make(batch_size)``: an env that ignores θ (not in its state spec)."""
+    return NoThetaEnv
+
+
 class QuadraticThetaEnv(ThetaReturnEnv):
     """A one-step env with a scalar action: reward ``−(a − θ)²``, so E_θ[R] is best at ``a = E[θ]``
     (the observation is 1, so a linear policy's action is its weight plus its bias)."""

@@ -11,8 +11,6 @@ from torchrl_fpo.envs import CliffWalkerEnv
 from torchrl_fpo.evaluation import ExpectedReturn, first_episode_mask, gauss_kronrod_15, kronrod_interval
 from torchrl_fpo.variables import BetaVariable, DiscreteVariable
 
-from conftest import ThetaReturnEnv
-
 
 def _zero_policy(td):
     return td.set("action", torch.zeros(*td.batch_size, 1))
@@ -41,20 +39,25 @@ def test_kronrod_exact_to_degree_22(k):
     assert (g_err < 1e-13) == (k <= 13 or k % 2 == 1)
 
 
-def test_interval_mapping():
+def test_interval_mapping(estimator, theta_return_env):
     x, kw, _ = kronrod_interval(0.2, 0.7)
     assert float((kw * torch.exp(x)).sum()) == pytest.approx(math.exp(0.7) - math.exp(0.2), rel=1e-14)
 
 
-def _estimator(f, variable, **kw):
-    return ExpectedReturn(lambda b: ThetaReturnEnv(b, f), variable, max_steps=3, **kw)
+@pytest.fixture
+def estimator(theta_return_env):
+    """``make(f, variable, **kw)``: an ExpectedReturn over the fake env whose every return is ``f(θ)``."""
+    def make(f, variable, **kw):
+        return ExpectedReturn(lambda b: theta_return_env(b, f), variable, max_steps=3, **kw)
+
+    return make
 
 
 @pytest.mark.parametrize("degree", [0, 1, 7, 20])
-def test_quadrature_is_exact_for_polynomials(degree):
+def test_quadrature_is_exact_for_polynomials(degree, estimator):
     """p(θ) = 2θ and R(θ) = θ^d + 3: ∫ 2θ(θ^d + 3) = 2/(d+2) + 3, exact with one K15 interval."""
     var = BetaVariable((2.0, 1.0))
-    est = _estimator(lambda t: t**degree + 3.0, var, max_nodes=15)
+    est = estimator(lambda t: t**degree + 3.0, var, max_nodes=15)
     res = est(_zero_policy)
     assert res.value == pytest.approx(2 / (degree + 2) + 3.0, abs=2e-6)  # float32 rewards
     assert res.error < 1e-5 or degree == 20
@@ -62,13 +65,13 @@ def test_quadrature_is_exact_for_polynomials(degree):
     assert res.num_steps == 30
 
 
-def test_quadrature_error_shrinks_with_subdivision():
+def test_quadrature_error_shrinks_with_subdivision(estimator):
     var = BetaVariable((2.0, 1.0))
     f = lambda t: 1.0 / (t + 0.05) ** 2  # noqa: E731  (sharp near 0)
     exact = integrate.quad(lambda t: 2 * t / (t + 0.05) ** 2, 0, 1, epsabs=1e-12)[0]
     errs, ests = [], []
     for nodes in (15, 45, 105):
-        res = _estimator(f, var, max_nodes=nodes)(_zero_policy)
+        res = estimator(f, var, max_nodes=nodes)(_zero_policy)
         errs.append(res.error)
         ests.append(abs(res.value - exact))
     assert errs[0] > errs[1] > errs[2]
@@ -76,61 +79,43 @@ def test_quadrature_error_shrinks_with_subdivision():
     assert ests[2] < 1e-3 * exact
 
 
-def test_quadrature_stops_at_tol():
+def test_quadrature_stops_at_tol(estimator):
     var = BetaVariable((2.0, 1.0))
-    res = _estimator(lambda t: torch.sin(8 * t), var, max_nodes=105, tol=1e30)(_zero_policy)
+    res = estimator(lambda t: torch.sin(8 * t), var, max_nodes=105, tol=1e30)(_zero_policy)
     assert res.nodes.numel() == 15
 
 
-def test_quadrature_under_another_prior():
+def test_quadrature_under_another_prior(estimator):
     var = BetaVariable((0.5, 3.0), psi_low=0.1, psi_high=5.0)
     f = lambda t: torch.cos(3 * t)  # noqa: E731
     exact = integrate.quad(lambda t: np.cos(3 * t) * __import__("scipy").stats.beta(0.5, 3.0).pdf(t), 0, 1,
                            limit=200)[0]
-    res = _estimator(f, var, max_nodes=105)(_zero_policy)
+    res = estimator(f, var, max_nodes=105)(_zero_policy)
     assert res.value == pytest.approx(exact, abs=2e-2)  # integrable singularity at 0
 
 
-def test_enumeration_is_the_exact_sum():
+def test_enumeration_is_the_exact_sum(estimator):
     var = DiscreteVariable([2.0, 4.0], [0.98, 0.02])
-    res = _estimator(lambda t: t**2 + 1, var)(_zero_policy)
+    res = estimator(lambda t: t**2 + 1, var)(_zero_policy)
     assert res.value == pytest.approx(0.98 * 5 + 0.02 * 17, rel=1e-6)
     assert res.error == pytest.approx(0.0, abs=1e-9)
     assert res.rollouts.shape[0] == 2 * 5  # m = 5 per value, one batched rollout
     assert torch.allclose(res.node_weights, torch.tensor([0.98, 0.02], dtype=torch.float64))
 
 
-class _LengthVelocityEnv(ThetaReturnEnv):
-    """Episodes of length θ (an integer θ), reward 1 per step, forward velocity t at step t."""
-
-    def __init__(self, batch_size):
-        super().__init__(batch_size, lambda t: t, episode_len=0)
-        self.observation_spec["x_velocity"] = Unbounded((*self.batch_size, 1))
-
-    def _reset(self, td, **kw):
-        return super()._reset(td, **kw).set("x_velocity", torch.zeros(*self.batch_size, 1))
-
-    def _step(self, td):
-        t = td.get("t") + 1
-        last = t >= td.get("theta")
-        return TensorDict({"observation": td.get("observation"), "theta": td.get("theta"), "t": t, "x_velocity": t,
-                           "reward": torch.ones_like(t), "done": last, "terminated": last,
-                           "truncated": torch.zeros_like(last)}, self.batch_size)
-
-
-def test_per_node_diagnostics_of_an_enumeration():
+def test_per_node_diagnostics_of_an_enumeration(estimator, length_velocity_env):
     var = DiscreteVariable([2.0, 4.0], [0.98, 0.02])
-    res = _estimator(lambda t: t**2 + 1, var)(_zero_policy)
+    res = estimator(lambda t: t**2 + 1, var)(_zero_policy)
     assert res.per_node() == {"R_theta_2": pytest.approx(5.0), "len_theta_2": 1.0,  # one-step episodes
                               "R_theta_4": pytest.approx(17.0), "len_theta_4": 1.0}
     # lengths and velocities from a direct count: θ = 2 runs 2 steps (v = 1, 2), θ = 5 runs 5 (v = 1..5)
     var = DiscreteVariable([2.0, 5.0], [0.5, 0.5])
-    est = ExpectedReturn(lambda b: _LengthVelocityEnv(b), var, max_steps=6, rollouts_per_node=3)
+    est = ExpectedReturn(lambda b: length_velocity_env(b), var, max_steps=6, rollouts_per_node=3)
     d = est(_zero_policy).per_node("final_")
     assert d == {"final_R_theta_2": 2.0, "final_len_theta_2": 2.0, "final_v_theta_2": pytest.approx(1.5),
                  "final_R_theta_5": 5.0, "final_len_theta_5": 5.0, "final_v_theta_5": pytest.approx(3.0)}
     var = DiscreteVariable([-0.5, 1.0], [0.5, 0.5])
-    assert set(_estimator(lambda t: t, var)(_zero_policy).per_node()) == {
+    assert set(estimator(lambda t: t, var)(_zero_policy).per_node()) == {
         "R_theta_m0p5", "len_theta_m0p5", "R_theta_1", "len_theta_1"}
 
 
@@ -147,8 +132,8 @@ def test_per_node_counts_rare_event_steps_per_episode():
     est.close()
 
 
-def test_per_node_is_empty_for_quadrature():
-    res = _estimator(lambda t: t, BetaVariable((2.0, 1.0)), max_nodes=15)(_zero_policy)
+def test_per_node_is_empty_for_quadrature(estimator):
+    res = estimator(lambda t: t, BetaVariable((2.0, 1.0)), max_nodes=15)(_zero_policy)
     assert res.per_node() == {}
 
 
@@ -196,14 +181,14 @@ def test_cliff_walker_threshold_policy_reference():
     (dict(max_steps=0), "max_steps"), (dict(rollouts_per_node=0), "rollouts_per_node"), (dict(tol=-1.0), "tol"),
     (dict(max_nodes=30), "max_nodes"),
 ])
-def test_bad_arguments(kw, match):
+def test_bad_arguments(kw, match, theta_return_env):
     kw = {"max_steps": 5, **kw}
     with pytest.raises(ValueError, match=match):
-        ExpectedReturn(lambda b: ThetaReturnEnv(b, lambda t: t), BetaVariable(), **kw)
+        ExpectedReturn(lambda b: theta_return_env(b, lambda t: t), BetaVariable(), **kw)
 
 
-def test_wrong_batch_size_env_is_reported():
-    est = ExpectedReturn(lambda b: ThetaReturnEnv(1, lambda t: t), BetaVariable(), max_steps=2)
+def test_wrong_batch_size_env_is_reported(theta_return_env):
+    est = ExpectedReturn(lambda b: theta_return_env(1, lambda t: t), BetaVariable(), max_steps=2)
     with pytest.raises(ValueError, match="batch size"):
         est(_zero_policy)
 

@@ -14,7 +14,6 @@ from torchrl_fpo.envs import CliffWalkerEnv, make_env
 from torchrl_fpo.transforms import SampleEnvVariable
 from torchrl_fpo.variables import BetaVariable, DiscreteVariable
 
-from conftest import ThetaReturnEnv
 
 
 def _single(b=4):
@@ -64,15 +63,10 @@ def test_inside_compose():
     assert (td["theta"][:, :10] == td["theta"][:, :1]).all()
 
 
-def test_an_env_that_ignores_theta_is_an_error_unless_allowed():
+def test_an_env_that_ignores_theta_is_an_error_unless_allowed(no_theta_env):
     """An env that does not list θ in its state spec would never see it: an error at the first reset; with
     allow_unconsumed=True (θ for the critic only) it still gets θ in its outputs from the transform."""
-
-    class NoTheta(ThetaReturnEnv):
-        def __init__(self, b):
-            super().__init__(b, lambda th: th, episode_len=3)
-            del self.observation_spec["theta"]
-            del self.state_spec["theta"]
+    NoTheta = no_theta_env
 
     with pytest.raises(ValueError, match="does not list 'theta' in its state spec, so the θ drawn here would never"):
         TransformedEnv(NoTheta(3), SampleEnvVariable(BetaVariable(), seed=0)).reset()
@@ -137,9 +131,9 @@ def test_empirical_distribution_matches_q_psi():
     assert stats.kstest(draws, stats.beta(2.0, 1.0).cdf).pvalue < 1e-6
 
 
-def test_discrete_empirical_frequency():
+def test_discrete_empirical_frequency(theta_return_env):
     var = DiscreteVariable([0.0, 1.0], [0.95, 0.05])
-    env = TransformedEnv(ThetaReturnEnv(5000, lambda t: t), SampleEnvVariable(var, psi=[0.4], seed=0))
+    env = TransformedEnv(theta_return_env(5000, lambda t: t), SampleEnvVariable(var, psi=[0.4], seed=0))
     theta = env.reset()["theta"]
     assert abs((theta == 1.0).double().mean().item() - 0.4) < 4 * (0.24 / 5000) ** 0.5
 

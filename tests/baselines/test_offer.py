@@ -2,7 +2,6 @@
 import pytest
 import torch
 
-from tests.conftest import ThetaReturnEnv
 from torchrl_fpo.baselines import OFFER, second_moment_step
 from torchrl_fpo.evaluation import ExpectedReturn
 from torchrl_fpo.models import make_actor, make_critic
@@ -76,14 +75,14 @@ def test_projection_keeps_psi_inside_the_shrunk_bounds():
     assert new.item() == pytest.approx(0.99)
 
 
-def test_weights_are_p_over_q_on_an_env_with_known_theta():
+def test_weights_are_p_over_q_on_an_env_with_known_theta(theta_return_env):
     torch.manual_seed(0)
     var = _binary(0.1)
-    base = ThetaReturnEnv(8, lambda th: 1.0 + 10.0 * th, episode_len=3)
+    base = theta_return_env(8, lambda th: 1.0 + 10.0 * th, episode_len=3)
     env = TransformedEnv(base, SampleEnvVariable(var, psi=[0.1], seed=0))
     actor = make_actor(env, hidden=(4,))
     loss = TRPOLoss(actor, make_critic(env, hidden=(4,)))
-    ev = ExpectedReturn(lambda b: ThetaReturnEnv(b, lambda th: 1.0 + 10.0 * th, episode_len=3), var, max_steps=3,
+    ev = ExpectedReturn(lambda b: theta_return_env(b, lambda th: 1.0 + 10.0 * th, episode_len=3), var, max_steps=3,
                         rollouts_per_node=2, seed=1)
     offer = OFFER(var, beta=0.05, psi0=[0.5])
     tr = FPOTrainer(env=env, actor=actor, loss=loss, schedule=offer, evaluator=ev, iterations=1, batch_size=48,
