@@ -277,3 +277,15 @@ def test_adaptive_gauss_kronrod_bad_arguments():
         adaptive_gauss_kronrod(torch.sin, 0.0, 1.0, max_nodes=30)
     with pytest.raises(ValueError, match="tol must be"):
         adaptive_gauss_kronrod(torch.sin, 0.0, 1.0, tol=-1.0)
+
+
+def test_a_policy_for_other_observations_is_named(theta_return_env):
+    """A policy built for 3 observation features on an env with 1: a ValueError naming the observation's shape,
+    not a bare matrix-multiplication error."""
+    from tensordict.nn import TensorDictModule
+
+    policy = TensorDictModule(torch.nn.Linear(3, 1), in_keys=["observation"], out_keys=["action"])
+    est = ExpectedReturn(lambda b: theta_return_env(b, lambda t: t), BetaVariable(), max_steps=3, max_nodes=15)
+    with pytest.raises(ValueError, match=r"cannot act on the evaluation env's observations .*'observation': \(30, 1\)"
+                                         r".*in_keys \['observation'\]"):
+        est(policy)

@@ -413,6 +413,17 @@ class ExpectedReturn:
         with set_exploration_type(mode):
             return policy(td)
 
+    def _first_action(self, policy, td: TensorDictBase, z: torch.Tensor | None) -> TensorDictBase:
+        """The first action of a rollout: a policy that cannot read the env's observations is reported by name."""
+        try:
+            return self._action(policy, td, z)
+        except (RuntimeError, KeyError) as err:
+            keys = getattr(policy, "in_keys", None)
+            shapes = {str(k): tuple(v.shape) for k, v in td.items() if k != "theta" and not k.startswith("_")}
+            raise ValueError(f"the policy cannot act on the evaluation env's observations {shapes}"
+                             f"{f' (its in_keys {list(keys)})' if keys is not None else ''}: "
+                             f"{type(err).__name__}: {err}") from err
+
     @torch.no_grad()
     def rollout(self, policy, theta: torch.Tensor, seed: int) -> TensorDictBase:
         """Runs one episode per row with θ fixed per row; rollout ``j`` of every node shares noise.
@@ -446,10 +457,13 @@ class ExpectedReturn:
         steps = []
         alive = torch.ones(K * m, dtype=torch.bool)
         act_shape = env.action_spec.shape[len(shape):]
-        for _ in range(self.max_steps):
+        for t in range(self.max_steps):
             z = None if self.deterministic else \
                 torch.randn((m, *act_shape), generator=gen)[groups].reshape(*shape, *act_shape)
-            td = self._action(policy, td, z)
+            if t == 0:
+                td = self._first_action(policy, td, z)
+            else:
+                td = self._action(policy, td, z)
             if not alive.all():  # rows whose episode ended are not stepped (batched envs honour "_step")
                 td.set("_step", alive.reshape(shape))
             td = env.step(td)
