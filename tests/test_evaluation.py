@@ -4,8 +4,6 @@ import numpy as np
 import pytest
 import torch
 from scipy import integrate
-from tensordict import TensorDict
-from torchrl.data import Unbounded
 
 from torchrl_fpo.envs import CliffWalkerEnv
 from torchrl_fpo.evaluation import ExpectedReturn, first_episode_mask, gauss_kronrod_15, kronrod_interval

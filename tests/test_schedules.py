@@ -59,6 +59,7 @@ def test_bad_variable():
 from tensordict import TensorDict  # noqa: E402
 
 from torchrl_fpo.evaluation import ExpectedReturnResult  # noqa: E402
+from torchrl_fpo.bo.surrogates import FITBOSurrogate, UCBSurrogate  # noqa: E402
 from torchrl_fpo.schedules import BOSchedule  # noqa: E402
 
 
@@ -106,7 +107,7 @@ def test_bo_schedule_builds_its_data_from_the_context(fingerprint, col):
 
 def test_bo_schedule_refit_every():
     v = DiscreteVariable([2.0, 4.0], [0.98, 0.02])
-    s = BOSchedule(v, refit_every=3, seed=0, num_restarts=2, raw_samples=32)
+    s = BOSchedule(v, UCBSurrogate(refit_every=3), seed=0, num_restarts=2, raw_samples=32)
     refits = []
     for i in range(6):
         c = _ctx(i, 6, 0.0, 0.0, seed=i)
@@ -116,16 +117,16 @@ def test_bo_schedule_refit_every():
 
 
 def test_bo_schedule_ucb_fit_window(monkeypatch):
-    import torchrl_fpo.schedules as schedules_mod
+    import torchrl_fpo.bo.surrogates as surrogates_mod
 
     fitted_on = []  # the training points of every model whose marginal likelihood was optimised
     real_mll_fit = model_mod.fit_gpytorch_mll
     monkeypatch.setattr(model_mod, "fit_gpytorch_mll",
                         lambda mll, **kw: (fitted_on.append(mll.model.train_targets.shape[-1]),
                                            real_mll_fit(mll, **kw))[1])
-    assert schedules_mod.fit_fpo_gp is model_mod.fit_fpo_gp
+    assert surrogates_mod.fit_fpo_gp is model_mod.fit_fpo_gp
     v = DiscreteVariable([2.0, 4.0], [0.98, 0.02])
-    s = BOSchedule(v, ucb_fit_max_points=3, seed=0, num_restarts=2, raw_samples=32)
+    s = BOSchedule(v, UCBSurrogate(fit_max_points=3), seed=0, num_restarts=2, raw_samples=32)
     points = []
     for i in range(5):
         c = _ctx(i, 5, 0.0, 0.0, seed=i)
@@ -138,20 +139,22 @@ def test_bo_schedule_ucb_fit_window(monkeypatch):
 
 def test_bo_schedule_bad_arguments():
     v = BetaVariable()
-    with pytest.raises(ValueError, match="acquisition"):
-        BOSchedule(v, acquisition="ei")
+    with pytest.raises(ValueError, match="surrogate must be"):
+        BOSchedule(v, "ei")
     with pytest.raises(ValueError, match="fingerprint"):
         BOSchedule(v, fingerprint="policy")
     with pytest.raises(ValueError, match="kappa"):
-        BOSchedule(v, kappa=-1.0)
+        UCBSurrogate(kappa=-1.0)
     with pytest.raises(ValueError, match="refit_every"):
-        BOSchedule(v, refit_every=0)
-    with pytest.raises(ValueError, match="ucb_fit_max_points"):
-        BOSchedule(v, ucb_fit_max_points=1)
-    with pytest.raises(ValueError, match="fitbo_max_points"):
-        BOSchedule(v, acquisition="fitbo", fitbo_max_points=0.5)
-    with pytest.raises(ValueError, match="fitbo_likelihood"):
-        BOSchedule(v, acquisition="fitbo", fitbo_likelihood="exact")
+        UCBSurrogate(refit_every=0)
+    with pytest.raises(ValueError, match="fit_max_points"):
+        UCBSurrogate(fit_max_points=1)
+    with pytest.raises(ValueError, match="max_points"):
+        FITBOSurrogate(max_points=0.5)
+    with pytest.raises(ValueError, match="likelihood"):
+        FITBOSurrogate(likelihood="exact")
+    with pytest.raises(ValueError, match="num_restarts"):
+        BOSchedule(v, num_restarts=0)
     with pytest.raises(ValueError, match="simplex"):
         BOSchedule(DiscreteVariable([0.0, 1.0, 2.0], [0.5, 0.3, 0.2]))
     s = BOSchedule(v)
@@ -163,8 +166,8 @@ def test_bo_schedule_bad_arguments():
 
 def test_bo_schedule_with_fitbo():
     v = BetaVariable()
-    s = BOSchedule(v, acquisition="fitbo", seed=0, num_restarts=2, raw_samples=32, fitbo_samples=4,
-                   fitbo_burn_in=10, fitbo_warm_burn_in=2)
+    s = BOSchedule(v, FITBOSurrogate(num_samples=4, burn_in=10, warm_burn_in=2), seed=0, num_restarts=2,
+                   raw_samples=32)
     for i in range(4):
         c = _ctx(i, 4, obs_mean=0.1 * i, act_mean=0.0, seed=i)
         psi = s.propose(c)
@@ -175,13 +178,14 @@ def test_bo_schedule_with_fitbo():
                 "bo_fit_s", "bo_acq_s", "bo_acq_value"):
         assert key in d, key
     assert d["bo_acq_value"] >= 0  # FITBO's information gain
-    assert s._sampler.calls == 4 and s.model.batch_shape == torch.Size([4])
+    assert s.surrogate._sampler.calls == 4 and s.model.batch_shape == torch.Size([4])
+    assert s.surrogate.seed == 0  # the schedule's seed, the surrogate having none of its own
 
 
 def test_bo_schedule_fitbo_uses_the_recent_window():
     v = BetaVariable()
-    s = BOSchedule(v, acquisition="fitbo", seed=0, num_restarts=2, raw_samples=16, fitbo_samples=2,
-                   fitbo_burn_in=3, fitbo_warm_burn_in=1, fitbo_max_points=3)
+    s = BOSchedule(v, FITBOSurrogate(num_samples=2, burn_in=3, warm_burn_in=1, max_points=3), seed=0,
+                   num_restarts=2, raw_samples=16)
     for i in range(5):
         c = _ctx(i, 5, obs_mean=0.1 * i, act_mean=0.0, seed=i)
         s.observe(s.propose(c), c, float(i))
@@ -213,13 +217,12 @@ def test_random_schedule_state_dict():
         NaiveSchedule(v).load_state_dict({"generator": None})
 
 
-@pytest.mark.parametrize("kwargs", [dict(acquisition="ucb"), dict(acquisition="ucb", ucb_fit_max_points=3),
-                                    dict(acquisition="fitbo", fitbo_samples=3, fitbo_burn_in=5, fitbo_warm_burn_in=2,
-                                         fitbo_max_points=4)])
-def test_bo_schedule_state_dict_continues_exactly(kwargs):
+@pytest.mark.parametrize("surrogate", [lambda: UCBSurrogate(), lambda: UCBSurrogate(fit_max_points=3),
+                                       lambda: FITBOSurrogate(num_samples=3, burn_in=5, warm_burn_in=2, max_points=4)])
+def test_bo_schedule_state_dict_continues_exactly(surrogate):
     """A schedule restored mid-run proposes and observes exactly as the one it was saved from."""
     v = BetaVariable()
-    make = lambda: BOSchedule(v, seed=0, num_restarts=2, raw_samples=32, **kwargs)  # noqa: E731
+    make = lambda: BOSchedule(v, surrogate(), seed=0, num_restarts=2, raw_samples=32)  # noqa: E731
     live = make()
     ctxs = [_ctx(i, 10, obs_mean=0.1 * i, act_mean=0.0, seed=i) for i in range(8)]
     for i in range(5):
@@ -239,6 +242,6 @@ def test_bo_schedule_state_dict_continues_exactly(kwargs):
         restored.observe(b, ctxs[i], float(i))
     da, db = live.diagnostics(), restored.diagnostics()
     assert {k: v for k, v in da.items() if not k.endswith("_s")} == {k: v for k, v in db.items() if not k.endswith("_s")}
-    with pytest.raises(ValueError, match="acquisition="):
-        BOSchedule(v, acquisition="fitbo" if kwargs["acquisition"] == "ucb" else "ucb").load_state_dict(
+    with pytest.raises(ValueError, match="not of a BOSchedule with acquisition="):
+        BOSchedule(v, "fitbo" if live.acquisition == "ucb" else "ucb").load_state_dict(
             live.state_dict())

@@ -190,11 +190,54 @@ CONFIG_ADDED = {
 }
 
 
+# BOSchedule's options before its surrogates (UCBSurrogate / FITBOSurrogate) became objects of their own:
+# the old flat key of method.schedule -> the surrogate's option, per acquisition.
+_SURROGATE_OPTIONS = {
+    "ucb": ("torchrl_fpo.bo.surrogates.UCBSurrogate",
+            {"kappa": "kappa", "per_dimension": "per_dimension", "refit_every": "refit_every",
+             "ucb_fit_max_points": "fit_max_points"}),
+    "fitbo": ("torchrl_fpo.bo.surrogates.FITBOSurrogate",
+              {"fitbo_samples": "num_samples", "fitbo_burn_in": "burn_in", "fitbo_warm_burn_in": "warm_burn_in",
+               "fitbo_max_points": "max_points", "fitbo_reference_variance": "reference_variance",
+               "fitbo_likelihood": "likelihood", "per_dimension": "per_dimension"}),
+}
+_SURROGATE_DEFAULTS = {  # what an old config without the option ran with
+    "ucb": {"kappa": 2.0, "per_dimension": False, "refit_every": 1, "fit_max_points": None},
+    "fitbo": {"num_samples": 20, "burn_in": 300, "warm_burn_in": 10, "max_points": 100, "reference_variance": False,
+              "likelihood": "linearised", "per_dimension": False},
+}
+
+
+def _upgrade_bo_schedule(flat: dict[str, Any]) -> dict[str, Any]:
+    """An old flat ``method.schedule.acquisition`` / ``fitbo_*`` BOSchedule config as ``method.schedule.surrogate``."""
+    prefix = "method.schedule."
+    if flat.get(prefix + "_target_") != "torchrl_fpo.schedules.BOSchedule" or prefix + "acquisition" not in flat:
+        return flat
+    flat = dict(flat)
+    acquisition = flat.pop(prefix + "acquisition")
+    if acquisition not in _SURROGATE_OPTIONS:
+        raise ValueError(f"method.schedule.acquisition must be 'ucb' or 'fitbo' in an old config, got {acquisition!r}")
+    target, names = _SURROGATE_OPTIONS[acquisition]
+    surrogate = dict(_SURROGATE_DEFAULTS[acquisition])
+    old_keys = {k for _, options in _SURROGATE_OPTIONS.values() for k in options}
+    for key in old_keys:
+        if prefix + key in flat:
+            value = flat.pop(prefix + key)
+            if key in names:
+                surrogate[names[key]] = value
+    if acquisition == "fitbo":
+        surrogate["seed"] = flat.get(prefix + "seed")
+    flat[prefix + "surrogate._target_"] = target
+    flat.update({f"{prefix}surrogate.{k}": v for k, v in surrogate.items()})
+    return flat
+
+
 def upgrade_config(config: Mapping[str, Any]) -> dict[str, Any]:
-    """A saved run config in today's layout (:data:`CONFIG_MOVES`, then :data:`CONFIG_ADDED` for absent keys).
+    """A saved run config in today's layout (:data:`CONFIG_MOVES`, the BO schedule's options as its surrogate's,
+    then :data:`CONFIG_ADDED` for absent keys).
 
     A config already in today's layout comes back unchanged."""
-    flat = flatten_config(config)
+    flat = _upgrade_bo_schedule(flatten_config(config))
     moved: dict[str, Any] = {}
     for key, v in flat.items():
         for old, new in CONFIG_MOVES.items():

@@ -35,7 +35,7 @@ CASES = {
     "cliff-naive": [*CLIFF, "method=naive"],
     "cliff-random": [*CLIFF, "method=random"],
     "cliff-fpo_ucb_s": [*CLIFF, "method=fpo_ucb_s"],
-    "cliff-fpo_fitbo_s": [*CLIFF, "method=fpo_fitbo_s", "method.schedule.fitbo_burn_in=30"],
+    "cliff-fpo_fitbo_s": [*CLIFF, "method=fpo_fitbo_s", "method.schedule.surrogate.burn_in=30"],
     "half_cheetah_sre-enum": [*CHEETAH, "method=enum"],
     "half_cheetah_sre-fpo_ucb_s": [*CHEETAH, "method=fpo_ucb_s"],
 }

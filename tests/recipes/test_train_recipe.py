@@ -62,7 +62,7 @@ def test_recipe_runs(tmp_path, env, method, extra):
 @pytest.mark.parametrize("method", ["fpo_ucb_s", "fpo_ucb_a", "fpo_fitbo_s", "fpo_fitbo_a", "fpo_fitbo_s_warped",
                                     "fpo_fitbo_a_warped"])
 def test_fpo_recipes_run(tmp_path, method):
-    extra = ["method.schedule.fitbo_samples=4", "method.schedule.fitbo_burn_in=10"] if "fitbo" in method else []
+    extra = ["method.schedule.surrogate.num_samples=4", "method.schedule.surrogate.burn_in=10"] if "fitbo" in method else []
     cfg = _compose(["env=cliff_walker", f"method={method}", f"output_dir={tmp_path}", *TINY,
                     "iterations=3", "method.schedule.raw_samples=32", "method.schedule.num_restarts=2", *extra])
     train.run(cfg, tmp_path)
@@ -76,7 +76,7 @@ def test_fpo_recipes_run(tmp_path, method):
     assert rows[-1][f"{prefix}_noise"] != ""  # the GP exists from the first observation on
     if "fitbo" in method:
         summary = json.loads((tmp_path / "summary.json").read_text())
-        assert summary["config"]["method"]["schedule"]["fitbo_likelihood"] == (
+        assert summary["config"]["method"]["schedule"]["surrogate"]["likelihood"] == (
             "warped" if method.endswith("_warped") else "linearised")
 
 

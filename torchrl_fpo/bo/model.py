@@ -19,7 +19,7 @@ from gpytorch.priors import GammaPrior, LogNormalPrior
 
 from torchrl_fpo.bo.kernels import HellingerKernel
 
-__all__ = ["FPOInputs", "make_fpo_gp", "fit_fpo_gp", "gp_hyperparameters", "hyperparameter_state",
+__all__ = ["FPOInputs", "fpo_kernel", "make_fpo_gp", "fit_fpo_gp", "gp_hyperparameters", "hyperparameter_state",
            "inherit_kernel_caches", "warm_start", "check_max_points"]
 
 log = logging.getLogger(__name__)
@@ -59,13 +59,36 @@ class FPOInputs:
         return self.psi_dim + 1 + 2 * self.fingerprint_dim
 
 
+def fpo_kernel(layout: FPOInputs, per_dimension: bool = False, batch_shape: torch.Size = torch.Size(),
+               priors: bool = False) -> ScaleKernel:
+    """The FPO kernel ``σ²·k_ψ(ψ, ψ')·k_n(n, n')·k_fp(fgp, fgp')``, the one both surrogates use.
+
+    k_ψ is an ARD squared exponential on the ψ columns, k_n a squared exponential on n/N, k_fp the
+    :class:`HellingerKernel` on the fingerprint columns.
+
+    Args:
+        layout: The column layout.
+        per_dimension: Use the per-dimension Hellinger form.
+        batch_shape: The kernels' batch shape (FITBO: ``[M]``, one member per hyperparameter sample).
+        priors: Put the UCB GP's hyperparameter priors on it (Gamma(3, 6) on the ψ and n lengthscales,
+            LogNormal(−0.5, 1) on the fingerprint's, Gamma(2, 0.15) on σ²); FITBO samples its own.
+    """
+    b = torch.Size(batch_shape)
+    ls_prior = (lambda: GammaPrior(3.0, 6.0)) if priors else (lambda: None)
+    k_psi = RBFKernel(ard_num_dims=layout.psi_dim, active_dims=layout.psi_cols, batch_shape=b,
+                      lengthscale_prior=ls_prior())
+    k_n = RBFKernel(active_dims=[layout.iteration_col], batch_shape=b, lengthscale_prior=ls_prior())
+    k_fp = HellingerKernel(layout.fingerprint_dim, per_dimension=per_dimension, active_dims=layout.fingerprint_cols,
+                           batch_shape=b, lengthscale_prior=LogNormalPrior(-0.5, 1.0) if priors else None)
+    return ScaleKernel(k_psi * k_n * k_fp, batch_shape=b, outputscale_prior=GammaPrior(2.0, 0.15) if priors else None)
+
+
 def make_fpo_gp(train_X: torch.Tensor, train_Y: torch.Tensor, layout: FPOInputs, psi_bounds: torch.Tensor,
                 per_dimension: bool = False, standardize: bool = True) -> SingleTaskGP:
-    """A ``SingleTaskGP`` with kernel ``σ²·k_ψ(ψ, ψ')·k_n(n, n')·k_fp(fgp, fgp')``.
+    """A ``SingleTaskGP`` with the FPO kernel (:func:`fpo_kernel`, with its priors).
 
-    k_ψ is an ARD squared exponential on ψ normalised to the unit cube (by
-    ``psi_bounds``), k_n a squared exponential on n/N, k_fp the
-    :class:`HellingerKernel` on the raw fingerprint columns. Outputs are
+    ψ is normalised to the unit cube (by ``psi_bounds``) before k_ψ; the
+    fingerprint columns reach the Hellinger kernel raw. Outputs are
     standardised; constant mean; Gaussian noise; float64.
 
     Args:
@@ -82,12 +105,7 @@ def make_fpo_gp(train_X: torch.Tensor, train_Y: torch.Tensor, layout: FPOInputs,
     if train_Y.shape != (train_X.shape[0], 1):
         raise ValueError(f"train_Y must be {train_X.shape[0]} x 1, got {tuple(train_Y.shape)}")
     X, Y = train_X.to(torch.float64), train_Y.to(torch.float64)
-    k_psi = RBFKernel(ard_num_dims=layout.psi_dim, active_dims=layout.psi_cols,
-                      lengthscale_prior=GammaPrior(3.0, 6.0))
-    k_n = RBFKernel(active_dims=[layout.iteration_col], lengthscale_prior=GammaPrior(3.0, 6.0))
-    k_fp = HellingerKernel(layout.fingerprint_dim, per_dimension=per_dimension, active_dims=layout.fingerprint_cols,
-                           lengthscale_prior=LogNormalPrior(-0.5, 1.0))
-    covar = ScaleKernel(k_psi * k_n * k_fp, outputscale_prior=GammaPrior(2.0, 0.15))
+    covar = fpo_kernel(layout, per_dimension, priors=True)
     normalize = Normalize(layout.dim, indices=layout.psi_cols, bounds=psi_bounds.to(torch.float64))
     return SingleTaskGP(X, Y, covar_module=covar, input_transform=normalize,
                         outcome_transform=Standardize(m=1) if standardize else None).to(torch.float64)

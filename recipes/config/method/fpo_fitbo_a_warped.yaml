@@ -2,7 +2,9 @@
 # normalised by the orthant probability, instead of the linearised likelihood.
 defaults:
   - fpo_fitbo_a
+  - _self_
 
 name: fpo_fitbo_a_warped
 schedule:
-  fitbo_likelihood: warped
+  surrogate:
+    likelihood: warped

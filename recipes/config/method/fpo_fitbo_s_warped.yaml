@@ -2,7 +2,9 @@
 # normalised by the orthant probability, instead of the linearised likelihood.
 defaults:
   - fpo_fitbo_s
+  - _self_
 
 name: fpo_fitbo_s_warped
 schedule:
-  fitbo_likelihood: warped
+  surrogate:
+    likelihood: warped

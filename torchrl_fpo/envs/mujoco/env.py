@@ -1,351 +1,26 @@
-"""The MuJoCo SRE tasks as batched TorchRL envs over gymnasium's MuJoCo envs.
-
-The tasks themselves (θ's variable, reward and termination; numpy only) are in
-:mod:`torchrl_fpo.envs.sre` and re-exported here. One :class:`MujocoSREEnv` steps ``batch_size`` unwrapped gymnasium envs in a
-single TorchRL step (the framework's per-step cost is paid once per batch, not
-once per env), with its own per-row partial resets and per-row θ, stepping the
-rows' MuJoCo data directly (the direct stepper) and skipping the rows whose steps
-would be discarded (frozen rows). Its rows can run on threads, on forked row
-processes, or as a ``ParallelEnv`` of several such envs (:func:`make_mujoco_env`).
-Every row holds its own MuJoCo model, so a task whose θ sets model fields
-(:class:`~torchrl_fpo.envs.sre.ModelFieldTask`: masses, frictions, gears, ...)
-gives each row its own physics, written at the row's reset.
-"""
+"""The batched env: :class:`MujocoSREEnv` (``batch_size`` gymnasium MuJoCo envs per TorchRL step, with
+per-row partial resets, per-row θ and frozen rows), :class:`MujocoParallelEnv` (a ``ParallelEnv`` of them)
+and :func:`make_mujoco_env`, which builds one or the other. The rows are stepped by the row backends of
+:mod:`torchrl_fpo.envs.mujoco.rows`; the tasks (:class:`~torchrl_fpo.envs.sre.SRETask`) are those of
+:mod:`torchrl_fpo.envs.sre`."""
 
 from __future__ import annotations
 
-import abc
-import multiprocessing as mp
-import traceback
-from concurrent.futures import ThreadPoolExecutor
 from functools import partial
-from multiprocessing import resource_tracker, shared_memory
 
-import gymnasium as gym
-import mujoco
 import numpy as np
 import torch
 from tensordict import TensorDict, TensorDictBase
-from gymnasium.envs.mujoco import ant_v5, half_cheetah_v5
 from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase, ParallelEnv
 from torchrl.envs.batched_envs import _dispatch_caller_parallel
 
-from torchrl_fpo.adapters import MujocoModelFields
-from torchrl_fpo.envs.sre import AntSRE, HalfCheetahSRE, ModelFieldTask, SRETask, StandardTask
+from torchrl_fpo.envs.mujoco.rows import _check_num_processes, _RowGroup, _RowWorker
+from torchrl_fpo.envs.sre import SRETask
 from torchrl_fpo.rng import numpy_rng_state, set_numpy_rng_state
 from torchrl_fpo.variables import EnvVariable
 
-__all__ = ["SRETask", "StandardTask", "ModelFieldTask", "HalfCheetahSRE", "AntSRE", "MujocoSREEnv", "MujocoParallelEnv",
-           "make_mujoco_env"]
-
-
-class _DirectStepper(abc.ABC):
-    """Steps the rows of a batch straight on their MuJoCo ``(model, data)``: the
-    calls gymnasium's ``MujocoEnv.do_simulation`` makes (``mj_step`` with
-    ``nstep=frame_skip``, then ``mj_rnePostConstraint``), with the observation,
-    reward and termination of the gymnasium env's ``step`` computed for all rows
-    at once in numpy. Reads every weight and option from the unwrapped env, so a
-    ``gymnasium.make`` keyword is honoured; the result equals gymnasium's
-    ``step`` bit for bit (tests). Only the per-row physics runs row by row, with
-    the GIL released inside ``mj_step``, so rows split over threads run in parallel.
-    """
-
-    env_class: type
-
-    def __init__(self, envs: list):
-        e = envs[0]
-        self.models = [env.model for env in envs]
-        self.datas = [env.data for env in envs]
-        self.frame_skip = int(e.frame_skip)
-        self.dt = float(e.dt)
-        self.forward_weight = e._forward_reward_weight
-        self.ctrl_weight = e._ctrl_cost_weight
-        self.exclude_positions = bool(e._exclude_current_positions_from_observation)
-        n = len(envs)
-        self.qpos = np.zeros((n, e.model.nq))
-        self.qvel = np.zeros((n, e.model.nv))
-        self.before = np.zeros((n, 2))
-
-    @classmethod
-    def supports(cls, env) -> bool:
-        return type(env) is cls.env_class and env.render_mode is None
-
-    def step_rows(self, rows, actions: np.ndarray) -> None:
-        """Advances the rows ``rows`` yields (an iterable shared between threads) by one env
-        step each; fills their slots of the per-row buffers."""
-        for i in rows:
-            d = self.datas[i]
-            self._record_before(i, d)
-            d.ctrl[:] = actions[i]
-            mujoco.mj_step(self.models[i], d, nstep=self.frame_skip)
-            mujoco.mj_rnePostConstraint(self.models[i], d)
-            self.qpos[i] = d.qpos
-            self.qvel[i] = d.qvel
-            self._record_after(i, d)
-
-    @abc.abstractmethod
-    def _record_before(self, i, d): ...
-
-    @abc.abstractmethod
-    def _record_after(self, i, d): ...
-
-    @abc.abstractmethod
-    def outcome(self, rows: np.ndarray, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """``(observation, env_reward, env_terminated, x_velocity)`` of ``rows`` after :meth:`step_rows`."""
-
-
-class _DirectHalfCheetah(_DirectStepper):
-    env_class = half_cheetah_v5.HalfCheetahEnv
-
-    def _record_before(self, i, d):
-        self.before[i, 0] = d.qpos[0]
-
-    def _record_after(self, i, d):
-        pass
-
-    def outcome(self, rows, actions):
-        qpos, qvel = self.qpos[rows], self.qvel[rows]
-        x_velocity = (qpos[:, 0] - self.before[rows, 0]) / self.dt
-        reward = self.forward_weight * x_velocity - self.ctrl_weight * np.sum(np.square(actions), axis=1)
-        obs = np.concatenate((qpos[:, 1:] if self.exclude_positions else qpos, qvel), axis=1)
-        return obs, reward, np.zeros(len(rows), dtype=bool), x_velocity
-
-
-class _DirectAnt(_DirectStepper):
-    env_class = ant_v5.AntEnv
-
-    def __init__(self, envs):
-        super().__init__(envs)
-        e = envs[0]
-        self.body = e.data.body(e._main_body).id
-        self.contact_weight = e._contact_cost_weight
-        self.healthy_reward = e._healthy_reward
-        self.terminate_when_unhealthy = bool(e._terminate_when_unhealthy)
-        self.z_range = e._healthy_z_range
-        self.force_range = e._contact_force_range
-        self.include_cfrc = bool(e._include_cfrc_ext_in_observation)
-        self.after = np.zeros((len(envs), 2))
-        self.cfrc = np.zeros((len(envs), e.model.nbody, 6))
-
-    def _record_before(self, i, d):
-        self.before[i] = d.xpos[self.body, :2]
-
-    def _record_after(self, i, d):
-        self.after[i] = d.xpos[self.body, :2]
-        self.cfrc[i] = d.cfrc_ext
-
-    def outcome(self, rows, actions):
-        n = len(rows)
-        qpos, qvel = self.qpos[rows], self.qvel[rows]
-        xy_velocity = (self.after[rows] - self.before[rows]) / self.dt
-        x_velocity = xy_velocity[:, 0]
-        forces = np.clip(self.cfrc[rows], *self.force_range)
-        z = qpos[:, 2]
-        healthy = (np.isfinite(qpos).all(1) & np.isfinite(qvel).all(1) & (self.z_range[0] <= z)
-                   & (z <= self.z_range[1]))
-        rewards = x_velocity * self.forward_weight + healthy * self.healthy_reward
-        costs = (self.ctrl_weight * np.sum(np.square(actions), axis=1)
-                 + self.contact_weight * np.sum(np.square(forces).reshape(n, -1), axis=1))
-        parts = [qpos[:, 2:] if self.exclude_positions else qpos, qvel]
-        if self.include_cfrc:
-            parts.append(forces[:, 1:].reshape(n, -1))
-        return np.concatenate(parts, axis=1), rewards - costs, ~healthy & self.terminate_when_unhealthy, x_velocity
-
-
-_DIRECT_STEPPERS = (_DirectHalfCheetah, _DirectAnt)
-
-
-class _RowGroup:
-    """The gymnasium envs of a block of rows, stepped in the process that holds them (local row indices)."""
-
-    def __init__(self, env_id: str, n: int, env_kwargs: dict, stepper: str, num_threads: int,
-                 fields: tuple[tuple[str, ...], bool] = ((), False)):
-        self.envs = [gym.make(env_id, **env_kwargs).unwrapped for _ in range(n)]
-        targets, scale = fields
-        # one adapter per row: each row's model is its own, with its own nominal values
-        self.fields = [MujocoModelFields(list(targets), scale=scale) for _ in range(n)] if targets else None
-        direct = next((c for c in _DIRECT_STEPPERS if c.supports(self.envs[0])), None)
-        if stepper == "direct" and direct is None:
-            raise ValueError(f"stepper='direct' supports {[c.env_class.__name__ for c in _DIRECT_STEPPERS]} "
-                             f"without rendering, got {type(self.envs[0]).__name__} for {env_id!r}")
-        self.direct = direct(self.envs) if direct is not None and stepper != "gymnasium" else None
-        self.num_threads = min(num_threads, n)
-        # the calling thread steps rows too: num_threads - 1 helpers
-        self.pool = ThreadPoolExecutor(self.num_threads - 1) if self.num_threads > 1 else None
-        self.obs_dim = self.envs[0].observation_space.shape[0]
-
-    def _map_rows(self, fn, rows: np.ndarray) -> None:
-        """``fn(rows)`` on the threads: each thread (the caller's one of them) takes the next row from
-        one shared iterator until none is left, so a row whose physics is slow (contacts) holds up
-        nobody. Each row is stepped by one thread only and writes only its own slots."""
-        if self.pool is None or len(rows) < 2:
-            fn(rows)
-            return
-        shared = iter(rows.tolist())  # next() on a list iterator is atomic under the GIL
-        helpers = [self.pool.submit(fn, shared) for _ in range(min(self.num_threads, len(rows)) - 1)]
-        try:
-            fn(shared)
-        finally:  # never leave a helper stepping rows into the next call
-            errors = [h.exception() for h in helpers]
-        first = next((e for e in errors if e is not None), None)
-        if first is not None:
-            raise first
-
-    def reset(self, rows: np.ndarray, seeds: np.ndarray, theta: np.ndarray | None = None) -> np.ndarray:
-        """Resets ``rows`` with their seeds, first writing each row's θ (``[len(rows), theta_dim]``) into its
-        model where the task has model fields."""
-        if self.fields is not None:
-            for j, i in enumerate(rows.tolist()):
-                self.fields[i](self.envs[i], torch.as_tensor(theta[j]))
-        return np.stack([self.envs[i].reset(seed=int(s))[0] for i, s in zip(rows.tolist(), seeds.tolist())])
-
-    def step(self, rows: np.ndarray, actions: np.ndarray):
-        """``(observation, env_reward, env_terminated, x_velocity)`` of ``rows`` (``actions``: every row's)."""
-        if self.direct is not None:
-            self._map_rows(lambda shared: self.direct.step_rows(shared, actions), rows)
-            return self.direct.outcome(rows, actions[rows])
-        k = len(rows)
-        obs, env_r, v, env_term = np.zeros((k, self.obs_dim)), np.zeros(k), np.zeros(k), np.zeros(k, dtype=bool)
-        slot = {i: j for j, i in enumerate(rows.tolist())}
-
-        def step_rows(shared):
-            for i in shared:
-                j = slot[i]
-                obs[j], env_r[j], env_term[j], _, info = self.envs[i].step(actions[i])
-                v[j] = info["x_velocity"]
-
-        self._map_rows(step_rows, rows)
-        return obs, env_r, env_term, v
-
-    def close(self):
-        if self.pool is not None:
-            self.pool.shutdown()
-        for env in self.envs:
-            env.close()
-
-
-class _SharedRows:
-    """A worker's rows' actions (in) and step results (out), in one shared-memory block."""
-
-    def __init__(self, n: int, act_dim: int, obs_dim: int, name: str | None = None):
-        widths = {"actions": act_dim, "obs": obs_dim, "reward": 1, "terminated": 1, "x_velocity": 1}
-        size = 8 * n * sum(widths.values())
-        self.owner = name is None
-        if self.owner:
-            self.shm = shared_memory.SharedMemory(create=True, size=size)
-        else:  # attach without registering with the resource tracker: the creator unlinks it
-            try:
-                self.shm = shared_memory.SharedMemory(name=name, track=False)  # Python >= 3.13
-            except TypeError:
-                self.shm = shared_memory.SharedMemory(name=name)
-                resource_tracker.unregister(self.shm._name, "shared_memory")
-        offset = 0
-        for key, w in widths.items():
-            a = np.ndarray((n, w), dtype=np.float64, buffer=self.shm.buf, offset=offset)
-            setattr(self, key, a if w > 1 else a[:, 0])
-            offset += 8 * n * w
-
-    def close(self):
-        for key in ("actions", "obs", "reward", "terminated", "x_velocity"):
-            setattr(self, key, None)  # drop the views before the buffer
-        self.shm.close()
-        if self.owner:
-            self.shm.unlink()
-
-
-def _row_worker(conn, env_id, n, env_kwargs, stepper, num_threads, shm_name, act_dim, fields, parent_end=None):
-    """A worker process: owns the gymnasium envs of its rows, steps and resets them on command.
-
-    It ends when its parent does, however the parent ends: a forked worker closes its copy of the
-    parent's end of the pipe, so the parent's death reads as end-of-file here."""
-    if parent_end is not None:
-        parent_end.close()
-    try:
-        group = _RowGroup(env_id, n, env_kwargs, stepper, num_threads, fields)
-        buf = _SharedRows(n, act_dim, group.obs_dim, name=shm_name)
-        conn.send(("ok", None))
-    except BaseException:
-        conn.send(("error", traceback.format_exc()))
-        return
-    while True:
-        try:
-            cmd, payload = conn.recv()
-        except (EOFError, OSError):  # the parent has gone
-            group.close()
-            buf.close()
-            return
-        try:
-            if cmd == "step":
-                rows = payload
-                obs, r, term, v = group.step(rows, buf.actions)
-                buf.obs[rows], buf.reward[rows], buf.terminated[rows], buf.x_velocity[rows] = obs, r, term, v
-            elif cmd == "reset":
-                rows, seeds, theta = payload
-                buf.obs[rows] = group.reset(rows, seeds, theta)
-            elif cmd == "close":
-                group.close()
-                buf.close()
-                conn.send(("ok", None))
-                return
-            conn.send(("ok", None))
-        except BaseException:
-            conn.send(("error", traceback.format_exc()))
-
-
-class _RowWorker:
-    """The parent's handle on one worker process and its shared block (rows ``offset ... offset + n - 1``)."""
-
-    def __init__(self, offset, n, env_id, env_kwargs, stepper, num_threads, act_dim, obs_dim, fields):
-        self.offset, self.n = offset, n
-        self.buf = _SharedRows(n, act_dim, obs_dim)
-        fork = "fork" in mp.get_all_start_methods()
-        ctx = mp.get_context("fork" if fork else "spawn")
-        self.conn, child = ctx.Pipe()
-        self.proc = ctx.Process(target=_row_worker, daemon=True, name=f"MujocoSREEnv-rows-{offset}",
-                                args=(child, env_id, n, env_kwargs, stepper, num_threads, self.buf.shm.name, act_dim,
-                                      fields, self.conn if fork else None))
-        self.proc.start()
-        child.close()
-        self.pending = True  # its start-up report
-        try:
-            self.wait()
-        except BaseException:
-            self.close()
-            raise
-
-    def send(self, cmd, payload):
-        if self.pending:  # one command at a time: a reply left unread would put every later one out of step
-            raise RuntimeError("a MujocoSREEnv worker was sent a command before its last reply was read")
-        self.conn.send((cmd, payload))
-        self.pending = True
-
-    def wait(self):
-        status, info = self.conn.recv()
-        self.pending = False
-        if status == "error":
-            raise RuntimeError(f"a MujocoSREEnv worker process (rows {self.offset}..{self.offset + self.n - 1}) "
-                               f"failed:\n{info}")
-
-    def close(self):
-        try:
-            if self.pending and self.proc.is_alive():
-                try:
-                    self.wait()
-                except RuntimeError:
-                    pass  # the reply was an error report: the worker still takes commands
-            if self.proc.is_alive():
-                self.send("close", None)
-                self.wait()
-        except (EOFError, OSError, RuntimeError):
-            pass
-        finally:
-            self.proc.join(timeout=5)
-            if self.proc.is_alive():
-                self.proc.kill()
-                self.proc.join()
-            self.conn.close()
-            self.buf.close()
+__all__ = ["MujocoSREEnv", "MujocoParallelEnv", "make_mujoco_env"]
 
 
 class MujocoSREEnv(EnvBase):
@@ -354,8 +29,8 @@ class MujocoSREEnv(EnvBase):
     Keys: ``"observation"`` (the gymnasium observation), ``"theta"`` (``theta_dim``
     entries, in the state spec: given at reset, e.g. by
     :class:`~torchrl_fpo.transforms.SampleEnvVariable`; without one, drawn from p(θ);
-    written into each row's model fields before its reset where the task has them), ``"step_count"``, ``"x_velocity"``, ``"sre_event"``
-    (the task's rare event on this step: a bonus step, a fragile penalty), and the
+    written into each row's model fields before its reset where the task has them), ``"step_count"``,
+    ``"x_velocity"``, ``"sre_event"`` (the task's rare event on this step: a bonus step, a fragile penalty), and the
     done keys. Episodes are truncated after ``horizon`` steps. Actions are
     clipped to the action space before stepping (the executed action is what
     the control penalty sees); the clipped action is not written back.
@@ -565,8 +240,8 @@ class MujocoSREEnv(EnvBase):
         }, batch_size=self.batch_size, device=self.device)
 
     def _run_rows(self, rows: np.ndarray, cmd: str, arg: np.ndarray, theta: np.ndarray | None = None):
-        """Resets (``arg``: their seeds, ``theta``: their θ) or steps (``arg``: every row's action) the given rows, each in the
-        process that holds it, the workers' blocks at the same time as this one's. A reset writes the rows'
+        """Resets (``arg``: their seeds, ``theta``: their θ) or steps (``arg``: every row's action) the given rows,
+        each in the process that holds it, the workers' blocks at the same time as this one's. A reset writes the rows'
         observations into ``_obs``; a step returns ``(observation, env_reward, env_terminated, x_velocity)``
         of the rows, in their order."""
         busy = []
@@ -642,11 +317,6 @@ class MujocoSREEnv(EnvBase):
         if getattr(self, "_local", None) is not None:
             self._local.close()
         super().close(raise_if_closed=raise_if_closed)
-
-
-def _check_num_processes(num_processes, rows: int, upper: str, what: str) -> None:
-    if not isinstance(num_processes, int) or isinstance(num_processes, bool) or not 1 <= num_processes <= rows:
-        raise ValueError(f"num_processes must be an int in [1, {upper}] ({what}), got {num_processes!r}")
 
 
 def _check_quota(quota) -> None:

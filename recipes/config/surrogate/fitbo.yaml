@@ -1,0 +1,11 @@
+# FPO-FITBO's surrogate: joint posterior samples of the hyperparameters, the noise and η; the
+# moment-matched FITBO acquisition.
+_target_: torchrl_fpo.bo.surrogates.FITBOSurrogate
+num_samples: 20             # M joint posterior samples
+burn_in: 300                # first chain burn-in (the reference's)
+warm_burn_in: 10            # later calls continue the chains
+max_points: 100             # hyperparameters sampled on the most recent points (bounded cost)
+reference_variance: false
+likelihood: linearised      # FITBO's linearised likelihood; 'warped': the positive-g model normalised by the orthant probability
+per_dimension: false
+seed: ${seed}

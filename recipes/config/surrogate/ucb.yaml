@@ -1,0 +1,6 @@
+# FPO-UCB's surrogate: the GP's hyperparameters by maximum marginal likelihood, acquisition μ + κσ.
+_target_: torchrl_fpo.bo.surrogates.UCBSurrogate
+kappa: 2.0
+per_dimension: false
+refit_every: 1
+fit_max_points: ${oc.select:env.ucb_fit_max_points,null}  # hyperparameters fit on the most recent points (null: all)
