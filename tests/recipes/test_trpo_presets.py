@@ -86,3 +86,24 @@ def test_a_committed_run_of_the_old_layout_matches_todays_config():
                     "progress=false", "threads=1"])
     assert config_differences(upgrade_config(saved), OmegaConf.to_container(cfg, resolve=True),
                               train.RESUME_NEUTRAL_KEYS) == []
+
+
+@pytest.mark.parametrize("method", ["fpo_ucb_s", "fpo_ucb_a", "fpo_fitbo_s", "fpo_fitbo_a_warped"])
+def test_flat_bo_schedule_options_read_as_the_surrogate(method):
+    """A run config written when BOSchedule took acquisition / kappa / fitbo_* flat: upgraded, it equals today's
+    composed config of the same method (and a changed option is carried over, not reset to its default)."""
+    fitbo = "fitbo" in method
+    flat = {"_target_": "torchrl_fpo.schedules.BOSchedule", "_partial_": True,
+            "acquisition": "fitbo" if fitbo else "ucb", "fingerprint": "action" if "_a" in method else "state",
+            "per_dimension": False, "num_restarts": 8, "raw_samples": 256, "seed": 0}
+    if fitbo:
+        flat.update(fitbo_samples=20, fitbo_burn_in=300, fitbo_warm_burn_in=10, fitbo_max_points=100,
+                    fitbo_reference_variance=False, fitbo_likelihood="warped" if "warped" in method else "linearised")
+    else:
+        flat.update(kappa=2.0, refit_every=1, ucb_fit_max_points=None)
+    cfg = OmegaConf.to_container(_compose(["env=cliff_walker", f"method={method}", "seed=0"]), resolve=True)
+    old = {**cfg, "method": {**cfg["method"], "schedule": flat}}
+    assert config_differences(upgrade_config(old), cfg) == []
+    changed = upgrade_config({**old, "method": {**old["method"], "schedule": {**flat, "per_dimension": True}}})
+    assert changed["method"]["schedule"]["surrogate"]["per_dimension"] is True
+    assert "acquisition" not in changed["method"]["schedule"] and "kappa" not in changed["method"]["schedule"]
