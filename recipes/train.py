@@ -47,6 +47,14 @@ from torchrl_fpo.objectives import TRPOLoss  # noqa: E402
 from torchrl_fpo.trainer import FPOTrainer  # noqa: E402
 
 
+def _csv_value(key: str, value):
+    """A metric as written to metrics.csv: floats to 7 significant digits (what float32 training numbers carry),
+    wall-clock seconds (``*_s``) to 4; ints and text as they are."""
+    if isinstance(value, float) and not isinstance(value, bool):
+        return format(value, ".4g" if key.endswith("_s") else ".7g")
+    return value
+
+
 def write_metrics(path: Path, rows: list[dict]) -> None:
     """Rewrites metrics.csv with every column any row has (rows are few; the file stays whole)."""
     columns: list[str] = []
@@ -56,7 +64,7 @@ def write_metrics(path: Path, rows: list[dict]) -> None:
     with open(tmp, "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=columns, restval="")
         w.writeheader()
-        w.writerows(rows)
+        w.writerows({k: _csv_value(k, v) for k, v in row.items()} for row in rows)
     os.replace(tmp, path)
 
 

@@ -329,3 +329,16 @@ def test_the_logger_group(tmp_path):
     cfg = _compose(["method=naive", "logger=tensorboard", f"output_dir={tmp_path / 'tb'}", *TINY])
     train.run(cfg, tmp_path / "tb")
     assert any((tmp_path / "tb" / "logs").rglob("events.out.tfevents*"))
+
+
+def test_metrics_csv_is_rounded(tmp_path):
+    """Floats to 7 significant digits, wall-clock seconds to 4, ints and NaN as they are."""
+    path = tmp_path / "metrics.csv"
+    train.write_metrics(path, [{"iteration": 1, "J": 10.903887152671814, "kl": 0.009995079599320889,
+                                "collect_s": 0.2830820389999644, "bo_acq_value": float("nan")},
+                               {"iteration": 2, "J": -1234567.891, "extra": 3}])
+    with open(path) as f:
+        rows = list(csv.DictReader(f))
+    assert rows[0] == {"iteration": "1", "J": "10.90389", "kl": "0.00999508", "collect_s": "0.2831",
+                       "bo_acq_value": "nan", "extra": ""}
+    assert rows[1]["J"] == "-1234568" and rows[1]["extra"] == "3"

@@ -33,9 +33,10 @@ def test_rllab_reproduces_the_previous_code(tmp_path, name):
     cfg = _compose([*ref["overrides"], "trpo=rllab", f"output_dir={tmp_path}", "progress=false", "threads=1"])
     summary = train.run(cfg, tmp_path)
     rows = list(csv.DictReader(open(tmp_path / "metrics.csv")))
-    for col, values in ref["metrics"].items():
+    for col, values in ref["metrics"].items():  # metrics.csv holds 7 significant digits
         got = [float(r[col]) for r in rows]
-        assert got == pytest.approx(values, rel=1e-9, abs=1e-12, nan_ok=True), col
+        assert got == pytest.approx(values, rel=5e-7, abs=1e-12, nan_ok=True), col
+    # the final estimates depend on every step of the run, and summary.json keeps them whole
     assert summary["final_J"] == pytest.approx(ref["final_J"], rel=1e-9)
     assert summary["final_J_mean_action"] == pytest.approx(ref["final_J_mean_action"], rel=1e-9)
 
