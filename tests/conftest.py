@@ -84,6 +84,44 @@ class NoThetaEnv(ThetaReturnEnv):
         del self.state_spec["theta"]
 
 
+class RenamedThetaEnv(EnvBase):
+    """A one-step env that reads θ from ``"mass"`` (not ``"theta"``); its return is ``f(mass)``."""
+
+    _batch_locked = True
+
+    def __init__(self, batch_size: int, f: Callable[[torch.Tensor], torch.Tensor]):
+        super().__init__(batch_size=torch.Size([batch_size]))
+        self.f = f
+        B = self.batch_size
+        self.observation_spec = Composite(observation=Unbounded((*B, 1)), mass=Unbounded((*B, 1)), shape=B)
+        self.state_spec = Composite(mass=Unbounded((*B, 1)), shape=B)
+        self.action_spec = Unbounded((*B, 1))
+        self.reward_spec = Unbounded((*B, 1))
+        flag = Categorical(2, (*B, 1), dtype=torch.bool)
+        self.done_spec = Composite(done=flag.clone(), terminated=flag.clone(), truncated=flag.clone(), shape=B)
+
+    def _reset(self, td, **kw):
+        B = self.batch_size
+        z = torch.zeros(*B, 1, dtype=torch.bool)
+        return TensorDict({"observation": torch.zeros(*B, 1), "mass": td.get("mass").clone(), "done": z,
+                           "terminated": z.clone(), "truncated": z.clone()}, B)
+
+    def _step(self, td):
+        done = torch.ones(*self.batch_size, 1, dtype=torch.bool)
+        return TensorDict({"observation": td.get("observation"), "mass": td.get("mass"),
+                           "reward": self.f(td.get("mass").to(torch.float64)).to(torch.float32), "done": done,
+                           "terminated": done.clone(), "truncated": torch.zeros_like(done)}, self.batch_size)
+
+    def _set_seed(self, seed):
+        pass
+
+
+@pytest.fixture
+def renamed_theta_env():
+    """``make(batch_size, f)``: an env that reads θ from the key ``"mass"``, every return ``f(mass)``."""
+    return RenamedThetaEnv
+
+
 @pytest.fixture
 def length_velocity_env():
     """``make(batch_size)``: episodes of length θ (an integer θ), reward 1 per step, forward velocity t at step t."""

@@ -223,3 +223,24 @@ def test_a_sampler_inside_parallel_env_workers_is_an_error():
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert res.returncode != 0
     assert "SampleEnvVariable runs inside a ParallelEnv worker" in res.stderr
+
+
+def test_theta_key_is_honoured_through_sampler_estimator_and_loss(renamed_theta_env):
+    """θ under another key ("mass"): the sampler writes it, ExpectedReturn estimates J with it, and TRPOLoss
+    refuses an actor that reads it."""
+    from torchrl_fpo.evaluation import ExpectedReturn
+    from torchrl_fpo.models import make_actor, make_critic
+    from torchrl_fpo.objectives import TRPOLoss
+
+    var = DiscreteVariable([1.0, 3.0], [0.75, 0.25])
+    env = TransformedEnv(renamed_theta_env(4, lambda m: m**2), SampleEnvVariable(var, seed=0, theta_key="mass"))
+    td = env.reset()
+    assert "mass" in td.keys() and "theta" not in td.keys()
+    est = ExpectedReturn(lambda b: renamed_theta_env(b, lambda m: m**2), var, max_steps=2, theta_key="mass")
+    res = est(lambda t: t.set("action", torch.zeros(*t.batch_size, 1)))
+    assert res.value == pytest.approx(0.75 * 1 + 0.25 * 9)
+    actor = make_actor(env, obs_key="observation")
+    reads_mass = make_actor(env, obs_key="mass")
+    with pytest.raises(ValueError, match="must not read 'mass'"):
+        TRPOLoss(reads_mass, make_critic(env, in_keys=("observation", "mass")), theta_key="mass")
+    TRPOLoss(actor, make_critic(env, in_keys=("observation", "mass")), theta_key="mass")

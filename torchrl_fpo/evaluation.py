@@ -185,6 +185,7 @@ class ExpectedReturn:
             product up to 3 continuous parts, else QMC), ``"tensor"`` or ``"qmc"``.
         qmc_points, qmc_replicates: The QMC rule's points per replicate (a power of 2, for
             Sobol's balance) and replicates (≥ 2, for the confidence interval).
+        theta_key: The reset entry the env reads θ from.
     """
 
     def __init__(
@@ -202,6 +203,7 @@ class ExpectedReturn:
         product_rule: str = "auto",
         qmc_points: int = 64,
         qmc_replicates: int = 4,
+        theta_key: str = "theta",
     ):
         if not callable(make_env):
             raise ValueError(f"make_env must be callable (batch_size -> EnvBase), got {type(make_env).__name__}")
@@ -233,6 +235,7 @@ class ExpectedReturn:
         self.deterministic = deterministic
         self.allow_truncation = bool(allow_truncation)
         self.product_rule, self.qmc_points, self.qmc_replicates = product_rule, qmc_points, qmc_replicates
+        self.theta_key = theta_key
         self._seeds = torch.Generator().manual_seed(int(seed))
         self._envs: dict[int, TransformedEnv] = {}
         self._warned = False
@@ -267,7 +270,7 @@ class ExpectedReturn:
             base = self.make_env(batch)
             if base.batch_size.numel() != batch:
                 raise ValueError(f"make_env({batch}) returned an env of batch size {tuple(base.batch_size)}")
-            self._envs[batch] = TransformedEnv(base, SampleEnvVariable(self.variable))
+            self._envs[batch] = TransformedEnv(base, SampleEnvVariable(self.variable, theta_key=self.theta_key))
         return self._envs[batch]
 
     def _action(self, policy, td: TensorDictBase, z: torch.Tensor | None) -> TensorDictBase:
@@ -302,7 +305,7 @@ class ExpectedReturn:
             return self._action(policy, td, z)
         except (RuntimeError, KeyError) as err:
             keys = getattr(policy, "in_keys", None)
-            shapes = {str(k): tuple(v.shape) for k, v in td.items() if k != "theta" and not k.startswith("_")}
+            shapes = {str(k): tuple(v.shape) for k, v in td.items() if k != self.theta_key and not k.startswith("_")}
             raise ValueError(f"the policy cannot act on the evaluation env's observations {shapes}"
                              f"{f' (its in_keys {list(keys)})' if keys is not None else ''}: "
                              f"{type(err).__name__}: {err}") from err

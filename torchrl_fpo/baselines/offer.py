@@ -98,10 +98,13 @@ class OFFER(PsiSchedule, BatchProcessor):
         beta: The natural-gradient step size on log M (default 0.05).
         margin: ψ stays this fraction of its range inside its bounds.
         psi0: The first ψ (default: the true ψ, so OFFER starts as Naive).
+        theta_key: The batch entry holding θ.
     """
 
-    def __init__(self, variable: EnvVariable, beta: float = 0.05, margin: float = 0.01, psi0=None):
+    def __init__(self, variable: EnvVariable, beta: float = 0.05, margin: float = 0.01, psi0=None,
+                 theta_key: str = "theta"):
         PsiSchedule.__init__(self, variable)
+        self.theta_key = theta_key
         if variable.psi_dim == 0:
             raise ValueError(f"OFFER needs a ψ to adapt; {variable!r} has none")
         if not variable.psi_is_box:
@@ -153,7 +156,7 @@ class OFFER(PsiSchedule, BatchProcessor):
         _, episode = episode_returns(batch)
         starts = torch.ones_like(episode, dtype=torch.bool)
         starts[1:] = episode[1:] != episode[:-1]
-        theta = batch.get("theta")
+        theta = batch.get(self.theta_key)
         theta = _thetas(self.variable, theta.reshape(-1, theta.shape[-1])[starts])
         psi = self.psi
         w = torch.exp(self.variable.prior.log_prob(theta) - self.variable.proposal(psi).log_prob(theta))

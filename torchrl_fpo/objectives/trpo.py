@@ -62,6 +62,7 @@ class TRPOLoss(LossModule):
             (every task here): the return after the horizon is zero, not V(s_H).
         normalize_advantage: Centre and scale advantages per batch (rllab's ``center_adv``).
         critic_lr, critic_epochs, critic_minibatch: The critic's Adam fit per batch.
+        theta_key: The entry holding θ, which the actor must not read.
     """
 
     @dataclass
@@ -95,6 +96,7 @@ class TRPOLoss(LossModule):
         critic_lr: float = 1e-3,
         critic_epochs: int = 5,
         critic_minibatch: int = 256,
+        theta_key: str = "theta",
     ):
         if not isinstance(actor_network, ProbabilisticTensorDictSequential):
             raise ValueError(
@@ -121,8 +123,9 @@ class TRPOLoss(LossModule):
             raise ValueError(f"lmbda must lie in [0, 1], got {lmbda}")
         if not isinstance(bootstrap_truncated, bool):
             raise ValueError(f"bootstrap_truncated must be a bool, got {bootstrap_truncated!r}")
-        if "theta" in [k if isinstance(k, str) else k[-1] for k in actor_network.in_keys]:
-            raise ValueError("actor_network must not read 'theta': the policy never sees the environment variable")
+        if theta_key in [k if isinstance(k, str) else k[-1] for k in actor_network.in_keys]:
+            raise ValueError(f"actor_network must not read {theta_key!r}: the policy never sees the environment "
+                             "variable")
         super().__init__()
         self.actor_network = actor_network
         self.critic_network = critic_network
