@@ -26,7 +26,7 @@ from typing import Callable
 
 import torch
 from tensordict import TensorDictBase
-from torchrl.envs import TransformedEnv
+from torchrl.envs import Compose, TransformedEnv
 from tqdm.auto import tqdm
 
 from torchrl_fpo.collectors import EpisodeBatchCollector, whole_episode_mask
@@ -347,7 +347,7 @@ def _find_sampler(env) -> SampleEnvVariable:
     if not isinstance(env, TransformedEnv):
         raise ValueError(f"env must be a TransformedEnv with a SampleEnvVariable, got {type(env).__name__}")
     t = env.transform
-    candidates = list(t) if hasattr(t, "__iter__") else [t]
+    candidates = list(t) if isinstance(t, Compose) else [t]
     for c in candidates:
         if isinstance(c, SampleEnvVariable):
             return c
