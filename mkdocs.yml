@@ -8,6 +8,7 @@ nav:
   - Algorithm: algorithm.md
   - Architecture: architecture.md
   - Performance: performance.md
+  - Running many runs: cluster.md
   - API:
       - Variables and the θ transform: api/variables.md
       - Environments and adapters: api/envs.md

@@ -4,6 +4,7 @@ defaults:
   - env: cliff_walker
   - method: naive
   - logger: csv                   # TorchRL's loggers: csv, tensorboard, wandb (metrics.csv is always written)
+  - launcher: joblib              # multirun (-m): joblib (local processes), basic, submitit_local, submitit_slurm
   - _self_
 
 imports: []                       # modules imported first, e.g. one that calls torchrl_fpo.envs.register_env for your task
@@ -28,11 +29,11 @@ final_eval:                       # the final evaluation of the trained policy
 hydra:
   run:                            # output_dir if given (Hydra writes nothing outside it), else a new folder
     dir: ${first_given:${output_dir},runs/${env.name}/${method.name}/seed${seed}_${now:%Y%m%d-%H%M%S}}
-  sweep:
-    dir: multirun/${now:%Y%m%d-%H%M%S}
-    subdir: ${hydra.job.override_dirname}
+  sweep:                          # a multirun job's folder: runs/<method>/seed<k>/<the other overrides>, the
+    dir: multirun/${now:%Y%m%d-%H%M%S}   # layout recipes/sweep.py writes (recipes/report.py reads either)
+    subdir: runs/${method.name}/seed${seed}/${hydra.job.override_dirname}
   job:
     chdir: false
     config:
-      override_dirname:             # a multirun job's folder: the same for a rerun with other progress/threads
-        exclude_keys: [progress, threads, resume, checkpoint_every]
+      override_dirname:             # the same folder for a rerun with other progress/threads/launcher
+        exclude_keys: [method, seed, progress, threads, resume, checkpoint_every, launcher]

@@ -171,18 +171,31 @@ def test_cli(tmp_path):
 
 
 def test_multirun_resumes_into_a_fixed_sweep_dir(tmp_path):
-    """Hydra's multirun with a fixed ``hydra.sweep.dir``: one folder per job, and a rerun resumes (here: skips)."""
+    """Hydra's multirun (the joblib launcher, two jobs at a time) with a fixed ``hydra.sweep.dir``: one folder per
+    job in the sweep layout runs/<method>/seed<k>/<the other overrides>, a rerun resumes (here: skips), and
+    recipes/report.py reports the folder."""
     cmd = [sys.executable, str(ROOT / "recipes" / "train.py"), "-m", "env=cliff_walker", "method=naive,random",
-           f"hydra.sweep.dir={tmp_path / 'sweep'}", *TINY, "iterations=1", "threads=1"]
+           "seed=0,1", f"hydra.sweep.dir={tmp_path / 'sweep'}", *TINY, "iterations=1", "threads=1"]
     res = subprocess.run(cmd, capture_output=True, text=True, cwd=tmp_path, timeout=300)
     assert res.returncode == 0, res.stderr[-3000:]
-    folders = sorted(p.name for p in (tmp_path / "sweep").iterdir() if p.is_dir())
-    assert folders == [f"batch_size=600,env.horizon=100,env=cliff_walker,eval.max_nodes=15,final_eval.max_nodes=15,"
-                       f"final_eval.rollouts_per_node=2,iterations=1,method={m},num_envs=2" for m in ("naive", "random")]
-    assert all((tmp_path / "sweep" / f / "summary.json").exists() for f in folders)
-    res = subprocess.run([*cmd, "progress=true"], capture_output=True, text=True, cwd=tmp_path, timeout=300)
+    assert "Joblib.Parallel(n_jobs=2" in res.stdout + res.stderr  # the default launcher
+    rest = ("batch_size=600,env.horizon=100,env=cliff_walker,eval.max_nodes=15,final_eval.max_nodes=15,"
+            "final_eval.rollouts_per_node=2,iterations=1,num_envs=2")
+    runs = tmp_path / "sweep" / "runs"
+    expected = [runs / m / f"seed{k}" / rest for m in ("naive", "random") for k in (0, 1)]
+    assert sorted(p.parent for p in runs.rglob("summary.json")) == expected
+    res = subprocess.run([*cmd, "progress=true", "launcher=basic"], capture_output=True, text=True, cwd=tmp_path,
+                         timeout=300)
     assert res.returncode == 0, res.stderr[-3000:]
-    assert res.stdout.count("already finished") == 2  # progress is not part of the folder name
+    assert res.stdout.count("already finished") == 4  # progress and the launcher are not part of the folder name
+    sys.path.insert(0, str(ROOT / "recipes"))
+    import report
+
+    md = report.main([str(tmp_path / "sweep")])
+    assert "| naive | 2 |" in md and "| random | 2 |" in md
+    assert (tmp_path / "sweep" / "README.md").exists() and (tmp_path / "sweep" / "learning_curves.png").exists()
+    with pytest.raises(SystemExit):
+        report.main([str(tmp_path / "sweep"), "--env", "ant_sre"])
 
 
 @pytest.mark.parametrize("override,message", [("seed=abc", "seed must be an int, got 'abc'"),
@@ -342,3 +355,48 @@ def test_metrics_csv_is_rounded(tmp_path):
     assert rows[0] == {"iteration": "1", "J": "10.90389", "kl": "0.00999508", "collect_s": "0.2831",
                        "bo_acq_value": "nan", "extra": ""}
     assert rows[1]["J"] == "-1234568" and rows[1]["extra"] == "3"
+
+
+def test_submitit_local_multirun_requeues_a_preempted_job_which_resumes(tmp_path):
+    """A 2-job multirun through submitit on this machine: one job gets SIGUSR2 (submitit's preemption signal)
+    mid-run, submitit requeues it, and the requeued job resumes from the run's checkpoint and finishes; both
+    runs end with every iteration once."""
+    pytest.importorskip("hydra_plugins.hydra_submitit_launcher")
+    import os
+    import signal
+    import time
+
+    sweep = tmp_path / "sweep"
+    cmd = [sys.executable, str(ROOT / "recipes" / "train.py"), "-m", "launcher=submitit_local", "env=cliff_walker",
+           "method=naive,random", f"hydra.sweep.dir={sweep}", *TINY, "iterations=24", "checkpoint_every=2",
+           "threads=1"]
+    proc = subprocess.Popen(cmd, cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    try:
+        deadline = time.monotonic() + 240
+        naive = None
+        while time.monotonic() < deadline and proc.poll() is None:
+            try:  # checkpoints appear (and older ones go) while we look
+                found = [c for d in (sweep / "runs" / "naive" / "seed0").glob("*/checkpoints")
+                         for c in d.glob("checkpoint-*.torchrl")]
+            except FileNotFoundError:
+                found = []
+            if any(int(c.stem.split("-")[1]) >= 6 for c in found):
+                naive = found[0].parents[1]
+                break
+            time.sleep(0.2)
+        assert naive is not None, "the naive job never reached its 6th checkpoint"
+        assert not (naive / "summary.json").exists()
+        pid = int((naive / ".lock").read_text().split()[0])  # the job's own process holds the run lock
+        os.kill(pid, signal.SIGUSR2)
+        out, _ = proc.communicate(timeout=300)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, out[-3000:]
+    log = [json.loads(line) for line in (naive / "resume_log.jsonl").read_text().splitlines()]
+    assert len(log) == 1 and 6 <= log[0]["from_iteration"] < 24  # requeued once, resumed from a checkpoint
+    for method in ("naive", "random"):
+        (run,) = [p.parent for p in (sweep / "runs" / method).rglob("summary.json")]
+        with open(run / "metrics.csv") as f:
+            assert [int(r["iteration"]) for r in csv.DictReader(f)] == list(range(1, 25))
+    assert json.loads((naive / "summary.json").read_text())["provenance"]["resumes"] == 1

@@ -1,0 +1,141 @@
+"""The report of a folder of runs: the quartile table, per-θ diagnostics, plots and a README, for one task.
+
+    python recipes/report.py multirun/2026-12-16_10-00-00 --env cliff_walker
+    python recipes/report.py experiments/cliff_walker --title "Cliff walker"
+
+Reads every run folder under ``root`` (any folder with ``summary.json``: the layout
+``recipes/sweep.py`` writes, a Hydra multirun's ``runs/<method>/seed<k>/...``, or any other), keeps
+those of ``--env`` (needed when the folder holds several tasks), and writes into ``--out``
+(default: ``root``) ``table.md``, ``results.json``, ``learning_curves.png``, ``psi_mean.png``
+(and ``velocities.png`` for the MuJoCo SRE tasks) and ``README.md``, which includes an
+``about.md`` of ``--out`` and the commands of its ``command.txt``. Unfinished runs (a
+``metrics.csv`` but no ``summary.json``) are listed as such.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "recipes"))
+
+from torchrl_fpo.envs import make_base_env  # noqa: E402
+from torchrl_fpo.reporting import (  # noqa: E402
+    experiment_readme, format_markdown, load_runs, per_theta_markdown, plot_learning_curves, plot_psi_mean,
+    plot_velocity_histograms, results_table, unfinished_runs,
+)
+from torchrl_fpo.variables import BetaVariable  # noqa: E402
+from train import import_task_modules  # noqa: E402  (recipes/train.py)
+
+__all__ = ["write_report", "PAPER"]
+
+PAPER_CLIFF = {  # the paper's Table 2: Q1 / median / Q3 over 10 seeds
+    "fpo_ucb_s": "427.1 / 441.5 / 450.0", "fpo_ucb_a": "335.2 / 432.6 / 440.4",
+    "fpo_fitbo_s": "428.1 / 443.6 / 453.1", "fpo_fitbo_a": "372.2 / 438.2 / 451.5",
+    "naive": "−1478.7 / −135.5 / 243", "epopt": "−44.4 / 282.1 / 354.4", "random": "345.8 / 358.9 / 373.4",
+    "aloq": "33.5 / 57.2 / 77.2",
+}
+# The MuJoCo columns used the paper's own reward constants, which it does not give: only the ordering compares.
+PAPER_CHEETAH = {
+    "fpo_ucb_s": "3913.7 / 5464.0 / 5905.5", "fpo_ucb_a": "4435.6 / 5231.8 / 5897.6",
+    "fpo_fitbo_s": "2973.9 / 3187.2 / 3923.7", "fpo_fitbo_a": "3686.2 / 4091.1 / 7247.3",
+    "naive": "1059.9 / 1071.1 / 1086.0", "epopt": "803.6 / 4066.0 / 4421.0", "random": "1722.3 / 2132.6 / 2645.5",
+    "enum": "2442.8 / 2796.0 / 3428.4", "offer": "1093.9 / 1097.4 / 1111.2",
+}
+PAPER_ANT = {
+    "fpo_ucb_s": "490.6 / 674.2 / 713.3", "fpo_ucb_a": "408.1 / 519.4 / 629.7",
+    "fpo_fitbo_s": "626.8 / 704.2 / 770.0", "fpo_fitbo_a": "455.7 / 533.1 / 707.0",
+    "naive": "−1746.9 / −1669.4 / −1585.2", "epopt": "−1732.3 / −1606.6 / −1454.5", "random": "460.3 / 575.6 / 640.4",
+    "enum": "255.7 / 273.4 / 285.6",
+}
+PAPER = {"cliff_walker": PAPER_CLIFF, "half_cheetah_sre": PAPER_CHEETAH, "ant_sre": PAPER_ANT}
+
+
+PSI_SMOOTH = 10  # iterations averaged per point of the ψ plot
+# The velocity histograms of the final policies (the paper's appendix): at the common θ (no early end),
+# with the velocities that matter marked (HalfCheetah: the rare target 4 ± 0.5; Ant: the fragile threshold 2).
+VELOCITY_MARKS = {"half_cheetah_sre": (2.0, (3.5, 4.0, 4.5)), "ant_sre": (0.0, (2.0,))}
+
+
+def _plot_psi(env: str, runs: list[dict], path: Path) -> None:
+    """The mean of q_ψ per iteration (the paper's Fig. 2c / 3c / 4c) against the mean of p(θ)."""
+    import_task_modules(runs[0]["config"].get("imports") if runs else None)  # a task registered by the runs' modules
+    options = {k: v for k, v in (runs[0]["config"]["env"]["options"] if runs else {}).items()
+               if k not in ("num_workers", "num_threads", "num_processes")}
+    _, variable = make_base_env(env, 1, **options)
+    names = variable.psi_names
+    if variable.theta_dim != 1 or not (variable.is_discrete or isinstance(variable, BetaVariable)):
+        return  # the plot shows one number per ψ: q(rare value) or the Beta's mean
+    if variable.is_discrete:
+        if len(names) != 1:
+            return
+        mean = lambda row: row[names[0]]  # noqa: E731  (q(rare value))
+        prior, label = float(variable.true_psi[0]), f"q_ψ({names[0][5:]})"
+    else:
+        mean = lambda row: row[names[0]] / (row[names[0]] + row[names[1]])  # noqa: E731  (Beta mean)
+        prior, label = float(variable.prior.mean), "mean of q_ψ (Beta(ψ₁, ψ₂))"
+    plot_psi_mean(runs, path, mean, prior, title=f"{env}: ψ schedule\n{PSI_SMOOTH}-iteration moving average, "
+                  "median and quartiles over seeds", label=label, smooth=PSI_SMOOTH)
+
+
+def write_report(out: Path, env: str, *, title: str | None = None, runs_root: Path | None = None,
+                 sweep_wall_s: float | None = None) -> str:
+    """Writes the report of the runs of ``env`` under ``runs_root`` (default ``out``) into ``out``; returns the table."""
+    out, runs_root = Path(out), Path(runs_root if runs_root is not None else out)
+    runs = [r for r in load_runs(runs_root) if r["env"] == env]
+    table = results_table(runs)
+    md = format_markdown(table, PAPER.get(env))
+    per_theta = per_theta_markdown(runs)  # discrete θ: the final return, episode length, velocity per θ value
+    if per_theta:
+        md += "\n\nMedian over seeds of the final policy's per-θ diagnostics:\n\n" + per_theta
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "table.md").write_text(md + "\n")
+    (out / "results.json").write_text(json.dumps({"table": table, "sweep_wall_s": sweep_wall_s,
+                                                  "runs": [{k: v for k, v in r.items() if k not in ("metrics", "config")}
+                                                           for r in runs]}, indent=2))
+    plot_learning_curves(runs, out / "learning_curves.png", title=f"{env}: median and quartiles over seeds")
+    _plot_psi(env, runs, out / "psi_mean.png")
+    if env in VELOCITY_MARKS and runs and all((Path(r["path"]) / "final_policy.pt").exists() for r in runs):
+        theta, marks = VELOCITY_MARKS[env]
+        plot_velocity_histograms(runs, out / "velocities.png", theta, marks=marks,
+                                 title=f"{env}: forward velocity of the final policies")
+    commands = (out / "command.txt").read_text().splitlines() if (out / "command.txt").exists() else []
+    title = title or f"{env}: " + ", ".join(sorted({r["method"] for r in runs}))
+    (out / "README.md").write_text(experiment_readme(
+        title, runs, md, commands, unfinished_runs(runs_root),
+        images=[p for p in ("learning_curves.png", "psi_mean.png", "velocities.png") if (out / p).exists()],
+        about=(out / "about.md").read_text() if (out / "about.md").exists() else ""))
+    return md
+
+
+def main(argv=None) -> str:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("root", help="a folder of runs (searched recursively for summary.json)")
+    p.add_argument("--env", default=None, help="the task to report (default: the only one under root)")
+    p.add_argument("--out", default=None, help="where the report goes (default: root)")
+    p.add_argument("--title", default=None, help="the README's heading")
+    args = p.parse_args(argv)
+    root = Path(args.root)
+    if not root.is_dir():
+        p.error(f"root must be a folder of runs, got {str(root)!r}")
+    envs = sorted({r["env"] for r in load_runs(root)})
+    if not envs:
+        p.error(f"no finished run (summary.json) under {str(root)!r}")
+    env = args.env
+    if env is None:
+        if len(envs) > 1:
+            p.error(f"{str(root)!r} holds runs of several tasks {envs}: pass --env")
+        env = envs[0]
+    elif env not in envs:
+        p.error(f"--env must be one of the tasks under {str(root)!r}: {envs}, got {env!r}")
+    md = write_report(Path(args.out) if args.out else root, env, title=args.title, runs_root=root)
+    print(md)
+    return md
+
+
+if __name__ == "__main__":
+    main()
