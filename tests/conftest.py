@@ -116,6 +116,24 @@ class RenamedThetaEnv(EnvBase):
         pass
 
 
+class NoisyThetaEnv(ThetaReturnEnv):
+    """A one-step env whose reward is ``f(θ) + action`` (a scalar action): with a stochastic policy the return
+    carries the policy's noise."""
+
+    def _step(self, td):
+        done = torch.ones(*self.batch_size, 1, dtype=torch.bool)
+        reward = self.f(td.get("theta").to(torch.float64)).to(torch.float32) + td.get("action")
+        return TensorDict({"observation": td.get("observation"), "theta": td.get("theta"), "t": td.get("t") + 1,
+                           "reward": reward, "done": done, "terminated": done.clone(),
+                           "truncated": torch.zeros_like(done)}, self.batch_size)
+
+
+@pytest.fixture
+def noisy_theta_env():
+    """``make(batch_size, f, theta_dim)``: every return is ``f(θ) + action``."""
+    return lambda batch_size, f, theta_dim=1: NoisyThetaEnv(batch_size, f, theta_dim=theta_dim)
+
+
 @pytest.fixture
 def renamed_theta_env():
     """``make(batch_size, f)``: an env that reads θ from the key ``"mass"``, every return ``f(mass)``."""

@@ -170,6 +170,28 @@ def test_qmc_rule_and_its_confidence_interval(theta_return_env):
         ExpectedReturn(lambda b: None, v, max_steps=2, product_rule="grid")
 
 
+def test_qmc_interval_covers_the_rollouts_noise(noisy_theta_env):
+    """A stochastic policy (action ~ N(μ, σ²)) on an env returning Σθ + action: over 40 estimate seeds the QMC
+    interval covers the exact J = E[Σθ] + μ in most of them (each replicate has noise streams of its own; with
+    the replicates sharing one noise draw it covered about one in eight)."""
+    from torchrl_fpo.models import make_actor
+
+    v = ProductVariable([BetaVariable((2.0, 2.0))] * 4)
+    env = TransformedEnv(noisy_theta_env(2, lambda t: t.sum(-1, keepdim=True), theta_dim=4), SampleEnvVariable(v))
+    torch.manual_seed(0)
+    actor = make_actor(env, hidden=(4,), init_log_std=0.0)  # σ = 1
+    with torch.no_grad():
+        mu = float(actor.module[0](env.reset().select("observation"))["loc"][0, 0])
+    exact = 4 * 0.5 + mu
+    hits = 0
+    for seed in range(40):
+        est = ExpectedReturn(lambda b: noisy_theta_env(b, lambda t: t.sum(-1, keepdim=True), theta_dim=4), v,
+                             max_steps=2, rollouts_per_node=2, qmc_points=16, seed=seed)
+        res = est(actor)
+        hits += abs(res.value - exact) <= res.error
+    assert hits >= 30  # 95 % nominal; 30 of 40 leaves room for sampling
+
+
 def test_qmc_by_hand_on_two_parts_matches_tensor_rule(theta_return_env):
     v = ProductVariable([BetaVariable((2.0, 2.0)), BetaVariable((3.0, 2.0))])
     f = lambda t: torch.cos(3 * t[:, :1]) + t[:, 1:] ** 3  # noqa: E731

@@ -154,11 +154,13 @@ class ExpectedReturn:
     parts: its discrete parts are enumerated (every combination of their values) and
     its c continuous parts integrated by the tensor-product G7–K15 rule over their
     supports (15^c nodes per combination; the error estimate |K15⊗ − G7⊗|, the
-    tensor-product Kronrod sum against the tensor-product Gauss sum) when c ≤ 3, and
+    tensor-product Kronrod sum against the tensor-product Gauss sum: the integration
+    error given the rollouts' common noise, not the noise itself) when c ≤ 3, and
     above that by randomised quasi-Monte Carlo: ``qmc_replicates`` independently
     scrambled Sobol sets of ``qmc_points`` points each, uniform on the support box and
     weighted by p(θ); the estimate is their mean and the error the half-width of its
-    95 % Student-t confidence interval over the replicates. ``product_rule`` picks
+    95 % Student-t confidence interval over the replicates (each replicate with noise
+    streams of its own, so the interval covers the rollouts' noise too). ``product_rule`` picks
     the rule by hand. All of one estimate's nodes run in one batched rollout.
 
     Common random numbers: the rollouts with the same index at every node share
@@ -311,7 +313,7 @@ class ExpectedReturn:
                              f"{type(err).__name__}: {err}") from err
 
     @torch.no_grad()
-    def rollout(self, policy, theta: torch.Tensor, seed: int) -> TensorDictBase:
+    def rollout(self, policy, theta: torch.Tensor, seed: int, groups: torch.Tensor | None = None) -> TensorDictBase:
         """Runs one episode per row with θ fixed per row; rollout ``j`` of every node shares noise.
 
         Args:
@@ -319,6 +321,9 @@ class ExpectedReturn:
             theta: A ``K x m`` tensor of θ (K nodes, m rollouts each), ``K x m x theta_dim``
                 for a θ of several entries.
             seed: The noise seed of this estimate.
+            groups: A ``K x m`` integer tensor: the noise stream of each rollout (rollouts with the same id
+                share their action noise and, where the env supports it, their env noise). Default: rollout
+                ``j`` of every node is stream ``j``.
 
         Returns:
             A ``K·m x T`` TensorDict with ``"mask"``.
@@ -331,7 +336,14 @@ class ExpectedReturn:
         K, m = theta.shape[:2]
         env = self._env(K * m)
         shape = env.batch_size
-        groups = torch.arange(m).repeat(K)
+        if groups is None:
+            groups = torch.arange(m).repeat(K)
+        else:
+            groups = torch.as_tensor(groups, dtype=torch.int64)
+            if groups.shape != (K, m) or groups.min() < 0:
+                raise ValueError(f"groups must be a ({K}, {m}) tensor of non-negative ids, got {tuple(groups.shape)}")
+            groups = groups.reshape(-1)
+        streams = int(groups.max()) + 1
         base = env.base_env
         crn = supports(base, SupportsNoiseGroups)
         if crn:
@@ -345,7 +357,7 @@ class ExpectedReturn:
         act_shape = env.action_spec.shape[len(shape):]
         for t in range(self.max_steps):
             z = None if self.deterministic else \
-                torch.randn((m, *act_shape), generator=gen)[groups].reshape(*shape, *act_shape)
+                torch.randn((streams, *act_shape), generator=gen)[groups].reshape(*shape, *act_shape)
             if t == 0:
                 td = self._first_action(policy, td, z)
             else:
@@ -459,7 +471,11 @@ class ExpectedReturn:
         nodes = nodes.reshape(L * G, var.theta_dim)
         weights = (d_probs.reshape(1, L, 1) * c_weights.unsqueeze(1)).reshape(c_weights.shape[0], L * G)
         theta = nodes.to(torch.float32).unsqueeze(1).expand(L * G, self.m, var.theta_dim)
-        td = self.rollout(policy, theta, seed)
+        # the tensor rule shares rollout j's noise across all nodes (common random numbers); each QMC replicate
+        # gets noise streams of its own, so the spread of the replicates includes the rollouts' noise
+        replicate = torch.arange(G) // self.qmc_points if rule == "qmc" else torch.zeros(G, dtype=torch.int64)
+        streams = (replicate.repeat(L).unsqueeze(1) * self.m + torch.arange(self.m)).reshape(L * G, self.m)
+        td = self.rollout(policy, theta, seed, streams)
         means = self._returns(td).reshape(L * G, self.m).mean(1)
         if rule == "tensor":
             value = float((weights[0] * means).sum())
