@@ -90,3 +90,24 @@ def test_mujoco_model_fields_set_friction_and_gravity_and_name_mistakes():
     with pytest.raises(ValueError, match="theta has 2 entries for 1 targets"):
         MujocoModelFields(["body_mass:torso"])(sim, torch.tensor([1.0, 2.0]))
     hopper.close()
+
+
+def test_model_fields_refresh_the_derived_constants_after_any_dependent_change():
+    """Two rows reaching the same θ by different paths end with the same derived constants: a change of the
+    armature alone (mass unchanged) must refresh them too; a massless body is refused."""
+    pytest.importorskip("mujoco")
+    import gymnasium as gym
+    import numpy as np
+
+    from torchrl_fpo.adapters import MujocoModelFields
+
+    targets = ["body_mass:torso", "dof_armature:bthigh"]
+    a, b = gym.make("HalfCheetah-v5").unwrapped, gym.make("HalfCheetah-v5").unwrapped
+    fa, fb = MujocoModelFields(targets, scale=True), MujocoModelFields(targets, scale=True)
+    fa(a, torch.tensor([1.5, 1.0]))
+    fa(a, torch.tensor([1.5, 4.0]))  # only the armature changes
+    fb(b, torch.tensor([1.5, 4.0]))
+    assert np.array_equal(a.model.dof_armature, b.model.dof_armature)
+    assert np.allclose(a.model.dof_invweight0, b.model.dof_invweight0)
+    with pytest.raises(ValueError, match="must be > 0"):
+        fa(a, torch.tensor([0.0, 1.0]))

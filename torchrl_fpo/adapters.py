@@ -85,7 +85,11 @@ class SetThetaAtReset(Transform):
 
 _OBJECTS = {"body": "mjOBJ_BODY", "geom": "mjOBJ_GEOM", "actuator": "mjOBJ_ACTUATOR", "jnt": "mjOBJ_JOINT",
             "dof": "mjOBJ_JOINT", "site": "mjOBJ_SITE"}
-_MASS_FIELDS = ("body_mass", "body_inertia", "body_ipos", "body_iquat")  # mj_setConst refreshes what follows
+# Fields that mj_setConst's derived constants (invweight0, acc0, ...) do not depend on: a change of only these
+# needs no refresh. Any other changed field is followed by mj_setConst.
+_NO_REFRESH = ("geom_friction", "dof_damping", "dof_frictionloss", "geom_solref", "geom_solimp", "geom_margin",
+               "actuator_ctrlrange", "actuator_forcerange", "jnt_stiffness")
+_POSITIVE = ("body_mass", "body_inertia")  # a mass or inertia must stay > 0
 
 
 class MujocoModelFields:
@@ -96,8 +100,10 @@ class MujocoModelFields:
     ``"dof_damping:foot_joint"``: a joint's degree of freedom) or ``"opt.<field>[:<component>]"``
     (``"opt.gravity:2"``). With ``scale=True`` θ multiplies the field's value at
     the first call (θ = 1: the nominal model), otherwise θ is the value. After a
-    mass or inertia change ``mujoco.mj_setConst`` refreshes the derived constants
-    (only when a value changed: a row whose θ repeats costs nothing).
+    change of any field the derived constants depend on (masses, inertias, armature,
+    gears, ...), ``mujoco.mj_setConst`` refreshes them; a field whose value does not
+    change is not written, and friction, damping, gravity and the like need no refresh.
+    A mass or inertia that would become ≤ 0 is an error.
 
     Args:
         targets: One target per θ entry.
@@ -159,10 +165,13 @@ class MujocoModelFields:
             self._nominal = [float(getattr(h, a)[i]) if i else float(getattr(h, a)) for h, a, i in self._resolved]
         if theta.numel() != len(self._resolved):
             raise ValueError(f"theta has {theta.numel()} entries for {len(self._resolved)} targets {self.targets}")
+        values = [nominal * value if self.scale else value for nominal, value in zip(self._nominal, theta.tolist())]
+        for target, v in zip(self.targets, values):
+            if target.split(":")[0] in _POSITIVE and not v > 0:
+                raise ValueError(f"theta gives {target!r} the value {v} (θ = {theta.tolist()}): a mass or inertia "
+                                 "must be > 0")
         refresh = False
-        for (holder, attr, index), nominal, value, target in zip(self._resolved, self._nominal, theta.tolist(),
-                                                                 self.targets):
-            v = nominal * value if self.scale else value
+        for (holder, attr, index), v, target in zip(self._resolved, values, self.targets):
             old = float(getattr(holder, attr)[index]) if index else float(getattr(holder, attr))
             if v == old:
                 continue
@@ -170,8 +179,9 @@ class MujocoModelFields:
                 getattr(holder, attr)[index] = v
             else:
                 setattr(holder, attr, v)
-            refresh |= target.split(":")[0] in _MASS_FIELDS
-        if refresh:  # derived constants follow the masses; skipped when no mass changed
+            field = target.split(":")[0]
+            refresh |= not (field.startswith("opt.") or field in _NO_REFRESH)
+        if refresh:  # the derived constants follow the changed fields; skipped when only independent ones changed
             mujoco.mj_setConst(model, data)
 
     def __repr__(self) -> str:
