@@ -25,7 +25,7 @@ sys.path.insert(0, str(ROOT / "recipes"))
 
 from torchrl_fpo.envs import make_base_env  # noqa: E402
 from torchrl_fpo.reporting import (  # noqa: E402
-    experiment_readme, format_markdown, load_runs, per_theta_markdown, plot_learning_curves, plot_psi_mean,
+    experiment_readme, format_markdown, label_variants, load_runs, per_theta_markdown, plot_learning_curves, plot_psi_mean,
     plot_velocity_histograms, results_table, unfinished_runs,
 )
 from torchrl_fpo.variables import BetaVariable  # noqa: E402
@@ -86,7 +86,7 @@ def write_report(out: Path, env: str, *, title: str | None = None, runs_root: Pa
                  sweep_wall_s: float | None = None) -> str:
     """Writes the report of the runs of ``env`` under ``runs_root`` (default ``out``) into ``out``; returns the table."""
     out, runs_root = Path(out), Path(runs_root if runs_root is not None else out)
-    runs = [r for r in load_runs(runs_root) if r["env"] == env]
+    runs = label_variants([r for r in load_runs(runs_root) if r["env"] == env])  # settings apart, never pooled
     table = results_table(runs)
     md = format_markdown(table, PAPER.get(env))
     per_theta = per_theta_markdown(runs)  # discrete θ: the final return, episode length, velocity per θ value

@@ -28,6 +28,7 @@ import hydra
 import torch
 import yaml
 from hydra.core.hydra_config import HydraConfig
+from hydra.types import RunMode
 from hydra.utils import instantiate
 from omegaconf import DictConfig, OmegaConf
 from torchrl.envs import StepCounter
@@ -344,6 +345,8 @@ def run(cfg: DictConfig, run_dir: str | os.PathLike) -> dict:
 # hydra.run.dir is output_dir when one is given, so that Hydra writes nothing outside it
 OmegaConf.register_new_resolver("first_given", lambda *values: next((v for v in values if v is not None), None),
                                 replace=True)
+# a multirun job's leaf folder: its other overrides, or "default" (so no run folder holds another)
+OmegaConf.register_new_resolver("or_default", lambda value: value if value else "default", replace=True)
 
 
 def _die_with_parent() -> None:
@@ -362,7 +365,11 @@ def _die_with_parent() -> None:
 @hydra.main(config_path="config", config_name="train", version_base="1.3")
 def main(cfg: DictConfig) -> None:
     _die_with_parent()
-    run_dir = cfg.output_dir or HydraConfig.get().runtime.output_dir
+    hydra_cfg = HydraConfig.get()
+    if cfg.output_dir and hydra_cfg.mode == RunMode.MULTIRUN:
+        raise ValueError(f"output_dir={cfg.output_dir} in a multirun would send every job to one folder: give "
+                         "hydra.sweep.dir instead (each job then writes runs/<method>/seed<k>/... under it)")
+    run_dir = cfg.output_dir or hydra_cfg.runtime.output_dir
     run(cfg, run_dir)
 
 

@@ -10,7 +10,7 @@ from tensordict import TensorDict
 from torchrl.envs import TransformedEnv
 
 from torchrl_fpo.evaluation import ExpectedReturn, ExpectedReturnResult, theta_from_tag, theta_tag
-from torchrl_fpo.schedules import BOSchedule, RandomSchedule, ScheduleContext
+from torchrl_fpo.schedules import BOSchedule, FITBOSurrogate, RandomSchedule, ScheduleContext
 from torchrl_fpo.transforms import SampleEnvVariable
 from torchrl_fpo.variables import BetaVariable, ConstantVariable, DiscreteVariable, ProductVariable
 
@@ -55,6 +55,9 @@ def test_construction_errors():
     nested = ProductVariable([ProductVariable([BetaVariable(), BetaVariable()], names=["a", "b"]),
                               DiscreteVariable([0, 1], [0.9, 0.1])], names=["ab", "c"])
     assert nested.names == ["ab_a", "ab_b", "c"] and nested.theta_dim == 3
+    unnamed = ProductVariable([ProductVariable([BetaVariable(), BetaVariable()]), BetaVariable()])
+    assert unnamed.names == ["theta0_theta0", "theta0_theta1", "theta1"]
+    assert ProductVariable([BetaVariable(), BetaVariable()], names=(n for n in "ab")).names == ["a", "b"]
 
 
 def test_densities_and_samples_are_the_parts(mass_friction):
@@ -224,6 +227,9 @@ def test_random_and_bo_schedules_over_the_concatenated_psi(mass_friction):
         mass_friction.validate_psi(psi)
         bo.observe(psi, ctx, float(psi[2] - 0.1 * psi[0]))
     assert torch.stack(bo.X).shape == (6, 3 + 1 + 2)  # [ψ (3), n/N, fingerprint]
+    shared = FITBOSurrogate(num_samples=2, burn_in=2, warm_burn_in=1)
+    a, b = BOSchedule(mass_friction, shared, seed=1), BOSchedule(mass_friction, shared, seed=2)
+    assert a.surrogate is not b.surrogate and (a.surrogate.seed, b.surrogate.seed) == (1, 2)
     d = bo.diagnostics()
     assert {"gp_ls_psi_mass_alpha", "gp_ls_psi_friction_p0.2"} <= set(d)
     mass_friction.validate_psi(bo.propose(_ctx(6, 10, 6)))

@@ -112,3 +112,30 @@ def test_an_unfinished_run_is_listed_not_tabled(tmp_path):
     assert unfinished == [{"method": "naive", "seed": 3, "iterations_done": 2, "iterations": 500, "path": str(d)}]
     page = experiment_readme("T", [], "| table |", ["python recipes/sweep.py ..."], unfinished, about="What it is.")
     assert "- naive seed 3: 2 of 500 iterations" in page and page.startswith("# T") and "What it is." in page
+
+
+def test_runs_of_other_settings_are_labelled_apart_and_set_aside_folders_skipped(tmp_path):
+    """A multirun over trpo.max_kl: one row per setting, not one pooled row; a seed twice in one setting is an
+    error; a folder resume=never set aside is not a run."""
+    from torchrl_fpo.reporting import label_variants, load_runs, results_table
+
+    def write(folder, seed, max_kl, final_j):
+        folder.mkdir(parents=True)
+        config = {"seed": seed, "threads": 1, "trpo": {"max_kl": max_kl}, "method": {"name": "naive"},
+                  "env": {"name": "cliff_walker"}, "output_dir": str(folder)}
+        (folder / "summary.json").write_text(json.dumps({
+            "env": "cliff_walker", "method": "naive", "seed": seed, "iterations": 2, "env_steps": 10,
+            "final_J": final_j, "wall_s": 1.0, "config": config}))
+
+    for seed in (0, 1):
+        write(tmp_path / "runs" / "naive" / f"seed{seed}" / "max_kl=0.01", seed, 0.01, 1.0 + seed)
+        write(tmp_path / "runs" / "naive" / f"seed{seed}" / "max_kl=0.02", seed, 0.02, 10.0 + seed)
+    write(tmp_path / "runs" / "naive" / "seed0" / "max_kl=0.01.old-20261216", 0, 0.01, 99.0)
+    runs = label_variants(load_runs(tmp_path))
+    assert len(runs) == 4
+    table = {row["method"]: row for row in results_table(runs)}
+    assert set(table) == {"naive[max_kl=0.01]", "naive[max_kl=0.02]"}
+    assert table["naive[max_kl=0.01]"]["median"] == 1.5 and table["naive[max_kl=0.02]"]["seeds"] == 2
+    write(tmp_path / "runs" / "copy", 1, 0.02, 11.0)
+    with pytest.raises(ValueError, match=r"two runs of naive\[max_kl=0.02\] with seed 1"):
+        label_variants(load_runs(tmp_path))

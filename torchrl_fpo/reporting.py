@@ -12,14 +12,18 @@ import numpy as np
 
 from torchrl_fpo.evaluation import theta_from_tag
 
-__all__ = ["load_runs", "quartiles", "results_table", "format_markdown", "per_theta_markdown", "plot_learning_curves",
+__all__ = ["load_runs", "label_variants", "quartiles", "results_table", "format_markdown", "per_theta_markdown", "plot_learning_curves",
            "plot_psi_mean", "unfinished_runs", "experiment_readme", "final_velocities", "plot_velocity_histograms"]
 
 
 def load_runs(root: str | Path) -> list[dict]:
-    """Every run folder under ``root`` (a folder with ``summary.json``): the summary plus its metrics rows."""
+    """Every run folder under ``root`` (a folder with ``summary.json``): the summary plus its metrics rows.
+
+    Folders set aside by ``resume=never`` (``<name>.old-<time>``) are not runs of the folder and are skipped."""
     runs = []
     for summary_path in sorted(Path(root).rglob("summary.json")):
+        if any(".old-" in part for part in summary_path.relative_to(root).parts):
+            continue  # a run folder set aside by resume=never
         with open(summary_path) as f:
             summary = json.load(f)
         metrics_path = summary_path.with_name("metrics.csv")
@@ -29,6 +33,44 @@ def load_runs(root: str | Path) -> list[dict]:
                 rows = [{k: _num(v) for k, v in r.items()} for r in csv.DictReader(f)]
         runs.append({**summary, "metrics": rows, "path": str(summary_path.parent)})
     return runs
+
+
+# Config keys that differ between the seeds of one setting without making it another setting.
+# (env.ucb_fit_max_points acts only through the UCB surrogate's fit_max_points, which is compared.)
+_NEUTRAL = {"seed", "output_dir", "progress", "threads", "resume", "checkpoint_every", "env.options.num_threads",
+            "env.options.num_processes", "env.ucb_fit_max_points"}
+
+
+def label_variants(runs: list[dict]) -> list[dict]:
+    """Runs of one method trained with different settings (a multirun over ``trpo.max_kl=0.01,0.02``, say)
+    relabelled ``method[max_kl=0.02]`` by the settings that differ, so that no report pools them.
+
+    Raises:
+        ValueError: if two runs have the same setting and seed (the same run twice).
+    """
+    from torchrl_fpo.checkpoint import flatten_config, upgrade_config
+
+    def setting(r):
+        flat = flatten_config(upgrade_config(r.get("config", {})))
+        return {k: v for k, v in flat.items() if k not in _NEUTRAL and not k.startswith("logger.")
+                and not k.endswith(".seed")}
+
+    groups: dict[tuple, list[dict]] = defaultdict(list)
+    for r in runs:
+        groups[(r["env"], r["method"])].append(r)
+    out = []
+    for (_, method), rs in groups.items():
+        settings = [setting(r) for r in rs]
+        keys = sorted({k for s in settings for k in s if any(s.get(k) != t.get(k) for t in settings)})
+        seen: dict[tuple, str] = {}
+        for r, s in zip(rs, settings):
+            label = method if not keys else method + "[" + ",".join(f"{k.split('.')[-1]}={s.get(k)}" for k in keys) + "]"
+            if (label, r["seed"]) in seen:
+                raise ValueError(f"two runs of {label} with seed {r['seed']}: {seen[(label, r['seed'])]} and "
+                                 f"{r['path']} (the same run twice; remove one)")
+            seen[(label, r["seed"])] = r["path"]
+            out.append({**r, "method": label})
+    return out
 
 
 def _num(v: str):

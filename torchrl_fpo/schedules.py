@@ -15,6 +15,7 @@ iterations (their ``observe`` is then called only after an estimate).
 from __future__ import annotations
 
 import abc
+import copy
 import math
 import time
 from dataclasses import dataclass, field
@@ -159,7 +160,8 @@ class BOSchedule(PsiSchedule):
                  num_restarts: int = 8, raw_samples: int = 256, maxiter: int = 200, seed: int = 0,
                  obs_key: str = "observation", action_key: str = "action"):
         super().__init__(variable)
-        self.surrogate = make_surrogate(surrogate)
+        # the schedule's own copy: one surrogate object given to several schedules must not be shared by them
+        self.surrogate = copy.deepcopy(make_surrogate(surrogate))
         if fingerprint not in ("state", "action"):
             raise ValueError(f"fingerprint must be 'state' or 'action', got {fingerprint!r}")
         for name, v in (("num_restarts", num_restarts), ("raw_samples", raw_samples), ("maxiter", maxiter)):

@@ -392,15 +392,17 @@ class ProductVariable(EnvVariable):
         except TypeError as err:
             raise ValueError(f"parts must be a sequence of EnvVariables, got {type(parts).__name__}") from err
         if names is not None:
-            if isinstance(names, str) or len(list(names)) != len(parts):
+            if isinstance(names, str):
                 raise ValueError(f"names must hold one name per part ({len(parts)}), got {names!r}")
             names = list(names)
+            if len(names) != len(parts):
+                raise ValueError(f"names must hold one name per part ({len(parts)}), got {names!r}")
         flat_parts, flat_names = [], []
         for i, part in enumerate(parts):
             if not isinstance(part, EnvVariable):
                 raise ValueError(f"parts[{i}] must be an EnvVariable, got {type(part).__name__}")
             if isinstance(part, ProductVariable):
-                prefix = "" if names is None else f"{names[i]}_"
+                prefix = f"theta{i}_" if names is None else f"{names[i]}_"
                 flat_parts += part.parts
                 flat_names += [prefix + n for n in part.names]
             else:

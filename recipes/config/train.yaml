@@ -31,9 +31,9 @@ hydra:
     dir: ${first_given:${output_dir},runs/${env.name}/${method.name}/seed${seed}_${now:%Y%m%d-%H%M%S}}
   sweep:                          # a multirun job's folder: runs/<method>/seed<k>/<the other overrides>, the
     dir: multirun/${now:%Y%m%d-%H%M%S}   # layout recipes/sweep.py writes (recipes/report.py reads either)
-    subdir: runs/${method.name}/seed${seed}/${hydra.job.override_dirname}
+    subdir: runs/${method.name}/seed${seed}/${or_default:${hydra.job.override_dirname}}
   job:
     chdir: false
     config:
       override_dirname:             # the same folder for a rerun with other progress/threads/launcher
-        exclude_keys: [method, seed, progress, threads, resume, checkpoint_every, launcher]
+        exclude_keys: [method, seed, progress, threads, resume, checkpoint_every, launcher, output_dir]

@@ -400,3 +400,15 @@ def test_submitit_local_multirun_requeues_a_preempted_job_which_resumes(tmp_path
         with open(run / "metrics.csv") as f:
             assert [int(r["iteration"]) for r in csv.DictReader(f)] == list(range(1, 25))
     assert json.loads((naive / "summary.json").read_text())["provenance"]["resumes"] == 1
+
+
+def test_output_dir_is_refused_in_a_multirun(tmp_path):
+    cmd = [sys.executable, str(ROOT / "recipes" / "train.py"), "-m", "launcher=basic", "method=naive,random",
+           f"output_dir={tmp_path / 'one'}", f"hydra.sweep.dir={tmp_path / 'sweep'}", *TINY, "iterations=1"]
+    res = subprocess.run(cmd, capture_output=True, text=True, cwd=tmp_path, timeout=300)
+    assert res.returncode != 0 and "would send every job to one folder" in res.stderr
+    assert not (tmp_path / "one" / "summary.json").exists()
+    from omegaconf import OmegaConf
+
+    leaf = OmegaConf.create({"a": "", "b": "x=1", "la": "${or_default:${a}}", "lb": "${or_default:${b}}"})
+    assert (leaf.la, leaf.lb) == ("default", "x=1")  # a job with no other overrides gets its own leaf folder

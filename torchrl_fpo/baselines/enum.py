@@ -74,7 +74,7 @@ class Enum(BatchProcessor):
             raise ValueError(f"batch has no episode with θ in {_labels(missing)}: Enum needs every "
                              "support value")
         episodes = int(ends.sum())
-        weight = torch.zeros(theta.shape[0], dtype=theta.dtype)
+        weight = torch.zeros(theta.shape[0], dtype=theta.dtype, device=theta.device)
         diag = {}
         for i, v in enumerate(keys):
             rows = index == i
