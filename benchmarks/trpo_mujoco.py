@@ -173,7 +173,7 @@ def one(env_id: str, system: str, seed: int, steps: int, every: int, path: Path)
     else:
         res = train_ours(env_id, seed, steps, every, rllab=system == "ours_rllab")
     res.update(task=env_id, system=system, seed=seed, final_return=res["curve"][-1][1],
-               steps_per_s=res["env_steps"] / res["wall_s"], budget=steps)
+               steps_per_s=res["env_steps"] / res["wall_s"], budget=steps, provenance=provenance(ROOT))
     tmp = path.with_suffix(".tmp")
     tmp.write_text(json.dumps(res, indent=1))
     os.replace(tmp, path)
@@ -233,6 +233,18 @@ def report(out: Path, commands: list[str]) -> str:
         fig.tight_layout()
         fig.savefig(f"{out}_{task}.png", dpi=110)
         plt.close(fig)
+    lines += ["", "Ours (the default settings) against sb3-contrib, medians over the seeds of each:", "",
+              "| task | final return, ours / sb3 | wall time, ours / sb3 |", "|---|---|---|"]
+    for task in TASKS:
+        med = {s: [r for r in runs if r["task"] == task and r["system"] == s] for s in ("ours", "sb3")}
+        if med["ours"] and med["sb3"]:
+            ret = {s: np.median([r["final_return"] for r in rs]) for s, rs in med.items()}
+            wall = {s: np.median([r["wall_s"] for r in rs]) for s, rs in med.items()}
+            lines.append(f"| {task} | {ret['ours'] / ret['sb3']:.2f}× | {wall['ours'] / wall['sb3']:.2f}× |")
+    commits = sorted({r["provenance"]["git_commit"] for r in runs if r.get("provenance")})
+    unrecorded = sum(1 for r in runs if not r.get("provenance"))
+    lines += ["", f"Runs' commits: {', '.join(f'`{c}`' for c in commits) or 'none recorded'}"
+              + (f" ({unrecorded} runs from before the commit was recorded in their files)" if unrecorded else "") + "."]
     text = "\n".join(lines) + "\n"
     Path(f"{out}.md").write_text(text)
     return text
