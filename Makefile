@@ -26,7 +26,8 @@ demo: $(STAMP)
 test: $(STAMP)
 	$(PY) -m pytest -q
 
-test-slow: $(STAMP)
+test-slow: $(STAMP)   # the long tests; Ray's (row blocks on Ray actors) need the ray extra, installed here
+	$(PY) -m pip install --quiet -e '.[ray]'
 	$(PY) -m pytest -q -m slow
 
 docs: $(STAMP)   # the site (docs/ and the API reference from the docstrings) into site/; warnings fail

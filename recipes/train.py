@@ -72,8 +72,9 @@ def write_metrics(path: Path, rows: list[dict]) -> None:
 # Keys that may differ between a run's saved config and the command resuming it: they change neither
 # the numbers nor the budget already spent (iterations may be raised to extend a run).
 RESUME_NEUTRAL_KEYS = {"progress", "threads", "output_dir", "resume", "checkpoint_every", "iterations",
-                       "env.iterations", "env.options.num_threads", "env.options.num_processes", "logger.backend",
-                       "logger.wandb_kwargs.project", "logger.wandb_kwargs.mode"}
+                       "env.iterations", "env.options.num_threads", "env.options.num_processes",
+                       "env.options.row_backend", "logger.backend", "logger.wandb_kwargs.project",
+                       "logger.wandb_kwargs.mode"}
 LOGGERS = ("csv", "tensorboard", "wandb")
 # TRPO settings read by build() itself; the rest of the `trpo` group goes to TRPOLoss.
 TRPO_BUILD_KEYS = ("init_log_std", "obs_norm", "obs_norm_clip", "critic_time")
@@ -157,6 +158,11 @@ def build(cfg: DictConfig, on_iteration=None) -> Built:
         torch.set_num_threads(int(cfg.threads))
     torch.manual_seed(seed)
     env_opts = OmegaConf.to_container(cfg.env.options, resolve=True)
+    if env_opts.get("row_backend") == "ray":  # row blocks on Ray actors: join the cluster (RAY_ADDRESS) or start one
+        import ray
+
+        if not ray.is_initialized():
+            ray.init(address=os.environ.get("RAY_ADDRESS"), log_to_driver=False)
 
     # 1. The training env: `num_envs` rows, θ ~ q_ψ drawn by SampleEnvVariable at every reset.
     env, variable = make_env(cfg.env.name, int(cfg.num_envs), seed=seed, **env_opts)

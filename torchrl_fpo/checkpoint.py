@@ -335,6 +335,8 @@ def load_policy(run_dir: str | os.PathLike, file: str = "final_policy.pt"):
     for layout in ("num_workers", "num_threads", "num_processes"):  # one row: one process, one thread
         if layout in options:
             options[layout] = 1
+    if "row_backend" in options:
+        options["row_backend"] = "fork"
     env, _ = make_env(config["env"]["name"], 1, **options)
     try:
         trpo = config["trpo"]

@@ -38,7 +38,7 @@ def load_runs(root: str | Path) -> list[dict]:
 # Config keys that differ between the seeds of one setting without making it another setting.
 # (env.ucb_fit_max_points acts only through the UCB surrogate's fit_max_points, which is compared.)
 _NEUTRAL = {"seed", "output_dir", "progress", "threads", "resume", "checkpoint_every", "env.options.num_threads",
-            "env.options.num_processes", "env.ucb_fit_max_points"}
+            "env.options.num_processes", "env.options.row_backend", "env.ucb_fit_max_points"}
 
 
 def label_variants(runs: list[dict]) -> list[dict]:

@@ -14,6 +14,7 @@ options:                    # passed to torchrl_fpo.envs.make_env
   num_workers: 1            # processes stepping the rows (ParallelEnv workers measured slower here)
   num_threads: 1            # threads per process stepping its rows
   num_processes: 1          # this process + forked row workers; here 2 threads 0.78-0.84x, 2 processes 0.71-0.72x (benchmarks/collection.py)
+  row_backend: fork         # the other row blocks: forked processes (fork) or Ray actors (ray, the ray extra)
 eval_options:               # J-estimation envs: one process, so every rollout index shares its reset seed (CRN)
   num_workers: 1
 policy:

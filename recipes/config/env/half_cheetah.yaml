@@ -12,6 +12,7 @@ options:                    # passed to torchrl_fpo.envs.make_env
   num_workers: 1
   num_threads: 1
   num_processes: 1
+  row_backend: fork         # the other row blocks: forked processes (fork) or Ray actors (ray, the ray extra)
 eval_options:
   num_workers: 1
 policy:

@@ -60,6 +60,11 @@ class MujocoSREEnv(EnvBase):
             The rows' seeds, θ and freezing stay in this process, so the data
             does not depend on ``num_processes`` (tested). ``close()`` stops the
             workers, and ``envs`` holds only this process's rows.
+        row_backend: Where the other blocks live: ``"fork"`` (forked processes on
+            this host, shared memory) or ``"ray"`` (Ray actors, on this host or any
+            host of the Ray cluster this process joined with ``ray.init``; the
+            ``ray`` extra). The data is the same either way (tested).
+        ray_actor_options: Passed to each Ray actor's ``.options`` (placement, resources).
         stepper: ``"direct"`` (step each row's MuJoCo data directly and compute
             observations and rewards for all rows at once; the same numbers as
             gymnasium's ``step``, at a fraction of its Python cost; HalfCheetah-v5
@@ -71,7 +76,7 @@ class MujocoSREEnv(EnvBase):
 
     def __init__(self, task: SRETask, batch_size: int = 1, *, horizon: int = 500, seed: int | None = None,
                  env_kwargs: dict | None = None, num_threads: int = 1, num_processes: int = 1,
-                 stepper: str = "auto", device=None):
+                 row_backend: str = "fork", ray_actor_options: dict | None = None, stepper: str = "auto", device=None):
         if not isinstance(task, SRETask):
             raise ValueError(f"task must be an SRETask, got {type(task).__name__}")
         if not isinstance(batch_size, int) or batch_size < 1:
@@ -83,6 +88,9 @@ class MujocoSREEnv(EnvBase):
         if stepper not in ("auto", "direct", "gymnasium"):
             raise ValueError(f"stepper must be 'auto', 'direct' or 'gymnasium', got {stepper!r}")
         _check_num_processes(num_processes, batch_size, f"batch_size={batch_size}", "rows of this env")
+        if row_backend not in ("fork", "ray"):
+            raise ValueError(f"row_backend must be 'fork' (row processes on this host) or 'ray' (Ray actors), "
+                             f"got {row_backend!r}")
         super().__init__(device=device, batch_size=torch.Size([batch_size]))
         self.task = task
         self.horizon = horizon
@@ -91,7 +99,10 @@ class MujocoSREEnv(EnvBase):
         blocks = np.array_split(np.arange(batch_size), num_processes)  # this process steps the first block
         fields = (tuple(task.model_targets), bool(task.model_scale))
         self._local = _RowGroup(task.env_id, len(blocks[0]), kwargs, stepper, num_threads, fields)
-        self._workers: list[_RowWorker] = []
+        self._workers: list = []  # _RowWorker (forked) or RayRowWorker handles
+        self.row_backend = row_backend
+        if row_backend == "ray":
+            from torchrl_fpo.envs.mujoco.ray_rows import RayRowWorker  # Ray only when asked for
         self.envs = self._local.envs
         self.stepper = "direct" if self._local.direct is not None else "gymnasium"
         self.num_threads = self._local.num_threads
@@ -99,8 +110,12 @@ class MujocoSREEnv(EnvBase):
         act_dim = self.envs[0].action_space.shape[0]
         try:
             for b in blocks[1:]:
-                self._workers.append(_RowWorker(int(b[0]), len(b), task.env_id, kwargs, stepper, num_threads,
-                                                act_dim, self._local.obs_dim, fields))
+                if row_backend == "ray":
+                    self._workers.append(RayRowWorker(int(b[0]), len(b), task.env_id, kwargs, stepper, num_threads,
+                                                      act_dim, self._local.obs_dim, fields, ray_actor_options))
+                else:
+                    self._workers.append(_RowWorker(int(b[0]), len(b), task.env_id, kwargs, stepper, num_threads,
+                                                    act_dim, self._local.obs_dim, fields))
         except BaseException:
             for w in self._workers:
                 w.close()
@@ -335,7 +350,8 @@ class MujocoParallelEnv(ParallelEnv):
 
 
 def make_mujoco_env(task: SRETask, batch_size: int, *, num_workers: int = 1, num_threads: int = 1,
-                    num_processes: int = 1, horizon: int = 500, seed: int | None = None) -> EnvBase:
+                    num_processes: int = 1, horizon: int = 500, seed: int | None = None,
+                    row_backend: str = "fork") -> EnvBase:
     """``batch_size`` rows: one :class:`MujocoSREEnv` (its rows on ``num_threads`` threads in each of
     ``num_processes`` processes), or a :class:`MujocoParallelEnv` of ``num_workers`` of them (batch
     ``[num_workers, batch_size / num_workers]``).
@@ -352,12 +368,12 @@ def make_mujoco_env(task: SRETask, batch_size: int, *, num_workers: int = 1, num
         raise ValueError(f"batch_size ({batch_size}) must be a multiple of num_workers ({num_workers})")
     if num_workers == 1:
         return MujocoSREEnv(task, batch_size, horizon=horizon, seed=seed, num_threads=num_threads,
-                            num_processes=num_processes)
+                            num_processes=num_processes, row_backend=row_backend)
     per = batch_size // num_workers
     # checked here: in a worker the error would only reach this process as a dead pipe
     _check_num_processes(num_processes, per, str(per), f"the rows of each of the {num_workers} worker envs")
     base_seed = 0 if seed is None else seed
     makers = [partial(MujocoSREEnv, task, per, horizon=horizon, seed=base_seed + 1000 * w, num_threads=num_threads,
-                      num_processes=num_processes)
+                      num_processes=num_processes, row_backend=row_backend)
               for w in range(num_workers)]
     return MujocoParallelEnv(num_workers, makers, mp_start_method="fork")
