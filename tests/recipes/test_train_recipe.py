@@ -412,3 +412,22 @@ def test_output_dir_is_refused_in_a_multirun(tmp_path):
 
     leaf = OmegaConf.create({"a": "", "b": "x=1", "la": "${or_default:${a}}", "lb": "${or_default:${b}}"})
     assert (leaf.la, leaf.lb) == ("default", "x=1")  # a job with no other overrides gets its own leaf folder
+
+
+@pytest.mark.slow  # Ray's start-up
+def test_ray_multirun_on_a_local_ray_instance(tmp_path):
+    """launcher=ray: a 2-job multirun as Ray tasks on a Ray instance of this machine, in the sweep layout; a rerun
+    skips the finished runs."""
+    pytest.importorskip("ray")
+    cmd = [sys.executable, str(ROOT / "recipes" / "train.py"), "-m", "launcher=ray", "env=cliff_walker",
+           "method=naive,random", f"hydra.sweep.dir={tmp_path / 'sweep'}", *TINY, "iterations=1", "threads=1"]
+    env = {k: v for k, v in __import__("os").environ.items() if k != "RAY_ADDRESS"}  # a Ray instance of its own
+    res = subprocess.run(cmd, capture_output=True, text=True, cwd=tmp_path, timeout=600, env=env)
+    assert res.returncode == 0, res.stderr[-3000:]
+    assert "Ray launcher: 2 jobs" in res.stdout + res.stderr
+    summaries = sorted((tmp_path / "sweep" / "runs").rglob("summary.json"))
+    assert [p.parts[-4] for p in summaries] == ["naive", "random"]
+    written = [p.stat().st_mtime_ns for p in summaries]
+    res = subprocess.run(cmd, capture_output=True, text=True, cwd=tmp_path, timeout=600, env=env)
+    assert res.returncode == 0, res.stderr[-3000:]
+    assert [p.stat().st_mtime_ns for p in summaries] == written  # the finished runs were skipped, not redone
