@@ -211,32 +211,38 @@ def test_bad_options_are_named(tmp_path, override, message):
         train.run(cfg, tmp_path)
 
 
+def _run_users_task(tmp_path, module: str, source: str, name: str, env_yaml: str, overrides: list[str]):
+    """Writes the user's task module and env config, then runs the recipe on the task by name (``imports`` and
+    Hydra's search path, no change to the package) in a subprocess."""
+    (tmp_path / f"{module}.py").write_text(source)
+    configs = tmp_path / "configs" / "env"
+    configs.mkdir(parents=True)
+    (configs / f"{name}.yaml").write_text(env_yaml)
+    cmd = [sys.executable, str(ROOT / "recipes" / "train.py"), f"env={name}", f"imports=[{module}]",
+           f"hydra.searchpath=[file://{tmp_path / 'configs'}]", *overrides]
+    env = {**__import__("os").environ, "PYTHONPATH": str(tmp_path)}
+    return subprocess.run(cmd, capture_output=True, text=True, cwd=tmp_path, timeout=300, env=env)
+
+
 def test_a_users_registered_task_runs_by_name(tmp_path):
     """A task of the user's own: a module that calls register_env, an env config in the user's config folder,
     and the recipe run by name with ``imports`` and Hydra's search path (no change to the package)."""
-    (tmp_path / "my_tasks.py").write_text(
-        "from torchrl_fpo.envs import CliffWalkerEnv, register_env\n"
-        "from torchrl_fpo.envs.registry import EnvSpec\n"
-        "from torchrl_fpo.variables import BetaVariable\n"
-        "def build(batch_size, seed, *, cliff_shift, horizon):\n"
-        "    return CliffWalkerEnv(batch_size, horizon=horizon, seed=seed, variable=BetaVariable((2.0, 2.0)),\n"
-        "                          init_low=cliff_shift, init_high=cliff_shift)\n"
-        "register_env(EnvSpec('shifted_cliff', build, lambda **o: BetaVariable((2.0, 2.0)),\n"
-        "                     dict(cliff_shift=0.0, horizon=60)))\n")
-    configs = tmp_path / "configs" / "env"
-    configs.mkdir(parents=True)
+    source = ("from torchrl_fpo.envs import CliffWalkerEnv, register_env\n"
+              "from torchrl_fpo.envs.registry import EnvSpec\n"
+              "from torchrl_fpo.variables import BetaVariable\n"
+              "def build(batch_size, seed, *, cliff_shift, horizon):\n"
+              "    return CliffWalkerEnv(batch_size, horizon=horizon, seed=seed, variable=BetaVariable((2.0, 2.0)),\n"
+              "                          init_low=cliff_shift, init_high=cliff_shift)\n"
+              "register_env(EnvSpec('shifted_cliff', build, lambda **o: BetaVariable((2.0, 2.0)),\n"
+              "                     dict(cliff_shift=0.0, horizon=60)))\n")
     env_yaml = (ROOT / "recipes" / "config" / "env" / "cliff_walker.yaml").read_text()
     env_yaml = env_yaml.replace("name: cliff_walker", "name: shifted_cliff")
     start = env_yaml.index("options:")
     end = env_yaml.index("policy:")
     env_yaml = env_yaml[:start] + "options:\n  cliff_shift: 0.02\n  horizon: ${env.horizon}\n" + env_yaml[end:]
-    (configs / "shifted_cliff.yaml").write_text(env_yaml)
     out = tmp_path / "run"
-    cmd = [sys.executable, str(ROOT / "recipes" / "train.py"), "env=shifted_cliff", "method=random",
-           "imports=[my_tasks]", f"hydra.searchpath=[file://{tmp_path / 'configs'}]", f"output_dir={out}",
-           *TINY, "iterations=1", "threads=1"]
-    env = {**__import__("os").environ, "PYTHONPATH": str(tmp_path)}
-    res = subprocess.run(cmd, capture_output=True, text=True, cwd=tmp_path, timeout=300, env=env)
+    res = _run_users_task(tmp_path, "my_tasks", source, "shifted_cliff", env_yaml,
+                          ["method=random", f"output_dir={out}", *TINY, "iterations=1", "threads=1"])
     assert res.returncode == 0, res.stderr[-3000:]
     summary = json.loads((out / "summary.json").read_text())
     assert summary["env"] == "shifted_cliff" and summary["config"]["env"]["options"]["cliff_shift"] == 0.02
@@ -249,31 +255,25 @@ def test_a_users_mujoco_task_with_a_two_part_theta_runs_fpo(tmp_path):
     written into each row's model (ModelFieldTask, registered with mujoco_task), trained by FPO-UCB(S): ψ has the
     three columns of the two parts and J is estimated over the product (enumeration × Gauss–Kronrod)."""
     pytest.importorskip("mujoco")
-    (tmp_path / "my_mj_tasks.py").write_text(
-        "from torchrl_fpo.envs import register_env\n"
-        "from torchrl_fpo.envs.registry import mujoco_task\n"
-        "from torchrl_fpo.envs.sre import ModelFieldTask\n"
-        "from torchrl_fpo.variables import BetaVariable, DiscreteVariable, ProductVariable\n"
-        "def task(heavy_prob):\n"
-        "    theta = ProductVariable([DiscreteVariable([1.0, 2.0], [1 - heavy_prob, heavy_prob]),\n"
-        "                             BetaVariable((2.0, 2.0))], names=['mass', 'friction'])\n"
-        "    return ModelFieldTask('Hopper-v5', theta, ('body_mass:torso', 'geom_friction:foot_geom:0'), scale=True)\n"
-        "register_env(mujoco_task('hopper_mass_friction', task, heavy_prob=0.1))\n")
-    configs = tmp_path / "configs" / "env"
-    configs.mkdir(parents=True)
+    source = ("from torchrl_fpo.envs import register_env\n"
+              "from torchrl_fpo.envs.registry import mujoco_task\n"
+              "from torchrl_fpo.envs.sre import ModelFieldTask\n"
+              "from torchrl_fpo.variables import BetaVariable, DiscreteVariable, ProductVariable\n"
+              "def task(heavy_prob):\n"
+              "    theta = ProductVariable([DiscreteVariable([1.0, 2.0], [1 - heavy_prob, heavy_prob]),\n"
+              "                             BetaVariable((2.0, 2.0))], names=['mass', 'friction'])\n"
+              "    return ModelFieldTask('Hopper-v5', theta, ('body_mass:torso', 'geom_friction:foot_geom:0'), "
+              "scale=True)\n"
+              "register_env(mujoco_task('hopper_mass_friction', task, heavy_prob=0.1))\n")
     env_yaml = (ROOT / "recipes" / "config" / "env" / "half_cheetah.yaml").read_text()
     env_yaml = env_yaml.replace("name: half_cheetah", "name: hopper_mass_friction").replace(
         "options:                    # passed to torchrl_fpo.envs.make_env\n",
         "options:                    # passed to torchrl_fpo.envs.make_env\n  heavy_prob: 0.1\n").replace(
         "eval_every: 10", "eval_every: 1")
-    (configs / "hopper_mass_friction.yaml").write_text(env_yaml)
     out = tmp_path / "run"
-    cmd = [sys.executable, str(ROOT / "recipes" / "train.py"), "env=hopper_mass_friction", "method=fpo_ucb_s",
-           "imports=[my_mj_tasks]", f"hydra.searchpath=[file://{tmp_path / 'configs'}]", f"output_dir={out}",
-           *TINY, "env.horizon=40", "eval.rollouts_per_node=1", "method.schedule.num_restarts=2",
-           "method.schedule.raw_samples=32", "threads=1"]
-    env = {**__import__("os").environ, "PYTHONPATH": str(tmp_path)}
-    res = subprocess.run(cmd, capture_output=True, text=True, cwd=tmp_path, timeout=300, env=env)
+    res = _run_users_task(tmp_path, "my_mj_tasks", source, "hopper_mass_friction", env_yaml,
+                          ["method=fpo_ucb_s", f"output_dir={out}", *TINY, "env.horizon=40", "eval.rollouts_per_node=1",
+                           "method.schedule.num_restarts=2", "method.schedule.raw_samples=32", "threads=1"])
     assert res.returncode == 0, res.stderr[-3000:]
     with open(out / "metrics.csv") as f:
         rows = list(csv.DictReader(f))

@@ -85,10 +85,6 @@ class RayRowWorker:
             raise RuntimeError(f"a MujocoSREEnv Ray worker built observations of size {remote_dim}, this process "
                                f"{obs_dim}: the hosts run different gymnasium or MuJoCo versions")
 
-    @property
-    def pending(self) -> bool:
-        return self._pending is not None
-
     def send(self, cmd, payload):
         if self._pending is not None:
             raise RuntimeError("a MujocoSREEnv Ray worker was sent a command before its last reply was read")
