@@ -16,7 +16,7 @@ from typing import Protocol
 
 import torch
 
-__all__ = ["SupportsNoiseGroups", "SupportsEpisodeQuota", "supports"]
+__all__ = ["SupportsNoiseGroups", "SupportsEpisodeQuota", "supports", "SupportsClose"]
 
 
 class SupportsNoiseGroups(Protocol):
@@ -27,6 +27,11 @@ class SupportsNoiseGroups(Protocol):
 class SupportsEpisodeQuota(Protocol):
     def set_episode_quota(self, quota: int | None) -> None:
         """From now on, rows whose clock reached ``quota`` start no new episode; ``None``: no quota."""
+
+
+class SupportsClose(Protocol):
+    def close(self) -> None:
+        """Releases what the object holds (envs, worker processes); the trainer's shutdown calls it."""
 
 
 def supports(env, capability: type) -> bool:

@@ -35,6 +35,7 @@ from torchrl_fpo.evaluation import ExpectedReturn, ExpectedReturnResult
 from torchrl_fpo.normalization import normalizers_of
 from torchrl_fpo.objectives import TRPOLoss
 from torchrl_fpo.processors import BatchProcessor
+from torchrl_fpo.protocols import SupportsClose, supports
 from torchrl_fpo.schedules import PsiSchedule, ScheduleContext
 from torchrl_fpo.transforms import SampleEnvVariable
 
@@ -308,9 +309,8 @@ class FPOTrainer:
         try:
             self.collector.shutdown()
         finally:
-            close = getattr(self.evaluator, "close", None)
-            if close is not None:
-                close()
+            if supports(self.evaluator, SupportsClose):  # ExpectedReturn; a custom evaluator may have nothing to close
+                self.evaluator.close()
 
 
 def log_metrics_row(logger, row: dict) -> None:
