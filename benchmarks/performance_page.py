@@ -32,6 +32,9 @@ SECTIONS = [
      "UCB's refit and proposal and FITBO's step at n points (`python benchmarks/bo_scaling.py --task half_cheetah`)."),
     ("bo_scaling.md", "BO time as the data grow: cliff-walker-shaped inputs",
      "The same on the cliff walker's ψ and fingerprint (`python benchmarks/bo_scaling.py --task cliff`)."),
+    ("scaling.md", "Scaling over cores",
+     "A sweep on 1 and 2 joblib workers, one paper-scale collection over Ray actors, and the paper's grid "
+     "estimated on 100 cores from measured per-run costs (`python benchmarks/scaling.py`)."),
     ("checkpoint.md", "Checkpoint cost", "Size and write time of a checkpoint, and its share of a run "
      "(`python benchmarks/checkpoint.py`)."),
     ("fitbo_likelihoods.md", "FITBO's likelihoods", "The warped likelihood's orthant probability estimator against "
