@@ -39,12 +39,14 @@ import torch
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from botorch.acquisition import UpperConfidenceBound  # noqa: E402
 from botorch.models.transforms.input import Normalize  # noqa: E402
 
 from torchrl_fpo.bo.fitbo import FITBO, FITBOSampler, build_g_model, fpo_kernel_family  # noqa: E402
 from torchrl_fpo.bo.kernels import HellingerKernel  # noqa: E402
 from torchrl_fpo.bo.model import FPOInputs, fit_fpo_gp, make_fpo_gp  # noqa: E402
 from torchrl_fpo.bo.proposal import maximize_over_psi, ucb  # noqa: E402
+from torchrl_fpo.checkpoint import provenance  # noqa: E402
 
 TASKS = {
     "cliff": (FPOInputs(psi_dim=2, fingerprint_dim=1), torch.tensor([[0.1, 0.1], [5.0, 5.0]], dtype=torch.float64)),
@@ -93,7 +95,10 @@ def _ucb_step(X, Y, layout, bounds, window, seed):
     fit = time.perf_counter() - t
     t = time.perf_counter()
     maximize_over_psi(ucb(model, 2.0), layout, bounds, X[-1, layout.psi_dim:], seed=seed)
-    return fit, time.perf_counter() - t
+    prop = time.perf_counter() - t
+    t = time.perf_counter()  # the same proposal with BoTorch's UCB, its raw samples one GP call each
+    maximize_over_psi(UpperConfidenceBound(model, beta=4.0), layout, bounds, X[-1, layout.psi_dim:], seed=seed)
+    return fit, prop, time.perf_counter() - t
 
 
 def main(argv=None):
@@ -115,15 +120,14 @@ def main(argv=None):
     med = lambda v: sorted(v)[len(v) // 2]  # noqa: E731
     rows = []
     for n in args.sizes:
-        times = {k: ([], []) for k in variants}
+        times = {k: ([], [], []) for k in variants}
         cold, fb_sample, fb_prop = [], [], []
         for r in range(args.repeats):
             X, Y = synthetic(n, r)
             for name, (window, reuse) in variants.items():
                 HellingerKernel.cache_max_numel = 2**24 if reuse else 0
-                fit, prop = _ucb_step(X, Y, layout, bounds, window, r)
-                times[name][0].append(fit)
-                times[name][1].append(prop)
+                for i, v in enumerate(_ucb_step(X, Y, layout, bounds, window, r)):
+                    times[name][i].append(v)
             HellingerKernel.cache_max_numel = 2**24
             t = time.perf_counter()
             fit_fpo_gp(make_fpo_gp(X, Y, layout, bounds))
@@ -150,20 +154,21 @@ def main(argv=None):
                 fb_prop.append(time.perf_counter() - t)
         ref = med(times["all points"][0]) + med(times["all points"][1])
         row = {"n": n, "cold_fit_s": med(cold), "ucb": {}}
-        for name, (fit, prop) in times.items():
+        for name, (fit, prop, prop_botorch) in times.items():
             step = med(fit) + med(prop)
             row["ucb"][name] = {"warm_fit_s": med(fit), "proposal_s": med(prop), "bo_step_s": step,
-                                "step_over_all_points": step / ref}
+                                "step_over_all_points": step / ref, "proposal_botorch_ucb_s": med(prop_botorch)}
         if args.fitbo:
             row.update(fitbo_sample_s=med(fb_sample), fitbo_proposal_s=med(fb_prop),
                        fitbo_step_s=med(fb_sample) + med(fb_prop))
         rows.append(row)
         print(json.dumps(row), flush=True)
-    md = ["| n points | UCB hyperparameters fit on | warm refit (s) | proposal (s) | BO step (s) | step / all points |",
-          "|---|---|---|---|---|---|"]
+    md = ["| n points | UCB hyperparameters fit on | warm refit (s) | proposal (s) | BO step (s) | step / all points "
+          "| proposal with BoTorch's UCB (s) | its time / ours |", "|---|---|---|---|---|---|---|---|"]
     for row in rows:
         md += [f"| {row['n']} | {name} | {v['warm_fit_s']:.2f} | {v['proposal_s']:.2f} | {v['bo_step_s']:.2f} | "
-               f"{v['step_over_all_points']:.2f} |" for name, v in row["ucb"].items()]
+               f"{v['step_over_all_points']:.2f} | {v['proposal_botorch_ucb_s']:.2f} | "
+               f"{v['proposal_botorch_ucb_s'] / v['proposal_s']:.2f} |" for name, v in row["ucb"].items()]
     md += ["", "| n points | UCB: cold fit, all points (s) | FITBO: 20 chains × 10 steps (s) | FITBO: proposal (s) | "
            "FITBO: BO step (s) |", "|---|---|---|---|---|"]
     na = float("nan")
@@ -171,14 +176,19 @@ def main(argv=None):
            f"{r.get('fitbo_proposal_s', na):.2f} | {r.get('fitbo_step_s', na):.2f} |" for r in rows]
     cmd = shlex.join(["python", "benchmarks/bo_scaling.py", *(argv if argv is not None else sys.argv[1:])])
     load = os.getloadavg()[0]
+    prov = provenance(ROOT)
     note = (f"\n\nMedian of {args.repeats} repeats, {args.threads} torch thread(s), synthetic {args.task}-shaped data "
             f"(ψ: {layout.psi_dim}-D, fingerprint: {layout.fingerprint_dim}-D). 1-min load average at the end: "
-            f"{load:.1f} on {os.cpu_count()} cores. Command: `{cmd}`\n")
+            f"{load:.1f} on {os.cpu_count()} cores. The proposal is ours (`bo.proposal.ucb`: the optimiser's batch of "
+            "single points sent to the GP as one set) and, on the same model and seed, BoTorch's "
+            f"`UpperConfidenceBound` (one GP call per point). Commit {prov.get('git_commit', '?')}"
+            f"{' (dirty tree)' if prov.get('git_dirty') else ''}. Command: `{cmd}`\n")
     stem = "bo_scaling" if args.task == "cliff" else f"bo_scaling_{args.task}"
     out = Path(args.out) if args.out else ROOT / "benchmarks" / "results" / stem
     out.parent.mkdir(parents=True, exist_ok=True)
     out.with_suffix(".md").write_text("\n".join(md) + note)
-    out.with_suffix(".json").write_text(json.dumps({"rows": rows, "command": cmd, "load_average": load}, indent=2))
+    out.with_suffix(".json").write_text(json.dumps({"rows": rows, "command": cmd, "load_average": load, "provenance": prov},
+                                                    indent=2))
     print("\n".join(md) + note)
 
 

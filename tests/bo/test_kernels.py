@@ -183,3 +183,26 @@ def test_a_block_repeated_over_the_batch_is_computed_once_and_equals_the_full_co
     x1[2, 0, 0] += 1.0  # entries differ: the general path
     h2 = hellinger_squared(x1[..., None, :2], x1[..., None, 2:], x2[..., None, :, :2], x2[..., None, :, 2:])
     assert torch.allclose(k(x1, x2).to_dense(), torch.exp(-h2))
+
+
+@pytest.mark.parametrize("per_dimension", [False, True])
+def test_rows_of_one_fingerprint_are_computed_once_and_equal_the_full_computation(per_dimension):
+    """A proposal's candidates share the fixed context, so all test rows carry one fingerprint."""
+    k = HellingerKernel(3, per_dimension=per_dimension).double()
+    with torch.no_grad():
+        k.lengthscale = torch.full_like(k.lengthscale, 0.7)
+    train, one = _random_fgp(12, 3, 0), _random_fgp(1, 3, 1)
+    test = one.expand(6, 6).clone()
+    ls2 = k.lengthscale.square().detach()
+
+    def direct(a, b):
+        h2 = hellinger_squared(a[:, None, :3], a[:, None, 3:], b[None, :, :3], b[None, :, 3:], per_dimension)
+        return torch.exp(-(h2 / ls2.unsqueeze(-2)).sum(-1)) if per_dimension else torch.exp(-h2 / ls2)
+
+    with torch.no_grad():
+        assert torch.allclose(k(test, train).to_dense(), direct(test, train), rtol=0, atol=1e-15)
+        test[4, 0] += 0.5  # one row differs: the general path, still the same numbers
+        assert torch.allclose(k(test, train).to_dense(), direct(test, train), rtol=0, atol=1e-15)
+    grad_in = one.expand(4, 6).clone().requires_grad_(True)  # with a gradient asked for, every row computes its own
+    k(grad_in, train).to_dense().sum().backward()
+    assert torch.allclose(grad_in.grad, grad_in.grad[:1].expand(4, 6))

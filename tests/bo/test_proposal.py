@@ -58,3 +58,69 @@ def test_bad_input():
         ucb(model, kappa=-1.0)
     with pytest.raises(ValueError, match="context must have 3"):
         fix_context(ucb(model), LAYOUT, torch.zeros(2))
+
+
+def _fingerprint_model(n=60, d=5, seed=0):
+    """ψ ∈ R², a d-dimensional fingerprint: the shapes of the MuJoCo tasks' BO inputs."""
+    g = torch.Generator().manual_seed(seed)
+    layout = FPOInputs(psi_dim=2, fingerprint_dim=d)
+    psi = torch.rand(n, 2, generator=g, dtype=torch.float64)
+    it = torch.linspace(0, 1, n, dtype=torch.float64).unsqueeze(-1)
+    mu = torch.randn(n, d, generator=g, dtype=torch.float64)
+    sd = 0.5 + torch.rand(n, d, generator=g, dtype=torch.float64)
+    y = (torch.sin(4 * psi[:, :1]) - psi[:, 1:] ** 2 + 0.3 * mu[:, :1] + it
+         + 0.05 * torch.randn(n, 1, generator=g, dtype=torch.float64))
+    bounds = torch.tensor([[0.0, 0.0], [1.0, 1.0]], dtype=torch.float64)
+    model, ok = fit_fpo_gp(make_fpo_gp(torch.cat([psi, it, mu, sd], -1), y, layout, bounds))
+    assert ok
+    return model, layout, bounds, torch.cat([psi, it, mu, sd], -1)
+
+
+def test_pointwise_ucb_equals_botorch_ucb_in_value_and_gradient():
+    model, layout, _, X = _fingerprint_model()
+    points = X[:20].clone().unsqueeze(-2)
+    points[:, 0, :2] = torch.rand(20, 2, generator=torch.Generator().manual_seed(1), dtype=torch.float64)
+    values = []
+    for acq in (ucb(model, 2.0), UpperConfidenceBound(model, beta=4.0)):
+        x = points.clone().requires_grad_(True)
+        v = acq(x)
+        v.sum().backward()
+        values.append((v.detach(), x.grad))
+    (ours, g_ours), (ref, g_ref) = values
+    assert ours.shape == ref.shape == (20,)
+    assert torch.allclose(ours, ref, rtol=0, atol=1e-10) and torch.allclose(g_ours, g_ref, rtol=0, atol=1e-8)
+    two = torch.cat([points[:3], points[3:6]], -2)  # q = 2 is not a batch of single points: BoTorch's own check
+    with pytest.raises(Exception, match="q=1|single|1 x d|q-batch"):
+        ucb(model, 2.0)(two)
+
+
+def _recorded(path):
+    from pathlib import Path
+
+    from torchrl_fpo.bo.model import FPOInputs as Layout
+
+    data = torch.load(Path(__file__).resolve().parents[1] / "data" / path, weights_only=True)
+    layout = Layout(*data["layout"].tolist())
+    model = make_fpo_gp(data["X"], data["Y"], layout, data["psi_bounds"])
+    model.load_state_dict(data["gp"], strict=False)
+    model.eval()
+    return model, layout, data
+
+
+@pytest.mark.parametrize("path", ["bo_half_cheetah_sre.pt", "bo_cliff_walker.pt"])
+def test_proposals_on_recorded_runs_match_botorch_ucbs(path):
+    """The GP of a real FPO-UCB(S) run (its data and hyperparameters, benchmarks/bo_record.py): at the contexts of
+    its last iterations, the ψ our UCB proposes scores as high as BoTorch's own UCB's proposal, to within the
+    acquisition's flatness; where the two differ, ours is the higher."""
+    model, layout, data = _recorded(path)
+    bounds = data["psi_bounds"]
+    ours, ref = ucb(model, 2.0), UpperConfidenceBound(model, beta=4.0)
+    scale = float(data["Y"].std())
+    same = 0
+    for i in range(1, 7):
+        ctx = data["X"][-i, layout.psi_dim:]
+        p_ours, v_ours = maximize_over_psi(ours, layout, bounds, ctx, seed=i)
+        p_ref, v_ref = maximize_over_psi(ref, layout, bounds, ctx, seed=i)
+        assert v_ours >= v_ref - 1e-6 * scale, (i, p_ours, p_ref)
+        same += bool(torch.allclose(p_ours, p_ref, atol=1e-4 * float((bounds[1] - bounds[0]).max())))
+    assert same >= 4  # mostly the very same ψ

@@ -61,6 +61,11 @@ def _same_in_every_batch(x: torch.Tensor) -> bool:
     return bool((x == x[(0,) * (x.dim() - 2)]).all())  # broadcast: no copy of an expanded input
 
 
+def _rows_all_equal(x: torch.Tensor) -> bool:
+    """Whether every row of ``x`` (``... x n x c``) equals its first (an O(n·c) check)."""
+    return bool((x == x[..., :1, :]).all())
+
+
 class HellingerKernel(Kernel):
     r"""k(x, x') = exp(−H²(x, x') / ℓ²) on packed diagonal-Gaussian fingerprints.
 
@@ -141,6 +146,11 @@ class HellingerKernel(Kernel):
             first = lambda t: t[(0,) * (t.dim() - 2)]  # noqa: E731 - each input's own batch rank
             one = self._pairwise_h2(first(x1), first(x2), *(first(t) for t in (mu1, s1, mu2, s2)))
             return one.expand(*batch, *one.shape)
+        if cacheable and x1.shape[-2] > 1 and x1.shape != x2.shape and _rows_all_equal(x1):
+            # every row the same fingerprint: a proposal's candidates differ in ψ only, their context is fixed
+            one = self._pairwise_h2(x1[..., :1, :], x2, mu1[..., :1, :], s1[..., :1, :], mu2, s2)
+            return one.expand(*one.shape[:-3], x1.shape[-2], *one.shape[-2:]) if self.per_dimension else \
+                one.expand(*one.shape[:-2], x1.shape[-2], one.shape[-1])
         h2 = hellinger_squared(mu1.unsqueeze(-2), s1.unsqueeze(-2), mu2.unsqueeze(-3), s2.unsqueeze(-3),
                                self.per_dimension)
         if cacheable:

@@ -10,14 +10,38 @@ from botorch.optim import optimize_acqf
 
 from torchrl_fpo.bo.model import FPOInputs
 
-__all__ = ["ucb", "fix_context", "maximize_over_psi"]
+__all__ = ["PointwiseUCB", "ucb", "fix_context", "maximize_over_psi"]
+
+
+class PointwiseUCB(UpperConfidenceBound):
+    """BoTorch's ``UpperConfidenceBound`` with a batch of single points evaluated as one set of points.
+
+    The analytic acquisition sees ``b x 1 x D`` inputs; BoTorch asks the GP for ``b`` posteriors of one
+    point each, and GPyTorch then pairs every point with its own copy of the training inputs
+    (``b x (n + 1) x D``). Here the ``b`` points go to the GP as one ``b x D`` set: the posterior's
+    marginal means and variances are the same numbers (to round-off; tested), and each training input
+    is met once. An optimiser's 256 raw samples at n = 1000 cost a fraction of the time
+    (``benchmarks/bo_scaling.py``).
+    """
+
+    def _mean_and_sigma(self, X, compute_sigma: bool = True, min_var: float = 1e-12):
+        if X.dim() < 3 or X.shape[-2] != 1:
+            return super()._mean_and_sigma(X, compute_sigma, min_var)
+        self.to(X)
+        batch = X.shape[:-2]
+        posterior = self.model.posterior(X=X.reshape(-1, X.shape[-1]), posterior_transform=self.posterior_transform)
+        mean = posterior.mean.reshape(*batch, -1)
+        if not compute_sigma:
+            return mean, None
+        return mean, posterior.variance.clamp_min(min_var).sqrt().reshape(mean.shape)
 
 
 def ucb(model: Model, kappa: float = 2.0) -> UpperConfidenceBound:
-    """α(x) = μ(x) + κ·σ(x) (paper eq. 2): BoTorch's ``UpperConfidenceBound`` with ``beta = κ²``."""
+    """α(x) = μ(x) + κ·σ(x) (paper eq. 2): BoTorch's ``UpperConfidenceBound`` with ``beta = κ²``
+    (:class:`PointwiseUCB`, its batch of points evaluated as one set)."""
     if not kappa >= 0:
         raise ValueError(f"kappa must be >= 0, got {kappa}")
-    return UpperConfidenceBound(model, beta=float(kappa) ** 2)
+    return PointwiseUCB(model, beta=float(kappa) ** 2)
 
 
 def fix_context(acq: AcquisitionFunction, layout: FPOInputs, context: torch.Tensor) -> FixedFeatureAcquisitionFunction:
