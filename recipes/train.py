@@ -69,6 +69,32 @@ def write_metrics(path: Path, rows: list[dict]) -> None:
     os.replace(tmp, path)
 
 
+class MetricsFile:
+    """metrics.csv during a run: appended to while the rows keep its columns, rewritten whole
+    (:func:`write_metrics`) when a row brings a new one, or when the rows are not those already written plus
+    new ones. A whole rewrite per iteration grew with the run (70 ms at 1000 rows); the file is the same."""
+
+    def __init__(self, path: Path):
+        self.path = path
+        self._columns: list[str] | None = None
+        self._written: list[dict] = []
+
+    def write(self, rows: list[dict]) -> None:
+        k = len(self._written)
+        new = rows[k:]
+        if (self._columns is None or len(rows) < k or any(a is not b for a, b in zip(rows, self._written))
+                or any(key not in self._columns for row in new for key in row)):
+            write_metrics(self.path, rows)
+            self._columns = []
+            for row in rows:
+                self._columns += [c for c in row if c not in self._columns]
+        elif new:
+            with open(self.path, "a", newline="") as f:
+                csv.DictWriter(f, fieldnames=self._columns, restval="").writerows(
+                    {c: _csv_value(c, v) for c, v in row.items()} for row in new)
+        self._written = list(rows)
+
+
 # Keys that may differ between a run's saved config and the command resuming it: they change neither
 # the numbers nor the budget already spent (iterations may be raised to extend a run).
 RESUME_NEUTRAL_KEYS = {"progress", "threads", "output_dir", "resume", "checkpoint_every", "iterations",
@@ -245,9 +271,11 @@ def run(cfg: DictConfig, run_dir: str | os.PathLike) -> dict:
         every = int(cfg.checkpoint_every)
         iterations = int(cfg.iterations)
 
+        metrics = MetricsFile(run_dir / "metrics.csv")
+
         def on_iteration(row):
             rows.append(row)
-            write_metrics(run_dir / "metrics.csv", rows)
+            metrics.write(rows)
             n = row["iteration"]
             if every and (n % every == 0 or n == iterations):
                 checkpointer.save(n)
@@ -276,7 +304,7 @@ def run(cfg: DictConfig, run_dir: str | os.PathLike) -> dict:
         for row in trainer.history:  # TorchRL's CSV logs: exactly the restored rows, no duplicates
             trainer.log_row(row)
         rows.extend(trainer.history)
-        write_metrics(run_dir / "metrics.csv", rows)
+        metrics.write(rows)
         summary_path = run_dir / "summary.json"
         if resumed == iterations and summary_path.exists():
             summary = json.loads(summary_path.read_text())

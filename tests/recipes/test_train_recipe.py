@@ -357,6 +357,23 @@ def test_metrics_csv_is_rounded(tmp_path):
     assert rows[1]["J"] == "-1234568" and rows[1]["extra"] == "3"
 
 
+def test_metrics_file_appends_and_equals_a_whole_rewrite(tmp_path):
+    """Row by row, with a row that brings a new column (a rewrite) and rows appended around it: the file equals
+    write_metrics of all rows after every step."""
+    rows, f = [], train.MetricsFile(tmp_path / "metrics.csv")
+    stream = [{"iteration": i, "J": 1.5 * i, "kl": float("nan") if i % 3 else 0.01} for i in range(1, 5)]
+    stream.insert(2, {"iteration": 9, "J": 2.0, "kl": 0.5, "bo_acq_s": 0.123456})
+    for row in stream:
+        rows.append(row)
+        f.write(rows)
+        train.write_metrics(tmp_path / "whole.csv", rows)
+        assert (tmp_path / "metrics.csv").read_text() == (tmp_path / "whole.csv").read_text()
+    rows = rows[:2]  # other rows than those written (a restore): rewritten whole
+    f.write(rows)
+    train.write_metrics(tmp_path / "whole.csv", rows)
+    assert (tmp_path / "metrics.csv").read_text() == (tmp_path / "whole.csv").read_text()
+
+
 def test_submitit_local_multirun_requeues_a_preempted_job_which_resumes(tmp_path):
     """A 2-job multirun through submitit on this machine: one job gets SIGUSR2 (submitit's preemption signal)
     mid-run, submitit requeues it, and the requeued job resumes from the run's checkpoint and finishes; both
