@@ -164,6 +164,7 @@ def test_test_versus_train_blocks_do_not_evict_the_training_h2():
     k(test, train).to_dense()
     k(test.unsqueeze(-2), train.expand(3, 10, 4)).to_dense()  # a batch of single test points, as optimize_acqf sends
     k(test.unsqueeze(-2)).to_dense()  # and their test-test blocks
+    k(test).to_dense()  # the candidates as one set against themselves (a symmetric block, smaller than the kept one)
     assert k._h2_cache[2] is kept
 
 

@@ -159,9 +159,11 @@ class HellingerKernel(Kernel):
 
     def _store(self, x1, x2, h2):
         # only symmetric blocks of several rows (the training inputs against themselves, what a fit and a
-        # posterior's cache use): a proposal's test-vs-train and single test-point blocks change every call
-        # and would evict the one worth keeping
-        if (x1.shape == x2.shape and x1.shape[-2] > 1 and h2.numel() <= self.cache_max_numel
+        # posterior's cache use), and none smaller than the one kept: a proposal's test-vs-train blocks and its
+        # candidates against themselves (several rows when they go to the GP as one set) change every call and
+        # would evict the one worth keeping
+        kept = self._h2_cache[0].shape[-2] if self._h2_cache is not None else 0
+        if (x1.shape == x2.shape and x1.shape[-2] > 1 and x1.shape[-2] >= kept and h2.numel() <= self.cache_max_numel
                 and torch.equal(x1, x2)):
             self._h2_cache = (x1.clone(), x2.clone(), h2)
 
