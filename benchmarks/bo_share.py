@@ -1,0 +1,143 @@
+"""FPO's BO step as a share of a real HalfCheetah SRE iteration at the paper's batch, with the GP pre-filled
+to n points of a recorded run.
+
+    python benchmarks/bo_share.py --data tests/data/bo_half_cheetah_sre.pt --prefill 900 --iterations 15
+
+A FPO-UCB(S) run of the HalfCheetah SRE task is built by ``recipes/train.py``'s own ``build`` (12,500 steps
+over 25 rows per iteration, 1000 iterations, one thread). Its schedule is then loaded with the first
+``--prefill`` observations of the recorded data (``benchmarks/bo_record.py``: the GP inputs, J and the
+GP's hyperparameters of a real FPO-UCB(S) run of the task) and its trainer placed at iteration ``--prefill``
+(the GP's iteration input n/N = prefill / 1000), so that the next ``--iterations`` iterations are the
+run's iterations ``prefill + 1, ...``: each collects a batch, updates the policy, estimates J, refits the
+GP on n points and proposes ψ. The figures are medians over those iterations of the metrics the trainer
+records (``bo_fit_s + bo_acq_s`` against the iteration's wall time).
+
+The same is done twice in one process, alternating: with the package's UCB, and with BoTorch's own
+``UpperConfidenceBound`` as the acquisition (one GP call per candidate point), everything else the same.
+Writes ``<out>.md`` and ``<out>.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shlex
+import statistics
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "recipes"))
+
+import torch  # noqa: E402
+from botorch.acquisition import UpperConfidenceBound  # noqa: E402
+from hydra import compose, initialize_config_dir  # noqa: E402
+
+from torchrl_fpo.bo import surrogates  # noqa: E402
+from torchrl_fpo.checkpoint import provenance  # noqa: E402
+from torchrl_fpo.schedules import ScheduleContext  # noqa: E402
+
+PARTS = ("collect_s", "update_s", "eval_s", "bo_fit_s", "bo_acq_s")
+
+
+def _botorch_ucb(model, kappa=2.0):
+    return UpperConfidenceBound(model, beta=float(kappa) ** 2)
+
+
+def measure(data: dict, prefill: int, iterations: int, acquisition: str, seed: int) -> list[dict]:
+    from train import build  # recipes/train.py
+
+    with initialize_config_dir(config_dir=str(ROOT / "recipes" / "config"), version_base=None):
+        cfg = compose("train", overrides=["env=half_cheetah_sre", "method=fpo_ucb_s", f"seed={seed}", "threads=1",
+                                          "progress=false"])
+    built = build(cfg)
+    trainer = built.trainer
+    try:
+        schedule = trainer.schedule
+        trainer.start()  # J(π_0): the first context's rollouts give the fingerprint
+        state = schedule.state_dict()
+        state.update(X=data["X"][:prefill].clone(), Y=data["Y"][:prefill].reshape(-1).clone(),
+                     layout=[int(v) for v in data["layout"]], gp=data["gp"])
+        schedule.load_state_dict(state)
+        trainer.context = ScheduleContext(prefill, trainer.iterations, trainer.context.evaluation)
+        original = surrogates.ucb
+        if acquisition == "botorch":
+            surrogates.ucb = _botorch_ucb
+        try:
+            rows = [trainer.step() for _ in range(iterations)]
+        finally:
+            surrogates.ucb = original
+    finally:
+        trainer.shutdown()
+    walls = [r["wall_s"] for r in rows]
+    for r, before in zip(rows, [None, *walls[:-1]]):
+        r["iteration_s"] = r["wall_s"] - before if before is not None else float("nan")
+    return rows[1:]  # the first iteration's wall time includes the start (J of π_0)
+
+
+def summarise(rows: list[dict]) -> dict:
+    med = {k: statistics.median(r[k] for r in rows) for k in (*PARTS, "iteration_s")}
+    shares = [(r["bo_fit_s"] + r["bo_acq_s"]) / r["iteration_s"] for r in rows]
+    return {**med, "bo_s": med["bo_fit_s"] + med["bo_acq_s"], "bo_share": statistics.median(shares),
+            "bo_points": [int(rows[0]["bo_points"]), int(rows[-1]["bo_points"])], "iterations": len(rows),
+            "first_iteration": int(rows[0]["iteration"])}
+
+
+def to_markdown(res: dict, command: str, prov: dict, load: tuple[float, float]) -> str:
+    lines = ["# FPO's BO step inside a HalfCheetah SRE run at the paper's batch", "",
+             f"Command: `{command}`  ", f"Commit {prov.get('git_commit', '?')}"
+             f"{' (dirty tree)' if prov.get('git_dirty') else ''}; torch {prov['versions'].get('torch')}, "
+             f"botorch {prov['versions'].get('botorch')}, gpytorch {prov['versions'].get('gpytorch')}; "
+             f"{prov.get('cpu_count')} CPUs ({prov.get('cpu')}); load average {load[0]:.1f} at the start, "
+             f"{load[1]:.1f} at the end.", "",
+             f"FPO-UCB(S), 12,500 steps over 25 rows per iteration, the GP pre-filled with {res['prefill']} points of "
+             f"a recorded run ({res['source']}); medians over the run's iterations "
+             f"{res['ours']['first_iteration']}–{res['ours']['first_iteration'] + res['ours']['iterations'] - 1}.", "",
+             "| acquisition | collect (s) | update (s) | J estimate (s) | GP refit (s) | proposal (s) | iteration (s) "
+             "| BO step / iteration |", "|---|---|---|---|---|---|---|---|"]
+    for key, name in (("ours", "ours (`bo.proposal.ucb`)"), ("botorch", "BoTorch's `UpperConfidenceBound`")):
+        s = res[key]
+        lines.append(f"| {name} | {s['collect_s']:.2f} | {s['update_s']:.2f} | {s['eval_s']:.2f} | "
+                     f"{s['bo_fit_s']:.3f} | {s['bo_acq_s']:.3f} | {s['iteration_s']:.2f} | {100 * s['bo_share']:.1f} % |")
+    return "\n".join(lines) + "\n"
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--data", type=Path, default=ROOT / "tests" / "data" / "bo_half_cheetah_sre.pt")
+    p.add_argument("--prefill", type=int, default=900)
+    p.add_argument("--iterations", type=int, default=15)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "bo_share"),
+                   help="output prefix (writes <out>.md and <out>.json)")
+    args = p.parse_args(argv)
+    if args.iterations < 2:
+        p.error(f"--iterations must be >= 2 (the first is the run's start), got {args.iterations}")
+    data = torch.load(args.data, weights_only=True)
+    if not 1 <= args.prefill <= data["X"].shape[0]:
+        p.error(f"--prefill must be between 1 and the recorded points ({data['X'].shape[0]}), got {args.prefill}")
+    torch.set_num_threads(1)
+    load0 = os.getloadavg()[0]
+    res = {"prefill": args.prefill, "source": data["source"]}
+    for key in ("ours", "botorch"):
+        rows = measure(data, args.prefill, args.iterations, key, args.seed)
+        res[key] = summarise(rows)
+        res[f"{key}_rows"] = [{k: r[k] for k in (*PARTS, "iteration_s", "iteration", "bo_points")} for r in rows]
+        print(json.dumps(res[key]), flush=True)
+    load = (load0, os.getloadavg()[0])
+    command = shlex.join(["python", "benchmarks/bo_share.py", *(argv if argv is not None else sys.argv[1:])])
+    prov = provenance(ROOT)
+    md = to_markdown(res, command, prov, load)
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    out.with_suffix(".md").write_text(md)
+    out.with_suffix(".json").write_text(json.dumps({"command": command, "provenance": prov, "load_average": load,
+                                                    **res}, indent=2))
+    print(md)
+    return res
+
+
+if __name__ == "__main__":
+    main()
