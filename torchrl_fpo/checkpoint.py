@@ -273,7 +273,8 @@ def _git(root: Path, *args: str) -> str | None:
 
 def provenance(root: str | os.PathLike | None = None) -> dict[str, Any]:
     """Where and with what a run ran: the git commit of ``root`` (and whether its tree had uncommitted
-    changes; ``None`` outside a git checkout), the versions of the stack, Python, the platform, CPUs."""
+    changes, outputs under ``benchmarks/results/`` and ``experiments/`` aside; ``None`` outside a git
+    checkout), the versions of the stack, Python, the platform, CPUs."""
     from importlib import metadata
 
     versions = {}
@@ -284,7 +285,8 @@ def provenance(root: str | os.PathLike | None = None) -> dict[str, Any]:
             versions[name] = None
     root = Path(root) if root is not None else Path(__file__).resolve().parents[1]
     commit = _git(root, "rev-parse", "HEAD")
-    status = _git(root, "status", "--porcelain", "--untracked-files=no") if commit else None
+    status = (_git(root, "status", "--porcelain", "--untracked-files=no", "--", ".", ":(exclude)benchmarks/results",
+                   ":(exclude)experiments") if commit else None)
     return {
         "git_commit": commit,
         "git_dirty": None if status is None else bool(status),
