@@ -28,6 +28,9 @@ SECTIONS = [
     ("model_fields.md", "Per-row model fields",
      "The batched MuJoCo env with θ written into two model fields of each row at every reset, against the same env "
      "without them (`python benchmarks/model_fields.py`)."),
+    ("bo_share.md", "The BO step inside a HalfCheetah SRE run",
+     "FPO-UCB(S) at the paper's batch with the GP pre-filled to 900 points of a recorded run: the GP refit and the "
+     "proposal against the whole iteration, with our UCB and with BoTorch's (`python benchmarks/bo_share.py`)."),
     ("bo_scaling_half_cheetah.md", "BO time as the data grow: HalfCheetah-shaped inputs",
      "UCB's refit and proposal and FITBO's step at n points (`python benchmarks/bo_scaling.py --task half_cheetah`)."),
     ("bo_scaling.md", "BO time as the data grow: cliff-walker-shaped inputs",
