@@ -31,6 +31,9 @@ SECTIONS = [
     ("bo_share.md", "The BO step inside a HalfCheetah SRE run",
      "FPO-UCB(S) at the paper's batch with the GP pre-filled to 900 points of a recorded run: the GP refit and the "
      "proposal against the whole iteration, with our UCB and with BoTorch's (`python benchmarks/bo_share.py`)."),
+    ("bo_refit.md", "Refitting the GP every k-th iteration",
+     "FPO-UCB's proposals with hyperparameters refitted only every k-th iteration against a refit every iteration, "
+     "replayed on a recorded HalfCheetah SRE run (`python benchmarks/bo_refit.py`)."),
     ("bo_scaling_half_cheetah.md", "BO time as the data grow: HalfCheetah-shaped inputs",
      "UCB's refit and proposal and FITBO's step at n points (`python benchmarks/bo_scaling.py --task half_cheetah`)."),
     ("bo_scaling.md", "BO time as the data grow: cliff-walker-shaped inputs",
