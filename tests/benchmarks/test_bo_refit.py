@@ -1,7 +1,6 @@
 """benchmarks/bo_refit.py on the recorded HalfCheetah SRE run, a few iterations: the reference against itself
 agrees everywhere; stale hyperparameters are reported; bad flags named."""
 
-import importlib.util
 from pathlib import Path
 
 import pytest
@@ -10,11 +9,8 @@ ROOT = Path(__file__).resolve().parents[2]
 
 
 @pytest.fixture(scope="module")
-def bench():
-    spec = importlib.util.spec_from_file_location("bo_refit", ROOT / "benchmarks" / "bo_refit.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+def bench(load_benchmark):
+    return load_benchmark("bo_refit")
 
 
 def test_tiny_replay_writes_the_table(bench, tmp_path):

@@ -1,7 +1,6 @@
 """benchmarks/bo_share.py: the medians and the per-iteration BO share it reports, and its flags (the measurement
 itself, a HalfCheetah run at the paper's batch, runs only in the benchmark)."""
 
-import importlib.util
 from pathlib import Path
 
 import pytest
@@ -10,11 +9,8 @@ ROOT = Path(__file__).resolve().parents[2]
 
 
 @pytest.fixture(scope="module")
-def bench():
-    spec = importlib.util.spec_from_file_location("bo_share", ROOT / "benchmarks" / "bo_share.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+def bench(load_benchmark):
+    return load_benchmark("bo_share")
 
 
 def _row(i, fit, acq, it):

@@ -1,7 +1,6 @@
 """benchmarks/scaling.py: the schedule, the growth factor, the per-run costs read from committed runs, the
 estimate's arithmetic and the page (the measured parts themselves run only in the benchmark)."""
 
-import importlib.util
 import itertools
 import json
 import random
@@ -14,11 +13,8 @@ ROOT = Path(__file__).resolve().parents[2]
 
 
 @pytest.fixture(scope="module")
-def bench():
-    spec = importlib.util.spec_from_file_location("scaling", ROOT / "benchmarks" / "scaling.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+def bench(load_benchmark):
+    return load_benchmark("scaling")
 
 
 def _optimal_makespan(costs, slots):
