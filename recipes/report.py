@@ -8,7 +8,8 @@ Reads every run folder under ``root`` (any folder with ``summary.json``: the lay
 those of ``--env`` (needed when the folder holds several tasks), and writes into ``--out``
 (default: ``root``) ``table.md``, ``results.json``, ``learning_curves.png``, ``psi_mean.png``
 (and ``velocities.png`` for the MuJoCo SRE tasks) and ``README.md``, which includes an
-``about.md`` of ``--out`` and the commands of its ``command.txt``. Unfinished runs (a
+``about.md`` of ``--out`` and the commands of its ``command.txt``; a ``compare.txt`` there (other
+folders, relative to ``--out``, one per line) adds a seed-for-seed table against each. Unfinished runs (a
 ``metrics.csv`` but no ``summary.json``) are listed as such.
 """
 
@@ -25,13 +26,14 @@ sys.path.insert(0, str(ROOT / "recipes"))
 
 from torchrl_fpo.envs import make_base_env  # noqa: E402
 from torchrl_fpo.reporting import (  # noqa: E402
-    experiment_readme, format_markdown, label_variants, load_runs, per_theta_markdown, plot_learning_curves, plot_psi_mean,
+    experiment_readme, format_markdown, label_variants, load_runs, paired_comparison_markdown, per_theta_markdown,
+    plot_learning_curves, plot_psi_mean,
     plot_velocity_histograms, results_table, unfinished_runs,
 )
 from torchrl_fpo.variables import BetaVariable  # noqa: E402
 from train import import_task_modules  # noqa: E402  (recipes/train.py)
 
-__all__ = ["write_report", "PAPER"]
+__all__ = ["write_report", "compared_folders", "PAPER"]
 
 PAPER_CLIFF = {  # the paper's Table 2: Q1 / median / Q3 over 10 seeds
     "fpo_ucb_s": "427.1 / 441.5 / 450.0", "fpo_ucb_a": "335.2 / 432.6 / 440.4",
@@ -82,9 +84,25 @@ def _plot_psi(env: str, runs: list[dict], path: Path) -> None:
                   "median and quartiles over seeds", label=label, smooth=PSI_SMOOTH)
 
 
+def compared_folders(out: Path) -> list[str]:
+    """The folders ``out/compare.txt`` names (one per line, relative to ``out``), whose runs the report sets beside
+    this folder's seed for seed."""
+    path = Path(out) / "compare.txt"
+    if not path.exists():
+        return []
+    folders = [line.strip() for line in path.read_text().splitlines() if line.strip()]
+    for f in folders:
+        if not (Path(out) / f).is_dir():
+            raise ValueError(f"{path} names {f!r}, which is not a folder (relative to {out})")
+    return folders
+
+
 def write_report(out: Path, env: str, *, title: str | None = None, runs_root: Path | None = None,
                  sweep_wall_s: float | None = None) -> str:
-    """Writes the report of the runs of ``env`` under ``runs_root`` (default ``out``) into ``out``; returns the table."""
+    """Writes the report of the runs of ``env`` under ``runs_root`` (default ``out``) into ``out``; returns the table.
+
+    A ``compare.txt`` in ``out`` (folders relative to ``out``, one per line) adds, for each, a seed-for-seed
+    table of the methods both folders hold (:func:`~torchrl_fpo.reporting.paired_comparison_markdown`)."""
     out, runs_root = Path(out), Path(runs_root if runs_root is not None else out)
     runs = label_variants([r for r in load_runs(runs_root) if r["env"] == env])  # settings apart, never pooled
     table = results_table(runs)
@@ -92,6 +110,12 @@ def write_report(out: Path, env: str, *, title: str | None = None, runs_root: Pa
     per_theta = per_theta_markdown(runs)  # discrete θ: the final return, episode length, velocity per θ value
     if per_theta:
         md += "\n\nMedian over seeds of the final policy's per-θ diagnostics:\n\n" + per_theta
+    for folder in compared_folders(out):
+        other = label_variants([r for r in load_runs(out / folder) if r["env"] == env])
+        cmp_md = paired_comparison_markdown(runs, other, "this folder", f"`{folder}`")
+        if cmp_md:
+            md += (f"\n\nFinal J seed for seed against the runs of [`{folder}`]({folder}/README.md) (its page gives "
+                   f"their settings and provenance):\n\n" + cmp_md)
     out.mkdir(parents=True, exist_ok=True)
     (out / "table.md").write_text(md + "\n")
     (out / "results.json").write_text(json.dumps({"table": table, "sweep_wall_s": sweep_wall_s,

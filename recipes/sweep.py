@@ -81,6 +81,9 @@ def main(argv=None):
     p.add_argument("--extra", nargs="*", default=[], help="more Hydra overrides for every run")
     p.add_argument("--title", default=None, help="the heading of the folder's generated README.md (an about.md "
                    "in --out, if any, is included under it)")
+    p.add_argument("--compare-with", nargs="+", default=None, metavar="FOLDER",
+                   help="other experiment folders whose runs the page sets beside these, seed for seed (written to "
+                        "--out's compare.txt, relative to --out, so --report-only keeps them)")
     args = p.parse_args(argv)
     config_dir = ROOT / "recipes" / "config"
     envs = sorted(f.stem for f in (config_dir / "env").glob("*.yaml"))
@@ -96,6 +99,12 @@ def main(argv=None):
         p.error(f"--jobs must be >= 1 (runs at a time), got {args.jobs}")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
+    if args.compare_with is not None:
+        missing = [f for f in args.compare_with if not Path(f).is_dir()]
+        if missing:
+            p.error(f"--compare-with must name experiment folders, got {missing} (not folders)")
+        (out / "compare.txt").write_text("".join(os.path.relpath(Path(f).resolve(), out.resolve()) + "\n"
+                                                 for f in args.compare_with))
 
     def overrides_of(method, seed):
         run_dir = out / "runs" / method / f"seed{seed}"

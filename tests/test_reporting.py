@@ -139,3 +139,22 @@ def test_runs_of_other_settings_are_labelled_apart_and_set_aside_folders_skipped
     write(tmp_path / "runs" / "copy", 1, 0.02, 11.0)
     with pytest.raises(ValueError, match=r"two runs of naive\[max_kl=0.02\] with seed 1"):
         label_variants(load_runs(tmp_path))
+
+
+def test_paired_comparison_seed_for_seed():
+    from torchrl_fpo.reporting import paired_comparison_markdown
+
+    def run(method, seed, j):
+        return {"method": method, "seed": seed, "final_J": j, "path": f"{method}/{seed}"}
+
+    ours = [run("naive", 0, 300.0), run("naive", 1, 200.0), run("naive", 2, 100.0), run("fpo", 0, 470.0)]
+    ref = [run("naive", 0, 280.0), run("naive", 1, 290.0), run("random", 0, 1.0)]
+    md = paired_comparison_markdown(ours, ref, "new", "old")
+    rows = [line for line in md.splitlines() if line.startswith("| naive")]
+    # shared seeds 0, 1: medians 250 and 285, differences +20 and -90 -> median -35
+    assert rows == ["| naive | 2 | 250.0 | 285.0 | -35.0 | 0: 300.0 / 280.0; 1: 200.0 / 290.0 |"]
+    assert "fpo" not in md.split("Not compared")[0]
+    assert "naive seed 2 (new)" in md and "fpo seed 0 (new)" in md and "random seed 0 (old)" in md
+    assert paired_comparison_markdown(ours, [run("random", 0, 1.0)], "new", "old") == ""
+    with pytest.raises(ValueError, match="two runs of naive seed 0"):
+        paired_comparison_markdown(ours + [run("naive", 0, 1.0)], ref, "new", "old")

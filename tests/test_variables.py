@@ -54,6 +54,16 @@ def test_sample_is_seeded_and_leaves_global_rng_alone():
     assert stats.kstest(a.squeeze(-1).numpy(), stats.beta(0.5, 0.5).cdf).pvalue > 0.01
 
 
+def test_sample_draws_from_the_cpu_generator_seeded_by_the_given_one():
+    # computed another way: the seed drawn from a copy of the generator, the draw made on the global RNG
+    v = BetaVariable()
+    gen = torch.Generator().manual_seed(11)
+    seed = int(torch.randint(0, 2**62, (1,), generator=torch.Generator().manual_seed(11)))
+    torch.manual_seed(seed)
+    expected = v.proposal([2.0, 1.0]).sample((50,)).to(torch.float32).unsqueeze(-1)
+    assert torch.equal(v.sample([2.0, 1.0], (50,), generator=gen), expected)
+
+
 def test_discrete_binary():
     v = DiscreteVariable([2.0, 4.0], [0.98, 0.02])
     assert v.is_discrete and v.psi_dim == 1 and v.rare_index == 1

@@ -125,6 +125,45 @@ def format_markdown(table: list[dict], paper: dict[str, str] | None = None) -> s
     return "\n".join(lines)
 
 
+def paired_comparison_markdown(runs: Iterable[dict], reference: Iterable[dict], name: str, reference_name: str,
+                               key: str = "final_J") -> str:
+    """A table of each method that both sets of runs hold, seed for seed: the seeds they share, ``key`` of each
+    run of ``runs`` beside the same method and seed of ``reference``, the median of each over the shared seeds and
+    the median of the per-seed differences (``runs`` minus ``reference``). Methods or seeds that only one set holds
+    are left out of the table and named under it. Empty if no method and seed is shared.
+
+    Raises:
+        ValueError: if a set holds two runs of one method and seed (label them apart first, see
+            :func:`label_variants`).
+    """
+    def index(rs, what):
+        out: dict[tuple, dict] = {}
+        for r in rs:
+            k = (r["method"], r["seed"])
+            if k in out:
+                raise ValueError(f"{what} holds two runs of {k[0]} seed {k[1]}: {out[k]['path']} and {r['path']}")
+            out[k] = r
+        return out
+
+    a, b = index(runs, name), index(reference, reference_name)
+    shared = sorted(set(a) & set(b))
+    if not shared:
+        return ""
+    lines = [f"| method | seeds | {name}: median | {reference_name}: median | median of the differences | "
+             f"per seed ({name} / {reference_name}) |", "|---|---|---|---|---|---|"]
+    for method in sorted({m for m, _ in shared}):
+        seeds = [s for m, s in shared if m == method]
+        x = np.array([a[(method, s)][key] for s in seeds], dtype=float)
+        y = np.array([b[(method, s)][key] for s in seeds], dtype=float)
+        pairs = "; ".join(f"{s}: {u:.1f} / {v:.1f}" for s, u, v in zip(seeds, x, y))
+        lines.append(f"| {method} | {len(seeds)} | {np.median(x):.1f} | {np.median(y):.1f} | "
+                     f"{np.median(x - y):+.1f} | {pairs} |")
+    alone = [(m, s, name) for m, s in sorted(set(a) - set(b))] + [(m, s, reference_name) for m, s in sorted(set(b) - set(a))]
+    if alone:
+        lines += ["", "Not compared (in one set only): " + "; ".join(f"{m} seed {s} ({w})" for m, s, w in alone) + "."]
+    return "\n".join(lines)
+
+
 _PER_THETA = (("R", "return"), ("len", "episode length"), ("v", "forward velocity"),
               ("events", "rare-event steps per episode"))
 

@@ -127,7 +127,10 @@ class EnvVariable(abc.ABC):
             shape: The batch shape; the result has shape ``[*shape, 1]``.
             generator: Source of randomness. torch.distributions do not accept
                 generators, so a seed is drawn from it and the draw is made in a
-                forked RNG state: the global RNG is untouched.
+                forked state of the CPU generator: the global RNG is untouched
+                (only the CPU generator is seeded, not the accelerators' lazily
+                seeded ones, which ``torch.manual_seed`` would change for good
+                and which cost ~0.1 ms per call to queue).
 
         Returns:
             A ``[*shape, 1]`` float32 tensor.
@@ -138,7 +141,7 @@ class EnvVariable(abc.ABC):
             return dist.sample(shape).to(torch.float32).unsqueeze(-1)
         seed = int(torch.randint(0, 2**62, (1,), generator=generator))
         with torch.random.fork_rng(devices=[]):
-            torch.manual_seed(seed)
+            torch.default_generator.manual_seed(seed)
             theta = dist.sample(shape)
         return theta.to(torch.float32).unsqueeze(-1)
 

@@ -1,5 +1,6 @@
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -13,7 +14,7 @@ sys.path.insert(0, str(ROOT / "recipes"))
 import sweep  # noqa: E402
 
 
-def test_sweep_runs_reports_and_resumes(tmp_path, capsys):
+def test_sweep_runs_reports_and_resumes(tmp_path, tmp_path_factory, capsys):
     args = ["--env", "cliff_walker", "--methods", "naive", "random", "--seeds", "0", "--iterations", "1",
             "--batch-size", "300", "--jobs", "2", "--out", str(tmp_path),
             "--extra", "num_envs=1", "env.horizon=60", "eval.max_nodes=15", "final_eval.rollouts_per_node=2",
@@ -32,6 +33,20 @@ def test_sweep_runs_reports_and_resumes(tmp_path, capsys):
     capsys.readouterr()
     sweep.main(args)  # everything is there: nothing reruns
     assert capsys.readouterr().out.count("skip ") == 2
+    # a page set beside another folder's runs, seed for seed (the same runs copied: differences zero)
+    other = tmp_path_factory.mktemp("other")
+    shutil.copytree(tmp_path / "runs", other / "runs")
+    sweep.main(["--env", "cliff_walker", "--report-only", "--out", str(other), "--compare-with", str(tmp_path)])
+    rel = os.path.relpath(tmp_path, other)
+    assert (other / "compare.txt").read_text() == rel + "\n"
+    page = (other / "README.md").read_text()
+    assert f"against the runs of [`{rel}`]({rel}/README.md)" in page
+    assert page.count("| +0.0 |") == 2  # naive and random, seed 0 each
+    sweep.main(["--env", "cliff_walker", "--report-only", "--out", str(other)])  # compare.txt kept
+    assert (other / "README.md").read_text() == page
+    with pytest.raises(SystemExit):
+        sweep.main(["--env", "cliff_walker", "--report-only", "--out", str(other), "--compare-with", str(other / "no")])
+    assert "--compare-with must name experiment folders" in capsys.readouterr().err
 
 
 def test_sweep_on_a_discrete_mujoco_task(tmp_path):

@@ -194,7 +194,7 @@ class ALOQ:
         acq = MarginalExpectedImprovement(self.model, nodes_unit, self.weights, float(best.max()))
         bounds = torch.stack([torch.zeros(self.dim), torch.ones(self.dim)]).to(torch.float64)
         with torch.random.fork_rng(devices=[]):
-            torch.manual_seed(int(torch.randint(0, 2**31 - 1, (1,), generator=self.generator)))
+            torch.default_generator.manual_seed(int(torch.randint(0, 2**31 - 1, (1,), generator=self.generator)))
             cand, _ = optimize_acqf(acq, bounds=bounds, q=1, num_restarts=self.num_restarts,
                                     raw_samples=self.raw_samples)
         x_unit = cand.reshape(-1).detach()
