@@ -190,7 +190,6 @@ def _row_states(env):
 def test_direct_stepper_equals_gymnasium_step_bit_for_bit(task, kwargs):
     """The direct stepper against each env's own gymnasium ``step``: same seeds, same actions, over
     episodes that end early (Ant's unhealthy and fragile terminations) and are reset; with threads too."""
-    theta = [0.0, 1.0, 0.0, 1.0] if isinstance(task, AntSRE) else [2.0, 4.0, 2.0, 4.0]
     make = lambda **kw: TransformedEnv(  # noqa: E731
         MujocoSREEnv(task, 4, horizon=40, seed=11, env_kwargs=kwargs, **kw),
         SampleEnvVariable(task.variable(), psi=[0.5], seed=3))
