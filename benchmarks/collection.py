@@ -24,7 +24,13 @@ End to end (`--train-iterations` TRPO iterations at batch 12,500 on HalfCheetah)
 ours (`FPOTrainer`, Naive, the half_cheetah_sre config: 25 rows, one process; steps/s of the TRPO batches
 over collection + update, and over the whole iteration with the J estimate)
 beside sb3-contrib's TRPO (one env, the same (100, 100) networks, n_steps
-12,500) when the `bench` extra is installed (`pip install -e '.[bench]'`).
+12,500) and tianshou's TRPO (the settings of its MuJoCo example, 16 envs in one process, 12,500 steps
+per update) when the `bench` extra is installed (`pip install -e '.[bench]'`); `--repeats` rounds,
+the median of each.
+
+The share of ours-1's time spent in the physics (timed inside it, on the states its policy visits)
+bounds how close to the bare physics this collection can come: the rest is per collector step
+(TorchRL's rollout, the policy module, the batch's tensors).
 Writes ``<out>.md`` and ``<out>.json`` (default ``benchmarks/results/collection``).
 """
 
@@ -114,6 +120,53 @@ def torchrl_collector(env_id: str, actor, steps: int) -> float:
     return rate
 
 
+class _PhysicsClock:
+    """Stands in for the ``mujoco`` module inside the direct steppers and adds up the seconds their
+    ``mj_step`` / ``mj_rnePostConstraint`` calls take (one process, one thread)."""
+
+    def __init__(self, mujoco):
+        self._mujoco, self.seconds = mujoco, 0.0
+
+    def __getattr__(self, name):
+        return getattr(self._mujoco, name)
+
+    def mj_step(self, m, d, nstep=1):
+        t = time.perf_counter()
+        self._mujoco.mj_step(m, d, nstep=nstep)
+        self.seconds += time.perf_counter() - t
+
+    def mj_rnePostConstraint(self, m, d):
+        t = time.perf_counter()
+        self._mujoco.mj_rnePostConstraint(m, d)
+        self.seconds += time.perf_counter() - t
+
+
+def physics_share(task: str, rows: int, steps: int, actor_sd) -> dict:
+    """ours-1 with the physics calls inside it timed: the share of the collection's time spent in MuJoCo on
+    the states the policy visits, the steps/s of that physics alone, and the seconds per collector step
+    (one step of all rows) spent outside it: the bound on how close to the physics this collection can come."""
+    from torchrl_fpo.envs.mujoco import steppers
+
+    clock = _PhysicsClock(steppers.mujoco)
+    steppers.mujoco = clock
+    try:
+        env, _ = make_env(task, rows, seed=0, num_workers=1, num_threads=1, num_processes=1)
+        actor = make_actor(env, hidden=(100, 100), activation="relu")
+        actor.load_state_dict(actor_sd)
+        col = EpisodeBatchCollector(env, actor, batch_size=rows * 500, horizon=500)
+        col.collect()  # warm-up
+        clock.seconds, n = 0.0, 0
+        t = time.perf_counter()
+        while n < steps:
+            n += col.collect().shape[0]
+        elapsed = time.perf_counter() - t
+        col.shutdown()
+        env.close()
+    finally:
+        steppers.mujoco = clock._mujoco
+    return {"share": clock.seconds / elapsed, "physics_steps_per_s": n / clock.seconds, "steps_per_s": n / elapsed}
+
+
 def ours(task: str, rows: int, workers: int, steps: int, actor_sd, threads: int = 1, processes: int = 1) -> float:
     env, _ = make_env(task, rows, seed=0, num_workers=workers, num_threads=threads, num_processes=processes)
     actor = make_actor(env, hidden=(100, 100), activation="relu")
@@ -166,6 +219,66 @@ def train_sb3(iterations: int) -> float | None:
     return iterations * 12_500 / (time.perf_counter() - t)
 
 
+def train_tianshou(iterations: int) -> dict | None:
+    """tianshou's TRPO with the settings of its MuJoCo example (``examples/mujoco/mujoco_trpo.py``: 64 × 64 tanh
+    networks, orthogonal initialisation, initial log-std −0.5, 16 training envs with observation normalisation,
+    GAE λ 0.95, 20 critic steps per batch, advantage normalisation, return scaling), all envs in one process
+    (``DummyVectorEnv``), at our batch: 12,500 steps per update, the horizon 500. Times collection + update
+    over ``iterations`` batches (its trainer, no test episodes). ``None`` if tianshou is not installed."""
+    try:
+        from tianshou.algorithm import TRPO
+        from tianshou.algorithm.modelfree.reinforce import ProbabilisticActorPolicy
+        from tianshou.algorithm.optim import AdamOptimizerFactory
+        from tianshou.data import Collector, CollectStats, VectorReplayBuffer
+        from tianshou.env import DummyVectorEnv, VectorEnvNormObs
+        from tianshou.trainer import OnPolicyTrainerParams
+        from tianshou.utils.net.common import Net
+        from tianshou.utils.net.continuous import ContinuousActorProbabilistic, ContinuousCritic
+    except ImportError:
+        return None
+    from torch.distributions import Independent, Normal
+
+    num_envs, batch = 16, 12_500
+    make = lambda: gym.make("HalfCheetah-v5", max_episode_steps=500)  # noqa: E731
+    envs = VectorEnvNormObs(DummyVectorEnv([make for _ in range(num_envs)]))
+    envs.seed(0)
+    torch.manual_seed(0)
+    probe = make()
+    obs_shape, act_shape = probe.observation_space.shape, probe.action_space.shape
+    actor = ContinuousActorProbabilistic(
+        preprocess_net=Net(state_shape=obs_shape, hidden_sizes=[64, 64], activation=torch.nn.Tanh),
+        action_shape=act_shape, unbounded=True)
+    critic = ContinuousCritic(preprocess_net=Net(state_shape=obs_shape, hidden_sizes=[64, 64],
+                                                 activation=torch.nn.Tanh))
+    torch.nn.init.constant_(actor.sigma_param, -0.5)
+    for m in list(actor.modules()) + list(critic.modules()):
+        if isinstance(m, torch.nn.Linear):
+            torch.nn.init.orthogonal_(m.weight, gain=np.sqrt(2))
+            torch.nn.init.zeros_(m.bias)
+    for m in actor.mu.modules():
+        if isinstance(m, torch.nn.Linear):
+            torch.nn.init.zeros_(m.bias)
+            m.weight.data.copy_(0.01 * m.weight.data)
+    policy = ProbabilisticActorPolicy(actor=actor, dist_fn=lambda ls: Independent(Normal(*ls), 1), action_scaling=True,
+                                      action_bound_method="clip", action_space=probe.action_space)
+    algorithm = TRPO(policy=policy, critic=critic, optim=AdamOptimizerFactory(lr=1e-3), gamma=0.99, gae_lambda=0.95,
+                     return_scaling=True, advantage_normalization=True, optim_critic_iters=20, max_kl=0.01,
+                     backtrack_coeff=0.8, max_backtracks=10)
+    per_env = -(-batch // num_envs) + 1
+    collector = Collector[CollectStats](algorithm, envs, VectorReplayBuffer(per_env * num_envs, num_envs),
+                                        exploration_noise=True)
+    params = OnPolicyTrainerParams(training_collector=collector, test_collector=None, max_epochs=1,
+                                   epoch_num_steps=iterations * batch, collection_step_num_env_steps=batch,
+                                   batch_size=None, update_step_num_repetitions=1, verbose=False, show_progress=False,
+                                   test_in_training=False)
+    t = time.perf_counter()
+    algorithm.run_training(params)
+    elapsed = time.perf_counter() - t
+    steps = int(collector.collect_step)
+    envs.close()
+    return {"steps_per_s": steps / elapsed, "steps": steps, "num_envs": num_envs}
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--envs", nargs="+", default=list(TASKS))
@@ -191,6 +304,7 @@ def main(argv=None):
                     "raw": lambda: raw(env_id, actor, args.steps),
                     "torchrl": lambda: torchrl_collector(env_id, actor, args.steps),
                     "ours-1": lambda: ours(task, args.rows, 1, args.steps, sd),
+                    "share": lambda: physics_share(task, args.rows, args.steps, sd),
                     "ours-2t": lambda: ours(task, args.rows, 1, args.steps, sd, threads=2),
                     "ours-2p": lambda: ours(task, args.rows, 1, args.steps, sd, processes=2),
                     "ours-2": lambda: ours(task, args.rows, 2, args.steps, sd)}
@@ -199,7 +313,11 @@ def main(argv=None):
         for _ in range(args.repeats):
             for k, f in variants.items():
                 runs[k].append(f())
-        r = {"env": env_id, **{k: float(np.median(v)) for k, v in runs.items()}, "runs": runs}
+        shares = runs.pop("share")
+        r = {"env": env_id, **{k: float(np.median(v)) for k, v in runs.items()}, "runs": runs,
+             "physics_share": float(np.median([x["share"] for x in shares])),
+             "physics_in_ours_steps_per_s": float(np.median([x["physics_steps_per_s"] for x in shares])),
+             "share_runs": shares}
         r["best_ours"] = max(r["ours-1"], r["ours-2"], r["ours-2t"], r["ours-2p"])
         results.append(r)
         print(r, flush=True)
@@ -211,27 +329,49 @@ def main(argv=None):
         lines.append(f"| {r['env']} | {r['raw']:.0f} | {r['torchrl']:.0f} | {r['ours-1']:.0f} | {r['ours-2t']:.0f} | "
                      f"{r['ours-2p']:.0f} | {r['ours-2']:.0f} | {best / r['torchrl']:.2f} | {best / r['raw']:.2f} |")
     lines += ["", "| env | physics alone, 1 thread (steps/s) | physics alone, 2 threads | 2 threads / 1 | "
-              "1-thread physics / TorchRL Collector | best ours / 1-thread physics |", "|---|---|---|---|---|---|"]
+              "1-thread physics / TorchRL Collector | best ours / 1-thread physics | physics inside ours-1: share of "
+              "its time | physics inside ours-1 (steps/s) |", "|---|---|---|---|---|---|---|---|"]
     for r in results:
         best = r["best_ours"]
         lines.append(f"| {r['env']} | {r['physics']:.0f} | {r['physics-2t']:.0f} | {r['physics-2t'] / r['physics']:.2f} | "
-                     f"{r['physics'] / r['torchrl']:.2f} | {best / r['physics']:.2f} |")
+                     f"{r['physics'] / r['torchrl']:.2f} | {best / r['physics']:.2f} | {r['physics_share']:.2f} | "
+                     f"{r['physics_in_ours_steps_per_s']:.0f} |")
     end_to_end = {}
     if args.train_iterations > 0:
-        end_to_end = train_ours(args.train_iterations)
-        end_to_end["sb3_contrib_trpo_steps_per_s"] = train_sb3(args.train_iterations)
-        print(end_to_end, flush=True)
-        sb3 = end_to_end["sb3_contrib_trpo_steps_per_s"]
-        lines += ["", "| end to end, HalfCheetah, batch 12,500 | steps/s | ratio to sb3-contrib TRPO |", "|---|---|---|"]
+        rounds = []
+        for _ in range(args.repeats):  # round robin, as above
+            r = train_ours(args.train_iterations)
+            r["sb3_contrib_trpo_steps_per_s"] = train_sb3(args.train_iterations)
+            ts = train_tianshou(args.train_iterations)
+            r["tianshou_trpo_steps_per_s"] = ts["steps_per_s"] if ts else None
+            rounds.append(r)
+            print(r, flush=True)
+        keys = ("ours_train_steps_per_s", "ours_with_eval_steps_per_s", "sb3_contrib_trpo_steps_per_s",
+                "tianshou_trpo_steps_per_s")
+        end_to_end = {k: (float(np.median([r[k] for r in rounds])) if rounds[0][k] is not None else None) for k in keys}
+        end_to_end.update(num_envs=rounds[0]["num_envs"], rounds=rounds)
+        refs = {k: end_to_end[k] for k in ("sb3_contrib_trpo_steps_per_s", "tianshou_trpo_steps_per_s") if end_to_end[k]}
+        faster = max(refs.values()) if refs else None
+        lines += ["", "| end to end, HalfCheetah, batch 12,500 | steps/s | ratio to sb3-contrib TRPO | ratio to "
+                  "tianshou TRPO | ratio to the faster of the two |", "|---|---|---|---|---|"]
+
+        def ratio(x, ref):
+            return f"{x / ref:.2f}" if ref else "–"
+
+        sb3, ts = end_to_end["sb3_contrib_trpo_steps_per_s"], end_to_end["tianshou_trpo_steps_per_s"]
         for key, label in (("ours_train_steps_per_s", "ours: collection + TRPO update"),
-                           ("ours_with_eval_steps_per_s", "ours: the whole iteration, J estimate included")):
-            ratio = f"{end_to_end[key] / sb3:.2f}" if sb3 else "–"
-            lines.append(f"| {label} | {end_to_end[key]:.0f} | {ratio} |")
-        lines.append(f"| sb3-contrib TRPO (one env) | {sb3:.0f} | 1.00 |" if sb3 else
-                     "| sb3-contrib TRPO | not installed (`pip install -e '.[bench]'`) | – |")
+                           ("ours_with_eval_steps_per_s", "ours: the whole iteration, J estimate included"),
+                           ("sb3_contrib_trpo_steps_per_s", "sb3-contrib TRPO (one env, 100 × 100 networks)"),
+                           ("tianshou_trpo_steps_per_s", "tianshou TRPO (its MuJoCo example's settings, 16 envs in "
+                                                         "one process)")):
+            x = end_to_end[key]
+            lines.append(f"| {label} | {x:.0f} | {ratio(x, sb3)} | {ratio(x, ts)} | {ratio(x, faster)} |" if x else
+                         f"| {label} | not installed (`pip install -e '.[bench]'`) | – | – | – |")
     cmd = shlex.join(["python", "benchmarks/collection.py", *(argv if argv is not None else sys.argv[1:])])
     note = (f"\n{args.rows} rows for ours; each figure the median of {args.repeats} rounds over all variants, each "
-            f"measurement at least {args.steps} steps. Command: `{cmd}`\n")
+            f"measurement at least {args.steps} steps; end to end, {args.train_iterations} iterations per system "
+            f"per round. *Physics inside ours-1*: the seconds its `mj_step` / `mj_rnePostConstraint` calls take, "
+            f"timed inside the collection, over its wall time. Command: `{cmd}`\n")
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.with_suffix(".md").write_text("\n".join(lines) + "\n" + note)

@@ -335,7 +335,8 @@ class TRPOLoss(LossModule):
         Returns:
             A TensorDict with ``loss_critic_before`` and ``loss_critic`` (after).
         """
-        flat = tensordict.reshape(-1).detach()
+        # only what the critic reads and its target: each minibatch below indexes these keys, not the batch's all
+        flat = tensordict.select(*self.critic_network.in_keys, self.tensor_keys.value_target).reshape(-1).detach()
         target = flat.get(self.tensor_keys.value_target)
         with torch.no_grad():
             loss_before = self._critic_loss(flat, target)

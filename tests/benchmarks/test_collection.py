@@ -1,0 +1,27 @@
+"""benchmarks/collection.py: the physics clock inside the direct steppers (the measurement itself runs only in
+the benchmark)."""
+
+import pytest
+
+
+@pytest.fixture(scope="module")
+def bench(load_benchmark):
+    return load_benchmark("collection")
+
+
+def test_physics_share_times_the_physics_and_restores_the_module(bench):
+    import torch
+
+    from torchrl_fpo.envs import make_env
+    from torchrl_fpo.envs.mujoco import steppers
+    from torchrl_fpo.models import make_actor
+
+    before = steppers.mujoco
+    torch.manual_seed(0)
+    probe, _ = make_env("half_cheetah_sre", 1, seed=0)
+    sd = make_actor(probe, hidden=(100, 100), activation="relu").state_dict()
+    r = bench.physics_share("half_cheetah_sre", 2, 1000, sd)
+    assert steppers.mujoco is before
+    assert 0.0 < r["share"] < 1.0
+    # the physics alone is faster than the collection around it, by exactly the share
+    assert r["physics_steps_per_s"] * r["share"] == pytest.approx(r["steps_per_s"])
