@@ -12,8 +12,15 @@ run's iterations ``prefill + 1, ...``: each collects a batch, updates the policy
 GP on n points and proposes ψ. The figures are medians over those iterations of the metrics the trainer
 records (``bo_fit_s + bo_acq_s`` against the iteration's wall time).
 
-The same is done twice in one process, alternating: with the package's UCB, and with BoTorch's own
-``UpperConfidenceBound`` as the acquisition (one GP call per candidate point), everything else the same.
+The same is done for each of three variants in one process, one after the other:
+- ``default``: the task's configuration as it is (the package's UCB; ψ by the grid search, the GP's
+  hyperparameters re-optimised every 4th point);
+- ``multistart``: the same with BoTorch's multi-start L-BFGS-B search over ψ and a refit at every point
+  (``method.schedule.psi_search=multistart env.ucb_refit_every=1``, the settings before);
+- ``botorch``: as ``multistart``, with BoTorch's own ``UpperConfidenceBound`` as the acquisition (one GP
+  call per candidate point).
+The share is given as the mean over the iterations of ``bo_fit_s + bo_acq_s`` over the mean iteration
+(a refit every 4th iteration counts at its rate) and as the median of the per-iteration shares.
 Writes ``<out>.md`` and ``<out>.json``.
 """
 
@@ -46,12 +53,23 @@ def _botorch_ucb(model, kappa=2.0):
     return UpperConfidenceBound(model, beta=float(kappa) ** 2)
 
 
-def measure(data: dict, prefill: int, iterations: int, acquisition: str, seed: int) -> list[dict]:
+VARIANTS = {  # name -> (overrides, BoTorch's UCB as the acquisition)
+    "default": ([], False),
+    "multistart": (["method.schedule.psi_search=multistart", "env.ucb_refit_every=1"], False),
+    "botorch": (["method.schedule.psi_search=multistart", "env.ucb_refit_every=1"], True),
+}
+LABELS = {"default": "ours, the task's settings (grid search over ψ, refit every 4th point)",
+          "multistart": "ours, multi-start search, refit at every point",
+          "botorch": "BoTorch's `UpperConfidenceBound`, multi-start, refit at every point"}
+
+
+def measure(data: dict, prefill: int, iterations: int, variant: str, seed: int) -> list[dict]:
     from train import build  # recipes/train.py
 
+    overrides, botorch_ucb = VARIANTS[variant]
     with initialize_config_dir(config_dir=str(ROOT / "recipes" / "config"), version_base=None):
         cfg = compose("train", overrides=["env=half_cheetah_sre", "method=fpo_ucb_s", f"seed={seed}", "threads=1",
-                                          "progress=false"])
+                                          "progress=false", *overrides])
     built = build(cfg)
     trainer = built.trainer
     try:
@@ -63,7 +81,7 @@ def measure(data: dict, prefill: int, iterations: int, acquisition: str, seed: i
         schedule.load_state_dict(state)
         trainer.context = ScheduleContext(prefill, trainer.iterations, trainer.context.evaluation)
         original = surrogates.ucb
-        if acquisition == "botorch":
+        if botorch_ucb:
             surrogates.ucb = _botorch_ucb
         try:
             rows = [trainer.step() for _ in range(iterations)]
@@ -80,7 +98,9 @@ def measure(data: dict, prefill: int, iterations: int, acquisition: str, seed: i
 def summarise(rows: list[dict]) -> dict:
     med = {k: statistics.median(r[k] for r in rows) for k in (*PARTS, "iteration_s")}
     shares = [(r["bo_fit_s"] + r["bo_acq_s"]) / r["iteration_s"] for r in rows]
+    mean = {k: statistics.fmean(r[k] for r in rows) for k in (*PARTS, "iteration_s")}
     return {**med, "bo_s": med["bo_fit_s"] + med["bo_acq_s"], "bo_share": statistics.median(shares),
+            "mean": mean, "bo_share_mean": (mean["bo_fit_s"] + mean["bo_acq_s"]) / mean["iteration_s"],
             "bo_points": [int(rows[0]["bo_points"]), int(rows[-1]["bo_points"])], "iterations": len(rows),
             "first_iteration": int(rows[0]["iteration"])}
 
@@ -94,13 +114,17 @@ def to_markdown(res: dict, command: str, prov: dict, load: tuple[float, float]) 
              f"{load[1]:.1f} at the end.", "",
              f"FPO-UCB(S), 12,500 steps over 25 rows per iteration, the GP pre-filled with {res['prefill']} points of "
              f"a recorded run ({res['source']}); medians over the run's iterations "
-             f"{res['ours']['first_iteration']}–{res['ours']['first_iteration'] + res['ours']['iterations'] - 1}.", "",
-             "| acquisition | collect (s) | update (s) | J estimate (s) | GP refit (s) | proposal (s) | iteration (s) "
-             "| BO step / iteration |", "|---|---|---|---|---|---|---|---|"]
-    for key, name in (("ours", "ours (`bo.proposal.ucb`)"), ("botorch", "BoTorch's `UpperConfidenceBound`")):
-        s = res[key]
-        lines.append(f"| {name} | {s['collect_s']:.2f} | {s['update_s']:.2f} | {s['eval_s']:.2f} | "
-                     f"{s['bo_fit_s']:.3f} | {s['bo_acq_s']:.3f} | {s['iteration_s']:.2f} | {100 * s['bo_share']:.1f} % |")
+             f"{res['default']['first_iteration']}–"
+             f"{res['default']['first_iteration'] + res['default']['iterations'] - 1}: means per iteration (the GP "
+             "refit of a run that refits every 4th point counts at that rate), and the median of the per-iteration "
+             "shares.", "",
+             "| variant | collect (s) | update (s) | J estimate (s) | GP refit (s) | proposal (s) | iteration (s) "
+             "| BO step / iteration (mean) | per-iteration share (median) |", "|---|---|---|---|---|---|---|---|---|"]
+    for key in VARIANTS:
+        s, m = res[key], res[key]["mean"]
+        lines.append(f"| {LABELS[key]} | {m['collect_s']:.2f} | {m['update_s']:.2f} | {m['eval_s']:.2f} | "
+                     f"{m['bo_fit_s']:.3f} | {m['bo_acq_s']:.3f} | {m['iteration_s']:.2f} | "
+                     f"{100 * s['bo_share_mean']:.1f} % | {100 * s['bo_share']:.1f} % |")
     return "\n".join(lines) + "\n"
 
 
@@ -108,7 +132,8 @@ def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--data", type=Path, default=ROOT / "tests" / "data" / "bo_half_cheetah_sre.pt")
     p.add_argument("--prefill", type=int, default=900)
-    p.add_argument("--iterations", type=int, default=15)
+    p.add_argument("--iterations", type=int, default=17, help="iterations per variant (the first, the run's "
+                   "start, is not counted)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "bo_share"),
                    help="output prefix (writes <out>.md and <out>.json)")
@@ -121,7 +146,7 @@ def main(argv=None):
     torch.set_num_threads(1)
     load0 = os.getloadavg()[0]
     res = {"prefill": args.prefill, "source": data["source"]}
-    for key in ("ours", "botorch"):
+    for key in VARIANTS:
         rows = measure(data, args.prefill, args.iterations, key, args.seed)
         res[key] = summarise(rows)
         res[f"{key}_rows"] = [{k: r[k] for k in (*PARTS, "iteration_s", "iteration", "bo_points")} for r in rows]

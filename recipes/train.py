@@ -100,7 +100,10 @@ class MetricsFile:
 RESUME_NEUTRAL_KEYS = {"progress", "threads", "output_dir", "resume", "checkpoint_every", "iterations",
                        "env.iterations", "env.options.num_threads", "env.options.num_processes",
                        "env.options.row_backend", "logger.backend", "logger.wandb_kwargs.project",
-                       "logger.wandb_kwargs.mode"}
+                       "logger.wandb_kwargs.mode",
+                       # per-task defaults read only through method.schedule.psi_search and the UCB surrogate's
+                       # refit_every, which are compared themselves (a baseline's run does not depend on them)
+                       "env.ucb_refit_every", "env.bo_psi_search"}
 LOGGERS = ("csv", "tensorboard", "wandb")
 # TRPO settings read by build() itself; the rest of the `trpo` group goes to TRPOLoss.
 TRPO_BUILD_KEYS = ("init_log_std", "obs_norm", "obs_norm_clip", "critic_time")

@@ -116,6 +116,21 @@ def test_bo_schedule_refit_every():
     assert refits == [1.0, 0.0, 0.0, 1.0, 0.0, 0.0]
 
 
+def test_bo_schedule_grid_search_proposes_the_grid_searchs_psi():
+    from torchrl_fpo.bo.proposal import maximize_over_psi_on_grid
+
+    v = DiscreteVariable([2.0, 4.0], [0.98, 0.02])
+    s = BOSchedule(v, UCBSurrogate(), seed=0, raw_samples=64, psi_search="grid")
+    for i in range(5):
+        c = _ctx(i, 10, 0.1 * i, 0.0, seed=i)
+        psi = s.propose(c)
+        if i > 0:  # the first ψ is the seeded uniform draw
+            ref, value = maximize_over_psi_on_grid(s.surrogate.acquisition(), s.layout, v.psi_bounds,
+                                                   s._context_vector(c), points=64)
+            assert torch.equal(psi, ref) and s.diagnostics()["bo_acq_value"] == value
+        s.observe(psi, c, float((psi.item() - 0.3) ** 2))
+
+
 def test_bo_schedule_ucb_fit_window(monkeypatch):
     import torchrl_fpo.bo.surrogates as surrogates_mod
 
@@ -157,6 +172,12 @@ def test_bo_schedule_bad_arguments():
         BOSchedule(v, num_restarts=0)
     with pytest.raises(ValueError, match="simplex"):
         BOSchedule(DiscreteVariable([0.0, 1.0, 2.0], [0.5, 0.3, 0.2]))
+    with pytest.raises(ValueError, match="psi_search must be one of"):
+        BOSchedule(v, psi_search="dense")
+    with pytest.raises(ValueError, match="psi_search='grid' needs a one-dimensional psi"):
+        BOSchedule(v, psi_search="grid")  # the Beta's ψ is two-dimensional
+    with pytest.raises(ValueError, match="raw_samples .* must be >= 2"):
+        BOSchedule(DiscreteVariable([2.0, 4.0], [0.98, 0.02]), psi_search="grid", raw_samples=1)
     s = BOSchedule(v)
     with pytest.raises(ValueError, match="evaluation"):
         s.propose(ScheduleContext(0, 1))

@@ -27,7 +27,7 @@ from typing import Any, Mapping
 from torchrl.checkpoint import Checkpoint, GlobalRNGState, StateDictCheckpointAdapter
 
 __all__ = ["RunCheckpointer", "RunLock", "RunLockedError", "config_differences", "flatten_config", "upgrade_config",
-           "CONFIG_MOVES", "CONFIG_ADDED", "provenance",
+           "CONFIG_MOVES", "CONFIG_ADDED", "CONFIG_ADDED_BO", "provenance",
            "read_json_lines", "load_policy", "PREFIX"]
 
 PREFIX = "checkpoint"
@@ -188,6 +188,10 @@ CONFIG_ADDED = {
     "trpo.critic_time": False,
     "logger.backend": "csv",
 }
+# Options of the BO schedule added later (only a BOSchedule config has them).
+CONFIG_ADDED_BO = {
+    "method.schedule.psi_search": "multistart",
+}
 
 
 # BOSchedule's options before its surrogates (UCBSurrogate / FITBOSurrogate) became objects of their own:
@@ -247,6 +251,9 @@ def upgrade_config(config: Mapping[str, Any]) -> dict[str, Any]:
         moved[key] = v
     for key, v in CONFIG_ADDED.items():
         moved.setdefault(key, v)
+    if moved.get("method.schedule._target_") == "torchrl_fpo.schedules.BOSchedule":
+        for key, v in CONFIG_ADDED_BO.items():
+            moved.setdefault(key, v)
     return unflatten_config(moved)
 
 

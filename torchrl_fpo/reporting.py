@@ -36,9 +36,11 @@ def load_runs(root: str | Path) -> list[dict]:
 
 
 # Config keys that differ between the seeds of one setting without making it another setting.
-# (env.ucb_fit_max_points acts only through the UCB surrogate's fit_max_points, which is compared.)
+# (env.ucb_fit_max_points, env.ucb_refit_every and env.bo_psi_search act only through the UCB surrogate's
+# fit_max_points and refit_every and the BO schedule's psi_search, which are compared.)
 _NEUTRAL = {"seed", "output_dir", "progress", "threads", "resume", "checkpoint_every", "env.options.num_threads",
-            "env.options.num_processes", "env.options.row_backend", "env.ucb_fit_max_points"}
+            "env.options.num_processes", "env.options.row_backend", "env.ucb_fit_max_points", "env.ucb_refit_every",
+            "env.bo_psi_search"}
 
 
 def label_variants(runs: list[dict]) -> list[dict]:

@@ -24,7 +24,7 @@ from typing import Any
 import torch
 
 from torchrl_fpo.bo.model import FPOInputs
-from torchrl_fpo.bo.proposal import maximize_over_psi
+from torchrl_fpo.bo.proposal import PSI_SEARCHES, search_psi
 from torchrl_fpo.bo.surrogates import FITBOSurrogate, Surrogate, UCBSurrogate, make_surrogate
 from torchrl_fpo.evaluation import ExpectedReturnResult
 from torchrl_fpo.fingerprints import action_fingerprint, state_fingerprint
@@ -144,6 +144,10 @@ class BOSchedule(PsiSchedule):
             for one with its defaults.
         fingerprint: ``"state"`` (FPO(S)) or ``"action"`` (FPO(A)).
         num_restarts, raw_samples, maxiter: The acquisition optimiser's budget.
+        psi_search: How ψ is searched: ``"multistart"`` (BoTorch's multi-start L-BFGS-B from
+            ``raw_samples`` raw points, ``num_restarts`` starts), ``"grid"`` (one-dimensional ψ: α on
+            ``raw_samples`` evenly spaced ψ, refined by L-BFGS-B from the best) or ``"auto"`` (the grid
+            where ψ is one-dimensional, multi-start otherwise).
         seed: Seeds ψ_0, the acquisition optimiser and a surrogate without a seed of its own.
         obs_key, action_key: Rollout entries fingerprinted.
 
@@ -158,7 +162,7 @@ class BOSchedule(PsiSchedule):
 
     def __init__(self, variable: EnvVariable, surrogate: Surrogate | str = "ucb", fingerprint: str = "state", *,
                  num_restarts: int = 8, raw_samples: int = 256, maxiter: int = 200, seed: int = 0,
-                 obs_key: str = "observation", action_key: str = "action"):
+                 psi_search: str = "multistart", obs_key: str = "observation", action_key: str = "action"):
         super().__init__(variable)
         # the schedule's own copy: one surrogate object given to several schedules must not be shared by them
         self.surrogate = copy.deepcopy(make_surrogate(surrogate))
@@ -170,7 +174,16 @@ class BOSchedule(PsiSchedule):
         if not variable.psi_is_box:
             raise ValueError("BOSchedule needs a box ψ domain (a BetaVariable, a two-valued DiscreteVariable, or a "
                              f"ProductVariable of them); {variable!r} has a ψ on a simplex")
+        if psi_search not in PSI_SEARCHES:
+            raise ValueError(f"psi_search must be one of {PSI_SEARCHES}, got {psi_search!r}")
+        if psi_search == "grid" and variable.psi_dim != 1:
+            raise ValueError(f"psi_search='grid' needs a one-dimensional psi, {variable!r} has psi_dim="
+                             f"{variable.psi_dim} (use 'multistart' or 'auto')")
+        if psi_search != "multistart" and raw_samples < 2:
+            raise ValueError(f"raw_samples (the grid's points) must be >= 2 for psi_search={psi_search!r}, "
+                             f"got {raw_samples}")
         self.fingerprint = fingerprint
+        self.psi_search = psi_search
         self.num_restarts, self.raw_samples, self.maxiter = num_restarts, raw_samples, maxiter
         self.seed = int(seed)
         self.surrogate.bind(self.seed)
@@ -220,9 +233,9 @@ class BOSchedule(PsiSchedule):
             return self.variable.sample_psi_uniform(self.generator)
         t = time.perf_counter()
         seed = int(torch.randint(0, 2**31 - 1, (1,), generator=self.generator))
-        psi, value = maximize_over_psi(self.surrogate.acquisition(), self.layout, self.variable.psi_bounds, ctx,
-                                       num_restarts=self.num_restarts, raw_samples=self.raw_samples, seed=seed,
-                                       maxiter=self.maxiter)
+        psi, value = search_psi(self.psi_search, self.surrogate.acquisition(), self.layout, self.variable.psi_bounds,
+                                ctx, num_restarts=self.num_restarts, raw_samples=self.raw_samples, seed=seed,
+                                maxiter=self.maxiter)
         self._diag.update(bo_acq_s=time.perf_counter() - t, bo_acq_value=value)
         return psi
 

@@ -23,10 +23,13 @@ def test_share_is_the_median_of_each_iteration_s_share(bench):
     s = bench.summarise(rows)
     assert s["bo_share"] == pytest.approx(0.1)  # shares 0.1, 0.05, 0.1
     assert s["bo_s"] == pytest.approx(0.3 + 0.1) and s["iteration_s"] == 4.0
+    # the mean share: mean BO seconds (0.3 + 0.1 + 0.5 + 0.3 + 0.1 + 0.1) / 3 over the mean iteration 16 / 3
+    assert s["bo_share_mean"] == pytest.approx(1.4 / 16)
     assert s["bo_points"] == [901, 903] and s["first_iteration"] == 901 and s["iterations"] == 3
-    md = bench.to_markdown({"prefill": 900, "source": "x", "ours": s, "botorch": s}, "python benchmarks/bo_share.py",
-                           {"versions": {}, "cpu_count": 2}, (0.0, 0.0))
-    assert "| 10.0 % |" in md and "iterations 901–903" in md
+    md = bench.to_markdown({"prefill": 900, "source": "x", **dict.fromkeys(bench.VARIANTS, s)},
+                           "python benchmarks/bo_share.py", {"versions": {}, "cpu_count": 2}, (0.0, 0.0))
+    assert "| 8.8 % | 10.0 % |" in md and "iterations 901–903" in md
+    assert all(label in md for label in bench.LABELS.values())
 
 
 def test_bad_flags_are_named(bench, capsys):

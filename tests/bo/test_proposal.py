@@ -1,3 +1,5 @@
+from pathlib import Path
+
 import pytest
 import torch
 from botorch.acquisition import UpperConfidenceBound
@@ -124,3 +126,66 @@ def test_proposals_on_recorded_runs_match_botorch_ucbs(path):
         assert v_ours >= v_ref - 1e-6 * scale, (i, p_ours, p_ref)
         same += bool(torch.allclose(p_ours, p_ref, atol=1e-4 * float((bounds[1] - bounds[0]).max())))
     assert same >= 4  # mostly the very same ψ
+
+
+def test_grid_search_finds_the_maximum_a_brute_force_grid_finds():
+    """Against 2,001 evenly spaced ψ (and every 100th of them evaluated point by point), on the
+    contextual model's interior maxima and a box that clips them."""
+    from torchrl_fpo.bo.proposal import maximize_over_psi_on_grid
+
+    model = _contextual_model()
+    acq = ucb(model, 2.0)
+    for bounds in (BOUNDS, torch.tensor([[0.3], [0.4]], dtype=torch.float64)):
+        for m in (-1.0, 1.0):
+            ctx = torch.tensor([0.5, m, 1.0], dtype=torch.float64)
+            psi, value = maximize_over_psi_on_grid(acq, LAYOUT, bounds, ctx)
+            ff = fix_context(acq, LAYOUT, ctx)
+            fine = bounds[0] + (bounds[1] - bounds[0]) * torch.linspace(0, 1, 2_001, dtype=torch.float64)
+            with torch.no_grad():
+                brute = torch.stack([ff(x.reshape(1, 1, 1)).reshape(()) for x in fine[::100]])
+                dense = ff(fine.reshape(-1, 1, 1))
+            assert torch.allclose(dense[::100], brute, atol=1e-9)  # the batch equals point-by-point calls
+            assert value >= float(dense.max()) - 1e-9
+            assert abs(psi.item() - fine[int(dense.argmax())].item()) < 2e-3
+            assert bounds[0].item() <= psi.item() <= bounds[1].item()
+            with torch.no_grad():
+                assert float(ff(psi.reshape(1, 1, 1))) == pytest.approx(value, abs=1e-9)
+
+
+@pytest.mark.parametrize("n", [200, 500, 1000])
+def test_grid_search_on_a_recorded_run_matches_the_multistart_search(n):
+    """HalfCheetah SRE's one-dimensional ψ (benchmarks/bo_record.py): the GP on the run's first n points, at the
+    contexts of its next iterations; the grid's ψ scores as high as the multi-start search's."""
+    from torchrl_fpo.bo.model import FPOInputs as Layout
+    from torchrl_fpo.bo.proposal import maximize_over_psi_on_grid
+
+    data = torch.load(Path(__file__).resolve().parents[1] / "data" / "bo_half_cheetah_sre.pt", weights_only=True)
+    layout = Layout(*data["layout"].tolist())
+    X, Y, bounds = data["X"], data["Y"].reshape(-1, 1), data["psi_bounds"]
+    model = make_fpo_gp(X[: n - 6], Y[: n - 6], layout, bounds)
+    model.load_state_dict(data["gp"], strict=False)
+    model.eval()
+    acq, scale, same = ucb(model, 2.0), float(Y.std()), 0
+    for k in range(6):
+        ctx = X[n - 6 + k, layout.psi_dim:]
+        p_grid, v_grid = maximize_over_psi_on_grid(acq, layout, bounds, ctx)
+        p_ms, v_ms = maximize_over_psi(acq, layout, bounds, ctx, seed=k)
+        assert v_grid >= v_ms - 1e-6 * scale, (k, p_grid, p_ms)
+        same += bool(torch.allclose(p_grid, p_ms, atol=1e-3))
+    assert same >= 5
+
+
+def test_grid_search_and_search_names_are_checked():
+    from torchrl_fpo.bo.proposal import maximize_over_psi_on_grid, search_psi
+
+    model = _contextual_model(n=10)
+    ctx = torch.tensor([0.5, 1.0, 1.0])
+    with pytest.raises(ValueError, match="points must be an int >= 2"):
+        maximize_over_psi_on_grid(ucb(model), LAYOUT, BOUNDS, ctx, points=1)
+    with pytest.raises(ValueError, match="needs a one-dimensional psi"):
+        maximize_over_psi_on_grid(ucb(model), FPOInputs(psi_dim=2, fingerprint_dim=1), BOUNDS, ctx)
+    with pytest.raises(ValueError, match="search must be one of"):
+        search_psi("dense", ucb(model), LAYOUT, BOUNDS, ctx, num_restarts=2, raw_samples=8, seed=0, maxiter=10)
+    a = search_psi("auto", ucb(model), LAYOUT, BOUNDS, ctx, num_restarts=2, raw_samples=64, seed=0, maxiter=50)
+    b = maximize_over_psi_on_grid(ucb(model), LAYOUT, BOUNDS, ctx, points=64, maxiter=50)
+    assert torch.equal(a[0], b[0]) and a[1] == b[1]  # auto: the grid for a one-dimensional ψ

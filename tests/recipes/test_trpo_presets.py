@@ -89,6 +89,24 @@ def test_a_committed_run_of_the_old_layout_matches_todays_config():
                               train.RESUME_NEUTRAL_KEYS) == []
 
 
+def test_a_half_cheetah_fpo_run_from_before_the_grid_search_reads_as_multistart():
+    """A committed HalfCheetah SRE FPO-UCB(S) run, written before ψ's grid search and the 4-point refit became the
+    task's defaults: it differs from today's config in exactly those two settings, and resumes with them set back."""
+    run = ROOT / "experiments" / "half_cheetah_sre_trpo" / "runs" / "fpo_ucb_s" / "seed0" / "config.yaml"
+    saved = upgrade_config(yaml.safe_load(run.read_text()))
+    assert saved["method"]["schedule"]["psi_search"] == "multistart"
+    base = ["env=half_cheetah_sre", "method=fpo_ucb_s", "seed=0", f"output_dir={saved['output_dir']}",
+            "progress=false", "threads=1", "iterations=1000", "batch_size=5000", "num_envs=10"]
+    today = OmegaConf.to_container(_compose(base), resolve=True)
+    assert today["method"]["schedule"]["psi_search"] == "grid"
+    assert config_differences(saved, today, train.RESUME_NEUTRAL_KEYS) == [
+        "method.schedule.psi_search", "method.schedule.surrogate.refit_every"]
+    before = _compose([*base, "env.bo_psi_search=multistart", "env.ucb_refit_every=1"])
+    assert config_differences(saved, OmegaConf.to_container(before, resolve=True), train.RESUME_NEUTRAL_KEYS) == []
+    naive = upgrade_config({"method": {"schedule": {"_target_": "torchrl_fpo.schedules.NaiveSchedule"}}})
+    assert "psi_search" not in naive["method"]["schedule"]  # only a BO schedule has the option
+
+
 @pytest.mark.parametrize("method", ["fpo_ucb_s", "fpo_ucb_a", "fpo_fitbo_s", "fpo_fitbo_a_warped"])
 def test_flat_bo_schedule_options_read_as_the_surrogate(method):
     """A run config written when BOSchedule took acquisition / kappa / fitbo_* flat: upgraded, it equals today's

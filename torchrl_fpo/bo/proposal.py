@@ -5,12 +5,19 @@ from __future__ import annotations
 import torch
 from botorch.acquisition import AcquisitionFunction, UpperConfidenceBound
 from botorch.acquisition.fixed_feature import FixedFeatureAcquisitionFunction
+from botorch.generation.gen import gen_candidates_scipy
 from botorch.models.model import Model
 from botorch.optim import optimize_acqf
 
 from torchrl_fpo.bo.model import FPOInputs
 
-__all__ = ["PointwiseUCB", "ucb", "fix_context", "maximize_over_psi"]
+__all__ = ["PointwiseUCB", "ucb", "fix_context", "maximize_over_psi", "maximize_over_psi_on_grid", "search_psi",
+           "PSI_SEARCHES"]
+
+PSI_SEARCHES = ("multistart", "grid", "auto")
+"""How ψ is searched: BoTorch's multi-start L-BFGS-B (:func:`maximize_over_psi`), a dense grid refined by
+L-BFGS-B from its best point (:func:`maximize_over_psi_on_grid`, one-dimensional ψ), or ``"auto"``: the
+grid for a one-dimensional ψ, multi-start otherwise."""
 
 
 class PointwiseUCB(UpperConfidenceBound):
@@ -78,3 +85,53 @@ def maximize_over_psi(acq: AcquisitionFunction, layout: FPOInputs, psi_bounds: t
     # L-BFGS-B respects the box; guard against round-off just outside it
     psi = torch.minimum(torch.maximum(psi, bounds[0]), bounds[1])
     return psi, float(value)
+
+
+def maximize_over_psi_on_grid(acq: AcquisitionFunction, layout: FPOInputs, psi_bounds: torch.Tensor,
+                              context: torch.Tensor, *, points: int = 256, maxiter: int = 200
+                              ) -> tuple[torch.Tensor, float]:
+    """argmax_ψ α([ψ, context]) for a one-dimensional ψ: α on ``points`` evenly spaced values of ψ (both
+    ends of the box included), evaluated as one batch without gradients, then L-BFGS-B started from the
+    best of them; the better of the two is returned. Deterministic (no seed).
+
+    One refinement from the best grid point finds the maximum whenever the grid resolves the peak that holds
+    it: at 256 points the spacing is 1/255 of the box, far below the ψ lengthscales a GP fitted to FPO's data
+    has. It costs one batched posterior and one short local search, where a multi-start search over the same
+    raw points runs several (``benchmarks/bo_share.py``).
+
+    Returns:
+        ``(psi, value)``: a one-element float64 tensor inside the bounds and α there.
+
+    Raises:
+        ValueError: if ψ is not one-dimensional or ``points`` < 2.
+    """
+    if layout.psi_dim != 1:
+        raise ValueError(f"the grid search needs a one-dimensional psi, got psi_dim={layout.psi_dim} "
+                         "(use maximize_over_psi)")
+    if isinstance(points, bool) or not isinstance(points, int) or points < 2:
+        raise ValueError(f"points must be an int >= 2, got {points!r}")
+    ff = fix_context(acq, layout, context)
+    bounds = psi_bounds.to(torch.float64)
+    lo, hi = bounds[0], bounds[1]
+    grid = (lo + (hi - lo) * torch.linspace(0, 1, points, dtype=torch.float64).unsqueeze(-1)).unsqueeze(1)
+    with torch.no_grad():
+        values = ff(grid)
+    best = int(values.argmax())
+    cand, value = gen_candidates_scipy(grid[best : best + 1].clone(), ff, lower_bounds=lo, upper_bounds=hi,
+                                       options={"maxiter": maxiter})
+    psi, refined = cand.detach().reshape(-1), float(value.reshape(-1)[0])
+    if not refined > float(values[best]):  # the local search did not improve on the grid (or failed)
+        return grid[best].reshape(-1).clone(), float(values[best])
+    return torch.minimum(torch.maximum(psi, lo), hi), refined
+
+
+def search_psi(search: str, acq: AcquisitionFunction, layout: FPOInputs, psi_bounds: torch.Tensor,
+               context: torch.Tensor, *, num_restarts: int, raw_samples: int, seed: int | None, maxiter: int
+               ) -> tuple[torch.Tensor, float]:
+    """The ψ search ``search`` (one of :data:`PSI_SEARCHES`); the grid has ``raw_samples`` points."""
+    if search not in PSI_SEARCHES:
+        raise ValueError(f"search must be one of {PSI_SEARCHES}, got {search!r}")
+    if search == "grid" or (search == "auto" and layout.psi_dim == 1):
+        return maximize_over_psi_on_grid(acq, layout, psi_bounds, context, points=raw_samples, maxiter=maxiter)
+    return maximize_over_psi(acq, layout, psi_bounds, context, num_restarts=num_restarts, raw_samples=raw_samples,
+                             seed=seed, maxiter=maxiter)

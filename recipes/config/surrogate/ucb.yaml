@@ -2,5 +2,5 @@
 _target_: torchrl_fpo.bo.surrogates.UCBSurrogate
 kappa: 2.0
 per_dimension: false
-refit_every: 1
+refit_every: ${oc.select:env.ucb_refit_every,1}  # hyperparameters re-optimised every k-th point (1: always)
 fit_max_points: ${oc.select:env.ucb_fit_max_points,null}  # hyperparameters fit on the most recent points (null: all)
