@@ -145,6 +145,7 @@ def main(argv=None):
         p.error(f"--prefill must be between 1 and the recorded points ({data['X'].shape[0]}), got {args.prefill}")
     torch.set_num_threads(1)
     load0 = os.getloadavg()[0]
+    prov = provenance(ROOT)  # at the start: the tree the measured code was imported from
     res = {"prefill": args.prefill, "source": data["source"]}
     for key in VARIANTS:
         rows = measure(data, args.prefill, args.iterations, key, args.seed)
@@ -153,7 +154,6 @@ def main(argv=None):
         print(json.dumps(res[key]), flush=True)
     load = (load0, os.getloadavg()[0])
     command = shlex.join(["python", "benchmarks/bo_share.py", *(argv if argv is not None else sys.argv[1:])])
-    prov = provenance(ROOT)
     md = to_markdown(res, command, prov, load)
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)

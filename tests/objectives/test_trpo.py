@@ -172,6 +172,35 @@ def test_critic_fits_standardised_targets():
     assert ((pred - target) ** 2).mean().sqrt() < 0.15 * target.std()
 
 
+def test_critic_fit_equals_a_plain_adam_loop_bit_for_bit():
+    """Computed another way: the same minibatches of the whole batch (every key), per-parameter Adam
+    (foreach=False), the standardised MSE written out; the fitted parameters must be identical."""
+    import copy
+
+    env, _, actor, critic = _setup()
+    batch = _batch(env, actor)
+    loss = TRPOLoss(actor, critic, critic_epochs=3, critic_minibatch=64)
+    loss.compute_advantage(batch)
+    ref = copy.deepcopy(loss.critic_network)
+    opt = torch.optim.Adam(ref.parameters(), lr=1e-3, foreach=False)
+    flat = batch.reshape(-1)
+    target = flat.get("value_target")
+    loc, scale = target.mean(), target.std()
+    g = torch.Generator().manual_seed(5)
+    for _ in range(3):
+        perm = torch.randperm(flat.shape[0], generator=g)
+        for i in range(0, flat.shape[0], 64):
+            mb = flat[perm[i : i + 64]]
+            pred = ref(mb.select(*ref.in_keys).copy()).get(ref.out_keys[0])
+            err = ((pred - (mb.get("value_target") - loc) / scale) ** 2).mean()
+            opt.zero_grad()
+            err.backward()
+            opt.step()
+    loss.fit_critic(batch, generator=torch.Generator().manual_seed(5))
+    for a, b in zip(loss.critic_network.parameters(), ref.parameters(), strict=True):
+        assert torch.equal(a, b)
+
+
 def test_trpo_learns_the_nosre_cliff_walker():
     """The no-SRE walker (horizon 200): walking right pays. 10 iterations of 2,000 steps must gain
     at least 100 in J with this seed (measured: from -38 to 171)."""

@@ -142,7 +142,9 @@ class TRPOLoss(LossModule):
         self.critic_minibatch = critic_minibatch
         self.register_buffer("value_loc", torch.zeros(()))
         self.register_buffer("value_scale", torch.ones(()))
-        self.critic_optimizer = torch.optim.Adam(self.critic_network.parameters(), lr=critic_lr)
+        # foreach: the multi-tensor update, the same numbers as the per-parameter loop (tested) in fewer calls;
+        # torch picks it only on accelerators by default
+        self.critic_optimizer = torch.optim.Adam(self.critic_network.parameters(), lr=critic_lr, foreach=True)
         self.make_value_estimator()
 
     # -- checkpointing ----------------------------------------------------------------
