@@ -172,12 +172,19 @@ def test_critic_fits_standardised_targets():
     assert ((pred - target) ** 2).mean().sqrt() < 0.15 * target.std()
 
 
-def test_critic_fit_equals_a_plain_adam_loop_bit_for_bit():
+@pytest.mark.parametrize("wrapped", [False, True])
+def test_critic_fit_equals_a_plain_adam_loop_bit_for_bit(wrapped):
     """Computed another way: the same minibatches of the whole batch (every key), per-parameter Adam
-    (foreach=False), the standardised MSE written out; the fitted parameters must be identical."""
+    (foreach=False), the standardised MSE written out; the fitted parameters must be identical. For a plain
+    TensorDictModule critic (the module called on indexed tensors) and one wrapped in a sequence (per minibatch
+    TensorDict)."""
     import copy
 
+    from tensordict.nn import TensorDictSequential
+
     env, _, actor, critic = _setup()
+    if wrapped:
+        critic = TensorDictSequential(critic)
     batch = _batch(env, actor)
     loss = TRPOLoss(actor, critic, critic_epochs=3, critic_minibatch=64)
     loss.compute_advantage(batch)

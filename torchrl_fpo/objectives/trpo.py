@@ -346,12 +346,22 @@ class TRPOLoss(LossModule):
             self.value_loc.copy_(target.mean())
             self.value_scale.copy_(target.std().clamp_min(1e-6) if target.numel() > 1 else torch.ones(()))
         n = flat.shape[0]
+        net = self.critic_network
+        # a plain TensorDictModule computes module(*[td[k] for k in in_keys]): its inputs are indexed as tensors
+        # and the module called on them directly, the same numbers without a TensorDict per minibatch
+        direct = type(net) is TensorDictModule and len(net.out_keys) == 1
+        if direct:
+            inputs = [flat.get(k) for k in net.in_keys]
+            scaled = (target - self.value_loc) / self.value_scale
         for _ in range(self.critic_epochs):
             perm = torch.randperm(n, generator=generator)
             for i in range(0, n, self.critic_minibatch):
                 idx = perm[i : i + self.critic_minibatch]
-                mb = flat[idx]
-                loss = self._critic_loss(mb, mb.get(self.tensor_keys.value_target))
+                if direct:
+                    loss = ((net.module(*[x[idx] for x in inputs]) - scaled[idx]) ** 2).mean()
+                else:
+                    mb = flat[idx]
+                    loss = self._critic_loss(mb, mb.get(self.tensor_keys.value_target))
                 self.critic_optimizer.zero_grad()
                 loss.backward()
                 self.critic_optimizer.step()
