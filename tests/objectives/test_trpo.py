@@ -118,6 +118,31 @@ def test_gae_on_concatenated_trajectories():
 
 
 
+@pytest.mark.parametrize("bootstrap_truncated", [True, False])
+def test_gae_over_episode_rows_equals_gae_over_the_concatenated_batch(bootstrap_truncated):
+    """compute_advantage lays the episodes out as rows for GAE: against TorchRL's GAE run on the flat batch
+    itself, bit for bit, on a batch with falls (terminations) and time-limit ends; a batch cut short (no final
+    done) goes to GAE as it is."""
+    env, _, actor, critic = _setup(rows=6, horizon=60)
+    batch = _batch(env, actor)
+    done, terminated = batch.get(("next", "done")).clone(), batch.get(("next", "terminated")).clone()
+    for k in (9, 25, 130, 131, 200):  # falls: episodes of 10, 16, 1 step... split out of the time-limit ones
+        done[k] = terminated[k] = True
+    batch.set(("next", "done"), done)
+    batch.set(("next", "terminated"), terminated)
+    assert (~terminated & done).any()  # and time-limit ends remain
+    loss = TRPOLoss(actor, critic, bootstrap_truncated=bootstrap_truncated)
+    for cut in (batch, batch[:-7]):
+        ours = cut.clone()
+        loss.compute_advantage(ours)
+        ref = cut.clone()
+        ref.set("state_value", ours.get("state_value"))
+        ref.set(("next", "state_value"), ours.get(("next", "state_value")))
+        loss._value_estimator(ref)
+        assert torch.equal(ours.get("advantage"), ref.get("advantage"))
+        assert torch.equal(ours.get("value_target"), ref.get("value_target"))
+
+
 def test_without_bootstrapping_a_truncated_episode_ends_at_the_horizon():
     """bootstrap_truncated=False: the same batch as above, but the truncated trajectory's last step
     is terminal (the return after the horizon is 0, not V)."""

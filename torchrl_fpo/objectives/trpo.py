@@ -19,6 +19,30 @@ from torchrl_fpo.objectives.functional import conjugate_gradient, fisher_vector_
 __all__ = ["TRPOLoss"]
 
 
+def _episodes_as_rows(tensordict: TensorDictBase, keys: list) -> tuple[TensorDictBase, torch.Tensor, torch.Tensor] | None:
+    """A ``[N]`` batch of whole episodes laid end to end (each ending with ``("next", "done")``) as an
+    ``[episodes, longest]`` TensorDict of ``keys``, zero-padded after each episode's end, with the
+    ``(episode, step)`` index of every transition. ``None`` if the batch does not end with a done (a
+    trajectory cut short: left to GAE as it is)."""
+    done = tensordict.get(("next", "done")).reshape(-1)
+    n = done.numel()
+    ends = done.nonzero().reshape(-1)
+    if n == 0 or ends.numel() == 0 or int(ends[-1]) != n - 1:
+        return None
+    starts = torch.cat([ends.new_zeros(1), ends[:-1] + 1])
+    lengths = ends - starts + 1
+    episode = torch.repeat_interleave(torch.arange(lengths.numel()), lengths)
+    step = torch.arange(n) - starts[episode]
+    shape = (lengths.numel(), int(lengths.max()))
+    padded = TensorDict({}, batch_size=shape)
+    for key in dict.fromkeys(keys):  # the terminated key may be the done key
+        value = tensordict.get(key)
+        out = value.new_zeros(shape + value.shape[1:])
+        out[episode, step] = value
+        padded.set(key, out)
+    return padded, episode, step
+
+
 def _positive(name, value, *, integer=False, allow_zero=False):
     ok = isinstance(value, int) if integer else isinstance(value, (int, float)) and math.isfinite(value)
     if not ok or isinstance(value, bool) or (value < 0 if allow_zero else value <= 0):
@@ -202,8 +226,22 @@ class TRPOLoss(LossModule):
         vkey = self.tensor_keys.value
         tensordict.set(vkey, self.value(tensordict))
         tensordict.set(("next", vkey), self.value(tensordict.get("next")))
-        self._value_estimator(tensordict)
+        rows = _episodes_as_rows(tensordict, self._gae_keys()) if tensordict.ndim == 1 else None
+        if rows is None:
+            self._value_estimator(tensordict)
+            return tensordict
+        # GAE's recursion runs over the time steps one by one: over the episodes laid out as rows it takes
+        # as many steps as the longest episode instead of the whole batch, each step the same arithmetic
+        padded, episode, step = rows
+        self._value_estimator(padded)
+        for key in (self.tensor_keys.advantage, self.tensor_keys.value_target):
+            tensordict.set(key, padded.get(key)[episode, step])
         return tensordict
+
+    def _gae_keys(self) -> list:
+        keys = self._value_estimator.tensor_keys
+        return [keys.value, ("next", keys.value), ("next", keys.reward), ("next", keys.done),
+                ("next", keys.terminated)]
 
     # -- policy ----------------------------------------------------------------------
     def _dists(self, tensordict: TensorDictBase) -> tuple[D.Distribution, D.Distribution]:
