@@ -113,11 +113,10 @@ def to_markdown(res: dict, command: str, prov: dict, load: tuple[float, float]) 
              f"{prov.get('cpu_count')} CPUs ({prov.get('cpu')}); load average {load[0]:.1f} at the start, "
              f"{load[1]:.1f} at the end.", "",
              f"FPO-UCB(S), 12,500 steps over 25 rows per iteration, the GP pre-filled with {res['prefill']} points of "
-             f"a recorded run ({res['source']}); medians over the run's iterations "
-             f"{res['default']['first_iteration']}–"
-             f"{res['default']['first_iteration'] + res['default']['iterations'] - 1}: means per iteration (the GP "
-             "refit of a run that refits every 4th point counts at that rate), and the median of the per-iteration "
-             "shares.", "",
+             f"a recorded run ({res['source']}); the run's iterations {res['default']['first_iteration']}–"
+             f"{res['default']['first_iteration'] + res['default']['iterations'] - 1}: each part's mean per iteration "
+             "(a GP refit every 4th iteration counts at that rate), the BO step's share of the mean iteration, and "
+             "the median of the per-iteration shares.", "",
              "| variant | collect (s) | update (s) | J estimate (s) | GP refit (s) | proposal (s) | iteration (s) "
              "| BO step / iteration (mean) | per-iteration share (median) |", "|---|---|---|---|---|---|---|---|---|"]
     for key in VARIANTS:
@@ -137,7 +136,14 @@ def main(argv=None):
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "bo_share"),
                    help="output prefix (writes <out>.md and <out>.json)")
+    p.add_argument("--report-only", action="store_true", help="rewrite <out>.md from <out>.json, measuring nothing")
     args = p.parse_args(argv)
+    if args.report_only:
+        saved = json.loads(Path(args.out).with_suffix(".json").read_text())
+        md = to_markdown(saved, saved["command"], saved["provenance"], tuple(saved["load_average"]))
+        Path(args.out).with_suffix(".md").write_text(md)
+        print(md)
+        return saved
     if args.iterations < 2:
         p.error(f"--iterations must be >= 2 (the first is the run's start), got {args.iterations}")
     data = torch.load(args.data, weights_only=True)

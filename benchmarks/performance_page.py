@@ -22,15 +22,22 @@ SECTIONS = [
      "(`python benchmarks/trpo_mujoco.py`)."),
     ("trpo_ablation_half_cheetah.md", "TRPO ablation",
      "Each change of the default TRPO settings over rllab's, on HalfCheetah-v5 (`python benchmarks/trpo_ablation.py`)."),
+    ("trpo_ablation_ant.md", "TRPO ablation on Ant",
+     "The initial log-std and the time feature on Ant-v5 (`python benchmarks/trpo_ablation.py --task ant`)."),
     ("collection.md", "Collection",
      "MuJoCo collection with the (100, 100) policy in the loop against a hand-written gymnasium loop, TorchRL's "
-     "collector over one GymEnv and the bare physics; end to end against sb3-contrib (`python benchmarks/collection.py`)."),
+     "collector over one GymEnv and the bare physics, the physics' share of our collection's time; end to end against "
+     "sb3-contrib and tianshou (`python benchmarks/collection.py`)."),
     ("model_fields.md", "Per-row model fields",
      "The batched MuJoCo env with θ written into two model fields of each row at every reset, against the same env "
      "without them (`python benchmarks/model_fields.py`)."),
     ("bo_share.md", "The BO step inside a HalfCheetah SRE run",
      "FPO-UCB(S) at the paper's batch with the GP pre-filled to 900 points of a recorded run: the GP refit and the "
-     "proposal against the whole iteration, with our UCB and with BoTorch's (`python benchmarks/bo_share.py`)."),
+     "proposal against the whole iteration: the task's settings (grid search over ψ, refit every 4th point), the "
+     "multi-start search with a refit at every point, and BoTorch's UCB (`python benchmarks/bo_share.py`)."),
+    ("time_split_half_cheetah_sre_trpo.md", "Where an iteration's time goes",
+     "Collection, TRPO update, J-rollouts and BO per iteration, and whole training times, read from the "
+     "HalfCheetah SRE runs (`python benchmarks/time_split.py`)."),
     ("bo_refit.md", "Refitting the GP every k-th iteration",
      "FPO-UCB's proposals with hyperparameters refitted only every k-th iteration against a refit every iteration, "
      "replayed on a recorded HalfCheetah SRE run (`python benchmarks/bo_refit.py`)."),
