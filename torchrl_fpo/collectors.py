@@ -11,6 +11,7 @@ from torchrl.collectors import Collector
 from torchrl.envs import TransformedEnv
 from torchrl.envs.utils import ExplorationType
 
+from torchrl_fpo.models import sampling_policy
 from torchrl_fpo.protocols import SupportsEpisodeQuota, supports
 
 __all__ = ["EpisodeBatchCollector", "whole_episode_mask"]
@@ -68,6 +69,10 @@ class EpisodeBatchCollector:
         policy: The behaviour policy (it writes ``loc`` / ``scale`` / ``action``).
         batch_size: Steps per batch (at least; whole episodes).
         horizon: Episode length limit of the env.
+        lean_policy: Call a :func:`~torchrl_fpo.models.make_actor` policy through
+            :class:`~torchrl_fpo.models.GaussianSampler` (the same actions, drawn without a
+            distribution object; :func:`~torchrl_fpo.models.sampling_policy`); any other policy
+            is called as it is. ``False``: always the policy as it is.
         chunk_steps: Steps per row the collector gathers between checks for
             completeness (default ``ceil(horizon / 10)``). Collection stops at
             the first chunk after which every row's kept episodes have ended,
@@ -77,7 +82,8 @@ class EpisodeBatchCollector:
             terminations make common).
     """
 
-    def __init__(self, env: TransformedEnv, policy, batch_size: int, horizon: int, chunk_steps: int | None = None):
+    def __init__(self, env: TransformedEnv, policy, batch_size: int, horizon: int, chunk_steps: int | None = None,
+                 lean_policy: bool = True):
         if not isinstance(batch_size, int) or batch_size < 1:
             raise ValueError(f"batch_size must be a positive int, got {batch_size!r}")
         if not isinstance(horizon, int) or horizon < 1:
@@ -96,7 +102,7 @@ class EpisodeBatchCollector:
         self.chunk_steps = chunk_steps
         self.collector = Collector(
             env,
-            policy,
+            sampling_policy(policy) if lean_policy else policy,
             frames_per_batch=self.num_envs * chunk_steps,
             total_frames=-1,
             reset_at_each_iter=False,

@@ -13,7 +13,8 @@ from torchrl.modules import MLP, IndependentNormal, ProbabilisticActor
 
 from torchrl_fpo.normalization import RunningObservationNorm
 
-__all__ = ["ConcatMLP", "GaussianHead", "TimeToGo", "make_actor", "make_critic", "make_obs_norm", "count_parameters"]
+__all__ = ["ConcatMLP", "GaussianHead", "GaussianSampler", "sampling_policy", "TimeToGo", "make_actor", "make_critic",
+           "make_obs_norm", "count_parameters"]
 
 _ACTIVATIONS = {"tanh": nn.Tanh, "relu": nn.ReLU}
 
@@ -91,6 +92,62 @@ class GaussianHead(TensorDictModuleBase):
         tensordict.set("loc", loc)
         tensordict.set("scale", scale)
         return tensordict
+
+
+class GaussianSampler(TensorDictModuleBase):
+    """The behaviour of a :func:`make_actor` policy in a collector, without its distribution object: the
+    head writes ``loc`` / ``scale``, then ``action = loc + ε·scale`` with ``ε`` drawn as ``Normal.rsample``
+    draws it (one ``normal_()`` of the global RNG, the same numbers as the actor's own sample) under
+    ``ExplorationType.RANDOM``, ``action = loc`` under the deterministic types. The actor's parameters are
+    shared, not copied. Built by :func:`sampling_policy` where it applies; any other interaction type is
+    left to the actor itself.
+
+    A policy call per env step: the distribution and the probabilistic module's dispatch cost about as much
+    as the network itself (measured: 330 µs against 150 µs a call for 26 rows).
+    """
+
+    def __init__(self, actor: ProbabilisticActor):
+        super().__init__()
+        self.actor = actor
+        self.head = actor.module[0]
+        self.in_keys = list(actor.in_keys)
+        self.out_keys = list(actor.out_keys)
+        self.action_key = actor.module[-1].out_keys[0]
+
+    def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
+        from tensordict.nn.probabilistic import InteractionType, interaction_type
+
+        mode = interaction_type()
+        if mode not in (InteractionType.RANDOM, InteractionType.DETERMINISTIC, InteractionType.MODE,
+                        InteractionType.MEAN):
+            return self.actor(tensordict)
+        tensordict = self.head(tensordict)
+        loc, scale = tensordict.get("loc"), tensordict.get("scale")
+        if mode is InteractionType.RANDOM:
+            eps = torch.empty(torch.broadcast_shapes(loc.shape, scale.shape), dtype=loc.dtype).normal_()
+            tensordict.set(self.action_key, loc + eps * scale)
+        else:
+            tensordict.set(self.action_key, loc)
+        return tensordict
+
+
+def sampling_policy(policy):
+    """``policy`` as a collector should call it: a :class:`GaussianSampler` over it if it is a
+    :func:`make_actor` policy (a ``GaussianHead`` then an untransformed Normal of ``loc`` / ``scale``, no
+    log-probability written, no generator of its own), else ``policy`` itself."""
+    from tensordict.nn import ProbabilisticTensorDictModule
+
+    if not isinstance(policy, ProbabilisticActor) or len(policy.module) != 2 or \
+            not isinstance(policy.module[0], GaussianHead):
+        return policy
+    prob = policy.module[1]
+    if not isinstance(prob, ProbabilisticTensorDictModule) or sorted(prob.in_keys) != ["loc", "scale"] \
+            or prob.distribution_class is not IndependentNormal or prob.distribution_kwargs \
+            or prob.return_log_prob or prob.num_samples is not None \
+            or getattr(prob, "_generator", None) is not None or getattr(prob, "_generator_key", None) is not None \
+            or getattr(prob, "safe", False):
+        return policy
+    return GaussianSampler(policy)
 
 
 def _check_norm(norm, dim: int, name: str) -> None:
