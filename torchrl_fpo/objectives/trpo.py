@@ -19,12 +19,13 @@ from torchrl_fpo.objectives.functional import conjugate_gradient, fisher_vector_
 __all__ = ["TRPOLoss"]
 
 
-def _episodes_as_rows(tensordict: TensorDictBase, keys: list) -> tuple[TensorDictBase, torch.Tensor, torch.Tensor] | None:
-    """A ``[N]`` batch of whole episodes laid end to end (each ending with ``("next", "done")``) as an
+def _episodes_as_rows(tensordict: TensorDictBase, keys: list, done_key: NestedKey = ("next", "done")
+                      ) -> tuple[TensorDictBase, torch.Tensor, torch.Tensor] | None:
+    """A ``[N]`` batch of whole episodes laid end to end (each ending with ``done_key``) as an
     ``[episodes, longest]`` TensorDict of ``keys``, zero-padded after each episode's end, with the
     ``(episode, step)`` index of every transition. ``None`` if the batch does not end with a done (a
     trajectory cut short: left to GAE as it is)."""
-    done = tensordict.get(("next", "done")).reshape(-1)
+    done = tensordict.get(done_key).reshape(-1)
     n = done.numel()
     ends = done.nonzero().reshape(-1)
     if n == 0 or ends.numel() == 0 or int(ends[-1]) != n - 1:
@@ -226,7 +227,8 @@ class TRPOLoss(LossModule):
         vkey = self.tensor_keys.value
         tensordict.set(vkey, self.value(tensordict))
         tensordict.set(("next", vkey), self.value(tensordict.get("next")))
-        rows = _episodes_as_rows(tensordict, self._gae_keys()) if tensordict.ndim == 1 else None
+        rows = (_episodes_as_rows(tensordict, self._gae_keys(), ("next", self._value_estimator.tensor_keys.done))
+                if tensordict.ndim == 1 else None)
         if rows is None:
             self._value_estimator(tensordict)
             return tensordict
