@@ -153,8 +153,9 @@ def test_paired_comparison_seed_for_seed():
     rows = [line for line in md.splitlines() if line.startswith("| naive")]
     # shared seeds 0, 1: medians 250 and 285, differences +20 and -90 -> median -35
     assert rows == ["| naive | 2 | 250.0 | 285.0 | -35.0 | 0: 300.0 / 280.0; 1: 200.0 / 290.0 |"]
-    assert "fpo" not in md.split("Not compared")[0]
-    assert "naive seed 2 (new)" in md and "fpo seed 0 (new)" in md and "random seed 0 (old)" in md
+    assert "fpo" not in md.split("Seeds in one set only")[0]
+    assert "Seeds in one set only: naive seed 2 (new)." in md
+    assert "Methods only in new: fpo." in md and "Methods only in old: random." in md
     assert paired_comparison_markdown(ours, [run("random", 0, 1.0)], "new", "old") == ""
     with pytest.raises(ValueError, match="two runs of naive seed 0"):
         paired_comparison_markdown(ours + [run("naive", 0, 1.0)], ref, "new", "old")

@@ -131,8 +131,9 @@ def paired_comparison_markdown(runs: Iterable[dict], reference: Iterable[dict], 
                                key: str = "final_J") -> str:
     """A table of each method that both sets of runs hold, seed for seed: the seeds they share, ``key`` of each
     run of ``runs`` beside the same method and seed of ``reference``, the median of each over the shared seeds and
-    the median of the per-seed differences (``runs`` minus ``reference``). Methods or seeds that only one set holds
-    are left out of the table and named under it. Empty if no method and seed is shared.
+    the median of the per-seed differences (``runs`` minus ``reference``). Seeds of a compared method that only one
+    set holds, and the methods only one set holds, are left out of the table and named under it. Empty if no
+    method and seed is shared.
 
     Raises:
         ValueError: if a set holds two runs of one method and seed (label them apart first, see
@@ -160,10 +161,17 @@ def paired_comparison_markdown(runs: Iterable[dict], reference: Iterable[dict], 
         pairs = "; ".join(f"{s}: {u:.1f} / {v:.1f}" for s, u, v in zip(seeds, x, y))
         lines.append(f"| {method} | {len(seeds)} | {np.median(x):.1f} | {np.median(y):.1f} | "
                      f"{np.median(x - y):+.1f} | {pairs} |")
-    alone = [(m, s, name) for m, s in sorted(set(a) - set(b))] + [(m, s, reference_name) for m, s in sorted(set(b) - set(a))]
+    methods = {m for m, _ in shared}
+    alone = [(m, s, name) for m, s in sorted(set(a) - set(b)) if m in methods] + \
+        [(m, s, reference_name) for m, s in sorted(set(b) - set(a)) if m in methods]
+    notes = []
     if alone:
-        lines += ["", "Not compared (in one set only): " + "; ".join(f"{m} seed {s} ({w})" for m, s, w in alone) + "."]
-    return "\n".join(lines)
+        notes.append("Seeds in one set only: " + "; ".join(f"{m} seed {s} ({w})" for m, s, w in alone) + ".")
+    for label, rs in ((name, a), (reference_name, b)):
+        only = sorted({m for m, _ in rs} - methods)
+        if only:
+            notes.append(f"Methods only in {label}: {', '.join(only)}.")
+    return "\n".join(lines + ([""] + notes if notes else []))
 
 
 _PER_THETA = (("R", "return"), ("len", "episode length"), ("v", "forward velocity"),
