@@ -38,6 +38,11 @@ def test_table_and_plot(tmp_path):
     md = format_markdown(list(table.values()), {"naive": "a / b / c"})
     assert "| naive | 5 | 2.0 / 3.0 / 4.0 | 4.0 | 2 | 10 | a / b / c |" in md
     assert "| random | 1 | 7.0 / 7.0 / 7.0 |" in md and md.count("\n") == 3
+    assert "wall s / run" in md  # the fake runs have no train_wall_s
+    for r in runs:  # a resumed run: its training time over every segment, not its last process's wall time
+        r["train_wall_s"] = 100.0 + r["seed"]
+    md = format_markdown(results_table(runs))
+    assert "training s / run" in md and "| naive | 5 | 2.0 / 3.0 / 4.0 | 4.0 | 2 | 102 |" in md
     png = plot_learning_curves(runs, tmp_path / "curves.png")
     assert png.stat().st_size > 5000 and png.read_bytes()[:4] == b"\x89PNG"
 

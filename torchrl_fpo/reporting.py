@@ -106,13 +106,18 @@ def results_table(runs: Iterable[dict], key: str = "final_J") -> list[dict]:
             "iterations": sorted({r["iterations"] for r in rs}),
             "env_steps": float(np.median([r["env_steps"] for r in rs])),
             "wall_s": float(np.mean([r["wall_s"] for r in rs])),
+            # the training time over every resumed segment (wall_s is the last process's only)
+            "train_wall_s": float(np.mean([r["train_wall_s"] for r in rs])) if all("train_wall_s" in r for r in rs)
+            else None,
         })
     return table
 
 
 def format_markdown(table: list[dict], paper: dict[str, str] | None = None) -> str:
     """A markdown table; ``paper`` maps method name to the paper's ``"Q1 / median / Q3"`` string."""
-    head = "| method | seeds | Q1 / median / Q3 of final J | median J of the mean action | iterations | wall s / run |"
+    training = bool(table) and all(row.get("train_wall_s") is not None for row in table)
+    head = ("| method | seeds | Q1 / median / Q3 of final J | median J of the mean action | iterations | "
+            + ("training s / run |" if training else "wall s / run |"))
     sep = "|---|---|---|---|---|---|"
     if paper is not None:
         head += " paper (Q1 / median / Q3) |"
@@ -120,7 +125,8 @@ def format_markdown(table: list[dict], paper: dict[str, str] | None = None) -> s
     lines = [head, sep]
     for row in table:
         line = (f"| {row['method']} | {row['seeds']} | {row['q1']:.1f} / {row['median']:.1f} / {row['q3']:.1f} | "
-                f"{row['mean_action_median']:.1f} | {','.join(map(str, row['iterations']))} | {row['wall_s']:.0f} |")
+                f"{row['mean_action_median']:.1f} | {','.join(map(str, row['iterations']))} | "
+                f"{row['train_wall_s'] if training else row['wall_s']:.0f} |")
         if paper is not None:
             line += f" {paper.get(row['method'], '–')} |"
         lines.append(line)
