@@ -194,8 +194,10 @@ def train_ours(iterations: int) -> dict:
     with initialize_config_dir(config_dir=str(ROOT / "recipes" / "config"), version_base="1.3"):
         cfg = compose(config_name="train", overrides=["env=half_cheetah_sre", "method=naive", f"iterations={iterations}",
                                                       "progress=false", "final_eval.rollouts_per_node=1"])
-    out = Path("/tmp/collection_bench_ours")
-    train.run(cfg, out)
+    import tempfile
+
+    out = Path(tempfile.mkdtemp(prefix="collection_bench_ours_"))  # a fresh run each round (an old folder would
+    train.run(cfg, out)                                             # be read back as finished, not measured)
     import csv
 
     rows = list(csv.DictReader(open(out / "metrics.csv")))
