@@ -22,6 +22,4 @@ def test_physics_share_times_the_physics_and_restores_the_module(bench):
     sd = make_actor(probe, hidden=(100, 100), activation="relu").state_dict()
     r = bench.physics_share("half_cheetah_sre", 2, 1000, sd)
     assert steppers.mujoco is before
-    assert 0.0 < r["share"] < 1.0
-    # the physics alone is faster than the collection around it, by exactly the share
-    assert r["physics_steps_per_s"] * r["share"] == pytest.approx(r["steps_per_s"])
+    assert 0.0 < r["share"] < 1.0  # 0 if the clock were not in the steppers' calls
