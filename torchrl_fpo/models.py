@@ -7,6 +7,7 @@ from typing import Sequence
 import torch
 from tensordict import TensorDictBase
 from tensordict.nn import AddStateIndependentNormalScale, TensorDictModule, TensorDictModuleBase
+from tensordict.nn.probabilistic import InteractionType, interaction_type
 from torch import nn
 from torchrl.envs import EnvBase
 from torchrl.modules import MLP, IndependentNormal, ProbabilisticActor
@@ -115,8 +116,6 @@ class GaussianSampler(TensorDictModuleBase):
         self.action_key = actor.module[-1].out_keys[0]
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
-        from tensordict.nn.probabilistic import InteractionType, interaction_type
-
         mode = interaction_type()
         if mode not in (InteractionType.RANDOM, InteractionType.DETERMINISTIC, InteractionType.MODE,
                         InteractionType.MEAN):
@@ -135,15 +134,13 @@ def sampling_policy(policy):
     """``policy`` as a collector should call it: a :class:`GaussianSampler` over it if it is a
     :func:`make_actor` policy (a ``GaussianHead`` then an untransformed Normal of ``loc`` / ``scale``, no
     log-probability written, no generator of its own), else ``policy`` itself."""
-    from tensordict.nn import ProbabilisticTensorDictModule
+    from torchrl_fpo.evaluation import _is_plain_gaussian  # the J-rollouts' own test of the same policies
 
     if not isinstance(policy, ProbabilisticActor) or len(policy.module) != 2 or \
-            not isinstance(policy.module[0], GaussianHead):
+            not isinstance(policy.module[0], GaussianHead) or not _is_plain_gaussian(policy):
         return policy
     prob = policy.module[1]
-    if not isinstance(prob, ProbabilisticTensorDictModule) or sorted(prob.in_keys) != ["loc", "scale"] \
-            or prob.distribution_class is not IndependentNormal or prob.distribution_kwargs \
-            or prob.return_log_prob or prob.num_samples is not None \
+    if prob.return_log_prob or prob.num_samples is not None \
             or getattr(prob, "_generator", None) is not None or getattr(prob, "_generator_key", None) is not None \
             or getattr(prob, "safe", False):
         return policy
