@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import shlex
 import sys
 import time
@@ -52,6 +53,7 @@ from torchrl.envs import DoubleToFloat, GymEnv, TransformedEnv
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from torchrl_fpo.checkpoint import provenance  # noqa: E402
 from torchrl_fpo.envs import make_env  # noqa: E402
 from torchrl_fpo.models import make_actor  # noqa: E402
 from torchrl_fpo.trainer import EpisodeBatchCollector  # noqa: E402
@@ -281,9 +283,30 @@ def train_tianshou(iterations: int) -> dict | None:
     return {"steps_per_s": steps / elapsed, "steps": steps, "num_envs": num_envs}
 
 
+def _reference_versions() -> dict:
+    """The versions of the reference implementations the end-to-end table times (``None``: not installed)."""
+    from importlib import metadata
+
+    out = {}
+    for name in ("stable-baselines3", "sb3-contrib", "tianshou"):
+        try:
+            out[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            out[name] = None
+    return out
+
+
+def _provenance_line(prov: dict, load: tuple[float, float, float]) -> str:
+    v = prov["versions"]
+    return (f"Commit {prov['git_commit']} (uncommitted changes: {prov['git_dirty']}); torch {v['torch']}, torchrl "
+            f"{v['torchrl']}, mujoco {v['mujoco']}, gymnasium {v['gymnasium']}, sb3-contrib {v['sb3-contrib']}, "
+            f"tianshou {v['tianshou']}; Python {prov['python']}; {prov['cpu_count']} CPUs ({prov['cpu']}); "
+            f"load average {load[0]:.2f} at the start; one torch thread.")
+
+
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--envs", nargs="+", default=list(TASKS))
+    p.add_argument("--envs", nargs="+", default=list(TASKS), choices=list(TASKS))
     p.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "collection"),
                    help="output prefix (writes <out>.md and <out>.json)")
     p.add_argument("--steps", type=int, default=10_000)
@@ -295,6 +318,9 @@ def main(argv=None):
     if args.repeats < 1:
         p.error(f"--repeats must be >= 1, got {args.repeats}")
     torch.set_num_threads(1)
+    prov = provenance(ROOT)  # at the start: the tree the measured code was imported from
+    prov["versions"].update(_reference_versions())
+    load = os.getloadavg()
     results = []
     for env_id in args.envs:
         torch.manual_seed(0)
@@ -373,11 +399,12 @@ def main(argv=None):
     note = (f"\n{args.rows} rows for ours; each figure the median of {args.repeats} rounds over all variants, each "
             f"measurement at least {args.steps} steps; end to end, {args.train_iterations} iterations per system "
             f"per round. *Physics inside ours-1*: the seconds its `mj_step` / `mj_rnePostConstraint` calls take, "
-            f"timed inside the collection, over its wall time. Command: `{cmd}`\n")
+            f"timed inside the collection, over its wall time. Command: `{cmd}`\n\n{_provenance_line(prov, load)}\n")
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.with_suffix(".md").write_text("\n".join(lines) + "\n" + note)
-    out.with_suffix(".json").write_text(json.dumps({"results": results, "end_to_end": end_to_end, "command": cmd},
+    out.with_suffix(".json").write_text(json.dumps({"results": results, "end_to_end": end_to_end, "command": cmd,
+                                                    "provenance": prov, "load_average_at_start": load},
                                                     indent=2))
     print("\n".join(lines) + note)
 

@@ -23,3 +23,18 @@ def test_physics_share_times_the_physics_and_restores_the_module(bench):
     r = bench.physics_share("half_cheetah_sre", 2, 1000, sd)
     assert steppers.mujoco is before
     assert 0.0 < r["share"] < 1.0  # 0 if the clock were not in the steppers' calls
+
+
+def test_results_record_the_command_and_provenance(bench, tmp_path):
+    import json
+
+    out = tmp_path / "collection"
+    bench.main(["--envs", "HalfCheetah-v5", "--steps", "100", "--rows", "2", "--repeats", "1",
+                "--train-iterations", "0", "--out", str(out)])
+    saved = json.loads(out.with_suffix(".json").read_text())
+    prov = saved["provenance"]
+    assert set(prov["versions"]) >= {"torch", "torchrl", "mujoco", "sb3-contrib", "tianshou"}
+    assert len(saved["load_average_at_start"]) == 3
+    md = out.with_suffix(".md").read_text()
+    assert f"Commit {prov['git_commit']}" in md and saved["command"] in md
+    assert saved["results"][0]["env"] == "HalfCheetah-v5" and saved["results"][0]["ours-1"] > 0
