@@ -161,6 +161,40 @@ def test_orthant_probability_limits_and_monte_carlo():
     assert torch.equal(log_orthant_probability(L), log_orthant_probability(L.clone()))
 
 
+def _ghk_in_torch(L, num_points=256):
+    """The GHK estimator written out in torch, loop over dimensions as the estimator's docstring states it."""
+    from torchrl_fpo.bo.fitbo.likelihoods import _orthant_points
+
+    n = L.shape[-1]
+    w = _orthant_points(n, num_points)
+    u = torch.zeros(*L.shape[:-2], num_points, n, dtype=L.dtype)
+    log_p = torch.zeros(*L.shape[:-2], num_points, dtype=L.dtype)
+    for i in range(n):
+        a = -(u[..., :i] @ L[..., i, :i].unsqueeze(-1)).squeeze(-1) / L[..., i, i, None]
+        log_tail = torch.special.log_ndtr(-a)
+        log_p += log_tail
+        u[..., i] = -torch.special.ndtri(((1 - w[:, i]) * log_tail.exp()).clamp_min(1e-300))
+    return torch.logsumexp(log_p, -1) - math.log(num_points)
+
+
+@pytest.mark.parametrize("n", [1, 5, 40])
+def test_orthant_probability_is_the_ghk_estimator_computed_in_torch(n):
+    g = torch.Generator().manual_seed(n)
+    x = torch.rand(n, 2, generator=g, dtype=torch.float64)
+    d2 = ((x[:, None] - x[None]) ** 2).sum(-1)
+    ls = torch.tensor([0.02, 0.3, 3.0], dtype=torch.float64)
+    K = torch.exp(-0.5 * d2 / ls[:, None, None] ** 2) + 1e-4 * torch.eye(n, dtype=torch.float64)
+    L = torch.linalg.cholesky(K).reshape(3, 1, n, n).expand(3, 2, n, n)  # batch shape (3, 2) kept
+    est = log_orthant_probability(L)
+    assert est.shape == (3, 2) and est.dtype == torch.float64
+    assert torch.allclose(est, _ghk_in_torch(L), rtol=0, atol=1e-10)
+    # a strongly negative correlation puts later dimensions deep in the tail; still finite and equal
+    S = torch.tensor([[1.0, -0.999], [-0.999, 1.0]], dtype=torch.float64)
+    Ls = torch.linalg.cholesky(S).unsqueeze(0)
+    assert torch.isfinite(log_orthant_probability(Ls)).all()
+    assert torch.allclose(log_orthant_probability(Ls), _ghk_in_torch(Ls), rtol=0, atol=1e-10)
+
+
 def _warped_z():
     return torch.tensor([[math.log(0.2), math.log(1.5), math.log(2e-3), math.log(0.4)],
                          [math.log(0.5), math.log(0.3), math.log(1e-2), math.log(1.1)]], dtype=torch.float64)

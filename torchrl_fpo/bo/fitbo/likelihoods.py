@@ -5,7 +5,9 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import torch
+from scipy import special
 
 from torchrl_fpo.bo.fitbo.families import KernelFamily
 from torchrl_fpo.bo.fitbo.samples import FITBOSamples
@@ -81,18 +83,22 @@ def log_orthant_probability(L: torch.Tensor, num_points: int = 256) -> torch.Ten
         A ``batch`` tensor.
     """
     n = L.shape[-1]
-    w = _orthant_points(n, num_points).to(L.dtype)
     batch = L.shape[:-2]
-    u = torch.zeros(*batch, num_points, n, dtype=L.dtype)
-    log_p = torch.zeros(*batch, num_points, dtype=L.dtype)
-    diag = L.diagonal(dim1=-2, dim2=-1)
+    Ln = L.detach().to(torch.float64).reshape(-1, n, n).numpy()
+    w1 = np.ascontiguousarray(1.0 - _orthant_points(n, num_points).numpy().T)  # n x N
+    # numpy / scipy rather than torch: the loop is sequential over the n dimensions and its arrays are small,
+    # so the time goes to per-operation overhead, which numpy's is the smaller of.
+    u = np.zeros((Ln.shape[0], n, num_points))  # u[b, j, k]: the k-th point's j-th draw
+    log_p = np.zeros((Ln.shape[0], num_points))
+    neg_inv_diag = -1.0 / np.diagonal(Ln, axis1=-2, axis2=-1)
     for i in range(n):
-        a = -(u[..., :i] @ L[..., i, :i].unsqueeze(-1)).squeeze(-1) / diag[..., i, None]
-        log_tail = torch.special.log_ndtr(-a)  # log P(u_i > a_i)
+        a = np.matmul(Ln[:, i : i + 1, :i], u[:, :i, :])[:, 0, :] * neg_inv_diag[:, i, None]
+        log_tail = special.log_ndtr(-a)  # log P(u_i > a_i)
         log_p += log_tail
         # u_i ~ N(0, 1) truncated to (a_i, ∞): Φ⁻¹(Φ(a) + w·Φ(−a)) = −Φ⁻¹((1 − w)·Φ(−a))
-        u[..., i] = -torch.special.ndtri(((1 - w[:, i]) * log_tail.exp()).clamp_min(1e-300))
-    return torch.logsumexp(log_p, -1) - math.log(num_points)
+        u[:, i, :] = -special.ndtri(np.maximum(w1[i] * np.exp(log_tail), 1e-300))
+    out = torch.from_numpy(special.logsumexp(log_p, axis=-1) - math.log(num_points))
+    return out.to(L.dtype).reshape(batch)
 
 
 def _warped_gram_and_g(z: torch.Tensor, D: torch.Tensor, y: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
