@@ -38,6 +38,10 @@ SECTIONS = [
     ("time_split_half_cheetah_sre_trpo.md", "Where an iteration's time goes",
      "Collection, TRPO update, J-rollouts and BO per iteration, and whole training times, read from the "
      "HalfCheetah SRE runs (`python benchmarks/time_split.py`)."),
+    ("time_split_half_cheetah_sre_cost.md", "What FPO costs over Naive at the paper's batch",
+     "FPO-UCB(S) and Naive on HalfCheetah SRE at 1000 × 12,500 steps, Naive estimating J after every update too, "
+     "the two runs side by side: the time split per iteration and the whole training times "
+     "(`python benchmarks/time_split.py`)."),
     ("bo_refit.md", "Refitting the GP every k-th iteration",
      "FPO-UCB's proposals with hyperparameters refitted only every k-th iteration against a refit every iteration, "
      "replayed on a recorded HalfCheetah SRE run (`python benchmarks/bo_refit.py`)."),
