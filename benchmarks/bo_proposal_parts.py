@@ -10,9 +10,11 @@ maximize_over_psi_on_grid`. Its parts, timed one after another on the same model
 HalfCheetah-shaped data of ``benchmarks/bo_scaling.py``; the step on n − 1 points done untimed first, so
 the kernel's kept H² is there as in a run):
 
-- *posterior caches*: the first posterior call (one point), where GPyTorch factorises the n × n
-  training covariance for the mean's solve and again for the covariance root (BoTorch's posterior runs
-  with ``fast_pred_var``): O(n³), rebuilt whenever the data change;
+- *posterior caches*: the first posterior call (one point), where the n × n training covariance is
+  factorised: O(n³), rebuilt whenever the data change. Two ways, measured on the same data: ``dense``,
+  the package's (:class:`~torchrl_fpo.bo.proposal.PointwiseUCB` on FPO's GP: one Cholesky factor for the
+  mean and the variance), and ``gpytorch``, the GP's own ``posterior`` (under BoTorch's ``fast_pred_var``
+  GPyTorch factorises it for the mean's solve and again for a root of its inverse);
 - *grid*: α on the 256 grid values of ψ in one batch, the caches built;
 - *refinement*: L-BFGS-B from the best grid value.
 
@@ -44,11 +46,13 @@ from botorch.generation.gen import gen_candidates_scipy  # noqa: E402
 
 from bo_scaling import synthetic_half_cheetah  # noqa: E402
 from torchrl_fpo.bo.model import FPOInputs, fit_fpo_gp, make_fpo_gp, warm_start  # noqa: E402
+from torchrl_fpo.bo import proposal  # noqa: E402
 from torchrl_fpo.bo.proposal import fix_context, maximize_over_psi_on_grid, ucb  # noqa: E402
 from torchrl_fpo.checkpoint import provenance  # noqa: E402
 
 LAYOUT = FPOInputs(psi_dim=1, fingerprint_dim=17)
 BOUNDS = torch.tensor([[0.0], [1.0]], dtype=torch.float64)
+POSTERIORS = ("dense", "gpytorch")
 
 
 def _model(X, Y, previous):
@@ -59,8 +63,20 @@ def _model(X, Y, previous):
     return model
 
 
-def measure(n: int, seed: int, points: int = 256) -> dict:
-    """The parts of one proposal on ``n`` points (seconds)."""
+def measure(n: int, seed: int, points: int = 256, posterior: str = "dense") -> dict:
+    """The parts of one proposal on ``n`` points (seconds), the posterior computed the ``posterior`` way."""
+    if posterior not in POSTERIORS:
+        raise ValueError(f"posterior must be one of {POSTERIORS}, got {posterior!r}")
+    supports = proposal._DensePosterior.supports
+    if posterior == "gpytorch":
+        proposal._DensePosterior.supports = staticmethod(lambda model: False)
+    try:
+        return _measure(n, seed, points)
+    finally:
+        proposal._DensePosterior.supports = supports
+
+
+def _measure(n: int, seed: int, points: int) -> dict:
     X, Y = synthetic_half_cheetah(n, seed)
     prev, _ = fit_fpo_gp(make_fpo_gp(X[:-1], Y[:-1], LAYOUT, BOUNDS), max_points=200)
     prev.train()
@@ -120,21 +136,28 @@ def main(argv=None):
     iteration = mean_iteration_s(Path(args.iterations_from)) if args.iterations_from else None
     rows = []
     for n in args.sizes:
-        runs = [measure(n, r) for r in range(args.repeats)]
-        row = {"n": n, **{k: statistics.median(r[k] for r in runs) for k in runs[0]}, "runs": runs}
-        rows.append(row)
-        print(json.dumps({k: v for k, v in row.items() if k != "runs"}), flush=True)
+        runs = {k: [] for k in POSTERIORS}
+        for r in range(args.repeats):  # the two ways in turn, so a slow spell of the machine hits both
+            for way in POSTERIORS:
+                runs[way].append(measure(n, r, posterior=way))
+        for way in POSTERIORS:
+            row = {"n": n, "posterior": way, **{k: statistics.median(x[k] for x in runs[way]) for k in runs[way][0]},
+                   "runs": runs[way]}
+            rows.append(row)
+            print(json.dumps({k: v for k, v in row.items() if k != "runs"}), flush=True)
 
     def share(x):
         return f"{100 * x / iteration:.1f} %" if iteration else "–"
 
     md = ["# FPO-UCB's proposal: its parts as the GP grows", "",
-          "| n points | posterior caches (s) | grid, 256 ψ (s) | refinement (s) | parts together (s) | whole proposal (s) "
-          "| caches / whole | whole proposal / iteration | caches / iteration |", "|---|---|---|---|---|---|---|---|---|"]
+          "| n points | posterior | posterior caches (s) | grid, 256 ψ (s) | refinement (s) | parts together (s) | "
+          "whole proposal (s) | whole / gpytorch's | whole proposal / iteration | caches / iteration |",
+          "|---|---|---|---|---|---|---|---|---|---|"]
+    ref = {r["n"]: r["whole_s"] for r in rows if r["posterior"] == "gpytorch"}
     for r in rows:
         parts = r["caches_s"] + r["grid_s"] + r["refine_s"]
-        md.append(f"| {r['n']} | {r['caches_s']:.3f} | {r['grid_s']:.3f} | {r['refine_s']:.3f} | {parts:.3f} | "
-                  f"{r['whole_s']:.3f} | {r['caches_s'] / r['whole_s']:.2f} | {share(r['whole_s'])} | "
+        md.append(f"| {r['n']} | {r['posterior']} | {r['caches_s']:.3f} | {r['grid_s']:.3f} | {r['refine_s']:.3f} | "
+                  f"{parts:.3f} | {r['whole_s']:.3f} | {r['whole_s'] / ref[r['n']]:.2f} | {share(r['whole_s'])} | "
                   f"{share(r['caches_s'])} |")
     cmd = shlex.join(["python", "benchmarks/bo_proposal_parts.py", *(argv if argv is not None else sys.argv[1:])])
     v = prov["versions"]

@@ -189,3 +189,51 @@ def test_grid_search_and_search_names_are_checked():
     a = search_psi("auto", ucb(model), LAYOUT, BOUNDS, ctx, num_restarts=2, raw_samples=64, seed=0, maxiter=50)
     b = maximize_over_psi_on_grid(ucb(model), LAYOUT, BOUNDS, ctx, points=64, maxiter=50)
     assert torch.equal(a[0], b[0]) and a[1] == b[1]  # auto: the grid for a one-dimensional ψ
+
+
+def test_fpo_gps_take_the_dense_posterior_and_it_equals_gpytorchs(monkeypatch):
+    from torchrl_fpo.bo import proposal
+
+    model, layout, _, X = _fingerprint_model()
+    points = X[:25].clone().unsqueeze(-2)
+    dense = ucb(model, 2.0)
+    v_dense = dense(points)
+    assert dense._dense is not None  # the FPO GP goes the dense way
+    monkeypatch.setattr(proposal._DensePosterior, "supports", staticmethod(lambda m: False))
+    gp = ucb(model, 2.0)
+    v_gp = gp(points)
+    assert gp._dense is None
+    assert torch.allclose(v_dense, v_gp, rtol=1e-12, atol=1e-10)
+
+
+def test_the_dense_posterior_follows_a_change_of_hyperparameters():
+    model, layout, _, X = _fingerprint_model()
+    points = X[:10].clone().unsqueeze(-2)
+    acq = ucb(model, 2.0)
+    before = acq(points)
+    with torch.no_grad():
+        model.covar_module.outputscale = 2.0 * model.covar_module.outputscale
+    after = acq(points)
+    assert not torch.allclose(before, after)
+    model.train()  # GPyTorch's own posterior caches are dropped only on a change of mode
+    model.eval()
+    assert torch.allclose(after, UpperConfidenceBound(model, beta=4.0)(points), rtol=0, atol=1e-10)
+
+
+@pytest.mark.parametrize("path", ["bo_half_cheetah_sre.pt", "bo_cliff_walker.pt"])
+def test_proposals_with_the_dense_posterior_are_gpytorchs(path, monkeypatch):
+    """On a real run's GP the searches propose the same ψ whichever way the posterior is computed."""
+    from torchrl_fpo.bo import proposal
+    from torchrl_fpo.bo.proposal import search_psi
+
+    model, layout, data = _recorded(path)
+    bounds = data["psi_bounds"]
+    search = "grid" if layout.psi_dim == 1 else "multistart"
+    contexts = [data["X"][-i, layout.psi_dim:] for i in range(1, 5)]
+    kw = dict(num_restarts=8, raw_samples=256, maxiter=200)
+    dense = [search_psi(search, ucb(model, 2.0), layout, bounds, c, seed=i, **kw) for i, c in enumerate(contexts)]
+    monkeypatch.setattr(proposal._DensePosterior, "supports", staticmethod(lambda m: False))
+    gp = [search_psi(search, ucb(model, 2.0), layout, bounds, c, seed=i, **kw) for i, c in enumerate(contexts)]
+    scale = float(data["Y"].std())
+    for (p_d, v_d), (p_g, v_g) in zip(dense, gp):
+        assert torch.allclose(p_d, p_g, rtol=0, atol=1e-6) and abs(v_d - v_g) <= 1e-9 * scale

@@ -20,6 +20,58 @@ L-BFGS-B from its best point (:func:`maximize_over_psi_on_grid`, one-dimensional
 grid for a one-dimensional ψ, multi-start otherwise."""
 
 
+class _DensePosterior:
+    """The marginal posterior of an exact single-output ``SingleTaskGP`` (constant mean, homoskedastic
+    Gaussian noise, ``Standardize`` or no outcome transform) from one Cholesky factor of its training
+    covariance: mean = m + k*ᵀ·(K + σ²I)⁻¹·(y − m), variance = k** − ‖L⁻¹·k*‖², both untransformed.
+
+    GPyTorch's posterior (under BoTorch's ``fast_pred_var``) factorises the n × n covariance twice at its
+    first call, once for the mean's solve and once for a root of its inverse, then multiplies by that
+    n × n root; here one factorisation serves both, and a batch of points costs one triangular solve.
+    The means are GPyTorch's to the bit on the tested models and the variances agree to round-off
+    (tested); ``benchmarks/bo_proposal_parts.py`` times both.
+    """
+
+    def __init__(self, model):
+        X = model.train_inputs[0]
+        with torch.no_grad():
+            K = model.covar_module(X).to_dense()
+            K.diagonal().add_(model.likelihood.noise.reshape(()))
+            L, info = torch.linalg.cholesky_ex(K)
+        if int(info) != 0:
+            raise torch.linalg.LinAlgError("the training covariance is not positive definite")
+        self.L, self.X = L, X
+        self.constant = model.mean_module.constant.detach().reshape(())
+        self.alpha = torch.cholesky_solve((model.train_targets - self.constant).unsqueeze(-1), L)
+        tf = getattr(model, "outcome_transform", None)
+        self.y_mean = tf.means.reshape(()) if tf is not None else None
+        self.y_std = tf.stdvs.reshape(()) if tf is not None else None
+        self.covar = model.covar_module
+
+    def __call__(self, X: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Mean and variance at the (input-transformed) ``m x D`` points ``X``."""
+        Ks = self.covar(X, self.X).to_dense()  # m x n
+        mean = self.constant + (Ks @ self.alpha).squeeze(-1)
+        V = torch.linalg.solve_triangular(self.L, Ks.transpose(-1, -2), upper=False)
+        var = self.covar(X, diag=True) - V.square().sum(-2)
+        if self.y_std is not None:
+            mean, var = mean * self.y_std + self.y_mean, var * self.y_std.square()
+        return mean, var
+
+    @staticmethod
+    def supports(model) -> bool:
+        from botorch.models import SingleTaskGP
+        from botorch.models.transforms.outcome import Standardize
+        from gpytorch.likelihoods import GaussianLikelihood
+        from gpytorch.means import ConstantMean
+
+        tf = getattr(model, "outcome_transform", None)
+        return (type(model) is SingleTaskGP and type(model.likelihood) is GaussianLikelihood
+                and type(model.mean_module) is ConstantMean and model.num_outputs == 1
+                and model.train_inputs[0].dim() == 2 and (tf is None or type(tf) is Standardize)
+                and not model.training)
+
+
 class PointwiseUCB(UpperConfidenceBound):
     """BoTorch's ``UpperConfidenceBound`` with a batch of single points evaluated as one set of points.
 
@@ -28,14 +80,37 @@ class PointwiseUCB(UpperConfidenceBound):
     (``b x (n + 1) x D``). Here the ``b`` points go to the GP as one ``b x D`` set: the posterior's
     marginal means and variances are the same numbers (to round-off; tested), and each training input
     is met once. An optimiser's 256 raw samples at n = 1000 cost a fraction of the time
-    (``benchmarks/bo_scaling.py``).
+    (``benchmarks/bo_scaling.py``). For a plain exact ``SingleTaskGP`` (FPO's GP) the marginals come from
+    :class:`_DensePosterior`, built at the first call and kept while the model's data and
+    hyperparameters stay the same; other models go through their own ``posterior``.
     """
+
+    _dense: _DensePosterior | None = None
+    _dense_key: tuple | None = None
+
+    def _dense_posterior(self) -> _DensePosterior | None:
+        model = self.model
+        if self.posterior_transform is not None or not _DensePosterior.supports(model):
+            return None
+        key = (id(model.train_inputs[0]), id(model.train_targets),
+               tuple(p.detach().clone() for p in model.parameters()))
+        if self._dense is None or self._dense_key is None or self._dense_key[:2] != key[:2] or not all(
+                torch.equal(a, b) for a, b in zip(self._dense_key[2], key[2])):
+            self._dense, self._dense_key = _DensePosterior(model), key
+        return self._dense
 
     def _mean_and_sigma(self, X, compute_sigma: bool = True, min_var: float = 1e-12):
         if X.dim() < 3 or X.shape[-2] != 1:
             return super()._mean_and_sigma(X, compute_sigma, min_var)
         self.to(X)
         batch = X.shape[:-2]
+        dense = self._dense_posterior()
+        if dense is not None:
+            mean, var = dense(self.model.transform_inputs(X.reshape(-1, X.shape[-1])))
+            mean = mean.reshape(*batch, -1)  # the shapes of the posterior path below
+            if not compute_sigma:
+                return mean, None
+            return mean, var.clamp_min(min_var).sqrt().reshape(mean.shape)
         posterior = self.model.posterior(X=X.reshape(-1, X.shape[-1]), posterior_transform=self.posterior_transform)
         mean = posterior.mean.reshape(*batch, -1)
         if not compute_sigma:
