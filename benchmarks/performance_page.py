@@ -42,6 +42,9 @@ SECTIONS = [
      "FPO-UCB(S) and Naive on HalfCheetah SRE at 1000 × 12,500 steps, Naive estimating J after every update too, "
      "the two runs side by side: the time split per iteration and the whole training times "
      "(`python benchmarks/time_split.py`)."),
+    ("bo_proposal_parts.md", "Where a proposal's time goes",
+     "FPO-UCB's grid proposal at n points, HalfCheetah-shaped: GPyTorch's posterior caches, the grid, the "
+     "refinement, each against a real paper-batch iteration (`python benchmarks/bo_proposal_parts.py`)."),
     ("bo_refit.md", "Refitting the GP every k-th iteration",
      "FPO-UCB's proposals with hyperparameters refitted only every k-th iteration against a refit every iteration, "
      "replayed on a recorded HalfCheetah SRE run (`python benchmarks/bo_refit.py`)."),
