@@ -143,6 +143,31 @@ class _PhysicsClock:
         self.seconds += time.perf_counter() - t
 
 
+class _NoPhysics(_PhysicsClock):
+    """Stands in for the ``mujoco`` module inside the direct steppers with ``mj_step`` / ``mj_rnePostConstraint``
+    doing nothing: the collection then costs only what lies around the physics (the policy, observations and
+    rewards, TorchRL's step machinery), which bounds how close to the bare physics it can come."""
+
+    def mj_step(self, m, d, nstep=1):
+        pass
+
+    def mj_rnePostConstraint(self, m, d):
+        pass
+
+
+def without_physics(task: str, rows: int, steps: int, actor_sd) -> float:
+    """ours-1's steps/s with the physics calls skipped (the rows stay at their reset states, so every episode
+    runs to the horizon)."""
+    from torchrl_fpo.envs.mujoco import steppers
+
+    stub = _NoPhysics(steppers.mujoco)
+    steppers.mujoco = stub
+    try:
+        return ours(task, rows, 1, steps, actor_sd)
+    finally:
+        steppers.mujoco = stub._mujoco
+
+
 def physics_share(task: str, rows: int, steps: int, actor_sd) -> dict:
     """ours-1 with the physics calls inside it timed: the share of the collection's time spent in MuJoCo on
     the states the policy visits, the steps/s of that physics alone, and the seconds per collector step
@@ -333,6 +358,7 @@ def main(argv=None):
                     "torchrl": lambda: torchrl_collector(env_id, actor, args.steps),
                     "ours-1": lambda: ours(task, args.rows, 1, args.steps, sd),
                     "share": lambda: physics_share(task, args.rows, args.steps, sd),
+                    "no-physics": lambda: without_physics(task, args.rows, args.steps, sd),
                     "ours-2t": lambda: ours(task, args.rows, 1, args.steps, sd, threads=2),
                     "ours-2p": lambda: ours(task, args.rows, 1, args.steps, sd, processes=2),
                     "ours-2": lambda: ours(task, args.rows, 2, args.steps, sd)}
@@ -364,6 +390,13 @@ def main(argv=None):
         lines.append(f"| {r['env']} | {r['physics']:.0f} | {r['physics-2t']:.0f} | {r['physics-2t'] / r['physics']:.2f} | "
                      f"{r['physics'] / r['torchrl']:.2f} | {best / r['physics']:.2f} | {r['physics_share']:.2f} | "
                      f"{r['physics_in_ours_steps_per_s']:.0f} |")
+    lines += ["", "| env | ours-1 without the physics (steps/s) | its time per step of all rows (ms) | ceiling: 1-thread "
+              "physics plus that time, / 1-thread physics | ours-1 / 1-thread physics |", "|---|---|---|---|---|"]
+    for r in results:
+        rest = 1.0 / r["no-physics"]  # seconds per row-step outside the physics
+        ceiling = 1.0 / (1.0 / r["physics"] + rest)
+        lines.append(f"| {r['env']} | {r['no-physics']:.0f} | {1000 * rest * args.rows:.2f} | "
+                     f"{ceiling / r['physics']:.2f} | {r['ours-1'] / r['physics']:.2f} |")
     end_to_end = {}
     if args.train_iterations > 0:
         rounds = []
@@ -399,7 +432,7 @@ def main(argv=None):
     note = (f"\n{args.rows} rows for ours; each figure the median of {args.repeats} rounds over all variants, each "
             f"measurement at least {args.steps} steps; end to end, {args.train_iterations} iterations per system "
             f"per round. *Physics inside ours-1*: the seconds its `mj_step` / `mj_rnePostConstraint` calls take, "
-            f"timed inside the collection, over its wall time. Command: `{cmd}`\n\n{_provenance_line(prov, load)}\n")
+            f"timed inside the collection, over its wall time. *Without the physics*: ours-1 with `mj_step` / `mj_rnePostConstraint` skipped (the rows stay at their reset states), what the collection costs around the physics; the bare physics plus that cost is the ceiling of a collection built this way (policy, observations, TorchRL's step machinery). Command: `{cmd}`\n\n{_provenance_line(prov, load)}\n")
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.with_suffix(".md").write_text("\n".join(lines) + "\n" + note)

@@ -38,3 +38,29 @@ def test_results_record_the_command_and_provenance(bench, tmp_path):
     md = out.with_suffix(".md").read_text()
     assert f"Commit {prov['git_commit']}" in md and saved["command"] in md
     assert saved["results"][0]["env"] == "HalfCheetah-v5" and saved["results"][0]["ours-1"] > 0
+    assert saved["results"][0]["no-physics"] > 0 and "without the physics" in md
+
+
+def test_without_physics_skips_the_physics_and_restores_the_module(bench, monkeypatch):
+    import torch
+
+    from torchrl_fpo.envs import make_env
+    from torchrl_fpo.envs.mujoco import steppers
+    from torchrl_fpo.models import make_actor
+
+    before = steppers.mujoco
+    calls = []
+    monkeypatch.setattr(bench, "ours", lambda *a, **k: calls.append(steppers.mujoco) or 1.0)
+    torch.manual_seed(0)
+    probe, _ = make_env("half_cheetah_sre", 1, seed=0)
+    sd = make_actor(probe, hidden=(100, 100), activation="relu").state_dict()
+    assert bench.without_physics("half_cheetah_sre", 2, 100, sd) == 1.0
+    assert isinstance(calls[0], bench._NoPhysics) and steppers.mujoco is before
+    # the stub steps nothing: the data stay as they are
+    import gymnasium as gym
+    env = gym.make("HalfCheetah-v5").unwrapped
+    env.reset(seed=0)
+    qpos = env.data.qpos.copy()
+    env.data.ctrl[:] = 1.0
+    calls[0].mj_step(env.model, env.data, nstep=5)
+    assert (env.data.qpos == qpos).all()
