@@ -61,6 +61,14 @@ def window_split(rows: list[dict], window: tuple[int, int]) -> dict | None:
     out["iteration_s"] = statistics.fmean(walls)
     out["other_s"] = out["iteration_s"] - sum(out.get(p, 0.0) for p in ("collect_s", "update_s", "eval_s",
                                                                        "schedule_s"))
+    # per iteration: BO's share of the iteration's measured parts (wall_s has 4 significant digits, so a single
+    # iteration's wall time late in a run is whole seconds; the parts are not rounded that way)
+    main = ("collect_s", "update_s", "eval_s", "schedule_s")
+    shares = [by_it[i]["schedule_s"] / total for i in its
+              if all(p in by_it[i] and by_it[i][p] == by_it[i][p] for p in main)
+              and (total := sum(by_it[i][p] for p in main)) > 0]
+    if shares:
+        out["bo_share_median"] = statistics.median(shares)
     out["iterations"] = len(its)
     return out
 
@@ -91,9 +99,11 @@ def markdown(table: dict, windows: list[tuple[int, int]], reference: str | None,
              "commits, stack and CPU are on that page). Each part: seconds per iteration, the mean over the window's "
              "iterations, the median of that over seeds. *J-rollouts*: the J estimate (FPO: after every update; the "
              "others at their `eval_every`). *BO*: choosing ψ, for FPO the GP's refit plus the proposal. *Other*: "
-             "the iteration's wall time minus its parts (logging, checkpoints, metrics).", "",
+             "the iteration's wall time minus its parts (logging, checkpoints, metrics). *BO share*: of the mean "
+             "iteration; *per iteration, median*: the median over the window's iterations of BO's share of that "
+             "iteration's collect + update + J-rollouts + BO (then over seeds).", "",
              "| method | iterations | seeds | collect | TRPO update | J-rollouts | BO (refit + proposal) | other | "
-             "iteration | BO share |", "|---|---|---|---|---|---|---|---|---|---|"]
+             "iteration | BO share | BO share per iteration, median |", "|---|---|---|---|---|---|---|---|---|---|---|"]
     for method, entry in table.items():
         for name, row in entry["windows"].items():
             bo = row.get("schedule_s", 0.0)
@@ -102,7 +112,8 @@ def markdown(table: dict, windows: list[tuple[int, int]], reference: str | None,
             lines.append(f"| {method} | {name} | {row['seeds']} | {row.get('collect_s', float('nan')):.3f} | "
                          f"{row.get('update_s', float('nan')):.3f} | {row.get('eval_s', float('nan')):.3f} | "
                          f"{bo:.3f}{detail} | {row['other_s']:.3f} | {row['iteration_s']:.3f} | "
-                         f"{100 * bo / row['iteration_s']:.1f} % |")
+                         f"{100 * bo / row['iteration_s']:.1f} % | "
+                         + (f"{100 * row['bo_share_median']:.1f} % |" if "bo_share_median" in row else "– |"))
     lines += ["", "Whole training time (`train_wall_s`, finished runs, median over seeds):", "",
               "| method | seeds | training s | ratio to " + (f"{reference} |" if reference else "— |"), "|---|---|---|---|"]
     ref = table.get(reference, {}).get("train_wall_s") if reference else None

@@ -32,6 +32,15 @@ def test_window_means_count_a_sparse_estimate_at_its_rate(bench):
     assert bench.window_split(_rows(5, 1, 1, 1, 1, 0, 0), (6, 9)) is None
 
 
+def test_per_iteration_bo_share_is_the_median_over_iterations(bench):
+    rows = _rows(8, 1, 1.0, 0.5, 0.5, 0.0, 0.0)
+    for i, r in enumerate(rows):  # a refit every 4th iteration: BO 1.0 s there, 0.2 s otherwise
+        r["schedule_s"] = 1.0 if i % 4 == 0 else 0.2
+    s = bench.window_split(rows, (1, 8))
+    assert s["bo_share_median"] == pytest.approx(0.2 / 2.2)  # the median iteration has no refit
+    assert s["schedule_s"] == pytest.approx((2 * 1.0 + 6 * 0.2) / 8)  # the mean counts the refits at their rate
+
+
 def test_split_medians_over_seeds_and_ratio(bench, tmp_path):
     def run(method, seed, collect, wall):
         bo = (0.2, 0.1) if method == "fpo" else None
@@ -53,6 +62,7 @@ def test_split_medians_over_seeds_and_ratio(bench, tmp_path):
     assert table["naive"]["train_wall_s"] == 200.0 and table["fpo"]["train_wall_s"] == 400.0
     assert "| fpo | 1 | 400 | 2.00× |" in md
     assert "0.300 (0.200 + 0.100)" in md
+    assert "| 14.3 % | 14.3 % |" in md  # fpo: 0.3 of 2.1 s, every iteration alike
 
 
 def test_bad_arguments_are_named(bench, tmp_path, capsys):
