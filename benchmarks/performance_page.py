@@ -45,6 +45,9 @@ SECTIONS = [
     ("bo_proposal_parts.md", "Where a proposal's time goes",
      "FPO-UCB's grid proposal at n points, HalfCheetah-shaped: GPyTorch's posterior caches, the grid, the "
      "refinement, each against a real paper-batch iteration (`python benchmarks/bo_proposal_parts.py`)."),
+    ("time_split_half_cheetah_sre_bo_step.md", "The BO step inside a real paper-batch run",
+     "FPO-UCB(S) on HalfCheetah SRE at 1000 × 12,500 steps with the current BO (the grid search, a refit every "
+     "4th point, the dense posterior): the time split per iteration and BO's share (`python benchmarks/time_split.py`)."),
     ("bo_refit.md", "Refitting the GP every k-th iteration",
      "FPO-UCB's proposals with hyperparameters refitted only every k-th iteration against a refit every iteration, "
      "replayed on a recorded HalfCheetah SRE run (`python benchmarks/bo_refit.py`)."),
