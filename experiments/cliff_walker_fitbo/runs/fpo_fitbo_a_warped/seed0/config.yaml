@@ -1,3 +1,19 @@
+trpo:
+  max_kl: 0.01
+  cg_iters: 10
+  cg_damping: 0.1
+  backtrack_ratio: 0.8
+  max_backtracks: 15
+  gamma: 0.99
+  lmbda: 1.0
+  bootstrap_truncated: true
+  critic_lr: 0.001
+  critic_epochs: 5
+  critic_minibatch: 256
+  init_log_std: 0.0
+  obs_norm: false
+  obs_norm_clip: 10.0
+  critic_time: false
 env:
   name: cliff_walker
   horizon: 500
@@ -18,7 +34,6 @@ env:
     - 5
     - 5
     activation: tanh
-    init_log_std: 0.0
   critic:
     hidden:
     - 64
@@ -27,35 +42,29 @@ env:
     in_keys:
     - observation
     - theta
-  trpo:
-    max_kl: 0.01
-    cg_iters: 10
-    cg_damping: 0.1
-    backtrack_ratio: 0.8
-    max_backtracks: 15
-    gamma: 0.99
-    lmbda: 1.0
-    critic_lr: 0.001
-    critic_epochs: 5
-    critic_minibatch: 256
 method:
-  name: fpo_fitbo_a_warped
   schedule:
+    surrogate:
+      _target_: torchrl_fpo.bo.surrogates.FITBOSurrogate
+      num_samples: 20
+      burn_in: 300
+      warm_burn_in: 10
+      max_points: 100
+      reference_variance: false
+      likelihood: warped
+      per_dimension: false
+      seed: 0
     _target_: torchrl_fpo.schedules.BOSchedule
     _partial_: true
-    acquisition: fitbo
     fingerprint: action
-    per_dimension: false
     num_restarts: 8
     raw_samples: 256
+    psi_search: multistart
     seed: 0
-    fitbo_samples: 20
-    fitbo_burn_in: 300
-    fitbo_warm_burn_in: 10
-    fitbo_max_points: 100
-    fitbo_reference_variance: false
-    fitbo_likelihood: warped
+  name: fpo_fitbo_a_warped
   processor: null
+logger:
+  backend: csv
 imports: []
 seed: 0
 iterations: 500
