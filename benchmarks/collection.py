@@ -308,19 +308,6 @@ def train_tianshou(iterations: int) -> dict | None:
     return {"steps_per_s": steps / elapsed, "steps": steps, "num_envs": num_envs}
 
 
-def _reference_versions() -> dict:
-    """The versions of the reference implementations the end-to-end table times (``None``: not installed)."""
-    from importlib import metadata
-
-    out = {}
-    for name in ("stable-baselines3", "sb3-contrib", "tianshou"):
-        try:
-            out[name] = metadata.version(name)
-        except metadata.PackageNotFoundError:
-            out[name] = None
-    return out
-
-
 def _provenance_line(prov: dict, load: tuple[float, float, float]) -> str:
     v = prov["versions"]
     return (f"Commit {prov['git_commit']} (uncommitted changes: {prov['git_dirty']}); torch {v['torch']}, torchrl "
@@ -343,8 +330,8 @@ def main(argv=None):
     if args.repeats < 1:
         p.error(f"--repeats must be >= 1, got {args.repeats}")
     torch.set_num_threads(1)
-    prov = provenance(ROOT)  # at the start: the tree the measured code was imported from
-    prov["versions"].update(_reference_versions())
+    # at the start: the tree the measured code was imported from, and the reference implementations' versions
+    prov = provenance(ROOT, extra_packages=("stable-baselines3", "sb3-contrib", "tianshou"))
     load = os.getloadavg()
     results = []
     for env_id in args.envs:

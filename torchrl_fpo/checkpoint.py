@@ -278,14 +278,16 @@ def _git(root: Path, *args: str) -> str | None:
     return out.stdout.strip() if out.returncode == 0 else None
 
 
-def provenance(root: str | os.PathLike | None = None) -> dict[str, Any]:
+def provenance(root: str | os.PathLike | None = None, extra_packages: tuple[str, ...] = ()) -> dict[str, Any]:
     """Where and with what a run ran: the git commit of ``root`` (and whether its tree had uncommitted
     changes, outputs under ``benchmarks/results/`` and ``experiments/`` aside; ``None`` outside a git
-    checkout), the versions of the stack, Python, the platform, CPUs."""
+    checkout), the versions of the stack and of ``extra_packages`` (``None``: not installed), Python, the
+    platform, CPUs."""
     from importlib import metadata
 
     versions = {}
-    for name in ("torch", "torchrl", "tensordict", "botorch", "gpytorch", "mujoco", "gymnasium", "hydra-core", "numpy"):
+    for name in ("torch", "torchrl", "tensordict", "botorch", "gpytorch", "mujoco", "gymnasium", "hydra-core", "numpy",
+                 *extra_packages):
         try:
             versions[name] = metadata.version(name)
         except metadata.PackageNotFoundError:
