@@ -46,7 +46,6 @@ from botorch.generation.gen import gen_candidates_scipy  # noqa: E402
 
 from bo_scaling import synthetic_half_cheetah  # noqa: E402
 from torchrl_fpo.bo.model import FPOInputs, fit_fpo_gp, make_fpo_gp, warm_start  # noqa: E402
-from torchrl_fpo.bo import proposal  # noqa: E402
 from torchrl_fpo.bo.proposal import fix_context, maximize_over_psi_on_grid, ucb  # noqa: E402
 from torchrl_fpo.checkpoint import provenance  # noqa: E402
 
@@ -67,25 +66,19 @@ def measure(n: int, seed: int, points: int = 256, posterior: str = "dense") -> d
     """The parts of one proposal on ``n`` points (seconds), the posterior computed the ``posterior`` way."""
     if posterior not in POSTERIORS:
         raise ValueError(f"posterior must be one of {POSTERIORS}, got {posterior!r}")
-    supports = proposal._DensePosterior.supports
-    if posterior == "gpytorch":
-        proposal._DensePosterior.supports = staticmethod(lambda model: False)
-    try:
-        return _measure(n, seed, points)
-    finally:
-        proposal._DensePosterior.supports = supports
+    return _measure(n, seed, points, dense=posterior == "dense")
 
 
-def _measure(n: int, seed: int, points: int) -> dict:
+def _measure(n: int, seed: int, points: int, dense: bool) -> dict:
     X, Y = synthetic_half_cheetah(n, seed)
     prev, _ = fit_fpo_gp(make_fpo_gp(X[:-1], Y[:-1], LAYOUT, BOUNDS), max_points=200)
     prev.train()
     prev.eval()
-    maximize_over_psi_on_grid(ucb(prev, 2.0), LAYOUT, BOUNDS, X[-2, 1:], points=points)  # the step on n − 1
+    maximize_over_psi_on_grid(ucb(prev, 2.0, dense=dense), LAYOUT, BOUNDS, X[-2, 1:], points=points)  # the step on n − 1
     context = X[-1, 1:]
 
     model = _model(X, Y, prev)
-    ff = fix_context(ucb(model, 2.0), LAYOUT, context)
+    ff = fix_context(ucb(model, 2.0, dense=dense), LAYOUT, context)
     grid = torch.linspace(0, 1, points, dtype=torch.float64).reshape(-1, 1, 1)
     t0 = time.perf_counter()
     with torch.no_grad():
@@ -101,7 +94,7 @@ def _measure(n: int, seed: int, points: int) -> dict:
 
     fresh = _model(X, Y, prev)
     t = time.perf_counter()
-    maximize_over_psi_on_grid(ucb(fresh, 2.0), LAYOUT, BOUNDS, context, points=points)
+    maximize_over_psi_on_grid(ucb(fresh, 2.0, dense=dense), LAYOUT, BOUNDS, context, points=points)
     whole = time.perf_counter() - t
     return {"caches_s": t1 - t0, "grid_s": t2 - t1, "refine_s": t3 - t2, "whole_s": whole}
 

@@ -88,9 +88,13 @@ class PointwiseUCB(UpperConfidenceBound):
     _dense: _DensePosterior | None = None
     _dense_key: tuple | None = None
 
+    def __init__(self, model: Model, beta: float, *, dense: bool = True, **kwargs):
+        super().__init__(model, beta=beta, **kwargs)
+        self.use_dense = bool(dense)  # False: always the model's own posterior
+
     def _dense_posterior(self) -> _DensePosterior | None:
         model = self.model
-        if self.posterior_transform is not None or not _DensePosterior.supports(model):
+        if not self.use_dense or self.posterior_transform is not None or not _DensePosterior.supports(model):
             return None
         key = (id(model.train_inputs[0]), id(model.train_targets),
                tuple(p.detach().clone() for p in model.parameters()))
@@ -118,12 +122,13 @@ class PointwiseUCB(UpperConfidenceBound):
         return mean, posterior.variance.clamp_min(min_var).sqrt().reshape(mean.shape)
 
 
-def ucb(model: Model, kappa: float = 2.0) -> UpperConfidenceBound:
+def ucb(model: Model, kappa: float = 2.0, dense: bool = True) -> UpperConfidenceBound:
     """α(x) = μ(x) + κ·σ(x) (paper eq. 2): BoTorch's ``UpperConfidenceBound`` with ``beta = κ²``
-    (:class:`PointwiseUCB`, its batch of points evaluated as one set)."""
+    (:class:`PointwiseUCB`, its batch of points evaluated as one set; ``dense=False``: always through the
+    model's own posterior)."""
     if not kappa >= 0:
         raise ValueError(f"kappa must be >= 0, got {kappa}")
-    return PointwiseUCB(model, beta=float(kappa) ** 2)
+    return PointwiseUCB(model, beta=float(kappa) ** 2, dense=dense)
 
 
 def fix_context(acq: AcquisitionFunction, layout: FPOInputs, context: torch.Tensor) -> FixedFeatureAcquisitionFunction:
