@@ -11,10 +11,14 @@ Rows, each timed over at least `--steps` env steps (random initial policy):
   called on each single observation (the reference: what a hand-written loop gets);
 - torchrl: TorchRL's `Collector` over one `GymEnv` with the same policy as a
   `ProbabilisticActor`;
+- physics-batch: the same physics for `--rows` envs in one `mujoco.batch.Batch`
+  on one thread (one C++ call per env step; no `mj_rnePostConstraint`, which the
+  batch lacks);
 - ours-1: `EpisodeBatchCollector` over one `MujocoSREEnv` with `--rows` rows
   (whole-episode batches, θ sampled per row; the direct stepper; rows past their
   quota frozen), counting only the steps the batches keep;
-- ours-2t: the same env stepping its rows on 2 threads (MuJoCo releases the GIL);
+- ours-1b (HalfCheetah): the same with the batch stepper (`stepper="batch"`);
+- ours-2t: the same env (stepper `auto`) stepping its rows on 2 threads (MuJoCo releases the GIL);
 - ours-2p: the same env with its rows split between this process and one worker
   process (`num_processes=2`, shared memory);
 - ours-2: the same rows split over a TorchRL `ParallelEnv` of 2 workers.
@@ -92,6 +96,29 @@ def physics(env_id: str, steps: int, threads: int = 1) -> float:
     return per * threads / (time.perf_counter() - t)
 
 
+def physics_batch(env_id: str, steps: int, rows: int) -> float:
+    """The physics of ``rows`` envs stepped together in one ``mujoco.batch.Batch`` (one thread): ``step`` with
+    ``nstep=frame_skip`` per env step under random controls, no policy, no ``mj_rnePostConstraint`` (the batch
+    has none: HalfCheetah needs nothing it computes, Ant's observation does). Steps/s over all rows."""
+    import mujoco
+    import mujoco.batch
+
+    env = gym.make(env_id).unwrapped
+    batch = mujoco.batch.Batch(env.model, rows, nthread=1)
+    ctrl, state = batch.bind("ctrl"), batch.state
+    spec, rng = mujoco.mjtState.mjSTATE_INTEGRATION, np.random.default_rng(0)
+    low, high = env.action_space.low, env.action_space.high
+    for i in range(rows):  # each row from a gymnasium reset state
+        env.reset(seed=i)
+        mujoco.mj_getState(env.model, env.data, state[i], spec)
+    per = -(-steps // rows)
+    t = time.perf_counter()
+    for _ in range(per):
+        ctrl[:] = rng.uniform(low, high, size=ctrl.shape)
+        batch.step(nstep=env.frame_skip)
+    return per * rows / (time.perf_counter() - t)
+
+
 def raw(env_id: str, actor, steps: int) -> float:
     env = gym.make(env_id).unwrapped
     net = actor.module[0].net
@@ -163,7 +190,7 @@ def without_physics(task: str, rows: int, steps: int, actor_sd) -> float:
     stub = _NoPhysics(steppers.mujoco)
     steppers.mujoco = stub
     try:
-        return ours(task, rows, 1, steps, actor_sd)
+        return ours(task, rows, 1, steps, actor_sd, stepper="direct")
     finally:
         steppers.mujoco = stub._mujoco
 
@@ -177,7 +204,7 @@ def physics_share(task: str, rows: int, steps: int, actor_sd) -> dict:
     clock = _PhysicsClock(steppers.mujoco)
     steppers.mujoco = clock
     try:
-        env, _ = make_env(task, rows, seed=0, num_workers=1, num_threads=1, num_processes=1)
+        env, _ = make_env(task, rows, seed=0, num_workers=1, num_threads=1, num_processes=1, stepper="direct")
         actor = make_actor(env, hidden=(100, 100), activation="relu")
         actor.load_state_dict(actor_sd)
         col = EpisodeBatchCollector(env, actor, batch_size=rows * 500, horizon=500)
@@ -194,8 +221,10 @@ def physics_share(task: str, rows: int, steps: int, actor_sd) -> dict:
     return {"share": clock.seconds / elapsed, "physics_steps_per_s": n / clock.seconds, "steps_per_s": n / elapsed}
 
 
-def ours(task: str, rows: int, workers: int, steps: int, actor_sd, threads: int = 1, processes: int = 1) -> float:
-    env, _ = make_env(task, rows, seed=0, num_workers=workers, num_threads=threads, num_processes=processes)
+def ours(task: str, rows: int, workers: int, steps: int, actor_sd, threads: int = 1, processes: int = 1,
+         stepper: str = "auto") -> float:
+    env, _ = make_env(task, rows, seed=0, num_workers=workers, num_threads=threads, num_processes=processes,
+                      stepper=stepper)
     actor = make_actor(env, hidden=(100, 100), activation="relu")
     actor.load_state_dict(actor_sd)
     col = EpisodeBatchCollector(env, actor, batch_size=rows * 500, horizon=500)
@@ -341,14 +370,17 @@ def main(argv=None):
         sd, task = actor.state_dict(), TASKS[env_id]
         variants = {"physics": lambda: physics(env_id, args.steps),
                     "physics-2t": lambda: physics(env_id, args.steps, threads=2),
+                    "physics-batch": lambda: physics_batch(env_id, args.steps, args.rows),
                     "raw": lambda: raw(env_id, actor, args.steps),
                     "torchrl": lambda: torchrl_collector(env_id, actor, args.steps),
-                    "ours-1": lambda: ours(task, args.rows, 1, args.steps, sd),
+                    "ours-1": lambda: ours(task, args.rows, 1, args.steps, sd, stepper="direct"),
                     "share": lambda: physics_share(task, args.rows, args.steps, sd),
                     "no-physics": lambda: without_physics(task, args.rows, args.steps, sd),
                     "ours-2t": lambda: ours(task, args.rows, 1, args.steps, sd, threads=2),
                     "ours-2p": lambda: ours(task, args.rows, 1, args.steps, sd, processes=2),
                     "ours-2": lambda: ours(task, args.rows, 2, args.steps, sd)}
+        if env_id == "HalfCheetah-v5":  # the batch stepper: HalfCheetah only (Ant needs mj_rnePostConstraint)
+            variants["ours-1b"] = lambda: ours(task, args.rows, 1, args.steps, sd, stepper="batch")
         # round robin: a slow spell of the (shared, virtual) machine hits every variant alike
         runs = {k: [] for k in variants}
         for _ in range(args.repeats):
@@ -359,7 +391,8 @@ def main(argv=None):
              "physics_share": float(np.median([x["share"] for x in shares])),
              "physics_in_ours_steps_per_s": float(np.median([x["physics_steps_per_s"] for x in shares])),
              "share_runs": shares}
-        r["best_ours"] = max(r["ours-1"], r["ours-2"], r["ours-2t"], r["ours-2p"])
+        r["auto_stepper"] = make_env(task, 1, seed=0)[0].base_env.stepper
+        r["best_ours"] = max(r["ours-1"], r["ours-2"], r["ours-2t"], r["ours-2p"], r.get("ours-1b", 0.0))
         results.append(r)
         print(r, flush=True)
     lines = ["| env | raw gymnasium (steps/s) | TorchRL Collector, one GymEnv | ours: 1 process, 1 thread | "
@@ -384,6 +417,14 @@ def main(argv=None):
         ceiling = 1.0 / (1.0 / r["physics"] + rest)
         lines.append(f"| {r['env']} | {r['no-physics']:.0f} | {1000 * rest * args.rows:.2f} | "
                      f"{ceiling / r['physics']:.2f} | {r['ours-1'] / r['physics']:.2f} |")
+    lines += ["", f"| env | physics in one mujoco.batch.Batch of {args.rows} rows, 1 thread (steps/s) | / 1-thread "
+              "physics | ours-1, direct stepper | ours-1, batch stepper | batch / direct | stepper `auto` picks |",
+              "|---|---|---|---|---|---|---|"]
+    for r in results:
+        b = r.get("ours-1b")
+        batch, ratio_b = (f"{b:.0f}", f"{b / r['ours-1']:.2f}") if b else ("– (no batch stepper)", "–")
+        lines.append(f"| {r['env']} | {r['physics-batch']:.0f} | {r['physics-batch'] / r['physics']:.2f} | "
+                     f"{r['ours-1']:.0f} | {batch} | {ratio_b} | {r['auto_stepper']} |")
     end_to_end = {}
     if args.train_iterations > 0:
         rounds = []

@@ -38,6 +38,9 @@ def test_results_record_the_command_and_provenance(bench, tmp_path):
     md = out.with_suffix(".md").read_text()
     assert f"Commit {prov['git_commit']}" in md and saved["command"] in md
     assert saved["results"][0]["env"] == "HalfCheetah-v5" and saved["results"][0]["ours-1"] > 0
+    r = saved["results"][0]
+    assert r["ours-1b"] > 0 and r["physics-batch"] > 0 and r["auto_stepper"] in ("direct", "batch")
+    assert "mujoco.batch.Batch of 2 rows" in md
     assert saved["results"][0]["no-physics"] > 0 and "without the physics" in md
 
 

@@ -172,6 +172,10 @@ def test_threads_give_the_same_rollout():
 
 
 def _row_states(env):
+    """Each row's (qpos, qvel, cfrc_ext) where its state lives: the env's data, or the batch stepper's rows."""
+    if env.stepper == "batch":  # HalfCheetah's cfrc_ext is not part of any step's outcome
+        batch = env._local.direct
+        return np.concatenate([batch.batch_qpos, batch.batch_qvel], axis=1)
     return np.stack([np.concatenate([e.data.qpos, e.data.qvel, e.data.cfrc_ext.ravel()]) for e in env.envs])
 
 
@@ -187,15 +191,21 @@ def _row_states(env):
     (HalfCheetahSRE(), {"ctrl_cost_weight": 0.3, "forward_reward_weight": 2.0, "frame_skip": 4,
                         "exclude_current_positions_from_observation": False}),
 ])
-def test_direct_stepper_equals_gymnasium_step_bit_for_bit(task, kwargs):
-    """The direct stepper against each env's own gymnasium ``step``: same seeds, same actions, over
-    episodes that end early (Ant's unhealthy and fragile terminations) and are reset; with threads too."""
+def test_direct_and_batch_steppers_equal_gymnasium_step_bit_for_bit(task, kwargs):
+    """The direct stepper (and, on HalfCheetah, the batch stepper) against each env's own gymnasium
+    ``step``: same seeds, same actions, over episodes that end early (Ant's unhealthy and fragile
+    terminations) and are reset; with threads and row processes too."""
     make = lambda **kw: TransformedEnv(  # noqa: E731
         MujocoSREEnv(task, 4, horizon=40, seed=11, env_kwargs=kwargs, **kw),
         SampleEnvVariable(task.variable(), psi=[0.5], seed=3))
     envs = [make(stepper="gymnasium"), make(stepper="direct"), make(stepper="direct", num_threads=2),
             make(stepper="gymnasium", num_processes=2), make(stepper="direct", num_processes=3, num_threads=2)]
-    assert [e.base_env.stepper for e in envs] == ["gymnasium", "direct", "direct", "gymnasium", "direct"]
+    names = ["gymnasium", "direct", "direct", "gymnasium", "direct"]
+    if isinstance(task, HalfCheetahSRE):
+        envs += [make(stepper="batch"), make(stepper="batch", num_threads=2),
+                 make(stepper="batch", num_processes=2, num_threads=2)]
+        names += ["batch"] * 3
+    assert [e.base_env.stepper for e in envs] == names
     outs = []
     for env in envs:
         torch.manual_seed(0)
@@ -211,12 +221,20 @@ def test_direct_stepper_equals_gymnasium_step_bit_for_bit(task, kwargs):
             assert torch.equal(out[key], ref[key]), key
     assert np.array_equal(_row_states(envs[0].base_env), _row_states(envs[1].base_env))
     assert np.array_equal(_row_states(envs[0].base_env), _row_states(envs[2].base_env))
+    for k, env in enumerate(envs[5:]):  # the batch's rows hold the same states as the gymnasium envs' data
+        mine = _row_states(env.base_env)
+        assert np.array_equal(_row_states(envs[0].base_env)[:len(mine), :mine.shape[1]], mine), k
     for env in envs:
         env.close()
 
 
 def test_stepper_choice_and_bad_input():
     assert MujocoSREEnv(AntSRE(), 1).stepper == "direct"
+    assert MujocoSREEnv(HalfCheetahSRE(), 1).stepper == "batch"
+    assert MujocoSREEnv(HalfCheetahSRE(), 1, stepper="batch").stepper == "batch"
+    assert MujocoSREEnv(HalfCheetahSRE(), 1, stepper="direct").stepper == "direct"
+    with pytest.raises(ValueError, match="stepper='batch' supports \\['HalfCheetahEnv'\\]"):
+        MujocoSREEnv(AntSRE(), 1, stepper="batch")  # Ant's observation needs mj_rnePostConstraint
     assert MujocoSREEnv(AntSRE(), 1, stepper="gymnasium").stepper == "gymnasium"
     assert MujocoSREEnv(AntSRE(), 1, env_kwargs={"render_mode": "rgb_array"}).stepper == "gymnasium"
     with pytest.raises(ValueError, match="stepper='direct' supports"):
@@ -277,7 +295,7 @@ def test_worker_processes_stop_on_close_and_report_errors():
     assert not worker.proc.is_alive() and worker.proc.exitcode == 0
 
 
-@pytest.mark.parametrize("stepper", ["direct", "gymnasium"])
+@pytest.mark.parametrize("stepper", ["direct", "batch", "gymnasium"])
 def test_a_row_stepped_past_its_end_is_frozen(stepper):
     env = MujocoSREEnv(HalfCheetahSRE(), 2, horizon=3, seed=0, stepper=stepper)
     td = env.reset()
@@ -456,6 +474,7 @@ def _reference_rows(env_id, targets, theta, seeds, actions, scale):
 
 
 @pytest.mark.parametrize("env_id,stepper,processes", [("HalfCheetah-v5", "direct", 1), ("HalfCheetah-v5", "direct", 2),
+                                                      ("HalfCheetah-v5", "batch", 1), ("HalfCheetah-v5", "batch", 2),
                                                       ("Hopper-v5", "gymnasium", 2)])
 def test_model_fields_per_row_equal_a_model_changed_by_hand(env_id, stepper, processes):
     """θ = (torso mass factor, foot friction) per row, in this process and in a row worker: each row steps

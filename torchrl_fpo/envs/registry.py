@@ -73,7 +73,7 @@ def _ant_task(penalty, speed_threshold, rare_prob):
     return AntSRE(penalty=penalty, speed_threshold=speed_threshold, rare_prob=rare_prob)
 
 
-_ROW_OPTIONS = ("horizon", "num_workers", "num_threads", "num_processes", "row_backend")  # the batched env's
+_ROW_OPTIONS = ("horizon", "num_workers", "num_threads", "num_processes", "row_backend", "stepper")  # the batched env's
 
 
 def mujoco_task(name: str, make_task: Callable[..., Any], **defaults) -> EnvSpec:
@@ -84,7 +84,8 @@ def mujoco_task(name: str, make_task: Callable[..., Any], **defaults) -> EnvSpec
         make_task: ``make_task(**task_options) -> SRETask`` (a ``ModelFieldTask``, an SRE task, ...).
         **defaults: The task's options with their defaults, and the env's: ``horizon`` (default 1000),
             ``num_workers``, ``num_threads``, ``num_processes`` (default 1 each), ``row_backend``
-            (``"fork"``; ``"ray"`` puts the row blocks on Ray actors).
+            (``"fork"``; ``"ray"`` puts the row blocks on Ray actors), ``stepper`` (``"auto"``; see
+            :class:`~torchrl_fpo.envs.mujoco.MujocoSREEnv`).
 
     Example::
 
@@ -94,16 +95,17 @@ def mujoco_task(name: str, make_task: Callable[..., Any], **defaults) -> EnvSpec
     if not callable(make_task):
         raise ValueError(f"make_task must be callable (**options) -> SRETask, got {type(make_task).__name__}")
     options = {"horizon": 1000, "num_workers": 1, "num_threads": 1, "num_processes": 1, "row_backend": "fork",
-               **defaults}
+               "stepper": "auto", **defaults}
 
     def task(opts):
         return make_task(**{k: v for k, v in opts.items() if k not in _ROW_OPTIONS})
 
-    def build(batch_size, seed, *, horizon, num_workers, num_threads, num_processes, row_backend, **opts):
+    def build(batch_size, seed, *, horizon, num_workers, num_threads, num_processes, row_backend, stepper, **opts):
         from torchrl_fpo.envs.mujoco import make_mujoco_env  # MuJoCo only when a MuJoCo task is built
 
         return make_mujoco_env(task(opts), batch_size, num_workers=num_workers, num_threads=num_threads,
-                               num_processes=num_processes, horizon=horizon, seed=seed, row_backend=row_backend)
+                               num_processes=num_processes, horizon=horizon, seed=seed, row_backend=row_backend,
+                               stepper=stepper)
 
     return EnvSpec(name, build, lambda **o: task(o).variable(), options)
 

@@ -15,7 +15,7 @@ from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase, ParallelEnv
 from torchrl.envs.batched_envs import _dispatch_caller_parallel
 
-from torchrl_fpo.envs.mujoco.rows import _check_num_processes, _RowGroup, _RowWorker
+from torchrl_fpo.envs.mujoco.rows import STEPPERS, _check_num_processes, _RowGroup, _RowWorker
 from torchrl_fpo.envs.sre import SRETask
 from torchrl_fpo.rng import numpy_rng_state, set_numpy_rng_state
 from torchrl_fpo.variables import EnvVariable
@@ -68,8 +68,11 @@ class MujocoSREEnv(EnvBase):
         stepper: ``"direct"`` (step each row's MuJoCo data directly and compute
             observations and rewards for all rows at once; the same numbers as
             gymnasium's ``step``, at a fraction of its Python cost; HalfCheetah-v5
-            and Ant-v5), ``"gymnasium"`` (call each env's ``step``), or
-            ``"auto"``: direct where supported.
+            and Ant-v5), ``"batch"`` (as direct, but all rows' physics in one
+            ``mujoco.batch.Batch`` call per step, on the batch's own
+            ``num_threads`` threads; HalfCheetah-v5), ``"gymnasium"`` (call each
+            env's ``step``), or ``"auto"``: batch where supported, else direct,
+            else gymnasium. ``env.stepper`` names the one in use.
     """
 
     _batch_locked = True
@@ -85,8 +88,8 @@ class MujocoSREEnv(EnvBase):
             raise ValueError(f"horizon must be a positive int, got {horizon!r}")
         if not isinstance(num_threads, int) or num_threads < 1:
             raise ValueError(f"num_threads must be a positive int, got {num_threads!r}")
-        if stepper not in ("auto", "direct", "gymnasium"):
-            raise ValueError(f"stepper must be 'auto', 'direct' or 'gymnasium', got {stepper!r}")
+        if stepper not in STEPPERS:
+            raise ValueError(f"stepper must be one of {STEPPERS}, got {stepper!r}")
         _check_num_processes(num_processes, batch_size, f"batch_size={batch_size}", "rows of this env")
         if row_backend not in ("fork", "ray"):
             raise ValueError(f"row_backend must be 'fork' (row processes on this host) or 'ray' (Ray actors), "
@@ -104,7 +107,7 @@ class MujocoSREEnv(EnvBase):
         if row_backend == "ray":
             from torchrl_fpo.envs.mujoco.ray_rows import RayRowWorker  # Ray only when asked for
         self.envs = self._local.envs
-        self.stepper = "direct" if self._local.direct is not None else "gymnasium"
+        self.stepper = self._local.stepper
         self.num_threads = self._local.num_threads
         self.num_processes = num_processes
         act_dim = self.envs[0].action_space.shape[0]
@@ -351,7 +354,7 @@ class MujocoParallelEnv(ParallelEnv):
 
 def make_mujoco_env(task: SRETask, batch_size: int, *, num_workers: int = 1, num_threads: int = 1,
                     num_processes: int = 1, horizon: int = 500, seed: int | None = None,
-                    row_backend: str = "fork") -> EnvBase:
+                    row_backend: str = "fork", stepper: str = "auto") -> EnvBase:
     """``batch_size`` rows: one :class:`MujocoSREEnv` (its rows on ``num_threads`` threads in each of
     ``num_processes`` processes), or a :class:`MujocoParallelEnv` of ``num_workers`` of them (batch
     ``[num_workers, batch_size / num_workers]``).
@@ -368,12 +371,12 @@ def make_mujoco_env(task: SRETask, batch_size: int, *, num_workers: int = 1, num
         raise ValueError(f"batch_size ({batch_size}) must be a multiple of num_workers ({num_workers})")
     if num_workers == 1:
         return MujocoSREEnv(task, batch_size, horizon=horizon, seed=seed, num_threads=num_threads,
-                            num_processes=num_processes, row_backend=row_backend)
+                            num_processes=num_processes, row_backend=row_backend, stepper=stepper)
     per = batch_size // num_workers
     # checked here: in a worker the error would only reach this process as a dead pipe
     _check_num_processes(num_processes, per, str(per), f"the rows of each of the {num_workers} worker envs")
     base_seed = 0 if seed is None else seed
     makers = [partial(MujocoSREEnv, task, per, horizon=horizon, seed=base_seed + 1000 * w, num_threads=num_threads,
-                      num_processes=num_processes, row_backend=row_backend)
+                      num_processes=num_processes, row_backend=row_backend, stepper=stepper)
               for w in range(num_workers)]
     return MujocoParallelEnv(num_workers, makers, mp_start_method="fork")

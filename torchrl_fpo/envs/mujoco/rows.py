@@ -16,7 +16,29 @@ import numpy as np
 import torch
 
 from torchrl_fpo.adapters import MujocoModelFields
-from torchrl_fpo.envs.mujoco.steppers import _DIRECT_STEPPERS
+from torchrl_fpo.envs.mujoco.steppers import _BATCH_STEPPERS, _DIRECT_STEPPERS
+
+STEPPERS = ("auto", "batch", "direct", "gymnasium")
+
+
+def _make_stepper(stepper: str, env_id: str, envs: list, num_threads: int):
+    """``(stepper object or None, its name)`` for ``stepper`` (one of :data:`STEPPERS`) over ``envs``."""
+    kinds = {"batch": _BATCH_STEPPERS, "direct": _DIRECT_STEPPERS}
+    found = {k: next((c for c in classes if c.supports(envs[0])), None) for k, classes in kinds.items()}
+    if stepper in kinds and found[stepper] is None:
+        raise ValueError(f"stepper={stepper!r} supports {[c.env_class.__name__ for c in kinds[stepper]]} "
+                         f"without rendering, got {type(envs[0]).__name__} for {env_id!r}")
+    if stepper == "auto":
+        stepper = next((k for k in _AUTO_ORDER if found[k] is not None), "gymnasium")
+    if stepper == "gymnasium":
+        return None, "gymnasium"
+    cls = found[stepper]
+    return (cls(envs, num_threads) if stepper == "batch" else cls(envs)), stepper
+
+
+_AUTO_ORDER = ("batch", "direct")
+"""The steppers ``"auto"`` tries, first to last: the batch stepper collected HalfCheetah faster than the direct
+one (``benchmarks/collection.py``, ours-1b against ours-1)."""
 
 
 class _RowGroup:
@@ -28,14 +50,11 @@ class _RowGroup:
         targets, scale = fields
         # one adapter per row: each row's model is its own, with its own nominal values
         self.fields = [MujocoModelFields(list(targets), scale=scale) for _ in range(n)] if targets else None
-        direct = next((c for c in _DIRECT_STEPPERS if c.supports(self.envs[0])), None)
-        if stepper == "direct" and direct is None:
-            raise ValueError(f"stepper='direct' supports {[c.env_class.__name__ for c in _DIRECT_STEPPERS]} "
-                             f"without rendering, got {type(self.envs[0]).__name__} for {env_id!r}")
-        self.direct = direct(self.envs) if direct is not None and stepper != "gymnasium" else None
         self.num_threads = min(num_threads, n)
-        # the calling thread steps rows too: num_threads - 1 helpers
-        self.pool = ThreadPoolExecutor(self.num_threads - 1) if self.num_threads > 1 else None
+        self.direct, self.stepper = _make_stepper(stepper, env_id, self.envs, self.num_threads)
+        # the calling thread steps rows too: num_threads - 1 helpers (a batch stepper has its own threads)
+        own_threads = self.direct is not None and self.stepper == "batch"
+        self.pool = ThreadPoolExecutor(self.num_threads - 1) if self.num_threads > 1 and not own_threads else None
         self.obs_dim = self.envs[0].observation_space.shape[0]
 
     def _map_rows(self, fn, rows: np.ndarray) -> None:
@@ -61,12 +80,15 @@ class _RowGroup:
         if self.fields is not None:
             for j, i in enumerate(rows.tolist()):
                 self.fields[i](self.envs[i], torch.as_tensor(theta[j]))
-        return np.stack([self.envs[i].reset(seed=int(s))[0] for i, s in zip(rows.tolist(), seeds.tolist())])
+        obs = np.stack([self.envs[i].reset(seed=int(s))[0] for i, s in zip(rows.tolist(), seeds.tolist())])
+        if self.direct is not None:
+            self.direct.load(rows, models_changed=self.fields is not None)
+        return obs
 
     def step(self, rows: np.ndarray, actions: np.ndarray):
         """``(observation, env_reward, env_terminated, x_velocity)`` of ``rows`` (``actions``: every row's)."""
         if self.direct is not None:
-            self._map_rows(lambda shared: self.direct.step_rows(shared, actions), rows)
+            self.direct.step(rows, actions, self._map_rows)
             return self.direct.outcome(rows, actions[rows])
         k = len(rows)
         obs, env_r, v, env_term = np.zeros((k, self.obs_dim)), np.zeros(k), np.zeros(k), np.zeros(k, dtype=bool)
@@ -84,6 +106,8 @@ class _RowGroup:
     def close(self):
         if self.pool is not None:
             self.pool.shutdown()
+        if self.direct is not None:
+            self.direct.close()
         for env in self.envs:
             env.close()
 

@@ -1,13 +1,15 @@
 """The direct steppers: a batch's rows stepped straight on their MuJoCo ``(model, data)``, with
 gymnasium's observation, reward and termination computed for all rows at once in numpy
-(HalfCheetah-v5 and Ant-v5; the same numbers as gymnasium's ``step``). Used by the row groups
-of :mod:`torchrl_fpo.envs.mujoco.rows`."""
+(HalfCheetah-v5 and Ant-v5; the same numbers as gymnasium's ``step``), and the batch stepper, which
+steps HalfCheetah-v5's rows in one ``mujoco.batch.Batch`` call. Used by the row groups of
+:mod:`torchrl_fpo.envs.mujoco.rows`."""
 
 from __future__ import annotations
 
 import abc
 
 import mujoco
+import mujoco.batch
 import numpy as np
 from gymnasium.envs.mujoco import ant_v5, half_cheetah_v5
 
@@ -42,6 +44,18 @@ class _DirectStepper(abc.ABC):
     @classmethod
     def supports(cls, env) -> bool:
         return type(env) is cls.env_class and env.render_mode is None
+
+    def step(self, rows: np.ndarray, actions: np.ndarray, map_rows) -> None:
+        """Advances ``rows`` by one env step each (``actions``: every row's), their physics spread over
+        threads by ``map_rows(fn, rows)``, which runs ``fn`` on iterators sharing ``rows``."""
+        map_rows(lambda shared: self.step_rows(shared, actions), rows)
+
+    def load(self, rows: np.ndarray, models_changed: bool) -> None:
+        """Called after the gymnasium envs of ``rows`` were reset (``models_changed``: their models may
+        have been written to). The direct steppers read each env's data in place: nothing to do."""
+
+    def close(self) -> None:
+        """Releases what the stepper holds beyond the envs."""
 
     def step_rows(self, rows, actions: np.ndarray) -> None:
         """Advances the rows ``rows`` yields (an iterable shared between threads) by one env
@@ -125,4 +139,51 @@ class _DirectAnt(_DirectStepper):
         return np.concatenate(parts, axis=1), rewards - costs, ~healthy & self.terminate_when_unhealthy, x_velocity
 
 
+class _BatchHalfCheetah(_DirectHalfCheetah):
+    """HalfCheetah-v5's rows stepped in one ``mujoco.batch.Batch`` call per env step, on
+    ``num_threads`` of the batch's own threads, with the GIL released throughout.
+
+    Each row runs on its gymnasium env's own model (``Batch.set_models``), so per-row model
+    fields written into it (θ) are honoured. A row's state lives in the batch between resets:
+    after gymnasium resets a row's env (its ``reset`` sets the data up), :meth:`load` copies that
+    data's whole integration state (``mjSTATE_INTEGRATION``) into the batch's row, and from then
+    on the row is stepped there and the env's own ``data`` is left as it was at the reset. The
+    batch runs the same ``mj_step`` calls on the same state as a loop over the rows' data, so the
+    results equal gymnasium's ``step`` bit for bit (tests). HalfCheetah needs nothing
+    ``mj_rnePostConstraint`` computes (its observation is ``qpos`` / ``qvel``), which is why the
+    batch applies here and not to Ant, whose observation holds ``cfrc_ext``.
+    """
+
+    _SPEC = mujoco.mjtState.mjSTATE_INTEGRATION
+
+    def __init__(self, envs: list, num_threads: int = 1):
+        super().__init__(envs)
+        self.batch = mujoco.batch.Batch(envs[0].model, len(envs), nthread=num_threads)
+        self.batch.set_models(self.models)
+        if self.batch.state.shape[1] != mujoco.mj_stateSize(self.models[0], self._SPEC):
+            raise RuntimeError(f"mujoco.batch.Batch's state rows hold {self.batch.state.shape[1]} numbers, "
+                               f"mjSTATE_INTEGRATION {mujoco.mj_stateSize(self.models[0], self._SPEC)}")
+        self.batch_qpos = self.batch.bind("qpos")
+        self.batch_qvel = self.batch.bind("qvel")
+        self.batch_ctrl = self.batch.bind("ctrl")
+        self.load(np.arange(len(envs)), models_changed=False)
+
+    def load(self, rows, models_changed):
+        if models_changed:  # the batch reads each model's fields at the next call only after being told
+            self.batch.set_models(self.models)
+        for i in rows.tolist():
+            mujoco.mj_getState(self.models[i], self.datas[i], self.batch.state[i], self._SPEC)
+
+    def step(self, rows, actions, map_rows):
+        self.before[rows, 0] = self.batch_qpos[rows, 0]
+        self.batch_ctrl[rows] = actions[rows]
+        self.batch.step(rows, nstep=self.frame_skip)  # raises mujoco.batch.SimulationError naming failed rows
+        self.qpos[rows] = self.batch_qpos[rows]
+        self.qvel[rows] = self.batch_qvel[rows]
+
+    def close(self):
+        self.batch = None
+
+
 _DIRECT_STEPPERS = (_DirectHalfCheetah, _DirectAnt)
+_BATCH_STEPPERS = (_BatchHalfCheetah,)
