@@ -355,7 +355,21 @@ def main(argv=None):
     p.add_argument("--repeats", type=int, default=3, help="rounds over all variants; the table gives medians")
     # end to end uses the env config as it is (half_cheetah_sre: 25 rows, one process, one thread)
     p.add_argument("--train-iterations", type=int, default=3, help="0 skips the end-to-end comparison")
+    p.add_argument("--from-json", metavar="JSON", help="measure nothing: write the page of a saved run (its .json) "
+                                                        "to <out>.md, e.g. after a change of the page's layout")
     args = p.parse_args(argv)
+    if args.from_json:
+        saved = json.loads(Path(args.from_json).read_text())
+        missing = [k for k in ("results", "end_to_end", "command", "provenance") if k not in saved]
+        if missing:
+            p.error(f"--from-json: {args.from_json} is not a saved run of this benchmark (missing {missing})")
+        measured = p.parse_args(shlex.split(saved["command"])[2:])  # the settings the run was measured with
+        for key in ("rows", "repeats", "steps", "train_iterations"):
+            saved.setdefault(key, getattr(measured, key))
+        page = render(saved)
+        Path(args.out).with_suffix(".md").write_text(page)
+        print(page)
+        return
     if args.repeats < 1:
         p.error(f"--repeats must be >= 1, got {args.repeats}")
     torch.set_num_threads(1)
@@ -392,39 +406,8 @@ def main(argv=None):
              "physics_in_ours_steps_per_s": float(np.median([x["physics_steps_per_s"] for x in shares])),
              "share_runs": shares}
         r["auto_stepper"] = make_env(task, 1, seed=0)[0].base_env.stepper
-        r["best_ours"] = max(r["ours-1"], r["ours-2"], r["ours-2t"], r["ours-2p"], r.get("ours-1b", 0.0))
         results.append(r)
         print(r, flush=True)
-    lines = ["| env | raw gymnasium (steps/s) | TorchRL Collector, one GymEnv | ours: 1 process, 1 thread | "
-             "ours: 2 threads | ours: 2 processes | ours: ParallelEnv, 2 workers | best ours / TorchRL | "
-             "best ours / raw |", "|---|---|---|---|---|---|---|---|---|"]
-    for r in results:
-        best = r["best_ours"]
-        lines.append(f"| {r['env']} | {r['raw']:.0f} | {r['torchrl']:.0f} | {r['ours-1']:.0f} | {r['ours-2t']:.0f} | "
-                     f"{r['ours-2p']:.0f} | {r['ours-2']:.0f} | {best / r['torchrl']:.2f} | {best / r['raw']:.2f} |")
-    lines += ["", "| env | physics alone, 1 thread (steps/s) | physics alone, 2 threads | 2 threads / 1 | "
-              "1-thread physics / TorchRL Collector | best ours / 1-thread physics | physics inside ours-1: share of "
-              "its time | physics inside ours-1 (steps/s) |", "|---|---|---|---|---|---|---|---|"]
-    for r in results:
-        best = r["best_ours"]
-        lines.append(f"| {r['env']} | {r['physics']:.0f} | {r['physics-2t']:.0f} | {r['physics-2t'] / r['physics']:.2f} | "
-                     f"{r['physics'] / r['torchrl']:.2f} | {best / r['physics']:.2f} | {r['physics_share']:.2f} | "
-                     f"{r['physics_in_ours_steps_per_s']:.0f} |")
-    lines += ["", "| env | ours-1 without the physics (steps/s) | its time per step of all rows (ms) | ceiling: 1-thread "
-              "physics plus that time, / 1-thread physics | ours-1 / 1-thread physics |", "|---|---|---|---|---|"]
-    for r in results:
-        rest = 1.0 / r["no-physics"]  # seconds per row-step outside the physics
-        ceiling = 1.0 / (1.0 / r["physics"] + rest)
-        lines.append(f"| {r['env']} | {r['no-physics']:.0f} | {1000 * rest * args.rows:.2f} | "
-                     f"{ceiling / r['physics']:.2f} | {r['ours-1'] / r['physics']:.2f} |")
-    lines += ["", f"| env | physics in one mujoco.batch.Batch of {args.rows} rows, 1 thread (steps/s) | / 1-thread "
-              "physics | ours-1, direct stepper | ours-1, batch stepper | batch / direct | stepper `auto` picks |",
-              "|---|---|---|---|---|---|---|"]
-    for r in results:
-        b = r.get("ours-1b")
-        batch, ratio_b = (f"{b:.0f}", f"{b / r['ours-1']:.2f}") if b else ("– (no batch stepper)", "–")
-        lines.append(f"| {r['env']} | {r['physics-batch']:.0f} | {r['physics-batch'] / r['physics']:.2f} | "
-                     f"{r['ours-1']:.0f} | {batch} | {ratio_b} | {r['auto_stepper']} |")
     end_to_end = {}
     if args.train_iterations > 0:
         rounds = []
@@ -435,39 +418,110 @@ def main(argv=None):
             r["tianshou_trpo_steps_per_s"] = ts["steps_per_s"] if ts else None
             rounds.append(r)
             print(r, flush=True)
-        keys = ("ours_train_steps_per_s", "ours_with_eval_steps_per_s", "sb3_contrib_trpo_steps_per_s",
-                "tianshou_trpo_steps_per_s")
-        end_to_end = {k: (float(np.median([r[k] for r in rounds])) if rounds[0][k] is not None else None) for k in keys}
+        end_to_end = {k: (float(np.median([r[k] for r in rounds])) if rounds[0][k] is not None else None)
+                      for k in E2E_KEYS}
         end_to_end.update(num_envs=rounds[0]["num_envs"], rounds=rounds)
-        refs = {k: end_to_end[k] for k in ("sb3_contrib_trpo_steps_per_s", "tianshou_trpo_steps_per_s") if end_to_end[k]}
-        faster = max(refs.values()) if refs else None
+    cmd = shlex.join(["python", "benchmarks/collection.py", *(argv if argv is not None else sys.argv[1:])])
+    saved = {"results": results, "end_to_end": end_to_end, "command": cmd, "provenance": prov,
+             "load_average_at_start": load, "rows": args.rows, "repeats": args.repeats, "steps": args.steps,
+             "train_iterations": args.train_iterations}
+    _write(saved, Path(args.out))
+
+
+E2E_KEYS = ("ours_train_steps_per_s", "ours_with_eval_steps_per_s", "sb3_contrib_trpo_steps_per_s",
+            "tianshou_trpo_steps_per_s")
+
+
+def _paired(runs: dict, a: str, b: str) -> float:
+    """The median over rounds of ``runs[a][i] / runs[b][i]``: a ratio taken within each round, so that a
+    slow spell of the machine, which hits both sides of one round alike, cancels."""
+    return float(np.median([x / y for x, y in zip(runs[a], runs[b])]))
+
+
+def render(saved: dict) -> str:
+    """The results page (markdown) of a saved run (the ``.json`` :func:`main` writes)."""
+    results, end_to_end, rows, cmd = saved["results"], saved["end_to_end"], saved["rows"], saved["command"]
+    ours_keys = ("ours-1", "ours-2t", "ours-2p", "ours-2", "ours-1b")
+    for r in results:  # per round: the best of our layouts, and the ceiling of the direct collection
+        runs = r["runs"]
+        runs["best-ours"] = [max(runs[k][i] for k in ours_keys if k in runs) for i in range(len(runs["ours-1"]))]
+        runs["ceiling"] = [1.0 / (1.0 / p + 1.0 / q) for p, q in zip(runs["physics"], runs["no-physics"])]
+    lines = ["| env | raw gymnasium (steps/s) | TorchRL Collector, one GymEnv | ours: 1 process, 1 thread | "
+             "ours: 2 threads | ours: 2 processes | ours: ParallelEnv, 2 workers | best ours / TorchRL | "
+             "best ours / raw |", "|---|---|---|---|---|---|---|---|---|"]
+    for r in results:
+        runs = r["runs"]
+        lines.append(f"| {r['env']} | {r['raw']:.0f} | {r['torchrl']:.0f} | {r['ours-1']:.0f} | {r['ours-2t']:.0f} | "
+                     f"{r['ours-2p']:.0f} | {r['ours-2']:.0f} | {_paired(runs, 'best-ours', 'torchrl'):.2f} | "
+                     f"{_paired(runs, 'best-ours', 'raw'):.2f} |")
+    lines += ["", "| env | physics alone, 1 thread (steps/s) | physics alone, 2 threads | 2 threads / 1 | "
+              "1-thread physics / TorchRL Collector | best ours / 1-thread physics | physics inside ours-1: share of "
+              "its time | physics inside ours-1 (steps/s) |", "|---|---|---|---|---|---|---|---|"]
+    for r in results:
+        runs = r["runs"]
+        lines.append(f"| {r['env']} | {r['physics']:.0f} | {r['physics-2t']:.0f} | "
+                     f"{_paired(runs, 'physics-2t', 'physics'):.2f} | {_paired(runs, 'physics', 'torchrl'):.2f} | "
+                     f"{_paired(runs, 'best-ours', 'physics'):.2f} | {r['physics_share']:.2f} | "
+                     f"{r['physics_in_ours_steps_per_s']:.0f} |")
+    lines += ["", "| env | ours-1 without the physics (steps/s) | its time per step of all rows (ms) | ceiling: 1-thread "
+              "physics plus that time, / 1-thread physics | ours-1 / 1-thread physics |", "|---|---|---|---|---|"]
+    for r in results:
+        runs = r["runs"]
+        rest = 1.0 / r["no-physics"]  # seconds per row-step outside the physics
+        lines.append(f"| {r['env']} | {r['no-physics']:.0f} | {1000 * rest * rows:.2f} | "
+                     f"{_paired(runs, 'ceiling', 'physics'):.2f} | {_paired(runs, 'ours-1', 'physics'):.2f} |")
+    lines += ["", f"| env | physics in one mujoco.batch.Batch of {rows} rows, 1 thread (steps/s) | / 1-thread "
+              "physics | ours-1, direct stepper | ours-1, batch stepper | batch / direct | stepper `auto` picks |",
+              "|---|---|---|---|---|---|---|"]
+    for r in results:
+        runs, b = r["runs"], r.get("ours-1b")
+        batch, ratio_b = (f"{b:.0f}", f"{_paired(runs, 'ours-1b', 'ours-1'):.2f}") if b else ("– (no batch stepper)", "–")
+        lines.append(f"| {r['env']} | {r['physics-batch']:.0f} | {_paired(runs, 'physics-batch', 'physics'):.2f} | "
+                     f"{r['ours-1']:.0f} | {batch} | {ratio_b} | {r['auto_stepper']} |")
+    if end_to_end:
+        rounds = end_to_end["rounds"]
         lines += ["", "| end to end, HalfCheetah, batch 12,500 | steps/s | ratio to sb3-contrib TRPO | ratio to "
                   "tianshou TRPO | ratio to the faster of the two |", "|---|---|---|---|---|"]
 
-        def ratio(x, ref):
-            return f"{x / ref:.2f}" if ref else "–"
+        def ratio(key, ref):
+            if ref is None:
+                return "–"
+            return f"{np.median([r[key] / r[ref] for r in rounds]):.2f}"
 
-        sb3, ts = end_to_end["sb3_contrib_trpo_steps_per_s"], end_to_end["tianshou_trpo_steps_per_s"]
+        def faster(key):
+            refs = [k for k in ("sb3_contrib_trpo_steps_per_s", "tianshou_trpo_steps_per_s") if end_to_end[k]]
+            if not refs:
+                return "–"
+            return f"{np.median([r[key] / max(r[k] for k in refs) for r in rounds]):.2f}"
+
+        sb3 = "sb3_contrib_trpo_steps_per_s" if end_to_end["sb3_contrib_trpo_steps_per_s"] else None
+        ts = "tianshou_trpo_steps_per_s" if end_to_end["tianshou_trpo_steps_per_s"] else None
         for key, label in (("ours_train_steps_per_s", "ours: collection + TRPO update"),
                            ("ours_with_eval_steps_per_s", "ours: the whole iteration, J estimate included"),
                            ("sb3_contrib_trpo_steps_per_s", "sb3-contrib TRPO (one env, 100 × 100 networks)"),
                            ("tianshou_trpo_steps_per_s", "tianshou TRPO (its MuJoCo example's settings, 16 envs in "
                                                          "one process)")):
             x = end_to_end[key]
-            lines.append(f"| {label} | {x:.0f} | {ratio(x, sb3)} | {ratio(x, ts)} | {ratio(x, faster)} |" if x else
+            lines.append(f"| {label} | {x:.0f} | {ratio(key, sb3)} | {ratio(key, ts)} | {faster(key)} |" if x else
                          f"| {label} | not installed (`pip install -e '.[bench]'`) | – | – | – |")
-    cmd = shlex.join(["python", "benchmarks/collection.py", *(argv if argv is not None else sys.argv[1:])])
-    note = (f"\n{args.rows} rows for ours; each figure the median of {args.repeats} rounds over all variants, each "
-            f"measurement at least {args.steps} steps; end to end, {args.train_iterations} iterations per system "
-            f"per round. *Physics inside ours-1*: the seconds its `mj_step` / `mj_rnePostConstraint` calls take, "
-            f"timed inside the collection, over its wall time. *Without the physics*: ours-1 with `mj_step` / `mj_rnePostConstraint` skipped (the rows stay at their reset states), what the collection costs around the physics; the bare physics plus that cost is the ceiling of a collection built this way (policy, observations, TorchRL's step machinery). Command: `{cmd}`\n\n{_provenance_line(prov, load)}\n")
-    out = Path(args.out)
+    note = (f"\n{rows} rows for ours; each steps/s figure the median of {saved['repeats']} rounds over all variants, "
+            f"each measurement at least {saved['steps']} steps; each ratio the median over rounds of the ratio within "
+            f"a round (a slow spell of the machine hits both sides of a round alike); end to end, "
+            f"{saved['train_iterations']} iterations per system per round. *Physics inside ours-1*: the seconds its "
+            f"`mj_step` / `mj_rnePostConstraint` calls take, timed inside the collection, over its wall time. "
+            f"*Without the physics*: ours-1 with `mj_step` / `mj_rnePostConstraint` skipped (the rows stay at their "
+            f"reset states), what the collection costs around the physics; the bare physics plus that cost is the "
+            f"ceiling of a collection built this way (policy, observations, TorchRL's step machinery). "
+            f"Command: `{cmd}`\n\n{_provenance_line(saved['provenance'], saved['load_average_at_start'])}\n")
+    return "\n".join(lines) + "\n" + note
+
+
+def _write(saved: dict, out: Path) -> None:
     out.parent.mkdir(parents=True, exist_ok=True)
-    out.with_suffix(".md").write_text("\n".join(lines) + "\n" + note)
-    out.with_suffix(".json").write_text(json.dumps({"results": results, "end_to_end": end_to_end, "command": cmd,
-                                                    "provenance": prov, "load_average_at_start": load},
-                                                    indent=2))
-    print("\n".join(lines) + note)
+    out.with_suffix(".json").write_text(json.dumps(saved, indent=2))
+    page = render(json.loads(json.dumps(saved)))  # render adds per-round helper series to its own copy
+    out.with_suffix(".md").write_text(page)
+    print(page)
 
 
 if __name__ == "__main__":

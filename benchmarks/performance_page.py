@@ -26,8 +26,9 @@ SECTIONS = [
      "The initial log-std and the time feature on Ant-v5 (`python benchmarks/trpo_ablation.py --task ant`)."),
     ("collection.md", "Collection",
      "MuJoCo collection with the (100, 100) policy in the loop against a hand-written gymnasium loop, TorchRL's "
-     "collector over one GymEnv and the bare physics, the physics' share of our collection's time; end to end against "
-     "sb3-contrib and tianshou (`python benchmarks/collection.py`)."),
+     "collector over one GymEnv and the bare physics, the physics' share of our collection's time, the direct and "
+     "the batch (`mujoco.batch.Batch`) steppers; end to end against sb3-contrib and tianshou "
+     "(`python benchmarks/collection.py`)."),
     ("model_fields.md", "Per-row model fields",
      "The batched MuJoCo env with θ written into two model fields of each row at every reset, against the same env "
      "without them (`python benchmarks/model_fields.py`)."),

@@ -41,6 +41,13 @@ def test_results_record_the_command_and_provenance(bench, tmp_path):
     r = saved["results"][0]
     assert r["ours-1b"] > 0 and r["physics-batch"] > 0 and r["auto_stepper"] in ("direct", "batch")
     assert "mujoco.batch.Batch of 2 rows" in md
+    # the page re-rendered from the saved run equals the one written at measurement time
+    again = tmp_path / "again"
+    bench.main(["--from-json", str(out.with_suffix(".json")), "--out", str(again)])
+    assert again.with_suffix(".md").read_text() == md
+    with pytest.raises(SystemExit):
+        (tmp_path / "other.json").write_text('{"results": []}')
+        bench.main(["--from-json", str(tmp_path / "other.json"), "--out", str(again)])
     assert saved["results"][0]["no-physics"] > 0 and "without the physics" in md
 
 
@@ -67,3 +74,7 @@ def test_without_physics_skips_the_physics_and_restores_the_module(bench, monkey
     env.data.ctrl[:] = 1.0
     calls[0].mj_step(env.model, env.data, nstep=5)
     assert (env.data.qpos == qpos).all()
+
+def test_paired_ratio_is_taken_within_rounds(bench):
+    runs = {"a": [2.0, 10.0, 3.0], "b": [1.0, 10.0, 1.0]}
+    assert bench._paired(runs, "a", "b") == 2.0  # per round 2, 1, 3: median 2 (a ratio of medians gives 0.3)
