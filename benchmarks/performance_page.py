@@ -49,6 +49,9 @@ SECTIONS = [
     ("time_split_half_cheetah_sre_bo_step.md", "The BO step inside a real paper-batch run",
      "FPO-UCB(S) on HalfCheetah SRE at 1000 × 12,500 steps with the current BO (the grid search, a refit every "
      "4th point, the dense posterior): the time split per iteration and BO's share (`python benchmarks/time_split.py`)."),
+    ("time_split_cliff_walker_fitbo.md", "FITBO's BO step inside real cliff walker runs",
+     "FPO-FITBO(S) and (A), linearised and warped likelihoods, on the cliff walker: the time split per iteration "
+     "(FITBO conditions on its most recent 100 points, so its step stops growing) (`python benchmarks/time_split.py`)."),
     ("bo_refit.md", "Refitting the GP every k-th iteration",
      "FPO-UCB's proposals with hyperparameters refitted only every k-th iteration against a refit every iteration, "
      "replayed on a recorded HalfCheetah SRE run (`python benchmarks/bo_refit.py`)."),
