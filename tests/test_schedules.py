@@ -162,6 +162,8 @@ def test_bo_schedule_bad_arguments():
         UCBSurrogate(kappa=-1.0)
     with pytest.raises(ValueError, match="refit_every"):
         UCBSurrogate(refit_every=0)
+    with pytest.raises(ValueError, match=r"output_warp must be one of \('none', 'bilog'\), got 'log'"):
+        UCBSurrogate(output_warp="log")
     with pytest.raises(ValueError, match="fit_max_points"):
         UCBSurrogate(fit_max_points=1)
     with pytest.raises(ValueError, match="max_points"):
@@ -239,6 +241,7 @@ def test_random_schedule_state_dict():
 
 
 @pytest.mark.parametrize("surrogate", [lambda: UCBSurrogate(), lambda: UCBSurrogate(fit_max_points=3),
+                                       lambda: UCBSurrogate(output_warp="bilog"),
                                        lambda: FITBOSurrogate(num_samples=3, burn_in=5, warm_burn_in=2, max_points=4)])
 def test_bo_schedule_state_dict_continues_exactly(surrogate):
     """A schedule restored mid-run proposes and observes exactly as the one it was saved from."""
@@ -266,3 +269,22 @@ def test_bo_schedule_state_dict_continues_exactly(surrogate):
     with pytest.raises(ValueError, match="not of a BOSchedule with acquisition="):
         BOSchedule(v, "fitbo" if live.acquisition == "ucb" else "ucb").load_state_dict(
             live.state_dict())
+
+
+def test_bilog_output_warp_is_monotone_robust_and_checked_by_hand():
+    from torchrl_fpo.bo.surrogates import warp_outputs
+
+    Y = torch.tensor([[300.0], [420.0], [455.0], [460.0], [470.0], [-2751.0]], dtype=torch.float64)
+    assert torch.equal(warp_outputs(Y, "none"), Y)
+    W = warp_outputs(Y, "bilog")
+    med = 420.0  # torch's median of an even count: the lower middle value
+    mad = 1.4826 * 40.0  # |Y - 420| = 120, 0, 35, 40, 50, 3171: median (lower middle) 40
+    z = (Y - med) / mad
+    assert torch.allclose(W, torch.sign(z) * torch.log1p(z.abs()), rtol=0, atol=1e-12)
+    assert torch.equal(torch.argsort(W.flatten()), torch.argsort(Y.flatten()))  # the order is kept
+    assert W.min() > -4.0 and (Y.min() - Y.mean()) / Y.std() < -2.0  # the catastrophe a few units down
+    const = torch.full((3, 1), 5.0, dtype=torch.float64)
+    assert torch.equal(warp_outputs(const, "bilog"), torch.zeros(3, 1, dtype=torch.float64))  # MAD 0, std 0
+    with pytest.raises(ValueError, match="warp must be one of"):
+        warp_outputs(Y, "rank")
+

@@ -192,6 +192,10 @@ CONFIG_ADDED = {
 CONFIG_ADDED_BO = {
     "method.schedule.psi_search": "multistart",
 }
+# Options of a surrogate added later, by the surrogate's target (only a config with that surrogate has them).
+CONFIG_ADDED_SURROGATE = {
+    "torchrl_fpo.bo.surrogates.UCBSurrogate": {"method.schedule.surrogate.output_warp": "none"},
+}
 
 
 # BOSchedule's options before its surrogates (UCBSurrogate / FITBOSurrogate) became objects of their own:
@@ -238,7 +242,7 @@ def _upgrade_bo_schedule(flat: dict[str, Any]) -> dict[str, Any]:
 
 def upgrade_config(config: Mapping[str, Any]) -> dict[str, Any]:
     """A saved run config in today's layout (:data:`CONFIG_MOVES`, the BO schedule's options as its surrogate's,
-    then :data:`CONFIG_ADDED` for absent keys).
+    then :data:`CONFIG_ADDED`, :data:`CONFIG_ADDED_BO` and :data:`CONFIG_ADDED_SURROGATE` for absent keys).
 
     A config already in today's layout comes back unchanged."""
     flat = _upgrade_bo_schedule(flatten_config(config))
@@ -253,6 +257,8 @@ def upgrade_config(config: Mapping[str, Any]) -> dict[str, Any]:
         moved.setdefault(key, v)
     if moved.get("method.schedule._target_") == "torchrl_fpo.schedules.BOSchedule":
         for key, v in CONFIG_ADDED_BO.items():
+            moved.setdefault(key, v)
+        for key, v in CONFIG_ADDED_SURROGATE.get(moved.get("method.schedule.surrogate._target_"), {}).items():
             moved.setdefault(key, v)
     return unflatten_config(moved)
 

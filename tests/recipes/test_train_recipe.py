@@ -59,8 +59,8 @@ def test_recipe_runs(tmp_path, env, method, extra):
     assert summary["policy_parameters"] == 47
 
 
-@pytest.mark.parametrize("method", ["fpo_ucb_s", "fpo_ucb_a", "fpo_fitbo_s", "fpo_fitbo_a", "fpo_fitbo_s_warped",
-                                    "fpo_fitbo_a_warped"])
+@pytest.mark.parametrize("method", ["fpo_ucb_s", "fpo_ucb_a", "fpo_ucb_s_bilog", "fpo_ucb_a_bilog", "fpo_fitbo_s",
+                                    "fpo_fitbo_a", "fpo_fitbo_s_warped", "fpo_fitbo_a_warped"])
 def test_fpo_recipes_run(tmp_path, method):
     extra = ["method.schedule.surrogate.num_samples=4", "method.schedule.surrogate.burn_in=10"] if "fitbo" in method else []
     cfg = _compose(["env=cliff_walker", f"method={method}", f"output_dir={tmp_path}", *TINY,
@@ -74,10 +74,12 @@ def test_fpo_recipes_run(tmp_path, method):
                 f"{prefix}_ls_fingerprint", f"{prefix}_outputscale", f"{prefix}_noise"):
         assert key in rows[0], key
     assert rows[-1][f"{prefix}_noise"] != ""  # the GP exists from the first observation on
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    surrogate = summary["config"]["method"]["schedule"]["surrogate"]
     if "fitbo" in method:
-        summary = json.loads((tmp_path / "summary.json").read_text())
-        assert summary["config"]["method"]["schedule"]["surrogate"]["likelihood"] == (
-            "warped" if method.endswith("_warped") else "linearised")
+        assert surrogate["likelihood"] == ("warped" if method.endswith("_warped") else "linearised")
+    else:
+        assert surrogate["output_warp"] == ("bilog" if method.endswith("_bilog") else "none")
 
 
 @pytest.mark.parametrize("env,method,workers", [("half_cheetah_sre", "naive", 1), ("half_cheetah_sre", "enum", 2),

@@ -126,3 +126,22 @@ def test_flat_bo_schedule_options_read_as_the_surrogate(method):
     changed = upgrade_config({**old, "method": {**old["method"], "schedule": {**flat, "per_dimension": True}}})
     assert changed["method"]["schedule"]["surrogate"]["per_dimension"] is True
     assert "acquisition" not in changed["method"]["schedule"] and "kappa" not in changed["method"]["schedule"]
+
+
+def test_a_ucb_run_from_before_the_output_warp_reads_as_none():
+    """A committed cliff walker FPO-UCB(A) run written before `output_warp` existed resumes under today's config
+    (the option's absence meant no warp); a FITBO surrogate's config does not get the UCB-only option."""
+    run = ROOT / "experiments" / "cliff_walker_paper" / "runs" / "fpo_ucb_a" / "seed3" / "config.yaml"
+    raw = yaml.safe_load(run.read_text())
+    assert "output_warp" not in raw["method"]["schedule"]["surrogate"]
+    saved = upgrade_config(raw)
+    assert saved["method"]["schedule"]["surrogate"]["output_warp"] == "none"
+    cfg = _compose(["env=cliff_walker", "method=fpo_ucb_a", "seed=3", f"output_dir={saved['output_dir']}",
+                    "progress=false", "threads=1"])
+    assert config_differences(saved, OmegaConf.to_container(cfg, resolve=True), train.RESUME_NEUTRAL_KEYS) == []
+    bilog = _compose(["env=cliff_walker", "method=fpo_ucb_a_bilog", "seed=3", f"output_dir={saved['output_dir']}",
+                      "progress=false", "threads=1"])
+    assert config_differences(saved, OmegaConf.to_container(bilog, resolve=True), train.RESUME_NEUTRAL_KEYS) == [
+        "method.name", "method.schedule.surrogate.output_warp"]
+    fitbo = ROOT / "experiments" / "cliff_walker_fitbo" / "runs" / "fpo_fitbo_s" / "seed0" / "config.yaml"
+    assert "output_warp" not in upgrade_config(yaml.safe_load(fitbo.read_text()))["method"]["schedule"]["surrogate"]

@@ -20,6 +20,7 @@ from dataclasses import asdict
 import torch
 from botorch.acquisition import AcquisitionFunction
 from botorch.models.transforms.input import Normalize
+from botorch.models.transforms.outcome import Bilog
 
 from torchrl_fpo.bo.fitbo import (
     FITBO, LIKELIHOODS, FITBOPriors, FITBOSamples, FITBOSampler, build_g_model, fpo_kernel_family,
@@ -29,7 +30,30 @@ from torchrl_fpo.bo.model import (
 )
 from torchrl_fpo.bo.proposal import ucb
 
-__all__ = ["Surrogate", "UCBSurrogate", "FITBOSurrogate", "make_surrogate"]
+__all__ = ["Surrogate", "UCBSurrogate", "FITBOSurrogate", "make_surrogate", "warp_outputs", "OUTPUT_WARPS"]
+
+OUTPUT_WARPS = ("none", "bilog")
+
+
+def warp_outputs(Y: torch.Tensor, warp: str) -> torch.Tensor:
+    """The outputs the UCB GP models: ``Y`` itself (``"none"``), or (``"bilog"``) Y centred on its median,
+    scaled by its median absolute deviation (×1.4826, the normal-consistent scale; the standard deviation
+    where that is 0) and passed through BoTorch's ``Bilog``, sign(z)·log(1 + |z|).
+
+    The bilog warp is monotone, so it keeps the order of the observations and the ψ the GP's mean ranks
+    first, but a catastrophic J (an update after which the policy falls at every θ: J ≈ −2750 among values
+    of 300–470 on the cliff walker) lands a few units below the rest instead of dozens of standard
+    deviations, and the GP need not explain it with a large noise and a short lengthscale.
+    """
+    if warp == "none":
+        return Y
+    if warp != "bilog":
+        raise ValueError(f"warp must be one of {OUTPUT_WARPS}, got {warp!r}")
+    med = Y.median()
+    scale = 1.4826 * (Y - med).abs().median()
+    if not scale > 0:
+        scale = Y.std() if Y.numel() > 1 and Y.std() > 0 else torch.ones((), dtype=Y.dtype)
+    return Bilog()((Y - med) / scale)[0]
 
 
 class Surrogate(abc.ABC):
@@ -88,14 +112,20 @@ class UCBSurrogate(Surrogate):
         fit_max_points: Fit the hyperparameters on the most recent points only (``None``: all); the GP
             still conditions on every observation. Each marginal-likelihood step costs O(n³), which is
             what dominated a 1000-iteration HalfCheetah run.
+        output_warp: What the GP models: J (``"none"``) or a robust monotone warp of J (``"bilog"``,
+            :func:`warp_outputs`), recomputed from all observations at each fit; UCB is then taken on
+            the warped scale (as are ``bo_acq_value`` and the GP's diagnostics).
     """
 
     name = "ucb"
     state_key = "gp"
 
     def __init__(self, kappa: float = 2.0, per_dimension: bool = False, refit_every: int = 1,
-                 fit_max_points: int | None = None):
+                 fit_max_points: int | None = None, output_warp: str = "none"):
         super().__init__(per_dimension)
+        if output_warp not in OUTPUT_WARPS:
+            raise ValueError(f"output_warp must be one of {OUTPUT_WARPS}, got {output_warp!r}")
+        self.output_warp = output_warp
         if isinstance(kappa, bool) or not isinstance(kappa, (int, float)) or not kappa >= 0:
             raise ValueError(f"kappa must be a number >= 0, got {kappa!r}")
         if isinstance(refit_every, bool) or not isinstance(refit_every, int) or refit_every < 1:
@@ -107,7 +137,7 @@ class UCBSurrogate(Surrogate):
 
     def fit(self, X, Y, layout, psi_bounds, psi_names):
         n = X.shape[0]
-        model = make_fpo_gp(X, Y, layout, psi_bounds, self.per_dimension)
+        model = make_fpo_gp(X, warp_outputs(Y, self.output_warp), layout, psi_bounds, self.per_dimension)
         if self.model is not None and (n - 1) % self.refit_every != 0:
             warm_start(model, self.model)
             model.eval()
@@ -136,14 +166,14 @@ class UCBSurrogate(Surrogate):
     def load_state_dict(self, state, X, Y, layout, psi_bounds):
         if state is None:
             raise ValueError("a UCBSurrogate with data needs its GP's hyperparameters ('gp' of the state)")
-        model = make_fpo_gp(X, Y, layout, psi_bounds, self.per_dimension)
+        model = make_fpo_gp(X, warp_outputs(Y, self.output_warp), layout, psi_bounds, self.per_dimension)
         model.load_state_dict(state, strict=False)
         model.eval()
         self.model = model
 
     def __repr__(self):
         return (f"UCBSurrogate(kappa={self.kappa}, per_dimension={self.per_dimension}, refit_every={self.refit_every}, "
-                f"fit_max_points={self.fit_max_points})")
+                f"fit_max_points={self.fit_max_points}, output_warp={self.output_warp!r})")
 
 
 class FITBOSurrogate(Surrogate):
