@@ -405,7 +405,7 @@ def main(argv=None):
              "physics_share": float(np.median([x["share"] for x in shares])),
              "physics_in_ours_steps_per_s": float(np.median([x["physics_steps_per_s"] for x in shares])),
              "share_runs": shares}
-        r["auto_stepper"] = make_env(task, 1, seed=0)[0].base_env.stepper
+        r["auto_stepper"] = probe.base_env.stepper
         results.append(r)
         print(r, flush=True)
     end_to_end = {}
@@ -442,15 +442,17 @@ def render(saved: dict) -> str:
     """The results page (markdown) of a saved run (the ``.json`` :func:`main` writes)."""
     results, end_to_end, rows, cmd = saved["results"], saved["end_to_end"], saved["rows"], saved["command"]
     ours_keys = ("ours-1", "ours-2t", "ours-2p", "ours-2", "ours-1b")
-    for r in results:  # per round: the best of our layouts, and the ceiling of the direct collection
+    per_round = {}  # each env's rounds, with the best of our layouts and the ceiling of the direct collection
+    for r in results:
         runs = r["runs"]
-        runs["best-ours"] = [max(runs[k][i] for k in ours_keys if k in runs) for i in range(len(runs["ours-1"]))]
-        runs["ceiling"] = [1.0 / (1.0 / p + 1.0 / q) for p, q in zip(runs["physics"], runs["no-physics"])]
+        per_round[r["env"]] = {
+            **runs, "best-ours": [max(runs[k][i] for k in ours_keys if k in runs) for i in range(len(runs["ours-1"]))],
+            "ceiling": [1.0 / (1.0 / p + 1.0 / q) for p, q in zip(runs["physics"], runs["no-physics"])]}
     lines = ["| env | raw gymnasium (steps/s) | TorchRL Collector, one GymEnv | ours: 1 process, 1 thread | "
              "ours: 2 threads | ours: 2 processes | ours: ParallelEnv, 2 workers | best ours / TorchRL | "
              "best ours / raw |", "|---|---|---|---|---|---|---|---|---|"]
     for r in results:
-        runs = r["runs"]
+        runs = per_round[r["env"]]
         lines.append(f"| {r['env']} | {r['raw']:.0f} | {r['torchrl']:.0f} | {r['ours-1']:.0f} | {r['ours-2t']:.0f} | "
                      f"{r['ours-2p']:.0f} | {r['ours-2']:.0f} | {_paired(runs, 'best-ours', 'torchrl'):.2f} | "
                      f"{_paired(runs, 'best-ours', 'raw'):.2f} |")
@@ -458,7 +460,7 @@ def render(saved: dict) -> str:
               "1-thread physics / TorchRL Collector | best ours / 1-thread physics | physics inside ours-1: share of "
               "its time | physics inside ours-1 (steps/s) |", "|---|---|---|---|---|---|---|---|"]
     for r in results:
-        runs = r["runs"]
+        runs = per_round[r["env"]]
         lines.append(f"| {r['env']} | {r['physics']:.0f} | {r['physics-2t']:.0f} | "
                      f"{_paired(runs, 'physics-2t', 'physics'):.2f} | {_paired(runs, 'physics', 'torchrl'):.2f} | "
                      f"{_paired(runs, 'best-ours', 'physics'):.2f} | {r['physics_share']:.2f} | "
@@ -466,7 +468,7 @@ def render(saved: dict) -> str:
     lines += ["", "| env | ours-1 without the physics (steps/s) | its time per step of all rows (ms) | ceiling: 1-thread "
               "physics plus that time, / 1-thread physics | ours-1 / 1-thread physics |", "|---|---|---|---|---|"]
     for r in results:
-        runs = r["runs"]
+        runs = per_round[r["env"]]
         rest = 1.0 / r["no-physics"]  # seconds per row-step outside the physics
         lines.append(f"| {r['env']} | {r['no-physics']:.0f} | {1000 * rest * rows:.2f} | "
                      f"{_paired(runs, 'ceiling', 'physics'):.2f} | {_paired(runs, 'ours-1', 'physics'):.2f} |")
@@ -474,7 +476,7 @@ def render(saved: dict) -> str:
               "physics | ours-1, direct stepper | ours-1, batch stepper | batch / direct | stepper `auto` picks |",
               "|---|---|---|---|---|---|---|"]
     for r in results:
-        runs, b = r["runs"], r.get("ours-1b")
+        runs, b = per_round[r["env"]], r.get("ours-1b")
         batch, ratio_b = (f"{b:.0f}", f"{_paired(runs, 'ours-1b', 'ours-1'):.2f}") if b else ("– (no batch stepper)", "–")
         lines.append(f"| {r['env']} | {r['physics-batch']:.0f} | {_paired(runs, 'physics-batch', 'physics'):.2f} | "
                      f"{r['ours-1']:.0f} | {batch} | {ratio_b} | {r['auto_stepper']} |")
@@ -519,7 +521,7 @@ def render(saved: dict) -> str:
 def _write(saved: dict, out: Path) -> None:
     out.parent.mkdir(parents=True, exist_ok=True)
     out.with_suffix(".json").write_text(json.dumps(saved, indent=2))
-    page = render(json.loads(json.dumps(saved)))  # render adds per-round helper series to its own copy
+    page = render(saved)
     out.with_suffix(".md").write_text(page)
     print(page)
 

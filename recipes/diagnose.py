@@ -25,6 +25,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from scipy import stats  # noqa: E402
+
 from torchrl_fpo.reporting import label_variants, load_runs  # noqa: E402
 
 # (column label, the metrics columns that hold it: UCB's GP, FITBO's sample medians)
@@ -70,28 +72,10 @@ def run_diagnostics(run: dict, after: int) -> dict:
 
 
 def spearman(x: list[float], y: list[float]) -> float | None:
-    """Spearman's rank correlation (average ranks for ties); ``None`` below 3 pairs or for a constant side."""
-    if len(x) < 3:
+    """Spearman's rank correlation (scipy's, average ranks for ties); ``None`` below 3 pairs or for a constant side."""
+    if len(x) < 3 or len(set(x)) < 2 or len(set(y)) < 2:
         return None
-
-    def ranks(v):
-        order = sorted(range(len(v)), key=lambda i: v[i])
-        r = [0.0] * len(v)
-        i = 0
-        while i < len(v):
-            j = i
-            while j + 1 < len(v) and v[order[j + 1]] == v[order[i]]:
-                j += 1
-            for k in range(i, j + 1):
-                r[order[k]] = (i + j) / 2.0
-            i = j + 1
-        return r
-
-    rx, ry = ranks(x), ranks(y)
-    mx, my = statistics.fmean(rx), statistics.fmean(ry)
-    sxy = sum((a - mx) * (b - my) for a, b in zip(rx, ry))
-    sxx, syy = sum((a - mx) ** 2 for a in rx), sum((b - my) ** 2 for b in ry)
-    return sxy / (sxx * syy) ** 0.5 if sxx > 0 and syy > 0 else None
+    return float(stats.spearmanr(x, y).statistic)
 
 
 def _fmt(v, digits=3) -> str:

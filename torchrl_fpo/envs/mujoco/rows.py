@@ -33,7 +33,7 @@ def _make_stepper(stepper: str, env_id: str, envs: list, num_threads: int):
     if stepper == "gymnasium":
         return None, "gymnasium"
     cls = found[stepper]
-    return (cls(envs, num_threads) if stepper == "batch" else cls(envs)), stepper
+    return (cls(envs, num_threads) if cls.owns_threads else cls(envs)), stepper
 
 
 _AUTO_ORDER = ("batch", "direct")
@@ -53,7 +53,7 @@ class _RowGroup:
         self.num_threads = min(num_threads, n)
         self.direct, self.stepper = _make_stepper(stepper, env_id, self.envs, self.num_threads)
         # the calling thread steps rows too: num_threads - 1 helpers (a batch stepper has its own threads)
-        own_threads = self.direct is not None and self.stepper == "batch"
+        own_threads = self.direct is not None and self.direct.owns_threads
         self.pool = ThreadPoolExecutor(self.num_threads - 1) if self.num_threads > 1 and not own_threads else None
         self.obs_dim = self.envs[0].observation_space.shape[0]
 

@@ -26,6 +26,9 @@ class _DirectStepper(abc.ABC):
     """
 
     env_class: type
+    owns_threads = False
+    """True for a stepper that runs the rows on threads of its own (built with ``num_threads``); the direct
+    steppers' rows are spread over the row group's threads instead."""
 
     def __init__(self, envs: list):
         e = envs[0]
@@ -155,6 +158,7 @@ class _BatchHalfCheetah(_DirectHalfCheetah):
     """
 
     _SPEC = mujoco.mjtState.mjSTATE_INTEGRATION
+    owns_threads = True
 
     def __init__(self, envs: list, num_threads: int = 1):
         super().__init__(envs)
