@@ -168,6 +168,10 @@ def test_bo_schedule_bad_arguments():
         UCBSurrogate(fit_max_points=1)
     with pytest.raises(ValueError, match="max_points"):
         FITBOSurrogate(max_points=0.5)
+    with pytest.raises(ValueError, match=r"noise_prior_median must be a finite number > 0, got 0.0"):
+        FITBOSurrogate(noise_prior_median=0.0)
+    with pytest.raises(ValueError, match=r"noise_prior_log_var must be a finite number > 0, got inf"):
+        FITBOSurrogate(noise_prior_log_var=float("inf"))
     with pytest.raises(ValueError, match="likelihood"):
         FITBOSurrogate(likelihood="exact")
     with pytest.raises(ValueError, match="num_restarts"):
@@ -242,7 +246,9 @@ def test_random_schedule_state_dict():
 
 @pytest.mark.parametrize("surrogate", [lambda: UCBSurrogate(), lambda: UCBSurrogate(fit_max_points=3),
                                        lambda: UCBSurrogate(output_warp="bilog"),
-                                       lambda: FITBOSurrogate(num_samples=3, burn_in=5, warm_burn_in=2, max_points=4)])
+                                       lambda: FITBOSurrogate(num_samples=3, burn_in=5, warm_burn_in=2, max_points=4),
+                                       lambda: FITBOSurrogate(num_samples=3, burn_in=5, warm_burn_in=2, max_points=4,
+                                                              noise_prior_median=0.1, noise_prior_log_var=1.5)])
 def test_bo_schedule_state_dict_continues_exactly(surrogate):
     """A schedule restored mid-run proposes and observes exactly as the one it was saved from."""
     v = BetaVariable()
@@ -288,3 +294,30 @@ def test_bilog_output_warp_is_monotone_robust_and_checked_by_hand():
     with pytest.raises(ValueError, match="warp must be one of"):
         warp_outputs(Y, "rank")
 
+
+
+def test_fitbo_noise_prior_reaches_the_sampler_and_moves_the_sampled_noise():
+    """The surrogate's noise prior is the sampler's (the defaults are FITBOPriors' own), and on data whose
+    noise is large (a standardised sine plus noise of variance ~0.25) a broad prior centred on 0.1 lets the
+    sampled noise rise well above the tight default's."""
+    import math
+
+    from torchrl_fpo.bo.fitbo import FITBOPriors
+    from torchrl_fpo.bo.model import FPOInputs
+
+    layout = FPOInputs(1, 1)
+    default = FITBOSurrogate()._new_sampler(layout)
+    assert default.priors == FITBOPriors()
+    broad = FITBOSurrogate(noise_prior_median=0.1, noise_prior_log_var=1.5)._new_sampler(layout)
+    assert broad.priors.log_noise_mean == pytest.approx(math.log(0.1)) and broad.priors.log_noise_var == 1.5
+    g = torch.Generator().manual_seed(0)
+    n = 40
+    X = torch.cat([torch.rand(n, 1, generator=g, dtype=torch.float64), torch.linspace(0, 1, n, dtype=torch.float64)[:, None],
+                   torch.zeros(n, 1, dtype=torch.float64), torch.ones(n, 1, dtype=torch.float64)], -1)
+    y = torch.sin(6 * X[:, 0]) + 0.5 * torch.randn(n, generator=g, dtype=torch.float64)
+    y = (y - y.mean()) / y.std()
+    noise = {}
+    for name, s in (("default", FITBOSurrogate(num_samples=8, burn_in=60)),
+                    ("broad", FITBOSurrogate(num_samples=8, burn_in=60, noise_prior_median=0.1, noise_prior_log_var=1.5))):
+        noise[name] = float(s._new_sampler(layout).sample(X, y).log_noise.exp().median())
+    assert noise["default"] < 3e-3 < 0.03 < noise["broad"], noise

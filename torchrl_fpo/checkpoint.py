@@ -28,7 +28,7 @@ from torchrl.checkpoint import Checkpoint, GlobalRNGState, StateDictCheckpointAd
 
 __all__ = ["RunCheckpointer", "RunLock", "RunLockedError", "config_differences", "flatten_config", "upgrade_config",
            "CONFIG_MOVES", "CONFIG_ADDED", "CONFIG_ADDED_BO", "provenance",
-           "read_json_lines", "load_policy", "PREFIX"]
+           "read_json_lines", "load_policy", "read_component_state", "PREFIX"]
 
 PREFIX = "checkpoint"
 _NAME = re.compile(rf"^{PREFIX}-(\d+)\.torchrl$")
@@ -195,6 +195,8 @@ CONFIG_ADDED_BO = {
 # Options of a surrogate added later, by the surrogate's target (only a config with that surrogate has them).
 CONFIG_ADDED_SURROGATE = {
     "torchrl_fpo.bo.surrogates.UCBSurrogate": {"method.schedule.surrogate.output_warp": "none"},
+    "torchrl_fpo.bo.surrogates.FITBOSurrogate": {"method.schedule.surrogate.noise_prior_median": 1e-3,
+                                                 "method.schedule.surrogate.noise_prior_log_var": 0.1},
 }
 
 
@@ -311,6 +313,42 @@ def provenance(root: str | os.PathLike | None = None, extra_packages: tuple[str,
         "cpu": platform.processor() or platform.machine(),
         "cpu_count": os.cpu_count(),
     }
+
+
+class _StateHolder:
+    """A stand-in component that keeps the state a checkpoint gives it."""
+
+    def __init__(self):
+        self.state: dict | None = None
+
+    def state_dict(self) -> dict:
+        return {}
+
+    def load_state_dict(self, state: dict) -> None:
+        self.state = state
+
+
+def read_component_state(run_dir: str | os.PathLike, name: str) -> tuple[int, dict]:
+    """``(step, state)``: the ``state_dict()`` one component (e.g. ``"schedule"``) saved in a run folder's
+    newest checkpoint, read without building the run (tensors and JSON only, nothing unpickled).
+
+    Raises:
+        FileNotFoundError: ``run_dir`` has no checkpoint.
+        KeyError: the checkpoint holds no component ``name``.
+    """
+    directory = Path(run_dir) / "checkpoints"
+    steps = sorted(int(m.group(1)) for p in directory.iterdir() if (m := _NAME.match(p.name))) \
+        if directory.is_dir() else []
+    if not steps:
+        raise FileNotFoundError(f"run_dir {run_dir} has no checkpoint ({directory}/{PREFIX}-<step>.torchrl)")
+    path = directory / f"{PREFIX}-{steps[-1]:012d}.torchrl"
+    checkpoint = Checkpoint(format="archive", strict="error")
+    holder = _StateHolder()
+    checkpoint.register(name, holder, adapter=StateDictCheckpointAdapter())
+    if name not in checkpoint.manifest(path)["components"]:
+        raise KeyError(f"checkpoint {path} holds no component {name!r}")
+    checkpoint.load(path, components=[name])
+    return steps[-1], holder.state
 
 
 def read_json_lines(path: str | os.PathLike) -> list[dict]:

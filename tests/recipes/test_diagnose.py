@@ -58,3 +58,59 @@ def test_bad_folder_is_named(tmp_path):
     (tmp_path / "runs").mkdir()
     with pytest.raises(SystemExit):
         diagnose.main([str(tmp_path)])
+
+
+def _bo_run_with_gp_data(root: Path, seed: int, X, Y, own_noise: float):
+    """A FITBO-like run folder whose newest checkpoint holds a BO schedule's data (cliff walker layout:
+    ψ of 2, one iteration column, a 1-d fingerprint)."""
+    import torch
+
+    from torchrl_fpo.checkpoint import RunCheckpointer
+
+    class Schedule:
+        def state_dict(self):
+            return {"X": X, "Y": Y, "layout": [2, 1]}
+
+        def load_state_dict(self, state):
+            pass
+
+    d = root / "runs" / "fpo_fitbo_s" / f"seed{seed}"
+    d.mkdir(parents=True)
+    RunCheckpointer(d / "checkpoints", {"schedule": Schedule()}).save(X.shape[0])
+    (d / "summary.json").write_text(json.dumps({"env": "cliff_walker", "method": "fpo_fitbo_s", "seed": seed,
+                                                "final_J": 400.0 + seed,
+                                                "config": {"env": {"name": "cliff_walker", "options": {}}}}))
+    with open(d / "metrics.csv", "w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["iteration", "J", "fitbo_noise", "fitbo_ls_iteration", "psi_alpha", "psi_beta"])
+        for i in range(1, X.shape[0] + 1):
+            w.writerow([i, float(Y[i - 1]), own_noise, 0.01, 1.0, 1.0])
+    return torch
+
+
+def test_ml_refit_reads_the_runs_gp_data_and_tells_noisy_from_smooth(tmp_path):
+    """The refit reads X, Y from each run's checkpoint: on outputs that are a smooth function of the inputs
+    it finds a small noise, on the same function plus noise of variance 1/4 of the signal's a large one."""
+    import torch
+
+    g = torch.Generator().manual_seed(0)
+    n = 60
+    X = torch.cat([0.1 + 4.9 * torch.rand(n, 2, generator=g, dtype=torch.float64),
+                   torch.linspace(0, 1, n, dtype=torch.float64)[:, None],
+                   torch.zeros(n, 1, dtype=torch.float64), 0.1 * torch.ones(n, 1, dtype=torch.float64)], -1)
+    smooth = torch.sin(X[:, 0]) + torch.cos(0.7 * X[:, 1])
+    noisy = smooth + 0.5 * smooth.std() * torch.randn(n, generator=g, dtype=torch.float64)
+    _bo_run_with_gp_data(tmp_path, 0, X, smooth, own_noise=1e-3)
+    _bo_run_with_gp_data(tmp_path, 1, X, noisy, own_noise=2e-3)
+    diagnose.main([str(tmp_path), "--ml-refit", "30"])
+    saved = {d["seed"]: d["ml refit"] for d in json.loads((tmp_path / "diagnostics.json").read_text())["runs"]}
+    assert saved[0]["windows"] == saved[1]["windows"] == 2
+    assert saved[0]["run's noise"] == 1e-3 and saved[1]["run's noise"] == 2e-3
+    assert saved[0]["ML noise"] < 0.01 < 0.03 < saved[1]["ML noise"], saved
+    md = (tmp_path / "diagnostics.md").read_text()
+    assert "Maximum-likelihood refit" in md and "| fpo_fitbo_s | 1 | 401 | 2 |" in md
+
+
+def test_ml_refit_window_is_checked(tmp_path):
+    with pytest.raises(SystemExit):
+        diagnose.main([str(tmp_path), "--ml-refit", "2"])

@@ -145,3 +145,23 @@ def test_a_ucb_run_from_before_the_output_warp_reads_as_none():
         "method.name", "method.schedule.surrogate.output_warp"]
     fitbo = ROOT / "experiments" / "cliff_walker_fitbo" / "runs" / "fpo_fitbo_s" / "seed0" / "config.yaml"
     assert "output_warp" not in upgrade_config(yaml.safe_load(fitbo.read_text()))["method"]["schedule"]["surrogate"]
+
+
+@pytest.mark.parametrize("method", ["fpo_fitbo_s", "fpo_fitbo_s_warped"])
+def test_a_fitbo_run_from_before_the_noise_prior_option_reads_as_the_reference_prior(method):
+    """A committed FITBO run written before `noise_prior_median` / `noise_prior_log_var` existed resumes under
+    today's config of its method (their absence meant the reference's prior, 1e-3 and 0.1), and not under the
+    broad-prior variant's."""
+    run = ROOT / "experiments" / "cliff_walker_fitbo" / "runs" / method / "seed0" / "config.yaml"
+    raw = yaml.safe_load(run.read_text())
+    assert "noise_prior" not in run.read_text()
+    saved = upgrade_config(raw)
+    assert saved["method"]["schedule"]["surrogate"]["noise_prior_median"] == 1e-3
+    assert saved["method"]["schedule"]["surrogate"]["noise_prior_log_var"] == 0.1
+    base = ["env=cliff_walker", "seed=0", f"output_dir={saved['output_dir']}", "progress=false", "threads=1"]
+    cfg = _compose([*base, f"method={method}"])
+    assert config_differences(saved, OmegaConf.to_container(cfg, resolve=True), train.RESUME_NEUTRAL_KEYS) == []
+    if method.endswith("_warped"):
+        broad = _compose([*base, f"method={method}_broad"])
+        assert config_differences(saved, OmegaConf.to_container(broad, resolve=True), train.RESUME_NEUTRAL_KEYS) == [
+            "method.name", "method.schedule.surrogate.noise_prior_log_var", "method.schedule.surrogate.noise_prior_median"]

@@ -15,6 +15,7 @@ and then gives the acquisition function the proposal maximises over ψ
 from __future__ import annotations
 
 import abc
+import math
 from dataclasses import asdict
 
 import torch
@@ -191,6 +192,9 @@ class FITBOSurrogate(Surrogate):
         reference_variance: The reference code's variant of the acquisition's variance.
         likelihood: The sampler's likelihood, ``"linearised"`` or ``"warped"``.
         per_dimension: Per-dimension Hellinger kernel instead of the joint H².
+        noise_prior_median, noise_prior_log_var: The log-normal prior on the noise variance of the
+            standardised outputs: ``log σ_n² ~ N(log noise_prior_median, noise_prior_log_var)``. The
+            defaults (1e-3, 0.1) are the FITBO reference's, made for nearly noiseless objectives.
         seed: The sampler's seed (``None``: the schedule's).
     """
 
@@ -199,8 +203,13 @@ class FITBOSurrogate(Surrogate):
 
     def __init__(self, num_samples: int = 20, burn_in: int = 300, warm_burn_in: int = 10,
                  max_points: int | None = 100, reference_variance: bool = False, likelihood: str = "linearised",
-                 per_dimension: bool = False, seed: int | None = None):
+                 per_dimension: bool = False, noise_prior_median: float = 1e-3, noise_prior_log_var: float = 0.1,
+                 seed: int | None = None):
         super().__init__(per_dimension)
+        for name, v in (("noise_prior_median", noise_prior_median), ("noise_prior_log_var", noise_prior_log_var)):
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (v > 0 and math.isfinite(v)):
+                raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
+        self.noise_prior_median, self.noise_prior_log_var = float(noise_prior_median), float(noise_prior_log_var)
         for name, v, low in (("num_samples", num_samples, 1), ("burn_in", burn_in, 1), ("warm_burn_in", warm_burn_in, 1)):
             if isinstance(v, bool) or not isinstance(v, int) or v < low:
                 raise ValueError(f"{name} must be an int >= {low}, got {v!r}")
@@ -219,6 +228,8 @@ class FITBOSurrogate(Surrogate):
 
     def _new_sampler(self, layout: FPOInputs, priors: FITBOPriors | None = None) -> FITBOSampler:
         family = fpo_kernel_family(layout, self.per_dimension)
+        if priors is None:
+            priors = FITBOPriors(log_noise_mean=math.log(self.noise_prior_median), log_noise_var=self.noise_prior_log_var)
         return FITBOSampler(family, self.num_samples, burn_in=self.burn_in, warm_burn_in=self.warm_burn_in,
                             max_points=self.max_points, likelihood=self.likelihood,
                             seed=0 if self.seed is None else self.seed, priors=priors)
@@ -282,7 +293,8 @@ class FITBOSurrogate(Surrogate):
     def __repr__(self):
         return (f"FITBOSurrogate(num_samples={self.num_samples}, burn_in={self.burn_in}, "
                 f"warm_burn_in={self.warm_burn_in}, max_points={self.max_points}, likelihood={self.likelihood!r}, "
-                f"reference_variance={self.reference_variance}, per_dimension={self.per_dimension})")
+                f"reference_variance={self.reference_variance}, per_dimension={self.per_dimension}, "
+                f"noise_prior_median={self.noise_prior_median}, noise_prior_log_var={self.noise_prior_log_var})")
 
 
 _SURROGATES = {"ucb": UCBSurrogate, "fitbo": FITBOSurrogate}

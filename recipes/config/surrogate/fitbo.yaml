@@ -8,4 +8,6 @@ max_points: 100             # hyperparameters sampled on the most recent points 
 reference_variance: false
 likelihood: linearised      # FITBO's linearised likelihood; 'warped': the positive-g model normalised by the orthant probability
 per_dimension: false
+noise_prior_median: 1.0e-3    # log σ_n² ~ N(log median, log_var) on standardised J: the FITBO reference's prior
+noise_prior_log_var: 0.1
 seed: ${seed}
