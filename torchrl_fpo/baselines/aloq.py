@@ -45,6 +45,8 @@ from torchrl_fpo.variables import EnvVariable
 
 __all__ = ["ALOQ", "ALOQTrainer", "MarginalExpectedImprovement", "quadrature_rule"]
 
+_HYPER_PARTS = ("covar_module.", "mean_module.", "likelihood.")  # a SingleTaskGP's hyperparameters (not its data)
+
 
 def quadrature_rule(variable: EnvVariable, n: int = 10) -> tuple[torch.Tensor, torch.Tensor]:
     """``(nodes, weights)`` with ``Σ w_j h(θ_j) ≈ E_{θ~p}[h(θ)]``: the support and its probabilities for a
@@ -127,6 +129,7 @@ class ALOQ:
         self.theta = torch.zeros(0, dtype=torch.float64)
         self.Y = torch.zeros(0, dtype=torch.float64)  # their rollouts' returns
         self.model = None
+        self.hypers: dict[str, torch.Tensor] | None = None  # the last fit's hyperparameters (its warm start)
         self.fit_failures = 0
         self.last_diag: dict[str, float] = {}
 
@@ -140,15 +143,23 @@ class ALOQ:
 
     # -- the GP ------------------------------------------------------------------------
     def fit(self) -> None:
+        """Fits the GP's hyperparameters by maximum marginal likelihood, starting from the last fit's.
+
+        The warm start matters for cost, not for the model: each fit optimises ~dim + 4 hyperparameters,
+        and from the previous optimum L-BFGS-B needs far fewer steps than from the default initial values.
+        A failed fit keeps the starting hyperparameters and is counted."""
         model = SingleTaskGP(self._train_inputs(), self.Y.unsqueeze(-1), outcome_transform=Standardize(m=1))
+        if self.hypers is not None:
+            model.load_state_dict(self.hypers, strict=False)
         try:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
                 fit_gpytorch_mll(ExactMarginalLogLikelihood(model.likelihood, model))
-        except Exception:  # noqa: BLE001 - keep the priors' hyperparameters, count it
+        except Exception:  # noqa: BLE001 - keep the starting hyperparameters, count it
             self.fit_failures += 1
         model.eval()
         self.model = model
+        self.hypers = {k: v.detach().clone() for k, v in model.state_dict().items() if k.startswith(_HYPER_PARTS)}
 
     def marginal(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """g's posterior mean and variance at parameter vectors ``x`` (``b x dim``), in return units."""
@@ -223,10 +234,11 @@ class ALOQ:
     # -- state -------------------------------------------------------------------------
     def state_dict(self) -> dict:
         return {"X": self.X.clone(), "theta": self.theta.clone(), "Y": self.Y.clone(),
-                "generator": self.generator.get_state(), "fit_failures": self.fit_failures}
+                "generator": self.generator.get_state(), "fit_failures": self.fit_failures,
+                "hypers": {} if self.hypers is None else {k: v.clone() for k, v in self.hypers.items()}}
 
     def load_state_dict(self, state: dict) -> None:
-        keys = {"X", "theta", "Y", "generator", "fit_failures"}
+        keys = {"X", "theta", "Y", "generator", "fit_failures", "hypers"}
         if set(state) != keys:
             raise ValueError(f"an ALOQ state holds {sorted(keys)}, got {sorted(state)}")
         if state["X"].shape[-1] != self.dim:
@@ -234,6 +246,7 @@ class ALOQ:
         self.X, self.theta, self.Y = state["X"].clone(), state["theta"].clone(), state["Y"].clone()
         self.generator.set_state(state["generator"])
         self.fit_failures = int(state["fit_failures"])
+        self.hypers = {k: v.clone() for k, v in state["hypers"].items()} or None
         self.model = None
 
 
