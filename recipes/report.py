@@ -9,7 +9,9 @@ those of ``--env`` (needed when the folder holds several tasks), and writes into
 (default: ``root``) ``table.md``, ``results.json``, ``learning_curves.png``, ``psi_mean.png``
 (and ``velocities.png`` for the MuJoCo SRE tasks) and ``README.md``, which includes an
 ``about.md`` of ``--out`` and the commands of its ``command.txt``; a ``compare.txt`` there (other
-folders, relative to ``--out``, one per line) adds a seed-for-seed table against each. Unfinished runs (a
+folders, relative to ``--out``, one per line) adds a seed-for-seed table against each, and an
+``include.txt`` (lines ``<folder> <method> ...``, the folder relative to ``--out``) adds those methods' runs
+of that folder to the table and plots as rows of their own, the page naming where they come from. Unfinished runs (a
 ``metrics.csv`` but no ``summary.json``) are listed as such.
 """
 
@@ -33,7 +35,7 @@ from torchrl_fpo.reporting import (  # noqa: E402
 from torchrl_fpo.variables import BetaVariable  # noqa: E402
 from train import import_task_modules  # noqa: E402  (recipes/train.py)
 
-__all__ = ["write_report", "compared_folders", "PAPER"]
+__all__ = ["write_report", "compared_folders", "included_runs", "PAPER"]
 
 PAPER_CLIFF = {  # the paper's Table 2: Q1 / median / Q3 over 10 seeds
     "fpo_ucb_s": "427.1 / 441.5 / 450.0", "fpo_ucb_a": "335.2 / 432.6 / 440.4",
@@ -97,6 +99,31 @@ def compared_folders(out: Path) -> list[str]:
     return folders
 
 
+def included_runs(out: Path, env: str) -> tuple[list[dict], list[tuple[str, list[str]]]]:
+    """The runs ``out/include.txt`` names (lines ``<folder> <method> ...``, the folder relative to ``out``) and
+    the ``(folder, methods)`` pairs, for the page to say where those rows come from."""
+    path = Path(out) / "include.txt"
+    if not path.exists():
+        return [], []
+    runs, sources = [], []
+    for line in path.read_text().splitlines():
+        parts = line.split()
+        if not parts:
+            continue
+        folder, methods = parts[0], parts[1:]
+        if not methods:
+            raise ValueError(f"{path}: the line {line!r} names no method (expected '<folder> <method> ...')")
+        if not (Path(out) / folder / "runs").is_dir():
+            raise ValueError(f"{path} names {folder!r}, which is not an experiment folder (relative to {out})")
+        found = [r for r in load_runs(Path(out) / folder / "runs") if r["env"] == env and r["method"] in methods]
+        absent = sorted(set(methods) - {r["method"] for r in found})
+        if absent:
+            raise ValueError(f"{path}: {folder!r} holds no finished {env} run of {absent}")
+        runs += found
+        sources.append((folder, methods))
+    return runs, sources
+
+
 def write_report(out: Path, env: str, *, title: str | None = None, runs_root: Path | None = None,
                  sweep_wall_s: float | None = None) -> str:
     """Writes the report of the runs of ``env`` under ``runs_root`` (default ``out``) into ``out``; returns the table.
@@ -104,9 +131,17 @@ def write_report(out: Path, env: str, *, title: str | None = None, runs_root: Pa
     A ``compare.txt`` in ``out`` (folders relative to ``out``, one per line) adds, for each, a seed-for-seed
     table of the methods both folders hold (:func:`~torchrl_fpo.reporting.paired_comparison_markdown`)."""
     out, runs_root = Path(out), Path(runs_root if runs_root is not None else out)
-    runs = label_variants([r for r in load_runs(runs_root) if r["env"] == env])  # settings apart, never pooled
+    extra, sources = included_runs(out, env)
+    own = [r for r in load_runs(runs_root) if r["env"] == env]
+    clash = sorted({r["method"] for r in own} & {r["method"] for r in extra})
+    if clash:
+        raise ValueError(f"{out / 'include.txt'} includes methods this folder has runs of too: {clash}")
+    runs = label_variants(own + extra)  # settings apart, never pooled
     table = results_table(runs)
     md = format_markdown(table, PAPER.get(env))
+    for folder, methods in sources:
+        md += (f"\n\nThe rows of {', '.join(f'`{m}`' for m in methods)} are the runs of [`{folder}`]({folder}/README.md) "
+               "(its page gives their command and provenance).")
     per_theta = per_theta_markdown(runs)  # discrete θ: the final return, episode length, velocity per θ value
     if per_theta:
         md += "\n\nMedian over seeds of the final policy's per-θ diagnostics:\n\n" + per_theta

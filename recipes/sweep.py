@@ -84,6 +84,10 @@ def main(argv=None):
     p.add_argument("--compare-with", nargs="+", default=None, metavar="FOLDER",
                    help="other experiment folders whose runs the page sets beside these, seed for seed (written to "
                         "--out's compare.txt, relative to --out, so --report-only keeps them)")
+    p.add_argument("--include", nargs="+", default=None, metavar="FOLDER:METHOD[,METHOD]",
+                   help="add those methods' finished runs of another experiment folder to the table and plots, "
+                        "as rows of their own (written to --out's include.txt, relative to --out, so "
+                        "--report-only keeps them)")
     args = p.parse_args(argv)
     config_dir = ROOT / "recipes" / "config"
     envs = sorted(f.stem for f in (config_dir / "env").glob("*.yaml"))
@@ -105,6 +109,14 @@ def main(argv=None):
             p.error(f"--compare-with must name experiment folders, got {missing} (not folders)")
         (out / "compare.txt").write_text("".join(os.path.relpath(Path(f).resolve(), out.resolve()) + "\n"
                                                  for f in args.compare_with))
+    if args.include is not None:
+        lines = []
+        for item in args.include:
+            folder, _, names = item.rpartition(":")
+            if not folder or not names or not (Path(folder) / "runs").is_dir():
+                p.error(f"--include takes FOLDER:METHOD[,METHOD] with FOLDER an experiment folder, got {item!r}")
+            lines.append(" ".join([os.path.relpath(Path(folder).resolve(), out.resolve()), *names.split(",")]) + "\n")
+        (out / "include.txt").write_text("".join(lines))
 
     def overrides_of(method, seed):
         run_dir = out / "runs" / method / f"seed{seed}"

@@ -47,6 +47,25 @@ def test_sweep_runs_reports_and_resumes(tmp_path, tmp_path_factory, capsys):
     with pytest.raises(SystemExit):
         sweep.main(["--env", "cliff_walker", "--report-only", "--out", str(other), "--compare-with", str(other / "no")])
     assert "--compare-with must name experiment folders" in capsys.readouterr().err
+    # rows of another folder's runs included in a page (here: random from the first folder beside naive)
+    third = tmp_path_factory.mktemp("third")
+    shutil.copytree(tmp_path / "runs" / "naive", third / "runs" / "naive")
+    sweep.main(["--env", "cliff_walker", "--report-only", "--out", str(third), "--include", f"{tmp_path}:random"])
+    rel = os.path.relpath(tmp_path, third)
+    assert (third / "include.txt").read_text() == f"{rel} random\n"
+    table = (third / "table.md").read_text()
+    assert "| naive | 1 |" in table and "| random | 1 |" in table
+    assert f"The rows of `random` are the runs of [`{rel}`]({rel}/README.md)" in table
+    assert {r["method"] for r in json.loads((third / "results.json").read_text())["table"]} == {"naive", "random"}
+    (third / "include.txt").write_text(f"{rel} naive\n")  # a method the folder has runs of itself
+    with pytest.raises(ValueError, match=r"includes methods this folder has runs of too: \['naive'\]"):
+        sweep.main(["--env", "cliff_walker", "--report-only", "--out", str(third)])
+    (third / "include.txt").write_text(f"{rel} epopt\n")
+    with pytest.raises(ValueError, match=r"holds no finished cliff_walker run of \['epopt'\]"):
+        sweep.main(["--env", "cliff_walker", "--report-only", "--out", str(third)])
+    with pytest.raises(SystemExit):
+        sweep.main(["--env", "cliff_walker", "--report-only", "--out", str(third), "--include", str(third / "no")])
+    assert "--include takes FOLDER:METHOD" in capsys.readouterr().err
 
 
 def test_sweep_on_a_discrete_mujoco_task(tmp_path):
