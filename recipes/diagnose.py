@@ -30,6 +30,7 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "recipes"))
 
 from scipy import stats  # noqa: E402
 
@@ -84,9 +85,10 @@ def ml_refit(run: dict, window: int) -> dict | None:
     at the windows' last iterations (``None`` for a run without GP data)."""
     import torch
 
+    from report import run_variable  # recipes/report.py
+
     from torchrl_fpo.bo.model import FPOInputs, fit_fpo_gp, gp_hyperparameters, make_fpo_gp
-    from torchrl_fpo.checkpoint import read_component_state, upgrade_config
-    from torchrl_fpo.envs import make_base_env
+    from torchrl_fpo.checkpoint import read_component_state
 
     try:
         _, state = read_component_state(run["path"], "schedule")
@@ -96,11 +98,7 @@ def ml_refit(run: dict, window: int) -> dict | None:
         return None
     X, Y = state["X"].to(torch.float64), state["Y"].to(torch.float64)
     layout = FPOInputs(*(int(v) for v in state["layout"]))
-    config = upgrade_config(run["config"])
-    options = {k: v for k, v in config["env"].get("options", {}).items() if k not in ("num_workers", "num_threads",
-                                                                               "num_processes")}
-    env, variable = make_base_env(config["env"]["name"], 1, **options)
-    env.close()
+    variable = run_variable(run["env"], run["config"])
     by_iteration = {int(r["iteration"]): r for r in run["metrics"] if isinstance(r.get("iteration"), float)}
     prefix = "fitbo" if any(k.startswith("fitbo_") for k in (run["metrics"][0] if run["metrics"] else {})) else "gp"
     ml_noise, ml_ls, own_noise, own_ls = [], [], [], []

@@ -35,7 +35,7 @@ from torchrl_fpo.reporting import (  # noqa: E402
 from torchrl_fpo.variables import BetaVariable  # noqa: E402
 from train import import_task_modules  # noqa: E402  (recipes/train.py)
 
-__all__ = ["write_report", "compared_folders", "included_runs", "PAPER"]
+__all__ = ["write_report", "compared_folders", "included_runs", "run_variable", "PAPER"]
 
 PAPER_CLIFF = {  # the paper's Table 2: Q1 / median / Q3 over 10 seeds
     "fpo_ucb_s": "427.1 / 441.5 / 450.0", "fpo_ucb_a": "335.2 / 432.6 / 440.4",
@@ -65,12 +65,20 @@ PSI_SMOOTH = 10  # iterations averaged per point of the ψ plot
 VELOCITY_MARKS = {"half_cheetah_sre": (2.0, (3.5, 4.0, 4.5)), "ant_sre": (0.0, (2.0,))}
 
 
+def run_variable(env: str, config: dict):
+    """The θ variable of a run of task ``env`` with saved config ``config`` (its task modules imported first,
+    its env options without the row layout: one row, built and closed)."""
+    import_task_modules(config.get("imports"))  # a task registered by the run's modules
+    options = {k: v for k, v in config.get("env", {}).get("options", {}).items()
+               if k not in ("num_workers", "num_threads", "num_processes")}
+    base, variable = make_base_env(env, 1, **options)
+    base.close()
+    return variable
+
+
 def _plot_psi(env: str, runs: list[dict], path: Path) -> None:
     """The mean of q_ψ per iteration (the paper's Fig. 2c / 3c / 4c) against the mean of p(θ)."""
-    import_task_modules(runs[0]["config"].get("imports") if runs else None)  # a task registered by the runs' modules
-    options = {k: v for k, v in (runs[0]["config"]["env"]["options"] if runs else {}).items()
-               if k not in ("num_workers", "num_threads", "num_processes")}
-    _, variable = make_base_env(env, 1, **options)
+    variable = run_variable(env, runs[0]["config"] if runs else {})
     names = variable.psi_names
     if variable.theta_dim != 1 or not (variable.is_discrete or isinstance(variable, BetaVariable)):
         return  # the plot shows one number per ψ: q(rare value) or the Beta's mean

@@ -34,6 +34,17 @@ PREFIX = "checkpoint"
 _NAME = re.compile(rf"^{PREFIX}-(\d+)\.torchrl$")
 
 
+def _checkpoint_path(directory: Path, step: int) -> Path:
+    return directory / f"{PREFIX}-{step:012d}.torchrl"
+
+
+def _checkpoint_steps(directory: Path) -> list[int]:
+    """The steps of the checkpoint files in ``directory``, ascending (none if it does not exist)."""
+    if not directory.is_dir():
+        return []
+    return sorted(int(m.group(1)) for p in directory.iterdir() if (m := _NAME.match(p.name)))
+
+
 class RunCheckpointer:
     """Saves and restores a run's components under ``directory``.
 
@@ -61,13 +72,11 @@ class RunCheckpointer:
 
     def path(self, step: int) -> Path:
         """The file of the checkpoint at ``step``."""
-        return self.directory / f"{PREFIX}-{step:012d}.torchrl"
+        return _checkpoint_path(self.directory, step)
 
     def steps(self) -> list[int]:
         """The steps of the checkpoint files present, ascending (whole or not)."""
-        if not self.directory.is_dir():
-            return []
-        return sorted(int(m.group(1)) for p in self.directory.iterdir() if (m := _NAME.match(p.name)))
+        return _checkpoint_steps(self.directory)
 
     def save(self, step: int, metadata: Mapping[str, Any] | None = None) -> Path:
         """Writes the checkpoint of ``step`` atomically, then deletes all but the newest ``keep_last``."""
@@ -337,11 +346,10 @@ def read_component_state(run_dir: str | os.PathLike, name: str) -> tuple[int, di
         KeyError: the checkpoint holds no component ``name``.
     """
     directory = Path(run_dir) / "checkpoints"
-    steps = sorted(int(m.group(1)) for p in directory.iterdir() if (m := _NAME.match(p.name))) \
-        if directory.is_dir() else []
+    steps = _checkpoint_steps(directory)
     if not steps:
         raise FileNotFoundError(f"run_dir {run_dir} has no checkpoint ({directory}/{PREFIX}-<step>.torchrl)")
-    path = directory / f"{PREFIX}-{steps[-1]:012d}.torchrl"
+    path = _checkpoint_path(directory, steps[-1])
     checkpoint = Checkpoint(format="archive", strict="error")
     holder = _StateHolder()
     checkpoint.register(name, holder, adapter=StateDictCheckpointAdapter())

@@ -174,8 +174,7 @@ class ALOQ:
         if self.model.train_inputs[0].shape[0] == self.X.shape[0]:
             return
         model = SingleTaskGP(self._train_inputs(), self.Y.unsqueeze(-1), outcome_transform=Standardize(m=1))
-        for part in ("covar_module", "mean_module", "likelihood"):
-            getattr(model, part).load_state_dict(getattr(self.model, part).state_dict())
+        model.load_state_dict(self.hypers, strict=False)
         model.eval()
         self.model = model
 
