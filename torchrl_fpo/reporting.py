@@ -13,7 +13,8 @@ import numpy as np
 from torchrl_fpo.evaluation import theta_from_tag
 
 __all__ = ["load_runs", "label_variants", "quartiles", "results_table", "format_markdown", "per_theta_markdown", "plot_learning_curves",
-           "plot_psi_mean", "unfinished_runs", "experiment_readme", "final_velocities", "plot_velocity_histograms"]
+           "plot_psi_mean", "unfinished_runs", "experiment_readme", "final_velocities", "final_theta_profile",
+           "plot_velocity_histograms"]
 
 
 def load_runs(root: str | Path) -> list[dict]:
@@ -291,28 +292,75 @@ def plot_psi_mean(runs: list[dict], path: str | Path, mean_of_psi, prior_mean: f
     return _band_plot(series, path, "iteration", label, title, hline=(prior_mean, "mean of p(θ)"))
 
 
-def final_velocities(run: dict, theta: float, episodes: int = 5, seed: int = 70_000) -> np.ndarray:
-    """Forward velocities of every step of ``episodes`` episodes of a run's final policy (as trained,
-    stochastic) at θ = ``theta``, on fresh rows of the run's task (``x_velocity``, the MuJoCo tasks)."""
+def _final_rollout(run: dict, theta, seed: int):
+    """One batched rollout of a run's final policy (as trained, stochastic) on fresh rows of the run's task:
+    ``theta`` is a ``K x m`` tensor (m episodes at each of K values); returns the ``K·m x T`` TensorDict with
+    ``"mask"`` (:meth:`ExpectedReturn.rollout`), the noise seeded by the run's seed plus ``seed``."""
     from torchrl_fpo.checkpoint import load_policy
     from torchrl_fpo.envs import make_base_env
     from torchrl_fpo.evaluation import ExpectedReturn
-
-    import torch
 
     cfg = run["config"]
     options = {k: (1 if k in ("num_workers", "num_threads", "num_processes") else v)
                for k, v in cfg["env"]["options"].items()}
     _, variable = make_base_env(cfg["env"]["name"], 1, **options)
     ev = ExpectedReturn(lambda b: make_base_env(cfg["env"]["name"], b, seed=int(run["seed"]) + seed, **options)[0],
-                        variable, max_steps=int(cfg["env"]["horizon"]), rollouts_per_node=episodes)
+                        variable, max_steps=int(cfg["env"]["horizon"]), rollouts_per_node=int(theta.shape[1]))
     try:
-        td = ev.rollout(load_policy(run["path"]), torch.full((1, episodes), float(theta)), int(run["seed"]) + seed)
+        return ev.rollout(load_policy(run["path"]), theta, int(run["seed"]) + seed)
     finally:
         ev.close()
+
+
+def final_velocities(run: dict, theta: float, episodes: int = 5, seed: int = 70_000) -> np.ndarray:
+    """Forward velocities of every step of ``episodes`` episodes of a run's final policy (as trained,
+    stochastic) at θ = ``theta``, on fresh rows of the run's task (``x_velocity``, the MuJoCo tasks)."""
+    import torch
+
+    td = _final_rollout(run, torch.full((1, episodes), float(theta)), seed)
     if ("next", "x_velocity") not in td.keys(True):
-        raise ValueError(f"the task {cfg['env']['name']!r} does not report x_velocity")
+        raise ValueError(f"the task {run['config']['env']['name']!r} does not report x_velocity")
     return td.get(("next", "x_velocity")).squeeze(-1)[td.get("mask")].numpy()
+
+
+def final_theta_profile(run: dict, thetas: Sequence[float], episodes: int = 20, seed: int = 80_000) -> list[dict]:
+    """What a run's final policy (as trained, stochastic) does at each θ of ``thetas`` (a scalar θ), over
+    ``episodes`` fresh episodes each, all in one batched rollout.
+
+    Returns, per θ: ``theta``; ``return``, the mean episode return; ``terminated``, the share of episodes
+    that ended by termination rather than by the horizon (on the cliff walker: fell); ``length``, the mean
+    episode length; and, for a one-dimensional observation, ``final_observation``, its mean at the last
+    step of the episodes that were not terminated (on the cliff walker: where the walker stands when the
+    horizon ends, the policy's chosen distance from the start; ``None`` when every episode terminated).
+    """
+    import torch
+
+    values = [float(t) for t in thetas]
+    if not values:
+        raise ValueError("thetas must name at least one θ value")
+    if not isinstance(episodes, int) or episodes < 1:
+        raise ValueError(f"episodes must be a positive int, got {episodes!r}")
+    K = len(values)
+    td = _final_rollout(run, torch.tensor(values, dtype=torch.float64)[:, None].expand(K, episodes).contiguous(),
+                        seed)
+    mask = td.get("mask")
+    returns = (td.get(("next", "reward")).reshape(mask.shape) * mask).sum(1).to(torch.float64).reshape(K, episodes)
+    length = mask.sum(1)  # the episode's steps: the mask covers the first episode of each row
+    last = (length - 1).clamp(min=0)
+    rows = torch.arange(mask.shape[0])
+    terminated = td.get(("next", "terminated")).reshape(mask.shape)[rows, last]
+    obs = td.get(("next", "observation"))
+    final_obs = obs.reshape(*mask.shape, -1)[rows, last] if obs[0, 0].numel() == 1 else None
+    out = []
+    for k, theta in enumerate(values):
+        sl = slice(k * episodes, (k + 1) * episodes)
+        kept = ~terminated[sl]
+        entry = {"theta": theta, "return": float(returns[k].mean()), "terminated": float(terminated[sl].double().mean()),
+                 "length": float(length[sl].double().mean())}
+        if final_obs is not None:
+            entry["final_observation"] = float(final_obs[sl][kept].double().mean()) if kept.any() else None
+        out.append(entry)
+    return out
 
 
 def plot_velocity_histograms(runs: list[dict], path: str | Path, theta: float, title: str = "",

@@ -114,3 +114,72 @@ def test_ml_refit_reads_the_runs_gp_data_and_tells_noisy_from_smooth(tmp_path):
 def test_ml_refit_window_is_checked(tmp_path):
     with pytest.raises(SystemExit):
         diagnose.main([str(tmp_path), "--ml-refit", "2"])
+
+
+@pytest.fixture(scope="module")
+def trained_run(tmp_path_factory):
+    """A folder with one one-iteration cliff walker run (60-step horizon), trained once for this module."""
+    import sweep  # recipes/sweep.py
+
+    root = tmp_path_factory.mktemp("trained")
+    sweep.main(["--env", "cliff_walker", "--methods", "naive", "--seeds", "0", "--iterations", "1",
+                "--batch-size", "120", "--jobs", "1", "--out", str(root), "--extra", "num_envs=1", "env.horizon=60",
+                "eval.max_nodes=15", "final_eval.rollouts_per_node=1", "final_eval.max_nodes=15"])
+    return root
+
+
+def _walking_run(trained: Path, root: Path, direction: float) -> Path:
+    """A copy of ``trained`` whose final policy always steps in ``direction`` (+1: towards the cliff), its mean
+    action 5 standard deviations from zero."""
+    import shutil
+
+    import torch
+
+    shutil.copytree(trained, root, dirs_exist_ok=True)
+    path = root / "runs" / "naive" / "seed0" / "final_policy.pt"
+    state = torch.load(path, weights_only=True)
+    linear = [k for k in state if k.endswith(".weight")]
+    for k in linear:
+        state[k] = torch.zeros_like(state[k])
+    last_bias = linear[-1][: -len("weight")] + "bias"
+    (scale_key,) = [k for k in state if k.endswith("state_independent_scale")]
+    state[last_bias] = torch.full_like(state[last_bias], 5.0 * direction) * state[scale_key].exp()
+    torch.save(state, path)
+    return root
+
+
+def test_final_theta_profile_matches_a_walk_computed_by_hand(trained_run, tmp_path):
+    from torchrl_fpo.reporting import final_theta_profile, load_runs
+
+    run = load_runs(_walking_run(trained_run, tmp_path, +1.0) / "runs")[0]
+    low, high = final_theta_profile(run, [0.0, 1.0], episodes=8)
+    # towards the cliff 0.025 a step from s0 in [-0.05, 0.05]: the cliff at 1 is reached after 38-42 steps, the
+    # one at 2 not within 60 steps (the walk ends near 60 x 0.025 = 1.5, noise 0.005 a step)
+    assert low["terminated"] == 1.0 and 38 <= low["length"] <= 43 and low["final_observation"] is None
+    assert low["return"] == pytest.approx(0.025 * 40 * 39 / 2 - 5000.0, abs=5.0)
+    assert high["terminated"] == 0.0 and high["length"] == 60
+    assert high["final_observation"] == pytest.approx(1.5, abs=0.1)
+    assert high["return"] == pytest.approx(0.025 * 60 * 61 / 2, abs=4.0)
+    assert final_theta_profile(run, [0.0, 1.0], episodes=8) == [low, high]  # seeded
+    with pytest.raises(ValueError, match="thetas"):
+        final_theta_profile(run, [])
+    with pytest.raises(ValueError, match="episodes"):
+        final_theta_profile(run, [0.5], episodes=0)
+
+
+def test_per_theta_table_on_the_page(trained_run, tmp_path):
+    root = _walking_run(trained_run, tmp_path, -1.0)  # away from the cliff: never falls, ends near -1.5
+    diagnose.main([str(root), "--per-theta", "0", "0.5", "--per-theta-episodes", "4"])
+    saved = json.loads((root / "diagnostics.json").read_text())
+    (d,) = saved["runs"]
+    assert [e["terminated"] for e in d["per theta"]] == [0.0, 0.0]
+    assert d["per theta"][-1]["final_observation"] == pytest.approx(-1.5, abs=0.1)
+    md = (root / "diagnostics.md").read_text()
+    assert "| method | seed | final J | final observation | terminated, θ = 0 | terminated, θ = 0.5 |" in md
+    assert "4 fresh episodes" in md
+
+
+def test_per_theta_needs_the_final_policy(tmp_path):
+    _run(tmp_path, 0, 470.0, [1.0], [0.1], [(0.1, 0.1)])
+    with pytest.raises(SystemExit):
+        diagnose.main([str(tmp_path), "--per-theta", "0.5"])
