@@ -21,7 +21,10 @@ With ``--per-theta θ₁ θ₂ …`` (a scalar θ), every run's final policy is 
 (``--per-theta-episodes`` fresh episodes each): the page gives the share of them that terminated (on the cliff
 walker: fell), their mean return and, for a one-dimensional observation, where the episodes that did not
 terminate ended at the largest θ (on the cliff walker: the point the walker stops at, which sets the cliff
-positions it falls from). Needs each run's ``final_policy.pt`` and ``config.yaml``.
+positions it falls from). With ``--policy-at s₁ s₂ …`` (a scalar observation and action), the page gives
+the final policy's mean action over its standard deviation at those observations: where it is large the
+policy almost never samples the other sign, so a score-function gradient cannot see what that would earn.
+Both need each run's ``final_policy.pt`` and ``config.yaml``.
 """
 
 from __future__ import annotations
@@ -40,7 +43,7 @@ sys.path.insert(0, str(ROOT / "recipes"))
 
 from scipy import stats  # noqa: E402
 
-from torchrl_fpo.reporting import final_theta_profile, label_variants, load_runs  # noqa: E402
+from torchrl_fpo.reporting import final_action_ratio, final_theta_profile, label_variants, load_runs  # noqa: E402
 
 ML_COLUMNS = ("ML noise", "run's noise", "ML iteration lengthscale", "run's iteration lengthscale")
 
@@ -127,10 +130,14 @@ def ml_refit(run: dict, window: int) -> dict | None:
 
 def _profile(run: dict, thetas: list[float], episodes: int, parser) -> list[dict]:
     """The run's :func:`final_theta_profile`; a run without its final policy or config stops with the folder named."""
+    _needs_policy(run, "--per-theta", parser)
+    return final_theta_profile(run, thetas, episodes)
+
+
+def _needs_policy(run: dict, option: str, parser) -> None:
     for needed in ("final_policy.pt", "config.yaml"):
         if not (Path(run["path"]) / needed).is_file():
-            parser.error(f"--per-theta needs each run's {needed}: {run['path']} has none")
-    return final_theta_profile(run, thetas, episodes)
+            parser.error(f"{option} needs each run's {needed}: {run['path']} has none")
 
 
 def spearman(x: list[float], y: list[float]) -> float | None:
@@ -203,6 +210,16 @@ def markdown(per_run: list[dict], correlations: dict, folder: str, after: int, c
         if has_obs:
             lines += ["", "Spearman rank correlation of the final J with the final observation over a method's seeds: "
                       + ", ".join(f"{m} {_fmt(c, 2)}" for m, c in _profile_correlations(profiled).items()) + "."]
+    at = [d for d in per_run if d.get("policy at")]
+    if at:
+        obs = [o for o, _ in at[0]["policy at"]]
+        lines += ["", "The final policy's mean action over its standard deviation at fixed observations (|ratio| ≥ 3: "
+                  "fewer than 0.14 % of its actions there take the other sign):", "",
+                  "| method | seed | final J | " + " | ".join(f"observation {o:g}" for o in obs) + " |",
+                  "|---|---|---|" + "---|" * len(obs)]
+        for d in at:
+            lines.append(f"| {d['method']} | {d['seed']} | {_fmt(d['final_J'], 4)} | "
+                         + " | ".join(f"{r:.1f}" for _, r in d["policy at"]) + " |")
     return "\n".join(lines) + "\n"
 
 
@@ -226,6 +243,8 @@ def main(argv=None) -> str:
                    help="refit each BO run's GP data by maximum likelihood on windows of K points")
     p.add_argument("--per-theta", type=float, nargs="+", default=None, metavar="THETA",
                    help="roll each run's final policy out at these θ values (a scalar θ)")
+    p.add_argument("--policy-at", type=float, nargs="+", default=None, metavar="OBS",
+                   help="the final policy's mean action / std at these observations (scalar observation and action)")
     p.add_argument("--per-theta-episodes", type=int, default=20, metavar="M", help="episodes at each θ (default 20)")
     args = p.parse_args(argv)
     if args.after < 0:
@@ -247,6 +266,9 @@ def main(argv=None) -> str:
             d["ml refit"] = ml_refit(r, args.ml_refit)
         if args.per_theta is not None:
             d["per theta"] = _profile(r, args.per_theta, args.per_theta_episodes, p)
+        if args.policy_at is not None:
+            _needs_policy(r, "--policy-at", p)
+            d["policy at"] = list(zip(args.policy_at, final_action_ratio(r, args.policy_at)))
         per_run.append(d)
     per_run.sort(key=lambda d: (d["method"], d["seed"]))
     correlations = {}

@@ -13,7 +13,7 @@ import numpy as np
 from torchrl_fpo.evaluation import theta_from_tag
 
 __all__ = ["load_runs", "label_variants", "quartiles", "results_table", "format_markdown", "per_theta_markdown", "plot_learning_curves",
-           "plot_psi_mean", "unfinished_runs", "experiment_readme", "final_velocities", "final_theta_profile",
+           "plot_psi_mean", "unfinished_runs", "experiment_readme", "final_velocities", "final_theta_profile", "final_action_ratio",
            "plot_velocity_histograms"]
 
 
@@ -310,6 +310,31 @@ def _final_rollout(run: dict, theta, seed: int):
         return ev.rollout(load_policy(run["path"]), theta, int(run["seed"]) + seed)
     finally:
         ev.close()
+
+
+def final_action_ratio(run: dict, observations: Sequence[float]) -> list[float]:
+    """The final policy's mean action over its standard deviation, ``loc / scale``, at each of ``observations``
+    (a scalar observation and action, e.g. the cliff walker's position): how far the Gaussian policy is from
+    sampling an action of the other sign there (|ratio| ≥ 3: less than 0.14 % of its actions)."""
+    import torch
+    from tensordict import TensorDict
+
+    from torchrl_fpo.checkpoint import load_policy
+
+    values = [float(o) for o in observations]
+    if not values:
+        raise ValueError("observations must name at least one value")
+    policy = load_policy(run["path"])
+    td = TensorDict({"observation": torch.tensor(values, dtype=torch.float32)[:, None]}, batch_size=[len(values)])
+    try:
+        with torch.no_grad():
+            td = policy.module[0](td)
+    except RuntimeError as err:
+        raise ValueError(f"final_action_ratio needs a policy of a scalar observation: {err}") from err
+    loc, scale = td.get("loc"), td.get("scale")
+    if loc.shape != (len(values), 1):
+        raise ValueError(f"final_action_ratio needs a scalar action, the policy's mean has shape {tuple(loc.shape[1:])}")
+    return (loc / scale).squeeze(-1).tolist()
 
 
 def final_velocities(run: dict, theta: float, episodes: int = 5, seed: int = 70_000) -> np.ndarray:

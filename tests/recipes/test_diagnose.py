@@ -179,6 +179,26 @@ def test_per_theta_table_on_the_page(trained_run, tmp_path):
     assert "4 fresh episodes" in md
 
 
+def test_policy_at_is_the_mean_over_the_std(trained_run, tmp_path):
+    import torch
+    from tensordict import TensorDict
+
+    from torchrl_fpo.checkpoint import load_policy
+    from torchrl_fpo.reporting import final_action_ratio, load_runs
+
+    root = _walking_run(trained_run, tmp_path, -1.0)  # mean action -5 standard deviations everywhere
+    run = load_runs(root / "runs")[0]
+    assert final_action_ratio(run, [0.0, 1.2]) == pytest.approx([-5.0, -5.0], rel=1e-5)
+    trained = load_runs(trained_run / "runs")[0]  # the trained policy: its own loc / scale, by its distribution
+    obs = [0.2, 0.9]
+    dist = load_policy(trained["path"]).get_dist(TensorDict({"observation": torch.tensor(obs)[:, None]}, [2]))
+    assert final_action_ratio(trained, obs) == pytest.approx((dist.mean / dist.stddev).squeeze(-1).tolist(), rel=1e-5)
+    diagnose.main([str(root), "--policy-at", "0.5", "1"])
+    (d,) = json.loads((root / "diagnostics.json").read_text())["runs"]
+    assert d["policy at"] == [[0.5, pytest.approx(-5.0, rel=1e-5)], [1.0, pytest.approx(-5.0, rel=1e-5)]]
+    assert "| method | seed | final J | observation 0.5 | observation 1 |" in (root / "diagnostics.md").read_text()
+
+
 def test_per_theta_needs_the_final_policy(tmp_path):
     _run(tmp_path, 0, 470.0, [1.0], [0.1], [(0.1, 0.1)])
     with pytest.raises(SystemExit):
