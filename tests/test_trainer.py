@@ -1,5 +1,6 @@
 import pytest
 import torch
+from torchrl.envs import TransformedEnv
 
 from torchrl_fpo.envs import CliffWalkerEnv, make_env
 from torchrl_fpo.evaluation import ExpectedReturn
@@ -7,6 +8,7 @@ from torchrl_fpo.models import make_actor, make_critic
 from torchrl_fpo.objectives import TRPOLoss
 from torchrl_fpo.objectives.functional import flatten
 from torchrl_fpo.schedules import PsiSchedule, RandomSchedule
+from torchrl_fpo.transforms import SampleEnvVariable
 from torchrl_fpo.variables import BetaVariable
 from torchrl_fpo.trainer import BatchProcessor, EpisodeBatchCollector, FPOTrainer, whole_episode_mask
 
@@ -141,6 +143,26 @@ def test_loop_calls_the_schedule_as_specified():
                 "step_fraction", "wall_s"):
         assert key in hist[0]
     assert hist[1]["env_steps"] > hist[0]["env_steps"] and hist[1]["eval_steps"] > hist[0]["eval_steps"]
+
+
+def test_batch_terminated_is_the_share_of_episodes_that_fell():
+    torch.manual_seed(0)
+    # long strides from near the cliffs: many walkers reach one within the 30 steps; a fall costs 1e6, far above the
+    # positions' sum, so the falls can be counted from the batch's total reward
+    var = BetaVariable((2.0, 1.0))
+    env = TransformedEnv(CliffWalkerEnv(4, horizon=30, fall_reward=-1e6, step_size=0.3, init_low=0.5, init_high=1.0,
+                                        variable=var, seed=0),
+                         SampleEnvVariable(var, seed=0))
+    actor, critic = make_actor(env), make_critic(env)
+    ev = ExpectedReturn(lambda b: CliffWalkerEnv(b, horizon=30, seed=1), var, max_steps=30, max_nodes=15, seed=3)
+    tr = FPOTrainer(env=env, actor=actor, loss=TRPOLoss(actor, critic), schedule=RandomSchedule(var, seed=0),
+                    evaluator=ev, iterations=2, batch_size=240, horizon=30, progress=False)
+    hist = tr.train()
+    tr.shutdown()
+    for h in hist:
+        falls = round(-h["batch_return"] * h["batch_episodes"] / 1e6)
+        assert 0 < falls < h["batch_episodes"], (falls, h["batch_episodes"])  # some fell, some did not
+        assert h["batch_terminated"] == pytest.approx(falls / h["batch_episodes"])
 
 
 def test_eval_every_estimates_j_on_schedule_and_the_last_iteration():

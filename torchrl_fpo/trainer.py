@@ -193,6 +193,7 @@ class FPOTrainer:
         self.context = ScheduleContext(n, self.iterations, ev)
         self._env_steps += batch.shape[0]
         episodes = int(batch.get(("next", "done")).sum())
+        terminated = batch.get(("next", "terminated"), None)
         if evaluated:
             self._eval_steps += ev.num_steps
             nodes = ev.per_node()  # discrete θ: R̂, episode length (and velocity) per θ_l
@@ -212,6 +213,7 @@ class FPOTrainer:
             "batch_steps": batch.shape[0],
             "batch_episodes": episodes,
             "batch_return": float(batch.get(("next", "reward")).sum()) / max(episodes, 1),
+            "batch_terminated": float(terminated.sum()) / max(episodes, 1) if terminated is not None else math.nan,
             "loss_critic": float(critic["loss_critic"]),
             "collect_s": t_collect - t_sched,
             "update_s": t_update - t_collect,
