@@ -5,7 +5,8 @@
 For every finished run: its final J; the median, over the iterations after ``--after``, of the J estimate's
 error (``J_error``: for Gauss–Kronrod, Σ |K15 − G7| over the final intervals, large when J(θ) is not smooth in
 θ, e.g. when the policy falls at some θ and not at others), of the GP's fitted noise, output scale and
-lengthscales (UCB's ``gp_*`` columns, FITBO's ``fitbo_*`` sample medians), and of the acquisition's value;
+lengthscales (UCB's ``gp_*`` columns, FITBO's ``fitbo_*`` sample medians), of the acquisition's value and of
+the share of the training batch's episodes that terminated (``batch_terminated``; on the cliff walker: fell);
 the share of those iterations whose ψ equals the run's most frequent ψ (to 2 decimals: a proposal stuck on
 one point, e.g. a corner of the box); and the GP fit failures. Per method, the Spearman rank correlation of
 the final J with each diagnostic over the seeds. Writes ``<folder>/diagnostics.md`` and ``.json``
@@ -53,7 +54,8 @@ DIAGNOSTICS = (("J error", ("J_error",)),
                ("GP output scale", ("gp_outputscale", "fitbo_outputscale")),
                ("lengthscale: iteration", ("gp_ls_iteration", "fitbo_ls_iteration")),
                ("lengthscale: fingerprint", ("gp_ls_fingerprint", "fitbo_ls_fingerprint")),
-               ("acquisition value", ("bo_acq_value",)))
+               ("acquisition value", ("bo_acq_value",)),
+               ("batch terminated", ("batch_terminated",)))
 
 
 def _median_after(rows: list[dict], columns: tuple[str, ...], after: int) -> float | None:
@@ -163,7 +165,8 @@ def markdown(per_run: list[dict], correlations: dict, folder: str, after: int, c
              f"median over the iterations after {after}; *modal ψ*: the run's most frequent ψ there (to 2 decimals) and "
              "the share of those iterations that proposed it. *J error*: the J estimate's error estimate (large when "
              "J(θ) is not smooth in θ). GP columns: UCB's fitted hyperparameters, or the medians of FITBO's samples "
-             "(on standardised J).", "",
+             "(on standardised J). *Batch terminated*: the share of the training batch's episodes that ended by "
+             "termination (on the cliff walker: fell; runs from before it was recorded: –).", "",
              "| method | seed | final J | " + " | ".join(labels) + " | modal ψ | its share | fit failures |",
              "|---|---|---|" + "---|" * len(labels) + "---|---|---|"]
     for d in per_run:

@@ -45,6 +45,18 @@ def test_diagnostics_are_medians_after_the_cut_and_the_modal_psi(tmp_path):
     assert "python recipes/diagnose.py" in md and "| fpo_ucb_a | 1 | 300 |" in md
 
 
+def test_batch_terminated_is_a_diagnostic(tmp_path):
+    d = tmp_path / "runs" / "naive" / "seed0"
+    d.mkdir(parents=True)
+    (d / "summary.json").write_text(json.dumps({"env": "cliff_walker", "method": "naive", "seed": 0,
+                                                "final_J": 300.0, "config": {}}))
+    (d / "metrics.csv").write_text("iteration,J,batch_terminated\n1,0,0.9\n2,0,0.1\n3,0,0.3\n4,0,0.2\n")
+    diagnose.main([str(tmp_path), "--after", "1"])
+    (run,) = json.loads((tmp_path / "diagnostics.json").read_text())["runs"]
+    assert run["batch terminated"] == pytest.approx(0.2)  # the median of iterations 2-4
+    assert "batch terminated" in (tmp_path / "diagnostics.md").read_text()
+
+
 def test_spearman_matches_scipy_with_ties():
     x, y = [1.0, 2.0, 2.0, 5.0, 3.0], [4.0, 1.0, 1.0, 0.0, 2.0]
     assert diagnose.spearman(x, y) == pytest.approx(stats.spearmanr(x, y).statistic)
