@@ -130,13 +130,8 @@ def ml_refit(run: dict, window: int) -> dict | None:
             "ML iteration lengthscale": med(ml_ls), "run's iteration lengthscale": med(own_ls)}
 
 
-def _profile(run: dict, thetas: list[float], episodes: int, parser) -> list[dict]:
-    """The run's :func:`final_theta_profile`; a run without its final policy or config stops with the folder named."""
-    _needs_policy(run, "--per-theta", parser)
-    return final_theta_profile(run, thetas, episodes)
-
-
 def _needs_policy(run: dict, option: str, parser) -> None:
+    """A run without its final policy or config stops the command, naming the run's folder."""
     for needed in ("final_policy.pt", "config.yaml"):
         if not (Path(run["path"]) / needed).is_file():
             parser.error(f"{option} needs each run's {needed}: {run['path']} has none")
@@ -268,7 +263,8 @@ def main(argv=None) -> str:
         if args.ml_refit is not None:
             d["ml refit"] = ml_refit(r, args.ml_refit)
         if args.per_theta is not None:
-            d["per theta"] = _profile(r, args.per_theta, args.per_theta_episodes, p)
+            _needs_policy(r, "--per-theta", p)
+            d["per theta"] = final_theta_profile(r, args.per_theta, args.per_theta_episodes)
         if args.policy_at is not None:
             _needs_policy(r, "--policy-at", p)
             d["policy at"] = list(zip(args.policy_at, final_action_ratio(r, args.policy_at)))

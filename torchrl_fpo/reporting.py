@@ -301,13 +301,15 @@ def _final_rollout(run: dict, theta, seed: int):
     from torchrl_fpo.evaluation import ExpectedReturn
 
     cfg = run["config"]
+    policy = load_policy(run["path"])  # first: it imports the modules that registered the run's task
     options = {k: (1 if k in ("num_workers", "num_threads", "num_processes") else v)
                for k, v in cfg["env"]["options"].items()}
-    _, variable = make_base_env(cfg["env"]["name"], 1, **options)
+    probe, variable = make_base_env(cfg["env"]["name"], 1, **options)
+    probe.close()
     ev = ExpectedReturn(lambda b: make_base_env(cfg["env"]["name"], b, seed=int(run["seed"]) + seed, **options)[0],
                         variable, max_steps=int(cfg["env"]["horizon"]), rollouts_per_node=int(theta.shape[1]))
     try:
-        return ev.rollout(load_policy(run["path"]), theta, int(run["seed"]) + seed)
+        return ev.rollout(policy, theta, int(run["seed"]) + seed)
     finally:
         ev.close()
 
@@ -360,6 +362,8 @@ def final_theta_profile(run: dict, thetas: Sequence[float], episodes: int = 20, 
     """
     import torch
 
+    from torchrl_fpo.evaluation import ExpectedReturn
+
     values = [float(t) for t in thetas]
     if not values:
         raise ValueError("thetas must name at least one θ value")
@@ -369,13 +373,13 @@ def final_theta_profile(run: dict, thetas: Sequence[float], episodes: int = 20, 
     td = _final_rollout(run, torch.tensor(values, dtype=torch.float64)[:, None].expand(K, episodes).contiguous(),
                         seed)
     mask = td.get("mask")
-    returns = (td.get(("next", "reward")).reshape(mask.shape) * mask).sum(1).to(torch.float64).reshape(K, episodes)
+    returns = ExpectedReturn._returns(td).reshape(K, episodes)
     length = mask.sum(1)  # the episode's steps: the mask covers the first episode of each row
     last = (length - 1).clamp(min=0)
     rows = torch.arange(mask.shape[0])
     terminated = td.get(("next", "terminated")).reshape(mask.shape)[rows, last]
     obs = td.get(("next", "observation"))
-    final_obs = obs.reshape(*mask.shape, -1)[rows, last] if obs[0, 0].numel() == 1 else None
+    final_obs = obs.reshape(*mask.shape, -1)[rows, last] if obs.shape[-1] == 1 else None
     out = []
     for k, theta in enumerate(values):
         sl = slice(k * episodes, (k + 1) * episodes)
