@@ -11,7 +11,8 @@ those of ``--env`` (needed when the folder holds several tasks), and writes into
 ``about.md`` of ``--out`` and the commands of its ``command.txt``; a ``compare.txt`` there (other
 folders, relative to ``--out``, one per line) adds a seed-for-seed table against each, and an
 ``include.txt`` (lines ``<folder> <method> ...``, the folder relative to ``--out``) adds those methods' runs
-of that folder to the table and plots as rows of their own, the page naming where they come from. Unfinished runs (a
+of that folder to the table and plots as rows of their own, the page naming where they come from; a ``pool.txt`` (lines
+``<label> <method> <method> ...``) adds a row per line over those methods' runs together. Unfinished runs (a
 ``metrics.csv`` but no ``summary.json``) are listed as such.
 """
 
@@ -35,7 +36,7 @@ from torchrl_fpo.reporting import (  # noqa: E402
 from torchrl_fpo.variables import BetaVariable  # noqa: E402
 from train import import_task_modules  # noqa: E402  (recipes/train.py)
 
-__all__ = ["write_report", "compared_folders", "included_runs", "run_variable", "PAPER"]
+__all__ = ["write_report", "compared_folders", "included_runs", "pooled_rows", "run_variable", "PAPER"]
 
 PAPER_CLIFF = {  # the paper's Table 2: Q1 / median / Q3 over 10 seeds
     "fpo_ucb_s": "427.1 / 441.5 / 450.0", "fpo_ucb_a": "335.2 / 432.6 / 440.4",
@@ -56,6 +57,9 @@ PAPER_ANT = {
     "naive": "−1746.9 / −1669.4 / −1585.2", "epopt": "−1732.3 / −1606.6 / −1454.5", "random": "460.3 / 575.6 / 640.4",
     "enum": "255.7 / 273.4 / 285.6",
 }
+# The paper's FITBO is FITBO's own, with the linearised likelihood: its numbers stand beside both of ours.
+for _paper in (PAPER_CLIFF, PAPER_CHEETAH, PAPER_ANT):
+    _paper.update({f"{m}_linearised": _paper[m] for m in ("fpo_fitbo_s", "fpo_fitbo_a")})
 PAPER = {"cliff_walker": PAPER_CLIFF, "half_cheetah_sre": PAPER_CHEETAH, "ant_sre": PAPER_ANT}
 
 
@@ -132,6 +136,37 @@ def included_runs(out: Path, env: str) -> tuple[list[dict], list[tuple[str, list
     return runs, sources
 
 
+def pooled_rows(out: Path, runs: list[dict]) -> tuple[list[dict], list[tuple[str, list[str]]]]:
+    """The rows ``out/pool.txt`` asks for (lines ``<label> <method> <method> ...``): each the quartile row of the
+    named methods' runs together, under the label; and the ``(label, methods)`` pairs.
+
+    Raises:
+        ValueError: for a line with fewer than two methods, a label that is a method of the table, or a method
+            without runs here.
+    """
+    path = Path(out) / "pool.txt"
+    if not path.exists():
+        return [], []
+    present = {r["method"] for r in runs}
+    rows, pools = [], []
+    for line in path.read_text().splitlines():
+        parts = line.split()
+        if not parts:
+            continue
+        label, methods = parts[0], parts[1:]
+        if len(methods) < 2:
+            raise ValueError(f"{path}: the line {line!r} pools fewer than two methods (expected '<label> <method> "
+                             "<method> ...')")
+        if label in present:
+            raise ValueError(f"{path}: the label {label!r} is a method of this table; choose another")
+        absent = sorted(set(methods) - present)
+        if absent:
+            raise ValueError(f"{path}: no finished run of {absent} here to pool (methods here: {sorted(present)})")
+        rows += results_table([{**r, "method": label} for r in runs if r["method"] in methods])
+        pools.append((label, methods))
+    return rows, pools
+
+
 def write_report(out: Path, env: str, *, title: str | None = None, runs_root: Path | None = None,
                  sweep_wall_s: float | None = None) -> str:
     """Writes the report of the runs of ``env`` under ``runs_root`` (default ``out``) into ``out``; returns the table.
@@ -150,6 +185,10 @@ def write_report(out: Path, env: str, *, title: str | None = None, runs_root: Pa
     for folder, methods in sources:
         md += (f"\n\nThe rows of {', '.join(f'`{m}`' for m in methods)} are the runs of [`{folder}`]({folder}/README.md) "
                "(its page gives their command and provenance).")
+    pooled, pools = pooled_rows(out, runs)
+    if pooled:
+        md += ("\n\nPooled rows, each over the runs of several methods together:\n\n" + format_markdown(pooled) + "\n\n"
+               + "\n".join(f"- `{label}`: {', '.join(f'`{m}`' for m in methods)}" for label, methods in pools))
     per_theta = per_theta_markdown(runs)  # discrete θ: the final return, episode length, velocity per θ value
     if per_theta:
         md += "\n\nMedian over seeds of the final policy's per-θ diagnostics:\n\n" + per_theta
@@ -161,7 +200,7 @@ def write_report(out: Path, env: str, *, title: str | None = None, runs_root: Pa
                    f"their settings and provenance):\n\n" + cmp_md)
     out.mkdir(parents=True, exist_ok=True)
     (out / "table.md").write_text(md + "\n")
-    (out / "results.json").write_text(json.dumps({"table": table, "sweep_wall_s": sweep_wall_s,
+    (out / "results.json").write_text(json.dumps({"table": table, "pooled": pooled, "sweep_wall_s": sweep_wall_s,
                                                   "runs": [{k: v for k, v in r.items() if k not in ("metrics", "config")}
                                                            for r in runs]}, indent=2))
     plot_learning_curves(runs, out / "learning_curves.png", title=f"{env}: median and quartiles over seeds")

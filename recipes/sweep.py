@@ -88,6 +88,9 @@ def main(argv=None):
                    help="add those methods' finished runs of another experiment folder to the table and plots, "
                         "as rows of their own (written to --out's include.txt, relative to --out, so "
                         "--report-only keeps them)")
+    p.add_argument("--pool", nargs="+", default=None, metavar="LABEL=METHOD,METHOD[,...]",
+                   help="add a table row LABEL over the runs of those methods together (say, one setting over "
+                        "both fingerprints; written to --out's pool.txt, so --report-only keeps them)")
     args = p.parse_args(argv)
     config_dir = ROOT / "recipes" / "config"
     envs = sorted(f.stem for f in (config_dir / "env").glob("*.yaml"))
@@ -117,6 +120,16 @@ def main(argv=None):
                 p.error(f"--include takes FOLDER:METHOD[,METHOD] with FOLDER an experiment folder, got {item!r}")
             lines.append(" ".join([os.path.relpath(Path(folder).resolve(), out.resolve()), *names.split(",")]) + "\n")
         (out / "include.txt").write_text("".join(lines))
+    if args.pool is not None:
+        lines = []
+        for item in args.pool:
+            label, _, names = item.partition("=")
+            members = [m for m in names.split(",") if m]
+            if not label or " " in label or len(members) < 2:
+                p.error(f"--pool takes LABEL=METHOD,METHOD[,...] (a label without spaces, two methods or more), "
+                        f"got {item!r}")
+            lines.append(" ".join([label, *members]) + "\n")
+        (out / "pool.txt").write_text("".join(lines))
 
     def overrides_of(method, seed):
         run_dir = out / "runs" / method / f"seed{seed}"

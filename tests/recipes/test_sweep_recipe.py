@@ -66,6 +66,25 @@ def test_sweep_runs_reports_and_resumes(tmp_path, tmp_path_factory, capsys):
     with pytest.raises(SystemExit):
         sweep.main(["--env", "cliff_walker", "--report-only", "--out", str(third), "--include", str(third / "no")])
     assert "--include takes FOLDER:METHOD" in capsys.readouterr().err
+    # a pooled row over two methods' runs together
+    sweep.main(["--env", "cliff_walker", "--report-only", "--out", str(tmp_path), "--pool", "both=naive,random"])
+    assert (tmp_path / "pool.txt").read_text() == "both naive random\n"
+    res = json.loads((tmp_path / "results.json").read_text())
+    finals = sorted(r["final_J"] for r in res["runs"])
+    (pooled,) = res["pooled"]
+    assert pooled["method"] == "both" and pooled["seeds"] == 2
+    assert pooled["median"] == pytest.approx(sum(finals) / 2) and pooled["q1"] <= pooled["median"] <= pooled["q3"]
+    table = (tmp_path / "table.md").read_text()
+    assert "| both | 2 |" in table and "- `both`: `naive`, `random`" in table
+    assert {r["method"] for r in res["table"]} == {"naive", "random"}  # the own rows stay as they were
+    for bad, match in (("naive naive random\n", "is a method of this table"),
+                       ("both naive epopt\n", r"no finished run of \['epopt'\]"), ("both naive\n", "fewer than two")):
+        (tmp_path / "pool.txt").write_text(bad)
+        with pytest.raises(ValueError, match=match):
+            sweep.main(["--env", "cliff_walker", "--report-only", "--out", str(tmp_path)])
+    with pytest.raises(SystemExit):
+        sweep.main(["--env", "cliff_walker", "--report-only", "--out", str(tmp_path), "--pool", "both=naive"])
+    assert "--pool takes LABEL=METHOD,METHOD" in capsys.readouterr().err
 
 
 def test_sweep_on_a_discrete_mujoco_task(tmp_path):
