@@ -307,7 +307,7 @@ def test_fitbo_noise_prior_reaches_the_sampler_and_moves_the_sampled_noise():
 
     layout = FPOInputs(1, 1)
     default = FITBOSurrogate()._new_sampler(layout)
-    assert default.priors == FITBOPriors()
+    assert default.priors == FITBOPriors() and default.likelihood == "warped"
     broad = FITBOSurrogate(noise_prior_median=0.1, noise_prior_log_var=1.5)._new_sampler(layout)
     assert broad.priors.log_noise_mean == pytest.approx(math.log(0.1)) and broad.priors.log_noise_var == 1.5
     g = torch.Generator().manual_seed(0)

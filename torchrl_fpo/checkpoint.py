@@ -27,7 +27,7 @@ from typing import Any, Mapping
 from torchrl.checkpoint import Checkpoint, GlobalRNGState, StateDictCheckpointAdapter
 
 __all__ = ["RunCheckpointer", "RunLock", "RunLockedError", "config_differences", "flatten_config", "upgrade_config",
-           "CONFIG_MOVES", "CONFIG_ADDED", "CONFIG_ADDED_BO", "provenance",
+           "upgrade_method_name", "CONFIG_MOVES", "CONFIG_ADDED", "CONFIG_ADDED_BO", "provenance",
            "read_json_lines", "load_policy", "read_component_state", "PREFIX"]
 
 PREFIX = "checkpoint"
@@ -205,8 +205,28 @@ CONFIG_ADDED_BO = {
 CONFIG_ADDED_SURROGATE = {
     "torchrl_fpo.bo.surrogates.UCBSurrogate": {"method.schedule.surrogate.output_warp": "none"},
     "torchrl_fpo.bo.surrogates.FITBOSurrogate": {"method.schedule.surrogate.noise_prior_median": 1e-3,
-                                                 "method.schedule.surrogate.noise_prior_log_var": 0.1},
+                                                 "method.schedule.surrogate.noise_prior_log_var": 0.1,
+                                                 "method.schedule.surrogate.likelihood": "linearised"},
 }
+_FITBO = "torchrl_fpo.bo.surrogates.FITBOSurrogate"
+# FITBO's default likelihood became the warped one (it won on the cliff walker, experiments/cliff_walker_fitbo):
+# the FITBO methods named by their likelihood were renamed, and a run saved under an old name reads as today's.
+_FITBO_RENAMED = {"fpo_fitbo_s_warped": "fpo_fitbo_s", "fpo_fitbo_a_warped": "fpo_fitbo_a",
+                  "fpo_fitbo_s_warped_broad": "fpo_fitbo_s_broad", "fpo_fitbo_a_warped_broad": "fpo_fitbo_a_broad"}
+_FITBO_LINEARISED = {"fpo_fitbo_s": "fpo_fitbo_s_linearised", "fpo_fitbo_a": "fpo_fitbo_a_linearised"}
+
+
+def upgrade_method_name(name: str, config: Mapping[str, Any]) -> str:
+    """Today's name of the method a run was saved under (``config``: that run's config, any layout).
+
+    ``fpo_fitbo_s`` / ``fpo_fitbo_a`` saved with the linearised likelihood read as ``*_linearised``, and the
+    ``*_warped`` FITBO methods (the default since) as the plain names; every other name comes back unchanged."""
+    flat = _upgrade_bo_schedule(flatten_config(config))
+    if flat.get("method.schedule.surrogate._target_") != _FITBO:
+        return name
+    if name in _FITBO_LINEARISED and flat.get("method.schedule.surrogate.likelihood", "linearised") == "linearised":
+        return _FITBO_LINEARISED[name]
+    return _FITBO_RENAMED.get(name, name)
 
 
 # BOSchedule's options before its surrogates (UCBSurrogate / FITBOSurrogate) became objects of their own:
@@ -253,7 +273,8 @@ def _upgrade_bo_schedule(flat: dict[str, Any]) -> dict[str, Any]:
 
 def upgrade_config(config: Mapping[str, Any]) -> dict[str, Any]:
     """A saved run config in today's layout (:data:`CONFIG_MOVES`, the BO schedule's options as its surrogate's,
-    then :data:`CONFIG_ADDED`, :data:`CONFIG_ADDED_BO` and :data:`CONFIG_ADDED_SURROGATE` for absent keys).
+    then :data:`CONFIG_ADDED`, :data:`CONFIG_ADDED_BO` and :data:`CONFIG_ADDED_SURROGATE` for absent keys, and the
+    method under today's name, :func:`upgrade_method_name`).
 
     A config already in today's layout comes back unchanged."""
     flat = _upgrade_bo_schedule(flatten_config(config))
@@ -271,6 +292,8 @@ def upgrade_config(config: Mapping[str, Any]) -> dict[str, Any]:
             moved.setdefault(key, v)
         for key, v in CONFIG_ADDED_SURROGATE.get(moved.get("method.schedule.surrogate._target_"), {}).items():
             moved.setdefault(key, v)
+    if isinstance(moved.get("method.name"), str):
+        moved["method.name"] = upgrade_method_name(moved["method.name"], unflatten_config(moved))
     return unflatten_config(moved)
 
 

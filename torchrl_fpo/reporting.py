@@ -20,7 +20,10 @@ __all__ = ["load_runs", "label_variants", "quartiles", "results_table", "format_
 def load_runs(root: str | Path) -> list[dict]:
     """Every run folder under ``root`` (a folder with ``summary.json``): the summary plus its metrics rows.
 
-    Folders set aside by ``resume=never`` (``<name>.old-<time>``) are not runs of the folder and are skipped."""
+    Folders set aside by ``resume=never`` (``<name>.old-<time>``) are not runs of the folder and are skipped; a
+    run saved under a method's earlier name is listed under today's (:func:`~torchrl_fpo.checkpoint.upgrade_method_name`)."""
+    from torchrl_fpo.checkpoint import upgrade_method_name
+
     runs = []
     for summary_path in sorted(Path(root).rglob("summary.json")):
         if any(".old-" in part for part in summary_path.relative_to(root).parts):
@@ -32,6 +35,8 @@ def load_runs(root: str | Path) -> list[dict]:
         if metrics_path.exists():
             with open(metrics_path) as f:
                 rows = [{k: _num(v) for k, v in r.items()} for r in csv.DictReader(f)]
+        if isinstance(summary.get("method"), str):  # a run saved under a method's earlier name reads as today's
+            summary["method"] = upgrade_method_name(summary["method"], summary.get("config", {}))
         runs.append({**summary, "metrics": rows, "path": str(summary_path.parent)})
     return runs
 

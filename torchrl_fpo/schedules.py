@@ -154,7 +154,8 @@ class BOSchedule(PsiSchedule):
     Example::
 
         BOSchedule(variable, UCBSurrogate(kappa=2.0, fit_max_points=200), fingerprint="state")   # FPO-UCB(S)
-        BOSchedule(variable, FITBOSurrogate(likelihood="warped"), fingerprint="action")         # FPO-FITBO(A)
+        BOSchedule(variable, FITBOSurrogate(), fingerprint="action")                            # FPO-FITBO(A)
+        BOSchedule(variable, FITBOSurrogate(likelihood="linearised"), fingerprint="action")     # FITBO's own likelihood
     """
 
     needs_evaluation = True

@@ -288,9 +288,11 @@ def test_warped_likelihood_is_a_density_in_two_correlated_observations():
 def test_sampler_likelihood_choice():
     X, y = _toy(10)
     fam = ard_rbf_family(1)
-    lin = FITBOSampler(fam, 4, burn_in=40, seed=0).sample(X, y)
+    lin = FITBOSampler(fam, 4, burn_in=40, likelihood="linearised", seed=0).sample(X, y)
     warp = FITBOSampler(fam, 4, burn_in=40, likelihood="warped", seed=0).sample(X, y)
     assert not torch.equal(lin.flat(), warp.flat())
+    default = FITBOSampler(fam, 4, burn_in=40, seed=0)
+    assert default.likelihood == "warped" and torch.equal(default.sample(X, y).flat(), warp.flat())
     with pytest.raises(ValueError, match="likelihood"):
         FITBOSampler(fam, 4, likelihood="exact")
 

@@ -60,8 +60,8 @@ def test_recipe_runs(tmp_path, env, method, extra):
 
 
 @pytest.mark.parametrize("method", ["fpo_ucb_s", "fpo_ucb_a", "fpo_ucb_s_bilog", "fpo_ucb_a_bilog", "fpo_fitbo_s",
-                                    "fpo_fitbo_a", "fpo_fitbo_s_warped", "fpo_fitbo_a_warped",
-                                    "fpo_fitbo_s_warped_broad"])
+                                    "fpo_fitbo_a", "fpo_fitbo_s_linearised", "fpo_fitbo_a_linearised",
+                                    "fpo_fitbo_s_broad"])
 def test_fpo_recipes_run(tmp_path, method):
     extra = ["method.schedule.surrogate.num_samples=4", "method.schedule.surrogate.burn_in=10"] if "fitbo" in method else []
     cfg = _compose(["env=cliff_walker", f"method={method}", f"output_dir={tmp_path}", *TINY,
@@ -78,7 +78,7 @@ def test_fpo_recipes_run(tmp_path, method):
     summary = json.loads((tmp_path / "summary.json").read_text())
     surrogate = summary["config"]["method"]["schedule"]["surrogate"]
     if "fitbo" in method:
-        assert surrogate["likelihood"] == ("warped" if "_warped" in method else "linearised")
+        assert surrogate["likelihood"] == ("linearised" if method.endswith("_linearised") else "warped")
         assert surrogate["noise_prior_median"] == (0.1 if method.endswith("_broad") else 1e-3)
     else:
         assert surrogate["output_warp"] == ("bilog" if method.endswith("_bilog") else "none")

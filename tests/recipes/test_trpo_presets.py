@@ -16,7 +16,8 @@ ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT / "recipes"))
 import train  # noqa: E402
 
-from torchrl_fpo.checkpoint import config_differences, load_policy, upgrade_config  # noqa: E402
+from torchrl_fpo.checkpoint import config_differences, load_policy, upgrade_config, upgrade_method_name  # noqa: E402
+from torchrl_fpo.reporting import load_runs  # noqa: E402
 from torchrl_fpo.normalization import RunningObservationNorm  # noqa: E402
 
 GOLDEN = json.loads((Path(__file__).parent / "data" / "rllab_golden.json").read_text())
@@ -80,10 +81,10 @@ def test_a_config_written_before_the_trpo_group_reads_as_rllab():
 
 
 def test_a_committed_run_of_the_old_layout_matches_todays_config():
-    run = ROOT / "experiments" / "cliff_walker_fitbo" / "runs" / "fpo_fitbo_s" / "seed0" / "config.yaml"
+    run = ROOT / "experiments" / "cliff_walker_fitbo" / "runs" / "fpo_fitbo_s_linearised" / "seed0" / "config.yaml"
     saved = yaml.safe_load(run.read_text())
     assert "trpo" in saved["env"]  # written before the trpo group
-    cfg = _compose(["env=cliff_walker", "method=fpo_fitbo_s", "seed=0", f"output_dir={saved['output_dir']}",
+    cfg = _compose(["env=cliff_walker", "method=fpo_fitbo_s_linearised", "seed=0", f"output_dir={saved['output_dir']}",
                     "progress=false", "threads=1"])
     assert config_differences(upgrade_config(saved), OmegaConf.to_container(cfg, resolve=True),
                               train.RESUME_NEUTRAL_KEYS) == []
@@ -107,7 +108,7 @@ def test_a_half_cheetah_fpo_run_from_before_the_grid_search_reads_as_multistart(
     assert "psi_search" not in naive["method"]["schedule"]  # only a BO schedule has the option
 
 
-@pytest.mark.parametrize("method", ["fpo_ucb_s", "fpo_ucb_a", "fpo_fitbo_s", "fpo_fitbo_a_warped"])
+@pytest.mark.parametrize("method", ["fpo_ucb_s", "fpo_ucb_a", "fpo_fitbo_s_linearised", "fpo_fitbo_a"])
 def test_flat_bo_schedule_options_read_as_the_surrogate(method):
     """A run config written when BOSchedule took acquisition / kappa / fitbo_* flat: upgraded, it equals today's
     composed config of the same method (and a changed option is carried over, not reset to its default)."""
@@ -117,7 +118,7 @@ def test_flat_bo_schedule_options_read_as_the_surrogate(method):
             "per_dimension": False, "num_restarts": 8, "raw_samples": 256, "seed": 0}
     if fitbo:
         flat.update(fitbo_samples=20, fitbo_burn_in=300, fitbo_warm_burn_in=10, fitbo_max_points=100,
-                    fitbo_reference_variance=False, fitbo_likelihood="warped" if "warped" in method else "linearised")
+                    fitbo_reference_variance=False, fitbo_likelihood="linearised" if "linearised" in method else "warped")
     else:
         flat.update(kappa=2.0, refit_every=1, ucb_fit_max_points=None)
     cfg = OmegaConf.to_container(_compose(["env=cliff_walker", f"method={method}", "seed=0"]), resolve=True)
@@ -143,11 +144,11 @@ def test_a_ucb_run_from_before_the_output_warp_reads_as_none():
                       "progress=false", "threads=1"])
     assert config_differences(saved, OmegaConf.to_container(bilog, resolve=True), train.RESUME_NEUTRAL_KEYS) == [
         "method.name", "method.schedule.surrogate.output_warp"]
-    fitbo = ROOT / "experiments" / "cliff_walker_fitbo" / "runs" / "fpo_fitbo_s" / "seed0" / "config.yaml"
+    fitbo = ROOT / "experiments" / "cliff_walker_fitbo" / "runs" / "fpo_fitbo_s_linearised" / "seed0" / "config.yaml"
     assert "output_warp" not in upgrade_config(yaml.safe_load(fitbo.read_text()))["method"]["schedule"]["surrogate"]
 
 
-@pytest.mark.parametrize("method", ["fpo_fitbo_s", "fpo_fitbo_s_warped"])
+@pytest.mark.parametrize("method", ["fpo_fitbo_s_linearised", "fpo_fitbo_s"])
 def test_a_fitbo_run_from_before_the_noise_prior_option_reads_as_the_reference_prior(method):
     """A committed FITBO run written before `noise_prior_median` / `noise_prior_log_var` existed resumes under
     today's config of its method (their absence meant the reference's prior, 1e-3 and 0.1), and not under the
@@ -161,7 +162,44 @@ def test_a_fitbo_run_from_before_the_noise_prior_option_reads_as_the_reference_p
     base = ["env=cliff_walker", "seed=0", f"output_dir={saved['output_dir']}", "progress=false", "threads=1"]
     cfg = _compose([*base, f"method={method}"])
     assert config_differences(saved, OmegaConf.to_container(cfg, resolve=True), train.RESUME_NEUTRAL_KEYS) == []
-    if method.endswith("_warped"):
+    if method == "fpo_fitbo_s":
         broad = _compose([*base, f"method={method}_broad"])
         assert config_differences(saved, OmegaConf.to_container(broad, resolve=True), train.RESUME_NEUTRAL_KEYS) == [
             "method.name", "method.schedule.surrogate.noise_prior_log_var", "method.schedule.surrogate.noise_prior_median"]
+
+
+def test_fitbo_runs_saved_under_the_earlier_method_names_read_as_todays():
+    """FITBO's default likelihood became the warped one: a committed run of the linearised likelihood saved as
+    `fpo_fitbo_s` reads as `fpo_fitbo_s_linearised`, one saved as `fpo_fitbo_s_warped` as `fpo_fitbo_s`, in its
+    upgraded config and in the report's runs; today's names and every other method are left alone."""
+    runs = ROOT / "experiments" / "cliff_walker_fitbo" / "runs"
+    lin = yaml.safe_load((runs / "fpo_fitbo_s_linearised" / "seed0" / "config.yaml").read_text())
+    warped = yaml.safe_load((runs / "fpo_fitbo_s" / "seed0" / "config.yaml").read_text())
+    assert (lin["method"]["name"], warped["method"]["name"]) == ("fpo_fitbo_s", "fpo_fitbo_s_warped")  # as saved
+    assert upgrade_config(lin)["method"]["name"] == "fpo_fitbo_s_linearised"
+    assert upgrade_config(warped)["method"]["name"] == "fpo_fitbo_s"
+    loaded = load_runs(runs)
+    assert {r["method"] for r in loaded} == {"fpo_fitbo_s", "fpo_fitbo_a", "fpo_fitbo_s_linearised",
+                                             "fpo_fitbo_a_linearised"}
+    every = [r for folder in (ROOT / "experiments").glob("*/runs") for r in load_runs(folder)]
+    assert len(every) > len(loaded)
+    misplaced = [r["path"] for r in every if Path(r["path"]).parent.name != r["method"]]
+    assert misplaced == []  # every committed run sits in the folder its method's name gives (what sweeps resume)
+
+    today = {m: OmegaConf.to_container(_compose(["env=cliff_walker", f"method={m}", "seed=0"]), resolve=True)
+             for m in ("fpo_fitbo_a", "fpo_fitbo_a_linearised", "fpo_fitbo_a_broad", "fpo_ucb_a")}
+    assert today["fpo_fitbo_a"]["method"]["schedule"]["surrogate"]["likelihood"] == "warped"  # the default
+    for m, cfg in today.items():
+        assert upgrade_config(cfg)["method"]["name"] == m
+    broad = {**today["fpo_fitbo_a_broad"], "method": {**today["fpo_fitbo_a_broad"]["method"],
+                                                        "name": "fpo_fitbo_a_warped_broad"}}
+    assert upgrade_method_name("fpo_fitbo_a_warped_broad", broad) == "fpo_fitbo_a_broad"
+    # an old flat BOSchedule config without the likelihood option ran the linearised one
+    flat = {"method": {"name": "fpo_fitbo_a", "schedule": {"_target_": "torchrl_fpo.schedules.BOSchedule",
+                                                           "acquisition": "fitbo"}}}
+    assert upgrade_method_name("fpo_fitbo_a", flat) == "fpo_fitbo_a_linearised"
+    once = upgrade_config(flat)
+    assert once["method"]["name"] == "fpo_fitbo_a_linearised" and upgrade_config(once) == once
+    # a name is renamed only on a FITBO surrogate's config
+    assert upgrade_method_name("fpo_fitbo_s", today["fpo_ucb_a"]) == "fpo_fitbo_s"
+    assert upgrade_method_name("fpo_fitbo_s", {}) == "fpo_fitbo_s"

@@ -190,7 +190,8 @@ class FITBOSurrogate(Surrogate):
             sampling and the g-GPs of the acquisition condition on this window (its exact variance costs
             O(M·n²) per test point, which is what bounds the proposal time).
         reference_variance: The reference code's variant of the acquisition's variance.
-        likelihood: The sampler's likelihood, ``"linearised"`` or ``"warped"``.
+        likelihood: The sampler's likelihood, ``"warped"`` (the default) or ``"linearised"`` (about half the
+            training time; behind the warped one on the cliff walker, see ``docs/algorithm.md``).
         per_dimension: Per-dimension Hellinger kernel instead of the joint H².
         noise_prior_median, noise_prior_log_var: The log-normal prior on the noise variance of the
             standardised outputs: ``log σ_n² ~ N(log noise_prior_median, noise_prior_log_var)``. The
@@ -202,7 +203,7 @@ class FITBOSurrogate(Surrogate):
     state_key = "fitbo"
 
     def __init__(self, num_samples: int = 20, burn_in: int = 300, warm_burn_in: int = 10,
-                 max_points: int | None = 100, reference_variance: bool = False, likelihood: str = "linearised",
+                 max_points: int | None = 100, reference_variance: bool = False, likelihood: str = "warped",
                  per_dimension: bool = False, noise_prior_median: float = 1e-3, noise_prior_log_var: float = 0.1,
                  seed: int | None = None):
         super().__init__(per_dimension)

@@ -1,7 +1,7 @@
 # FPO: ψ by Bayesian optimisation conditioned on the policy's fingerprint (the paper's Algorithm 1).
 # The surrogate group picks the acquisition (surrogate@method.schedule.surrogate=ucb | fitbo), and
 # method.schedule.fingerprint the fingerprint (state: FPO(S), action: FPO(A)); the named variants
-# fpo_ucb_s, fpo_ucb_a, fpo_fitbo_s, fpo_fitbo_a (and *_warped) set both.
+# fpo_ucb_s, fpo_ucb_a, fpo_fitbo_s, fpo_fitbo_a (and their variants) set both.
 defaults:
   - /surrogate@schedule.surrogate: ucb
   - _self_

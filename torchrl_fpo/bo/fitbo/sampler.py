@@ -74,14 +74,14 @@ class FITBOSampler:
         num_samples: M.
         burn_in, warm_burn_in: Steps of the first and of later calls.
         max_points: Observations the likelihood uses (the most recent ones); ``None``: all.
-        likelihood: ``"linearised"`` (the default) or ``"warped"``
-            (:func:`warped_log_likelihood`; see the README's FITBO benchmark for why).
+        likelihood: ``"warped"`` (the default, :func:`warped_log_likelihood`) or ``"linearised"``
+            (:func:`linearised_log_likelihood`, the FITBO reference's approximation).
         priors: The log-hyperparameter priors.
         seed: Seeds the chains.
     """
 
     def __init__(self, family: KernelFamily, num_samples: int = 20, *, burn_in: int = 300, warm_burn_in: int = 10,
-                 max_points: int | None = 100, likelihood: str = "linearised", priors: FITBOPriors | None = None,
+                 max_points: int | None = 100, likelihood: str = "warped", priors: FITBOPriors | None = None,
                  seed: int = 0):
         if not isinstance(num_samples, int) or num_samples < 1:
             raise ValueError(f"num_samples must be a positive int, got {num_samples!r}")

@@ -51,7 +51,7 @@ method:
       warm_burn_in: 10
       max_points: 100
       reference_variance: false
-      likelihood: linearised
+      likelihood: warped
       per_dimension: false
       seed: 4
     _target_: torchrl_fpo.schedules.BOSchedule
@@ -61,7 +61,7 @@ method:
     raw_samples: 256
     psi_search: multistart
     seed: 4
-  name: fpo_fitbo_a
+  name: fpo_fitbo_a_warped
   processor: null
 logger:
   backend: csv
@@ -70,7 +70,7 @@ seed: 4
 iterations: 500
 batch_size: 10000
 num_envs: 20
-output_dir: /work/main/experiments/cliff_walker_fitbo/runs/fpo_fitbo_a/seed4
+output_dir: /work/main/experiments/cliff_walker_fitbo/runs/fpo_fitbo_a_warped/seed4
 resume: auto
 checkpoint_every: 10
 progress: false

@@ -51,7 +51,7 @@ method:
       warm_burn_in: 10
       max_points: 100
       reference_variance: false
-      likelihood: linearised
+      likelihood: warped
       per_dimension: false
       seed: 5
     _target_: torchrl_fpo.schedules.BOSchedule
@@ -61,7 +61,7 @@ method:
     raw_samples: 256
     psi_search: multistart
     seed: 5
-  name: fpo_fitbo_a
+  name: fpo_fitbo_a_warped
   processor: null
 logger:
   backend: csv
@@ -70,7 +70,7 @@ seed: 5
 iterations: 500
 batch_size: 10000
 num_envs: 20
-output_dir: /work/main/experiments/cliff_walker_fitbo/runs/fpo_fitbo_a/seed5
+output_dir: /work/main/experiments/cliff_walker_fitbo/runs/fpo_fitbo_a_warped/seed5
 resume: auto
 checkpoint_every: 10
 progress: false

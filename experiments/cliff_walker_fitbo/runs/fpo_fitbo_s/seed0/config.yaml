@@ -39,7 +39,7 @@ env:
     critic_epochs: 5
     critic_minibatch: 256
 method:
-  name: fpo_fitbo_s
+  name: fpo_fitbo_s_warped
   schedule:
     _target_: torchrl_fpo.schedules.BOSchedule
     _partial_: true
@@ -54,13 +54,13 @@ method:
     fitbo_warm_burn_in: 10
     fitbo_max_points: 100
     fitbo_reference_variance: false
-    fitbo_likelihood: linearised
+    fitbo_likelihood: warped
   processor: null
 seed: 0
 iterations: 500
 batch_size: 10000
 num_envs: 20
-output_dir: experiments/cliff_walker_fitbo/runs/fpo_fitbo_s/seed0
+output_dir: experiments/cliff_walker_fitbo/runs/fpo_fitbo_s_warped/seed0
 resume: auto
 checkpoint_every: 10
 progress: false
