@@ -111,18 +111,20 @@ def compared_folders(out: Path) -> list[str]:
     return folders
 
 
+def _name_and_methods(path: Path) -> list[tuple[str, str, list[str]]]:
+    """The non-blank lines ``<name> <method> ...`` of ``path`` (none if it does not exist) as ``(line, name,
+    methods)``: the format of a folder's ``include.txt`` and ``pool.txt``."""
+    if not path.exists():
+        return []
+    return [(line, parts[0], parts[1:]) for line in path.read_text().splitlines() if (parts := line.split())]
+
+
 def included_runs(out: Path, env: str) -> tuple[list[dict], list[tuple[str, list[str]]]]:
     """The runs ``out/include.txt`` names (lines ``<folder> <method> ...``, the folder relative to ``out``) and
     the ``(folder, methods)`` pairs, for the page to say where those rows come from."""
     path = Path(out) / "include.txt"
-    if not path.exists():
-        return [], []
     runs, sources = [], []
-    for line in path.read_text().splitlines():
-        parts = line.split()
-        if not parts:
-            continue
-        folder, methods = parts[0], parts[1:]
+    for line, folder, methods in _name_and_methods(path):
         if not methods:
             raise ValueError(f"{path}: the line {line!r} names no method (expected '<folder> <method> ...')")
         if not (Path(out) / folder / "runs").is_dir():
@@ -145,15 +147,9 @@ def pooled_rows(out: Path, runs: list[dict]) -> tuple[list[dict], list[tuple[str
             without runs here.
     """
     path = Path(out) / "pool.txt"
-    if not path.exists():
-        return [], []
     present = {r["method"] for r in runs}
     rows, pools = [], []
-    for line in path.read_text().splitlines():
-        parts = line.split()
-        if not parts:
-            continue
-        label, methods = parts[0], parts[1:]
+    for line, label, methods in _name_and_methods(path):
         if len(methods) < 2:
             raise ValueError(f"{path}: the line {line!r} pools fewer than two methods (expected '<label> <method> "
                              "<method> ...')")
