@@ -221,7 +221,11 @@ def upgrade_method_name(name: str, config: Mapping[str, Any]) -> str:
 
     ``fpo_fitbo_s`` / ``fpo_fitbo_a`` saved with the linearised likelihood read as ``*_linearised``, and the
     ``*_warped`` FITBO methods (the default since) as the plain names; every other name comes back unchanged."""
-    flat = _upgrade_bo_schedule(flatten_config(config))
+    return _method_name_today(name, _upgrade_bo_schedule(flatten_config(config)))
+
+
+def _method_name_today(name: str, flat: Mapping[str, Any]) -> str:
+    """:func:`upgrade_method_name` on a flat config already in today's BO-schedule layout."""
     if flat.get("method.schedule.surrogate._target_") != _FITBO:
         return name
     if name in _FITBO_LINEARISED and flat.get("method.schedule.surrogate.likelihood", "linearised") == "linearised":
@@ -293,7 +297,7 @@ def upgrade_config(config: Mapping[str, Any]) -> dict[str, Any]:
         for key, v in CONFIG_ADDED_SURROGATE.get(moved.get("method.schedule.surrogate._target_"), {}).items():
             moved.setdefault(key, v)
     if isinstance(moved.get("method.name"), str):
-        moved["method.name"] = upgrade_method_name(moved["method.name"], unflatten_config(moved))
+        moved["method.name"] = _method_name_today(moved["method.name"], moved)
     return unflatten_config(moved)
 
 
