@@ -12,7 +12,7 @@ one point, e.g. a corner of the box); and the GP fit failures. Per method, the S
 the final J with each diagnostic over the seeds. Writes ``<folder>/diagnostics.md`` and ``.json``
 (``--out`` to change), with the command.
 
-With ``--ml-refit K``, each BO run's own GP data (from its newest checkpoint) are refitted by maximum
+With ``--ml-refit K``, each BO run's own GP data (its ``bo_data.pt``, else its newest checkpoint) are refitted by maximum
 marginal likelihood (the UCB surrogate's GP and priors) on windows of its most recent K points ending
 every K iterations, outputs standardised on the window as FITBO does; the page sets the fitted noise and
 iteration lengthscale beside the run's own (FITBO's sample medians, UCB's fit) at the same iterations.
@@ -94,21 +94,17 @@ def run_diagnostics(run: dict, after: int) -> dict:
 def ml_refit(run: dict, window: int) -> dict | None:
     """Medians over a BO run's windows of the ML refit's noise and iteration lengthscale and of the run's own
     at the windows' last iterations (``None`` for a run without GP data)."""
-    import torch
 
     from report import run_variable  # recipes/report.py
 
     from torchrl_fpo.bo.model import FPOInputs, fit_fpo_gp, gp_hyperparameters, make_fpo_gp
-    from torchrl_fpo.checkpoint import read_component_state
+    from torchrl_fpo.checkpoint import load_bo_data
 
-    try:
-        _, state = read_component_state(run["path"], "schedule")
-    except (FileNotFoundError, KeyError):
+    data = load_bo_data(run["path"])
+    if data is None:
         return None
-    if not isinstance(state, dict) or "X" not in state or state.get("layout") is None:
-        return None
-    X, Y = state["X"].to(torch.float64), state["Y"].to(torch.float64)
-    layout = FPOInputs(*(int(v) for v in state["layout"]))
+    X, Y = data["X"], data["Y"]
+    layout = FPOInputs(*data["layout"])
     variable = run_variable(run["env"], run["config"])
     by_iteration = {int(r["iteration"]): r for r in run["metrics"] if isinstance(r.get("iteration"), float)}
     prefix = "fitbo" if any(k.startswith("fitbo_") for k in (run["metrics"][0] if run["metrics"] else {})) else "gp"

@@ -38,8 +38,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))  # run from a checkout without installing
 
 from torchrl_fpo.checkpoint import (  # noqa: E402
-    RunCheckpointer, RunLock, config_differences, flatten_config, load_policy, provenance, read_json_lines,
-    upgrade_config,
+    BO_DATA_FILE, RunCheckpointer, RunLock, config_differences, flatten_config, load_policy, provenance,
+    read_json_lines, save_bo_data, upgrade_config,
 )
 from torchrl_fpo.envs import make_base_env, make_env  # noqa: E402
 from torchrl_fpo.evaluation import ExpectedReturn  # noqa: E402
@@ -107,7 +107,7 @@ RESUME_NEUTRAL_KEYS = {"progress", "threads", "output_dir", "resume", "checkpoin
 LOGGERS = ("csv", "tensorboard", "wandb")
 # TRPO settings read by build() itself; the rest of the `trpo` group goes to TRPOLoss.
 TRPO_BUILD_KEYS = ("init_log_std", "obs_norm", "obs_norm_clip", "critic_time")
-RUN_FILES = ("config.yaml", "metrics.csv", "summary.json", "final_policy.pt", "checkpoints", "logs",
+RUN_FILES = ("config.yaml", "metrics.csv", "summary.json", "final_policy.pt", BO_DATA_FILE, "checkpoints", "logs",
              "resume_log.jsonl")
 
 
@@ -297,7 +297,7 @@ def run(cfg: DictConfig, run_dir: str | os.PathLike) -> dict:
                               f"{type(schedule).__name__} reads n/N, so this run differs from one started with "
                               f"{iterations} iterations", RuntimeWarning, stacklevel=2)
         if resumed is None:  # a fresh start: nothing of an earlier, uncheckpointed attempt is kept
-            for name in ("metrics.csv", "summary.json", "final_policy.pt", "logs"):
+            for name in ("metrics.csv", "summary.json", "final_policy.pt", BO_DATA_FILE, "logs"):
                 p = run_dir / name
                 shutil.rmtree(p) if p.is_dir() else p.unlink(missing_ok=True)
         else:
@@ -330,6 +330,7 @@ def run(cfg: DictConfig, run_dir: str | os.PathLike) -> dict:
         tmp = policy_path.with_name(policy_path.name + ".tmp")
         torch.save(actor.state_dict(), tmp)
         os.replace(tmp, policy_path)
+        save_bo_data(run_dir, schedule.state_dict())  # a BO run's GP data, kept when its checkpoints are not
         policy = load_policy(run_dir)
         m_final = cfg.final_eval.rollouts_per_node
         if m_final is None:

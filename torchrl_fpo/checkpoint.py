@@ -28,7 +28,8 @@ from torchrl.checkpoint import Checkpoint, GlobalRNGState, StateDictCheckpointAd
 
 __all__ = ["RunCheckpointer", "RunLock", "RunLockedError", "config_differences", "flatten_config", "upgrade_config",
            "upgrade_method_name", "CONFIG_MOVES", "CONFIG_ADDED", "CONFIG_ADDED_BO", "provenance",
-           "read_json_lines", "load_policy", "read_component_state", "PREFIX"]
+           "read_json_lines", "load_policy", "read_component_state", "save_bo_data", "load_bo_data", "BO_DATA_FILE",
+           "PREFIX"]
 
 PREFIX = "checkpoint"
 _NAME = re.compile(rf"^{PREFIX}-(\d+)\.torchrl$")
@@ -436,3 +437,65 @@ def load_policy(run_dir: str | os.PathLike, file: str = "final_policy.pt"):
         env.close()
     actor.load_state_dict(torch.load(run_dir / file, weights_only=True))
     return actor
+
+
+BO_DATA_FILE = "bo_data.pt"
+
+
+def save_bo_data(run_dir: str | os.PathLike, schedule_state: Mapping[str, Any]) -> Path | None:
+    """Writes a BO run's surrogate data (``X``, ``Y``, ``layout``) to ``<run_dir>/bo_data.pt``; ``None`` and no
+    file for a schedule without them (Naive, Random, ...).
+
+    ``schedule_state`` is the schedule's ``state_dict()``. The file is a few kilobytes of tensors (read back by
+    :func:`load_bo_data`), so a finished run keeps its GP data after its checkpoints are gone.
+    """
+    import torch
+
+    if "X" not in schedule_state or schedule_state.get("layout") is None:
+        return None
+    layout = [int(v) for v in schedule_state["layout"]]
+    data = {"X": schedule_state["X"].detach().to(torch.float64).cpu(),
+            "Y": schedule_state["Y"].detach().to(torch.float64).cpu(),
+            "layout": torch.tensor(layout, dtype=torch.int64)}
+    path = Path(run_dir) / BO_DATA_FILE
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save(data, tmp)
+    os.replace(tmp, path)
+    return path
+
+
+def load_bo_data(run_dir: str | os.PathLike) -> dict | None:
+    """``{"X", "Y", "layout"}`` of a BO run: from ``<run_dir>/bo_data.pt`` (:func:`save_bo_data`), else from its
+    newest checkpoint's schedule state; ``None`` where the run has neither (or its schedule holds no GP data).
+    ``layout`` is ``[psi_dim, fingerprint_dim]`` (the columns of
+    :class:`~torchrl_fpo.bo.model.FPOInputs`).
+
+    Raises:
+        ValueError: ``bo_data.pt`` is not the tensors :func:`save_bo_data` writes (keys, shapes), naming it.
+    """
+    import torch
+
+    path = Path(run_dir) / BO_DATA_FILE
+    if path.is_file():
+        data = torch.load(path, map_location="cpu", weights_only=True)
+        if not isinstance(data, dict) or set(data) != {"X", "Y", "layout"}:
+            raise ValueError(f"{path}: expected a dict with keys X, Y, layout, got "
+                             f"{sorted(data) if isinstance(data, dict) else type(data).__name__}")
+        X, Y, layout = data["X"], data["Y"], data["layout"]
+        if not all(isinstance(t, torch.Tensor) for t in (X, Y, layout)) or X.dim() != 2 or Y.dim() != 1 \
+                or X.shape[0] != Y.shape[0] or layout.shape != (2,):
+            raise ValueError(f"{path}: expected X of shape (n, d), Y of shape (n,) and a layout of 2 integers, got "
+                             f"{[tuple(t.shape) if isinstance(t, torch.Tensor) else type(t).__name__ for t in (X, Y, layout)]}")
+        layout = [int(v) for v in layout]
+        if layout[0] + 1 + 2 * layout[1] != X.shape[1]:
+            raise ValueError(f"{path}: X has {X.shape[1]} columns, the layout {layout} needs "
+                             f"psi_dim + 1 + 2 * fingerprint_dim = {layout[0] + 1 + 2 * layout[1]}")
+        return {"X": X.to(torch.float64), "Y": Y.to(torch.float64), "layout": layout}
+    try:
+        _, state = read_component_state(run_dir, "schedule")
+    except (FileNotFoundError, KeyError):
+        return None
+    if not isinstance(state, dict) or "X" not in state or state.get("layout") is None:
+        return None
+    return {"X": state["X"].to(torch.float64), "Y": state["Y"].to(torch.float64),
+            "layout": [int(v) for v in state["layout"]]}

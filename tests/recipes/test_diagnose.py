@@ -72,12 +72,13 @@ def test_bad_folder_is_named(tmp_path):
         diagnose.main([str(tmp_path)])
 
 
-def _bo_run_with_gp_data(root: Path, seed: int, X, Y, own_noise: float):
-    """A FITBO-like run folder whose newest checkpoint holds a BO schedule's data (cliff walker layout:
-    ψ of 2, one iteration column, a 1-d fingerprint)."""
+def _bo_run_with_gp_data(root: Path, seed: int, X, Y, own_noise: float, via: str = "checkpoint"):
+    """A FITBO-like run folder with a BO schedule's data (cliff walker layout: ψ of 2, one iteration column,
+    a 1-d fingerprint) in its newest checkpoint (``via="checkpoint"``) or, as a finished run keeps them, in its
+    ``bo_data.pt`` only (``via="bo_data"``)."""
     import torch
 
-    from torchrl_fpo.checkpoint import RunCheckpointer
+    from torchrl_fpo.checkpoint import RunCheckpointer, save_bo_data
 
     class Schedule:
         def state_dict(self):
@@ -88,7 +89,10 @@ def _bo_run_with_gp_data(root: Path, seed: int, X, Y, own_noise: float):
 
     d = root / "runs" / "fpo_fitbo_s" / f"seed{seed}"
     d.mkdir(parents=True)
-    RunCheckpointer(d / "checkpoints", {"schedule": Schedule()}).save(X.shape[0])
+    if via == "checkpoint":
+        RunCheckpointer(d / "checkpoints", {"schedule": Schedule()}).save(X.shape[0])
+    else:
+        save_bo_data(d, Schedule().state_dict())
     (d / "summary.json").write_text(json.dumps({"env": "cliff_walker", "method": "fpo_fitbo_s", "seed": seed,
                                                 "final_J": 400.0 + seed,
                                                 "config": {"env": {"name": "cliff_walker", "options": {}}}}))
@@ -101,7 +105,7 @@ def _bo_run_with_gp_data(root: Path, seed: int, X, Y, own_noise: float):
 
 
 def test_ml_refit_reads_the_runs_gp_data_and_tells_noisy_from_smooth(tmp_path):
-    """The refit reads X, Y from each run's checkpoint: on outputs that are a smooth function of the inputs
+    """The refit reads X, Y from each run's checkpoint or bo_data.pt: on outputs that are a smooth function of the inputs
     it finds a small noise, on the same function plus noise of variance 1/4 of the signal's a large one."""
     import torch
 
@@ -113,7 +117,7 @@ def test_ml_refit_reads_the_runs_gp_data_and_tells_noisy_from_smooth(tmp_path):
     smooth = torch.sin(X[:, 0]) + torch.cos(0.7 * X[:, 1])
     noisy = smooth + 0.5 * smooth.std() * torch.randn(n, generator=g, dtype=torch.float64)
     _bo_run_with_gp_data(tmp_path, 0, X, smooth, own_noise=1e-3)
-    _bo_run_with_gp_data(tmp_path, 1, X, noisy, own_noise=2e-3)
+    _bo_run_with_gp_data(tmp_path, 1, X, noisy, own_noise=2e-3, via="bo_data")
     diagnose.main([str(tmp_path), "--ml-refit", "30"])
     saved = {d["seed"]: d["ml refit"] for d in json.loads((tmp_path / "diagnostics.json").read_text())["runs"]}
     assert saved[0]["windows"] == saved[1]["windows"] == 2

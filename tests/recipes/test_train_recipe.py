@@ -3,16 +3,20 @@
 import csv
 import json
 import math
+import shutil
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
+import torch
 from hydra import compose, initialize_config_dir
 
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT / "recipes"))
 import train  # noqa: E402
+
+from torchrl_fpo.checkpoint import load_bo_data, read_component_state  # noqa: E402
 
 TINY = ["iterations=2", "batch_size=600", "num_envs=2", "env.horizon=100", "progress=false",
         "eval.max_nodes=15", "final_eval.rollouts_per_node=2", "final_eval.max_nodes=15"]
@@ -57,6 +61,7 @@ def test_recipe_runs(tmp_path, env, method, extra):
     if method == "random":
         assert rows[0]["psi_alpha"] != rows[1]["psi_alpha"]
     assert summary["policy_parameters"] == 47
+    assert not (tmp_path / "bo_data.pt").exists()  # no GP data without BO
 
 
 @pytest.mark.parametrize("method", ["fpo_ucb_s", "fpo_ucb_a", "fpo_ucb_s_bilog", "fpo_ucb_a_bilog", "fpo_fitbo_s",
@@ -75,6 +80,13 @@ def test_fpo_recipes_run(tmp_path, method):
                 f"{prefix}_ls_fingerprint", f"{prefix}_outputscale", f"{prefix}_noise"):
         assert key in rows[0], key
     assert rows[-1][f"{prefix}_noise"] != ""  # the GP exists from the first observation on
+    # the GP data are kept beside the policy: those of the final checkpoint, whatever becomes of it
+    _, state = read_component_state(tmp_path, "schedule")
+    data = load_bo_data(tmp_path)
+    shutil.rmtree(tmp_path / "checkpoints")
+    assert load_bo_data(tmp_path)["X"].shape[0] == len(rows)
+    assert torch.equal(data["X"], state["X"]) and torch.equal(data["Y"], state["Y"])
+    assert data["layout"] == list(state["layout"])
     summary = json.loads((tmp_path / "summary.json").read_text())
     surrogate = summary["config"]["method"]["schedule"]["surrogate"]
     if "fitbo" in method:
