@@ -133,8 +133,9 @@ def main(argv=None):
 
     def overrides_of(method, seed):
         run_dir = out / "runs" / method / f"seed{seed}"
-        ov = [f"env={args.env}", f"method={method}", f"seed={seed}", f"output_dir={run_dir}", "progress=false",
-              "threads=1", *args.extra]
+        # the run starts in the checkout (cwd=ROOT): a relative --out is the caller's folder, so it goes absolute
+        ov = [f"env={args.env}", f"method={method}", f"seed={seed}", f"output_dir={run_dir.resolve()}",
+              "progress=false", "threads=1", *args.extra]
         if args.iterations is not None:
             ov.append(f"iterations={args.iterations}")
         if args.batch_size is not None:

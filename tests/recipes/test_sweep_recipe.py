@@ -171,3 +171,15 @@ def test_a_failed_run_shows_its_error_and_bad_arguments_are_named(tmp_path, caps
         with pytest.raises(SystemExit):
             sweep.main(["--out", str(tmp_path), *bad])
         assert message in capsys.readouterr().err
+
+
+def test_a_relative_out_is_the_callers_folder_wherever_the_sweep_is_started(tmp_path, monkeypatch):
+    """The runs land in ``<cwd>/<out>`` (the folder the sweep checks and reports), not under the checkout the
+    training processes start in; command.txt keeps the argument as given."""
+    name = f"sweep_out_{os.getpid()}"
+    monkeypatch.chdir(tmp_path)
+    sweep.main(small(name, 1))
+    assert (tmp_path / name / "runs" / "naive" / "seed0" / "summary.json").exists()
+    assert not (ROOT / name).exists()
+    assert f"--out {name} " in (tmp_path / name / "command.txt").read_text()
+    assert json.loads((tmp_path / name / "results.json").read_text())["table"][0]["seeds"] == 1
