@@ -72,7 +72,7 @@ seed: 8
 iterations: 500
 batch_size: 10000
 num_envs: 20
-output_dir: /work/main/experiments/cliff_walker_fitbo/runs/fpo_fitbo_a/seed8
+output_dir: experiments/cliff_walker_fitbo/runs/fpo_fitbo_a/seed8
 resume: auto
 checkpoint_every: 10
 progress: false
