@@ -7,6 +7,9 @@ VENV   ?= .venv
 PY     := $(VENV)/bin/python
 TORCH  := torch==2.13.0
 STAMP  := $(VENV)/.installed
+# pytest-xdist workers for `make test` (most tests are single-threaded training runs; `TEST_WORKERS=1` runs them in
+# one process)
+TEST_WORKERS ?= 2
 
 .PHONY: install demo test test-slow docs clean
 
@@ -24,7 +27,7 @@ demo: $(STAMP)
 	$(PY) recipes/demo.py
 
 test: $(STAMP)
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q -n $(TEST_WORKERS)
 
 test-slow: $(STAMP)   # the long tests; Ray's (row blocks on Ray actors) need the ray extra, installed here
 	$(PY) -m pip install --quiet -e '.[ray]'
