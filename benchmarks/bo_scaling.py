@@ -16,7 +16,8 @@ every iteration:
   the cheaper H² formula and the repeated-block shortcut are in both), and on the most
   recent ``--fit-window`` points (``ucb_fit_max_points``; the GP conditions on all);
   plus a cold fit on all points;
-- FITBO: the M = 20 elliptical-slice chains continued for the warm burn-in (10
+- FITBO, with each likelihood (the warped one, the default, and the linearised
+  one): the M = 20 elliptical-slice chains continued for the warm burn-in (10
   steps, on the most recent 100 points) from their state on n − 1 points
   (which themselves had the first call's 300-step burn-in), and one FITBO
   proposal (the g-GPs condition on the same 100 most recent points, as
@@ -47,6 +48,8 @@ from torchrl_fpo.bo.kernels import HellingerKernel  # noqa: E402
 from torchrl_fpo.bo.model import FPOInputs, fit_fpo_gp, make_fpo_gp  # noqa: E402
 from torchrl_fpo.bo.proposal import maximize_over_psi, ucb  # noqa: E402
 from torchrl_fpo.checkpoint import provenance  # noqa: E402
+
+LIKELIHOODS = ("warped", "linearised")  # FITBO's default first: the ratio column is against it
 
 TASKS = {
     "cliff": (FPOInputs(psi_dim=2, fingerprint_dim=1), torch.tensor([[0.1, 0.1], [5.0, 5.0]], dtype=torch.float64)),
@@ -111,7 +114,11 @@ def main(argv=None):
     p.add_argument("--threads", type=int, default=1)
     p.add_argument("--fit-window", type=int, default=200, help="ucb_fit_max_points of the windowed variant")
     p.add_argument("--no-fitbo", dest="fitbo", action="store_false", help="UCB only")
+    p.add_argument("--fitbo-burn-in", type=int, default=300,
+                   help="the first FITBO call's chain length, before the timed warm call (BOSchedule's: 300)")
     args = p.parse_args(argv)
+    if args.fitbo_burn_in < 1:
+        p.error(f"--fitbo-burn-in must be >= 1, got {args.fitbo_burn_in}")
     torch.set_num_threads(args.threads)
     layout, bounds = TASKS[args.task]
     synthetic = SYNTHETIC[args.task]
@@ -121,7 +128,8 @@ def main(argv=None):
     rows = []
     for n in args.sizes:
         times = {k: ([], [], []) for k in variants}
-        cold, fb_sample, fb_prop = [], [], []
+        cold = []
+        fb_sample, fb_prop = {lik: [] for lik in LIKELIHOODS}, {lik: [] for lik in LIKELIHOODS}
         for r in range(args.repeats):
             X, Y = synthetic(n, r)
             for name, (window, reuse) in variants.items():
@@ -141,17 +149,19 @@ def main(argv=None):
                     Xw, Yw = Xa[-100:], Ya[-100:].squeeze(-1)
                     return Xw, (Yw - Yw.mean()) / Yw.std()
 
-                sampler = FITBOSampler(fam, 20, burn_in=300, warm_burn_in=10, max_points=100, seed=r)
-                Xp, yp = window(X[:-1], Y[:-1])
-                sampler.sample(norm(Xp), yp)
-                Xw, yw = window(X, Y)
-                t = time.perf_counter()
-                samples = sampler.sample(norm(Xw), yw)
-                fb_sample.append(time.perf_counter() - t)
-                t = time.perf_counter()
-                acq = FITBO(*build_g_model(Xw, yw, samples, fam, input_transform=norm))
-                maximize_over_psi(acq, layout, bounds, X[-1, layout.psi_dim:], seed=r)
-                fb_prop.append(time.perf_counter() - t)
+                for lik in LIKELIHOODS:
+                    sampler = FITBOSampler(fam, 20, burn_in=args.fitbo_burn_in, warm_burn_in=10, max_points=100,
+                                           likelihood=lik, seed=r)
+                    Xp, yp = window(X[:-1], Y[:-1])
+                    sampler.sample(norm(Xp), yp)
+                    Xw, yw = window(X, Y)
+                    t = time.perf_counter()
+                    samples = sampler.sample(norm(Xw), yw)
+                    fb_sample[lik].append(time.perf_counter() - t)
+                    t = time.perf_counter()
+                    acq = FITBO(*build_g_model(Xw, yw, samples, fam, input_transform=norm))
+                    maximize_over_psi(acq, layout, bounds, X[-1, layout.psi_dim:], seed=r)
+                    fb_prop[lik].append(time.perf_counter() - t)
         ref = med(times["all points"][0]) + med(times["all points"][1])
         row = {"n": n, "cold_fit_s": med(cold), "ucb": {}}
         for name, (fit, prop, prop_botorch) in times.items():
@@ -159,8 +169,8 @@ def main(argv=None):
             row["ucb"][name] = {"warm_fit_s": med(fit), "proposal_s": med(prop), "bo_step_s": step,
                                 "step_over_all_points": step / ref, "proposal_botorch_ucb_s": med(prop_botorch)}
         if args.fitbo:
-            row.update(fitbo_sample_s=med(fb_sample), fitbo_proposal_s=med(fb_prop),
-                       fitbo_step_s=med(fb_sample) + med(fb_prop))
+            row["fitbo"] = {lik: {"sample_s": med(fb_sample[lik]), "proposal_s": med(fb_prop[lik]),
+                                  "bo_step_s": med(fb_sample[lik]) + med(fb_prop[lik])} for lik in LIKELIHOODS}
         rows.append(row)
         print(json.dumps(row), flush=True)
     md = ["| n points | UCB hyperparameters fit on | warm refit (s) | proposal (s) | BO step (s) | step / all points "
@@ -169,11 +179,14 @@ def main(argv=None):
         md += [f"| {row['n']} | {name} | {v['warm_fit_s']:.2f} | {v['proposal_s']:.2f} | {v['bo_step_s']:.2f} | "
                f"{v['step_over_all_points']:.2f} | {v['proposal_botorch_ucb_s']:.2f} | "
                f"{v['proposal_botorch_ucb_s'] / v['proposal_s']:.2f} |" for name, v in row["ucb"].items()]
-    md += ["", "| n points | UCB: cold fit, all points (s) | FITBO: 20 chains × 10 steps (s) | FITBO: proposal (s) | "
-           "FITBO: BO step (s) |", "|---|---|---|---|---|"]
-    na = float("nan")
-    md += [f"| {r['n']} | {r['cold_fit_s']:.2f} | {r.get('fitbo_sample_s', na):.2f} | "
-           f"{r.get('fitbo_proposal_s', na):.2f} | {r.get('fitbo_step_s', na):.2f} |" for r in rows]
+    md += ["", "| n points | UCB: cold fit, all points (s) |", "|---|---|"]
+    md += [f"| {r['n']} | {r['cold_fit_s']:.2f} |" for r in rows]
+    if args.fitbo:
+        md += ["", "| n points | FITBO likelihood | 20 chains × 10 steps (s) | proposal (s) | BO step (s) | "
+               "step / warped |", "|---|---|---|---|---|---|"]
+        md += [f"| {r['n']} | {lik} | {v['sample_s']:.2f} | {v['proposal_s']:.2f} | {v['bo_step_s']:.2f} | "
+               f"{v['bo_step_s'] / r['fitbo']['warped']['bo_step_s']:.2f} |"
+               for r in rows for lik, v in r["fitbo"].items()]
     cmd = shlex.join(["python", "benchmarks/bo_scaling.py", *(argv if argv is not None else sys.argv[1:])])
     load = os.getloadavg()[0]
     prov = provenance(ROOT)
