@@ -56,10 +56,11 @@ SECTIONS = [
      "FPO-UCB's proposals with hyperparameters refitted only every k-th iteration against a refit every iteration, "
      "replayed on a recorded HalfCheetah SRE run (`python benchmarks/bo_refit.py`)."),
     ("bo_scaling_half_cheetah.md", "BO time as the data grow: HalfCheetah-shaped inputs",
-     "UCB's refit and proposal and FITBO's step, with both likelihoods, at n points "
-     "(`python benchmarks/bo_scaling.py --task half_cheetah`)."),
+     "UCB's refit and proposal and FITBO's step at n points (`python benchmarks/bo_scaling.py --task half_cheetah`; "
+     "these results time FITBO with its linearised likelihood only, commit 8bb76f5)."),
     ("bo_scaling.md", "BO time as the data grow: cliff-walker-shaped inputs",
-     "The same on the cliff walker's ψ and fingerprint (`python benchmarks/bo_scaling.py --task cliff`)."),
+     "The same on the cliff walker's ψ and fingerprint, FITBO's step with each of its two likelihoods "
+     "(`python benchmarks/bo_scaling.py --task cliff`)."),
     ("scaling.md", "Scaling over cores",
      "A sweep on 1 and 2 joblib workers, one paper-scale collection over Ray actors, and the paper's grid "
      "estimated on 100 cores from measured per-run costs (`python benchmarks/scaling.py`)."),
