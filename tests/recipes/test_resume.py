@@ -39,6 +39,9 @@ CASES = {
     "half_cheetah_sre-enum": [*CHEETAH, "method=enum"],
     "half_cheetah_sre-fpo_ucb_s": [*CHEETAH, "method=fpo_ucb_s"],
 }
+# In `make test-slow` only: their state is a subset of a default case's (Naive's of Random's, which adds the
+# schedule's generator; the UCB schedule's of the HalfCheetah FPO-UCB(S) case's, on the cliff walker's env).
+SLOW_CASES = {"cliff-naive", "cliff-fpo_ucb_s"}
 
 
 def command(out: Path, overrides, script: Path = TRAIN) -> list[str]:
@@ -114,7 +117,8 @@ def assert_same_run(ref: Path, other: Path) -> None:
     assert logged_steps(other) == logged_steps(ref) == list(range(1, len(a) + 1))
 
 
-@pytest.mark.parametrize("case", sorted(CASES))
+@pytest.mark.parametrize("case", [pytest.param(c, marks=pytest.mark.slow) if c in SLOW_CASES else c
+                                  for c in sorted(CASES)])
 def test_killed_and_resumed_run_equals_the_uninterrupted_run(case, tmp_path):
     overrides = CASES[case]
     ref, test = tmp_path / "uninterrupted", tmp_path / "killed"
