@@ -486,10 +486,12 @@ def load_bo_data(run_dir: str | os.PathLike) -> dict | None:
                 or X.shape[0] != Y.shape[0] or layout.shape != (2,):
             raise ValueError(f"{path}: expected X of shape (n, d), Y of shape (n,) and a layout of 2 integers, got "
                              f"{[tuple(t.shape) if isinstance(t, torch.Tensor) else type(t).__name__ for t in (X, Y, layout)]}")
+        from torchrl_fpo.bo.model import FPOInputs
+
         layout = [int(v) for v in layout]
-        if layout[0] + 1 + 2 * layout[1] != X.shape[1]:
+        if FPOInputs(*layout).dim != X.shape[1]:
             raise ValueError(f"{path}: X has {X.shape[1]} columns, the layout {layout} needs "
-                             f"psi_dim + 1 + 2 * fingerprint_dim = {layout[0] + 1 + 2 * layout[1]}")
+                             f"psi_dim + 1 + 2 * fingerprint_dim = {FPOInputs(*layout).dim}")
         return {"X": X.to(torch.float64), "Y": Y.to(torch.float64), "layout": layout}
     try:
         _, state = read_component_state(run_dir, "schedule")
