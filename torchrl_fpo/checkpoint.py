@@ -489,9 +489,10 @@ def load_bo_data(run_dir: str | os.PathLike) -> dict | None:
         from torchrl_fpo.bo.model import FPOInputs
 
         layout = [int(v) for v in layout]
-        if FPOInputs(*layout).dim != X.shape[1]:
+        need = FPOInputs(*layout).dim
+        if need != X.shape[1]:
             raise ValueError(f"{path}: X has {X.shape[1]} columns, the layout {layout} needs "
-                             f"psi_dim + 1 + 2 * fingerprint_dim = {FPOInputs(*layout).dim}")
+                             f"psi_dim + 1 + 2 * fingerprint_dim = {need}")
         return {"X": X.to(torch.float64), "Y": Y.to(torch.float64), "layout": layout}
     try:
         _, state = read_component_state(run_dir, "schedule")
