@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from typing import Callable
 
 import pytest
@@ -12,6 +13,12 @@ from torchrl.envs import EnvBase
 
 from torchrl_fpo.envs import CliffWalkerEnv
 from torchrl_fpo.variables import BetaVariable
+
+# One intra-op thread per test process: `make test` runs one pytest-xdist worker per core, and torch's default of
+# a thread per core in every worker oversubscribes the cores (a 10-iteration TRPO test took 4x as long). Recipes
+# the tests start as subprocesses inherit the variable.
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+torch.set_num_threads(1)
 
 
 class ThetaReturnEnv(EnvBase):

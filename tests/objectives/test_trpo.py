@@ -235,7 +235,7 @@ def test_critic_fit_equals_a_plain_adam_loop_bit_for_bit(wrapped):
 
 def test_trpo_learns_the_nosre_cliff_walker():
     """The no-SRE walker (horizon 200): walking right pays. 10 iterations of 2,000 steps must gain
-    at least 100 in J with this seed (measured: from -38 to 171)."""
+    at least 100 in J with this seed (measured: from -25 to 173)."""
     torch.manual_seed(0)
     env, var = make_env("cliff_walker_nosre", 10, seed=0, horizon=200)
     actor, critic = make_actor(env), make_critic(env)
