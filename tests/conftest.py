@@ -15,8 +15,8 @@ from torchrl_fpo.envs import CliffWalkerEnv
 from torchrl_fpo.variables import BetaVariable
 
 # One intra-op thread per test process: `make test` runs one pytest-xdist worker per core, and torch's default of
-# a thread per core in every worker oversubscribes the cores (a 10-iteration TRPO test took 4x as long). Recipes
-# the tests start as subprocesses inherit the variable.
+# a thread per core in every worker oversubscribes the cores (on two cores the default suite took 11 min 8 s that
+# way, 8 min 21 s with one thread each). Recipes the tests start as subprocesses inherit the variable.
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 torch.set_num_threads(1)
 
