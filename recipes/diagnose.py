@@ -22,7 +22,8 @@ With ``--per-theta θ₁ θ₂ …`` (a scalar θ), every run's final policy is 
 (``--per-theta-episodes`` fresh episodes each): the page gives the share of them that terminated (on the cliff
 walker: fell), their mean return and, for a one-dimensional observation, where the episodes that did not
 terminate ended at the largest θ (on the cliff walker: the point the walker stops at, which sets the cliff
-positions it falls from). With ``--policy-at s₁ s₂ …`` (a scalar observation and action), the page gives
+positions it falls from) and the share of the episodes there that ended below their start (on the cliff walker:
+walked away from the cliff, where every step's reward, the position, is negative). With ``--policy-at s₁ s₂ …`` (a scalar observation and action), the page gives
 the final policy's mean action over its standard deviation at those observations: where it is large the
 policy almost never samples the other sign, so a score-function gradient cannot see what that would earn.
 Both need each run's ``final_policy.pt`` and ``config.yaml``.
@@ -148,6 +149,10 @@ def _fmt(v, digits=3) -> str:
     return f"{v:.{digits}g}" if abs(v) < 1000 else f"{v:.0f}"
 
 
+def _share(v) -> str:
+    return "–" if v is None else f"{v:.2f}"
+
+
 def markdown(per_run: list[dict], correlations: dict, folder: str, after: int, command: str,
              ml_window: int | None = None, episodes: int | None = None) -> str:
     labels = [label for label, _ in DIAGNOSTICS]
@@ -190,15 +195,18 @@ def markdown(per_run: list[dict], correlations: dict, folder: str, after: int, c
         lines += ["", f"The final policy (as trained, stochastic) at fixed θ, {episodes} fresh episodes at each value: the share "
                   "that terminated (on the cliff walker: fell), then the mean return"
                   + (f"; *final observation*: the mean last observation of the episodes not terminated at θ = "
-                     f"{thetas[-1]:g} (on the cliff walker: where the walker stops)" if has_obs else "") + ".", "",
-                  "| method | seed | final J | " + ("final observation | " if has_obs else "")
+                     f"{thetas[-1]:g} (on the cliff walker: where the walker stops); *below start*: the share of the "
+                     f"episodes at θ = {thetas[-1]:g} whose last observation is below their first (on the cliff "
+                     "walker: walked away from the cliff)" if has_obs else "") + ".", "",
+                  "| method | seed | final J | " + ("final observation | below start | " if has_obs else "")
                   + " | ".join(f"terminated, θ = {t:g}" for t in thetas) + " | "
                   + " | ".join(f"return, θ = {t:g}" for t in thetas) + " |",
-                  "|---|---|---|" + ("---|" if has_obs else "") + "---|" * (2 * len(thetas))]
+                  "|---|---|---|" + ("---|---|" if has_obs else "") + "---|" * (2 * len(thetas))]
         for d in profiled:
             prof = d["per theta"]
             lines.append(f"| {d['method']} | {d['seed']} | {_fmt(d['final_J'], 4)} | "
-                         + (f"{_fmt(prof[-1].get('final_observation'), 4)} | " if has_obs else "")
+                         + (f"{_fmt(prof[-1].get('final_observation'), 4)} | {_share(prof[-1].get('below_start'))} | "
+                            if has_obs else "")
                          + " | ".join(f"{e['terminated']:.2f}" for e in prof) + " | "
                          + " | ".join(f"{e['return']:.0f}" for e in prof) + " |")
         if has_obs:

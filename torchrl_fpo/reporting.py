@@ -363,7 +363,9 @@ def final_theta_profile(run: dict, thetas: Sequence[float], episodes: int = 20, 
     that ended by termination rather than by the horizon (on the cliff walker: fell); ``length``, the mean
     episode length; and, for a one-dimensional observation, ``final_observation``, its mean at the last
     step of the episodes that were not terminated (on the cliff walker: where the walker stands when the
-    horizon ends, the policy's chosen distance from the start; ``None`` when every episode terminated).
+    horizon ends, the policy's chosen distance from the start; ``None`` when every episode terminated), and
+    ``below_start``, the share of all the episodes whose last observation is below their first (on the cliff
+    walker: walked away from the cliff, where the reward, the position, only falls).
     """
     import torch
 
@@ -385,6 +387,7 @@ def final_theta_profile(run: dict, thetas: Sequence[float], episodes: int = 20, 
     terminated = td.get(("next", "terminated")).reshape(mask.shape)[rows, last]
     obs = td.get(("next", "observation"))
     final_obs = obs.reshape(*mask.shape, -1)[rows, last] if obs.shape[-1] == 1 else None
+    first_obs = td.get("observation").reshape(*mask.shape, -1)[:, 0] if final_obs is not None else None
     out = []
     for k, theta in enumerate(values):
         sl = slice(k * episodes, (k + 1) * episodes)
@@ -393,6 +396,7 @@ def final_theta_profile(run: dict, thetas: Sequence[float], episodes: int = 20, 
                  "length": float(length[sl].double().mean())}
         if final_obs is not None:
             entry["final_observation"] = float(final_obs[sl][kept].double().mean()) if kept.any() else None
+            entry["below_start"] = float((final_obs[sl] < first_obs[sl]).double().mean())
         out.append(entry)
     return out
 

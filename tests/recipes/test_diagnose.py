@@ -175,6 +175,7 @@ def test_final_theta_profile_matches_a_walk_computed_by_hand(trained_run, tmp_pa
     assert low["return"] == pytest.approx(0.025 * 40 * 39 / 2 - 5000.0, abs=5.0)
     assert high["terminated"] == 0.0 and high["length"] == 60
     assert high["final_observation"] == pytest.approx(1.5, abs=0.1)
+    assert low["below_start"] == high["below_start"] == 0.0  # it walked towards the cliff in every episode
     assert high["return"] == pytest.approx(0.025 * 60 * 61 / 2, abs=4.0)
     assert final_theta_profile(run, [0.0, 1.0], episodes=8) == [low, high]  # seeded
     with pytest.raises(ValueError, match="thetas"):
@@ -190,8 +191,11 @@ def test_per_theta_table_on_the_page(trained_run, tmp_path):
     (d,) = saved["runs"]
     assert [e["terminated"] for e in d["per theta"]] == [0.0, 0.0]
     assert d["per theta"][-1]["final_observation"] == pytest.approx(-1.5, abs=0.1)
+    assert [e["below_start"] for e in d["per theta"]] == [1.0, 1.0]  # every episode ended behind its start
     md = (root / "diagnostics.md").read_text()
-    assert "| method | seed | final J | final observation | terminated, θ = 0 | terminated, θ = 0.5 |" in md
+    assert ("| method | seed | final J | final observation | below start | terminated, θ = 0 | terminated, θ = 0.5 |"
+            in md)
+    assert "| 1.00 | 0.00 | 0.00 |" in md  # below start, then terminated at each θ
     assert "4 fresh episodes" in md
 
 
