@@ -38,8 +38,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))  # run from a checkout without installing
 
 from torchrl_fpo.checkpoint import (  # noqa: E402
-    BO_DATA_FILE, RunCheckpointer, RunLock, config_differences, flatten_config, load_policy, provenance,
-    read_json_lines, save_bo_data, upgrade_config,
+    BO_DATA_FILE, POLICIES_DIR, RunCheckpointer, RunLock, config_differences, flatten_config, load_policy,
+    policy_file, provenance, read_json_lines, save_bo_data, save_policy, upgrade_config,
 )
 from torchrl_fpo.envs import make_base_env, make_env  # noqa: E402
 from torchrl_fpo.evaluation import ExpectedReturn  # noqa: E402
@@ -97,7 +97,7 @@ class MetricsFile:
 
 # Keys that may differ between a run's saved config and the command resuming it: they change neither
 # the numbers nor the budget already spent (iterations may be raised to extend a run).
-RESUME_NEUTRAL_KEYS = {"progress", "threads", "output_dir", "resume", "checkpoint_every", "iterations",
+RESUME_NEUTRAL_KEYS = {"progress", "threads", "output_dir", "resume", "checkpoint_every", "policy_every", "iterations",
                        "env.iterations", "env.options.num_threads", "env.options.num_processes",
                        "env.options.row_backend", "logger.backend", "logger.wandb_kwargs.project",
                        "logger.wandb_kwargs.mode",
@@ -108,7 +108,7 @@ LOGGERS = ("csv", "tensorboard", "wandb")
 # TRPO settings read by build() itself; the rest of the `trpo` group goes to TRPOLoss.
 TRPO_BUILD_KEYS = ("init_log_std", "obs_norm", "obs_norm_clip", "critic_time")
 RUN_FILES = ("config.yaml", "metrics.csv", "summary.json", "final_policy.pt", BO_DATA_FILE, "checkpoints", "logs",
-             "resume_log.jsonl")
+             "resume_log.jsonl", POLICIES_DIR)
 
 
 def make_logger(cfg: DictConfig, run_dir: Path):
@@ -129,6 +129,9 @@ def _check_run_options(cfg: DictConfig) -> None:
     k = cfg.checkpoint_every
     if isinstance(k, bool) or not isinstance(k, int) or k < 0:
         raise ValueError(f"checkpoint_every must be an int >= 0 (iterations between checkpoints; 0: none), got {k!r}")
+    k = cfg.get("policy_every", 0)
+    if isinstance(k, bool) or not isinstance(k, int) or k < 0:
+        raise ValueError(f"policy_every must be an int >= 0 (iterations between saved policies; 0: none), got {k!r}")
     for key, low in (("iterations", 0), ("seed", None), ("num_envs", 1), ("batch_size", 1), ("eval_every", 1)):
         v = cfg[key]
         if isinstance(v, bool) or not isinstance(v, int) or (low is not None and v < low):
@@ -272,7 +275,9 @@ def run(cfg: DictConfig, run_dir: str | os.PathLike) -> dict:
 
         rows: list[dict] = []
         every = int(cfg.checkpoint_every)
+        policy_every = int(cfg.get("policy_every", 0))
         iterations = int(cfg.iterations)
+        actors = []  # the actor, once built (the callback below runs only during training)
 
         metrics = MetricsFile(run_dir / "metrics.csv")
 
@@ -280,10 +285,13 @@ def run(cfg: DictConfig, run_dir: str | os.PathLike) -> dict:
             rows.append(row)
             metrics.write(rows)
             n = row["iteration"]
+            if policy_every and n % policy_every == 0:
+                save_policy(actors[0], run_dir / policy_file(n))
             if every and (n % every == 0 or n == iterations):
                 checkpointer.save(n)
 
         built = build(cfg, on_iteration)
+        actors.append(built.actor)
         trainer, actor, variable, schedule = built.trainer, built.actor, built.variable, built.trainer.schedule
         eval_env, horizon, seed = built.eval_env, built.horizon, int(cfg.seed)
 
@@ -297,7 +305,7 @@ def run(cfg: DictConfig, run_dir: str | os.PathLike) -> dict:
                               f"{type(schedule).__name__} reads n/N, so this run differs from one started with "
                               f"{iterations} iterations", RuntimeWarning, stacklevel=2)
         if resumed is None:  # a fresh start: nothing of an earlier, uncheckpointed attempt is kept
-            for name in ("metrics.csv", "summary.json", "final_policy.pt", BO_DATA_FILE, "logs"):
+            for name in ("metrics.csv", "summary.json", "final_policy.pt", BO_DATA_FILE, "logs", POLICIES_DIR):
                 p = run_dir / name
                 shutil.rmtree(p) if p.is_dir() else p.unlink(missing_ok=True)
         else:
@@ -326,10 +334,7 @@ def run(cfg: DictConfig, run_dir: str | os.PathLike) -> dict:
         train_wall = trainer.history[-1]["wall_s"] if trainer.history else 0.0
 
         # 7. Final evaluation of the saved weights: the policy as trained (stochastic) and its mean action.
-        policy_path = run_dir / "final_policy.pt"
-        tmp = policy_path.with_name(policy_path.name + ".tmp")
-        torch.save(actor.state_dict(), tmp)
-        os.replace(tmp, policy_path)
+        save_policy(actor, run_dir / "final_policy.pt")
         save_bo_data(run_dir, schedule.state_dict())  # a BO run's GP data, kept when its checkpoints are not
         policy = load_policy(run_dir)
         m_final = cfg.final_eval.rollouts_per_node

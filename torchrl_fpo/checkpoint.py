@@ -29,10 +29,12 @@ from torchrl.checkpoint import Checkpoint, GlobalRNGState, StateDictCheckpointAd
 __all__ = ["RunCheckpointer", "RunLock", "RunLockedError", "config_differences", "flatten_config", "upgrade_config",
            "upgrade_method_name", "CONFIG_MOVES", "CONFIG_ADDED", "CONFIG_ADDED_BO", "provenance",
            "read_json_lines", "load_policy", "read_component_state", "save_bo_data", "load_bo_data", "BO_DATA_FILE",
-           "PREFIX"]
+           "PREFIX", "POLICIES_DIR", "policy_file", "policy_iterations", "save_policy"]
 
 PREFIX = "checkpoint"
 _NAME = re.compile(rf"^{PREFIX}-(\d+)\.torchrl$")
+POLICIES_DIR = "policies"  # a run's saved policies over training (train.py's policy_every)
+_POLICY_NAME = re.compile(r"^iteration_(\d+)\.pt$")
 
 
 def _checkpoint_path(directory: Path, step: int) -> Path:
@@ -197,6 +199,7 @@ CONFIG_ADDED = {
     "trpo.obs_norm_clip": 10.0,
     "trpo.critic_time": False,
     "logger.backend": "csv",
+    "policy_every": 0,
 }
 # Options of the BO schedule added later (only a BOSchedule config has them).
 CONFIG_ADDED_BO = {
@@ -401,11 +404,39 @@ def read_json_lines(path: str | os.PathLike) -> list[dict]:
     return out
 
 
+def policy_file(iteration: int) -> str:
+    """The path, relative to the run folder, of the policy saved after update ``iteration`` (``policy_every``)."""
+    if isinstance(iteration, bool) or not isinstance(iteration, int) or iteration < 0:
+        raise ValueError(f"iteration must be an int >= 0, got {iteration!r}")
+    return f"{POLICIES_DIR}/iteration_{iteration:06d}.pt"
+
+
+def policy_iterations(run_dir: str | os.PathLike) -> list[int]:
+    """The iterations, ascending, whose policy a run folder saved (none without a ``policies`` folder)."""
+    directory = Path(run_dir) / POLICIES_DIR
+    if not directory.is_dir():
+        return []
+    return sorted(int(m.group(1)) for p in directory.iterdir() if (m := _POLICY_NAME.match(p.name)))
+
+
+def save_policy(actor, path: str | os.PathLike) -> None:
+    """Writes ``actor``'s weights (its ``state_dict``, tensors only) to ``path`` atomically, the format
+    :func:`load_policy` reads."""
+    import torch
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save(actor.state_dict(), tmp)
+    os.replace(tmp, path)
+
+
 def load_policy(run_dir: str | os.PathLike, file: str = "final_policy.pt"):
     """The trained policy of a run folder: the actor its ``config.yaml`` describes, with the weights of ``file``.
 
     ``policy = load_policy("runs/cliff_walker/fpo_ucb_s/seed0")`` gives a ``ProbabilisticActor`` (reading
-    ``"observation"``); the weights are read with ``torch.load(..., weights_only=True)``.
+    ``"observation"``); the weights are read with ``torch.load(..., weights_only=True)``. ``file=policy_file(n)``
+    loads the policy a run saved after update ``n`` (``policy_every``).
     """
     import torch
     import yaml

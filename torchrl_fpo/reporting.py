@@ -44,7 +44,8 @@ def load_runs(root: str | Path) -> list[dict]:
 # Config keys that differ between the seeds of one setting without making it another setting.
 # (env.ucb_fit_max_points, env.ucb_refit_every and env.bo_psi_search act only through the UCB surrogate's
 # fit_max_points and refit_every and the BO schedule's psi_search, which are compared.)
-_NEUTRAL = {"seed", "output_dir", "progress", "threads", "resume", "checkpoint_every", "env.options.num_threads",
+_NEUTRAL = {"seed", "output_dir", "progress", "threads", "resume", "checkpoint_every", "policy_every",
+            "env.options.num_threads",
             "env.options.num_processes", "env.options.row_backend", "env.ucb_fit_max_points", "env.ucb_refit_every",
             "env.bo_psi_search"}
 
@@ -297,16 +298,17 @@ def plot_psi_mean(runs: list[dict], path: str | Path, mean_of_psi, prior_mean: f
     return _band_plot(series, path, "iteration", label, title, hline=(prior_mean, "mean of p(θ)"))
 
 
-def _final_rollout(run: dict, theta, seed: int):
-    """One batched rollout of a run's final policy (as trained, stochastic) on fresh rows of the run's task:
-    ``theta`` is a ``K x m`` tensor (m episodes at each of K values); returns the ``K·m x T`` TensorDict with
-    ``"mask"`` (:meth:`ExpectedReturn.rollout`), the noise seeded by the run's seed plus ``seed``."""
+def _final_rollout(run: dict, theta, seed: int, file: str = "final_policy.pt"):
+    """One batched rollout of a run's final policy (as trained, stochastic; ``file``: another policy of the run
+    folder) on fresh rows of the run's task: ``theta`` is a ``K x m`` tensor (m episodes at each of K values);
+    returns the ``K·m x T`` TensorDict with ``"mask"`` (:meth:`ExpectedReturn.rollout`), the noise seeded by the
+    run's seed plus ``seed``."""
     from torchrl_fpo.checkpoint import load_policy
     from torchrl_fpo.envs import make_base_env
     from torchrl_fpo.evaluation import ExpectedReturn
 
     cfg = run["config"]
-    policy = load_policy(run["path"])  # first: it imports the modules that registered the run's task
+    policy = load_policy(run["path"], file)  # first: it imports the modules that registered the run's task
     options = {k: (1 if k in ("num_workers", "num_threads", "num_processes") else v)
                for k, v in cfg["env"]["options"].items()}
     probe, variable = make_base_env(cfg["env"]["name"], 1, **options)
@@ -319,10 +321,11 @@ def _final_rollout(run: dict, theta, seed: int):
         ev.close()
 
 
-def final_action_ratio(run: dict, observations: Sequence[float]) -> list[float]:
+def final_action_ratio(run: dict, observations: Sequence[float], file: str = "final_policy.pt") -> list[float]:
     """The final policy's mean action over its standard deviation, ``loc / scale``, at each of ``observations``
     (a scalar observation and action, e.g. the cliff walker's position): how far the Gaussian policy is from
-    sampling an action of the other sign there (|ratio| ≥ 3: less than 0.14 % of its actions)."""
+    sampling an action of the other sign there (|ratio| ≥ 3: less than 0.14 % of its actions). ``file``: another
+    policy of the run folder, e.g. ``checkpoint.policy_file(n)``, the one saved after update n."""
     import torch
     from tensordict import TensorDict
 
@@ -331,7 +334,7 @@ def final_action_ratio(run: dict, observations: Sequence[float]) -> list[float]:
     values = [float(o) for o in observations]
     if not values:
         raise ValueError("observations must name at least one value")
-    policy = load_policy(run["path"])
+    policy = load_policy(run["path"], file)
     td = TensorDict({"observation": torch.tensor(values, dtype=torch.float32)[:, None]}, batch_size=[len(values)])
     try:
         with torch.no_grad():
@@ -355,9 +358,11 @@ def final_velocities(run: dict, theta: float, episodes: int = 5, seed: int = 70_
     return td.get(("next", "x_velocity")).squeeze(-1)[td.get("mask")].numpy()
 
 
-def final_theta_profile(run: dict, thetas: Sequence[float], episodes: int = 20, seed: int = 80_000) -> list[dict]:
-    """What a run's final policy (as trained, stochastic) does at each θ of ``thetas`` (a scalar θ), over
-    ``episodes`` fresh episodes each, all in one batched rollout.
+def final_theta_profile(run: dict, thetas: Sequence[float], episodes: int = 20, seed: int = 80_000,
+                        file: str = "final_policy.pt") -> list[dict]:
+    """What a run's final policy (as trained, stochastic; ``file``: another policy of the run folder, e.g.
+    ``checkpoint.policy_file(n)``) does at each θ of ``thetas`` (a scalar θ), over ``episodes`` fresh episodes
+    each, all in one batched rollout.
 
     Returns, per θ: ``theta``; ``return``, the mean episode return; ``terminated``, the share of episodes
     that ended by termination rather than by the horizon (on the cliff walker: fell); ``length``, the mean
@@ -378,7 +383,7 @@ def final_theta_profile(run: dict, thetas: Sequence[float], episodes: int = 20, 
         raise ValueError(f"episodes must be a positive int, got {episodes!r}")
     K = len(values)
     td = _final_rollout(run, torch.tensor(values, dtype=torch.float64)[:, None].expand(K, episodes).contiguous(),
-                        seed)
+                        seed, file)
     mask = td.get("mask")
     returns = ExpectedReturn._returns(td).reshape(K, episodes)
     length = mask.sum(1)  # the episode's steps: the mask covers the first episode of each row

@@ -15,6 +15,7 @@ num_envs: ${env.num_envs}         # env rows stepped together
 output_dir: null                  # default: the Hydra run folder; rerunning into the same folder resumes
 resume: auto                      # auto: continue from the folder's latest checkpoint; never: move it aside, start over
 checkpoint_every: 10              # iterations between checkpoints (the last two kept; 0: none)
+policy_every: 0                   # save the policy after every k-th update under policies/ (0: only the final one)
 progress: true                    # tqdm bar
 threads: null                     # torch intra-op threads (null: torch's default; 1 for parallel sweeps)
 eval_every: ${oc.select:method.eval_every,${oc.select:env.eval_every,1}}  # estimate J after every k-th update (and the last); FPO's BO needs 1
@@ -36,4 +37,4 @@ hydra:
     chdir: false
     config:
       override_dirname:             # the same folder for a rerun with other progress/threads/launcher
-        exclude_keys: [method, seed, progress, threads, resume, checkpoint_every, launcher, output_dir]
+        exclude_keys: [method, seed, progress, threads, resume, checkpoint_every, policy_every, launcher, output_dir]

@@ -223,3 +223,46 @@ def test_per_theta_needs_the_final_policy(tmp_path):
     _run(tmp_path, 0, 470.0, [1.0], [0.1], [(0.1, 0.1)])
     with pytest.raises(SystemExit):
         diagnose.main([str(tmp_path), "--per-theta", "0.5"])
+
+
+def test_history_profiles_each_saved_policy(trained_run, tmp_path):
+    """``--history`` rolls out every policy the run saved in the range: here one walking towards the cliff
+    (saved after update 1, the run's only one) and one walking away from it (a policy file after update 2)."""
+    import shutil
+
+    from torchrl_fpo.checkpoint import policy_file
+
+    toward = _walking_run(trained_run, tmp_path / "toward", +1.0)
+    root = _walking_run(trained_run, tmp_path / "away", -1.0)
+    run = root / "runs" / "naive" / "seed0"
+    (run / "policies").mkdir()
+    shutil.copy(toward / "runs" / "naive" / "seed0" / "final_policy.pt", run / policy_file(1))
+    shutil.copy(run / "final_policy.pt", run / policy_file(2))
+    shutil.copy(run / "final_policy.pt", run / policy_file(7))  # outside the range: not profiled
+    diagnose.main([str(root), "--per-theta", "0", "1", "--per-theta-episodes", "4", "--policy-at", "0.5",
+                   "--history", "1", "5"])
+    (d,) = json.loads((root / "diagnostics.json").read_text())["runs"]
+    one, two = d["history"]
+    j = json.loads((run / "summary.json").read_text())
+    assert one["iteration"] == 1 and two["iteration"] == 2
+    assert one["J"] == pytest.approx(float(_metrics_J(run)[0]))  # the run's J after update 1
+    assert two["J"] is None  # the run logged one iteration
+    assert [e["terminated"] for e in one["per theta"]] == [1.0, 0.0] and one["per theta"][-1]["below_start"] == 0.0
+    assert [e["terminated"] for e in two["per theta"]] == [0.0, 0.0] and two["per theta"][-1]["below_start"] == 1.0
+    assert one["policy at"] == [[0.5, pytest.approx(5.0, rel=1e-5)]]
+    assert two["policy at"] == [[0.5, pytest.approx(-5.0, rel=1e-5)]]
+    md = (root / "diagnostics.md").read_text()
+    assert "## Saved policies, updates 1–5" in md and f"### naive, seed 0 (final J {j['final_J']:.4g})" in md
+    assert "| iteration | J | ψ | below start | terminated, θ = 0 | terminated, θ = 1 | observation 0.5 |" in md
+    assert "| 2 | – | – | 1.00 | 0.00 | 0.00 | -5.0 |" in md
+    with pytest.raises(SystemExit):  # nothing to compute per policy
+        diagnose.main([str(root), "--history", "1", "5"])
+    with pytest.raises(SystemExit):
+        diagnose.main([str(root), "--policy-at", "0.5", "--history", "5", "1"])
+
+
+def _metrics_J(run) -> list[str]:
+    import csv
+
+    with open(run / "metrics.csv", newline="") as f:
+        return [row["J"] for row in csv.DictReader(f)]

@@ -265,3 +265,34 @@ def test_a_run_written_before_an_option_existed_still_resumes(naive_reference, t
     assert "final J" in res.stdout
     assert metrics(test) == metrics(naive_reference)
     shutil.rmtree(test)
+
+
+def test_saved_policies_are_the_policies_after_each_update(naive_reference, tmp_path):
+    """``policy_every=1`` keeps the policy after every update (a resumed run adds the rest); it changes no
+    number, so the run equals the one without it, and the last one saved is the final policy."""
+    import torch
+
+    from torchrl_fpo.checkpoint import load_policy, policy_file, policy_iterations
+
+    def same(a: dict, b: dict) -> bool:
+        return a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)
+
+    def weights(run: Path, file: str) -> dict:
+        return torch.load(run / file, weights_only=True)
+
+    test = tmp_path / "run"
+    short = [o if not o.startswith("iterations=") else "iterations=2" for o in CASES["cliff-naive"]]
+    run_to_end(test, [*short, "policy_every=1"])
+    assert policy_iterations(test) == [1, 2]
+    first = {p: (test / policy_file(p)).read_bytes() for p in (1, 2)}
+    assert same(weights(test, policy_file(2)), weights(test, "final_policy.pt"))
+    assert not same(weights(test, policy_file(1)), weights(test, policy_file(2)))
+    run_to_end(test, [*CASES["cliff-naive"], "policy_every=1"])  # extended to 4: resumes from checkpoint 2
+    assert policy_iterations(test) == [1, 2, 3, 4]
+    assert {p: (test / policy_file(p)).read_bytes() for p in (1, 2)} == first
+    assert metrics(test) == metrics(naive_reference) and summary(test)["final_J"] == summary(naive_reference)["final_J"]
+    final = weights(test, "final_policy.pt")
+    assert same(load_policy(test, policy_file(4)).state_dict(), final)
+    assert not same(load_policy(test, policy_file(3)).state_dict(), final)
+    res = run_to_end(tmp_path / "bad", [*short, "policy_every=-1"], check=False)
+    assert res.returncode != 0 and "policy_every must be an int >= 0" in res.stderr
