@@ -255,10 +255,16 @@ def test_history_profiles_each_saved_policy(trained_run, tmp_path):
     assert "## Saved policies, updates 1–5" in md and f"### naive, seed 0 (final J {j['final_J']:.4g})" in md
     assert "| iteration | J | ψ | below start | terminated, θ = 0 | terminated, θ = 1 | observation 0.5 |" in md
     assert "| 2 | – | – | 1.00 | 0.00 | 0.00 | -5.0 |" in md
+    diagnose.main([str(root), "--policy-at", "0.5", "--history", "1", "8", "--history-every", "7"])
+    (d,) = json.loads((root / "diagnostics.json").read_text())["runs"]
+    assert [e["iteration"] for e in d["history"]] == [7]
+    assert "## Saved policies, updates 1–8, every 7 updates" in (root / "diagnostics.md").read_text()
     with pytest.raises(SystemExit):  # nothing to compute per policy
         diagnose.main([str(root), "--history", "1", "5"])
     with pytest.raises(SystemExit):
         diagnose.main([str(root), "--policy-at", "0.5", "--history", "5", "1"])
+    with pytest.raises(SystemExit):
+        diagnose.main([str(root), "--policy-at", "0.5", "--history", "1", "5", "--history-every", "0"])
 
 
 def _metrics_J(run) -> list[str]:
