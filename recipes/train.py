@@ -277,7 +277,6 @@ def run(cfg: DictConfig, run_dir: str | os.PathLike) -> dict:
         every = int(cfg.checkpoint_every)
         policy_every = int(cfg.get("policy_every", 0))
         iterations = int(cfg.iterations)
-        actors = []  # the actor, once built (the callback below runs only during training)
 
         metrics = MetricsFile(run_dir / "metrics.csv")
 
@@ -286,12 +285,11 @@ def run(cfg: DictConfig, run_dir: str | os.PathLike) -> dict:
             metrics.write(rows)
             n = row["iteration"]
             if policy_every and n % policy_every == 0:
-                save_policy(actors[0], run_dir / policy_file(n))
+                save_policy(actor, run_dir / policy_file(n))  # `actor` is bound below, before training starts
             if every and (n % every == 0 or n == iterations):
                 checkpointer.save(n)
 
         built = build(cfg, on_iteration)
-        actors.append(built.actor)
         trainer, actor, variable, schedule = built.trainer, built.actor, built.variable, built.trainer.schedule
         eval_env, horizon, seed = built.eval_env, built.horizon, int(cfg.seed)
 
