@@ -23,9 +23,10 @@ With ``--per-theta θ₁ θ₂ …`` (a scalar θ), every run's final policy is 
 walker: fell), their mean return and, for a one-dimensional observation, where the episodes that did not
 terminate ended at the largest θ (on the cliff walker: the point the walker stops at, which sets the cliff
 positions it falls from) and the share of the episodes there that ended below their start (on the cliff walker:
-walked away from the cliff, where every step's reward, the position, is negative). With ``--policy-at s₁ s₂ …`` (a scalar observation and action), the page gives
-the final policy's mean action over its standard deviation at those observations: where it is large the
-policy almost never samples the other sign, so a score-function gradient cannot see what that would earn.
+walked away from the cliff, where every step's reward, the position, is negative). With ``--policy-at s₁ s₂ …``
+(a scalar observation and action), the page gives the final policy's mean action over its standard deviation at
+those observations: where it is large the policy almost never samples the other sign, so a score-function
+gradient cannot see what that would earn.
 Both need each run's ``final_policy.pt`` and ``config.yaml``.
 
 With ``--history FIRST LAST`` (and ``--per-theta`` and / or ``--policy-at``), the same is done for every policy a
@@ -153,9 +154,8 @@ def policy_history(run: dict, first: int, last: int, thetas, observations, episo
         if not first <= n <= last or n % every:
             continue
         row = rows.get(n, {})
-        entry = {"iteration": n, "J": row.get("J"),
-                 "psi": [row[k] for k in row if k.startswith("psi_") and isinstance(row[k], float) and row[k] == row[k]]
-                 or None}
+        psi = [v for k, v in row.items() if k.startswith("psi_") and isinstance(v, float) and v == v]  # not NaN
+        entry = {"iteration": n, "J": row.get("J"), "psi": psi or None}
         if thetas is not None:
             entry["per theta"] = final_theta_profile(run, thetas, episodes, file=policy_file(n))
         if observations is not None:

@@ -370,7 +370,7 @@ def final_theta_profile(run: dict, thetas: Sequence[float], episodes: int = 20, 
     step of the episodes that were not terminated (on the cliff walker: where the walker stands when the
     horizon ends, the policy's chosen distance from the start; ``None`` when every episode terminated), and
     ``below_start``, the share of all the episodes whose last observation is below their first (on the cliff
-    walker: walked away from the cliff, where the reward, the position, only falls).
+    walker: walked away from the cliff, where every step's reward, the position, is negative).
     """
     import torch
 
