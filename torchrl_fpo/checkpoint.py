@@ -419,16 +419,21 @@ def policy_iterations(run_dir: str | os.PathLike) -> list[int]:
     return sorted(int(m.group(1)) for p in directory.iterdir() if (m := _POLICY_NAME.match(p.name)))
 
 
+def _torch_save_atomic(obj, path: Path) -> None:
+    """``torch.save`` to a temporary name, then a rename: a kill leaves the old file or the new one."""
+    import torch
+
+    tmp = path.with_name(path.name + ".tmp")
+    torch.save(obj, tmp)
+    os.replace(tmp, path)
+
+
 def save_policy(actor, path: str | os.PathLike) -> None:
     """Writes ``actor``'s weights (its ``state_dict``, tensors only) to ``path`` atomically, the format
     :func:`load_policy` reads."""
-    import torch
-
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + ".tmp")
-    torch.save(actor.state_dict(), tmp)
-    os.replace(tmp, path)
+    _torch_save_atomic(actor.state_dict(), path)
 
 
 def load_policy(run_dir: str | os.PathLike, file: str = "final_policy.pt"):
@@ -489,9 +494,7 @@ def save_bo_data(run_dir: str | os.PathLike, schedule_state: Mapping[str, Any]) 
             "Y": schedule_state["Y"].detach().to(torch.float64).cpu(),
             "layout": torch.tensor(layout, dtype=torch.int64)}
     path = Path(run_dir) / BO_DATA_FILE
-    tmp = path.with_name(path.name + ".tmp")
-    torch.save(data, tmp)
-    os.replace(tmp, path)
+    _torch_save_atomic(data, path)
     return path
 
 

@@ -231,6 +231,7 @@ def test_history_profiles_each_saved_policy(trained_run, tmp_path):
     import shutil
 
     from torchrl_fpo.checkpoint import policy_file
+    from torchrl_fpo.reporting import load_runs
 
     toward = _walking_run(trained_run, tmp_path / "toward", +1.0)
     root = _walking_run(trained_run, tmp_path / "away", -1.0)
@@ -245,7 +246,7 @@ def test_history_profiles_each_saved_policy(trained_run, tmp_path):
     one, two = d["history"]
     j = json.loads((run / "summary.json").read_text())
     assert one["iteration"] == 1 and two["iteration"] == 2
-    assert one["J"] == pytest.approx(float(_metrics_J(run)[0]))  # the run's J after update 1
+    assert one["J"] == pytest.approx(load_runs(root / "runs")[0]["metrics"][0]["J"])  # the run's J after update 1
     assert two["J"] is None  # the run logged one iteration
     assert [e["terminated"] for e in one["per theta"]] == [1.0, 0.0] and one["per theta"][-1]["below_start"] == 0.0
     assert [e["terminated"] for e in two["per theta"]] == [0.0, 0.0] and two["per theta"][-1]["below_start"] == 1.0
@@ -265,10 +266,3 @@ def test_history_profiles_each_saved_policy(trained_run, tmp_path):
         diagnose.main([str(root), "--policy-at", "0.5", "--history", "5", "1"])
     with pytest.raises(SystemExit):
         diagnose.main([str(root), "--policy-at", "0.5", "--history", "1", "5", "--history-every", "0"])
-
-
-def _metrics_J(run) -> list[str]:
-    import csv
-
-    with open(run / "metrics.csv", newline="") as f:
-        return [row["J"] for row in csv.DictReader(f)]
