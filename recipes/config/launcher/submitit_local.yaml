@@ -1,5 +1,5 @@
 # @package _global_
-# submitit on this machine (the `launchers` extra): each multirun job a local submitit job, with
+# submitit on the local machine (the `launchers` extra): each multirun job a local submitit job, with
 # submitit's preemption/timeout handling (a requeued job resumes from its checkpoint).
 defaults:
   - override /hydra/launcher: submitit_local
