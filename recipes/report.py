@@ -86,6 +86,9 @@ def _plot_psi(env: str, runs: list[dict], path: Path) -> None:
     names = variable.psi_names
     if variable.theta_dim != 1 or not (variable.is_discrete or isinstance(variable, BetaVariable)):
         return  # the plot shows one number per ψ: q(rare value) or the Beta's mean
+    runs = [r for r in runs if r["metrics"] and all(n in r["metrics"][0] for n in names)]  # ALOQ has no ψ
+    if not runs:
+        return
     if variable.is_discrete:
         if len(names) != 1:
             return

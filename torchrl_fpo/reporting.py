@@ -289,7 +289,7 @@ def plot_psi_mean(runs: list[dict], path: str | Path, mean_of_psi, prior_mean: f
     iterations (a BO schedule jumps every iteration; the average shows where it dwells).
     """
     series = {}
-    for method in sorted({r["method"] for r in runs}):
+    for method in sorted({r["method"] for r in runs if r["metrics"]}):
         rs = [r for r in runs if r["method"] == method and r["metrics"]]
         n = min(len(r["metrics"]) for r in rs)
         ys = np.array([[mean_of_psi(row) for row in r["metrics"][:n]] for r in rs])

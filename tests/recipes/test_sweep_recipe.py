@@ -183,3 +183,16 @@ def test_a_relative_out_is_the_callers_folder_wherever_the_sweep_is_started(tmp_
     assert not (ROOT / name).exists()
     assert f"--out {name} " in (tmp_path / name / "command.txt").read_text()
     assert json.loads((tmp_path / name / "results.json").read_text())["table"][0]["seeds"] == 1
+
+
+def test_psi_plot_leaves_out_the_methods_without_psi(tmp_path):
+    """ALOQ searches the policy's parameters, not ψ: its metrics have no ψ columns, and the ψ plot draws the other
+    methods (or nothing, when no method has ψ) instead of failing on them."""
+    import report
+
+    fpo = {"method": "fpo_ucb_s", "config": {}, "metrics": [{"psi_alpha": 2.0, "psi_beta": 1.0 + i} for i in range(3)]}
+    aloq = {"method": "aloq", "config": {}, "metrics": [{"aloq_theta": 0.5, "J": 1.0}] * 3}
+    report._plot_psi("cliff_walker", [aloq, fpo], tmp_path / "psi.png")
+    assert (tmp_path / "psi.png").read_bytes()[:4] == b"\x89PNG"
+    report._plot_psi("cliff_walker", [aloq], tmp_path / "none.png")
+    assert not (tmp_path / "none.png").exists()
