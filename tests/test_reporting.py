@@ -100,6 +100,10 @@ def test_psi_plot_smooths_and_survives_short_runs(tmp_path):
     for smooth in (1, 3, 10):  # a window longer than the run falls back to the run's length
         path = plot_psi_mean(runs, tmp_path / f"psi{smooth}.png", lambda row: row["psi_p1"], 0.05, smooth=smooth)
         assert path.stat().st_size > 0
+    # a method whose only run has no metrics rows yet (a run just started) is left out, not a min() of nothing
+    path = plot_psi_mean([*runs, {"method": "new", "metrics": []}], tmp_path / "psi_new.png",
+                         lambda row: row["psi_p1"], 0.05)
+    assert path.stat().st_size > 0
 
 
 def test_an_unfinished_run_is_listed_not_tabled(tmp_path):
