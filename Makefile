@@ -26,8 +26,9 @@ install: $(STAMP)
 demo: $(STAMP)
 	$(PY) recipes/demo.py
 
+# --durations: the slowest tests are listed at the end, to keep the default run short (under ~10 minutes)
 test: $(STAMP)
-	$(PY) -m pytest -q -n $(TEST_WORKERS)
+	$(PY) -m pytest -q -n $(TEST_WORKERS) --durations=15
 
 test-slow: $(STAMP)   # the long tests; Ray's (row blocks on Ray actors) need the ray extra, installed here
 	$(PY) -m pip install --quiet -e '.[ray]'
