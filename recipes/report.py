@@ -7,7 +7,8 @@ Reads every run folder under ``root`` (any folder with ``summary.json``: the lay
 ``recipes/sweep.py`` writes, a Hydra multirun's ``runs/<method>/seed<k>/...``, or any other), keeps
 those of ``--env`` (needed when the folder holds several tasks), and writes into ``--out``
 (default: ``root``) ``table.md``, ``results.json``, ``learning_curves.png``, ``psi_mean.png``
-(and ``velocities.png`` for the MuJoCo SRE tasks) and ``README.md``, which includes an
+(and ``velocities.png`` for the MuJoCo SRE tasks; ``learning_curves_fixed.png``, the Fixed(x) runs with the FPO
+runs, where Fixed(x) runs sit beside other methods) and ``README.md``, which includes an
 ``about.md`` of ``--out`` and the commands of its ``command.txt``; a ``compare.txt`` there (other
 folders, relative to ``--out``, one per line) adds a seed-for-seed table against each, and an
 ``include.txt`` (lines ``<folder> <method> ...``, the folder relative to ``--out``) adds those methods' runs
@@ -36,7 +37,8 @@ from torchrl_fpo.reporting import (  # noqa: E402
 from torchrl_fpo.variables import BetaVariable  # noqa: E402
 from train import import_task_modules  # noqa: E402  (recipes/train.py)
 
-__all__ = ["write_report", "compared_folders", "included_runs", "pooled_rows", "run_variable", "PAPER"]
+__all__ = ["write_report", "learning_curve_groups", "compared_folders", "included_runs", "pooled_rows", "run_variable",
+           "PAPER"]
 
 PAPER_CLIFF = {  # the paper's Table 2: Q1 / median / Q3 over 10 seeds
     "fpo_ucb_s": "427.1 / 441.5 / 450.0", "fpo_ucb_a": "335.2 / 432.6 / 440.4",
@@ -99,6 +101,24 @@ def _plot_psi(env: str, runs: list[dict], path: Path) -> None:
         prior, label = float(variable.prior.mean), "mean of q_ψ (Beta(ψ₁, ψ₂))"
     plot_psi_mean(runs, path, mean, prior, title=f"{env}: ψ schedule\n{PSI_SMOOTH}-iteration moving average, "
                   "median and quartiles over seeds", label=label, smooth=PSI_SMOOTH)
+
+
+def _schedule_target(run: dict) -> str:
+    schedule = (run.get("config") or {}).get("method", {}).get("schedule") or {}
+    return schedule.get("_target_", "") if isinstance(schedule, dict) else ""
+
+
+def learning_curve_groups(runs: list[dict]) -> tuple[list[dict], list[dict]]:
+    """The runs of the main learning-curve plot and of the Fixed(x) grid's plot (the paper's Figure 5).
+
+    A folder with Fixed(x) runs beside other methods draws the grid apart, with the FPO runs
+    (a ``BOSchedule``) beside it, so neither plot has a dozen curves; the main plot keeps every
+    other method. Otherwise the second list is empty and the main plot has every run."""
+    fixed = [r for r in runs if _schedule_target(r).endswith(".FixedSchedule")]
+    rest = [r for r in runs if not _schedule_target(r).endswith(".FixedSchedule")]
+    if not fixed or not rest:
+        return runs, []
+    return rest, fixed + [r for r in rest if _schedule_target(r).endswith(".BOSchedule")]
 
 
 def compared_folders(out: Path) -> list[str]:
@@ -202,7 +222,13 @@ def write_report(out: Path, env: str, *, title: str | None = None, runs_root: Pa
     (out / "results.json").write_text(json.dumps({"table": table, "pooled": pooled, "sweep_wall_s": sweep_wall_s,
                                                   "runs": [{k: v for k, v in r.items() if k not in ("metrics", "config")}
                                                            for r in runs]}, indent=2))
-    plot_learning_curves(runs, out / "learning_curves.png", title=f"{env}: median and quartiles over seeds")
+    curve_runs, grid_runs = learning_curve_groups(runs)
+    plot_learning_curves(curve_runs, out / "learning_curves.png", title=f"{env}: median and quartiles over seeds")
+    if grid_runs:
+        plot_learning_curves(grid_runs, out / "learning_curves_fixed.png",
+                             title=f"{env}: the Fixed(x) grid against FPO, median and quartiles over seeds")
+    else:
+        (out / "learning_curves_fixed.png").unlink(missing_ok=True)  # a plot of runs no longer in the folder
     _plot_psi(env, runs, out / "psi_mean.png")
     if env in VELOCITY_MARKS and runs and all((Path(r["path"]) / "final_policy.pt").exists() for r in runs):
         theta, marks = VELOCITY_MARKS[env]
@@ -212,7 +238,8 @@ def write_report(out: Path, env: str, *, title: str | None = None, runs_root: Pa
     title = title or f"{env}: " + ", ".join(sorted({r["method"] for r in runs}))
     (out / "README.md").write_text(experiment_readme(
         title, runs, md, commands, unfinished_runs(runs_root),
-        images=[p for p in ("learning_curves.png", "psi_mean.png", "velocities.png") if (out / p).exists()],
+        images=[p for p in ("learning_curves.png", "learning_curves_fixed.png", "psi_mean.png", "velocities.png")
+                if (out / p).exists()],
         about=(out / "about.md").read_text() if (out / "about.md").exists() else ""))
     return md
 

@@ -196,3 +196,39 @@ def test_psi_plot_leaves_out_the_methods_without_psi(tmp_path):
     assert (tmp_path / "psi.png").read_bytes()[:4] == b"\x89PNG"
     report._plot_psi("cliff_walker", [aloq], tmp_path / "none.png")
     assert not (tmp_path / "none.png").exists()
+
+
+def _run_with_schedule(root, method, seed, target, curve):
+    d = root / "runs" / method / f"seed{seed}"
+    d.mkdir(parents=True)
+    config = {"method": {"name": method, "schedule": {"_target_": target} if target else None}}
+    (d / "summary.json").write_text(json.dumps({
+        "env": "cliff_walker", "method": method, "seed": seed, "iterations": len(curve), "env_steps": 100,
+        "final_J": curve[-1], "final_J_mean_action": curve[-1], "wall_s": 1.0, "config": config}))
+    (d / "metrics.csv").write_text("iteration,J\n" + "".join(f"{i + 1},{j}\n" for i, j in enumerate(curve)))
+
+
+def test_the_fixed_grid_is_plotted_apart_with_the_fpo_runs(tmp_path):
+    """Fixed(x) runs beside other methods: the main plot keeps the others, a second plot (the paper's Figure 5)
+    draws the grid with the FPO runs; once no Fixed(x) run is left, that plot goes."""
+    import report
+
+    targets = {"fixed_0.3": "torchrl_fpo.schedules.FixedSchedule", "fixed_0.5": "torchrl_fpo.schedules.FixedSchedule",
+               "fpo_ucb_s": "torchrl_fpo.schedules.BOSchedule", "naive": None}
+    for method, target in targets.items():
+        _run_with_schedule(tmp_path, method, 0, target, [1.0, 2.0])
+    runs = report.load_runs(tmp_path)
+    main, grid = report.learning_curve_groups(runs)
+    assert sorted(r["method"] for r in main) == ["fpo_ucb_s", "naive"]
+    assert sorted(r["method"] for r in grid) == ["fixed_0.3", "fixed_0.5", "fpo_ucb_s"]
+    report.write_report(tmp_path, "cliff_walker")
+    page = (tmp_path / "README.md").read_text()
+    assert (tmp_path / "learning_curves_fixed.png").read_bytes()[:4] == b"\x89PNG"
+    assert "learning_curves.png" in page and "learning_curves_fixed.png" in page
+    # only Fixed(x) runs, or none: one plot of every run
+    assert report.learning_curve_groups([r for r in runs if r["method"].startswith("fixed")])[1] == []
+    for method in ("fixed_0.3", "fixed_0.5"):
+        shutil.rmtree(tmp_path / "runs" / method)
+    report.write_report(tmp_path, "cliff_walker")
+    assert not (tmp_path / "learning_curves_fixed.png").exists()
+    assert "learning_curves_fixed.png" not in (tmp_path / "README.md").read_text()
