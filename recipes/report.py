@@ -104,7 +104,9 @@ def _plot_psi(env: str, runs: list[dict], path: Path) -> None:
 
 
 def _schedule_target(run: dict) -> str:
-    schedule = (run.get("config") or {}).get("method", {}).get("schedule") or {}
+    """The ``_target_`` of the run's ``method.schedule`` ("" where it has none, e.g. ALOQ's loop)."""
+    method = (run.get("config") or {}).get("method")
+    schedule = method.get("schedule") if isinstance(method, dict) else None
     return schedule.get("_target_", "") if isinstance(schedule, dict) else ""
 
 
