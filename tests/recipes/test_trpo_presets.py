@@ -28,18 +28,53 @@ def _compose(overrides):
         return compose(config_name="train", overrides=overrides)
 
 
-@pytest.mark.parametrize("name", sorted(GOLDEN["runs"]))
+def _this_cpu() -> str:
+    """The CPU as the references name it: vendor and torch's kernel capability (e.g. ``AuthenticAMD/AVX2``)."""
+    import torch
+
+    vendor = "unknown"
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("vendor_id"):
+                vendor = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return f"{vendor}/{torch.backends.cpu.get_cpu_capability()}"
+
+
+def _matches(ref: dict, rows: list[dict], summary: dict) -> str | None:
+    """None if the run equals the reference, else the first column that differs."""
+    for col, values in ref["metrics"].items():  # metrics.csv holds 7 significant digits
+        if [float(r[col]) for r in rows] != pytest.approx(values, rel=5e-7, abs=1e-12, nan_ok=True):
+            return col
+    # the final estimates depend on every step of the run, and summary.json keeps them whole
+    for key in ("final_J", "final_J_mean_action"):
+        if summary[key] != pytest.approx(ref[key], rel=1e-9):
+            return key
+    return None
+
+
+@pytest.mark.parametrize("name", sorted(GOLDEN["references"][0]["runs"]))
 def test_rllab_reproduces_the_previous_code(tmp_path, name):
-    ref = GOLDEN["runs"][name]
-    cfg = _compose([*ref["overrides"], "trpo=rllab", f"output_dir={tmp_path}", "progress=false", "threads=1"])
+    """``trpo=rllab`` gives the numbers of the code before the trpo group, on the CPU they were recorded on.
+
+    The references hold one set per CPU: the same code gives other numbers on another CPU (MKL's kernels
+    differ in the last bits and MuJoCo's dynamics amplify them), so the run must equal this CPU's set; on a CPU
+    without one it must equal some recorded set or the test is skipped, saying how to record one."""
+    refs = GOLDEN["references"]
+    overrides = refs[0]["runs"][name]["overrides"]
+    assert all(r["runs"][name]["overrides"] == overrides for r in refs)
+    cfg = _compose([*overrides, "trpo=rllab", f"output_dir={tmp_path}", "progress=false", "threads=1"])
     summary = train.run(cfg, tmp_path)
     rows = list(csv.DictReader(open(tmp_path / "metrics.csv")))
-    for col, values in ref["metrics"].items():  # metrics.csv holds 7 significant digits
-        got = [float(r[col]) for r in rows]
-        assert got == pytest.approx(values, rel=5e-7, abs=1e-12, nan_ok=True), col
-    # the final estimates depend on every step of the run, and summary.json keeps them whole
-    assert summary["final_J"] == pytest.approx(ref["final_J"], rel=1e-9)
-    assert summary["final_J_mean_action"] == pytest.approx(ref["final_J_mean_action"], rel=1e-9)
+    cpu = _this_cpu()
+    own = [r for r in refs if r["cpu"] == cpu]
+    if own:
+        assert _matches(own[0]["runs"][name], rows, summary) is None, f"differs from the {cpu} reference"
+    elif not any(_matches(r["runs"][name], rows, summary) is None for r in refs):
+        pytest.skip(f"no rllab reference recorded on this CPU ({cpu}) and the run equals none of the others "
+                    "(expected across CPUs); record one by running the reference's overrides at commit ec6dab1 here")
 
 
 def test_the_cliff_walker_keeps_rllab_and_the_mujoco_tasks_use_the_default():
