@@ -116,11 +116,12 @@ def learning_curve_groups(runs: list[dict]) -> tuple[list[dict], list[dict]]:
     A folder with Fixed(x) runs beside other methods draws the grid apart, with the FPO runs
     (a ``BOSchedule``) beside it, so neither plot has a dozen curves; the main plot keeps every
     other method. Otherwise the second list is empty and the main plot has every run."""
-    fixed = [r for r in runs if _schedule_target(r).endswith(".FixedSchedule")]
-    rest = [r for r in runs if not _schedule_target(r).endswith(".FixedSchedule")]
+    targets = [_schedule_target(r) for r in runs]
+    fixed = [r for r, t in zip(runs, targets) if t.endswith(".FixedSchedule")]
+    rest = [r for r, t in zip(runs, targets) if not t.endswith(".FixedSchedule")]
     if not fixed or not rest:
         return runs, []
-    return rest, fixed + [r for r in rest if _schedule_target(r).endswith(".BOSchedule")]
+    return rest, fixed + [r for r, t in zip(runs, targets) if t.endswith(".BOSchedule")]
 
 
 def compared_folders(out: Path) -> list[str]:

@@ -71,7 +71,8 @@ def test_rllab_reproduces_the_previous_code(tmp_path, name):
     cpu = _this_cpu()
     own = [r for r in refs if r["cpu"] == cpu]
     if own:
-        assert _matches(own[0]["runs"][name], rows, summary) is None, f"differs from the {cpu} reference"
+        differing = _matches(own[0]["runs"][name], rows, summary)
+        assert differing is None, f"{differing} differs from the {cpu} reference"
     elif not any(_matches(r["runs"][name], rows, summary) is None for r in refs):
         pytest.skip(f"no rllab reference recorded on this CPU ({cpu}) and the run equals none of the others "
                     "(expected across CPUs); record one by running the reference's overrides at commit ec6dab1 here")
