@@ -1,8 +1,10 @@
-"""Shared fixtures: small cliff walkers and a fake env whose return is a known function of θ."""
+"""Shared fixtures: small cliff walkers, a fake env whose return is a known function of θ, fake finished runs."""
 
 from __future__ import annotations
 
+import json
 import os
+from pathlib import Path
 from typing import Callable
 
 import pytest
@@ -264,3 +266,30 @@ def pendulum_maker():
         return TransformedEnv(GymEnv("Pendulum-v1"), SetThetaAtReset(_set_pendulum_mass))
 
     return make
+
+
+def _write_fake_run(folder: Path, method: str, seed: int, curve: list, final: float | None = None,
+                    mean_action: float | None = None, wall_s: float = 10.0, config: dict | None = None) -> Path:
+    """A finished run as the report reads it: ``folder/<method>/seed<seed>`` with summary.json and metrics.csv.
+
+    ``curve`` is J per iteration (a "nan" entry for an iteration without an estimate); ``final`` defaults to the
+    curve's last value and ``mean_action`` to ``final``; ``config``, when given, is the summary's resolved config.
+    """
+    d = folder / method / f"seed{seed}"
+    d.mkdir(parents=True)
+    final = float(curve[-1]) if final is None else final
+    summary = {"env": "cliff_walker", "method": method, "seed": seed, "iterations": len(curve), "env_steps": 100,
+               "final_J": final, "final_J_mean_action": final if mean_action is None else mean_action,
+               "wall_s": wall_s}
+    if config is not None:
+        summary["config"] = config
+    (d / "summary.json").write_text(json.dumps(summary))
+    (d / "metrics.csv").write_text("iteration,J\n" + "".join(f"{i + 1},{j}\n" for i, j in enumerate(curve)))
+    return d
+
+
+@pytest.fixture
+def fake_run():
+    """``fake_run(folder, method, seed, curve, final=None, mean_action=None, wall_s=10.0, config=None)``: writes a
+    finished run's summary.json and metrics.csv under ``folder/<method>/seed<seed>`` and returns that folder."""
+    return _write_fake_run

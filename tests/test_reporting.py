@@ -16,20 +16,10 @@ def test_quartiles_by_hand():
         quartiles([])
 
 
-def _fake_run(root, method, seed, final, curve):
-    d = root / method / f"seed{seed}"
-    d.mkdir(parents=True)
-    (d / "summary.json").write_text(json.dumps({
-        "env": "cliff_walker", "method": method, "seed": seed, "iterations": len(curve), "env_steps": 100,
-        "final_J": final, "final_J_mean_action": final + 1, "wall_s": 10.0}))
-    lines = ["iteration,J"] + [f"{i + 1},{j}" for i, j in enumerate(curve)]
-    (d / "metrics.csv").write_text("\n".join(lines) + "\n")
-
-
-def test_table_and_plot(tmp_path):
+def test_table_and_plot(tmp_path, fake_run):
     for s, f in enumerate([1.0, 2.0, 3.0, 4.0, 5.0]):
-        _fake_run(tmp_path, "naive", s, f, [0, f])
-    _fake_run(tmp_path, "random", 0, 7.0, [1, 7])
+        fake_run(tmp_path, "naive", s, [0, f], final=f, mean_action=f + 1)
+    fake_run(tmp_path, "random", 0, [1, 7], mean_action=8.0)
     runs = load_runs(tmp_path)
     assert len(runs) == 6 and runs[0]["metrics"][1]["J"] in (1.0, 2.0, 3.0, 4.0, 5.0, 7.0)
     table = {r["method"]: r for r in results_table(runs)}
@@ -47,12 +37,12 @@ def test_table_and_plot(tmp_path):
     assert png.stat().st_size > 5000 and png.read_bytes()[:4] == b"\x89PNG"
 
 
-def test_curves_skip_iterations_without_an_estimate(tmp_path):
+def test_curves_skip_iterations_without_an_estimate(tmp_path, fake_run):
     from torchrl_fpo.reporting import _curves
 
-    _fake_run(tmp_path, "naive", 0, 1.0, ["nan", 2.0, "nan", 4.0])
-    _fake_run(tmp_path, "naive", 1, 1.0, ["nan", 3.0, "nan", 5.0])
-    _fake_run(tmp_path, "fpo_ucb_s", 0, 1.0, [1.0, 2.0, 3.0, 4.0])
+    fake_run(tmp_path, "naive", 0, ["nan", 2.0, "nan", 4.0], final=1.0)
+    fake_run(tmp_path, "naive", 1, ["nan", 3.0, "nan", 5.0], final=1.0)
+    fake_run(tmp_path, "fpo_ucb_s", 0, [1.0, 2.0, 3.0, 4.0], final=1.0)
     curves = _curves(load_runs(tmp_path), "iteration", "J")
     xs, ys = curves["naive"]
     assert xs.tolist() == [2, 4] and ys.tolist() == [[2.0, 4.0], [3.0, 5.0]]

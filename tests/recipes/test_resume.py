@@ -40,8 +40,10 @@ CASES = {
     "half_cheetah_sre-fpo_ucb_s": [*CHEETAH, "method=fpo_ucb_s"],
 }
 # In `make test-slow` only: their state is a subset of a default case's (Naive's of Random's, which adds the
-# schedule's generator; the UCB schedule's of the HalfCheetah FPO-UCB(S) case's, on the cliff walker's env).
-SLOW_CASES = {"cliff-naive", "cliff-fpo_ucb_s"}
+# schedule's generator; the UCB schedule's of the HalfCheetah FPO-UCB(S) case's, on the cliff walker's env; Enum
+# keeps nothing between iterations, it assigns the env rows again before every batch, and its env and TRPO state are
+# the HalfCheetah FPO-UCB(S) case's).
+SLOW_CASES = {"cliff-naive", "cliff-fpo_ucb_s", "half_cheetah_sre-enum"}
 
 
 def command(out: Path, overrides, script: Path = TRAIN) -> list[str]:

@@ -198,17 +198,7 @@ def test_psi_plot_leaves_out_the_methods_without_psi(tmp_path):
     assert not (tmp_path / "none.png").exists()
 
 
-def _run_with_schedule(root, method, seed, target, curve):
-    d = root / "runs" / method / f"seed{seed}"
-    d.mkdir(parents=True)
-    config = {"method": {"name": method, "schedule": {"_target_": target} if target else None}}
-    (d / "summary.json").write_text(json.dumps({
-        "env": "cliff_walker", "method": method, "seed": seed, "iterations": len(curve), "env_steps": 100,
-        "final_J": curve[-1], "final_J_mean_action": curve[-1], "wall_s": 1.0, "config": config}))
-    (d / "metrics.csv").write_text("iteration,J\n" + "".join(f"{i + 1},{j}\n" for i, j in enumerate(curve)))
-
-
-def test_the_fixed_grid_is_plotted_apart_with_the_fpo_runs(tmp_path):
+def test_the_fixed_grid_is_plotted_apart_with_the_fpo_runs(tmp_path, fake_run):
     """Fixed(x) runs beside other methods: the main plot keeps the others, a second plot (the paper's Figure 5)
     draws the grid with the FPO runs; once no Fixed(x) run is left, that plot goes."""
     import report
@@ -216,7 +206,8 @@ def test_the_fixed_grid_is_plotted_apart_with_the_fpo_runs(tmp_path):
     targets = {"fixed_0.3": "torchrl_fpo.schedules.FixedSchedule", "fixed_0.5": "torchrl_fpo.schedules.FixedSchedule",
                "fpo_ucb_s": "torchrl_fpo.schedules.BOSchedule", "naive": None}
     for method, target in targets.items():
-        _run_with_schedule(tmp_path, method, 0, target, [1.0, 2.0])
+        config = {"method": {"name": method, "schedule": {"_target_": target} if target else None}}
+        fake_run(tmp_path / "runs", method, 0, [1.0, 2.0], wall_s=1.0, config=config)
     runs = report.load_runs(tmp_path)
     main, grid = report.learning_curve_groups(runs)
     assert sorted(r["method"] for r in main) == ["fpo_ucb_s", "naive"]
