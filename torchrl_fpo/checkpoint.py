@@ -326,11 +326,34 @@ def _git(root: Path, *args: str) -> str | None:
     return out.stdout.strip() if out.returncode == 0 else None
 
 
+def _cpuinfo_field(name: str) -> str | None:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            key, _, value = line.partition(":")
+            if key.strip() == name:
+                return value.strip() or None
+    except OSError:
+        pass
+    return None
+
+
+def cpu_kind() -> str:
+    """The CPU as far as bit-for-bit results go: its vendor and the vector kernels torch picked on it, e.g.
+    ``AuthenticAMD/AVX2`` (``unknown/...`` where ``/proc/cpuinfo`` is not there).
+
+    Two CPUs of one kind run the same MKL and torch kernels; across kinds the last bits of a matrix product can
+    differ, and a chaotic env (MuJoCo's contacts) grows that into a visibly different run from the same seed.
+    """
+    import torch
+
+    return f"{_cpuinfo_field('vendor_id') or 'unknown'}/{torch.backends.cpu.get_cpu_capability()}"
+
+
 def provenance(root: str | os.PathLike | None = None, extra_packages: tuple[str, ...] = ()) -> dict[str, Any]:
     """Where and with what a run ran: the git commit of ``root`` (and whether its tree had uncommitted
     changes, outputs under ``benchmarks/results/`` and ``experiments/`` aside; ``None`` outside a git
     checkout), the versions of the stack and of ``extra_packages`` (``None``: not installed), Python, the
-    platform, CPUs."""
+    platform, the CPU (its architecture, model name, :func:`cpu_kind`) and their number."""
     from importlib import metadata
 
     versions = {}
@@ -351,6 +374,8 @@ def provenance(root: str | os.PathLike | None = None, extra_packages: tuple[str,
         "python": platform.python_version(),
         "platform": platform.platform(),
         "cpu": platform.processor() or platform.machine(),
+        "cpu_model": _cpuinfo_field("model name"),
+        "cpu_kind": cpu_kind(),
         "cpu_count": os.cpu_count(),
     }
 

@@ -467,6 +467,17 @@ def _provenance_lines(runs: list[dict]) -> list[str]:
              + (f"; {dirty} from a tree with uncommitted changes." if dirty else ".")]
     if versions:
         lines.append(f"Stack (first run): {versions}; Python {first.get('python', '?')}; CPU {first.get('cpu', '?')}.")
+    cpus: dict[str, int] = defaultdict(int)
+    for r in runs:
+        prov = r.get("provenance", {})
+        if prov.get("cpu_kind"):
+            cpus[f"{prov.get('cpu_model') or 'model not named'}, {prov['cpu_kind']}"] += 1
+        else:
+            cpus["not recorded"] += 1
+    if runs:
+        lines.append("CPUs the runs ran on (runs): " + ", ".join(f"{c} ({n})" for c, n in sorted(cpus.items()))
+                     + ". A seed repeats its run bit for bit on a CPU of the same kind (vendor and vector kernels); "
+                     "on another kind the last bits of the arithmetic differ and the run drifts from them.")
     lines.append("Each run's `summary.json` holds its full provenance, `resume_log.jsonl` the commits it was resumed at.")
     return lines
 

@@ -16,7 +16,9 @@ ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT / "recipes"))
 import train  # noqa: E402
 
-from torchrl_fpo.checkpoint import config_differences, load_policy, upgrade_config, upgrade_method_name  # noqa: E402
+from torchrl_fpo.checkpoint import (  # noqa: E402
+    config_differences, cpu_kind, load_policy, upgrade_config, upgrade_method_name,
+)
 from torchrl_fpo.reporting import load_runs  # noqa: E402
 from torchrl_fpo.normalization import RunningObservationNorm  # noqa: E402
 
@@ -26,21 +28,6 @@ GOLDEN = json.loads((Path(__file__).parent / "data" / "rllab_golden.json").read_
 def _compose(overrides):
     with initialize_config_dir(config_dir=str(ROOT / "recipes" / "config"), version_base="1.3"):
         return compose(config_name="train", overrides=overrides)
-
-
-def _this_cpu() -> str:
-    """The CPU as the references name it: vendor and torch's kernel capability (e.g. ``AuthenticAMD/AVX2``)."""
-    import torch
-
-    vendor = "unknown"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("vendor_id"):
-                vendor = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
-    return f"{vendor}/{torch.backends.cpu.get_cpu_capability()}"
 
 
 def _matches(ref: dict, rows: list[dict], summary: dict) -> str | None:
@@ -68,7 +55,7 @@ def test_rllab_reproduces_the_previous_code(tmp_path, name):
     cfg = _compose([*overrides, "trpo=rllab", f"output_dir={tmp_path}", "progress=false", "threads=1"])
     summary = train.run(cfg, tmp_path)
     rows = list(csv.DictReader(open(tmp_path / "metrics.csv")))
-    cpu = _this_cpu()
+    cpu = cpu_kind()
     own = [r for r in refs if r["cpu"] == cpu]
     if own:
         differing = _matches(own[0]["runs"][name], rows, summary)
