@@ -532,3 +532,34 @@ def test_model_field_task_scale_and_bad_input():
         ModelFieldTask("Hopper-v5", BetaVariable(), ("opt.timestep",))
     with pytest.raises(ValueError, match="no body named 'tail'"):
         MujocoSREEnv(ModelFieldTask("Hopper-v5", BetaVariable(), ("body_mass:tail",)), 1).reset()
+
+
+def test_compile_warnings_become_python_warnings_and_leave_no_log_file(tmp_path, monkeypatch):
+    """A deprecated attribute in the model's XML: one Python RuntimeWarning per message, no MUJOCO_LOG.TXT in
+    the working directory, and the MuJoCo warning handler in place before is back afterwards."""
+    import re
+    from pathlib import Path
+
+    import mujoco
+
+    asset = Path(gym.__file__).parent / "envs" / "mujoco" / "assets" / "half_cheetah.xml"
+    xml = re.sub(r"\s*settotalmass=\"[^\"]*\"", "", asset.read_text())
+    xml = xml.replace("<compiler ", '<compiler settotalmass="14" ', 1)
+    assert 'settotalmass="14"' in xml
+    (tmp_path / "cheetah.xml").write_text(xml)
+    monkeypatch.chdir(tmp_path)
+    seen = []
+    previous = mujoco.get_mju_user_warning()
+    mujoco.set_mju_user_warning(seen.append)
+    try:
+        with pytest.warns(RuntimeWarning, match="MuJoCo, building HalfCheetah-v5: .*settotalmass") as record:
+            env = MujocoSREEnv(HalfCheetahSRE(), 3, env_kwargs={"xml_file": str(tmp_path / "cheetah.xml")})
+        assert sum("settotalmass" in str(w.message) for w in record) == 1  # three models, one warning
+        assert seen == [] and not (tmp_path / "MUJOCO_LOG.TXT").exists()
+        assert mujoco.get_mju_user_warning() == seen.append
+        mujoco.MjModel.from_xml_string(  # after construction, a compile warning reaches the handler that was there
+            '<mujoco><compiler settotalmass="1"/><worldbody><body><joint/><geom size="0.1"/></body></worldbody></mujoco>')
+        assert len(seen) == 1 and "settotalmass" in seen[0]
+        env.close()
+    finally:
+        mujoco.set_mju_user_warning(previous)

@@ -8,7 +8,9 @@ from __future__ import annotations
 
 import multiprocessing as mp
 import traceback
+import warnings
 from concurrent.futures import ThreadPoolExecutor
+from contextlib import contextmanager
 from multiprocessing import resource_tracker, shared_memory
 
 import gymnasium as gym
@@ -41,12 +43,37 @@ _AUTO_ORDER = ("batch", "direct")
 one (``benchmarks/collection.py``, ours-1b against ours-1)."""
 
 
+@contextmanager
+def _compile_warnings_as_python(env_id: str):
+    """MuJoCo's warnings inside the block, issued as Python ``RuntimeWarning``\ s once it ends.
+
+    MuJoCo's own handler prints each warning and appends it to ``MUJOCO_LOG.TXT`` in the working directory: one
+    line per model compiled, so every env a run builds from an asset with a deprecated attribute (gymnasium's
+    HalfCheetah XML sets ``settotalmass``) would leave a file behind. Python's warning filters show such a
+    warning once, and a user can silence or raise it. The handler in place before is restored on exit; the
+    warnings are issued outside MuJoCo's callback, so a filter that turns them into errors raises here. Warnings
+    while stepping (an unstable simulation) keep MuJoCo's handler.
+    """
+    import mujoco
+
+    messages: list[str] = []
+    previous = mujoco.get_mju_user_warning()
+    mujoco.set_mju_user_warning(messages.append)
+    try:
+        yield
+    finally:
+        mujoco.set_mju_user_warning(previous)
+    for message in dict.fromkeys(messages):
+        warnings.warn(f"MuJoCo, building {env_id}: {message}", RuntimeWarning, stacklevel=3)
+
+
 class _RowGroup:
     """The gymnasium envs of a block of rows, stepped in the process that holds them (local row indices)."""
 
     def __init__(self, env_id: str, n: int, env_kwargs: dict, stepper: str, num_threads: int,
                  fields: tuple[tuple[str, ...], bool] = ((), False)):
-        self.envs = [gym.make(env_id, **env_kwargs).unwrapped for _ in range(n)]
+        with _compile_warnings_as_python(env_id):
+            self.envs = [gym.make(env_id, **env_kwargs).unwrapped for _ in range(n)]
         targets, scale = fields
         # one adapter per row: each row's model is its own, with its own nominal values
         self.fields = [MujocoModelFields(list(targets), scale=scale) for _ in range(n)] if targets else None
