@@ -476,8 +476,9 @@ def _provenance_lines(runs: list[dict]) -> list[str]:
             cpus["not recorded"] += 1
     if runs:
         lines.append("CPUs the runs ran on (runs): " + ", ".join(f"{c} ({n})" for c, n in sorted(cpus.items()))
-                     + ". A seed repeats its run bit for bit on a CPU of the same kind (vendor and vector kernels); "
-                     "on another kind the last bits of the arithmetic differ and the run drifts from them.")
+                     + ". A seed repeats its run bit for bit on a CPU of the same kind (vendor and vector "
+                     "kernels); on another kind the last bits of the arithmetic differ and the run drifts away from "
+                     "the recorded one.")
     lines.append("Each run's `summary.json` holds its full provenance, `resume_log.jsonl` the commits it was resumed at.")
     return lines
 

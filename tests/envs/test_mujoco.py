@@ -557,8 +557,9 @@ def test_compile_warnings_become_python_warnings_and_leave_no_log_file(tmp_path,
         assert sum("settotalmass" in str(w.message) for w in record) == 1  # three models, one warning
         assert seen == [] and not (tmp_path / "MUJOCO_LOG.TXT").exists()
         assert mujoco.get_mju_user_warning() == seen.append
-        mujoco.MjModel.from_xml_string(  # after construction, a compile warning reaches the handler that was there
-            '<mujoco><compiler settotalmass="1"/><worldbody><body><joint/><geom size="0.1"/></body></worldbody></mujoco>')
+        # after construction, a compile warning reaches the handler that was there
+        mujoco.MjModel.from_xml_string('<mujoco><compiler settotalmass="1"/><worldbody><body><joint/>'
+                                       '<geom size="0.1"/></body></worldbody></mujoco>')
         assert len(seen) == 1 and "settotalmass" in seen[0]
         env.close()
     finally:
