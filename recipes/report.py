@@ -66,6 +66,9 @@ PAPER = {"cliff_walker": PAPER_CLIFF, "half_cheetah_sre": PAPER_CHEETAH, "ant_sr
 
 
 PSI_SMOOTH = 10  # iterations averaged per point of the ψ plot
+VELOCITY_CAPTION = ("The velocity histograms are simulated from each run's `final_policy.pt` when this page is "
+                    "generated, from fixed seeds: on another kind of CPU their episodes differ in the last bits, and "
+                    "the histograms a little.")
 # The velocity histograms of the final policies (the paper's appendix): at the common θ (no early end),
 # with the velocities that matter marked (HalfCheetah: the rare target 4 ± 0.5; Ant: the fragile threshold 2).
 VELOCITY_MARKS = {"half_cheetah_sre": (2.0, (3.5, 4.0, 4.5)), "ant_sre": (0.0, (2.0,))}
@@ -243,7 +246,8 @@ def write_report(out: Path, env: str, *, title: str | None = None, runs_root: Pa
         title, runs, md, commands, unfinished_runs(runs_root),
         images=[p for p in ("learning_curves.png", "learning_curves_fixed.png", "psi_mean.png", "velocities.png")
                 if (out / p).exists()],
-        about=(out / "about.md").read_text() if (out / "about.md").exists() else ""))
+        about=(out / "about.md").read_text() if (out / "about.md").exists() else "",
+        captions={"velocities.png": VELOCITY_CAPTION}))
     return md
 
 

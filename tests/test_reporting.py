@@ -111,6 +111,8 @@ def test_an_unfinished_run_is_listed_not_tabled(tmp_path):
     assert unfinished == [{"method": "naive", "seed": 3, "iterations_done": 2, "iterations": 500, "path": str(d)}]
     page = experiment_readme("T", [], "| table |", ["python recipes/sweep.py ..."], unfinished, about="What it is.")
     assert "- naive seed 3: 2 of 500 iterations" in page and page.startswith("# T") and "What it is." in page
+    page = experiment_readme("T", [], "| table |", [], [], images=["a.png", "b.png"], captions={"b.png": "Under b."})
+    assert "![a.png](a.png)\n\n![b.png](b.png)\n\nUnder b.\n" in page and page.count("Under b.") == 1
 
 
 def test_runs_of_other_settings_are_labelled_apart_and_set_aside_folders_skipped(tmp_path):

@@ -6,7 +6,7 @@ import csv
 import json
 from collections import defaultdict
 from pathlib import Path
-from typing import Iterable, Sequence
+from typing import Iterable, Mapping, Sequence
 
 import numpy as np
 
@@ -484,9 +484,11 @@ def _provenance_lines(runs: list[dict]) -> list[str]:
 
 
 def experiment_readme(title: str, runs: list[dict], table_md: str, commands: list[str],
-                      unfinished: list[dict], images: Sequence[str] = (), about: str = "") -> str:
+                      unfinished: list[dict], images: Sequence[str] = (), about: str = "",
+                      captions: Mapping[str, str] | None = None) -> str:
     """The generated page of an experiment folder: what ran (budgets), how (the commands), the table(s),
-    the plots, what is unfinished, and the runs' provenance. Every number comes from the run folders."""
+    the plots (``captions``: a line under an image, by its name), what is unfinished, and the runs' provenance.
+    Every number comes from the run folders."""
     budgets = sorted({(r["iterations"], r["config"].get("batch_size")) for r in runs if "config" in r})
     seeds = defaultdict(list)
     for r in runs:
@@ -509,6 +511,8 @@ def experiment_readme(title: str, runs: list[dict], table_md: str, commands: lis
         lines.append("")
     for img in images:
         lines += [f"![{img}]({img})", ""]
+        if captions and img in captions:
+            lines += [captions[img], ""]
     if commands:
         lines += ["Commands (rerunning one skips finished runs and resumes unfinished ones):", "", "```bash",
                   *commands, "```", ""]
