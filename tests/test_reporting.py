@@ -1,5 +1,6 @@
 import json
 
+import numpy as np
 import pytest
 
 from torchrl_fpo.reporting import (
@@ -160,3 +161,32 @@ def test_paired_comparison_seed_for_seed():
     assert paired_comparison_markdown(ours, [run("random", 0, 1.0)], "new", "old") == ""
     with pytest.raises(ValueError, match="two runs of naive seed 0"):
         paired_comparison_markdown(ours + [run("naive", 0, 1.0)], ref, "new", "old")
+
+
+def test_curves_are_drawn_where_every_method_estimated_j(tmp_path, fake_run):
+    """FPO estimates J every iteration, a baseline every 5th: both curves at iterations 5, 10, ..., the values as
+    logged; curves already on one grid are left alone, and so are curves sharing fewer than two iterations."""
+    from torchrl_fpo.reporting import _curves, _every, common_iterations
+
+    fpo = [float(i) for i in range(1, 21)]
+    sparse = ["nan" if i % 5 else float(10 * i) for i in range(1, 21)]
+    fake_run(tmp_path, "fpo_ucb_s", 0, fpo)
+    fake_run(tmp_path, "fpo_ucb_s", 1, [v + 1 for v in fpo])
+    fake_run(tmp_path, "naive", 0, sparse)
+    curves, note = common_iterations(_curves(load_runs(tmp_path), "iteration", "J"))
+    assert curves["fpo_ucb_s"][0].tolist() == curves["naive"][0].tolist() == [5, 10, 15, 20]
+    assert curves["fpo_ucb_s"][1].tolist() == [[5, 10, 15, 20], [6, 11, 16, 21]]
+    assert curves["naive"][1].tolist() == [[50, 100, 150, 200]]
+    assert note == "J where every method estimated it (every 5th iteration)"
+    only = {"fpo_ucb_s": curves["fpo_ucb_s"]}
+    assert common_iterations(only) == (only, "")  # one method, or a shared grid: unchanged
+    assert common_iterations(curves)[1] == ""
+    apart = {"a": (np.array([1, 3]), np.array([[1.0, 2.0]])), "b": (np.array([2, 3, 4]), np.array([[1.0, 2, 3]]))}
+    assert common_iterations(apart) == (apart, "")  # one shared iteration: drawn as logged
+    uneven = {"a": (np.arange(1, 11), np.ones((1, 10))), "b": (np.array([2, 3, 7]), np.ones((1, 3)))}
+    assert common_iterations(uneven)[1] == "J where every method estimated it (3 iterations)"
+    assert [_every(k) for k in (1, 2, 3, 4, 10, 11, 12, 21, 22, 112)] == [
+        "every iteration", "every 2nd iteration", "every 3rd iteration", "every 4th iteration", "every 10th iteration",
+        "every 11th iteration", "every 12th iteration", "every 21st iteration", "every 22nd iteration",
+        "every 112th iteration"]
+    assert plot_learning_curves(load_runs(tmp_path), tmp_path / "c.png").read_bytes()[:4] == b"\x89PNG"

@@ -12,9 +12,9 @@ import numpy as np
 
 from torchrl_fpo.evaluation import theta_from_tag
 
-__all__ = ["load_runs", "label_variants", "quartiles", "results_table", "format_markdown", "per_theta_markdown", "plot_learning_curves",
-           "plot_psi_mean", "unfinished_runs", "experiment_readme", "final_velocities", "final_theta_profile", "final_action_ratio",
-           "plot_velocity_histograms"]
+__all__ = ["load_runs", "label_variants", "quartiles", "results_table", "format_markdown", "per_theta_markdown",
+           "plot_learning_curves", "common_iterations", "plot_psi_mean", "unfinished_runs", "experiment_readme",
+           "final_velocities", "final_theta_profile", "final_action_ratio", "plot_velocity_histograms"]
 
 
 def load_runs(root: str | Path) -> list[dict]:
@@ -264,10 +264,44 @@ def _band_plot(series: dict[str, tuple[np.ndarray, np.ndarray]], path, xlabel: s
     return path
 
 
+def common_iterations(curves: dict[str, tuple[np.ndarray, np.ndarray]]) -> tuple[dict, str]:
+    """The curves of :func:`_curves` (by iteration) at the iterations where every method has an estimate, and a
+    note saying so (``""`` and the curves unchanged when they already share their iterations, or share fewer
+    than two).
+
+    Methods estimate J at different intervals (FPO after every update, its BO needs it; a baseline every 5th or
+    10th, ``eval_every``). Drawn as logged, a curve of every iteration shows each estimate's noise where a
+    sparser one shows a tenth of it, and the two do not compare; at the shared iterations every point of every
+    curve is the same kind of estimate. No value is smoothed or interpolated."""
+    if len(curves) < 2:
+        return curves, ""
+    shared = set.intersection(*({int(v) for v in xs} for xs, _ in curves.values()))
+    if len(shared) < 2 or all(len(xs) == len(shared) for xs, _ in curves.values()):
+        return curves, ""
+    out = {}
+    for method, (xs, ys) in curves.items():
+        keep = np.isin(xs.astype(int), sorted(shared))
+        out[method] = (xs[keep], ys[:, keep])
+    grid = sorted(shared)
+    steps = set(np.diff(grid).tolist())
+    where = _every(steps.pop()) if len(steps) == 1 else f"{len(grid)} iterations"
+    return out, f"J where every method estimated it ({where})"
+
+
+def _every(k: int) -> str:
+    if k == 1:
+        return "every iteration"
+    suffix = "th" if 10 <= k % 100 <= 20 else {1: "st", 2: "nd", 3: "rd"}.get(k % 10, "th")
+    return f"every {k}{suffix} iteration"
+
+
 def plot_learning_curves(runs: list[dict], path: str | Path, title: str = "", x: str = "iteration") -> Path:
-    """Median and quartile band of J per method against ``x``; saves a PNG."""
-    series = {f"{m} (n={ys.shape[0]})": (xs, ys) for m, (xs, ys) in _curves(runs, x, "J").items()}
-    return _band_plot(series, path, x.replace("_", " "), "J (expected return under p(θ))", title)
+    """Median and quartile band of J per method against ``x``; saves a PNG. By iteration, the curves are drawn
+    at the iterations where every method estimated J (:func:`common_iterations`), the x label saying so."""
+    curves, note = common_iterations(_curves(runs, x, "J")) if x == "iteration" else (_curves(runs, x, "J"), "")
+    series = {f"{m} (n={ys.shape[0]})": (xs, ys) for m, (xs, ys) in curves.items()}
+    xlabel = x.replace("_", " ") + (f" ({note})" if note else "")
+    return _band_plot(series, path, xlabel, "J (expected return under p(θ))", title)
 
 
 def moving_average(ys: np.ndarray, window: int) -> np.ndarray:
