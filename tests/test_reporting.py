@@ -177,14 +177,14 @@ def test_curves_are_drawn_where_every_method_estimated_j(tmp_path, fake_run):
     assert curves["fpo_ucb_s"][0].tolist() == curves["naive"][0].tolist() == [5, 10, 15, 20]
     assert curves["fpo_ucb_s"][1].tolist() == [[5, 10, 15, 20], [6, 11, 16, 21]]
     assert curves["naive"][1].tolist() == [[50, 100, 150, 200]]
-    assert note == "J where every method estimated it (every 5th iteration)"
+    assert note == "J drawn at every 5th iteration: where every method estimated it"
     only = {"fpo_ucb_s": curves["fpo_ucb_s"]}
     assert common_iterations(only) == (only, "")  # one method, or a shared grid: unchanged
     assert common_iterations(curves)[1] == ""
     apart = {"a": (np.array([1, 3]), np.array([[1.0, 2.0]])), "b": (np.array([2, 3, 4]), np.array([[1.0, 2, 3]]))}
     assert common_iterations(apart) == (apart, "")  # one shared iteration: drawn as logged
     uneven = {"a": (np.arange(1, 11), np.ones((1, 10))), "b": (np.array([2, 3, 7]), np.ones((1, 3)))}
-    assert common_iterations(uneven)[1] == "J where every method estimated it (3 iterations)"
+    assert common_iterations(uneven)[1] == "J drawn at 3 iterations: where every method estimated it"
     assert [_every(k) for k in (1, 2, 3, 4, 10, 11, 12, 21, 22, 112)] == [
         "every iteration", "every 2nd iteration", "every 3rd iteration", "every 4th iteration", "every 10th iteration",
         "every 11th iteration", "every 12th iteration", "every 21st iteration", "every 22nd iteration",

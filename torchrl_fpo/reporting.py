@@ -285,7 +285,7 @@ def common_iterations(curves: dict[str, tuple[np.ndarray, np.ndarray]]) -> tuple
     grid = sorted(shared)
     steps = set(np.diff(grid).tolist())
     where = _every(steps.pop()) if len(steps) == 1 else f"{len(grid)} iterations"
-    return out, f"J where every method estimated it ({where})"
+    return out, f"J drawn at {where}: where every method estimated it"
 
 
 def _every(k: int) -> str:
