@@ -45,7 +45,7 @@ one (``benchmarks/collection.py``, ours-1b against ours-1)."""
 
 @contextmanager
 def _compile_warnings_as_python(env_id: str):
-    """MuJoCo's warnings inside the block, issued as Python ``RuntimeWarning``\ s once it ends.
+    """MuJoCo's warnings inside the block, issued as Python warnings (``RuntimeWarning``) once it ends.
 
     MuJoCo's own handler prints each warning and appends it to ``MUJOCO_LOG.TXT`` in the working directory: one
     line per model compiled, so every env a run builds from an asset with a deprecated attribute (gymnasium's
