@@ -190,3 +190,24 @@ def test_curves_are_drawn_where_every_method_estimated_j(tmp_path, fake_run):
         "every 11th iteration", "every 12th iteration", "every 21st iteration", "every 22nd iteration",
         "every 112th iteration"]
     assert plot_learning_curves(load_runs(tmp_path), tmp_path / "c.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_every_series_gets_its_own_colour_and_line_style(tmp_path, fake_run):
+    """Eleven methods (the cliff walker's table): no two curves alike, where the default cycle repeats its first
+    colour on the eleventh; the legend moves beside the axes, so the figure is wider."""
+    from PIL import Image
+
+    from torchrl_fpo.reporting import LEGEND_INSIDE_MAX, series_styles
+
+    styles = series_styles(40)
+    assert len(set(styles)) == 40 and styles[0] == (styles[10][0], "-") and styles[10][1] == "--"
+    assert series_styles(0) == []
+    with pytest.raises(ValueError, match=r"n must be an int in \[0, 40\], got 41"):
+        series_styles(41)
+    for i in range(11):
+        fake_run(tmp_path / "many", f"method_{i:02d}", 0, [1.0 + i, 2.0 + i])
+    for i in range(LEGEND_INSIDE_MAX):
+        fake_run(tmp_path / "few", f"method_{i:02d}", 0, [1.0 + i, 2.0 + i])
+    wide = Image.open(plot_learning_curves(load_runs(tmp_path / "many"), tmp_path / "many.png")).size
+    narrow = Image.open(plot_learning_curves(load_runs(tmp_path / "few"), tmp_path / "few.png")).size
+    assert wide[1] == narrow[1] and wide[0] > narrow[0]

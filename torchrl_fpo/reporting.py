@@ -236,6 +236,22 @@ def _curves(runs: list[dict], x: str, y: str):
     return out
 
 
+LEGEND_INSIDE_MAX = 6  # more series than this: the legend goes beside the axes
+
+
+def series_styles(n: int) -> list[tuple[tuple[float, ...], str]]:
+    """``(colour, line style)`` for ``n`` series, no two alike: matplotlib's ten default colours (tab10) with solid
+    lines, then the same ten dashed, dotted and dash-dotted (with more than ten, the default colour cycle repeats
+    a colour on two methods)."""
+    import matplotlib
+
+    colors = matplotlib.colormaps["tab10"].colors
+    styles = ("-", "--", ":", "-.")
+    if not isinstance(n, int) or not 0 <= n <= len(colors) * len(styles):
+        raise ValueError(f"n must be an int in [0, {len(colors) * len(styles)}], got {n!r}")
+    return [(tuple(colors[i % len(colors)]), styles[i // len(colors)]) for i in range(n)]
+
+
 def _band_plot(series: dict[str, tuple[np.ndarray, np.ndarray]], path, xlabel: str, ylabel: str, title: str,
                hline: tuple[float, str] | None = None) -> Path:
     """One line (median over rows of ys) and quartile band per entry of ``series``; saves a PNG."""
@@ -244,17 +260,21 @@ def _band_plot(series: dict[str, tuple[np.ndarray, np.ndarray]], path, xlabel: s
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(7, 4.5))
+    many = len(series) > LEGEND_INSIDE_MAX
+    fig, ax = plt.subplots(figsize=(9.5 if many else 7, 4.5))
     if hline is not None:  # drawn first, thin, so a method sitting on it (Naive) stays visible
         ax.axhline(hline[0], color="k", ls=":", lw=1.0, label=hline[1], zorder=1)
-    for label, (xs, ys) in series.items():
+    for (label, (xs, ys)), (color, style) in zip(series.items(), series_styles(len(series))):
         q1, med, q3 = np.percentile(ys, [25, 50, 75], axis=0)
-        (line,) = ax.plot(xs, med, label=label)
-        ax.fill_between(xs, q1, q3, color=line.get_color(), alpha=0.2)
+        ax.plot(xs, med, label=label, color=color, ls=style)
+        ax.fill_between(xs, q1, q3, color=color, alpha=0.2)
     ax.set_xlabel(xlabel)
     ax.set_ylabel(ylabel)
     ax.set_title(title)
-    ax.legend()
+    if many:  # beside the axes: inside, a legend of many methods covers the curves
+        ax.legend(loc="center left", bbox_to_anchor=(1.01, 0.5), fontsize="small")
+    else:
+        ax.legend()
     ax.grid(alpha=0.3)
     fig.tight_layout()
     path = Path(path)
