@@ -14,6 +14,7 @@ pickle); nothing read back is executed.
 from __future__ import annotations
 
 import fcntl
+import functools
 import json
 import os
 import platform
@@ -326,15 +327,23 @@ def _git(root: Path, *args: str) -> str | None:
     return out.stdout.strip() if out.returncode == 0 else None
 
 
-def _cpuinfo_field(name: str) -> str | None:
+@functools.lru_cache(maxsize=1)
+def _cpuinfo() -> dict[str, str]:
+    """The first CPU's fields of ``/proc/cpuinfo`` (empty where there is none); read once per process."""
+    fields: dict[str, str] = {}
     try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            key, _, value = line.partition(":")
-            if key.strip() == name:
-                return value.strip() or None
+        text = Path("/proc/cpuinfo").read_text()
     except OSError:
-        pass
-    return None
+        return fields
+    for line in text.splitlines():
+        key, _, value = line.partition(":")
+        if key.strip() and value.strip():
+            fields.setdefault(key.strip(), value.strip())
+    return fields
+
+
+def _cpuinfo_field(name: str) -> str | None:
+    return _cpuinfo().get(name)
 
 
 def cpu_kind() -> str:

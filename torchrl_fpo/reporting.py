@@ -318,7 +318,9 @@ def _every(k: int) -> str:
 def plot_learning_curves(runs: list[dict], path: str | Path, title: str = "", x: str = "iteration") -> Path:
     """Median and quartile band of J per method against ``x``; saves a PNG. By iteration, the curves are drawn
     at the iterations where every method estimated J (:func:`common_iterations`), the x label saying so."""
-    curves, note = common_iterations(_curves(runs, x, "J")) if x == "iteration" else (_curves(runs, x, "J"), "")
+    curves, note = _curves(runs, x, "J"), ""
+    if x == "iteration":
+        curves, note = common_iterations(curves)
     series = {f"{m} (n={ys.shape[0]})": (xs, ys) for m, (xs, ys) in curves.items()}
     xlabel = x.replace("_", " ") + (f" ({note})" if note else "")
     return _band_plot(series, path, xlabel, "J (expected return under p(θ))", title)
@@ -510,24 +512,20 @@ def unfinished_runs(root: str | Path) -> list[dict]:
 
 def _provenance_lines(runs: list[dict]) -> list[str]:
     commits: dict[str, int] = defaultdict(int)
+    cpus: dict[str, int] = defaultdict(int)
     dirty = 0
     for r in runs:
         prov = r.get("provenance", {})
         commits[str(prov.get("git_commit"))[:10]] += 1
         dirty += bool(prov.get("git_dirty"))
+        kind = prov.get("cpu_kind")
+        cpus[f"{prov.get('cpu_model') or 'model not named'}, {kind}" if kind else "not recorded"] += 1
     first = runs[0].get("provenance", {}) if runs else {}
     versions = ", ".join(f"{k} {v}" for k, v in first.get("versions", {}).items())
     lines = ["Commits the runs were started at (runs): " + ", ".join(f"`{c}` ({n})" for c, n in sorted(commits.items()))
              + (f"; {dirty} from a tree with uncommitted changes." if dirty else ".")]
     if versions:
         lines.append(f"Stack (first run): {versions}; Python {first.get('python', '?')}; CPU {first.get('cpu', '?')}.")
-    cpus: dict[str, int] = defaultdict(int)
-    for r in runs:
-        prov = r.get("provenance", {})
-        if prov.get("cpu_kind"):
-            cpus[f"{prov.get('cpu_model') or 'model not named'}, {prov['cpu_kind']}"] += 1
-        else:
-            cpus["not recorded"] += 1
     if runs:
         lines.append("CPUs the runs ran on (runs): " + ", ".join(f"{c} ({n})" for c, n in sorted(cpus.items()))
                      + ". A seed repeats its run bit for bit on a CPU of the same kind (vendor and vector "
