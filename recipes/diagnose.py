@@ -53,6 +53,7 @@ sys.path.insert(0, str(ROOT / "recipes"))
 
 from scipy import stats  # noqa: E402
 
+from torchrl_fpo.envs.registry import import_task_modules  # noqa: E402
 from torchrl_fpo.checkpoint import policy_file, policy_iterations  # noqa: E402
 from torchrl_fpo.reporting import final_action_ratio, final_theta_profile, label_variants, load_runs  # noqa: E402
 
@@ -314,7 +315,10 @@ def main(argv=None) -> str:
                    help="--per-theta / --policy-at also for the policies the runs saved after updates FIRST to LAST")
     p.add_argument("--history-every", type=int, default=1, metavar="K",
                    help="with --history: only the policies saved after every K-th update (default 1: all)")
+    p.add_argument("--imports", nargs="+", default=None, metavar="MODULE",
+                   help="modules to import first: where your own tasks call register_env (never read from the runs)")
     args = p.parse_args(argv)
+    import_task_modules(args.imports)
     if args.after < 0:
         p.error(f"--after must be >= 0, got {args.after}")
     if args.ml_refit is not None and args.ml_refit < 3:

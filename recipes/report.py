@@ -29,13 +29,13 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "recipes"))
 
 from torchrl_fpo.envs import make_base_env  # noqa: E402
+from torchrl_fpo.envs.registry import check_registered, import_task_modules  # noqa: E402
 from torchrl_fpo.reporting import (  # noqa: E402
     experiment_readme, format_markdown, label_variants, load_runs, paired_comparison_markdown, per_theta_markdown,
     plot_learning_curves, plot_psi_mean,
     plot_velocity_histograms, results_table, unfinished_runs,
 )
 from torchrl_fpo.variables import BetaVariable  # noqa: E402
-from train import import_task_modules  # noqa: E402  (recipes/train.py)
 
 __all__ = ["write_report", "learning_curve_groups", "compared_folders", "included_runs", "pooled_rows", "run_variable",
            "PAPER"]
@@ -75,9 +75,10 @@ VELOCITY_MARKS = {"half_cheetah_sre": (2.0, (3.5, 4.0, 4.5)), "ant_sre": (0.0, (
 
 
 def run_variable(env: str, config: dict):
-    """The θ variable of a run of task ``env`` with saved config ``config`` (its task modules imported first,
-    its env options without the row layout: one row, built and closed)."""
-    import_task_modules(config.get("imports"))  # a task registered by the run's modules
+    """The θ variable of a run of task ``env`` with saved config ``config`` (its env options without the row
+    layout: one row, built and closed). A task of the user's own must be registered first (``--imports``): nothing
+    named in the run's config is imported."""
+    check_registered(env, f"the runs of {env!r}", config.get("imports") or ())
     options = {k: v for k, v in config.get("env", {}).get("options", {}).items()
                if k not in ("num_workers", "num_threads", "num_processes")}
     base, variable = make_base_env(env, 1, **options)
@@ -257,7 +258,10 @@ def main(argv=None) -> str:
     p.add_argument("--env", default=None, help="the task to report (default: the only one under root)")
     p.add_argument("--out", default=None, help="where the report goes (default: root)")
     p.add_argument("--title", default=None, help="the README's heading")
+    p.add_argument("--imports", nargs="+", default=None, metavar="MODULE",
+                   help="modules to import first: where your own tasks call register_env (never read from the runs)")
     args = p.parse_args(argv)
+    import_task_modules(args.imports)
     root = Path(args.root)
     if not root.is_dir():
         p.error(f"root must be a folder of runs, got {str(root)!r}")

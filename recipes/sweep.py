@@ -34,6 +34,7 @@ sys.path.insert(0, str(ROOT / "recipes"))
 import yaml  # noqa: E402
 
 from torchrl_fpo.checkpoint import config_differences, upgrade_config  # noqa: E402
+from torchrl_fpo.envs.registry import import_task_modules  # noqa: E402
 from train import RESUME_NEUTRAL_KEYS  # noqa: E402  (recipes/train.py; also registers its config resolver)
 from report import write_report  # noqa: E402  (recipes/report.py)
 
@@ -173,6 +174,9 @@ def main(argv=None):
     if args.report_only:  # keep the wall time of the last sweep that ran
         prev = out / "results.json"
         sweep_wall = json.loads(prev.read_text()).get("sweep_wall_s") if prev.exists() else None
+    for item in args.extra:  # the report needs the user's tasks too: the modules this command line names
+        if item.startswith("imports="):
+            import_task_modules(yaml.safe_load(item.partition("=")[2]))
     md = write_report(out, args.env, title=args.title, runs_root=out / "runs", sweep_wall_s=sweep_wall)
     print(md)
     if not args.report_only:

@@ -13,7 +13,6 @@ discrete θ also the final return, episode length and velocity per θ value,
 from __future__ import annotations
 
 import csv
-import importlib
 import json
 import os
 import shutil
@@ -42,6 +41,7 @@ from torchrl_fpo.checkpoint import (  # noqa: E402
     policy_file, provenance, read_json_lines, save_bo_data, save_policy, upgrade_config,
 )
 from torchrl_fpo.envs import make_base_env, make_env  # noqa: E402
+from torchrl_fpo.envs.registry import import_task_modules  # noqa: E402
 from torchrl_fpo.evaluation import ExpectedReturn  # noqa: E402
 from torchrl_fpo.models import count_parameters, make_actor, make_critic, make_obs_norm  # noqa: E402
 from torchrl_fpo.objectives import TRPOLoss  # noqa: E402
@@ -171,16 +171,6 @@ class Built:
     horizon: int
 
 
-def import_task_modules(modules) -> None:
-    """Imports the ``imports`` modules (where a user's tasks call ``register_env``)."""
-    if modules is None:
-        return
-    if isinstance(modules, str) or not all(isinstance(m, str) for m in modules):
-        raise ValueError(f"imports must be a list of module names, got {modules!r}")
-    for m in modules:
-        importlib.import_module(m)
-
-
 def build(cfg: DictConfig, on_iteration=None) -> Built:
     """Every part of a run, from ``cfg``, in a fixed order (the global seed first)."""
     imports = cfg.get("imports")
@@ -294,7 +284,10 @@ def run(cfg: DictConfig, run_dir: str | os.PathLike) -> dict:
         eval_env, horizon, seed = built.eval_env, built.horizon, int(cfg.seed)
 
         # 5. Resume from the folder's latest checkpoint, if any (the config matched above).
-        checkpointer = RunCheckpointer(run_dir / "checkpoints", trainer.checkpoint_components())
+        # Each checkpoint carries the resume-relevant config: one copied in from another run is refused by name.
+        checkpointer = RunCheckpointer(run_dir / "checkpoints", trainer.checkpoint_components(),
+                                       config={k: v for k, v in flatten_config(config).items()
+                                               if k not in RESUME_NEUTRAL_KEYS})
         resumed = checkpointer.load_latest() if saved is not None else None
         if saved is not None:
             if resumed is not None and resumed != iterations and schedule.depends_on_num_iterations and \

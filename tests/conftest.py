@@ -293,3 +293,65 @@ def fake_run():
     """``fake_run(folder, method, seed, curve, final=None, mean_action=None, wall_s=10.0, config=None)``: writes a
     finished run's summary.json and metrics.csv under ``folder/<method>/seed<seed>`` and returns that folder."""
     return _write_fake_run
+
+
+class _TouchOnUnpickle:
+    """Unpickling this object creates the file ``marker``: a stand-in for code a crafted file would run."""
+
+    def __init__(self, marker: Path):
+        self.marker = str(marker)
+
+    def __reduce__(self):
+        return (Path.touch, (Path(self.marker),))
+
+
+class CraftedPayloads:
+    """Writes files a hostile run folder could hold; each would create ``marker`` if a reader executed it."""
+
+    def __init__(self, marker: Path):
+        self.marker = marker
+
+    def pickle_in_checkpoint(self, checkpoint: Path, component: str) -> None:
+        """Adds to ``component`` of a TorchRL checkpoint archive a non-tensor entry whose value is a pickled
+        sidecar (``other.pickle``), listed in the manifest so the loader extracts it."""
+        import tempfile
+        import zipfile
+
+        from tensordict import NonTensorData, TensorDict
+
+        with tempfile.TemporaryDirectory() as tmp:
+            TensorDict({"tensor_99999999": NonTensorData(_TouchOnUnpickle(self.marker))}, []).save(Path(tmp) / "td")
+            extra = {p.relative_to(Path(tmp) / "td").as_posix(): p.read_bytes()
+                     for p in (Path(tmp) / "td").rglob("*") if p.is_file()}
+        with zipfile.ZipFile(checkpoint) as z:
+            entries = {n: z.read(n) for n in z.namelist()}
+        manifest = json.loads(entries["manifest.json"])
+        record = manifest["components"][component]
+        meta = json.loads(entries[f"{record['path']}/state/meta.json"])
+        meta["tensor_99999999"] = json.loads(extra.pop("meta.json"))["tensor_99999999"]
+        entries[f"{record['path']}/state/meta.json"] = json.dumps(meta).encode()
+        for rel, data in extra.items():
+            entries[f"{record['path']}/state/{rel}"] = data
+            record["files"].append(f"state/{rel}")
+        entries["manifest.json"] = json.dumps(manifest).encode()
+        tmp_path = checkpoint.with_name(checkpoint.name + ".crafted")
+        with zipfile.ZipFile(tmp_path, "w") as z:
+            for name, data in entries.items():
+                z.writestr(name, data)
+        os.replace(tmp_path, checkpoint)
+
+    def pickle_pt(self, path: Path) -> None:
+        """A ``.pt`` file (``torch.save``) whose pickle runs code when loaded without ``weights_only``."""
+        torch.save({"weight": _TouchOnUnpickle(self.marker)}, path)
+
+    def module(self, folder: Path, name: str) -> Path:
+        """A module ``name`` in ``folder`` that creates the marker when imported."""
+        path = folder / f"{name}.py"
+        path.write_text(f"from pathlib import Path\nPath({str(self.marker)!r}).touch()\n")
+        return path
+
+
+@pytest.fixture
+def crafted(tmp_path):
+    """:class:`CraftedPayloads` with its marker at ``tmp_path / "MARKER"`` (``crafted.marker``)."""
+    return CraftedPayloads(tmp_path / "MARKER")

@@ -84,3 +84,133 @@ def test_a_malformed_bo_data_file_is_named(tmp_path, data, message):
     with pytest.raises(ValueError, match=message) as info:
         load_bo_data(tmp_path)
     assert "bo_data.pt" in str(info.value)
+
+
+class _Part:
+    """A component with a tensor and a number; its ``load_state_dict`` raises for a state whose number is in
+    ``refuse``."""
+
+    def __init__(self, value, refuse=()):
+        self.value, self.refuse = value, set(refuse)
+        self.t = torch.full((3,), float(value))
+
+    def state_dict(self):
+        return {"t": self.t.clone(), "n": self.value}
+
+    def load_state_dict(self, state):
+        if state["n"] in self.refuse:
+            raise RuntimeError(f"this part cannot take n = {state['n']}")
+        self.value, self.t = state["n"], state["t"].clone()
+
+
+def test_a_pickle_sidecar_in_a_checkpoint_is_refused_and_never_unpickled(tmp_path, crafted):
+    """A non-tensor entry with a pickled sidecar, added to a component of a real checkpoint: TorchRL's own loader
+    would unpickle it (the marker appears: the payload is live); every reader here refuses it by file and entry,
+    and the marker never appears."""
+    import shutil
+
+    from torchrl.checkpoint import Checkpoint, StateDictCheckpointAdapter
+
+    from torchrl_fpo.checkpoint import RunCheckpointer, UnsafeFileError, load_bo_data, read_component_state
+
+    parts = {"schedule": _Part(1), "other": _Part(2)}
+    ck = RunCheckpointer(tmp_path / "run" / "checkpoints", parts)
+    path = ck.save(10)
+    crafted.pickle_in_checkpoint(path, "schedule")
+
+    live = tmp_path / "live.torchrl"
+    shutil.copy(path, live)
+    plain = Checkpoint(format="archive", strict="error")
+    for name in ("schedule", "other"):
+        plain.register(name, _Part(0), adapter=StateDictCheckpointAdapter())
+    with pytest.warns(FutureWarning):
+        try:
+            plain.load(live)
+        except Exception:  # noqa: BLE001 - the schema does not name the entry; unpickling happened before
+            pass
+    assert crafted.marker.exists(), "the crafted payload must be live for this test to mean anything"
+    crafted.marker.unlink()
+
+    parts["schedule"].value = 5
+    for read in (ck.load_latest, lambda: read_component_state(tmp_path / "run", "schedule"),
+                 lambda: load_bo_data(tmp_path / "run")):
+        with pytest.raises(UnsafeFileError, match=r"checkpoint-000000000010\.torchrl.*'schedule'.*tensor_99999999"):
+            read()
+        assert not crafted.marker.exists()
+    assert parts["schedule"].value == 5  # nothing was loaded
+
+
+def test_a_checkpoint_that_is_a_folder_or_holds_a_torch_payload_is_refused(tmp_path):
+    import zipfile
+
+    from torchrl_fpo.checkpoint import RunCheckpointer, UnsafeFileError
+
+    ck = RunCheckpointer(tmp_path, {"part": _Part(1)})
+    ck.path(3).mkdir(parents=True)
+    with pytest.raises(UnsafeFileError, match="not a plain file"):
+        ck.load_latest()
+    ck.path(3).rmdir()
+    path = ck.save(4)
+    with zipfile.ZipFile(path) as z:
+        entries = {n: z.read(n) for n in z.namelist()}
+    manifest = __import__("json").loads(entries["manifest.json"])
+    manifest["components"]["part"]["files"].append("state.pt")
+    entries["manifest.json"] = __import__("json").dumps(manifest).encode()
+    entries[manifest["components"]["part"]["path"] + "/state.pt"] = b"not read"
+    with zipfile.ZipFile(path, "w") as z:
+        for name, data in entries.items():
+            z.writestr(name, data)
+    with pytest.raises(UnsafeFileError, match="'part'.*'state.pt' is not one of the tensor or JSON files"):
+        ck.load_latest()
+
+
+def test_loading_is_all_or_nothing(tmp_path):
+    """A checkpoint one component cannot take (the last one applied): every component is put back as it was and
+    the previous checkpoint is loaded whole; with no loadable checkpoint, every component (and the global RNG)
+    keeps the state it had before the call."""
+    from torchrl_fpo.checkpoint import RunCheckpointer
+
+    first, second = _Part(1), _Part(10)
+    ck = RunCheckpointer(tmp_path, {"a": first, "b": second})
+    ck.save(1)
+    first.value, first.t, second.value = 2, torch.full((3,), 2.0), 20
+    ck.save(2)
+
+    a, b = _Part(0), _Part(0, refuse={20})
+    with pytest.warns(RuntimeWarning, match="checkpoint-000000000002.*could not be loaded"):
+        assert RunCheckpointer(tmp_path, {"a": a, "b": b}).load_latest() == 1
+    assert (a.value, b.value) == (1, 10) and torch.equal(a.t, torch.full((3,), 1.0))
+
+    a, b = _Part(0), _Part(0, refuse={10, 20})
+    torch.manual_seed(123)
+    rng_before = torch.get_rng_state()
+    with pytest.warns(RuntimeWarning):
+        assert RunCheckpointer(tmp_path, {"a": a, "b": b}).load_latest() is None
+    assert a.value == 0 and torch.equal(a.t, torch.zeros(3)), "a was loaded, then put back"
+    assert torch.equal(torch.get_rng_state(), rng_before)
+
+
+def test_a_checkpoint_of_another_config_is_refused_naming_the_keys(tmp_path):
+    from torchrl_fpo.checkpoint import CheckpointConfigError, RunCheckpointer
+
+    config = {"seed": 0, "trpo": {"max_kl": 0.01, "gamma": 0.99}}
+    RunCheckpointer(tmp_path, {"p": _Part(1)}, config={**config, "trpo": {"max_kl": 0.05, "gamma": 0.99}}).save(3)
+    part = _Part(7)
+    with pytest.raises(CheckpointConfigError, match=r"trpo\.max_kl: 0\.05 \(checkpoint\) vs 0\.01 \(this run\)"):
+        RunCheckpointer(tmp_path, {"p": part}, config=config).load_latest()
+    assert part.value == 7
+    assert RunCheckpointer(tmp_path, {"p": part}, config={**config, "trpo": {"max_kl": 0.05, "gamma": 0.99}}) \
+        .load_latest() == 3 and part.value == 1
+    legacy = tmp_path / "legacy"
+    RunCheckpointer(legacy, {"p": _Part(4)}).save(1)  # written without a config: accepted
+    assert RunCheckpointer(legacy, {"p": part}, config=config).load_latest() == 1 and part.value == 4
+
+
+def test_crafted_pt_files_are_refused_by_name(tmp_path, crafted):
+    """A policy or GP-data file whose pickle would run code: refused under weights_only, named, nothing runs."""
+    from torchrl_fpo.checkpoint import UnsafeFileError, load_bo_data
+
+    crafted.pickle_pt(tmp_path / "bo_data.pt")
+    with pytest.raises(UnsafeFileError, match=r"bo_data\.pt: not GP data"):
+        load_bo_data(tmp_path)
+    assert not crafted.marker.exists()

@@ -252,9 +252,10 @@ class FPOTrainer:
         """The loop's own state: the iteration's context (with the J-rollouts the next fingerprint needs),
         the step counters, the metrics rows, the critic's minibatch generator and the training time so far.
 
-        The other parts keep their own (:meth:`checkpoint_components`)."""
+        The other parts keep their own (:meth:`checkpoint_components`). Before :meth:`start` (no J estimate yet)
+        the state is that of a fresh loop, ``{"fresh": True, "critic_generator": ...}``, which loads back as one."""
         if self.context is None:
-            raise RuntimeError("the trainer has no state before start() (the first J estimate)")
+            return {"fresh": True, "critic_generator": self.critic_generator.get_state()}
         return {
             "iteration": self.context.iteration,
             "num_iterations": self.iterations,
@@ -273,6 +274,11 @@ class FPOTrainer:
         ``iterations`` may be larger than the saved run's (an extended run); a schedule with
         ``depends_on_num_iterations`` (BO: its GP input n/N) then continues on the new N.
         """
+        if state.get("fresh") is True and set(state) == {"fresh", "critic_generator"}:  # before start()
+            self.context, self._env_steps, self._eval_steps, self._node_keys, self.history = None, 0, 0, [], []
+            self.critic_generator.set_state(state["critic_generator"])
+            self._wall_before, self._clock = 0.0, None
+            return
         keys = {"iteration", "num_iterations", "evaluation", "env_steps", "eval_steps", "node_keys", "history",
                 "critic_generator", "wall_s"}
         if set(state) != keys:

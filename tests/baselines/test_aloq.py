@@ -48,23 +48,40 @@ def test_the_marginal_matches_monte_carlo_over_theta_from_the_same_gp():
         assert variance[i].item() == pytest.approx(mc_var.item(), rel=0.05)
 
 
-def test_theta_is_chosen_to_reduce_the_marginals_variance_most():
-    aloq, _ = _fitted()
-    x_unit = torch.tensor([0.5, 0.5], dtype=torch.float64)
-    chosen = aloq._best_theta(x_unit)
-    # brute force: refit-free conditioning on a fantasy at each candidate, the marginal's variance after it
-    _, before = aloq.marginal((x_unit * 2 - 1).reshape(1, -1) * aloq.bound)
-    after = []
-    for t in aloq.theta_candidates[::10]:
-        pt = torch.cat([x_unit, aloq._theta_unit(t).reshape(1)]).reshape(1, 1, -1)
-        with torch.no_grad():
-            fant = aloq.model.condition_on_observations(pt, torch.zeros(1, 1, 1))
-            J = aloq.nodes.numel()
-            pts = torch.cat([x_unit.expand(J, 2), aloq._theta_unit(aloq.nodes).unsqueeze(-1)], -1)
-            cov = fant.posterior(pts).mvn.covariance_matrix
-        after.append(float(aloq.weights @ cov @ aloq.weights))
-    best_on_coarse = float(aloq.theta_candidates[::10][int(torch.tensor(after).argmin())])
-    assert abs(chosen - best_on_coarse) <= 0.1 + 1e-9
+def _fantasy_reductions(aloq, x_unit):
+    """Brute force: for every θ candidate, the marginal's posterior variance at x minus its variance after
+    conditioning the GP (its hyperparameters fixed) on one more, noisy observation at (x, θ)."""
+    J, d = aloq.nodes.numel(), x_unit.numel()
+    pts = torch.cat([x_unit.expand(J, d), aloq._theta_unit(aloq.nodes).unsqueeze(-1)], -1)
+    with torch.no_grad():
+        before = float(aloq.weights @ aloq.model.posterior(pts).mvn.covariance_matrix @ aloq.weights)
+        out = []
+        for t in aloq.theta_candidates:
+            pt = torch.cat([x_unit, aloq._theta_unit(t).reshape(1)]).reshape(1, 1, -1)
+            fantasy = aloq.model.condition_on_observations(pt, torch.zeros(1, 1, 1, dtype=torch.float64))
+            out.append(before - float(aloq.weights @ fantasy.posterior(pts).mvn.covariance_matrix @ aloq.weights))
+    return torch.tensor(out)
+
+
+@pytest.mark.parametrize("scale", [1.0, 1000.0])
+def test_theta_is_the_fantasy_maximiser_of_the_variance_reduction(scale):
+    """On random policies, the chosen θ is the candidate whose fantasy observation most reduces the marginal's
+    variance, for returns of order 1 and of order 1000 (where mixing standardised and return units misranks)."""
+    var = BetaVariable((2.0, 1.0))
+    g = torch.Generator().manual_seed(3)
+    aloq = ALOQ(var, 3, bound=1.0, init_points=1, theta_grid=41, seed=0)
+    for _ in range(25):
+        x = torch.rand(3, generator=g, dtype=torch.float64) * 2 - 1
+        theta = float(torch.rand(1, generator=g))
+        y = torch.sin(3 * x).sum() + 4 * theta ** 2 + 0.3 * torch.randn(1, generator=g, dtype=torch.float64)
+        aloq.observe(x, theta, float(scale * y))
+    aloq.fit()
+    for _ in range(12):
+        x_unit = torch.rand(3, generator=g, dtype=torch.float64)
+        reductions = _fantasy_reductions(aloq, x_unit)
+        chosen = aloq._best_theta(x_unit)
+        at_chosen = reductions[int(torch.argmin((aloq.theta_candidates - chosen).abs()))]
+        assert at_chosen >= reductions.max() * (1 - 1e-6), (chosen, float(at_chosen), float(reductions.max()))
 
 
 def test_aloq_improves_a_toy_policy_within_a_small_budget(quadratic_theta_env):

@@ -237,3 +237,23 @@ def test_proposals_with_the_dense_posterior_are_gpytorchs(path, monkeypatch):
     scale = float(data["Y"].std())
     for (p_d, v_d), (p_g, v_g) in zip(dense, gp):
         assert torch.allclose(p_d, p_g, rtol=0, atol=1e-6) and abs(v_d - v_g) <= 1e-9 * scale
+
+
+@pytest.mark.parametrize("low,high", [(0.3, 0.9), (0.1, 0.7), (1e-3, 0.05)])
+def test_grid_search_never_leaves_custom_bounds(low, high):
+    """lo + (hi − lo)·1 can round above hi (0.3 + 0.6 = 0.9000000000000001): the grid's ψ stays in the box, here
+    exactly at its upper end, where the local refinement cannot improve on the grid."""
+    from botorch.acquisition import AcquisitionFunction
+
+    from torchrl_fpo.bo.proposal import maximize_over_psi_on_grid
+
+    class Increasing(AcquisitionFunction):
+        def __init__(self):
+            super().__init__(model=None)
+
+        def forward(self, X):
+            return X[..., 0, 0]
+
+    bounds = torch.tensor([[low], [high]], dtype=torch.float64)
+    psi, value = maximize_over_psi_on_grid(Increasing(), LAYOUT, bounds, torch.tensor([0.5, 1.0, 1.0]))
+    assert psi.item() <= high and psi.item() == pytest.approx(high, abs=1e-12)

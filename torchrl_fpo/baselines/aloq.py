@@ -219,8 +219,9 @@ class ALOQ:
         t = torch.cat([self._theta_unit(self.nodes), self._theta_unit(self.theta_candidates)])
         pts = torch.cat([x_unit.expand(J + C, self.dim), t.unsqueeze(-1)], -1)
         with torch.no_grad():
-            cov = self.model.posterior(pts).mvn.covariance_matrix  # of f, in standardised units
-            noise = self.model.likelihood.noise.reshape(-1)[0]
+            cov = self.model.posterior(pts).mvn.covariance_matrix  # of f, in return units (outputs un-standardised)
+            # the likelihood's noise is in standardised units: Standardize's scale squared brings it to return units
+            noise = self.model.likelihood.noise.reshape(-1)[0] * self.model.outcome_transform.stdvs.reshape(-1)[0] ** 2
         cross = self.weights @ cov[:J, J:]  # Cov(g, f(x, θ_c)) for each candidate
         reduction = cross**2 / (cov[J:, J:].diagonal() + noise)
         return float(self.theta_candidates[int(torch.argmax(reduction))])

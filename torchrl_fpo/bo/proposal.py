@@ -193,7 +193,8 @@ def maximize_over_psi_on_grid(acq: AcquisitionFunction, layout: FPOInputs, psi_b
     ff = fix_context(acq, layout, context)
     bounds = psi_bounds.to(torch.float64)
     lo, hi = bounds[0], bounds[1]
-    grid = (lo + (hi - lo) * torch.linspace(0, 1, points, dtype=torch.float64).unsqueeze(-1)).unsqueeze(1)
+    grid = lo + (hi - lo) * torch.linspace(0, 1, points, dtype=torch.float64).unsqueeze(-1)
+    grid = torch.minimum(torch.maximum(grid, lo), hi).unsqueeze(1)  # lo + (hi - lo) can round past hi
     with torch.no_grad():
         values = ff(grid)
     best = int(values.argmax())

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib
 from dataclasses import dataclass, field
 from typing import Any, Callable
 
@@ -12,7 +13,7 @@ from torchrl_fpo.envs.sre import AntSRE, HalfCheetahSRE, StandardTask
 from torchrl_fpo.transforms import SampleEnvVariable
 from torchrl_fpo.variables import BetaVariable, EnvVariable
 
-__all__ = ["EnvSpec", "ENV_REGISTRY", "register_env", "mujoco_task", "make_env", "make_base_env"]
+__all__ = ["EnvSpec", "ENV_REGISTRY", "register_env", "mujoco_task", "make_env", "make_base_env", "import_task_modules"]
 
 
 @dataclass
@@ -32,13 +33,62 @@ class EnvSpec:
     make_variable: Callable[..., EnvVariable]
     defaults: dict[str, Any] = field(default_factory=dict)
 
+    def __post_init__(self):
+        if not isinstance(self.name, str) or not self.name.strip():
+            raise ValueError(f"name must be a non-empty string, got {self.name!r}")
+        for attr, form in (("build", "(batch_size, seed, **options) -> EnvBase"),
+                           ("make_variable", "(**options) -> EnvVariable")):
+            if not callable(getattr(self, attr)):
+                raise ValueError(f"{attr} of task {self.name!r} must be callable {form}, got "
+                                 f"{type(getattr(self, attr)).__name__}")
+        if not isinstance(self.defaults, dict) or not all(isinstance(k, str) for k in self.defaults):
+            raise ValueError(f"defaults of task {self.name!r} must be a dict of option names to values, got "
+                             f"{self.defaults!r}")
+
 
 ENV_REGISTRY: dict[str, EnvSpec] = {}
 
 
-def register_env(spec: EnvSpec) -> None:
-    """Adds a task to :data:`ENV_REGISTRY` (an existing name is replaced)."""
+def register_env(spec: EnvSpec, *, replace: bool = False) -> None:
+    """Adds a task to :data:`ENV_REGISTRY`.
+
+    Raises:
+        ValueError: ``spec`` is not an :class:`EnvSpec`, or its name is taken and ``replace`` is false.
+    """
+    if not isinstance(spec, EnvSpec):
+        raise ValueError(f"spec must be an EnvSpec (name, build, make_variable, defaults), got {type(spec).__name__}")
+    if spec.name in ENV_REGISTRY and not replace and ENV_REGISTRY[spec.name] is not spec:
+        raise ValueError(f"a task named {spec.name!r} is registered already: pick another name, or pass "
+                         "replace=True to replace it")
     ENV_REGISTRY[spec.name] = spec
+
+
+def import_task_modules(modules) -> None:
+    """Imports the modules where a user's tasks call :func:`register_env` (the recipes' ``imports`` option).
+
+    Give it names from your own command line or code only: no reader of this package imports a module named
+    in a file it reads back (a run folder's ``config.yaml`` or ``summary.json``).
+
+    Raises:
+        ValueError: ``modules`` is not a list of module names.
+    """
+    if modules is None:
+        return
+    if isinstance(modules, str) or not all(isinstance(m, str) and m for m in modules):
+        raise ValueError(f"imports must be a list of module names, got {modules!r}")
+    for m in modules:
+        importlib.import_module(m)
+
+
+def check_registered(name: str, where: str, modules=()) -> None:
+    """Raises a ``ValueError`` naming ``where`` (a run folder) if task ``name`` is not registered here; ``modules``:
+    the modules that run registered its task in (named in the message, not imported)."""
+    if name in ENV_REGISTRY:
+        return
+    hint = (f"import the module that registers it first (the run was trained with imports={list(modules)})"
+            if modules else "register it first (torchrl_fpo.envs.register_env)")
+    raise ValueError(f"{where} was trained on task {name!r}, which is not registered in this process: {hint}; "
+                     "nothing named in a run folder is imported for you")
 
 
 def _cliff_variable(prior_concentration=(2.0, 1.0), psi_low=0.1, psi_high=5.0, **_):
