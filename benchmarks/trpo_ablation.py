@@ -38,7 +38,7 @@ from torchrl_fpo.checkpoint import provenance  # noqa: E402
 L0 = ["trpo.init_log_std=0.0"]
 ARMS: dict[str, tuple[list[str], str]] = {
     "default": ([], "the default trpo group (initial log-std −1)"),
-    "rllab": (["trpo=rllab"], "rllab's settings (no normalisation, λ = 1, bootstrap at the horizon, no time, log-std 0)"),
+    "rllab": (["trpo=rllab"], "the rllab preset (no normalisation, λ = 1, bootstrap at the horizon where rllab used zero, no time, log-std 0)"),
     "log_std_0": (L0, "initial log-std 0"),
     "no_time_log_std_-1": (["trpo.critic_time=false", "trpo.bootstrap_truncated=true"],
                            "the critic does not see time and the horizon bootstraps"),

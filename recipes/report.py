@@ -30,6 +30,7 @@ sys.path.insert(0, str(ROOT / "recipes"))
 
 from torchrl_fpo.envs import make_base_env  # noqa: E402
 from torchrl_fpo.envs.registry import check_registered, import_task_modules  # noqa: E402
+from torchrl_fpo.evaluation import close_env_if_started  # noqa: E402
 from torchrl_fpo.reporting import (  # noqa: E402
     experiment_readme, format_markdown, label_variants, load_runs, paired_comparison_markdown, per_theta_markdown,
     plot_learning_curves, plot_psi_mean,
@@ -82,7 +83,7 @@ def run_variable(env: str, config: dict):
     options = {k: v for k, v in config.get("env", {}).get("options", {}).items()
                if k not in ("num_workers", "num_threads", "num_processes")}
     base, variable = make_base_env(env, 1, **options)
-    base.close()
+    close_env_if_started(base)
     return variable
 
 

@@ -132,11 +132,15 @@ def _check_run_options(cfg: DictConfig) -> None:
     k = cfg.get("policy_every", 0)
     if isinstance(k, bool) or not isinstance(k, int) or k < 0:
         raise ValueError(f"policy_every must be an int >= 0 (iterations between saved policies; 0: none), got {k!r}")
-    for key, low in (("iterations", 0), ("seed", None), ("num_envs", 1), ("batch_size", 1), ("eval_every", 1)):
+    for key, low in (("iterations", 0), ("seed", 0), ("num_envs", 1), ("batch_size", 1), ("eval_every", 1)):
         v = cfg[key]
-        if isinstance(v, bool) or not isinstance(v, int) or (low is not None and v < low):
-            bound = f" >= {low}" if low is not None else ""
-            raise ValueError(f"{key} must be an int{bound}, got {v!r}")
+        if isinstance(v, bool) or not isinstance(v, int) or v < low:
+            raise ValueError(f"{key} must be an int >= {low}, got {v!r}")
+    v = cfg.get("threads")
+    if v is not None and (isinstance(v, bool) or not isinstance(v, int) or v < 1):
+        raise ValueError(f"threads must be null (torch's default) or an int >= 1, got {v!r}")
+    if not isinstance(cfg.get("progress"), bool):
+        raise ValueError(f"progress must be true or false, got {cfg.get('progress')!r}")
 
 
 def _move_aside(run_dir: Path, lock: RunLock) -> RunLock:
@@ -201,7 +205,12 @@ def build(cfg: DictConfig, on_iteration=None) -> Built:
     actor = make_actor(env, **cfg.env.policy, init_log_std=trpo["init_log_std"], obs_norm=obs_norm)
     critic = make_critic(env, **cfg.env.critic, obs_norm=obs_norm,
                          time_horizon=horizon if trpo["critic_time"] else None)
-    loss = TRPOLoss(actor, critic, **{k: v for k, v in trpo.items() if k not in TRPO_BUILD_KEYS})
+    loss_options = {k: v for k, v in trpo.items() if k not in TRPO_BUILD_KEYS}
+    try:
+        loss = TRPOLoss(actor, critic, **loss_options)
+    except (TypeError, ValueError) as err:  # name the recipe's option: trpo.<key>
+        key = next((k for k in loss_options if str(err).startswith(k + " ")), None)
+        raise ValueError(f"trpo.{err}" if key else f"trpo: {err}") from None
 
     # 3. J estimation with fresh rollouts under p(θ), on its own envs and seeds (env.eval_options override).
     overrides = cfg.env.get("eval_options")
@@ -396,11 +405,23 @@ def _die_with_parent() -> None:
         sys.exit(f"the sweep (PID {parent}) that launched this run has ended")
 
 
+def _discard_refused_sweep(sweep: Path) -> None:
+    """Removes the folder Hydra made for a multirun this recipe refuses (only Hydra's own records in it), and an
+    emptied ``multirun/`` above it: a refused command leaves nothing behind."""
+    hydra_files = {"multirun.yaml", "train.log", "overrides.yaml", "hydra.yaml", "config.yaml"}
+    if sweep.is_dir() and all(p.is_dir() or p.name in hydra_files for p in sweep.rglob("*")):
+        shutil.rmtree(sweep, ignore_errors=True)
+        parent = sweep.parent
+        if parent.name == "multirun" and parent.is_dir() and not any(parent.iterdir()):
+            parent.rmdir()
+
+
 @hydra.main(config_path="config", config_name="train", version_base="1.3")
 def main(cfg: DictConfig) -> None:
     _die_with_parent()
     hydra_cfg = HydraConfig.get()
     if cfg.output_dir and hydra_cfg.mode == RunMode.MULTIRUN:
+        _discard_refused_sweep(Path(hydra_cfg.sweep.dir))
         raise ValueError(f"output_dir={cfg.output_dir} in a multirun would send every job to one folder: give "
                          "hydra.sweep.dir instead (each job then writes runs/<method>/seed<k>/... under it)")
     run_dir = cfg.output_dir or hydra_cfg.runtime.output_dir

@@ -214,3 +214,36 @@ def test_crafted_pt_files_are_refused_by_name(tmp_path, crafted):
     with pytest.raises(UnsafeFileError, match=r"bo_data\.pt: not GP data"):
         load_bo_data(tmp_path)
     assert not crafted.marker.exists()
+
+
+@pytest.mark.filterwarnings("ignore:A lambda function was passed to ParallelEnv")
+@pytest.mark.parametrize("batched", ["serial", "parallel"])
+def test_load_policy_on_a_users_task_built_as_a_batched_torchrl_env(tmp_path, batched):
+    """A registered task whose build returns a SerialEnv / ParallelEnv (which start at their first reset and
+    refuse to close before): load_policy builds it for the actor's shapes and closes it cleanly."""
+    import yaml
+    from torchrl.envs import ParallelEnv, SerialEnv
+
+    from torchrl_fpo.checkpoint import load_policy, save_policy
+    from torchrl_fpo.envs import ENV_REGISTRY, make_env, register_env
+    from torchrl_fpo.envs.registry import EnvSpec
+    from torchrl_fpo.models import make_actor
+
+    cliff = ENV_REGISTRY["cliff_walker"]
+    cls = SerialEnv if batched == "serial" else ParallelEnv
+    name = f"{batched}_cliff"
+    register_env(EnvSpec(name, lambda b, seed, **kw: cls(b, lambda: cliff.build(1, seed, **kw)), cliff.make_variable,
+                         dict(cliff.defaults)), replace=True)
+    try:
+        env, _ = make_env(name, 1)
+        actor = make_actor(env, hidden=[8])
+        if batched == "parallel":
+            env.close(raise_if_closed=False)
+        save_policy(actor, tmp_path / "final_policy.pt")
+        config = {"env": {"name": name, "options": {"horizon": 100}, "policy": {"hidden": [8]}},
+                  "trpo": {"init_log_std": 0.0, "obs_norm": False, "obs_norm_clip": 10.0}}
+        (tmp_path / "config.yaml").write_text(yaml.safe_dump(config))
+        loaded = load_policy(tmp_path)
+        assert all(torch.equal(a, b) for a, b in zip(loaded.state_dict().values(), actor.state_dict().values()))
+    finally:
+        del ENV_REGISTRY[name]

@@ -211,3 +211,19 @@ def test_every_series_gets_its_own_colour_and_line_style(tmp_path, fake_run):
     wide = Image.open(plot_learning_curves(load_runs(tmp_path / "many"), tmp_path / "many.png")).size
     narrow = Image.open(plot_learning_curves(load_runs(tmp_path / "few"), tmp_path / "few.png")).size
     assert wide[1] == narrow[1] and wide[0] > narrow[0]
+
+
+@pytest.mark.parametrize("text,message", [
+    ("iteration,J\n1,2.0\n2,abc\n", r"metrics\.csv, line 3, column 'J': 'abc' is not a number"),
+    ("iteration,J\n1,2.0,7\n", r"metrics\.csv, line 2: 3 cells for the header's 2 columns"),
+    ("iteration,J\n1\n", r"metrics\.csv, line 2: no cell for the columns \['J'\]"),
+])
+def test_a_hand_edited_metrics_file_is_named_with_its_line(tmp_path, fake_run, text, message):
+    from torchrl_fpo.reporting import load_runs
+
+    run = fake_run(tmp_path, "naive", 0, [1.0, 2.0])
+    (run / "metrics.csv").write_text(text)
+    with pytest.raises(ValueError, match=message):
+        load_runs(tmp_path)
+    (run / "metrics.csv").write_text("iteration,J\n1,2.0\n2,\n")
+    assert load_runs(tmp_path)[0]["metrics"][1]["J"] != load_runs(tmp_path)[0]["metrics"][1]["J"]  # empty: NaN

@@ -286,6 +286,22 @@ def test_an_actor_for_another_observation_size_is_named():
                    iterations=1, batch_size=240, horizon=60, progress=False)
 
 
+def test_an_actor_writing_a_two_dimensional_action_on_a_one_dimensional_env_is_refused():
+    """A Gaussian policy with two action outputs on the cliff walker (one action per row): refused at
+    construction, naming both shapes, before anything is collected."""
+    from tensordict.nn import TensorDictModule
+    from torchrl.modules import NormalParamExtractor, ProbabilisticActor
+
+    env, var, _, critic, ev = _parts()
+    net = torch.nn.Sequential(torch.nn.Linear(1, 4), NormalParamExtractor())
+    wide = ProbabilisticActor(TensorDictModule(net, ["observation"], ["loc", "scale"]), in_keys=["loc", "scale"],
+                              distribution_class=torch.distributions.Normal, return_log_prob=True)
+    with pytest.raises(ValueError, match=r"actor writes actions of shape \(4, 2\), the env's action spec has shape "
+                                         r"\(4, 1\)"):
+        FPOTrainer(env=env, actor=wide, loss=TRPOLoss(wide, critic), schedule=RandomSchedule(var), evaluator=ev,
+                   iterations=1, batch_size=240, horizon=60, progress=False)
+
+
 def _normalised_parts(seed=0, rows=4, horizon=60):
     from torchrl_fpo.normalization import RunningObservationNorm
 

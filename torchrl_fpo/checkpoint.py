@@ -674,6 +674,7 @@ def load_policy(run_dir: str | os.PathLike, file: str = "final_policy.pt"):
 
     from torchrl_fpo.envs import make_env
     from torchrl_fpo.envs.registry import check_registered
+    from torchrl_fpo.evaluation import close_env_if_started
     from torchrl_fpo.models import make_actor, make_obs_norm
 
     run_dir = Path(run_dir)
@@ -695,7 +696,7 @@ def load_policy(run_dir: str | os.PathLike, file: str = "final_policy.pt"):
         actor = make_actor(env, **config["env"]["policy"], init_log_std=trpo["init_log_std"],
                            obs_norm=make_obs_norm(env, trpo["obs_norm"], trpo["obs_norm_clip"]))
     finally:
-        env.close()
+        close_env_if_started(env)  # a user's task on a SerialEnv / ParallelEnv has not started: nothing to close
     state = _load_tensors(run_dir / file, "a policy's weights")
     if not isinstance(state, Mapping):
         raise UnsafeFileError(f"{run_dir / file}: expected a policy's state_dict, got {type(state).__name__}")

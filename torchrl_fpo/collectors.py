@@ -142,5 +142,6 @@ class EpisodeBatchCollector:
                 return data[mask]
         raise RuntimeError("an episode outlived the horizon: check that the env truncates at `horizon`")
 
-    def shutdown(self):
-        self.collector.shutdown()
+    def shutdown(self, close_env: bool = True):
+        """Stops TorchRL's collector; ``close_env``: also close the env it steps (see :meth:`FPOTrainer.shutdown`)."""
+        self.collector.shutdown(close_env=close_env)

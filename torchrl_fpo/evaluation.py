@@ -12,6 +12,7 @@ import torch
 from tensordict import TensorDict, TensorDictBase, pad
 from tensordict.nn import ProbabilisticTensorDictSequential
 from torchrl.envs import EnvBase, TransformedEnv
+from torchrl.envs.batched_envs import BatchedEnvBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
 
 from torchrl_fpo.protocols import SupportsNoiseGroups, supports
@@ -19,7 +20,7 @@ from torchrl_fpo.quadrature import QuadratureResult, adaptive_gauss_kronrod, gau
 from torchrl_fpo.transforms import SampleEnvVariable
 from torchrl_fpo.variables import EnvVariable, ProductVariable
 
-__all__ = ["ExpectedReturn", "ExpectedReturnResult", "QuadratureResult", "adaptive_gauss_kronrod", "gauss_kronrod_15",
+__all__ = ["ExpectedReturn", "close_env_if_started", "ExpectedReturnResult", "QuadratureResult", "adaptive_gauss_kronrod", "gauss_kronrod_15",
            "kronrod_interval", "first_episode_mask", "theta_tag", "theta_from_tag"]
 
 
@@ -47,6 +48,18 @@ def theta_from_tag(tag: str) -> float | tuple[float, ...]:
     """The inverse of :func:`theta_tag`: a float, or a tuple of floats for a θ of several entries."""
     values = tuple(float(t.replace("m", "-").replace("p", ".")) for t in tag.split("_"))
     return values[0] if len(values) == 1 else values
+
+
+def close_env_if_started(env: EnvBase) -> None:
+    """Closes ``env``, unless it is (or wraps) a TorchRL ``SerialEnv`` / ``ParallelEnv`` that never started or was
+    closed already: those start lazily, at their first reset, and refuse to be closed before."""
+    base = env
+    while isinstance(base, TransformedEnv):
+        base = base.base_env
+    if isinstance(base, BatchedEnvBase) and base.is_closed:
+        return
+    if not getattr(env, "is_closed", False):
+        env.close()
 
 
 @dataclass
@@ -259,8 +272,7 @@ class ExpectedReturn:
         errors = []
         for env in envs.values():
             try:
-                if not env.is_closed:
-                    env.close()
+                close_env_if_started(env)
             except Exception as e:  # noqa: BLE001 - close every env, report the first failure
                 errors.append(e)
         if errors:

@@ -4,9 +4,9 @@
 the same instance): ``(x − mean) / sqrt(var + eps)``, clipped to ``±clip``. Its statistics change only
 when :meth:`RunningObservationNorm.update` is called: the trainer calls it once per iteration, after
 the TRPO step and the critic's fit, with the batch's raw observations. So within an iteration the
-behaviour policy that collected the batch, the surrogate and KL of the policy step, the critic fit
-and the J-rollouts of the updated policy all see one fixed normalisation; the next batch is
-collected under the new statistics. Because the statistics are buffers of the policy module, they
+behaviour policy that collected the batch, the surrogate and KL of the policy step and the critic fit
+all see one fixed normalisation; then the statistics are updated, and the J-rollouts of the updated
+policy and the next batch both use the new ones (the policy J scores is the one that collects next). Because the statistics are buffers of the policy module, they
 are saved with it (checkpoints, ``final_policy.pt``) and a loaded policy acts on raw observations.
 
 TorchRL's ``ObservationNorm`` keeps a fixed loc/scale and ``VecNorm`` updates at every env step;

@@ -12,7 +12,7 @@ import numpy as np
 
 from torchrl_fpo.evaluation import theta_from_tag
 
-__all__ = ["load_runs", "label_variants", "quartiles", "results_table", "format_markdown", "per_theta_markdown",
+__all__ = ["load_runs", "read_metrics", "label_variants", "quartiles", "results_table", "format_markdown", "per_theta_markdown",
            "plot_learning_curves", "common_iterations", "plot_psi_mean", "unfinished_runs", "experiment_readme",
            "final_velocities", "final_theta_profile", "final_action_ratio", "plot_velocity_histograms"]
 
@@ -31,10 +31,7 @@ def load_runs(root: str | Path) -> list[dict]:
         with open(summary_path) as f:
             summary = json.load(f)
         metrics_path = summary_path.with_name("metrics.csv")
-        rows = []
-        if metrics_path.exists():
-            with open(metrics_path) as f:
-                rows = [{k: _num(v) for k, v in r.items()} for r in csv.DictReader(f)]
+        rows = read_metrics(metrics_path) if metrics_path.exists() else []
         if isinstance(summary.get("method"), str):  # a run saved under a method's earlier name reads as today's
             summary["method"] = upgrade_method_name(summary["method"], summary.get("config", {}))
         runs.append({**summary, "metrics": rows, "path": str(summary_path.parent)})
@@ -82,11 +79,32 @@ def label_variants(runs: list[dict]) -> list[dict]:
     return out
 
 
-def _num(v: str):
-    try:
-        return float(v) if v != "" else float("nan")
-    except ValueError:
-        return v
+def read_metrics(path: str | Path) -> list[dict]:
+    """The rows of a run's ``metrics.csv`` as floats (an empty cell: NaN, an iteration without that figure).
+
+    Raises:
+        ValueError: naming the file, the line and the column, for a row with too many or too few cells or a cell
+            that is not a number (a hand-edited file).
+    """
+    rows = []
+    with open(path, newline="") as f:
+        reader = csv.DictReader(f)
+        for r in reader:
+            line = reader.line_num
+            if None in r:
+                raise ValueError(f"{path}, line {line}: {len(r) - 1 + len(r[None])} cells for the header's "
+                                 f"{len(reader.fieldnames)} columns")
+            missing = [k for k, v in r.items() if v is None]
+            if missing:
+                raise ValueError(f"{path}, line {line}: no cell for the columns {missing}")
+            row = {}
+            for k, v in r.items():
+                try:
+                    row[k] = float(v) if v.strip() != "" else float("nan")
+                except ValueError:
+                    raise ValueError(f"{path}, line {line}, column {k!r}: {v!r} is not a number") from None
+            rows.append(row)
+    return rows
 
 
 def quartiles(values: Sequence[float]) -> tuple[float, float, float]:
@@ -361,14 +379,14 @@ def _final_rollout(run: dict, theta, seed: int, file: str = "final_policy.pt"):
     run's seed plus ``seed``."""
     from torchrl_fpo.checkpoint import load_policy
     from torchrl_fpo.envs import make_base_env
-    from torchrl_fpo.evaluation import ExpectedReturn
+    from torchrl_fpo.evaluation import ExpectedReturn, close_env_if_started
 
     cfg = run["config"]
     policy = load_policy(run["path"], file)  # first: it imports the modules that registered the run's task
     options = {k: (1 if k in ("num_workers", "num_threads", "num_processes") else v)
                for k, v in cfg["env"]["options"].items()}
     probe, variable = make_base_env(cfg["env"]["name"], 1, **options)
-    probe.close()
+    close_env_if_started(probe)
     ev = ExpectedReturn(lambda b: make_base_env(cfg["env"]["name"], b, seed=int(run["seed"]) + seed, **options)[0],
                         variable, max_steps=int(cfg["env"]["horizon"]), rollouts_per_node=int(theta.shape[1]))
     try:

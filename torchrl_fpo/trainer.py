@@ -309,13 +309,18 @@ class FPOTrainer:
     def variable(self):
         return self.sampler.variable
 
-    def shutdown(self):
-        """Stops the collector and closes the J estimator's envs (no worker outlives the run); idempotent."""
+    def shutdown(self, close_env: bool = True):
+        """Stops the collector and closes the J estimator's envs (no worker outlives the run); idempotent.
+
+        Args:
+            close_env: Also close the training env passed as ``env`` (and its worker processes, if any). Pass
+                ``False`` to keep using that env after training; closing it is then yours to do.
+        """
         if self._shut_down:
             return
         self._shut_down = True
         try:
-            self.collector.shutdown()
+            self.collector.shutdown(close_env=close_env)
         finally:
             if supports(self.evaluator, SupportsClose):  # ExpectedReturn; a custom evaluator may have nothing to close
                 self.evaluator.close()
@@ -335,11 +340,15 @@ def _check_actor_reads(actor, env) -> None:
     fake = env.fake_tensordict()
     try:
         with torch.no_grad():
-            actor(fake.select(*actor.in_keys, strict=False).clone())
+            out = actor(fake.select(*actor.in_keys, strict=False).clone())
     except (RuntimeError, KeyError, ValueError) as err:
         shapes = {str(k): tuple(fake.get(k).shape) for k in actor.in_keys if k in fake.keys(True)}
         raise ValueError(f"actor cannot act on this env's observations {shapes} (in_keys {actor.in_keys}): "
                          f"{type(err).__name__}: {err}") from err
+    action, expected = out.get("action", None), tuple(env.action_spec.shape)
+    if action is not None and tuple(action.shape) != expected:
+        raise ValueError(f"actor writes actions of shape {tuple(action.shape)}, the env's action spec has shape "
+                         f"{expected} (batch dims, then the action's): the policy's output size must match the env")
 
 
 def _check_finite(td: TensorDictBase, iteration: int, what: str) -> None:

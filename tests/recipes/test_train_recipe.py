@@ -3,6 +3,7 @@
 import csv
 import json
 import math
+import re
 import shutil
 import subprocess
 import sys
@@ -214,16 +215,22 @@ def test_multirun_resumes_into_a_fixed_sweep_dir(tmp_path):
         report.main([str(tmp_path / "sweep"), "--env", "ant_sre"])
 
 
-@pytest.mark.parametrize("override,message", [("seed=abc", "seed must be an int, got 'abc'"),
+@pytest.mark.parametrize("override,message", [("seed=abc", "seed must be an int >= 0, got 'abc'"),
+                                              ("seed=-5", "seed must be an int >= 0, got -5"),
                                               ("num_envs=0", "num_envs must be an int >= 1, got 0"),
                                               ("batch_size=-5", "batch_size must be an int >= 1, got -5"),
                                               ("resume=maybe", "resume must be 'auto'"),
                                               ("checkpoint_every=-1", "checkpoint_every must be an int >= 0"),
+                                              ("threads=abc", "threads must be null (torch's default) or an int >= 1"),
+                                              ("threads=0", "threads must be null (torch's default) or an int >= 1"),
+                                              ("progress=maybe", "progress must be true or false, got 'maybe'"),
                                               ("final_eval.rollouts_per_node=0", "rollouts_per_node must be a positive int"),
-                                              ("trpo.max_kl=nan", "max_kl must be a finite number > 0")])
+                                              ("trpo.max_kl=nan", "trpo.max_kl must be a finite number > 0"),
+                                              ("trpo.gamma=abc", "trpo.gamma must be a number in (0, 1], got 'abc'"),
+                                              ("trpo.lmbda=2", "trpo.lmbda must be a number in [0, 1], got 2")])
 def test_bad_options_are_named(tmp_path, override, message):
     cfg = _compose(["env=cliff_walker", "method=naive", f"output_dir={tmp_path}", *TINY, "iterations=1", override])
-    with pytest.raises(ValueError, match=message.replace("(", r"\(").replace(")", r"\)")):
+    with pytest.raises(ValueError, match=re.escape(message)):
         train.run(cfg, tmp_path)
 
 
@@ -441,6 +448,10 @@ def test_output_dir_is_refused_in_a_multirun(tmp_path):
     res = subprocess.run(cmd, capture_output=True, text=True, cwd=tmp_path, timeout=300)
     assert res.returncode != 0 and "would send every job to one folder" in res.stderr
     assert not (tmp_path / "one" / "summary.json").exists()
+    assert not (tmp_path / "sweep").exists()  # a refused multirun leaves no folder of its own
+    res = subprocess.run([c for c in cmd if not c.startswith("hydra.sweep.dir=")], capture_output=True, text=True,
+                         cwd=tmp_path, timeout=300)
+    assert res.returncode != 0 and not (tmp_path / "multirun").exists()  # the default sweep folder: none either
     from omegaconf import OmegaConf
 
     leaf = OmegaConf.create({"a": "", "b": "x=1", "la": "${or_default:${a}}", "lb": "${or_default:${b}}"})

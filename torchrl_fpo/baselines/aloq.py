@@ -361,13 +361,20 @@ class ALOQTrainer:
 
     # -- checkpointing -------------------------------------------------------------------
     def state_dict(self) -> dict:
+        """The loop's state; before :meth:`start` that of a fresh loop (``{"fresh": True, "seeds": ...}``)."""
         if self.evaluation is None:
-            raise RuntimeError("the trainer has no state before start() (the first J estimate)")
+            return {"fresh": True, "seeds": self._seeds.get_state()}
         return {"iteration": self._iteration, "evaluation": self.evaluation.state_dict(), "env_steps": self._env_steps,
                 "eval_steps": self._eval_steps, "node_keys": list(self._node_keys), "history": json.dumps(self.history),
                 "seeds": self._seeds.get_state(), "wall_s": self._wall() if self._clock is not None else self._wall_before}
 
     def load_state_dict(self, state: dict) -> None:
+        if state.get("fresh") is True and set(state) == {"fresh", "seeds"}:  # before start()
+            self._iteration, self.evaluation, self._env_steps, self._eval_steps = 0, None, 0, 0
+            self._node_keys, self.history = [], []
+            self._seeds.set_state(state["seeds"])
+            self._wall_before, self._clock = 0.0, None
+            return
         keys = {"iteration", "evaluation", "env_steps", "eval_steps", "node_keys", "history", "seeds", "wall_s"}
         if set(state) != keys:
             raise ValueError(f"an ALOQTrainer state holds {sorted(keys)}, got {sorted(state)}")

@@ -140,14 +140,14 @@ class TRPOLoss(LossModule):
         _positive("critic_lr", critic_lr)
         _positive("critic_epochs", critic_epochs, integer=True, allow_zero=True)
         _positive("critic_minibatch", critic_minibatch, integer=True)
-        if not 0 < backtrack_ratio < 1:
-            raise ValueError(f"backtrack_ratio must lie in (0, 1), got {backtrack_ratio}")
-        if not 0 < gamma <= 1:
-            raise ValueError(f"gamma must lie in (0, 1], got {gamma}")
-        if not 0 <= lmbda <= 1:
-            raise ValueError(f"lmbda must lie in [0, 1], got {lmbda}")
-        if not isinstance(bootstrap_truncated, bool):
-            raise ValueError(f"bootstrap_truncated must be a bool, got {bootstrap_truncated!r}")
+        for name, value, ok, interval in (("backtrack_ratio", backtrack_ratio, lambda v: 0 < v < 1, "(0, 1)"),
+                                          ("gamma", gamma, lambda v: 0 < v <= 1, "(0, 1]"),
+                                          ("lmbda", lmbda, lambda v: 0 <= v <= 1, "[0, 1]")):
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not ok(value):
+                raise ValueError(f"{name} must be a number in {interval}, got {value!r}")
+        for name, value in (("bootstrap_truncated", bootstrap_truncated), ("normalize_advantage", normalize_advantage)):
+            if not isinstance(value, bool):
+                raise ValueError(f"{name} must be a bool, got {value!r}")
         if theta_key in [k if isinstance(k, str) else k[-1] for k in actor_network.in_keys]:
             raise ValueError(f"actor_network must not read {theta_key!r}: the policy never sees the environment "
                              "variable")
