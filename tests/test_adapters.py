@@ -17,9 +17,17 @@ def _masses(env):
     return [p.m for p in inner.transform.simulator()]  # ParallelEnv: each worker's simulator, fetched
 
 
-@pytest.mark.parametrize("kind", [SerialEnv, ParallelEnv])
-def test_each_row_gets_its_theta(pendulum_maker, kind):
-    env = TransformedEnv(kind(2, pendulum_maker), SampleEnvVariable(BetaVariable((2.0, 2.0)), seed=0))
+@pytest.mark.filterwarnings("ignore:A lambda function was passed to ParallelEnv")
+@pytest.mark.parametrize("kind,factory", [(SerialEnv, "function"), (ParallelEnv, "function"),
+                                          (ParallelEnv, "lambda"), (ParallelEnv, "EnvCreator")])
+def test_each_row_gets_its_theta(pendulum_maker, kind, factory):
+    """In a SerialEnv and a ParallelEnv of two workers, from a function, a lambda (the README's form) or an
+    EnvCreator (both of which reset a throwaway copy, without θ, for the specs)."""
+    from torchrl.envs import EnvCreator
+
+    make = {"function": pendulum_maker, "lambda": lambda: pendulum_maker(),
+            "EnvCreator": EnvCreator(pendulum_maker) if factory == "EnvCreator" else None}[factory]
+    env = TransformedEnv(kind(2, make), SampleEnvVariable(BetaVariable((2.0, 2.0)), seed=0))
     try:
         td = env.reset()
         theta = td["theta"].flatten()
@@ -90,6 +98,66 @@ def test_mujoco_model_fields_set_friction_and_gravity_and_name_mistakes():
     with pytest.raises(ValueError, match="theta has 2 entries for 1 targets"):
         MujocoModelFields(["body_mass:torso"])(sim, torch.tensor([1.0, 2.0]))
     hopper.close()
+
+
+@pytest.mark.parametrize("target,message", [
+    ("geom_friction:floor", r"geom_friction\[floor\] has 3 values: name the component, 'geom_friction:floor:<0..2>'"),
+    ("geom_friction:floor:7", r"component 7 is out of range; geom_friction\[floor\] has components 0..2"),
+    ("geom_friction:floor:x", r"the component 'x' is not an integer"),
+    ("body_mass:torso:0", r"body_mass\[torso\] is a single value: give no component"),
+    ("opt.gravity", r"model.opt.gravity has 3 values"),
+    ("opt.timestep:0", r"model.opt.timestep is a single value"),
+    ("actuator_gear:#9:0", r"index 9 is out of range; the model has 3 actuator objects \(#0..#2\)"),
+    ("actuator_gear:#a:0", r"'#a' must be '#<index>'"),
+])
+def test_every_model_field_mistake_names_its_target(target, message):
+    import gymnasium as gym
+
+    from torchrl_fpo.adapters import MujocoModelFields
+
+    sim = gym.make("Hopper-v5").unwrapped
+    with pytest.raises(ValueError, match=f"target '{target}': " + message):
+        MujocoModelFields([target])(sim, torch.tensor([0.5]))
+    pendulum = gym.make("Pendulum-v1").unwrapped
+    with pytest.raises(ValueError, match=r"needs a MuJoCo simulator .* got PendulumEnv"):
+        MujocoModelFields([target])(pendulum, torch.tensor([0.5]))
+
+
+def test_unnamed_objects_are_addressed_by_index():
+    import gymnasium as gym
+
+    from torchrl_fpo.adapters import MujocoModelFields
+
+    sim = gym.make("Hopper-v5").unwrapped
+    MujocoModelFields(["actuator_gear:#2:0", "body_mass:#1"])(sim, torch.tensor([7.0, 4.5], dtype=torch.float64))
+    assert sim.model.actuator_gear[2, 0] == 7.0 and sim.model.body_mass[1] == 4.5
+
+
+def test_one_model_fields_instance_serves_each_rows_own_model():
+    """One adapter instance shared by both rows of a SerialEnv: each row's θ goes into that row's model, scaled by
+    that model's own nominal value (it once wrote every row's θ into the first row's model)."""
+    from torchrl_fpo.adapters import MujocoModelFields
+
+    fields = MujocoModelFields(["body_mass:torso"], scale=True)
+    env = TransformedEnv(SerialEnv(2, lambda: TransformedEnv(GymEnv("Hopper-v5"), SetThetaAtReset(fields))),
+                         SampleEnvVariable(BetaVariable((2.0, 2.0)), seed=0))
+    try:
+        theta = env.reset()["theta"].flatten().tolist()
+        nominal = GymEnv("Hopper-v5")._env.unwrapped.model.body("torso").mass[0]
+        masses = [e.transform.simulator().model.body("torso").mass[0] for e in env.base_env._envs]
+        assert masses == pytest.approx([nominal * t for t in theta], rel=1e-12)
+    finally:
+        env.close()
+
+
+def test_model_fields_take_theta_in_float64():
+    import gymnasium as gym
+
+    from torchrl_fpo.adapters import MujocoModelFields
+
+    sim = gym.make("Hopper-v5").unwrapped
+    MujocoModelFields(["geom_friction:floor:0"])(sim, torch.tensor([0.2], dtype=torch.float64))
+    assert sim.model.geom("floor").friction[0] == 0.2  # exactly: no float32 step on the way
 
 
 def test_model_fields_refresh_the_derived_constants_after_any_dependent_change():

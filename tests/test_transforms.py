@@ -203,26 +203,19 @@ def test_state_dict_restores_psi_generator_and_theta():
         other.transform.set_extra_state({"psi": torch.ones(2)})
 
 
-def test_a_sampler_inside_parallel_env_workers_is_an_error():
-    """Forked workers would hold copies of one generator (the same θ everywhere): the worker fails, saying so."""
-    import subprocess
-    import sys
+@pytest.mark.parametrize("batched", ["serial", "parallel"])
+def test_a_sampler_inside_batched_env_workers_is_refused_where_the_env_is_built(batched):
+    """Workers would hold copies of one generator (the same θ everywhere): TorchRL's worker check refuses the
+    sampler when the SerialEnv / ParallelEnv is built, in the calling process, not as a dead worker later."""
+    from torchrl.envs import ParallelEnv, SerialEnv
 
-    code = ("from torchrl.envs import ParallelEnv, TransformedEnv\n"
-            "from torchrl_fpo.envs import CliffWalkerEnv\n"
-            "from torchrl_fpo.transforms import SampleEnvVariable\n"
-            "from torchrl_fpo.variables import BetaVariable\n"
-            "def make():\n"
-            "    return TransformedEnv(CliffWalkerEnv(2), SampleEnvVariable(BetaVariable(), seed=0))\n"
-            "if __name__ == '__main__':\n"
-            "    env = ParallelEnv(2, make, mp_start_method='fork')\n"
-            "    try:\n"
-            "        env.reset()\n"
-            "    finally:\n"
-            "        env.close()\n")
-    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
-    assert res.returncode != 0
-    assert "SampleEnvVariable runs inside a ParallelEnv worker" in res.stderr
+    def make():
+        return TransformedEnv(CliffWalkerEnv(2), SampleEnvVariable(BetaVariable(), seed=0))
+
+    cls = SerialEnv if batched == "serial" else ParallelEnv
+    with pytest.raises(ValueError, match="SampleEnvVariable inside the workers of a SerialEnv / ParallelEnv"):
+        env = cls(2, make)
+        env.reset()
 
 
 def test_theta_key_is_honoured_through_sampler_estimator_and_loss(renamed_theta_env):

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import sys
 
 import torch
 from tensordict import TensorDict, TensorDictBase
@@ -135,29 +134,31 @@ class SampleEnvVariable(Transform):
     def _check_consumed(self) -> None:
         """The base env must declare that it reads θ at reset (``theta_key`` in its state spec), and the
         sampler must not run inside a ``ParallelEnv`` worker (every worker would hold a copy of one generator)."""
-        frame = sys._getframe()
-        while frame is not None:
-            if frame.f_code.co_name == "_run_worker_pipe_shared_mem":
-                raise ValueError("SampleEnvVariable runs inside a ParallelEnv worker, where every worker draws θ "
-                                 "from a copy of the same generator (the same θ in every worker): put it on the "
-                                 "outer env, TransformedEnv(ParallelEnv(...), SampleEnvVariable(...))")
-            frame = frame.f_back
         if self.allow_unconsumed:
             self._consumption_checked = True
             return
-        base = getattr(self.parent, "base_env", self.parent)
-        if self.theta_key in base.state_spec.keys(True, True):
-            d, shape = self.variable.theta_dim, base.state_spec[self.theta_key].shape
+        below = self.parent  # the env as this transform sees it: the base env and the transforms before this one
+        name = type(getattr(below, "base_env", below)).__name__
+        if self.theta_key in below.state_spec.keys(True, True):
+            d, shape = self.variable.theta_dim, below.state_spec[self.theta_key].shape
             if shape[-1:] != (d,):
-                raise ValueError(f"the base env {type(base).__name__} reads {self.theta_key!r} of shape {tuple(shape)} "
+                raise ValueError(f"the base env {name} reads {self.theta_key!r} of shape {tuple(shape)} "
                                  f"at reset, but the variable's θ has {d} entries per row ({self.variable!r})")
         else:
             raise ValueError(
-                f"the base env {type(base).__name__} does not list {self.theta_key!r} in its state spec, so the θ "
+                f"the base env {name} does not list {self.theta_key!r} in its state spec, so the θ "
                 f"drawn here would never reach the simulator: read tensordict[{self.theta_key!r}] in the env's "
                 f"reset and add it to its state_spec (a SerialEnv / ParallelEnv passes it to its workers), or pass "
                 "allow_unconsumed=True if θ only informs the critic")
         self._consumption_checked = True  # only once it passed: a failed check fails again at the next reset
+
+    def _check_batched_worker_compat(self) -> None:
+        """TorchRL's hook, called by ``SerialEnv`` / ``ParallelEnv`` on each worker env's transforms when they are
+        built: a sampler there is refused in the calling process (every worker would draw from a copy of one
+        generator, the same θ in every row)."""
+        raise ValueError("SampleEnvVariable inside the workers of a SerialEnv / ParallelEnv would draw θ from a copy "
+                         "of the same generator in every worker (the same θ in every row): put it on the outer env, "
+                         "TransformedEnv(ParallelEnv(...), SampleEnvVariable(...))")
 
     def _reset_env_preprocess(self, tensordict: TensorDictBase | None) -> TensorDictBase:
         if not self._consumption_checked:

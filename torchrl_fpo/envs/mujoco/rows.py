@@ -72,6 +72,7 @@ class _RowGroup:
 
     def __init__(self, env_id: str, n: int, env_kwargs: dict, stepper: str, num_threads: int,
                  fields: tuple[tuple[str, ...], bool] = ((), False)):
+        self.env_id = env_id
         with _compile_warnings_as_python(env_id):
             self.envs = [gym.make(env_id, **env_kwargs).unwrapped for _ in range(n)]
         targets, scale = fields
@@ -125,6 +126,11 @@ class _RowGroup:
             for i in shared:
                 j = slot[i]
                 obs[j], env_r[j], env_term[j], _, info = self.envs[i].step(actions[i])
+                if "x_velocity" not in info:
+                    raise ValueError(f"{self.env_id}: the batched MuJoCo env reads the forward velocity from the "
+                                     f"step's info['x_velocity'], which this env does not report (its info has "
+                                     f"{sorted(info)}): use a locomotion env (HalfCheetah, Hopper, Walker2d, Ant, "
+                                     "Swimmer, Humanoid) or wrap yours in a TorchRL GymEnv with SetThetaAtReset")
                 v[j] = info["x_velocity"]
 
         self._map_rows(step_rows, rows)
