@@ -18,7 +18,7 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install --quiet --upgrade pip
 	# torch first and pinned: a bare `torch` requirement would pull a multi-GB CUDA build
 	$(PY) -m pip install --quiet $(TORCH)
-	$(PY) -m pip install --quiet -e '.[mujoco,test,docs,launchers]'
+	$(PY) -m pip install --quiet -e '.[mujoco,test,docs,launchers,loggers]'
 	touch $(STAMP)
 
 install: $(STAMP)

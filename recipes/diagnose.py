@@ -44,6 +44,7 @@ import json
 import shlex
 import statistics
 import sys
+import warnings
 from collections import Counter
 from pathlib import Path
 
@@ -338,6 +339,12 @@ def main(argv=None) -> str:
     runs = label_variants(load_runs(folder / "runs"))
     if not runs:
         p.error(f"folder: {folder} holds no finished run (no summary.json under runs/)")
+    empty = [f"{r['method']} seed {r['seed']} ({len(r['metrics'])} iterations)" for r in runs
+             if not any(row.get("iteration", 0) > args.after for row in r["metrics"])]
+    if empty:
+        warnings.warn(f"--after {args.after} leaves no iteration of {len(empty)} of {len(runs)} runs, whose "
+                      f"diagnostics are empty: {', '.join(empty[:5])}{' ...' if len(empty) > 5 else ''}",
+                      RuntimeWarning, stacklevel=2)
     per_run = []
     for r in runs:
         d = run_diagnostics(r, args.after)

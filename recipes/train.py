@@ -119,7 +119,23 @@ def make_logger(cfg: DictConfig, run_dir: Path):
         raise ValueError(f"logger.backend must be one of {LOGGERS}, got {backend!r}")
     if backend == "csv":
         return CSVLogger(exp_name="logs", log_dir=str(run_dir))
-    return get_logger(backend, logger_name=str(run_dir), experiment_name="logs", **lcfg)
+    if backend == "tensorboard":  # event files in <run_dir>/logs
+        return get_logger(backend, logger_name=str(run_dir), experiment_name="logs", **lcfg)
+    # wandb: one wandb run per run folder (its files under <run_dir>/logs), named by task, method and seed, with
+    # the run's resolved config
+    logger = get_logger(backend, logger_name=str(run_dir / "logs"),
+                        experiment_name=f"{cfg.env.name}-{cfg.method.name}-seed{cfg.seed}", **lcfg)
+    logger.log_hparams(OmegaConf.to_container(cfg, resolve=True))
+    return logger
+
+
+def close_logger(logger) -> None:
+    """Ends a TorchRL logger's run: wandb's ``finish`` (its files written whole), TensorBoard's ``close``."""
+    experiment = getattr(logger, "experiment", None) if logger is not None else None
+    for method in ("finish", "close"):
+        if callable(getattr(experiment, method, None)):
+            getattr(experiment, method)()
+            return
 
 
 def _check_run_options(cfg: DictConfig) -> None:
@@ -382,6 +398,7 @@ def run(cfg: DictConfig, run_dir: str | os.PathLike) -> dict:
     finally:
         if trainer is not None:
             trainer.shutdown()
+            close_logger(trainer.logger)
         lock.release()
 
 

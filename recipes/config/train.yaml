@@ -1,12 +1,14 @@
 # The FPO training recipe: python recipes/train.py env=cliff_walker method=naive seed=0
 defaults:
+  - _self_                        # first: a config group's own values (method.name) win over the fallbacks below
   - trpo: default                 # TRPO's settings; trpo=rllab: the paper's (the cliff walker's default)
   - env: cliff_walker
   - method: naive
   - logger: csv                   # TorchRL's loggers: csv, tensorboard, wandb (metrics.csv is always written)
   - launcher: joblib              # multirun (-m): joblib (local processes), basic, submitit_local, submitit_slurm
-  - _self_
 
+method:
+  name: ${hydra:runtime.choices.method}   # a method config without its own name: the config group's choice
 imports: []                       # modules imported first, e.g. one that calls torchrl_fpo.envs.register_env for your task
 seed: 0
 iterations: ${env.iterations}     # N, TRPO iterations

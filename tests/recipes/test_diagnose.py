@@ -186,7 +186,7 @@ def test_final_theta_profile_matches_a_walk_computed_by_hand(trained_run, tmp_pa
 
 def test_per_theta_table_on_the_page(trained_run, tmp_path):
     root = _walking_run(trained_run, tmp_path, -1.0)  # away from the cliff: never falls, ends near -1.5
-    diagnose.main([str(root), "--per-theta", "0", "0.5", "--per-theta-episodes", "4"])
+    diagnose.main([str(root), "--after", "0", "--per-theta", "0", "0.5", "--per-theta-episodes", "4"])
     saved = json.loads((root / "diagnostics.json").read_text())
     (d,) = saved["runs"]
     assert [e["terminated"] for e in d["per theta"]] == [0.0, 0.0]
@@ -213,7 +213,7 @@ def test_policy_at_is_the_mean_over_the_std(trained_run, tmp_path):
     obs = [0.2, 0.9]
     dist = load_policy(trained["path"]).get_dist(TensorDict({"observation": torch.tensor(obs)[:, None]}, [2]))
     assert final_action_ratio(trained, obs) == pytest.approx((dist.mean / dist.stddev).squeeze(-1).tolist(), rel=1e-5)
-    diagnose.main([str(root), "--policy-at", "0.5", "1"])
+    diagnose.main([str(root), "--after", "0", "--policy-at", "0.5", "1"])
     (d,) = json.loads((root / "diagnostics.json").read_text())["runs"]
     assert d["policy at"] == [[0.5, pytest.approx(-5.0, rel=1e-5)], [1.0, pytest.approx(-5.0, rel=1e-5)]]
     assert "| method | seed | final J | observation 0.5 | observation 1 |" in (root / "diagnostics.md").read_text()
@@ -222,7 +222,7 @@ def test_policy_at_is_the_mean_over_the_std(trained_run, tmp_path):
 def test_per_theta_needs_the_final_policy(tmp_path):
     _run(tmp_path, 0, 470.0, [1.0], [0.1], [(0.1, 0.1)])
     with pytest.raises(SystemExit):
-        diagnose.main([str(tmp_path), "--per-theta", "0.5"])
+        diagnose.main([str(tmp_path), "--after", "0", "--per-theta", "0.5"])
 
 
 def test_history_profiles_each_saved_policy(trained_run, tmp_path):
@@ -240,7 +240,7 @@ def test_history_profiles_each_saved_policy(trained_run, tmp_path):
     shutil.copy(toward / "runs" / "naive" / "seed0" / "final_policy.pt", run / policy_file(1))
     shutil.copy(run / "final_policy.pt", run / policy_file(2))
     shutil.copy(run / "final_policy.pt", run / policy_file(7))  # outside the range: not profiled
-    diagnose.main([str(root), "--per-theta", "0", "1", "--per-theta-episodes", "4", "--policy-at", "0.5",
+    diagnose.main([str(root), "--after", "0", "--per-theta", "0", "1", "--per-theta-episodes", "4", "--policy-at", "0.5",
                    "--history", "1", "5"])
     (d,) = json.loads((root / "diagnostics.json").read_text())["runs"]
     one, two = d["history"]
@@ -256,7 +256,7 @@ def test_history_profiles_each_saved_policy(trained_run, tmp_path):
     assert "## Saved policies, updates 1–5" in md and f"### naive, seed 0 (final J {j['final_J']:.4g})" in md
     assert "| iteration | J | ψ | below start | terminated, θ = 0 | terminated, θ = 1 | observation 0.5 |" in md
     assert "| 2 | – | – | 1.00 | 0.00 | 0.00 | -5.0 |" in md
-    diagnose.main([str(root), "--policy-at", "0.5", "--history", "1", "8", "--history-every", "7"])
+    diagnose.main([str(root), "--after", "0", "--policy-at", "0.5", "--history", "1", "8", "--history-every", "7"])
     (d,) = json.loads((root / "diagnostics.json").read_text())["runs"]
     assert [e["iteration"] for e in d["history"]] == [7]
     assert "## Saved policies, updates 1–8, every 7 updates" in (root / "diagnostics.md").read_text()
@@ -266,3 +266,10 @@ def test_history_profiles_each_saved_policy(trained_run, tmp_path):
         diagnose.main([str(root), "--policy-at", "0.5", "--history", "5", "1"])
     with pytest.raises(SystemExit):
         diagnose.main([str(root), "--policy-at", "0.5", "--history", "1", "5", "--history-every", "0"])
+
+
+def test_an_after_beyond_every_iteration_is_warned_about(tmp_path):
+    psi = [(0.1, 0.1)] * 3
+    _run(tmp_path, 0, 470.0, [1.0, 2.0, 3.0], [0.1, 0.2, 0.3], psi)
+    with pytest.warns(RuntimeWarning, match=r"--after 50 leaves no iteration of 1 of 1 runs.*fpo_ucb_a seed 0 \(3"):
+        diagnose.main([str(tmp_path), "--after", "50"])

@@ -361,10 +361,40 @@ def test_the_logger_group(tmp_path):
     assert (tmp_path / "logs" / "scalars" / "kl.csv").exists()
     with pytest.raises(ValueError, match="logger.backend must be one of"):
         train.make_logger(_compose(["method=naive", "logger.backend=nope"]), tmp_path)
-    pytest.importorskip("tensorboard")
-    cfg = _compose(["method=naive", "logger=tensorboard", f"output_dir={tmp_path / 'tb'}", *TINY])
-    train.run(cfg, tmp_path / "tb")
-    assert any((tmp_path / "tb" / "logs").rglob("events.out.tfevents*"))
+
+
+def test_the_tensorboard_logger_writes_every_iterations_scalars(tmp_path):
+    """logger=tensorboard (the loggers extra): event files under <run>/logs whose J steps and values are the rows
+    of metrics.csv."""
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    cfg = _compose(["method=naive", "logger=tensorboard", f"output_dir={tmp_path}", *TINY])
+    train.run(cfg, tmp_path)
+    events = EventAccumulator(str(tmp_path / "logs"))
+    events.Reload()
+    with open(tmp_path / "metrics.csv") as f:
+        rows = list(csv.DictReader(f))
+    logged = [(e.step, e.value) for e in events.Scalars("J")]
+    assert [step for step, _ in logged] == [int(r["iteration"]) for r in rows]
+    assert [v for _, v in logged] == pytest.approx([float(r["J"]) for r in rows], rel=1e-6)
+
+
+def test_the_wandb_logger_runs_offline_with_the_runs_name_and_config(tmp_path, monkeypatch):
+    """logger=wandb (the loggers extra), offline by default: one wandb run named <env>-<method>-seed<k> with the
+    run's resolved config, its files under <run>/logs; a whole recipe run with it finishes."""
+    monkeypatch.setenv("WANDB_SILENT", "true")
+    cfg = _compose(["method=naive", "logger=wandb", f"output_dir={tmp_path}", *TINY, "seed=3"])
+    logger = train.make_logger(cfg, tmp_path / "probe")
+    try:
+        run = logger.experiment
+        assert run.name == "cliff_walker-naive-seed3" and run.settings.mode == "offline"
+        assert run.config["env"]["name"] == "cliff_walker" and run.config["method"]["name"] == "naive"
+        assert run.config["seed"] == 3
+        assert Path(run.dir).resolve().is_relative_to((tmp_path / "probe" / "logs").resolve())
+    finally:
+        train.close_logger(logger)
+    train.run(cfg, tmp_path / "run")
+    assert list((tmp_path / "run" / "logs" / "wandb").glob("offline-run-*/run-*.wandb"))
 
 
 def test_metrics_csv_is_rounded(tmp_path):
@@ -475,3 +505,18 @@ def test_ray_multirun_on_a_local_ray_instance(tmp_path):
     res = subprocess.run(cmd, capture_output=True, text=True, cwd=tmp_path, timeout=600, env=env)
     assert res.returncode == 0, res.stderr[-3000:]
     assert [p.stat().st_mtime_ns for p in summaries] == written  # the finished runs were skipped, not redone
+
+
+def test_a_users_method_config_without_a_name_takes_its_config_name(tmp_path):
+    """A method yaml of the user's own that sets no ``name:`` runs under the name it was chosen by."""
+    configs = tmp_path / "configs" / "method"
+    configs.mkdir(parents=True)
+    text = (ROOT / "recipes" / "config" / "method" / "random.yaml").read_text()
+    (configs / "my_random.yaml").write_text("\n".join(line for line in text.splitlines()
+                                                      if not line.startswith("name:")))
+    out = tmp_path / "run"
+    cmd = [sys.executable, str(ROOT / "recipes" / "train.py"), "method=my_random", f"output_dir={out}",
+           f"hydra.searchpath=[file://{tmp_path / 'configs'}]", *TINY, "iterations=1", "threads=1"]
+    res = subprocess.run(cmd, capture_output=True, text=True, cwd=tmp_path, timeout=300)
+    assert res.returncode == 0, res.stderr[-3000:]
+    assert json.loads((out / "summary.json").read_text())["method"] == "my_random"

@@ -1,2 +1,2 @@
-# TorchRL's TensorboardLogger under <run>/logs/ (needs `pip install tensorboard`)
+# TorchRL's TensorboardLogger under <run>/logs/ (the loggers extra: `pip install -e '.[loggers]'`)
 backend: tensorboard
