@@ -247,3 +247,15 @@ def test_load_policy_on_a_users_task_built_as_a_batched_torchrl_env(tmp_path, ba
         assert all(torch.equal(a, b) for a, b in zip(loaded.state_dict().values(), actor.state_dict().values()))
     finally:
         del ENV_REGISTRY[name]
+
+
+def test_the_run_lock_is_exclusive_names_its_holder_and_is_released(tmp_path):
+    import os
+
+    from torchrl_fpo.checkpoint import RunLock, RunLockedError
+
+    with RunLock(tmp_path / "run"):
+        with pytest.raises(RunLockedError, match=rf"in use by another process \(PID {os.getpid()}\)"):
+            RunLock(tmp_path / "run").acquire()
+    with RunLock(tmp_path / "run"):  # released on exit: taken again
+        pass

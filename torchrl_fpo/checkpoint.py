@@ -20,7 +20,6 @@ no reader imports a module named in a run folder.
 from __future__ import annotations
 
 import copy
-import fcntl
 import functools
 import hashlib
 import json
@@ -33,7 +32,7 @@ import warnings
 from pathlib import Path
 from typing import Any, Mapping
 
-from torchrl.checkpoint import Checkpoint, GlobalRNGState, StateDictCheckpointAdapter
+from torchrl.checkpoint import Checkpoint, CheckpointRotation, GlobalRNGState, StateDictCheckpointAdapter
 
 __all__ = ["RunCheckpointer", "RunLock", "RunLockedError", "UnsafeFileError", "CheckpointConfigError", "config_differences", "flatten_config", "upgrade_config",
            "upgrade_method_name", "CONFIG_MOVES", "CONFIG_ADDED", "CONFIG_ADDED_BO", "provenance",
@@ -165,6 +164,7 @@ class RunCheckpointer:
         self._config = None if config is None else flatten_config(config)
         self._config_hash = None if config is None else _config_hash(self._config)
         self._adapter = _PlainStateAdapter()
+        self._rotation = CheckpointRotation(self.directory, keep_last=keep_last, prefix=PREFIX)
         self._checkpoint = Checkpoint(format="archive", strict="error")
         for name, c in self.components.items():
             self._checkpoint.register(name, c, adapter=self._adapter)
@@ -178,17 +178,14 @@ class RunCheckpointer:
         return _checkpoint_steps(self.directory)
 
     def save(self, step: int, metadata: Mapping[str, Any] | None = None) -> Path:
-        """Writes the checkpoint of ``step`` atomically, then deletes all but the newest ``keep_last``."""
+        """Writes the checkpoint of ``step`` atomically, then keeps only the newest ``keep_last`` (TorchRL's
+        :class:`~torchrl.checkpoint.CheckpointRotation`)."""
         if isinstance(step, bool) or not isinstance(step, int) or step < 0:
             raise ValueError(f"step must be an int >= 0, got {step!r}")
-        self.directory.mkdir(parents=True, exist_ok=True)
         meta = {"step": step, **(metadata or {})}
         if self._config is not None:
             meta.update(config_hash=self._config_hash, config=self._config)
-        path = self._checkpoint.save(self.path(step), metadata=meta)
-        for old in self.steps()[: -self.keep_last]:
-            self.path(old).unlink(missing_ok=True)
-        return path
+        return self._rotation.save(self._checkpoint, step=step, metadata=meta)
 
     def _check_config(self, path: Path, manifest: Mapping[str, Any]) -> None:
         """Refuses a checkpoint whose saved config (read in today's layout) differs from this run's."""
@@ -287,37 +284,38 @@ class RunLockedError(RuntimeError):
 
 
 class RunLock:
-    """An exclusive lock on a run folder (``<folder>/.lock``), held while a process trains there.
+    """An exclusive lock on a run folder (``<folder>/.lock``, through ``filelock``), held while a process trains
+    there; the holder's PID is written to ``<folder>/.lock.owner`` for the message a second process gets.
 
     The operating system releases it when the process ends, however it ends
     (SIGKILL included), so a stale lock never blocks a resume. A second process
-    gets :class:`RunLockedError` naming the holder's PID.
+    (or a second lock in the same process) gets :class:`RunLockedError` naming the holder's PID.
     """
 
     def __init__(self, folder: str | os.PathLike):
         self.folder = Path(folder)
-        self._fd: int | None = None
+        self._lock = None
 
     def acquire(self) -> "RunLock":
+        from filelock import FileLock, Timeout
+
         self.folder.mkdir(parents=True, exist_ok=True)
-        fd = os.open(self.folder / ".lock", os.O_RDWR | os.O_CREAT, 0o644)
+        lock = FileLock(self.folder / ".lock", timeout=0, thread_local=False)
         try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            holder = os.read(fd, 64).decode(errors="replace").strip() or "unknown"
-            os.close(fd)
-            raise RunLockedError(f"run folder {self.folder} is in use by another process (PID {holder}); "
+            lock.acquire()
+        except Timeout:
+            owner = self.folder / ".lock.owner"
+            holder = owner.read_text(errors="replace").strip() if owner.is_file() else ""
+            raise RunLockedError(f"run folder {self.folder} is in use by another process (PID {holder or 'unknown'}); "
                                  "wait for it to finish or stop it") from None
-        os.ftruncate(fd, 0)
-        os.write(fd, f"{os.getpid()}\n".encode())
-        self._fd = fd
+        (self.folder / ".lock.owner").write_text(f"{os.getpid()}\n")
+        self._lock = lock
         return self
 
     def release(self) -> None:
-        if self._fd is not None:
-            fcntl.flock(self._fd, fcntl.LOCK_UN)
-            os.close(self._fd)
-            self._fd = None
+        if self._lock is not None:
+            self._lock.release()
+            self._lock = None
 
     def __enter__(self) -> "RunLock":
         return self.acquire()
