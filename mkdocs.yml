@@ -1,10 +1,14 @@
 site_name: torchrl-fpo
 site_description: Fingerprint Policy Optimisation (Paul, Osborne & Whiteson, ICML 2019) as TorchRL components
 docs_dir: docs
+exclude_docs: |
+  _ext/
 site_dir: site
 strict: true
 nav:
   - Home: index.md
+  - Install: install.md
+  - Configuration: configuration.md
   - Algorithm: algorithm.md
   - Architecture: architecture.md
   - Performance: performance.md
@@ -24,6 +28,8 @@ plugins:
       handlers:
         python:
           options:
+            extensions:
+              - docs/_ext/sphinx_roles.py:SphinxRoles   # the docstrings' :class: / :meth: roles as cross-references
             show_source: false
             docstring_style: google
             members_order: source

@@ -156,14 +156,22 @@ def main(argv=None):
         if rc != 0:
             raise RuntimeError(f"run failed (exit code {rc}): {shlex.join(cmd)}\nlast lines of "
                                f"{run_dir / 'stdout.txt'}:\n{_tail(run_dir / 'stdout.txt')}")
-        return f"{'resumed' if state == 'resume' else 'done'} {run_dir} in {time.perf_counter() - t:.0f} s"
+        final = json.loads((run_dir / "summary.json").read_text()).get("final_J")
+        return (f"{'resumed' if state == 'resume' else 'done'} {method} seed {seed}: final J "
+                f"{final:.1f} in {time.perf_counter() - t:.0f} s ({run_dir})")
 
     start = time.perf_counter()
     grid = [] if args.report_only else [(m, s) for s in args.seeds for m in args.methods]
     # every folder checked before anything runs: a folder trained with other settings stops the sweep
     jobs = [(m, s, _check_folder(overrides_of(m, s)[0], overrides_of(m, s)[1])) for m, s in grid]
+    to_run = sum(state != "finished" for _, _, state in jobs)
     with ThreadPoolExecutor(args.jobs) as pool:
-        for msg in pool.map(lambda job: one(*job), jobs):
+        ran = 0
+        for (_, _, state), msg in zip(jobs, pool.map(lambda job: one(*job), jobs)):
+            if state != "finished":  # the time left, from the runs so far (in the order they were started)
+                ran += 1
+                left = (time.perf_counter() - start) / ran * (to_run - ran)
+                msg += f"; {ran} of {to_run} runs done, about {left / 60:.0f} min left"
             print(msg, flush=True)
     sweep_wall = time.perf_counter() - start
 

@@ -251,7 +251,8 @@ def build(cfg: DictConfig, on_iteration=None) -> Built:
                                   seed=seed + 60_000)
         trainer = ALOQTrainer(actor=actor, variable=variable, rollouts=rollouts, evaluator=evaluator,
                               iterations=int(cfg.iterations), eval_every=int(cfg.eval_every), aloq=aloq, seed=seed,
-                              progress=bool(cfg.progress), on_iteration=on_iteration)
+                              progress=bool(cfg.progress), on_iteration=on_iteration,
+                              label=f"{cfg.env.name}/{cfg.method.name}/seed{seed}")
         env.close()
         return Built(trainer, actor, variable, eval_env, horizon)
     elif cfg.method.get("loop") is not None:
@@ -262,7 +263,8 @@ def build(cfg: DictConfig, on_iteration=None) -> Built:
     trainer = FPOTrainer(env=env, actor=actor, loss=loss, schedule=schedule, evaluator=evaluator,
                          iterations=int(cfg.iterations), batch_size=int(cfg.batch_size), horizon=horizon,
                          processor=processor, logger=None, on_iteration=on_iteration,
-                         progress=bool(cfg.progress), seed=seed, eval_every=int(cfg.eval_every))
+                         progress=bool(cfg.progress), seed=seed, eval_every=int(cfg.eval_every),
+                         label=f"{cfg.env.name}/{cfg.method.name}/seed{seed}")
     return Built(trainer, actor, variable, eval_env, horizon)
 
 
@@ -358,6 +360,10 @@ def run(cfg: DictConfig, run_dir: str | os.PathLike) -> dict:
             m_final = 50 if variable.is_discrete else 20
         final = {}
         for name, deterministic, offset in (("final_J", False, 30_000), ("final_J_mean_action", True, 40_000)):
+            if cfg.progress:
+                print(f"[{cfg.env.name} / {cfg.method.name} / seed {seed}] final evaluation: J of the "
+                      f"{'mean action' if deterministic else 'trained policy'} ({int(m_final)} rollouts per θ node)",
+                      flush=True)
             ev = ExpectedReturn(lambda b, o=offset: eval_env(b, o), variable, max_steps=horizon,
                                 rollouts_per_node=int(m_final), max_nodes=int(cfg.final_eval.max_nodes),
                                 seed=seed + offset, deterministic=deterministic)

@@ -62,6 +62,7 @@ class FPOTrainer:
         logger: Optional TorchRL logger; every metric is logged as a scalar.
         on_iteration: Optional callback receiving each metrics row (a dict).
         progress: Show a tqdm bar.
+        label: The bar's label (the recipe gives ``<env>/<method>/seed<k>``, so parallel runs tell apart).
         seed: Seeds torch's global RNG (action sampling) and the critic's minibatches.
         eval_every: Estimate J after every ``eval_every``-th update (and the last); the
             rows in between log J as NaN and the context keeps the last estimate. Must
@@ -85,6 +86,7 @@ class FPOTrainer:
         progress: bool = True,
         seed: int = 0,
         eval_every: int = 1,
+        label: str = "FPO",
     ):
         if not isinstance(loss, TRPOLoss):
             raise ValueError(f"loss must be a TRPOLoss, got {type(loss).__name__}")
@@ -116,6 +118,7 @@ class FPOTrainer:
         self.logger = logger
         self.on_iteration = on_iteration
         self.progress = progress
+        self.label = str(label)
         self.seed = int(seed)
         torch.manual_seed(self.seed)
         self.critic_generator = torch.Generator().manual_seed(self.seed)
@@ -236,7 +239,7 @@ class FPOTrainer:
     def train(self) -> list[dict]:
         """Runs the remaining iterations (all of them, or those after a loaded state) and returns the history."""
         self.start()
-        bar = tqdm(total=self.iterations, initial=self.iteration, disable=not self.progress, desc="FPO",
+        bar = tqdm(total=self.iterations, initial=self.iteration, disable=not self.progress, desc=self.label,
                    dynamic_ncols=True)
         try:
             while self.iteration < self.iterations:

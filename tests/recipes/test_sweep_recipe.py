@@ -19,7 +19,11 @@ def test_sweep_runs_reports_and_resumes(tmp_path, tmp_path_factory, capsys):
             "--batch-size", "300", "--jobs", "2", "--out", str(tmp_path),
             "--extra", "num_envs=1", "env.horizon=60", "eval.max_nodes=15", "final_eval.rollouts_per_node=2",
             "final_eval.max_nodes=15"]
+    capsys.readouterr()
     sweep.main(args)
+    lines = [line for line in capsys.readouterr().out.splitlines() if line.startswith("done ")]
+    assert len(lines) == 2 and all(" seed 0: final J " in line for line in lines)  # a line per run, its J
+    assert lines[-1].endswith("2 of 2 runs done, about 0 min left")
     for name in ("table.md", "results.json", "learning_curves.png", "psi_mean.png", "command.txt"):
         assert (tmp_path / name).exists(), name
     res = json.loads((tmp_path / "results.json").read_text())

@@ -265,7 +265,7 @@ class ALOQTrainer:
 
     def __init__(self, *, actor, variable: EnvVariable, rollouts: ExpectedReturn, evaluator: ExpectedReturn,
                  iterations: int, eval_every: int = 10, aloq: ALOQ | None = None, seed: int = 0,
-                 progress: bool = True, on_iteration=None, logger=None):
+                 progress: bool = True, on_iteration=None, logger=None, label: str = "ALOQ"):
         if isinstance(iterations, bool) or not isinstance(iterations, int) or iterations < 0:
             raise ValueError(f"iterations must be an int >= 0, got {iterations!r}")
         if isinstance(eval_every, bool) or not isinstance(eval_every, int) or eval_every < 1:
@@ -277,7 +277,7 @@ class ALOQTrainer:
         if self.aloq.dim != dim:
             raise ValueError(f"aloq searches {self.aloq.dim} parameters, the actor has {dim}")
         self.rollouts, self.evaluator = rollouts, evaluator
-        self.iterations, self.eval_every, self.progress = iterations, eval_every, progress
+        self.iterations, self.eval_every, self.progress, self.label = iterations, eval_every, progress, str(label)
         self.on_iteration, self.logger = on_iteration, logger
         self._seeds = torch.Generator().manual_seed(int(seed) + 1)
         self.history: list[dict] = []
@@ -350,7 +350,7 @@ class ALOQTrainer:
 
     def train(self) -> list[dict]:
         self.start()
-        bar = tqdm(total=self.iterations, initial=self._iteration, disable=not self.progress, desc="ALOQ")
+        bar = tqdm(total=self.iterations, initial=self._iteration, disable=not self.progress, desc=self.label)
         try:
             while self._iteration < self.iterations:
                 self.step()
