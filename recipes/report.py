@@ -34,8 +34,9 @@ from torchrl_fpo.evaluation import close_env_if_started  # noqa: E402
 from torchrl_fpo.reporting import (  # noqa: E402
     experiment_readme, format_markdown, label_variants, load_runs, paired_comparison_markdown, per_theta_markdown,
     plot_learning_curves, plot_psi_mean,
-    plot_velocity_histograms, results_table, unfinished_runs,
+    plot_velocity_histograms, results_table, statistics_markdown, unfinished_runs,
 )
+from torchrl_fpo.statistics import compare_methods  # noqa: E402
 from torchrl_fpo.variables import BetaVariable  # noqa: E402
 
 __all__ = ["write_report", "learning_curve_groups", "compared_folders", "included_runs", "pooled_rows", "run_variable",
@@ -209,6 +210,12 @@ def write_report(out: Path, env: str, *, title: str | None = None, runs_root: Pa
     runs = label_variants(own + extra)  # settings apart, never pooled
     table = results_table(runs)
     md = format_markdown(table, PAPER.get(env))
+    finals: dict[str, list[float]] = {}
+    for r in runs:
+        finals.setdefault(r["method"], []).append(r["final_J"])
+    comparison = compare_methods(finals) if finals else None
+    if comparison is not None:
+        md += "\n\n" + statistics_markdown(comparison)
     for folder, methods in sources:
         md += (f"\n\nThe rows of {', '.join(f'`{m}`' for m in methods)} are the runs of [`{folder}`]({folder}/README.md) "
                "(its page gives their command and provenance).")
@@ -227,7 +234,12 @@ def write_report(out: Path, env: str, *, title: str | None = None, runs_root: Pa
                    f"their settings and provenance):\n\n" + cmp_md)
     out.mkdir(parents=True, exist_ok=True)
     (out / "table.md").write_text(md + "\n")
-    (out / "results.json").write_text(json.dumps({"table": table, "pooled": pooled, "sweep_wall_s": sweep_wall_s,
+    statistics = None if comparison is None else {
+        "reference": comparison["reference"], "verdict": comparison["verdict"],
+        "methods": {m: {k: (v.as_dict() if hasattr(v, "as_dict") else v) for k, v in row.items()}
+                    for m, row in comparison["methods"].items()}}
+    (out / "results.json").write_text(json.dumps({"table": table, "statistics": statistics, "pooled": pooled,
+                                                  "sweep_wall_s": sweep_wall_s,
                                                   "runs": [{k: v for k, v in r.items() if k not in ("metrics", "config")}
                                                            for r in runs]}, indent=2))
     curve_runs, grid_runs = learning_curve_groups(runs)

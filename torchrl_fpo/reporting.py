@@ -14,7 +14,8 @@ from torchrl_fpo.evaluation import theta_from_tag
 
 __all__ = ["load_runs", "read_metrics", "label_variants", "quartiles", "results_table", "format_markdown", "per_theta_markdown",
            "plot_learning_curves", "common_iterations", "plot_psi_mean", "unfinished_runs", "experiment_readme",
-           "final_velocities", "final_theta_profile", "final_action_ratio", "plot_velocity_histograms"]
+           "final_velocities", "final_theta_profile", "final_action_ratio", "plot_velocity_histograms",
+           "statistics_markdown"]
 
 
 def load_runs(root: str | Path) -> list[dict]:
@@ -155,6 +156,46 @@ def format_markdown(table: list[dict], paper: dict[str, str] | None = None) -> s
         if paper is not None:
             line += f" {paper.get(row['method'], '–')} |"
         lines.append(line)
+    return "\n".join(lines)
+
+
+def statistics_markdown(comparison: dict) -> str:
+    """The statistics table of :func:`torchrl_fpo.statistics.compare_methods`' result, with what it means and,
+    where there is a reference and another method, one sentence on what the intervals say."""
+    from torchrl_fpo.statistics import CONFIDENCE, RESAMPLES
+
+    ref = comparison["reference"]
+    pct = f"{CONFIDENCE:.0%}"
+    head = f"| method | seeds | IQM of final J [{pct} CI] | median [{pct} CI] |"
+    sep = "|---|---|---|---|"
+    if ref is not None:
+        head += f" P({ref} > method) [{pct} CI] |"
+        sep += "---|"
+    lines = [f"Statistics of final J over the seeds: the interquartile mean (IQM, the mean of the middle half of "
+             f"the runs), the median and, against `{ref}`, the probability of improvement P({ref} > X), the chance "
+             f"that a run of `{ref}` ends above a run of X (0.5: a tie); each with its {pct} percentile-bootstrap "
+             f"interval ({RESAMPLES:,} resamples of each method's runs; Agarwal et al., NeurIPS 2021)."
+             if ref is not None else
+             f"Statistics of final J over the seeds: the interquartile mean (IQM, the mean of the middle half of the "
+             f"runs) and the median, each with its {pct} percentile-bootstrap interval ({RESAMPLES:,} resamples; "
+             "Agarwal et al., NeurIPS 2021).", "", head, sep]
+    for method, row in comparison["methods"].items():
+        line = f"| {method} | {row['seeds']} | {row['iqm'].format()} | {row['median'].format()} |"
+        if ref is not None:
+            line += f" {row['improvement'].format(2)} |" if "improvement" in row else " – |"
+        lines.append(line)
+    verdict = comparison.get("verdict")
+    if verdict is not None:
+        others = [m for m in comparison["methods"] if m != ref and not m.startswith("fpo")]
+        what = {"supported": "every interval of P lies above 0.5",
+                "contradicted": "some interval of P lies below 0.5: "
+                                + ", ".join(f"`{m}`" for m in others if comparison["methods"][m]["improvement"].high < 0.5)
+                                + " ends higher",
+                "undecided": "some interval of P reaches 0.5 or below: "
+                             + ", ".join(f"`{m}`" for m in others
+                                         if comparison["methods"][m]["improvement"].low <= 0.5)}[verdict]
+        lines += ["", f"That `{ref}` beats every baseline here (every method but FPO's) is **{verdict}** at these "
+                      f"seeds ({what})."]
     return "\n".join(lines)
 
 

@@ -145,7 +145,7 @@ def test_killing_a_sweep_ends_its_runs_and_a_locked_run_is_refused(tmp_path):
     while not (run_dir / "checkpoints").is_dir():  # the run has started training
         assert proc.poll() is None and time.monotonic() < deadline
         time.sleep(0.05)
-    child = int((run_dir / ".lock").read_text())
+    child = int((run_dir / ".lock.owner").read_text())
     assert _alive(child)
     with pytest.raises(RuntimeError, match="is in use by another process"):  # a second sweep on the same runs
         sweep.main(args)

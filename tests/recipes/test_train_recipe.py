@@ -456,7 +456,7 @@ def test_submitit_local_multirun_requeues_a_preempted_job_which_resumes(tmp_path
             time.sleep(0.2)
         assert naive is not None, "the naive job never reached its 6th checkpoint"
         assert not (naive / "summary.json").exists()
-        pid = int((naive / ".lock").read_text().split()[0])  # the job's own process holds the run lock
+        pid = int((naive / ".lock.owner").read_text().split()[0])  # the job's own process holds the run lock
         os.kill(pid, signal.SIGUSR2)
         out, _ = proc.communicate(timeout=300)
     finally:
