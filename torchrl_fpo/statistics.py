@@ -26,10 +26,22 @@ from scipy import stats
 
 __all__ = ["Estimate", "iqm", "probability_of_improvement", "bootstrap_estimate", "iqm_estimate",
            "median_estimate", "improvement_estimate", "verdict", "reference_method", "compare_methods", "CONFIDENCE",
-           "RESAMPLES"]
+           "RESAMPLES", "FEW_SEEDS", "few_seeds_caveat"]
 
 CONFIDENCE = 0.95
 RESAMPLES = 20_000
+FEW_SEEDS = 5
+"""Below this many runs of a method, a bootstrap interval is not to be trusted: with runs that do not overlap every
+resample agrees, and the interval of P(X > Y) has no width whatever the true spread."""
+
+
+def few_seeds_caveat(seeds: dict[str, int]) -> str:
+    """A warning naming the methods with fewer than :data:`FEW_SEEDS` runs (empty if none)."""
+    few = sorted(m for m, n in seeds.items() if n < FEW_SEEDS)
+    if not few:
+        return ""
+    return (f"fewer than {FEW_SEEDS} seeds for {', '.join(f'`{m}`' for m in few)}: too few for the bootstrap "
+            "intervals to be trusted (runs that do not overlap give intervals of no width)")
 
 
 @dataclass(frozen=True)
