@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import warnings
 from pathlib import Path
 from typing import Callable
 
@@ -21,6 +22,21 @@ from torchrl_fpo.variables import BetaVariable
 # way, 8 min 21 s with one thread each). Recipes the tests start as subprocesses inherit the variable.
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 torch.set_num_threads(1)
+
+
+def _mujoco_warning(message: str) -> None:
+    warnings.warn(f"MuJoCo (outside the package's env builds): {message.strip()}", RuntimeWarning, stacklevel=2)
+
+
+# MuJoCo's default handler appends every warning to MUJOCO_LOG.TXT in the working directory. The package's own
+# env builds issue them as Python warnings already; models the tests build directly through gymnasium (the bare
+# physics references of the benchmarks) would leave the file behind: here they warn instead.
+try:
+    import mujoco
+
+    mujoco.set_mju_user_warning(_mujoco_warning)
+except ImportError:  # the mujoco extra is not installed
+    pass
 
 
 class ThetaReturnEnv(EnvBase):
