@@ -151,6 +151,19 @@ class EnvVariable(abc.ABC):
         u = torch.rand(self.psi_dim, generator=generator, dtype=torch.float64)
         return lo + (hi - lo) * u
 
+    def exact_theta(self, theta) -> torch.Tensor:
+        """θ in float64 as the variable defines it: θ travels through envs as float32, so a support value like 0.2
+        arrives as the nearest float32 (0.2000000030); a discrete variable's value comes back as its float64
+        support value, a continuous one's widened as it is. ``theta``: ``[..., theta_dim]`` (or ``[...]`` for a
+        scalar θ)."""
+        t = torch.as_tensor(theta).to(torch.float64)
+        if not self.is_discrete:
+            return t
+        values = self.support.values.to(torch.float64).reshape(-1)
+        match = _same_value(t, values)  # [..., L]
+        exact = values[match.to(torch.int8).argmax(-1)]
+        return torch.where(match.any(-1), exact, t)
+
     def validate_theta(self, theta, name: str = "theta") -> torch.Tensor:
         """Checks that every θ lies in the support; returns a float32 tensor (of the given shape)."""
         t = _as_float_tensor(theta, name)
@@ -457,6 +470,14 @@ class ProductVariable(EnvVariable):
 
     def sample_psi_uniform(self, generator: torch.Generator | None = None) -> torch.Tensor:
         return torch.cat([p.sample_psi_uniform(generator) for p in self.parts])
+
+    def exact_theta(self, theta) -> torch.Tensor:
+        """Each part's entry of θ (``[..., k]``) in float64 as that part defines it (:meth:`EnvVariable.exact_theta`)."""
+        t = torch.as_tensor(theta)
+        if t.shape[-1:] != (len(self.parts),):
+            raise ValueError(f"theta must have {len(self.parts)} entries (one per part) in its last dimension, got "
+                             f"shape {tuple(t.shape)}")
+        return torch.stack([p.exact_theta(t[..., i]) for i, p in enumerate(self.parts)], -1)
 
     @property
     def psi_bounds(self):

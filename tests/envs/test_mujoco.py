@@ -511,6 +511,21 @@ def test_model_fields_per_row_equal_a_model_changed_by_hand(env_id, stepper, pro
     env.close()
 
 
+def test_a_discrete_theta_reaches_the_model_as_its_float64_support_value():
+    """θ travels as float32 (0.2 arrives as 0.2000000030): the model field gets the variable's own 0.2, and a part of
+    a product variable likewise, beside a continuous part widened as it is."""
+    from torchrl_fpo.envs.sre import ModelFieldTask
+    from torchrl_fpo.variables import BetaVariable, DiscreteVariable, ProductVariable
+
+    icy = DiscreteVariable([1.0, 0.2], [0.9, 0.1])
+    env = MujocoSREEnv(ModelFieldTask("Hopper-v5", icy, ("geom_friction:floor:0",)), 2, horizon=10, seed=0)
+    env.reset(TensorDict({"theta": torch.tensor([[0.2], [1.0]])}, [2]))
+    assert [float(e.model.geom("floor").friction[0]) for e in env.envs] == [0.2, 1.0]  # exactly, not 0.2000000030
+    env.close()
+    both = ProductVariable([icy, BetaVariable((2.0, 2.0))])
+    assert both.exact_theta(torch.tensor([[0.2, 0.3]])).tolist() == [[0.2, float(torch.tensor(0.3))]]
+
+
 def test_model_field_task_scale_and_bad_input():
     from torchrl_fpo.envs.sre import ModelFieldTask
     from torchrl_fpo.variables import BetaVariable

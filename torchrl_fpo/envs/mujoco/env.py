@@ -227,13 +227,14 @@ class MujocoSREEnv(EnvBase):
         theta = tensordict.get("theta", None) if tensordict is not None else None
         d = self._theta_dim
         if theta is None:
-            theta_np = self._variable.sample(self._variable.true_psi, (n,),
-                                             generator=torch.Generator().manual_seed(
-                                                 int(self._rng.integers(2**62)))).reshape(n, d).numpy()
+            theta = self._variable.sample(self._variable.true_psi, (n,), generator=torch.Generator().manual_seed(
+                int(self._rng.integers(2**62)))).reshape(n, d)
         else:
-            theta = theta.reshape(n, d)
+            theta = theta.reshape(n, d).cpu()
             self._variable.validate_theta(theta[torch.as_tensor(rows)] if d > 1 else theta[torch.as_tensor(rows), 0])
-            theta_np = theta.cpu().numpy().astype(np.float64)
+        # float64 as the variable defines θ (a support value like 0.2, not its float32), for the model fields
+        theta_np = (self._variable.exact_theta(theta) if d > 1 else self._variable.exact_theta(theta[:, 0])[:, None]
+                    ).numpy()
         if self._groups is None:
             seeds = self._rng.integers(0, 2**31 - 1, size=len(rows))
         else:
