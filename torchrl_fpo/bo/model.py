@@ -141,9 +141,12 @@ def fit_fpo_gp(model: SingleTaskGP, previous: SingleTaskGP | None = None,
     """Fits the hyperparameters by maximum marginal likelihood, never raising.
 
     Starts from ``previous``'s hyperparameters when given (warm start); L-BFGS-B
-    runs at most ``maxiter`` iterations per attempt. A failed or ill-conditioned
-    fit is retried with more Cholesky jitter; if every try fails, the previous
-    hyperparameters are kept (or the initial ones) and a warning is logged.
+    runs at most ``maxiter`` iterations per attempt. The retries of a failed
+    optimisation are BoTorch's own (``fit_gpytorch_mll``'s ``max_attempts``, each
+    restarting from hyperparameters drawn from the priors). What BoTorch lacks is
+    added here: when every attempt fails numerically the fit is retried with a
+    larger Cholesky jitter, and if that fails too the previous hyperparameters are
+    kept (or the initial ones) and a warning is logged, instead of raising.
 
     Each L-BFGS-B iteration costs O(n³) in the n training points, so with
     ``max_points`` the marginal likelihood is that of the most recent
