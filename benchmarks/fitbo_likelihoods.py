@@ -6,7 +6,8 @@
    equally spaced points in [0, 1] (+ 1e-3 on the diagonal), by
    :func:`~torchrl_fpo.bo.fitbo.log_orthant_probability` with 256 points (the
    likelihood's setting), against a reference: Monte Carlo with 10⁶ draws
-   (n ≤ 30) or the same estimator with 8192 points (n = 100).
+   (n ≤ 30) or the same estimator with 65,536 points (n = 100), from the short
+   lengthscales FITBO's sampler visits (0.02–0.05) to long ones.
 2. On 8 standardised observations of sin(6x) + x/2 (x uniform on [0, 1], seed 0)
    and across lengthscales (σ² = 1, σ_n² = 1e-3, ξ = 0.5), the log-likelihood of
    the model with g of either sign (the sum over the 2⁸ sign patterns, brute
@@ -39,7 +40,7 @@ from torchrl_fpo.bo.fitbo import (  # noqa: E402
 )
 from torchrl_fpo.checkpoint import provenance  # noqa: E402
 
-LENGTHSCALES = (0.01, 0.1, 0.3, 1.0, 3.0)
+LENGTHSCALES = (0.01, 0.02, 0.03, 0.05, 0.1, 0.3, 1.0, 3.0)
 
 
 def _gram(n: int, ls: float) -> torch.Tensor:
@@ -60,7 +61,7 @@ def orthant_accuracy(seed: int) -> list[dict]:
                 p = (draws > 0).all(-1).double().mean().item()
                 ref, how = (math.log(p) if p > 0 else -math.inf), "Monte Carlo, 10⁶ draws"
             else:
-                ref, how = log_orthant_probability(L, num_points=8192).item(), "GHK, 8192 points"
+                ref, how = log_orthant_probability(L, num_points=65536).item(), "GHK, 65,536 points"
             rows.append({"n": n, "lengthscale": ls, "estimate": est, "reference": ref, "reference_kind": how})
     return rows
 

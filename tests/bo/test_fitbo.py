@@ -177,22 +177,79 @@ def _ghk_in_torch(L, num_points=256):
     return torch.logsumexp(log_p, -1) - math.log(num_points)
 
 
+def _genz_order_by_swaps(K: torch.Tensor) -> tuple[list[int], list[float]]:
+    """Genz's ordering for P(g > 0), g ~ N(0, K), written out with explicit row and column swaps and a Cholesky
+    column per step: at each step the remaining variable with the smallest P(g_j > 0 | those before, at their
+    truncated means) goes next. Also the margin of each step's choice (second smallest log-probability minus the
+    smallest; 0 where nothing remained to choose from)."""
+    S, n = K.clone(), K.shape[0]
+    perm, C, y = list(range(n)), torch.zeros(n, n, dtype=K.dtype), torch.zeros(n, dtype=K.dtype)
+    margins = []
+    for i in range(n):
+        m = C[i:, :i] @ y[:i]
+        sd = (S.diagonal()[i:] - (C[i:, :i] ** 2).sum(1)).clamp_min(1e-300).sqrt()
+        log_p = torch.special.log_ndtr(m / sd)
+        j = i + int(log_p.argmin())
+        margins.append(float(log_p.sort().values[1] - log_p.min()) if log_p.numel() > 1 else math.inf)
+        S[[i, j]], C[[i, j]] = S[[j, i]], C[[j, i]]
+        S[:, [i, j]] = S[:, [j, i]]
+        perm[i], perm[j] = perm[j], perm[i]
+        C[i, i] = (S[i, i] - (C[i, :i] ** 2).sum()).clamp_min(1e-300).sqrt()
+        C[i + 1:, i] = (S[i + 1:, i] - C[i + 1:, :i] @ C[i, :i]) / C[i, i]
+        a = -(C[i, :i] @ y[:i]) / C[i, i]
+        y[i] = torch.exp(-0.5 * a * a - torch.special.log_ndtr(-a)) / math.sqrt(2 * math.pi)
+    return perm, margins
+
+
 @pytest.mark.parametrize("n", [1, 5, 40])
-def test_orthant_probability_is_the_ghk_estimator_computed_in_torch(n):
+def test_orthant_probability_is_the_ghk_estimator_in_genz_order_computed_in_torch(n):
+    """Genz's order equals the one written out another way (swaps, a Cholesky column per step) where no two
+    variables tie, the factor is the Cholesky of the covariance in that order, and the estimator equals GHK written
+    out in torch on that factor, for any batch shape."""
+    from torchrl_fpo.bo.fitbo.likelihoods import genz_cholesky
+
     g = torch.Generator().manual_seed(n)
     x = torch.rand(n, 2, generator=g, dtype=torch.float64)
     d2 = ((x[:, None] - x[None]) ** 2).sum(-1)
     ls = torch.tensor([0.02, 0.3, 3.0], dtype=torch.float64)
     K = torch.exp(-0.5 * d2 / ls[:, None, None] ** 2) + 1e-4 * torch.eye(n, dtype=torch.float64)
+    order, Lp = (torch.from_numpy(a) for a in genz_cholesky(K.numpy()))
+    for k in range(3):  # the same choices up to the first near-tie, which two roundings may break apart
+        perm, margins = _genz_order_by_swaps(K[k])
+        ours = order[k].tolist()
+        first = next((i for i in range(n) if ours[i] != perm[i]), n)
+        assert first == n or margins[first] < 1e-9, (k, first, margins[first])  # they part only at a near-tie
+    for k in range(3):
+        assert torch.allclose(Lp[k] @ Lp[k].T, K[k][order[k]][:, order[k]], rtol=0, atol=1e-10)
     L = torch.linalg.cholesky(K).reshape(3, 1, n, n).expand(3, 2, n, n)  # batch shape (3, 2) kept
     est = log_orthant_probability(L)
     assert est.shape == (3, 2) and est.dtype == torch.float64
-    assert torch.allclose(est, _ghk_in_torch(L), rtol=0, atol=1e-10)
+    assert torch.allclose(est, _ghk_in_torch(Lp).unsqueeze(1).expand(3, 2), rtol=0, atol=1e-8)
     # a strongly negative correlation puts later dimensions deep in the tail; still finite and equal
     S = torch.tensor([[1.0, -0.999], [-0.999, 1.0]], dtype=torch.float64)
-    Ls = torch.linalg.cholesky(S).unsqueeze(0)
-    assert torch.isfinite(log_orthant_probability(Ls)).all()
-    assert torch.allclose(log_orthant_probability(Ls), _ghk_in_torch(Ls), rtol=0, atol=1e-10)
+    _, Ls = genz_cholesky(S.unsqueeze(0).numpy())
+    assert torch.isfinite(log_orthant_probability(torch.linalg.cholesky(S).unsqueeze(0))).all()
+    assert torch.allclose(log_orthant_probability(torch.linalg.cholesky(S).unsqueeze(0)),
+                          _ghk_in_torch(torch.from_numpy(Ls)), rtol=0, atol=1e-10)
+
+
+def test_the_orthant_estimate_is_accurate_at_the_short_lengthscales_the_sampler_visits():
+    """At n = 100 on a squared-exponential kernel over [0, 1]: within 0.2 nats of Monte Carlo (2·10⁶ draws) where
+    the probability is large enough for it, and of the same estimator at 65,536 points elsewhere. In natural
+    order 256 points were several nats low at lengthscales 0.03–0.08."""
+    xs = torch.linspace(0, 1, 100, dtype=torch.float64)
+    for ls, reference in ((0.02, "ghk"), (0.03, "ghk"), (0.05, "ghk"), (0.1, "mc"), (0.3, "mc")):
+        K = torch.exp(-0.5 * (xs[:, None] - xs[None]) ** 2 / ls**2) + 1e-3 * torch.eye(100, dtype=torch.float64)
+        L = torch.linalg.cholesky(K).unsqueeze(0)
+        est = log_orthant_probability(L).item()
+        if reference == "mc":
+            g = torch.Generator().manual_seed(0)
+            hits = sum(int(((L[0] @ torch.randn(100, 500_000, generator=g, dtype=torch.float64)) > 0).all(0).sum())
+                       for _ in range(4))
+            ref = math.log(hits / 2_000_000)
+        else:
+            ref = log_orthant_probability(L, num_points=65536).item()
+        assert abs(est - ref) <= 0.2, (ls, est, ref)
 
 
 def _warped_z():

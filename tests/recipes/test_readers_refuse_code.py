@@ -93,7 +93,7 @@ def test_the_report_and_diagnostics_import_nothing_named_in_the_runs(run_copy, c
     assert (tmp_path / "page" / "table.md").exists() and not crafted.marker.exists()
     crafted.pickle_in_checkpoint(run / "checkpoints" / "checkpoint-000000000002.torchrl", "schedule")
     with pytest.raises(UnsafeFileError, match="component 'schedule'"):
-        diagnose.main([str(experiment), "--ml-refit", "3", "--out", str(tmp_path / "diag")])
+        diagnose.main([str(experiment), "--after", "0", "--ml-refit", "3", "--out", str(tmp_path / "diag")])
     assert not crafted.marker.exists()
     report.main([str(experiment / "runs"), "--out", str(tmp_path / "page"), "--imports", "evil_tasks"])
     assert crafted.marker.exists()  # named on the command line: imported, as asked

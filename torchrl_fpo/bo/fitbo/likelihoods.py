@@ -12,7 +12,8 @@ from scipy import special
 from torchrl_fpo.bo.fitbo.families import KernelFamily
 from torchrl_fpo.bo.fitbo.samples import FITBOSamples
 
-__all__ = ["linearised_log_likelihood", "warped_log_likelihood", "log_orthant_probability", "sign_sum_log_likelihood",
+__all__ = ["linearised_log_likelihood", "warped_log_likelihood", "log_orthant_probability", "genz_cholesky",
+           "sign_sum_log_likelihood",
            "LIKELIHOODS"]
 
 
@@ -62,18 +63,53 @@ def _orthant_points(n: int, num_points: int) -> torch.Tensor:
     return _SOBOL[key]
 
 
+def genz_cholesky(S: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(order, L)``: per covariance in ``S`` (``batch x n x n``) an ordering of its variables (``batch x n``) and
+    the lower Cholesky factor of the covariance in that order (``batch x n x n``), the order chosen for
+    GHK on P(g > 0): greedily, the variable least likely to be positive given those before it at their truncated
+    means comes next (Genz's variable prioritisation), the factor built column by column as the order is chosen.
+    Conditioning on the most constraining variables first makes the GHK weights far less variable, so few points
+    give an accurate estimate (at n = 100 and short lengthscales, the natural order left 256 points several nats
+    low)."""
+    B, n = S.shape[0], S.shape[-1]
+    rows = np.arange(B)
+    C = np.zeros((B, n, n))  # C[b, j, k]: the k-th Cholesky column's entry of (original) variable j
+    order = np.zeros((B, n), dtype=np.int64)
+    remaining = np.ones((B, n), dtype=bool)
+    mean = np.zeros((B, n))  # each variable's conditional mean given the chosen ones at their truncated means
+    var = np.diagonal(S, axis1=-2, axis2=-1).copy()  # ... and its conditional variance
+    for i in range(n):
+        log_p = np.where(remaining, special.log_ndtr(mean / np.sqrt(np.maximum(var, 1e-300))), np.inf)
+        j = np.argmin(log_p, axis=1)  # log P(g_j > 0 | chosen): the smallest goes next
+        order[:, i] = j
+        remaining[rows, j] = False
+        sd = np.sqrt(np.maximum(var[rows, j], 1e-300))
+        col = (S[rows, :, j] - np.einsum("bjk,bk->bj", C[:, :, :i], C[rows, j, :i])) / sd[:, None]
+        col = np.where(remaining, col, 0.0)
+        col[rows, j] = sd
+        C[:, :, i] = col
+        a = -mean[rows, j] / sd  # u_i > a: the truncated standard normal's mean
+        y = np.exp(-0.5 * a * a - special.log_ndtr(-a)) / math.sqrt(2 * math.pi)
+        mean += np.where(remaining, col * y[:, None], 0.0)
+        var -= np.where(remaining, col * col, 0.0)
+    return order, np.take_along_axis(C, order[:, :, None], 1)  # rows in the chosen order: lower triangular
+
+
 def log_orthant_probability(L: torch.Tensor, num_points: int = 256) -> torch.Tensor:
-    """log P(g > 0) for g ~ N(0, L·Lᵀ), by the GHK (Geweke–Hajivassiliou–Keane) estimator on fixed QMC points.
+    """log P(g > 0) for g ~ N(0, L·Lᵀ), by the GHK (Geweke–Hajivassiliou–Keane) estimator on fixed QMC points,
+    the variables taken in Genz's order.
 
     With g = L·u, u ~ N(0, I), the event g > 0 is, dimension by dimension,
     u_i > a_i = −(Σ_{j<i} L_ij·u_j) / L_ii. GHK draws each u_i from N(0, 1)
     truncated to that set (by inverting Φ at a point of a scrambled Sobol
     sequence) and averages Π_i P(u_i > a_i) over the points:
-    ``P ≈ (1/N)·Σ_k Π_i Φ(−a_i^(k))``. The points are fixed, so the result is a
-    deterministic function of L (as a slice sampler needs). Measured against
-    closed forms (n = 2, 3), Monte Carlo (n ≤ 30) and 8192 points (n = 100) on
-    squared-exponential kernels, the error with 256 points is within ~0.05 nats
-    for n ≤ 8 and up to ~0.4 nats at n = 100 (tests, and the module's README entry).
+    ``P ≈ (1/N)·Σ_k Π_i Φ(−a_i^(k))``. The variables are first reordered, most
+    constraining first, and L refactorised in that order (:func:`genz_cholesky`):
+    the estimate is unbiased in any order, but its log is biased low by about half
+    the weights' relative variance over N, which the order decides. The points
+    and the ordering rule are fixed, so the result is a deterministic function of
+    L (as a slice sampler needs). Its accuracy against lengthscale is in
+    ``benchmarks/results/fitbo_likelihoods.md``.
 
     Args:
         L: A ``batch x n x n`` lower Cholesky factor.
@@ -85,6 +121,7 @@ def log_orthant_probability(L: torch.Tensor, num_points: int = 256) -> torch.Ten
     n = L.shape[-1]
     batch = L.shape[:-2]
     Ln = L.detach().to(torch.float64).reshape(-1, n, n).numpy()
+    _, Ln = genz_cholesky(Ln @ np.swapaxes(Ln, -1, -2))
     w1 = np.ascontiguousarray(1.0 - _orthant_points(n, num_points).numpy().T)  # n x N
     # numpy / scipy rather than torch: the loop is sequential over the n dimensions and its arrays are small,
     # so the time goes to per-operation overhead, which numpy's is the smaller of.
