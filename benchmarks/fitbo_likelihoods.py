@@ -6,8 +6,9 @@
    equally spaced points in [0, 1] (+ 1e-3 on the diagonal), by
    :func:`~torchrl_fpo.bo.fitbo.log_orthant_probability` with 256 points (the
    likelihood's setting), against a reference: Monte Carlo with 10⁶ draws
-   (n ≤ 30) or the same estimator with 65,536 points (n = 100), from the short
-   lengthscales FITBO's sampler visits (0.02–0.05) to long ones.
+   (n ≤ 30, where at least 1,000 fall inside) or the same estimator with 65,536
+   points (n = 100, and where Monte Carlo has too few), from short lengthscales to
+   long ones.
 2. On 8 standardised observations of sin(6x) + x/2 (x uniform on [0, 1], seed 0)
    and across lengthscales (σ² = 1, σ_n² = 1e-3, ξ = 0.5), the log-likelihood of
    the model with g of either sign (the sum over the 2⁸ sign patterns, brute
@@ -56,12 +57,15 @@ def orthant_accuracy(seed: int) -> list[dict]:
             K = _gram(n, ls)
             L = torch.linalg.cholesky(K)
             est = log_orthant_probability(L).item()
+            hits = None
             if n <= 30:
                 draws = torch.distributions.MultivariateNormal(torch.zeros(n, dtype=torch.float64), K).sample((10**6,))
-                p = (draws > 0).all(-1).double().mean().item()
-                ref, how = (math.log(p) if p > 0 else -math.inf), "Monte Carlo, 10⁶ draws"
+                hits = int((draws > 0).all(-1).sum())
+            if hits is not None and hits >= 1000:  # a relative error of at most ~3 %: 0.03 nats
+                ref, how = math.log(hits / 10**6), f"Monte Carlo, 10⁶ draws ({hits} inside)"
             else:
-                ref, how = log_orthant_probability(L, num_points=65536).item(), "GHK, 65,536 points"
+                ref = log_orthant_probability(L, num_points=65536).item()
+                how = "GHK, 65,536 points" + (f" (Monte Carlo: {hits} of 10⁶ inside, too few)" if hits is not None else "")
             rows.append({"n": n, "lengthscale": ls, "estimate": est, "reference": ref, "reference_kind": how})
     return rows
 
