@@ -235,7 +235,7 @@ def test_orthant_probability_is_the_ghk_estimator_in_genz_order_computed_in_torc
 
 def test_the_orthant_estimate_is_accurate_at_the_short_lengthscales_the_sampler_visits():
     """At n = 100 on a squared-exponential kernel over [0, 1]: within 0.2 nats of Monte Carlo (2·10⁶ draws) where
-    the probability is large enough for it, and of the same estimator at 65,536 points elsewhere. In natural
+    the probability is large enough for it, and of the same estimator at 16,384 points elsewhere. In natural
     order 256 points were several nats low at lengthscales 0.03–0.08."""
     xs = torch.linspace(0, 1, 100, dtype=torch.float64)
     for ls, reference in ((0.02, "ghk"), (0.03, "ghk"), (0.05, "ghk"), (0.1, "mc"), (0.3, "mc")):
@@ -248,7 +248,7 @@ def test_the_orthant_estimate_is_accurate_at_the_short_lengthscales_the_sampler_
                        for _ in range(4))
             ref = math.log(hits / 2_000_000)
         else:
-            ref = log_orthant_probability(L, num_points=65536).item()
+            ref = log_orthant_probability(L, num_points=16384).item()  # reordered GHK: converged well before
         assert abs(est - ref) <= 0.2, (ls, est, ref)
 
 
