@@ -54,11 +54,11 @@ def _gaussian_log_density(L: torch.Tensor, r: torch.Tensor, failed: torch.Tensor
 _SOBOL: dict[tuple[int, int], torch.Tensor] = {}
 
 
-def _orthant_points(n: int, num_points: int) -> torch.Tensor:
-    """``num_points x n`` scrambled Sobol points in (0, 1), fixed per (n, num_points) (a deterministic rule)."""
-    key = (n, num_points)
+def _orthant_points(n: int, num_points: int, seed: int = 0) -> torch.Tensor:
+    """``num_points x n`` scrambled Sobol points in (0, 1), fixed per (n, num_points, seed) (a deterministic rule)."""
+    key = (n, num_points, seed)
     if key not in _SOBOL:
-        pts = torch.quasirandom.SobolEngine(n, scramble=True, seed=0).draw(num_points, dtype=torch.float64)
+        pts = torch.quasirandom.SobolEngine(n, scramble=True, seed=seed).draw(num_points, dtype=torch.float64)
         _SOBOL[key] = pts.clamp(1e-12, 1 - 1e-12)
     return _SOBOL[key]
 
@@ -95,7 +95,11 @@ def genz_cholesky(S: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return order, np.take_along_axis(C, order[:, :, None], 1)  # rows in the chosen order: lower triangular
 
 
-def log_orthant_probability(L: torch.Tensor, num_points: int = 256) -> torch.Tensor:
+ORTHANT_ORDERS = ("genz", "natural")
+
+
+def log_orthant_probability(L: torch.Tensor, num_points: int = 1024, order: str = "genz", seed: int = 0
+                            ) -> torch.Tensor:
     """log P(g > 0) for g ~ N(0, L·Lᵀ), by the GHK (Geweke–Hajivassiliou–Keane) estimator on fixed QMC points,
     the variables taken in Genz's order.
 
@@ -114,15 +118,23 @@ def log_orthant_probability(L: torch.Tensor, num_points: int = 256) -> torch.Ten
     Args:
         L: A ``batch x n x n`` lower Cholesky factor.
         num_points: N, the QMC points.
+        order: ``"genz"`` (the default) or ``"natural"``, the variables in L's own order (the estimator before
+            the reordering; kept to measure what the reordering changes).
+        seed: The Sobol sequence's scrambling (another seed: another draw of the estimator's error).
 
     Returns:
         A ``batch`` tensor.
     """
+    if order not in ORTHANT_ORDERS:
+        raise ValueError(f"order must be one of {ORTHANT_ORDERS}, got {order!r}")
+    if isinstance(num_points, bool) or not isinstance(num_points, int) or num_points < 1:
+        raise ValueError(f"num_points must be a positive int, got {num_points!r}")
     n = L.shape[-1]
     batch = L.shape[:-2]
     Ln = L.detach().to(torch.float64).reshape(-1, n, n).numpy()
-    _, Ln = genz_cholesky(Ln @ np.swapaxes(Ln, -1, -2))
-    w1 = np.ascontiguousarray(1.0 - _orthant_points(n, num_points).numpy().T)  # n x N
+    if order == "genz":
+        _, Ln = genz_cholesky(Ln @ np.swapaxes(Ln, -1, -2))
+    w1 = np.ascontiguousarray(1.0 - _orthant_points(n, num_points, seed).numpy().T)  # n x N
     # numpy / scipy rather than torch: the loop is sequential over the n dimensions and its arrays are small,
     # so the time goes to per-operation overhead, which numpy's is the smaller of.
     u = np.zeros((Ln.shape[0], n, num_points))  # u[b, j, k]: the k-th point's j-th draw
