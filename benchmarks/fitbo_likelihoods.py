@@ -4,8 +4,8 @@
 
 1. ``log P(g > 0)`` for g ~ N(0, K), K a squared-exponential Gram matrix on n
    equally spaced points in [0, 1] (+ 1e-3 on the diagonal), by
-   :func:`~torchrl_fpo.bo.fitbo.log_orthant_probability` with 256 points (the
-   likelihood's setting), against a reference: Monte Carlo with 10⁶ draws
+   :func:`~torchrl_fpo.bo.fitbo.log_orthant_probability` at its default (the
+   likelihood's setting: Genz's order on 1,024 points), against a reference: Monte Carlo with 10⁶ draws
    (n ≤ 30, where at least 1,000 fall inside) or the same estimator with 65,536
    points (n = 100, and where Monte Carlo has too few), from short lengthscales to
    long ones.
@@ -22,6 +22,7 @@ Writes ``<out>.md`` and ``<out>.json`` (default ``benchmarks/results/fitbo_likel
 from __future__ import annotations
 
 import argparse
+import inspect
 import json
 import math
 import shlex
@@ -41,6 +42,7 @@ from torchrl_fpo.bo.fitbo import (  # noqa: E402
 )
 from torchrl_fpo.checkpoint import provenance  # noqa: E402
 
+ORTHANT_POINTS = inspect.signature(log_orthant_probability).parameters["num_points"].default
 LENGTHSCALES = (0.01, 0.02, 0.03, 0.05, 0.1, 0.3, 1.0, 3.0)
 
 
@@ -121,7 +123,7 @@ def main(argv=None):
     md = ["# FITBO likelihoods", "", f"Command: `{cmd}`", "",
           f"Commit {prov['git_commit']} (uncommitted changes: {prov['git_dirty']}), torch {prov['versions']['torch']}, "
           f"Python {prov['python']}, one torch thread.", "",
-          "## log P(g > 0): the estimator (256 points) against a reference", "",
+          f"## log P(g > 0): the estimator ({ORTHANT_POINTS:,} points) against a reference", "",
           "| n | lengthscale | estimate | reference | difference | reference by |", "|---|---|---|---|---|---|"]
     md += [f"| {r['n']} | {r['lengthscale']} | {r['estimate']:.3f} | {r['reference']:.3f} | "
            f"{r['estimate'] - r['reference']:+.3f} | {r['reference_kind']} |" for r in acc]

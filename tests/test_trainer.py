@@ -382,3 +382,68 @@ def test_the_time_feature_reaches_only_the_critic():
     assert all(torch.equal(a, actions[0]) for a in actions)  # the policy's does not
     with pytest.raises(ValueError, match="StepCounter"):  # an env that does not count its steps
         make_critic(env, in_keys=["observation"], time_horizon=60, time_key="no_such_key")
+
+
+class _ThinOptimizer(torch.nn.Module):
+    """A user's own policy optimiser, not a TRPOLoss: TorchRL's GAE on the critic, one plain gradient step."""
+
+    metrics_columns = ("surrogate", "grad_norm")
+
+    def __init__(self, actor, critic):
+        super().__init__()
+        from torchrl.objectives.value import GAE
+
+        self.actor_network, self.critic_network = actor, critic
+        self.gae = GAE(gamma=0.99, lmbda=0.95, value_network=critic)
+        self.opt = torch.optim.SGD(actor.parameters(), lr=1e-3)
+
+    def compute_advantage(self, td):
+        with torch.no_grad():
+            self.gae(td)
+        return td
+
+    def policy_advantage(self, td):
+        return td.get("advantage")
+
+    def action_log_prob(self, td):
+        dist = self.actor_network.get_dist(td.select(*self.actor_network.in_keys).copy())
+        return dist.log_prob(td.get("action"))
+
+    def update_policy(self, td, generator=None):
+        surr = (self.action_log_prob(td).reshape(-1) * self.policy_advantage(td).reshape(-1)).mean()
+        self.opt.zero_grad()
+        (-surr).backward()
+        norm = torch.nn.utils.clip_grad_norm_(self.actor_network.parameters(), 1e9)
+        self.opt.step()
+        return {"surrogate": float(surr.detach()), "grad_norm": float(norm)}
+
+    def fit_critic(self, td, generator=None):
+        return {"loss_critic": 0.0}
+
+
+def test_the_loop_takes_any_policy_optimiser_and_writes_its_columns():
+    env, var, actor, critic, ev = _parts(rows=2, horizon=20)
+    opt = _ThinOptimizer(actor, critic)
+    before = flatten([p.detach() for p in actor.parameters()]).clone()
+    trainer = FPOTrainer(env=env, actor=actor, loss=opt, schedule=RandomSchedule(var), evaluator=ev, iterations=2,
+                         batch_size=80, horizon=20, progress=False)
+    rows = trainer.train()
+    trainer.shutdown()
+    assert [c for c in rows[0] if c in ("surrogate", "grad_norm", "kl", "step_fraction")] == ["surrogate", "grad_norm"]
+    assert all(r["grad_norm"] > 0 for r in rows)
+    assert not torch.equal(before, flatten([p.detach() for p in actor.parameters()]))
+
+
+def test_the_loop_names_what_a_policy_optimiser_lacks():
+    env, var, actor, critic, ev = _parts(rows=2, horizon=20)
+    kw = dict(env=env, schedule=RandomSchedule(var), evaluator=ev, iterations=1, batch_size=40, horizon=20,
+              progress=False)
+    with pytest.raises(ValueError, match=r"loss must be a policy optimiser .*lacks compute_advantage, "
+                                         r"policy_advantage, action_log_prob, update_policy, fit_critic"):
+        FPOTrainer(actor=actor, loss=torch.nn.Linear(2, 2), **kw)
+    bad = _ThinOptimizer(actor, critic)
+    bad.metrics_columns = ["surrogate"]
+    with pytest.raises(ValueError, match="metrics_columns must be a tuple"):
+        FPOTrainer(actor=actor, loss=bad, **kw)
+    with pytest.raises(ValueError, match="loss must optimise actor"):
+        FPOTrainer(actor=make_actor(env), loss=TRPOLoss(actor, critic), **kw)

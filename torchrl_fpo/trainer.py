@@ -8,7 +8,7 @@
         processor.after_collect(sampler, context_{n-1})
         advantages (GAE) on the whole batch
         policy batch = processor.process(batch, context_{n-1})   # reweight / filter (Enum, EPOpt, OFFER)
-        π_n     = TRPO step on the policy batch; critic fitted on the whole batch
+        π_n     = the policy update (TRPO, PPO, ...) on the policy batch; critic fitted on the whole batch
         observation normalisers (if any) updated with the batch's observations
         J(π_n)  = ExpectedReturn(π_n)          → context_n   (every `eval_every` iterations and the last)
         schedule.observe(ψ_{n-1}, context_{n-1}, J(π_n))         (after each estimate)
@@ -33,9 +33,8 @@ from torchrl_fpo.collectors import EpisodeBatchCollector, whole_episode_mask
 
 from torchrl_fpo.evaluation import ExpectedReturn, ExpectedReturnResult
 from torchrl_fpo.normalization import normalizers_of
-from torchrl_fpo.objectives import TRPOLoss
 from torchrl_fpo.processors import BatchProcessor
-from torchrl_fpo.protocols import SupportsClose, supports
+from torchrl_fpo.protocols import PolicyOptimizer, SupportsClose, check_policy_optimizer, supports
 from torchrl_fpo.schedules import PsiSchedule, ScheduleContext
 from torchrl_fpo.transforms import SampleEnvVariable
 
@@ -51,11 +50,13 @@ class FPOTrainer:
         env: The training env, a ``TransformedEnv`` whose transform is (or contains)
             a :class:`SampleEnvVariable`.
         actor: The policy the loss optimises.
-        loss: A :class:`TRPOLoss` built on ``actor``.
+        loss: The policy optimiser built on ``actor``: a :class:`~torchrl_fpo.objectives.TRPOLoss`,
+            :class:`~torchrl_fpo.objectives.PPOLoss` or anything with the members of
+            :class:`~torchrl_fpo.protocols.PolicyOptimizer`.
         schedule: The ψ strategy.
         evaluator: The :class:`ExpectedReturn` used after every update.
         iterations: N.
-        batch_size: Steps per TRPO batch (whole episodes).
+        batch_size: Steps per training batch (whole episodes).
         horizon: The env's episode length limit.
         processor: Optional :class:`BatchProcessor`. A schedule that is itself a
             ``BatchProcessor`` (OFFER) serves as the processor when none is given.
@@ -74,7 +75,7 @@ class FPOTrainer:
         *,
         env: TransformedEnv,
         actor,
-        loss: TRPOLoss,
+        loss: PolicyOptimizer,
         schedule: PsiSchedule,
         evaluator: ExpectedReturn,
         iterations: int,
@@ -88,8 +89,9 @@ class FPOTrainer:
         eval_every: int = 1,
         label: str = "FPO",
     ):
-        if not isinstance(loss, TRPOLoss):
-            raise ValueError(f"loss must be a TRPOLoss, got {type(loss).__name__}")
+        check_policy_optimizer(loss, "loss")
+        if loss.actor_network is not actor:
+            raise ValueError("loss must optimise actor (loss.actor_network is another module)")
         if not isinstance(schedule, PsiSchedule):
             raise ValueError(f"schedule must be a PsiSchedule, got {type(schedule).__name__}")
         if not callable(evaluator):
@@ -161,7 +163,7 @@ class FPOTrainer:
         self._node_keys = list(ev.per_node())
 
     def step(self) -> dict:
-        """One iteration of the loop: ψ, a batch, the TRPO step, J (when due), the schedule's observation.
+        """One iteration of the loop: ψ, a batch, the policy update, J (when due), the schedule's observation.
 
         Returns:
             The iteration's metrics row (also appended to :attr:`history` and logged).
@@ -182,7 +184,7 @@ class FPOTrainer:
         t_collect = time.perf_counter()
         self.loss.compute_advantage(batch)
         policy_batch = self.processor.process(batch, ctx)
-        step = self.loss.actor_step(policy_batch)
+        step = self.loss.update_policy(policy_batch, generator=self.critic_generator)
         critic = self.loss.fit_critic(batch, generator=self.critic_generator)
         for norm in self.normalizers:  # the next batch and the J-rollouts below see the new statistics
             norm.update(batch.get(norm.in_key))
@@ -210,9 +212,7 @@ class FPOTrainer:
             "J_error": ev.error if evaluated else math.nan,
             **nodes,
             **{name: float(v) for name, v in zip(self.variable.psi_names, psi)},
-            "kl": float(step["kl"]),
-            "step_fraction": float(step["step_fraction"]),
-            "improvement": float(step["improvement"]),
+            **{c: float(step[c]) for c in self.loss.metrics_columns},
             "batch_steps": batch.shape[0],
             "batch_episodes": episodes,
             "batch_return": float(batch.get(("next", "reward")).sum()) / max(episodes, 1),
@@ -245,7 +245,9 @@ class FPOTrainer:
             while self.iteration < self.iterations:
                 row = self.step()
                 bar.update(1)
-                bar.set_postfix(J=f"{self.context.evaluation.value:.1f}", kl=f"{row['kl']:.4f}")  # the last estimate
+                # the last estimate, and the optimiser's first column (TRPO's and PPO's: the KL of the update)
+                first = self.loss.metrics_columns[:1]
+                bar.set_postfix(J=f"{self.context.evaluation.value:.1f}", **{c: f"{row[c]:.4f}" for c in first})
         finally:
             bar.close()
         return self.history

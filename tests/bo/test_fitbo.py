@@ -161,12 +161,12 @@ def test_orthant_probability_limits_and_monte_carlo():
     assert torch.equal(log_orthant_probability(L), log_orthant_probability(L.clone()))
 
 
-def _ghk_in_torch(L, num_points=256):
+def _ghk_in_torch(L, num_points=1024, seed=0):
     """The GHK estimator written out in torch, loop over dimensions as the estimator's docstring states it."""
     from torchrl_fpo.bo.fitbo.likelihoods import _orthant_points
 
     n = L.shape[-1]
-    w = _orthant_points(n, num_points)
+    w = _orthant_points(n, num_points, seed)
     u = torch.zeros(*L.shape[:-2], num_points, n, dtype=L.dtype)
     log_p = torch.zeros(*L.shape[:-2], num_points, dtype=L.dtype)
     for i in range(n):
@@ -225,12 +225,28 @@ def test_orthant_probability_is_the_ghk_estimator_in_genz_order_computed_in_torc
     est = log_orthant_probability(L)
     assert est.shape == (3, 2) and est.dtype == torch.float64
     assert torch.allclose(est, _ghk_in_torch(Lp).unsqueeze(1).expand(3, 2), rtol=0, atol=1e-8)
+    # the natural order is GHK on L itself; another seed scrambles other points
+    assert torch.allclose(log_orthant_probability(L[:, 0], num_points=256, order="natural"),
+                          _ghk_in_torch(torch.linalg.cholesky(K), num_points=256), rtol=0, atol=1e-8)
+    assert torch.allclose(log_orthant_probability(L[:, 0], num_points=256, seed=3),
+                          _ghk_in_torch(Lp, num_points=256, seed=3), rtol=0, atol=1e-8)
+    if n > 1:
+        assert not torch.equal(log_orthant_probability(L[:, 0], num_points=256, seed=3),
+                               log_orthant_probability(L[:, 0], num_points=256))
     # a strongly negative correlation puts later dimensions deep in the tail; still finite and equal
     S = torch.tensor([[1.0, -0.999], [-0.999, 1.0]], dtype=torch.float64)
     _, Ls = genz_cholesky(S.unsqueeze(0).numpy())
     assert torch.isfinite(log_orthant_probability(torch.linalg.cholesky(S).unsqueeze(0))).all()
     assert torch.allclose(log_orthant_probability(torch.linalg.cholesky(S).unsqueeze(0)),
                           _ghk_in_torch(torch.from_numpy(Ls)), rtol=0, atol=1e-10)
+
+
+@pytest.mark.parametrize("kwargs, message", [({"order": "random"}, "order must be one of"),
+                                             ({"num_points": 0}, "num_points must be a positive int"),
+                                             ({"num_points": 10.0}, "num_points must be a positive int")])
+def test_the_orthant_estimator_names_a_bad_option(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        log_orthant_probability(torch.eye(3, dtype=torch.float64).unsqueeze(0), **kwargs)
 
 
 def test_the_orthant_estimate_is_accurate_at_the_short_lengthscales_the_sampler_visits():

@@ -137,14 +137,11 @@ class OFFER(PsiSchedule, BatchProcessor):
         """‖g_τ‖² per episode, g_τ = ∇ Σ_{t∈τ} log π(a_t|s_t) Â_t (Â normalised as the TRPO step does)."""
         loss, actor = self._loss, self._actor
         params = [p for p in actor.parameters() if p.requires_grad]
-        adv = loss._advantage(batch).detach().reshape(-1)
-        action = batch.get(loss.tensor_keys.action)
-        obs = batch.select(*actor.in_keys)
+        adv = loss.policy_advantage(batch).detach().reshape(-1)
         bounds = torch.cumsum(torch.bincount(episode), 0).tolist()
         out, start = [], 0
         for end in bounds:
-            dist = actor.get_dist(obs[start:end].copy())
-            lp = loss._log_prob(dist, action[start:end])
+            lp = loss.action_log_prob(batch[start:end])
             g = torch.autograd.grad((lp.reshape(-1) * adv[start:end]).sum(), params, allow_unused=True)
             out.append(sum(float((x**2).sum()) for x in g if x is not None))
             start = end

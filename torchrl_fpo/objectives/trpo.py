@@ -103,6 +103,8 @@ class TRPOLoss(LossModule):
 
     default_keys = _AcceptedKeys
     default_value_estimator = ValueEstimators.GAE
+    #: what :meth:`update_policy` returns, the columns ``metrics.csv`` writes after ψ
+    metrics_columns = ("kl", "step_fraction", "improvement")
 
     def __init__(
         self,
@@ -252,7 +254,9 @@ class TRPOLoss(LossModule):
         new = actor.get_dist(tensordict.select(*actor.in_keys).copy())
         return old, new
 
-    def _advantage(self, tensordict: TensorDictBase) -> torch.Tensor:
+    def policy_advantage(self, tensordict: TensorDictBase) -> torch.Tensor:
+        """The batch's advantages as the policy step weighs them: centred and scaled per batch if
+        ``normalize_advantage``."""
         adv = tensordict.get(self.tensor_keys.advantage, None)
         if adv is None:
             raise KeyError(
@@ -261,6 +265,12 @@ class TRPOLoss(LossModule):
         if self.normalize_advantage and adv.numel() > 1:
             adv = (adv - adv.mean()) / (adv.std() + 1e-8)
         return adv
+
+    def action_log_prob(self, tensordict: TensorDictBase) -> torch.Tensor:
+        """log π(a|s) of the batch's actions under the current policy (differentiable), summed over action
+        dimensions."""
+        dist = self.actor_network.get_dist(tensordict.select(*self.actor_network.in_keys).copy())
+        return self._log_prob(dist, tensordict.get(self.tensor_keys.action))
 
     @staticmethod
     def _log_prob(dist: D.Distribution, action: torch.Tensor) -> torch.Tensor:
@@ -294,7 +304,7 @@ class TRPOLoss(LossModule):
             (MSE on standardised targets), ``kl`` (mean KL(π_old ‖ π)) and ``entropy``.
         """
         old, new = self._dists(tensordict)
-        adv = self._advantage(tensordict)
+        adv = self.policy_advantage(tensordict)
         surr = self._surrogate_terms(tensordict, adv, old, new)
         kl = self._kl(old, new).mean()
         out = TensorDict({"loss_objective": -surr, "kl": kl.detach()}, batch_size=[])
@@ -306,6 +316,12 @@ class TRPOLoss(LossModule):
         if target is not None:
             out.set("loss_critic", self._critic_loss(tensordict, target))
         return out
+
+    def update_policy(self, tensordict: TensorDictBase, generator: torch.Generator | None = None) -> dict[str, float]:
+        """:meth:`actor_step` (which draws nothing at random: ``generator`` is unused), its
+        :attr:`metrics_columns` as floats."""
+        step = self.actor_step(tensordict)
+        return {c: float(step[c]) for c in self.metrics_columns}
 
     def actor_step(self, tensordict: TensorDictBase) -> TensorDict:
         """One natural-gradient step with backtracking line search, in place.
@@ -321,7 +337,7 @@ class TRPOLoss(LossModule):
         td = tensordict.select(*self.actor_network.in_keys, *self.actor_network.dist_params_keys,
                                self.tensor_keys.action, self.tensor_keys.advantage,
                                *([self.tensor_keys.weight] if self.tensor_keys.weight in tensordict.keys(True) else [])).detach()
-        adv = self._advantage(td).detach()
+        adv = self.policy_advantage(td).detach()
         old_dist = self.actor_network.build_dist_from_params(td.select(*self.actor_network.dist_params_keys))
         obs_td = td.select(*self.actor_network.in_keys)
 
