@@ -28,7 +28,7 @@ import torch
 import yaml
 from hydra.core.hydra_config import HydraConfig
 from hydra.types import RunMode
-from hydra.utils import instantiate
+from hydra.utils import get_class, instantiate
 from omegaconf import DictConfig, OmegaConf
 from torchrl.envs import StepCounter
 from torchrl.record.loggers import CSVLogger, get_logger
@@ -43,8 +43,8 @@ from torchrl_fpo.checkpoint import (  # noqa: E402
 from torchrl_fpo.envs import make_base_env, make_env  # noqa: E402
 from torchrl_fpo.envs.registry import import_task_modules  # noqa: E402
 from torchrl_fpo.evaluation import ExpectedReturn  # noqa: E402
-from torchrl_fpo.models import count_parameters, make_actor, make_critic, make_obs_norm  # noqa: E402
-from torchrl_fpo.objectives import TRPOLoss  # noqa: E402
+from torchrl_fpo.models import count_parameters, make_models  # noqa: E402
+from torchrl_fpo.protocols import check_policy_optimizer, missing_optimizer_methods  # noqa: E402
 from torchrl_fpo.trainer import FPOTrainer  # noqa: E402
 
 
@@ -105,10 +105,35 @@ RESUME_NEUTRAL_KEYS = {"progress", "threads", "output_dir", "resume", "checkpoin
                        # refit_every, which are compared themselves (a baseline's run does not depend on them)
                        "env.ucb_refit_every", "env.bo_psi_search"}
 LOGGERS = ("csv", "tensorboard", "wandb")
-# TRPO settings read by build() itself; the rest of the `trpo` group goes to TRPOLoss.
-TRPO_BUILD_KEYS = ("init_log_std", "obs_norm", "obs_norm_clip", "critic_time")
+# ALOQ trains without a policy optimiser; the default one (TRPO's, unused) is the only one it accepts
+ALOQ_IGNORED_OPTIMIZER = "torchrl_fpo.objectives.TRPOLoss"
 RUN_FILES = ("config.yaml", "metrics.csv", "summary.json", "final_policy.pt", BO_DATA_FILE, "checkpoints", "logs",
              "resume_log.jsonl", POLICIES_DIR)
+
+
+def make_optimizer(options: dict, actor, critic):
+    """The policy optimiser of the ``optimizer`` config group: ``_target_`` (e.g. ``torchrl_fpo.objectives.TRPOLoss``)
+    built on the actor and critic with the group's other options; errors name the option (``optimizer.<key>``)."""
+    options = dict(options)
+    target = options.pop("_target_", None)
+    if not isinstance(target, str) or not target:
+        raise ValueError(f"optimizer._target_ must name a policy optimiser class (e.g. torchrl_fpo.objectives.TRPOLoss), "
+                         f"got {target!r}")
+    try:
+        cls = get_class(target)
+    except Exception as err:
+        raise ValueError(f"optimizer._target_: cannot import {target!r} ({err})") from None
+    missing = missing_optimizer_methods(cls) if isinstance(cls, type) else ["(not a class)"]
+    if missing:
+        raise ValueError(f"optimizer._target_: {target} must be a policy optimiser (torchrl_fpo.protocols."
+                         f"PolicyOptimizer: TRPOLoss, PPOLoss or your own); it lacks {', '.join(missing)}")
+    try:
+        loss = cls(actor, critic, **options)
+    except (TypeError, ValueError) as err:  # name the recipe's option: optimizer.<key>
+        key = next((k for k in options if str(err).startswith(k + " ")), None)
+        raise ValueError(f"optimizer.{err}" if key else f"optimizer ({target}): {err}") from None
+    check_policy_optimizer(loss, "optimizer")
+    return loss
 
 
 def make_logger(cfg: DictConfig, run_dir: Path):
@@ -209,24 +234,20 @@ def build(cfg: DictConfig, on_iteration=None) -> Built:
     # 1. The training env: `num_envs` rows, θ ~ q_ψ drawn by SampleEnvVariable at every reset.
     env, variable = make_env(cfg.env.name, int(cfg.num_envs), seed=seed, **env_opts)
 
-    # 2. Policy (never sees θ) and critic (sees θ; with trpo.critic_time also the time left, from a
-    #    StepCounter), sharing the observation normaliser if trpo.obs_norm; and the TRPO loss.
-    trpo = OmegaConf.to_container(cfg.trpo, resolve=True)
+    # 2. Policy (never sees θ) and critic (sees θ; with model.critic_time also the time left, from a
+    #    StepCounter), sharing the observation normaliser if model.obs_norm; and the policy optimiser.
+    model = OmegaConf.to_container(cfg.model, resolve=True)
     horizon = int(cfg.env.horizon)
-    if not isinstance(trpo["critic_time"], bool):
-        raise ValueError(f"trpo.critic_time must be a bool, got {trpo['critic_time']!r}")
-    if trpo["critic_time"] and "step_count" not in env.observation_spec.keys():
+    if model.get("critic_time") is True and "step_count" not in env.observation_spec.keys():
         env.append_transform(StepCounter())  # the built-in tasks count steps themselves
-    obs_norm = make_obs_norm(env, trpo["obs_norm"], trpo["obs_norm_clip"])
-    actor = make_actor(env, **cfg.env.policy, init_log_std=trpo["init_log_std"], obs_norm=obs_norm)
-    critic = make_critic(env, **cfg.env.critic, obs_norm=obs_norm,
-                         time_horizon=horizon if trpo["critic_time"] else None)
-    loss_options = {k: v for k, v in trpo.items() if k not in TRPO_BUILD_KEYS}
-    try:
-        loss = TRPOLoss(actor, critic, **loss_options)
-    except (TypeError, ValueError) as err:  # name the recipe's option: trpo.<key>
-        key = next((k for k in loss_options if str(err).startswith(k + " ")), None)
-        raise ValueError(f"trpo.{err}" if key else f"trpo: {err}") from None
+    actor, critic = make_models(env, model, OmegaConf.to_container(cfg.env.policy, resolve=True),
+                                OmegaConf.to_container(cfg.env.critic, resolve=True), horizon)
+    optimizer = OmegaConf.to_container(cfg.optimizer, resolve=True)
+    if cfg.method.get("loop") == "aloq" and optimizer.get("_target_") != ALOQ_IGNORED_OPTIMIZER:
+        raise ValueError(f"method={cfg.method.name} (ALOQ) has no policy optimiser: it searches the policy's "
+                         f"parameters by Bayesian optimisation itself, so optimizer._target_="
+                         f"{optimizer.get('_target_')!r} does not apply (leave optimizer at trpo or trpo_rllab)")
+    loss = make_optimizer(optimizer, actor, critic)
 
     # 3. J estimation with fresh rollouts under p(θ), on its own envs and seeds (env.eval_options override).
     overrides = cfg.env.get("eval_options")
@@ -451,5 +472,17 @@ def main(cfg: DictConfig) -> None:
     run(cfg, run_dir)
 
 
+def refuse_renamed_groups(argv: list[str]) -> None:
+    """Exits naming the replacement of a ``trpo`` override (the group split into ``optimizer`` and ``model``)."""
+    for arg in argv:
+        key = arg.lstrip("+~").split("=", 1)[0]
+        if key == "trpo" or key.startswith("trpo."):
+            sys.exit(f"{arg}: the trpo config group is now two: optimizer (trpo, trpo_rllab or ppo; its options as "
+                     "optimizer.<key>, e.g. optimizer.max_kl) and model (default or rllab; init_log_std, obs_norm, "
+                     "obs_norm_clip, critic_time as model.<key>). trpo=default is optimizer=trpo model=default, "
+                     "trpo=rllab is optimizer=trpo_rllab model=rllab")
+
+
 if __name__ == "__main__":
+    refuse_renamed_groups(sys.argv[1:])
     main()

@@ -274,7 +274,7 @@ def test_fpo_trains_on_a_product_theta(theta_return_env):
     env = TransformedEnv(theta_return_env(4, f, theta_dim=2, episode_len=3), SampleEnvVariable(var, seed=0))
     actor = make_actor(env, hidden=(8,))
     critic = make_critic(env, hidden=(8,))
-    assert critic.module.mlp[0].in_features == 1 + 2
+    assert critic.module.net.mlp[0].in_features == 1 + 2
     ev = ExpectedReturn(lambda b: theta_return_env(b, f, theta_dim=2, episode_len=3), var, max_steps=3,
                         rollouts_per_node=1)
     trainer = FPOTrainer(env=env, actor=actor, loss=TRPOLoss(actor, critic), evaluator=ev, iterations=3, batch_size=24,

@@ -41,3 +41,25 @@ def test_add_your_own_method_runs_as_written():
     schedule = scope["LowCliffEveryOther"](BetaVariable((2.0, 1.0)))
     assert schedule.propose(ScheduleContext(0, 10)).tolist() == [2.0, 1.0]
     assert torch.equal(schedule.propose(ScheduleContext(1, 10)), torch.tensor([0.5, 3.0], dtype=torch.float64))
+
+
+def test_add_your_own_policy_optimiser_runs_as_written():
+    from torchrl.envs import TransformedEnv
+
+    from torchrl_fpo.envs import CliffWalkerEnv, make_env
+    from torchrl_fpo.evaluation import ExpectedReturn
+    from torchrl_fpo.models import make_actor, make_critic
+    from torchrl_fpo.schedules import RandomSchedule
+    from torchrl_fpo.trainer import FPOTrainer
+
+    scope: dict = {}
+    exec(compile(_block_after("## Add your own policy optimiser"), "README.md", "exec"), scope)  # noqa: S102
+    env, var = make_env("cliff_walker", 2, seed=0, horizon=20)
+    actor, critic = make_actor(env), make_critic(env)
+    ev = ExpectedReturn(lambda b: CliffWalkerEnv(b, horizon=20, seed=1), var, max_steps=20, max_nodes=15)
+    trainer = FPOTrainer(env=env, actor=actor, loss=scope["VanillaPG"](actor, critic, gamma=0.99),
+                         schedule=RandomSchedule(var), evaluator=ev, iterations=2, batch_size=80, horizon=20,
+                         progress=False)
+    rows = trainer.train()
+    trainer.shutdown()
+    assert all("surrogate" in r and "step_fraction" not in r for r in rows)

@@ -349,18 +349,26 @@ def unflatten_config(flat: Mapping[str, Any]) -> dict[str, Any]:
 
 
 # The run config's layout changes, oldest first: a run folder written before a change reads as the
-# new layout. CONFIG_MOVES maps an old dotted prefix to its new place; CONFIG_ADDED maps an option
-# added later to the value that reproduces a run written without it.
+# new layout. CONFIG_MOVES maps an old dotted prefix to its new place, applied one after another (so a key
+# moved twice ends at its last place); CONFIG_ADDED maps an option added later to the value that reproduces a
+# run written without it.
 CONFIG_MOVES = {
     "env.trpo": "trpo",                             # TRPO's settings became the `trpo` config group
     "env.policy.init_log_std": "trpo.init_log_std",
+    # the `trpo` group split into the policy optimiser's options and the model's construction
+    "trpo.init_log_std": "model.init_log_std",
+    "trpo.obs_norm": "model.obs_norm",
+    "trpo.obs_norm_clip": "model.obs_norm_clip",
+    "trpo.critic_time": "model.critic_time",
+    "trpo": "optimizer",
 }
 CONFIG_ADDED = {
     "imports": [],
-    "trpo.bootstrap_truncated": True,               # the behaviour before the option existed
-    "trpo.obs_norm": False,
-    "trpo.obs_norm_clip": 10.0,
-    "trpo.critic_time": False,
+    "optimizer._target_": "torchrl_fpo.objectives.TRPOLoss",  # every run before the optimizer group was TRPO's
+    "optimizer.bootstrap_truncated": True,          # the behaviour before the option existed
+    "model.obs_norm": False,
+    "model.obs_norm_clip": 10.0,
+    "model.critic_time": False,
     "logger.backend": "csv",
     "policy_every": 0,
 }
@@ -448,14 +456,10 @@ def upgrade_config(config: Mapping[str, Any]) -> dict[str, Any]:
     method under today's name, :func:`upgrade_method_name`).
 
     A config already in today's layout comes back unchanged."""
-    flat = _upgrade_bo_schedule(flatten_config(config))
-    moved: dict[str, Any] = {}
-    for key, v in flat.items():
-        for old, new in CONFIG_MOVES.items():
-            if key == old or key.startswith(old + "."):
-                key = new + key[len(old):]
-                break
-        moved[key] = v
+    moved = _upgrade_bo_schedule(flatten_config(config))
+    for old, new in CONFIG_MOVES.items():
+        moved = {new + key[len(old):] if key == old or key.startswith(old + ".") else key: v
+                 for key, v in moved.items()}
     for key, v in CONFIG_ADDED.items():
         moved.setdefault(key, v)
     if moved.get("method.schedule._target_") == "torchrl_fpo.schedules.BOSchedule":
@@ -673,7 +677,7 @@ def load_policy(run_dir: str | os.PathLike, file: str = "final_policy.pt"):
     from torchrl_fpo.envs import make_env
     from torchrl_fpo.envs.registry import check_registered
     from torchrl_fpo.evaluation import close_env_if_started
-    from torchrl_fpo.models import make_actor, make_obs_norm
+    from torchrl_fpo.models import make_models
 
     run_dir = Path(run_dir)
     for needed in ("config.yaml", file):
@@ -690,9 +694,7 @@ def load_policy(run_dir: str | os.PathLike, file: str = "final_policy.pt"):
         options["row_backend"] = "fork"
     env, _ = make_env(task, 1, **options)
     try:
-        trpo = config["trpo"]
-        actor = make_actor(env, **config["env"]["policy"], init_log_std=trpo["init_log_std"],
-                           obs_norm=make_obs_norm(env, trpo["obs_norm"], trpo["obs_norm_clip"]))
+        actor, _ = make_models(env, config["model"], config["env"]["policy"])
     finally:
         close_env_if_started(env)  # a user's task on a SerialEnv / ParallelEnv has not started: nothing to close
     state = _load_tensors(run_dir / file, "a policy's weights")

@@ -14,8 +14,8 @@ from torchrl.modules import MLP, IndependentNormal, ProbabilisticActor
 
 from torchrl_fpo.normalization import RunningObservationNorm
 
-__all__ = ["ConcatMLP", "GaussianHead", "GaussianSampler", "sampling_policy", "TimeToGo", "make_actor", "make_critic",
-           "make_obs_norm", "count_parameters"]
+__all__ = ["ConcatMLP", "GaussianHead", "GaussianSampler", "ReturnScale", "sampling_policy", "TimeToGo", "make_actor",
+           "make_critic", "make_obs_norm", "make_models", "MODEL_OPTIONS", "count_parameters"]
 
 _ACTIVATIONS = {"tanh": nn.Tanh, "relu": nn.ReLU}
 
@@ -194,7 +194,39 @@ def make_critic(
     if time_horizon is not None:
         transforms[-1] = TimeToGo(time_horizon)
     net = ConcatMLP(in_dim, hidden, activation, transforms if any(t is not None for t in transforms) else None)
-    return TensorDictModule(net, in_keys=in_keys, out_keys=["state_value"])
+    return TensorDictModule(ReturnScale(net), in_keys=in_keys, out_keys=["state_value"])
+
+
+class ReturnScale(nn.Module):
+    """A value network whose output is in return units, ``loc + scale · net(x)``, where ``net`` predicts
+    standardised values (rllab's ``normalize_outputs``).
+
+    ``loc`` and ``scale`` are buffers: the critic fit (:meth:`~torchrl_fpo.objectives.TRPOLoss.fit_critic`)
+    sets them to each batch's target mean and standard deviation and fits ``net`` on the standardised targets
+    (:meth:`standardized`). Anything that reads the critic, TorchRL's ``GAE`` or ``TD(λ)`` included, sees values
+    in return units.
+    """
+
+    def __init__(self, net: nn.Module):
+        super().__init__()
+        if not isinstance(net, nn.Module):
+            raise ValueError(f"net must be a torch.nn.Module, got {type(net).__name__}")
+        self.net = net
+        self.register_buffer("loc", torch.zeros(()))
+        self.register_buffer("scale", torch.ones(()))
+
+    def standardized(self, *xs: torch.Tensor) -> torch.Tensor:
+        """The network's own output: the value in units of the last fit's target scale about its mean."""
+        return self.net(*xs)
+
+    def forward(self, *xs: torch.Tensor) -> torch.Tensor:
+        return self.net(*xs) * self.scale + self.loc
+
+    @torch.no_grad()
+    def rescale(self, target: torch.Tensor) -> None:
+        """Sets ``loc`` / ``scale`` to ``target``'s mean and standard deviation (at least 1e-6; 1 for one value)."""
+        self.loc.copy_(target.mean())
+        self.scale.copy_(target.std().clamp_min(1e-6) if target.numel() > 1 else torch.ones(()))
 
 
 class TimeToGo(nn.Module):
@@ -241,3 +273,46 @@ def make_obs_norm(env: EnvBase, enabled: bool, clip: float = 10.0, obs_key: str 
 def count_parameters(module: nn.Module) -> int:
     """Number of trainable scalars."""
     return sum(p.numel() for p in module.parameters() if p.requires_grad)
+
+
+#: The options of how the policy and critic are built (a run config's ``model`` group), with their types.
+MODEL_OPTIONS = {"init_log_std": (int, float), "obs_norm": bool, "obs_norm_clip": (int, float), "critic_time": bool}
+
+
+def _check_model_options(model: dict, name: str) -> None:
+    if not isinstance(model, dict) or set(model) != set(MODEL_OPTIONS):
+        got = sorted(model) if isinstance(model, dict) else type(model).__name__
+        raise ValueError(f"{name} must hold {sorted(MODEL_OPTIONS)}, got {got}")
+    for key, kind in MODEL_OPTIONS.items():
+        v = model[key]
+        if (isinstance(v, bool) and kind is not bool) or not isinstance(v, kind):
+            what = "a bool" if kind is bool else "a number"
+            raise ValueError(f"{name}.{key} must be {what}, got {v!r}")
+
+
+def make_models(env: EnvBase, model: dict, policy: dict, critic: dict | None = None, horizon: int | None = None,
+                name: str = "model") -> tuple[ProbabilisticActor, TensorDictModule | None]:
+    """The policy and the critic a run config describes, sharing one observation normaliser.
+
+    Args:
+        env: The env (with ``"step_count"`` among its observations if ``model["critic_time"]``).
+        model: The construction options, :data:`MODEL_OPTIONS` (``init_log_std``, ``obs_norm``, ``obs_norm_clip``,
+            ``critic_time``).
+        policy, critic: Keyword arguments of :func:`make_actor` / :func:`make_critic` (layers, activation, the
+            critic's inputs); ``critic=None``: the policy only (a saved policy's rebuild).
+        horizon: The episode length H (the critic's time feature).
+        name: What errors call ``model`` (the recipe's config group).
+
+    Returns:
+        ``(actor, critic)``, the critic ``None`` where ``critic`` is.
+    """
+    _check_model_options(model, name)
+    obs_norm = make_obs_norm(env, model["obs_norm"], float(model["obs_norm_clip"]))
+    actor = make_actor(env, **policy, init_log_std=float(model["init_log_std"]), obs_norm=obs_norm)
+    if critic is None:
+        return actor, None
+    if model["critic_time"] and (horizon is None or "step_count" not in env.observation_spec.keys()):
+        raise ValueError(f"{name}.critic_time needs the episode length (horizon) and a 'step_count' observation "
+                         "(torchrl.envs.StepCounter)")
+    value = make_critic(env, **critic, obs_norm=obs_norm, time_horizon=horizon if model["critic_time"] else None)
+    return actor, value

@@ -20,7 +20,7 @@ from typing import Protocol
 import torch
 
 __all__ = ["SupportsNoiseGroups", "SupportsEpisodeQuota", "supports", "SupportsClose", "PolicyOptimizer",
-           "check_policy_optimizer"]
+           "check_policy_optimizer", "missing_optimizer_methods"]
 
 
 class SupportsNoiseGroups(Protocol):
@@ -84,11 +84,18 @@ class PolicyOptimizer(Protocol):
     def load_state_dict(self, state_dict): ...
 
 
+_OPTIMIZER_METHODS = ("compute_advantage", "policy_advantage", "action_log_prob", "update_policy", "fit_critic",
+                      "state_dict", "load_state_dict")
+
+
+def missing_optimizer_methods(cls: type) -> list[str]:
+    """The :class:`PolicyOptimizer` methods class ``cls`` lacks (empty: it has them all)."""
+    return [m for m in _OPTIMIZER_METHODS if not callable(getattr(cls, m, None))]
+
+
 def check_policy_optimizer(obj, name: str = "loss") -> None:
     """Raises ``ValueError`` naming ``name`` and the :class:`PolicyOptimizer` members ``obj`` lacks."""
-    methods = ("compute_advantage", "policy_advantage", "action_log_prob", "update_policy", "fit_critic",
-               "state_dict", "load_state_dict")
-    missing = [m for m in methods if not callable(getattr(type(obj), m, None))]
+    missing = missing_optimizer_methods(type(obj))
     missing += [a for a in ("actor_network", "critic_network", "metrics_columns") if not hasattr(obj, a)]
     if missing:
         raise ValueError(f"{name} must be a policy optimiser (torchrl_fpo.protocols.PolicyOptimizer: TRPOLoss, "

@@ -49,7 +49,7 @@ _NEUTRAL = {"seed", "output_dir", "progress", "threads", "resume", "checkpoint_e
 
 
 def label_variants(runs: list[dict]) -> list[dict]:
-    """Runs of one method trained with different settings (a multirun over ``trpo.max_kl=0.01,0.02``, say)
+    """Runs of one method trained with different settings (a multirun over ``optimizer.max_kl=0.01,0.02``, say)
     relabelled ``method[max_kl=0.02]`` by the settings that differ, so that no report pools them.
 
     Raises:

@@ -1,7 +1,8 @@
 # The FPO training recipe: python recipes/train.py env=cliff_walker method=naive seed=0
 defaults:
   - _self_                        # first: a config group's own values (method.name) win over the fallbacks below
-  - trpo: default                 # TRPO's settings; trpo=rllab: the paper's (the cliff walker's default)
+  - optimizer: trpo               # the policy optimiser: trpo, trpo_rllab (the paper's; the cliff walker's), ppo
+  - model: default                # how the policy and critic are built; model=rllab: the paper's (the cliff walker's)
   - env: cliff_walker
   - method: naive
   - logger: csv                   # TorchRL's loggers: csv, tensorboard, wandb (metrics.csv is always written)

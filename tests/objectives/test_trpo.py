@@ -97,10 +97,10 @@ def test_gae_on_concatenated_trajectories():
     """λ = 1: advantage = discounted return-to-go (bootstrapped at truncation) − V."""
     env, _, actor, critic = _setup()
     loss = TRPOLoss(actor, critic, gamma=0.9, lmbda=1.0)
-    torch.nn.init.zeros_(critic.module.mlp[-1].weight)
-    torch.nn.init.constant_(critic.module.mlp[-1].bias, 0.5)
-    loss.value_loc.fill_(1.0)
-    loss.value_scale.fill_(2.0)  # V ≡ 0.5·2 + 1 = 2 everywhere
+    torch.nn.init.zeros_(critic.module.net.mlp[-1].weight)
+    torch.nn.init.constant_(critic.module.net.mlp[-1].bias, 0.5)
+    loss.return_scale.loc.fill_(1.0)
+    loss.return_scale.scale.fill_(2.0)  # V ≡ 0.5·2 + 1 = 2 everywhere
     r = torch.tensor([1.0, 2.0, 3.0, 4.0, 5.0])
     done = torch.tensor([False, False, True, False, True])
     term = torch.tensor([False, False, True, False, False])  # traj 2 is truncated: bootstrap V = 2
@@ -148,10 +148,10 @@ def test_without_bootstrapping_a_truncated_episode_ends_at_the_horizon():
     is terminal (the return after the horizon is 0, not V)."""
     env, _, actor, critic = _setup()
     loss = TRPOLoss(actor, critic, gamma=0.9, lmbda=1.0, bootstrap_truncated=False)
-    torch.nn.init.zeros_(critic.module.mlp[-1].weight)
-    torch.nn.init.constant_(critic.module.mlp[-1].bias, 0.5)
-    loss.value_loc.fill_(1.0)
-    loss.value_scale.fill_(2.0)  # V ≡ 2
+    torch.nn.init.zeros_(critic.module.net.mlp[-1].weight)
+    torch.nn.init.constant_(critic.module.net.mlp[-1].bias, 0.5)
+    loss.return_scale.loc.fill_(1.0)
+    loss.return_scale.scale.fill_(2.0)  # V ≡ 2
     r = torch.tensor([1.0, 2.0, 3.0, 4.0, 5.0])
     done = torch.tensor([False, False, True, False, True])
     term = torch.tensor([False, False, True, False, False])
@@ -168,8 +168,8 @@ def test_without_bootstrapping_a_truncated_episode_ends_at_the_horizon():
     assert torch.equal(td["next", "terminated"].squeeze(-1), term)  # the batch itself is unchanged
     # GAE λ < 1 on the same batch, by the recursion A_t = δ_t + γλ A_{t+1} within each trajectory
     loss = TRPOLoss(actor, critic, gamma=0.9, lmbda=0.5, bootstrap_truncated=False)
-    loss.value_loc.fill_(1.0)
-    loss.value_scale.fill_(2.0)
+    loss.return_scale.loc.fill_(1.0)
+    loss.return_scale.scale.fill_(2.0)
     loss.compute_advantage(td)
     v, lam = 2.0, 0.5
     adv = [0.0] * N
@@ -190,26 +190,20 @@ def test_critic_fits_standardised_targets():
     target = 5000.0 + 2000.0 * obs - 3000.0 * theta ** 2
     batch = TensorDict({"observation": obs, "theta": theta, "value_target": target}, [N])
     out = loss.fit_critic(batch, generator=g)
-    assert loss.value_loc.item() == pytest.approx(target.mean().item(), rel=1e-5)
-    assert loss.value_scale.item() == pytest.approx(target.std().item(), rel=1e-5)
+    assert loss.return_scale.loc.item() == pytest.approx(target.mean().item(), rel=1e-5)
+    assert loss.return_scale.scale.item() == pytest.approx(target.std().item(), rel=1e-5)
     assert out["loss_critic"] < 0.02  # in units of the targets' variance
     pred = loss.value(batch)  # back in return units
     assert ((pred - target) ** 2).mean().sqrt() < 0.15 * target.std()
 
 
-@pytest.mark.parametrize("wrapped", [False, True])
-def test_critic_fit_equals_a_plain_adam_loop_bit_for_bit(wrapped):
+def test_critic_fit_equals_a_plain_adam_loop_bit_for_bit():
     """Computed another way: the same minibatches of the whole batch (every key), per-parameter Adam
-    (foreach=False), the standardised MSE written out; the fitted parameters must be identical. For a plain
-    TensorDictModule critic (the module called on indexed tensors) and one wrapped in a sequence (per minibatch
-    TensorDict)."""
+    (foreach=False), the standardised MSE written out on the inner network; the fitted parameters must be
+    identical, and the critic's scale is the batch's target mean / std."""
     import copy
 
-    from tensordict.nn import TensorDictSequential
-
     env, _, actor, critic = _setup()
-    if wrapped:
-        critic = TensorDictSequential(critic)
     batch = _batch(env, actor)
     loss = TRPOLoss(actor, critic, critic_epochs=3, critic_minibatch=64)
     loss.compute_advantage(batch)
@@ -223,14 +217,27 @@ def test_critic_fit_equals_a_plain_adam_loop_bit_for_bit(wrapped):
         perm = torch.randperm(flat.shape[0], generator=g)
         for i in range(0, flat.shape[0], 64):
             mb = flat[perm[i : i + 64]]
-            pred = ref(mb.select(*ref.in_keys).copy()).get(ref.out_keys[0])
+            pred = ref.module.net(*[mb.get(k) for k in ref.in_keys])
             err = ((pred - (mb.get("value_target") - loc) / scale) ** 2).mean()
             opt.zero_grad()
             err.backward()
             opt.step()
     loss.fit_critic(batch, generator=torch.Generator().manual_seed(5))
-    for a, b in zip(loss.critic_network.parameters(), ref.parameters(), strict=True):
+    for a, b in zip(loss.critic_network.module.net.parameters(), ref.module.net.parameters(), strict=True):
         assert torch.equal(a, b)
+    assert loss.return_scale.loc == loc and loss.return_scale.scale == scale
+    # the critic reads in return units: its output is loc + scale · the inner network's
+    x = [flat.get(k) for k in loss.critic_network.in_keys]
+    assert torch.equal(loss.critic_network(flat.select(*loss.critic_network.in_keys).copy()).get("state_value"),
+                       loss.critic_network.module.net(*x) * scale + loc)
+
+
+def test_a_critic_of_several_modules_is_refused_by_name():
+    from tensordict.nn import TensorDictSequential
+
+    env, _, actor, critic = _setup()
+    with pytest.raises(ValueError, match="critic_network must be a TensorDictModule over one torch module"):
+        TRPOLoss(actor, TensorDictSequential(critic))
 
 
 def test_trpo_learns_the_nosre_cliff_walker():
@@ -304,3 +311,29 @@ def test_loss_rejects_nan_constants_and_the_actor_as_critic(cliff4):
     with pytest.raises(ValueError, match="critic_network must be a TensorDictModule writing a value"):
         TRPOLoss(actor, actor)
     assert repr(TRPOLoss(actor, critic)).startswith("TRPOLoss(max_kl=0.01")
+
+
+@pytest.mark.parametrize("bootstrap_truncated", [True, False])
+def test_torchrls_gae_on_the_critic_gives_the_losss_advantages(bootstrap_truncated):
+    """The critic reads in return units, so TorchRL's own GAE on it (value_network=loss.critic_network) gives
+    compute_advantage's advantages and value targets once the critic is fitted (its scale far from 1); without
+    bootstrapping at truncation, GAE is told that every episode end is terminal (terminated=done)."""
+    from torchrl.objectives.value import GAE
+
+    env, _, actor, critic = _setup(horizon=60)
+    loss = TRPOLoss(actor, critic, gamma=0.99, lmbda=0.95, bootstrap_truncated=bootstrap_truncated)
+    batch = _batch(env, actor)
+    loss.compute_advantage(batch)
+    loss.fit_critic(batch, generator=torch.Generator().manual_seed(0))
+    loss.return_scale.loc.fill_(250.0)  # a fitted critic of returns of order hundreds
+    loss.return_scale.scale.fill_(80.0)
+    ours = loss.compute_advantage(batch.clone())
+    gae = GAE(gamma=0.99, lmbda=0.95, value_network=loss.critic_network)
+    if not bootstrap_truncated:
+        gae.set_keys(terminated="done")
+    theirs = batch.clone().exclude("advantage", "value_target", "state_value", ("next", "state_value"))
+    with torch.no_grad():
+        gae(theirs)
+    for key in ("advantage", "value_target"):
+        torch.testing.assert_close(theirs.get(key), ours.get(key), rtol=1e-5, atol=1e-3)
+    assert loss.in_keys[:2] == ["observation", "theta"] and "loss_objective" in loss.out_keys

@@ -25,7 +25,7 @@ WALL_CLOCK = {"collect_s", "update_s", "eval_s", "schedule_s", "wall_s", "bo_fit
 COMMON = ["env=cliff_walker", "iterations=3", "batch_size=200", "num_envs=2", "env.horizon=40", "eval.max_nodes=15",
           "final_eval.max_nodes=15", "final_eval.rollouts_per_node=2", "checkpoint_every=1", "progress=false",
           "threads=1"]
-CASES = {"naive": ["method=naive"], "fpo_ucb_s": ["method=fpo_ucb_s", "trpo=default"]}
+CASES = {"naive": ["method=naive"], "fpo_ucb_s": ["method=fpo_ucb_s", "optimizer=trpo", "model=default"]}  # trpo=default then
 
 
 def _rows(path: Path) -> list[dict]:

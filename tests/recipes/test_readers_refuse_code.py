@@ -100,12 +100,12 @@ def test_the_report_and_diagnostics_import_nothing_named_in_the_runs(run_copy, c
 
 
 def test_a_checkpoint_copied_in_from_another_config_is_refused(run_copy, tmp_path):
-    """A checkpoint of a run with trpo.max_kl=0.05 copied into a folder trained at the default: refused by key."""
-    other = _train(tmp_path / "other", "trpo.max_kl=0.05")
+    """A checkpoint of a run with optimizer.max_kl=0.05 copied into a folder trained at the default: refused by key."""
+    other = _train(tmp_path / "other", "optimizer.max_kl=0.05")
     name = "checkpoint-000000000002.torchrl"
     shutil.copy(other / "checkpoints" / name, run_copy / "checkpoints" / name)
     (run_copy / "summary.json").unlink()  # not finished: the resume reads the checkpoint
-    with pytest.raises(CheckpointConfigError, match=r"trpo\.max_kl: 0\.05 \(checkpoint\) vs 0\.01 \(this run\)"):
+    with pytest.raises(CheckpointConfigError, match=r"optimizer\.max_kl: 0\.05 \(checkpoint\) vs 0\.01 \(this run\)"):
         train.run(_compose([*TINY, "method=naive", f"output_dir={run_copy}"]), run_copy)
 
 

@@ -35,6 +35,7 @@ CASES = {
     "cliff-naive": [*CLIFF, "method=naive"],
     "cliff-random": [*CLIFF, "method=random"],
     "cliff-fpo_ucb_s": [*CLIFF, "method=fpo_ucb_s"],
+    "cliff-fpo_ucb_s-ppo": [*CLIFF, "method=fpo_ucb_s", "optimizer=ppo"],  # PPO: both optimisers' states
     "cliff-fpo_fitbo_s": [*CLIFF, "method=fpo_fitbo_s", "method.schedule.surrogate.burn_in=30"],
     "half_cheetah_sre-enum": [*CHEETAH, "method=enum"],
     "half_cheetah_sre-fpo_ucb_s": [*CHEETAH, "method=fpo_ucb_s"],
@@ -184,10 +185,10 @@ def test_a_corrupt_checkpoint_is_skipped_with_a_warning(naive_reference, tmp_pat
 
 def test_a_different_config_is_refused_naming_the_keys(naive_reference, tmp_path):
     before = (naive_reference / "metrics.csv").read_text()
-    res = run_to_end(naive_reference, [*CASES["cliff-naive"], "eval.max_nodes=45", "trpo.max_kl=0.02"],
+    res = run_to_end(naive_reference, [*CASES["cliff-naive"], "eval.max_nodes=45", "optimizer.max_kl=0.02"],
                      check=False)
     assert res.returncode != 0
-    assert "eval.max_nodes: 15 -> 45" in res.stderr and "trpo.max_kl: 0.01 -> 0.02" in res.stderr
+    assert "eval.max_nodes: 15 -> 45" in res.stderr and "optimizer.max_kl: 0.01 -> 0.02" in res.stderr
     assert (naive_reference / "metrics.csv").read_text() == before
 
 
@@ -246,8 +247,9 @@ def test_final_policy_loads_with_the_documented_one_liner(naive_reference):
 
 
 def test_a_run_written_before_an_option_existed_still_resumes(naive_reference, tmp_path):
-    """A config.yaml without options added later (``imports``, the new ``trpo`` keys) and in the layout from
-    before the ``trpo`` group (TRPO's settings under ``env.trpo``) reads as today's config."""
+    """A config.yaml without options added later (``imports``, the later TRPO keys) and in the layout from
+    before the ``trpo`` group (TRPO's settings under ``env.trpo``, since split into ``optimizer`` and ``model``)
+    reads as today's config."""
     import shutil
 
     import yaml
@@ -257,7 +259,8 @@ def test_a_run_written_before_an_option_existed_still_resumes(naive_reference, t
     run_to_end(test, short)
     config = yaml.safe_load((test / "config.yaml").read_text())
     del config["imports"]
-    trpo = config.pop("trpo")
+    trpo = {**config.pop("optimizer"), **config.pop("model")}
+    del trpo["_target_"]
     config["env"]["policy"]["init_log_std"] = trpo.pop("init_log_std")
     for added in ("bootstrap_truncated", "obs_norm", "obs_norm_clip", "critic_time"):
         del trpo[added]

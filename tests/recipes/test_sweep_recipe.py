@@ -169,7 +169,7 @@ def test_a_sweep_refuses_runs_trained_with_other_settings(tmp_path, capsys):
 
 def test_a_failed_run_shows_its_error_and_bad_arguments_are_named(tmp_path, capsys):
     with pytest.raises(RuntimeError, match="max_kl must be a finite number > 0"):
-        sweep.main(small(tmp_path, 1, "trpo.max_kl=-1"))
+        sweep.main(small(tmp_path, 1, "optimizer.max_kl=-1"))
     for bad, message in ((["--methods", "nope"], "--methods must be among"), ([], "--methods needs at least one"),
                          (["--methods", "naive", "--jobs", "0"], "--jobs must be >= 1")):
         with pytest.raises(SystemExit):

@@ -225,9 +225,9 @@ def test_multirun_resumes_into_a_fixed_sweep_dir(tmp_path):
                                               ("threads=0", "threads must be null (torch's default) or an int >= 1"),
                                               ("progress=maybe", "progress must be true or false, got 'maybe'"),
                                               ("final_eval.rollouts_per_node=0", "rollouts_per_node must be a positive int"),
-                                              ("trpo.max_kl=nan", "trpo.max_kl must be a finite number > 0"),
-                                              ("trpo.gamma=abc", "trpo.gamma must be a number in (0, 1], got 'abc'"),
-                                              ("trpo.lmbda=2", "trpo.lmbda must be a number in [0, 1], got 2")])
+                                              ("optimizer.max_kl=nan", "optimizer.max_kl must be a finite number > 0"),
+                                              ("optimizer.gamma=abc", "optimizer.gamma must be a number in (0, 1], got 'abc'"),
+                                              ("optimizer.lmbda=2", "optimizer.lmbda must be a number in [0, 1], got 2")])
 def test_bad_options_are_named(tmp_path, override, message):
     cfg = _compose(["env=cliff_walker", "method=naive", f"output_dir={tmp_path}", *TINY, "iterations=1", override])
     with pytest.raises(ValueError, match=re.escape(message)):
@@ -520,3 +520,44 @@ def test_a_users_method_config_without_a_name_takes_its_config_name(tmp_path):
     res = subprocess.run(cmd, capture_output=True, text=True, cwd=tmp_path, timeout=300)
     assert res.returncode == 0, res.stderr[-3000:]
     assert json.loads((out / "summary.json").read_text())["method"] == "my_random"
+
+
+PPO_COLUMNS = ["kl", "clip_fraction", "entropy", "epochs"]
+
+
+@pytest.mark.parametrize("method", ["naive", "fpo_ucb_s", "enum", "epopt", "offer", "random"])
+def test_every_fpo_loop_method_trains_with_ppo(tmp_path, method):
+    """optimizer=ppo with each kind of method: a schedule, a GP schedule, a processor that pins θ per row (Enum),
+    one that keeps a subset (EPOpt, past its warm-up) and one that weights the batch (OFFER); PPO's columns in
+    place of TRPO's."""
+    extra = ["method.processor.warmup=1"] if method == "epopt" else []
+    env = "half_cheetah_sre" if method == "enum" else "cliff_walker"  # Enum needs a discrete θ
+    cfg = _compose([f"env={env}", f"method={method}", "optimizer=ppo", f"output_dir={tmp_path}", *TINY, *extra])
+    train.run(cfg, tmp_path)
+    with open(tmp_path / "metrics.csv") as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == 2 and all(math.isfinite(float(r["J"])) for r in rows)
+    assert [c for c in rows[0] if c in PPO_COLUMNS + ["step_fraction", "improvement"]] == PPO_COLUMNS
+    assert all(float(r["kl"]) > 0 and 1 <= float(r["epochs"]) <= 10 for r in rows)
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["config"]["optimizer"]["_target_"] == "torchrl_fpo.objectives.PPOLoss"
+    from torchrl_fpo.checkpoint import load_policy
+
+    assert load_policy(tmp_path) is not None  # the policy rebuilds from the model config alone
+
+
+def test_aloq_refuses_a_policy_optimiser(tmp_path):
+    cfg = _compose([f"output_dir={tmp_path}", *ALOQ_TINY, "optimizer=ppo"])
+    with pytest.raises(ValueError, match=r"method=aloq \(ALOQ\) has no policy optimiser.*PPOLoss"):
+        train.run(cfg, tmp_path)
+
+
+@pytest.mark.parametrize("override, message", [
+    ("optimizer._target_=torch.nn.Linear", "torch.nn.Linear must be a policy optimiser .*lacks compute_advantage"),
+    ("optimizer._target_=no.such.Loss", "optimizer._target_: cannot import 'no.such.Loss'"),
+    ("+optimizer.no_such_option=1", "optimizer \\(torchrl_fpo.objectives.PPOLoss\\): .*no_such_option"),
+    ("model.obs_norm=maybe", "model.obs_norm must be a bool, got 'maybe'")])
+def test_bad_optimizer_and_model_options_are_named(tmp_path, override, message):
+    cfg = _compose(["env=cliff_walker", "method=naive", "optimizer=ppo", f"output_dir={tmp_path}", *TINY, override])
+    with pytest.raises(ValueError, match=message):
+        train.run(cfg, tmp_path)

@@ -44,7 +44,7 @@ def _matches(ref: dict, rows: list[dict], summary: dict) -> str | None:
 
 @pytest.mark.parametrize("name", sorted(GOLDEN["references"][0]["runs"]))
 def test_rllab_reproduces_the_previous_code(tmp_path, name):
-    """``trpo=rllab`` gives the numbers of the code before the trpo group, on the CPU they were recorded on.
+    """``optimizer=trpo_rllab model=rllab`` (once ``trpo=rllab``) gives the numbers of the code before the trpo group, on the CPU they were recorded on.
 
     The references hold one set per CPU: the same code gives other numbers on another CPU (MKL's kernels
     differ in the last bits and MuJoCo's dynamics amplify them), so the run must equal this CPU's set; on a CPU
@@ -52,7 +52,7 @@ def test_rllab_reproduces_the_previous_code(tmp_path, name):
     refs = GOLDEN["references"]
     overrides = refs[0]["runs"][name]["overrides"]
     assert all(r["runs"][name]["overrides"] == overrides for r in refs)
-    cfg = _compose([*overrides, "trpo=rllab", f"output_dir={tmp_path}", "progress=false", "threads=1"])
+    cfg = _compose([*overrides, "optimizer=trpo_rllab", "model=rllab", f"output_dir={tmp_path}", "progress=false", "threads=1"])
     summary = train.run(cfg, tmp_path)
     rows = list(csv.DictReader(open(tmp_path / "metrics.csv")))
     cpu = cpu_kind()
@@ -66,15 +66,30 @@ def test_rllab_reproduces_the_previous_code(tmp_path, name):
 
 
 def test_the_cliff_walker_keeps_rllab_and_the_mujoco_tasks_use_the_default():
-    rllab = OmegaConf.to_container(_compose(["trpo=rllab"]).trpo)
-    default = OmegaConf.to_container(_compose(["trpo=default"]).trpo)
-    assert rllab != default
+    def groups(overrides):
+        cfg = _compose(overrides)
+        return OmegaConf.to_container(cfg.optimizer), OmegaConf.to_container(cfg.model)
+
+    rllab = groups(["optimizer=trpo_rllab", "model=rllab"])
+    default = groups(["optimizer=trpo", "model=default"])
+    assert rllab[0] != default[0] and rllab[1] != default[1]
     for env in ("cliff_walker", "cliff_walker_nosre"):
-        assert OmegaConf.to_container(_compose([f"env={env}"]).trpo) == rllab
-        assert OmegaConf.to_container(_compose([f"env={env}", "trpo=default"]).trpo) == default  # CLI wins
+        assert groups([f"env={env}"]) == rllab
+        assert groups([f"env={env}", "optimizer=trpo", "model=default"]) == default  # the command line wins
     for env in ("half_cheetah", "ant", "half_cheetah_sre", "ant_sre"):
-        assert OmegaConf.to_container(_compose([f"env={env}"]).trpo) == default
-    assert rllab["lmbda"] == 1.0 and rllab["bootstrap_truncated"] and not rllab["obs_norm"] and not rllab["critic_time"]
+        assert groups([f"env={env}"]) == default
+    (opt, model), (dopt, _) = rllab, default
+    assert opt["lmbda"] == 1.0 and opt["bootstrap_truncated"] and not model["obs_norm"] and not model["critic_time"]
+    # trpo_rllab is the default TRPO with three constants changed
+    assert {k for k in opt if opt[k] != dopt[k]} == {"lmbda", "bootstrap_truncated", "critic_epochs"}
+    assert opt["_target_"] == dopt["_target_"] == "torchrl_fpo.objectives.TRPOLoss"
+
+
+def test_an_override_of_the_old_trpo_group_names_its_replacement():
+    for arg in ("trpo=rllab", "trpo.max_kl=0.02", "+trpo.x=1"):
+        with pytest.raises(SystemExit, match="optimizer=trpo_rllab model=rllab"):
+            train.refuse_renamed_groups(["env=cliff_walker", arg])
+    train.refuse_renamed_groups(["optimizer.max_kl=0.02", "method=naive"])  # today's spelling passes
 
 
 @pytest.mark.parametrize("env", ["half_cheetah", "ant"])
@@ -86,19 +101,21 @@ def test_standard_task_smoke_run_and_its_policy_loads_with_the_statistics(tmp_pa
     rows = list(csv.DictReader(open(tmp_path / "metrics.csv")))
     assert len(rows) == 2 and all(math.isfinite(float(r["J"])) for r in rows)
     assert [c for c in rows[0] if c.startswith("psi")] == []  # θ is a constant: no ψ
-    assert math.isfinite(summary["final_J_mean_action"]) and summary["config"]["trpo"]["obs_norm"]
+    assert math.isfinite(summary["final_J_mean_action"]) and summary["config"]["model"]["obs_norm"]
     policy = load_policy(tmp_path)
     norms = [m for m in policy.modules() if isinstance(m, RunningObservationNorm)]
     assert len(norms) == 1 and int(norms[0].count) == int(rows[-1]["env_steps"])  # updated after each batch
 
 
 def test_a_config_written_before_the_trpo_group_reads_as_rllab():
+    """Two layouts back: TRPO under env.trpo (then the trpo group, then optimizer and model)."""
     old = {"seed": 0, "env": {"name": "cliff_walker", "policy": {"hidden": [5, 5], "activation": "tanh", "init_log_std": 0.0},
                               "trpo": {"max_kl": 0.01, "lmbda": 1.0}}}
     new = upgrade_config(old)
-    assert new["trpo"] == {"max_kl": 0.01, "lmbda": 1.0, "init_log_std": 0.0, "bootstrap_truncated": True,
-                           "obs_norm": False, "obs_norm_clip": 10.0, "critic_time": False}
-    assert "trpo" not in new["env"] and new["env"]["policy"] == {"hidden": [5, 5], "activation": "tanh"}
+    assert new["optimizer"] == {"max_kl": 0.01, "lmbda": 1.0, "bootstrap_truncated": True,
+                                "_target_": "torchrl_fpo.objectives.TRPOLoss"}
+    assert new["model"] == {"init_log_std": 0.0, "obs_norm": False, "obs_norm_clip": 10.0, "critic_time": False}
+    assert "trpo" not in new and "trpo" not in new["env"] and new["env"]["policy"] == {"hidden": [5, 5], "activation": "tanh"}
     assert new["imports"] == []
     assert upgrade_config(new) == new  # today's layout is left as it is
 

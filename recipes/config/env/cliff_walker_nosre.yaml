@@ -1,6 +1,7 @@
 # Cliff walker without the significant rare event: falling ends the episode with reward 0.
 defaults:
-  - override /trpo@_global_.trpo: rllab   # the paper's TRPO settings (see recipes/config/trpo/)
+  - override /optimizer@_global_.optimizer: trpo_rllab   # the paper's TRPO settings (recipes/config/optimizer/)
+  - override /model@_global_.model: rllab                # ... and its policy and critic (recipes/config/model/)
 name: cliff_walker_nosre
 horizon: 500
 iterations: 500

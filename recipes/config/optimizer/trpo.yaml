@@ -1,5 +1,6 @@
 # TRPO with the changes that make it learn the MuJoCo tasks faster, chosen by the ablation on the standard
 # HalfCheetah-v5 / Ant-v5 tasks only (benchmarks/trpo_ablation.py, benchmarks/results/trpo_ablation_*.md).
+_target_: torchrl_fpo.objectives.TRPOLoss
 max_kl: 0.01              # trust region delta
 cg_iters: 10
 cg_damping: 0.1
@@ -11,8 +12,3 @@ bootstrap_truncated: false # J is the sum of rewards up to the horizon: nothing 
 critic_lr: 0.001
 critic_epochs: 10
 critic_minibatch: 256
-init_log_std: -1.0        # the policy's initial log standard deviation (std 0.37: at std 1, Ant's control cost
-                          # exceeds its healthy reward, and the policy learns to fall; the ablation)
-obs_norm: true            # running observation normalisation (policy and critic), updated once per batch
-obs_norm_clip: 10.0
-critic_time: true         # the critic reads the fraction of the episode left, (H - t) / H
