@@ -193,13 +193,13 @@ def test_loading_is_all_or_nothing(tmp_path):
 def test_a_checkpoint_of_another_config_is_refused_naming_the_keys(tmp_path):
     from torchrl_fpo.checkpoint import CheckpointConfigError, RunCheckpointer
 
-    config = {"seed": 0, "trpo": {"max_kl": 0.01, "gamma": 0.99}}
-    RunCheckpointer(tmp_path, {"p": _Part(1)}, config={**config, "trpo": {"max_kl": 0.05, "gamma": 0.99}}).save(3)
+    config = {"seed": 0, "optimizer": {"max_kl": 0.01, "gamma": 0.99}}
+    RunCheckpointer(tmp_path, {"p": _Part(1)}, config={**config, "optimizer": {"max_kl": 0.05, "gamma": 0.99}}).save(3)
     part = _Part(7)
-    with pytest.raises(CheckpointConfigError, match=r"trpo\.max_kl: 0\.05 \(checkpoint\) vs 0\.01 \(this run\)"):
+    with pytest.raises(CheckpointConfigError, match=r"optimizer\.max_kl: 0\.05 \(checkpoint\) vs 0\.01 \(this run\)"):
         RunCheckpointer(tmp_path, {"p": part}, config=config).load_latest()
     assert part.value == 7
-    assert RunCheckpointer(tmp_path, {"p": part}, config={**config, "trpo": {"max_kl": 0.05, "gamma": 0.99}}) \
+    assert RunCheckpointer(tmp_path, {"p": part}, config={**config, "optimizer": {"max_kl": 0.05, "gamma": 0.99}}) \
         .load_latest() == 3 and part.value == 1
     legacy = tmp_path / "legacy"
     RunCheckpointer(legacy, {"p": _Part(4)}).save(1)  # written without a config: accepted
