@@ -68,6 +68,9 @@ SECTIONS = [
      "(`python benchmarks/checkpoint.py`)."),
     ("fitbo_likelihoods.md", "FITBO's likelihoods", "The warped likelihood's orthant probability estimator against "
      "brute force, and the cost of each likelihood (`python benchmarks/fitbo_likelihoods.py`)."),
+    ("fitbo_replay.md", "FITBO's orthant normaliser on recorded runs", "The estimator at the hyperparameters "
+     "recorded cliff walker runs visit, and the proposals those runs' data give under the estimator they used and "
+     "today's (`python benchmarks/fitbo_replay.py --steps 10`)."),
     ("fitbo_test_functions.md", "FITBO on test functions", "FITBO with both likelihoods against BoTorch's UCB and "
      "LogEI on Forrester, Branin and Hartmann-6 (`python benchmarks/fitbo_test_functions.py`)."),
 ]
