@@ -1,7 +1,7 @@
 """The TRPO ablation on the standard MuJoCo tasks: which of the changes over rllab's settings pay.
 
 Each arm is a set of Hydra overrides of ``recipes/train.py env=<task> method=naive`` (the default
-``trpo`` group unless the arm says otherwise); every arm runs the same seeds at the same step budget.
+``optimizer`` and ``model`` groups unless the arm says otherwise); every arm runs the same seeds at the same step budget.
 The score of a run is its final return with the deterministic policy (the mean action) over 10
 episodes (``final_J_mean_action``), its stochastic counterpart ``final_J`` beside it. Runs already
 finished are kept; an unfinished run resumes from its checkpoint.
@@ -33,29 +33,29 @@ sys.path.insert(0, str(ROOT))
 
 from torchrl_fpo.checkpoint import provenance  # noqa: E402
 
-# arm -> (overrides of the default trpo group, what it changes). The first round ran before the default's
+# arm -> (overrides of the default optimizer and model groups, what it changes). The first round ran before the default's
 # initial log-std became −1 (it was 0): those arms name init_log_std=0 explicitly, so every row reads as what ran.
-L0 = ["trpo.init_log_std=0.0"]
+L0 = ["model.init_log_std=0.0"]
 ARMS: dict[str, tuple[list[str], str]] = {
     "default": ([], "the default trpo group (initial log-std −1)"),
-    "rllab": (["trpo=rllab"], "the rllab preset (no normalisation, λ = 1, bootstrap at the horizon where rllab used zero, no time, log-std 0)"),
+    "rllab": (["optimizer=trpo_rllab", "model=rllab"], "the rllab preset (no normalisation, λ = 1, bootstrap at the horizon where rllab used zero, no time, log-std 0)"),
     "log_std_0": (L0, "initial log-std 0"),
-    "no_time_log_std_-1": (["trpo.critic_time=false", "trpo.bootstrap_truncated=true"],
+    "no_time_log_std_-1": (["model.critic_time=false", "optimizer.bootstrap_truncated=true"],
                            "the critic does not see time and the horizon bootstraps"),
-    "no_obs_norm": (["trpo.obs_norm=false", *L0], "log-std 0, without observation normalisation"),
-    "no_time": (["trpo.critic_time=false", "trpo.bootstrap_truncated=true", *L0],
+    "no_obs_norm": (["model.obs_norm=false", *L0], "log-std 0, without observation normalisation"),
+    "no_time": (["model.critic_time=false", "optimizer.bootstrap_truncated=true", *L0],
                 "log-std 0, the critic does not see time and the horizon bootstraps"),
-    "lambda_0.97": (["trpo.lmbda=0.97", *L0], "log-std 0, GAE λ 0.97"),
-    "lambda_1": (["trpo.lmbda=1.0", *L0], "log-std 0, GAE λ 1"),
+    "lambda_0.97": (["optimizer.lmbda=0.97", *L0], "log-std 0, GAE λ 0.97"),
+    "lambda_1": (["optimizer.lmbda=1.0", *L0], "log-std 0, GAE λ 1"),
     "batch_2000": (["batch_size=2000", "num_envs=2", "iterations=500", *L0], "log-std 0, 2,000 steps per batch (500 iterations)"),
     "batch_10000": (["batch_size=10000", "num_envs=10", "iterations=100", *L0], "log-std 0, 10,000 steps per batch (100 iterations)"),
-    "critic_20ep": (["trpo.critic_epochs=20", *L0], "log-std 0, 20 critic epochs"),
-    "critic_lr_3e-4": (["trpo.critic_lr=0.0003", *L0], "log-std 0, critic learning rate 3e-4"),
-    "log_std_-0.5": (["trpo.init_log_std=-0.5"], "initial log-std −0.5"),
-    "cg_damping_0.01": (["trpo.cg_damping=0.01"], "CG damping 0.01"),
-    "max_kl_0.02": (["trpo.max_kl=0.02", *L0], "log-std 0, trust region δ 0.02"),
-    "max_kl_0.04": (["trpo.max_kl=0.04", *L0], "log-std 0, trust region δ 0.04"),
-    "max_kl_0.02_no_time": (["trpo.max_kl=0.02", "trpo.critic_time=false", "trpo.bootstrap_truncated=true", *L0],
+    "critic_20ep": (["optimizer.critic_epochs=20", *L0], "log-std 0, 20 critic epochs"),
+    "critic_lr_3e-4": (["optimizer.critic_lr=0.0003", *L0], "log-std 0, critic learning rate 3e-4"),
+    "log_std_-0.5": (["model.init_log_std=-0.5"], "initial log-std −0.5"),
+    "cg_damping_0.01": (["optimizer.cg_damping=0.01"], "CG damping 0.01"),
+    "max_kl_0.02": (["optimizer.max_kl=0.02", *L0], "log-std 0, trust region δ 0.02"),
+    "max_kl_0.04": (["optimizer.max_kl=0.04", *L0], "log-std 0, trust region δ 0.04"),
+    "max_kl_0.02_no_time": (["optimizer.max_kl=0.02", "model.critic_time=false", "optimizer.bootstrap_truncated=true", *L0],
                             "log-std 0, δ 0.02, and the critic does not see time (the horizon bootstraps)"),
     "tanh_64": (["env.policy.hidden=[64,64]", "env.policy.activation=tanh", "env.critic.hidden=[64,64]",
                  "env.critic.activation=tanh", *L0], "log-std 0, 64×64 tanh networks"),
