@@ -213,7 +213,7 @@ def test_orthant_probability_is_the_ghk_estimator_in_genz_order_computed_in_torc
     d2 = ((x[:, None] - x[None]) ** 2).sum(-1)
     ls = torch.tensor([0.02, 0.3, 3.0], dtype=torch.float64)
     K = torch.exp(-0.5 * d2 / ls[:, None, None] ** 2) + 1e-4 * torch.eye(n, dtype=torch.float64)
-    order, Lp = (torch.from_numpy(a) for a in genz_cholesky(K.numpy()))
+    order, Lp = genz_cholesky(K)
     for k in range(3):  # the same choices up to the first near-tie, which two roundings may break apart
         perm, margins = _genz_order_by_swaps(K[k])
         ours = order[k].tolist()
@@ -235,10 +235,10 @@ def test_orthant_probability_is_the_ghk_estimator_in_genz_order_computed_in_torc
                                log_orthant_probability(L[:, 0], num_points=256))
     # a strongly negative correlation puts later dimensions deep in the tail; still finite and equal
     S = torch.tensor([[1.0, -0.999], [-0.999, 1.0]], dtype=torch.float64)
-    _, Ls = genz_cholesky(S.unsqueeze(0).numpy())
+    _, Ls = genz_cholesky(S.unsqueeze(0))
     assert torch.isfinite(log_orthant_probability(torch.linalg.cholesky(S).unsqueeze(0))).all()
     assert torch.allclose(log_orthant_probability(torch.linalg.cholesky(S).unsqueeze(0)),
-                          _ghk_in_torch(torch.from_numpy(Ls)), rtol=0, atol=1e-10)
+                          _ghk_in_torch(Ls), rtol=0, atol=1e-10)
 
 
 @pytest.mark.parametrize("kwargs, message", [({"order": "random"}, "order must be one of"),

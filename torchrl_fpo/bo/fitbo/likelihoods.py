@@ -5,9 +5,7 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
 import torch
-from scipy import special
 
 from torchrl_fpo.bo.fitbo.families import KernelFamily
 from torchrl_fpo.bo.fitbo.samples import FITBOSamples
@@ -63,39 +61,63 @@ def _orthant_points(n: int, num_points: int, seed: int = 0) -> torch.Tensor:
     return _SOBOL[key]
 
 
-def genz_cholesky(S: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """``(order, L)``: per covariance in ``S`` (``batch x n x n``) an ordering of its variables (``batch x n``) and
-    the lower Cholesky factor of the covariance in that order (``batch x n x n``), the order chosen for
+_SQRT_HALF = math.sqrt(0.5)
+
+
+def _log_ndtr_and_ndtr(x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(log Φ(x), Φ(x))`` from one erfc: Φ(−|x|) = ½·erfc(|x|/√2) is accurate in relative terms (about 1e-13)
+    until it underflows near x = −37, where torch's asymptotic ``log_ndtr`` takes over; for x > 0,
+    log Φ(x) = log(1 − Φ(−x)) is within 1.2e-16 absolute. (``torch.special.ndtr`` computes ½·(1 + erf) and loses the
+    lower tail; ``torch.special.log_ndtr`` is accurate everywhere but four times the cost.)"""
+    c = torch.special.erfc(x.abs() * _SQRT_HALF).mul_(0.5)  # Φ(−|x|)
+    p = torch.where(x > 0, 1.0 - c, c)
+    log_p = torch.log(p)
+    under = (c == 0) & (x < 0)
+    if bool(under.any()):
+        log_p[under] = torch.special.log_ndtr(x[under])
+    return log_p, p
+
+
+def _truncated_normal_mean(a: torch.Tensor) -> torch.Tensor:
+    """E[u | u > a] for u ~ N(0, 1): φ(a) / Φ(−a)."""
+    return torch.exp(-0.5 * a * a - torch.special.log_ndtr(-a)) / math.sqrt(2 * math.pi)
+
+
+def genz_cholesky(S: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(order, L)``: per covariance in ``S`` (``batch x n x n``) an ordering of its variables (``batch x n``, int64)
+    and the lower Cholesky factor of the covariance in that order (``batch x n x n``, float64), the order chosen for
     GHK on P(g > 0): greedily, the variable least likely to be positive given those before it at their truncated
     means comes next (Genz's variable prioritisation), the factor built column by column as the order is chosen.
     Conditioning on the most constraining variables first makes the GHK weights far less variable, so few points
     give an accurate estimate (at n = 100 and short lengthscales, the natural order left 256 points several nats
     low)."""
+    S = torch.as_tensor(S, dtype=torch.float64)
     B, n = S.shape[0], S.shape[-1]
-    rows = np.arange(B)
-    C = np.zeros((B, n, n))  # C[b, j, k]: the k-th Cholesky column's entry of (original) variable j
-    order = np.zeros((B, n), dtype=np.int64)
-    remaining = np.ones((B, n), dtype=bool)
-    mean = np.zeros((B, n))  # each variable's conditional mean given the chosen ones at their truncated means
-    var = np.diagonal(S, axis1=-2, axis2=-1).copy()  # ... and its conditional variance
+    rows = torch.arange(B)
+    C = torch.zeros(B, n, n, dtype=torch.float64)  # C[b, j, k]: the k-th Cholesky column's entry of variable j
+    order = torch.zeros(B, n, dtype=torch.int64)
+    remaining = torch.ones(B, n, dtype=torch.bool)
+    mean = torch.zeros(B, n, dtype=torch.float64)  # each variable's conditional mean given the chosen ones ...
+    R = S.clone()  # ... at their truncated means, and the covariance given them (the Schur complement)
+    inf = torch.tensor(math.inf, dtype=torch.float64)
     for i in range(n):
-        log_p = np.where(remaining, special.log_ndtr(mean / np.sqrt(np.maximum(var, 1e-300))), np.inf)
-        j = np.argmin(log_p, axis=1)  # log P(g_j > 0 | chosen): the smallest goes next
+        var = torch.diagonal(R, dim1=-2, dim2=-1)
+        log_p = torch.where(remaining, torch.special.log_ndtr(mean / var.clamp_min(1e-300).sqrt()), inf)
+        j = torch.argmin(log_p, dim=1)  # log P(g_j > 0 | chosen): the smallest goes next
         order[:, i] = j
         remaining[rows, j] = False
-        sd = np.sqrt(np.maximum(var[rows, j], 1e-300))
-        col = (S[rows, :, j] - np.einsum("bjk,bk->bj", C[:, :, :i], C[rows, j, :i])) / sd[:, None]
-        col = np.where(remaining, col, 0.0)
+        sd = var[rows, j].clamp_min(1e-300).sqrt()
+        col = torch.where(remaining, R[rows, :, j] / sd[:, None], 0.0)
         col[rows, j] = sd
         C[:, :, i] = col
-        a = -mean[rows, j] / sd  # u_i > a: the truncated standard normal's mean
-        y = np.exp(-0.5 * a * a - special.log_ndtr(-a)) / math.sqrt(2 * math.pi)
-        mean += np.where(remaining, col * y[:, None], 0.0)
-        var -= np.where(remaining, col * col, 0.0)
-    return order, np.take_along_axis(C, order[:, :, None], 1)  # rows in the chosen order: lower triangular
+        y = _truncated_normal_mean(-mean[rows, j] / sd)  # u_i > a = −mean / sd
+        mean += col.mul(y[:, None]).masked_fill_(~remaining, 0.0)
+        R.baddbmm_(col.unsqueeze(-1), col.unsqueeze(-2), alpha=-1.0)  # condition on variable j
+    return order, torch.take_along_dim(C, order[:, :, None], 1)  # rows in the chosen order: lower triangular
 
 
 ORTHANT_ORDERS = ("genz", "natural")
+_GHK_BLOCK = 16  # dimensions whose conditioning on all earlier draws is one matrix product
 
 
 def log_orthant_probability(L: torch.Tensor, num_points: int = 1024, order: str = "genz", seed: int = 0
@@ -115,6 +137,10 @@ def log_orthant_probability(L: torch.Tensor, num_points: int = 1024, order: str 
     L (as a slice sampler needs). Its accuracy against lengthscale is in
     ``benchmarks/results/fitbo_likelihoods.md``.
 
+    The loop over dimensions is sequential; all points and batch rows go through each step at once, and the
+    sums Σ_{j<i} L_ij·u_j are split at blocks of 16 dimensions (the part from earlier blocks one batched matrix
+    product per block, the block's own terms added as they are drawn), so the result equals the plain sum up to rounding (about 1e-15).
+
     Args:
         L: A ``batch x n x n`` lower Cholesky factor.
         num_points: N, the QMC points.
@@ -131,22 +157,27 @@ def log_orthant_probability(L: torch.Tensor, num_points: int = 1024, order: str 
         raise ValueError(f"num_points must be a positive int, got {num_points!r}")
     n = L.shape[-1]
     batch = L.shape[:-2]
-    Ln = L.detach().to(torch.float64).reshape(-1, n, n).numpy()
+    Lf = L.detach().to(torch.float64).reshape(-1, n, n)
     if order == "genz":
-        _, Ln = genz_cholesky(Ln @ np.swapaxes(Ln, -1, -2))
-    w1 = np.ascontiguousarray(1.0 - _orthant_points(n, num_points, seed).numpy().T)  # n x N
-    # numpy / scipy rather than torch: the loop is sequential over the n dimensions and its arrays are small,
-    # so the time goes to per-operation overhead, which numpy's is the smaller of.
-    u = np.zeros((Ln.shape[0], n, num_points))  # u[b, j, k]: the k-th point's j-th draw
-    log_p = np.zeros((Ln.shape[0], num_points))
-    neg_inv_diag = -1.0 / np.diagonal(Ln, axis1=-2, axis2=-1)
-    for i in range(n):
-        a = np.matmul(Ln[:, i : i + 1, :i], u[:, :i, :])[:, 0, :] * neg_inv_diag[:, i, None]
-        log_tail = special.log_ndtr(-a)  # log P(u_i > a_i)
-        log_p += log_tail
-        # u_i ~ N(0, 1) truncated to (a_i, ∞): Φ⁻¹(Φ(a) + w·Φ(−a)) = −Φ⁻¹((1 − w)·Φ(−a))
-        u[:, i, :] = -special.ndtri(np.maximum(w1[i] * np.exp(log_tail), 1e-300))
-    out = torch.from_numpy(special.logsumexp(log_p, axis=-1) - math.log(num_points))
+        _, Lf = genz_cholesky(Lf @ Lf.transpose(-1, -2))
+    B = Lf.shape[0]
+    w1 = (1.0 - _orthant_points(n, num_points, seed)).T.contiguous()  # n x N
+    u = torch.empty(B, n, num_points, dtype=torch.float64)  # u[b, j, k]: the k-th point's j-th draw
+    log_p = torch.zeros(B, num_points, dtype=torch.float64)
+    inv_diag = (1.0 / torch.diagonal(Lf, dim1=-2, dim2=-1)).unsqueeze(-1)  # B x n x 1
+    for s in range(0, n, _GHK_BLOCK):
+        e = min(n, s + _GHK_BLOCK)
+        # acc[:, i − s] = Σ_{j<i} L_ij·u_j: the earlier blocks' part by one product, this block's added as drawn
+        acc = torch.bmm(Lf[:, s:e, :s], u[:, :s, :]) if s else torch.zeros(B, e - s, num_points, dtype=torch.float64)
+        for i in range(s, e):
+            minus_a = acc[:, i - s].mul_(inv_diag[:, i])  # −a_i, a_i = −Σ_{j<i} L_ij·u_j / L_ii
+            log_tail, tail = _log_ndtr_and_ndtr(minus_a)  # log P(u_i > a_i), P(u_i > a_i)
+            log_p += log_tail
+            # u_i ~ N(0, 1) truncated to (a_i, ∞): Φ⁻¹(Φ(a) + w·Φ(−a)) = −Φ⁻¹((1 − w)·Φ(−a))
+            ui = torch.special.ndtri(tail.mul_(w1[i]).clamp_min_(1e-300), out=u[:, i, :]).neg_()
+            if i + 1 < e:
+                acc[:, i + 1 - s :].addcmul_(Lf[:, i + 1 : e, i : i + 1], ui.unsqueeze(1))
+    out = torch.logsumexp(log_p, -1) - math.log(num_points)
     return out.to(L.dtype).reshape(batch)
 
 
