@@ -309,13 +309,16 @@ class OnPolicyLoss(LossModule):
         inputs = [flat.get(k) for k in self.critic_network.in_keys]
         scaled = (target - scale.loc) / scale.scale
         for _ in range(self.critic_epochs):
+            # one gather per epoch, the minibatches slices of it: the same rows x[perm[i:j]] in the same order
             perm = torch.randperm(n, generator=generator)
+            shuffled, shuffled_target = [x[perm] for x in inputs], scaled[perm]
             for i in range(0, n, self.critic_minibatch):
-                idx = perm[i : i + self.critic_minibatch]
-                loss = ((scale.standardized(*[x[idx] for x in inputs]) - scaled[idx]) ** 2).mean()
+                j = i + self.critic_minibatch
+                loss = ((scale.standardized(*[x[i:j] for x in shuffled]) - shuffled_target[i:j]) ** 2).mean()
                 self.critic_optimizer.zero_grad()
                 loss.backward()
                 self.critic_optimizer.step()
         with torch.no_grad():
             loss_after = self._critic_loss(flat, target)
         return TensorDict({"loss_critic_before": loss_before, "loss_critic": loss_after}, batch_size=[])
+
