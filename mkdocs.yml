@@ -9,6 +9,7 @@ nav:
   - Home: index.md
   - Install: install.md
   - Configuration: configuration.md
+  - Metrics: metrics.md
   - Algorithm: algorithm.md
   - Architecture: architecture.md
   - Performance: performance.md
