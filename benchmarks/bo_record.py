@@ -26,7 +26,7 @@ import torch  # noqa: E402
 import yaml  # noqa: E402
 from omegaconf import OmegaConf  # noqa: E402
 
-from torchrl_fpo.checkpoint import RunCheckpointer, upgrade_config  # noqa: E402
+from torchrl_fpo.runs import RunCheckpointer, upgrade_config  # noqa: E402
 
 
 def record(run_dir: Path) -> dict:

@@ -31,7 +31,7 @@ import torch  # noqa: E402
 
 from torchrl_fpo.bo.model import FPOInputs, fit_fpo_gp, make_fpo_gp, warm_start  # noqa: E402
 from torchrl_fpo.bo.proposal import maximize_over_psi, ucb  # noqa: E402
-from torchrl_fpo.checkpoint import provenance  # noqa: E402
+from torchrl_fpo.runs import provenance  # noqa: E402
 
 
 def replay(data: dict, start: int, span: int, ks: list[int], window: int) -> dict:

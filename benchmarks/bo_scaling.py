@@ -47,7 +47,7 @@ from torchrl_fpo.bo.fitbo import FITBO, FITBOSampler, build_g_model, fpo_kernel_
 from torchrl_fpo.bo.kernels import HellingerKernel  # noqa: E402
 from torchrl_fpo.bo.model import FPOInputs, fit_fpo_gp, make_fpo_gp  # noqa: E402
 from torchrl_fpo.bo.proposal import maximize_over_psi, ucb  # noqa: E402
-from torchrl_fpo.checkpoint import provenance  # noqa: E402
+from torchrl_fpo.runs import provenance  # noqa: E402
 
 LIKELIHOODS = ("warped", "linearised")  # FITBO's default first: the ratio column is against it
 

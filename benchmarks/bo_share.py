@@ -43,7 +43,7 @@ from botorch.acquisition import UpperConfidenceBound  # noqa: E402
 from hydra import compose, initialize_config_dir  # noqa: E402
 
 from torchrl_fpo.bo import surrogates  # noqa: E402
-from torchrl_fpo.checkpoint import provenance  # noqa: E402
+from torchrl_fpo.runs import provenance  # noqa: E402
 from torchrl_fpo.schedules import ScheduleContext  # noqa: E402
 
 PARTS = ("collect_s", "update_s", "eval_s", "bo_fit_s", "bo_acq_s")

@@ -6,7 +6,7 @@ For each task, an FPO-UCB(S) run (the largest state: the GP's data and
 hyperparameters beside everything every method has) is built from the recipe's
 config at the config's batch size, one torch thread, and trained for
 ``--iterations`` iterations, each timed (the median is the reference). Then the
-run's checkpoint (every component, through :class:`~torchrl_fpo.checkpoint.RunCheckpointer`)
+run's checkpoint (every component, through :class:`~torchrl_fpo.runs.RunCheckpointer`)
 is written and loaded ``--repeats`` times each (medians), twice: as it is after
 those iterations, and grown to the size it has at the config's last iteration
 (the metrics rows and the GP's data repeated to that many; the J-rollouts and
@@ -35,7 +35,7 @@ sys.path.insert(0, str(ROOT / "recipes"))
 from hydra import compose, initialize_config_dir  # noqa: E402
 
 import train  # noqa: E402  (recipes/train.py: build())
-from torchrl_fpo.checkpoint import RunCheckpointer, provenance  # noqa: E402
+from torchrl_fpo.runs import RunCheckpointer, provenance  # noqa: E402
 
 EVERY = (1, 2, 5, 10, 20, 50)
 BUDGET = 0.02

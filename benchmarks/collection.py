@@ -57,7 +57,7 @@ from torchrl.envs import DoubleToFloat, GymEnv, TransformedEnv
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from torchrl_fpo.checkpoint import provenance  # noqa: E402
+from torchrl_fpo.runs import provenance  # noqa: E402
 from torchrl_fpo.envs import make_env  # noqa: E402
 from torchrl_fpo.models import make_actor  # noqa: E402
 from torchrl_fpo.trainer import EpisodeBatchCollector  # noqa: E402

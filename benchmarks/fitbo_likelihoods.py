@@ -40,7 +40,7 @@ from torchrl_fpo.bo.fitbo import (  # noqa: E402
     KernelFamily, ard_rbf_family, linearised_log_likelihood, log_orthant_probability, sign_sum_log_likelihood,
     warped_log_likelihood,
 )
-from torchrl_fpo.checkpoint import provenance  # noqa: E402
+from torchrl_fpo.runs import provenance  # noqa: E402
 
 ORTHANT_POINTS = inspect.signature(log_orthant_probability).parameters["num_points"].default
 LENGTHSCALES = (0.01, 0.02, 0.03, 0.05, 0.1, 0.3, 1.0, 3.0)

@@ -52,7 +52,7 @@ from torchrl_fpo.bo.fitbo.samples import FITBOSamples  # noqa: E402
 from torchrl_fpo.bo.model import FPOInputs  # noqa: E402
 from torchrl_fpo.bo.proposal import search_psi  # noqa: E402
 from torchrl_fpo.bo.surrogates import FITBOSurrogate  # noqa: E402
-from torchrl_fpo.checkpoint import load_bo_data, provenance  # noqa: E402
+from torchrl_fpo.runs import load_bo_data, provenance  # noqa: E402
 from torchrl_fpo.envs.registry import ENV_REGISTRY  # noqa: E402
 
 DEFAULT_RUNS = [f"experiments/cliff_walker_fitbo/runs/{m}/seed{s}"

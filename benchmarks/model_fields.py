@@ -33,7 +33,7 @@ sys.path.insert(0, str(ROOT))
 import torch  # noqa: E402
 from tensordict import TensorDict  # noqa: E402
 
-from torchrl_fpo.checkpoint import provenance  # noqa: E402
+from torchrl_fpo.runs import provenance  # noqa: E402
 from torchrl_fpo.envs.mujoco import MujocoSREEnv  # noqa: E402
 from torchrl_fpo.envs.sre import ModelFieldTask, StandardTask  # noqa: E402
 from torchrl_fpo.variables import BetaVariable, DiscreteVariable, ProductVariable  # noqa: E402

@@ -103,7 +103,7 @@ def main(argv=None):
         if getattr(args, name) < 1:
             p.error(f"--{name} must be >= 1, got {getattr(args, name)}")
     sys.path.insert(0, str(ROOT))
-    from torchrl_fpo.checkpoint import provenance
+    from torchrl_fpo.runs import provenance
 
     pythons = {"A": args.python_a, "B": args.python_b}
     saved = {"command": "python benchmarks/mujoco_versions.py " + shlex.join(sys.argv[1:] if argv is None else argv),

@@ -52,7 +52,7 @@ sys.path.insert(0, str(ROOT))
 
 import torch  # noqa: E402
 
-from torchrl_fpo.checkpoint import provenance  # noqa: E402
+from torchrl_fpo.runs import provenance  # noqa: E402
 
 FPO, BASELINE = "fpo", "baseline"
 # The paper's grid, by task: every TRPO method the package runs there and its cost class.

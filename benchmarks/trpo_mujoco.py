@@ -45,7 +45,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "recipes"))
 
-from torchrl_fpo.checkpoint import provenance  # noqa: E402
+from torchrl_fpo.runs import provenance  # noqa: E402
 
 TASKS = {"HalfCheetah-v5": "half_cheetah", "Ant-v5": "ant"}
 SYSTEMS = ("ours", "ours_rllab", "sb3")

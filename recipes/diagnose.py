@@ -55,7 +55,7 @@ sys.path.insert(0, str(ROOT / "recipes"))
 from scipy import stats  # noqa: E402
 
 from torchrl_fpo.envs.registry import import_task_modules  # noqa: E402
-from torchrl_fpo.checkpoint import policy_file, policy_iterations  # noqa: E402
+from torchrl_fpo.runs import policy_file, policy_iterations  # noqa: E402
 from torchrl_fpo.reporting import final_action_ratio, final_theta_profile, label_variants, load_runs  # noqa: E402
 
 ML_COLUMNS = ("ML noise", "run's noise", "ML iteration lengthscale", "run's iteration lengthscale")
@@ -110,7 +110,7 @@ def ml_refit(run: dict, window: int) -> dict | None:
     from report import run_variable  # recipes/report.py
 
     from torchrl_fpo.bo.model import FPOInputs, fit_fpo_gp, gp_hyperparameters, make_fpo_gp
-    from torchrl_fpo.checkpoint import load_bo_data
+    from torchrl_fpo.runs import load_bo_data
 
     data = load_bo_data(run["path"])
     if data is None:

@@ -33,7 +33,7 @@ sys.path.insert(0, str(ROOT / "recipes"))
 
 import yaml  # noqa: E402
 
-from torchrl_fpo.checkpoint import config_differences, upgrade_config  # noqa: E402
+from torchrl_fpo.runs import config_differences, upgrade_config  # noqa: E402
 from torchrl_fpo.envs.registry import import_task_modules  # noqa: E402
 from train import RESUME_NEUTRAL_KEYS  # noqa: E402  (recipes/train.py; also registers its config resolver)
 from report import write_report  # noqa: E402  (recipes/report.py)

@@ -15,7 +15,7 @@ from torchrl_fpo.models import make_actor, make_critic
 from torchrl_fpo.objectives import TRPOLoss
 from torchrl_fpo.schedules import BOSchedule
 from torchrl_fpo.trainer import FPOTrainer
-import torchrl_fpo.baselines, torchrl_fpo.reporting, torchrl_fpo.checkpoint
+import torchrl_fpo.baselines, torchrl_fpo.reporting, torchrl_fpo.runs
 
 env, var = make_env("cliff_walker", 2, seed=0, horizon=30)
 actor, critic = make_actor(env), make_critic(env)

@@ -22,8 +22,8 @@ def load_runs(root: str | Path) -> list[dict]:
     """Every run folder under ``root`` (a folder with ``summary.json``): the summary plus its metrics rows.
 
     Folders set aside by ``resume=never`` (``<name>.old-<time>``) are not runs of the folder and are skipped; a
-    run saved under a method's earlier name is listed under today's (:func:`~torchrl_fpo.checkpoint.upgrade_method_name`)."""
-    from torchrl_fpo.checkpoint import upgrade_method_name
+    run saved under a method's earlier name is listed under today's (:func:`~torchrl_fpo.runs.upgrade_method_name`)."""
+    from torchrl_fpo.runs import upgrade_method_name
 
     runs = []
     for summary_path in sorted(Path(root).rglob("summary.json")):
@@ -55,7 +55,7 @@ def label_variants(runs: list[dict]) -> list[dict]:
     Raises:
         ValueError: if two runs have the same setting and seed (the same run twice).
     """
-    from torchrl_fpo.checkpoint import flatten_config, upgrade_config
+    from torchrl_fpo.runs import flatten_config, upgrade_config
 
     def setting(r):
         flat = flatten_config(upgrade_config(r.get("config", {})))
@@ -419,7 +419,7 @@ def _final_rollout(run: dict, theta, seed: int, file: str = "final_policy.pt"):
     folder) on fresh rows of the run's task: ``theta`` is a ``K x m`` tensor (m episodes at each of K values);
     returns the ``K·m x T`` TensorDict with ``"mask"`` (:meth:`ExpectedReturn.rollout`), the noise seeded by the
     run's seed plus ``seed``."""
-    from torchrl_fpo.checkpoint import load_policy
+    from torchrl_fpo.runs import load_policy
     from torchrl_fpo.envs import make_base_env
     from torchrl_fpo.evaluation import ExpectedReturn, close_env_if_started
 
@@ -445,7 +445,7 @@ def final_action_ratio(run: dict, observations: Sequence[float], file: str = "fi
     import torch
     from tensordict import TensorDict
 
-    from torchrl_fpo.checkpoint import load_policy
+    from torchrl_fpo.runs import load_policy
 
     values = [float(o) for o in observations]
     if not values:

@@ -305,7 +305,7 @@ class FPOTrainer:
         """Every stateful part of the run, by name, each with ``state_dict`` / ``load_state_dict``: this
         loop, the loss (actor, critic, their buffers and the critic's optimiser), the training env's
         transforms (the θ sampler) and base env (its random state), the schedule, the processor and the
-        J estimator. Process-global RNGs are not included (:mod:`torchrl_fpo.checkpoint` adds them)."""
+        J estimator. Process-global RNGs are not included (:mod:`torchrl_fpo.runs` adds them)."""
         return {"trainer": self, "loss": self.loss, "env_transform": self.env.transform,
                 "env": self.env.base_env, "schedule": self.schedule, "processor": self.processor,
                 "evaluator": self.evaluator}

@@ -37,7 +37,7 @@ if where.startswith("checkpoint:"):
 
     Checkpoint._publish_path = staticmethod(slow_publish)
 elif where == "final":
-    import torchrl_fpo.checkpoint as ckpt
+    import torchrl_fpo.runs.lifecycle as ckpt
 
     load = ckpt.load_policy
 

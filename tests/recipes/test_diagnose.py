@@ -78,7 +78,7 @@ def _bo_run_with_gp_data(root: Path, seed: int, X, Y, own_noise: float, via: str
     ``bo_data.pt`` only (``via="bo_data"``)."""
     import torch
 
-    from torchrl_fpo.checkpoint import RunCheckpointer, save_bo_data
+    from torchrl_fpo.runs import RunCheckpointer, save_bo_data
 
     class Schedule:
         def state_dict(self):
@@ -203,7 +203,7 @@ def test_policy_at_is_the_mean_over_the_std(trained_run, tmp_path):
     import torch
     from tensordict import TensorDict
 
-    from torchrl_fpo.checkpoint import load_policy
+    from torchrl_fpo.runs import load_policy
     from torchrl_fpo.reporting import final_action_ratio, load_runs
 
     root = _walking_run(trained_run, tmp_path, -1.0)  # mean action -5 standard deviations everywhere
@@ -230,7 +230,7 @@ def test_history_profiles_each_saved_policy(trained_run, tmp_path):
     (saved after update 1, the run's only one) and one walking away from it (a policy file after update 2)."""
     import shutil
 
-    from torchrl_fpo.checkpoint import policy_file
+    from torchrl_fpo.runs import policy_file
     from torchrl_fpo.reporting import load_runs
 
     toward = _walking_run(trained_run, tmp_path / "toward", +1.0)

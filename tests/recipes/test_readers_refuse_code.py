@@ -18,7 +18,7 @@ import diagnose  # noqa: E402
 import report  # noqa: E402
 import train  # noqa: E402
 
-from torchrl_fpo.checkpoint import CheckpointConfigError, UnsafeFileError, load_policy  # noqa: E402
+from torchrl_fpo.runs import CheckpointConfigError, UnsafeFileError, load_policy  # noqa: E402
 
 TINY = ["env=cliff_walker", "iterations=2", "batch_size=400", "num_envs=2", "env.horizon=100", "progress=false",
         "eval.max_nodes=15", "final_eval.rollouts_per_node=2", "final_eval.max_nodes=15", "checkpoint_every=1"]

@@ -204,7 +204,7 @@ def test_a_finished_run_is_not_retrained(naive_reference):
 
 
 def test_a_second_process_on_a_locked_folder_is_refused(tmp_path):
-    from torchrl_fpo.checkpoint import RunLock
+    from torchrl_fpo.runs import RunLock
 
     with RunLock(tmp_path / "run"):
         res = run_to_end(tmp_path / "run", CASES["cliff-naive"], check=False)
@@ -237,7 +237,7 @@ def test_resume_never_moves_the_old_run_aside(naive_reference, tmp_path):
 def test_final_policy_loads_with_the_documented_one_liner(naive_reference):
     import torch
 
-    from torchrl_fpo.checkpoint import load_policy
+    from torchrl_fpo.runs import load_policy
 
     policy = load_policy(naive_reference)
     weights = torch.load(naive_reference / "final_policy.pt", weights_only=True)
@@ -277,7 +277,7 @@ def test_saved_policies_are_the_policies_after_each_update(naive_reference, tmp_
     number, so the run equals the one without it, and the last one saved is the final policy."""
     import torch
 
-    from torchrl_fpo.checkpoint import load_policy, policy_file, policy_iterations
+    from torchrl_fpo.runs import load_policy, policy_file, policy_iterations
 
     def same(a: dict, b: dict) -> bool:
         return a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a)

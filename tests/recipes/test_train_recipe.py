@@ -17,7 +17,7 @@ ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT / "recipes"))
 import train  # noqa: E402
 
-from torchrl_fpo.checkpoint import load_bo_data, read_component_state  # noqa: E402
+from torchrl_fpo.runs import load_bo_data, read_component_state  # noqa: E402
 
 TINY = ["iterations=2", "batch_size=600", "num_envs=2", "env.horizon=100", "progress=false",
         "eval.max_nodes=15", "final_eval.rollouts_per_node=2", "final_eval.max_nodes=15"]
@@ -332,7 +332,7 @@ def test_aloq_recipe_runs_its_own_loop_with_the_same_columns(tmp_path):
 
 
 def test_aloq_resumes_exactly(tmp_path):
-    from torchrl_fpo.checkpoint import RunCheckpointer
+    from torchrl_fpo.runs import RunCheckpointer
 
     def rows_of(built, n):
         return [built.trainer.step() for _ in range(n)]
@@ -395,36 +395,6 @@ def test_the_wandb_logger_runs_offline_with_the_runs_name_and_config(tmp_path, m
         train.close_logger(logger)
     train.run(cfg, tmp_path / "run")
     assert list((tmp_path / "run" / "logs" / "wandb").glob("offline-run-*/run-*.wandb"))
-
-
-def test_metrics_csv_is_rounded(tmp_path):
-    """Floats to 7 significant digits, wall-clock seconds to 4, ints and NaN as they are."""
-    path = tmp_path / "metrics.csv"
-    train.write_metrics(path, [{"iteration": 1, "J": 10.903887152671814, "kl": 0.009995079599320889,
-                                "collect_s": 0.2830820389999644, "bo_acq_value": float("nan")},
-                               {"iteration": 2, "J": -1234567.891, "extra": 3}])
-    with open(path) as f:
-        rows = list(csv.DictReader(f))
-    assert rows[0] == {"iteration": "1", "J": "10.90389", "kl": "0.00999508", "collect_s": "0.2831",
-                       "bo_acq_value": "nan", "extra": ""}
-    assert rows[1]["J"] == "-1234568" and rows[1]["extra"] == "3"
-
-
-def test_metrics_file_appends_and_equals_a_whole_rewrite(tmp_path):
-    """Row by row, with a row that brings a new column (a rewrite) and rows appended around it: the file equals
-    write_metrics of all rows after every step."""
-    rows, f = [], train.MetricsFile(tmp_path / "metrics.csv")
-    stream = [{"iteration": i, "J": 1.5 * i, "kl": float("nan") if i % 3 else 0.01} for i in range(1, 5)]
-    stream.insert(2, {"iteration": 9, "J": 2.0, "kl": 0.5, "bo_acq_s": 0.123456})
-    for row in stream:
-        rows.append(row)
-        f.write(rows)
-        train.write_metrics(tmp_path / "whole.csv", rows)
-        assert (tmp_path / "metrics.csv").read_text() == (tmp_path / "whole.csv").read_text()
-    rows = rows[:2]  # other rows than those written (a restore): rewritten whole
-    f.write(rows)
-    train.write_metrics(tmp_path / "whole.csv", rows)
-    assert (tmp_path / "metrics.csv").read_text() == (tmp_path / "whole.csv").read_text()
 
 
 def test_submitit_local_multirun_requeues_a_preempted_job_which_resumes(tmp_path):
@@ -541,7 +511,7 @@ def test_every_fpo_loop_method_trains_with_ppo(tmp_path, method):
     assert all(float(r["kl"]) > 0 and 1 <= float(r["epochs"]) <= 10 for r in rows)
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["config"]["optimizer"]["_target_"] == "torchrl_fpo.objectives.PPOLoss"
-    from torchrl_fpo.checkpoint import load_policy
+    from torchrl_fpo.runs import load_policy
 
     assert load_policy(tmp_path) is not None  # the policy rebuilds from the model config alone
 

@@ -16,7 +16,7 @@ ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT / "recipes"))
 import train  # noqa: E402
 
-from torchrl_fpo.checkpoint import (  # noqa: E402
+from torchrl_fpo.runs import (  # noqa: E402
     config_differences, cpu_kind, load_policy, upgrade_config, upgrade_method_name,
 )
 from torchrl_fpo.reporting import load_runs  # noqa: E402

@@ -1,4 +1,4 @@
-"""torchrl_fpo.checkpoint: reading one component's saved state back, and a BO run's GP data."""
+"""torchrl_fpo.runs: reading one component's saved state back, and a BO run's GP data."""
 
 import pytest
 import torch
@@ -6,7 +6,7 @@ import torch
 
 def test_read_component_state_gives_one_components_saved_state(tmp_path):
     """One component's state from a run's newest checkpoint, without building the run; clear errors otherwise."""
-    from torchrl_fpo.checkpoint import RunCheckpointer, read_component_state
+    from torchrl_fpo.runs import RunCheckpointer, read_component_state
 
     class Part:
         def __init__(self, value):
@@ -41,7 +41,7 @@ def _schedule_state(n=5, psi_dim=2, fingerprint_dim=1):
 def test_bo_data_round_trip_and_checkpoint_fallback(tmp_path):
     """bo_data.pt holds X, Y and the layout of a schedule's state, read back exactly; without it the newest
     checkpoint's schedule state is read; a run with neither, or a schedule without GP data, gives None."""
-    from torchrl_fpo.checkpoint import RunCheckpointer, load_bo_data, save_bo_data
+    from torchrl_fpo.runs import RunCheckpointer, load_bo_data, save_bo_data
 
     state = _schedule_state()
     assert load_bo_data(tmp_path) is None
@@ -78,7 +78,7 @@ def test_bo_data_round_trip_and_checkpoint_fallback(tmp_path):
     ({"X": torch.zeros(3, 6), "Y": torch.zeros(3), "layout": torch.tensor([2, 1])}, "X has 6 columns"),
 ])
 def test_a_malformed_bo_data_file_is_named(tmp_path, data, message):
-    from torchrl_fpo.checkpoint import load_bo_data
+    from torchrl_fpo.runs import load_bo_data
 
     torch.save(data, tmp_path / "bo_data.pt")
     with pytest.raises(ValueError, match=message) as info:
@@ -111,7 +111,7 @@ def test_a_pickle_sidecar_in_a_checkpoint_is_refused_and_never_unpickled(tmp_pat
 
     from torchrl.checkpoint import Checkpoint, StateDictCheckpointAdapter
 
-    from torchrl_fpo.checkpoint import RunCheckpointer, UnsafeFileError, load_bo_data, read_component_state
+    from torchrl_fpo.runs import RunCheckpointer, UnsafeFileError, load_bo_data, read_component_state
 
     parts = {"schedule": _Part(1), "other": _Part(2)}
     ck = RunCheckpointer(tmp_path / "run" / "checkpoints", parts)
@@ -143,7 +143,7 @@ def test_a_pickle_sidecar_in_a_checkpoint_is_refused_and_never_unpickled(tmp_pat
 def test_a_checkpoint_that_is_a_folder_or_holds_a_torch_payload_is_refused(tmp_path):
     import zipfile
 
-    from torchrl_fpo.checkpoint import RunCheckpointer, UnsafeFileError
+    from torchrl_fpo.runs import RunCheckpointer, UnsafeFileError
 
     ck = RunCheckpointer(tmp_path, {"part": _Part(1)})
     ck.path(3).mkdir(parents=True)
@@ -168,7 +168,7 @@ def test_loading_is_all_or_nothing(tmp_path):
     """A checkpoint one component cannot take (the last one applied): every component is put back as it was and
     the previous checkpoint is loaded whole; with no loadable checkpoint, every component (and the global RNG)
     keeps the state it had before the call."""
-    from torchrl_fpo.checkpoint import RunCheckpointer
+    from torchrl_fpo.runs import RunCheckpointer
 
     first, second = _Part(1), _Part(10)
     ck = RunCheckpointer(tmp_path, {"a": first, "b": second})
@@ -191,7 +191,7 @@ def test_loading_is_all_or_nothing(tmp_path):
 
 
 def test_a_checkpoint_of_another_config_is_refused_naming_the_keys(tmp_path):
-    from torchrl_fpo.checkpoint import CheckpointConfigError, RunCheckpointer
+    from torchrl_fpo.runs import CheckpointConfigError, RunCheckpointer
 
     config = {"seed": 0, "optimizer": {"max_kl": 0.01, "gamma": 0.99}}
     RunCheckpointer(tmp_path, {"p": _Part(1)}, config={**config, "optimizer": {"max_kl": 0.05, "gamma": 0.99}}).save(3)
@@ -208,7 +208,7 @@ def test_a_checkpoint_of_another_config_is_refused_naming_the_keys(tmp_path):
 
 def test_crafted_pt_files_are_refused_by_name(tmp_path, crafted):
     """A policy or GP-data file whose pickle would run code: refused under weights_only, named, nothing runs."""
-    from torchrl_fpo.checkpoint import UnsafeFileError, load_bo_data
+    from torchrl_fpo.runs import UnsafeFileError, load_bo_data
 
     crafted.pickle_pt(tmp_path / "bo_data.pt")
     with pytest.raises(UnsafeFileError, match=r"bo_data\.pt: not GP data"):
@@ -224,7 +224,7 @@ def test_load_policy_on_a_users_task_built_as_a_batched_torchrl_env(tmp_path, ba
     import yaml
     from torchrl.envs import ParallelEnv, SerialEnv
 
-    from torchrl_fpo.checkpoint import load_policy, save_policy
+    from torchrl_fpo.runs import load_policy, save_policy
     from torchrl_fpo.envs import ENV_REGISTRY, make_env, register_env
     from torchrl_fpo.envs.registry import EnvSpec
     from torchrl_fpo.models import make_actor
@@ -252,7 +252,7 @@ def test_load_policy_on_a_users_task_built_as_a_batched_torchrl_env(tmp_path, ba
 def test_the_run_lock_is_exclusive_names_its_holder_and_is_released(tmp_path):
     import os
 
-    from torchrl_fpo.checkpoint import RunLock, RunLockedError
+    from torchrl_fpo.runs import RunLock, RunLockedError
 
     with RunLock(tmp_path / "run"):
         with pytest.raises(RunLockedError, match=rf"in use by another process \(PID {os.getpid()}\)"):

@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 import torch
 
-from torchrl_fpo.checkpoint import cpu_kind, provenance
+from torchrl_fpo.runs import cpu_kind, provenance
 
 needs_git = pytest.mark.skipif(shutil.which("git") is None, reason="needs git")
 
