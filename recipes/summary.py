@@ -23,7 +23,7 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "recipes"))
 
 from torchrl_fpo.reporting import label_variants, load_runs, unfinished_runs  # noqa: E402
-from torchrl_fpo.statistics import FEW_SEEDS, compare_methods, few_seeds_caveat  # noqa: E402
+from torchrl_fpo.statistics import FEW_SEEDS, MIN_RUNS, compare_methods, few_seeds_caveat  # noqa: E402
 from report import PAPER  # noqa: E402  (recipes/report.py)
 
 SENTENCE = {
@@ -33,6 +33,8 @@ SENTENCE = {
                     "**contradicted** here, at this budget and seed count",
     "undecided": "some interval of P(FPO-UCB(S) > X) reaches 0.5: whether FPO beats every baseline is "
                  "**undecided** here, at this budget and seed count",
+    "too few runs": f"fewer than {MIN_RUNS} runs of FPO-UCB(S) or of a baseline: whether FPO beats every baseline is "
+                    "**not yet decided** here (no interval to read at this seed count)",
 }
 
 
@@ -68,7 +70,8 @@ def task_section(label: str, folder: Path, out: Path) -> tuple[list[str], dict]:
     else:
         others = [m for m in comparison["methods"] if m != "fpo_ucb_s" and not m.startswith("fpo")]
         caveat = few_seeds_caveat({m: comparison["methods"][m]["seeds"] for m in ["fpo_ucb_s", *others]})
-        lines.append(f"{SENTENCE[verdict][0].upper()}{SENTENCE[verdict][1:]}" + (f"; but {caveat}." if caveat else "."))
+        lines.append(f"{SENTENCE[verdict][0].upper()}{SENTENCE[verdict][1:]}"
+                     + (f"; but {caveat}." if caveat and verdict != "too few runs" else "."))
     unfinished = unfinished_runs(folder / "runs")
     if unfinished:
         lines += ["", "Unfinished runs (not in the table): " + ", ".join(
@@ -92,7 +95,8 @@ def headline_rows(tasks: list[tuple[str, dict]], page: str) -> str:
         best = max(baselines, key=lambda m: rows[m]["iqm"].value)
         ref = rows["fpo_ucb_s"]
         fewest = min(rows[m]["seeds"] for m in ["fpo_ucb_s", *baselines])
-        verdict = comparison["verdict"] + (f" (at {fewest} seeds: too few to trust)" if fewest < FEW_SEEDS else "")
+        verdict = comparison["verdict"] + (f" (at {fewest} seeds)" if fewest < MIN_RUNS else
+                                           f" (at {fewest} seeds: too few to trust)" if fewest < FEW_SEEDS else "")
         lines.append(f"| {label} | {ref['seeds']}, {ref['iqm'].format()} | `{best}`: {rows[best]['seeds']}, "
                      f"{rows[best]['iqm'].format()} | {rows[best]['improvement'].format(2)} | {verdict} |")
     return "\n".join([README_START, *lines, "", f"Every method, the paper's medians and what each verdict rests on: "

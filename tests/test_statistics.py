@@ -68,4 +68,8 @@ def test_the_verdict_reads_the_intervals_not_the_points():
     assert verdict({"a": above, "b": above}) == "supported"
     assert verdict({"a": above, "b": across}) == "undecided"  # the point is above 0.5, its interval is not
     assert verdict({"a": above, "b": below}) == "contradicted"
+    # fewer than three runs of the reference or of a baseline: no verdict, whatever the intervals say
+    assert verdict({"a": above, "b": above}, {"ref": 3, "a": 3, "b": 2}) == "too few runs"
+    assert verdict({"a": above, "b": below}, {"ref": 1, "a": 5, "b": 5}) == "too few runs"
+    assert verdict({"a": above, "b": above}, {"ref": 3, "a": 3, "b": 3}) == "supported"
     assert Estimate(0.76, 0.42, 1.0).format(2) == "0.76 [0.42, 1.00]"

@@ -162,7 +162,7 @@ def format_markdown(table: list[dict], paper: dict[str, str] | None = None) -> s
 def statistics_markdown(comparison: dict) -> str:
     """The statistics table of :func:`torchrl_fpo.statistics.compare_methods`' result, with what it means and,
     where there is a reference and another method, one sentence on what the intervals say."""
-    from torchrl_fpo.statistics import CONFIDENCE, RESAMPLES, few_seeds_caveat
+    from torchrl_fpo.statistics import CONFIDENCE, MIN_RUNS, RESAMPLES, few_seeds_caveat
 
     ref = comparison["reference"]
     pct = f"{CONFIDENCE:.0%}"
@@ -193,10 +193,15 @@ def statistics_markdown(comparison: dict) -> str:
                                 + " ends higher",
                 "undecided": "some interval of P reaches 0.5 or below: "
                              + ", ".join(f"`{m}`" for m in others
-                                         if comparison["methods"][m]["improvement"].low <= 0.5)}[verdict]
+                                         if comparison["methods"][m]["improvement"].low <= 0.5),
+                "too few runs": f"fewer than {MIN_RUNS} runs of "
+                                + ", ".join(f"`{m}`" for m in [ref, *others]
+                                            if comparison["methods"][m]["seeds"] < MIN_RUNS)
+                                + ": no interval to read yet"}[verdict]
         caveat = few_seeds_caveat({m: comparison["methods"][m]["seeds"] for m in [ref, *others]})
-        lines += ["", f"That `{ref}` beats every baseline here (every method but FPO's) is **{verdict}** at these "
-                      f"seeds ({what})" + (f"; but {caveat}." if caveat else ".")]
+        said = "not yet decided" if verdict == "too few runs" else verdict
+        lines += ["", f"That `{ref}` beats every baseline here (every method but FPO's) is **{said}** at these "
+                      f"seeds ({what})" + (f"; but {caveat}." if caveat and verdict != "too few runs" else ".")]
     return "\n".join(lines)
 
 

@@ -26,13 +26,16 @@ from scipy import stats
 
 __all__ = ["Estimate", "iqm", "probability_of_improvement", "bootstrap_estimate", "iqm_estimate",
            "median_estimate", "improvement_estimate", "verdict", "reference_method", "compare_methods", "CONFIDENCE",
-           "RESAMPLES", "FEW_SEEDS", "few_seeds_caveat"]
+           "RESAMPLES", "FEW_SEEDS", "MIN_RUNS", "few_seeds_caveat"]
 
 CONFIDENCE = 0.95
 RESAMPLES = 20_000
 FEW_SEEDS = 5
 """Below this many runs of a method, a bootstrap interval is not to be trusted: with runs that do not overlap every
 resample agrees, and the interval of P(X > Y) has no width whatever the true spread."""
+MIN_RUNS = 3
+"""Below this many runs of the reference or of a baseline there is no verdict (``"too few runs"``): with one or two
+runs each, P(X > Y) takes a handful of values and its interval is whatever those few pairs say."""
 
 
 def few_seeds_caveat(seeds: dict[str, int]) -> str:
@@ -113,12 +116,15 @@ def improvement_estimate(x: Sequence[float], y: Sequence[float], seed: int = 0) 
     return bootstrap_estimate(probability_of_improvement, [x, y], seed=seed)
 
 
-def verdict(improvements: dict[str, Estimate]) -> str:
+def verdict(improvements: dict[str, Estimate], runs: dict[str, int] | None = None) -> str:
     """What the intervals of P(reference > X), one per other method X, say of "the reference beats every other
     method": ``"supported"`` when every interval lies above 0.5, ``"contradicted"`` when some interval lies below
-    0.5, otherwise ``"undecided"``."""
+    0.5, otherwise ``"undecided"``; ``"too few runs"`` when ``runs`` (runs per method, the reference's included)
+    has one below :data:`MIN_RUNS`."""
     if not improvements:
         raise ValueError("verdict needs at least one comparison")
+    if runs is not None and min(runs.values()) < MIN_RUNS:
+        return "too few runs"
     if any(e.high < 0.5 for e in improvements.values()):
         return "contradicted"
     if all(e.low > 0.5 for e in improvements.values()):
@@ -153,4 +159,5 @@ def compare_methods(finals: dict[str, Sequence[float]], reference: str | None = 
             if not method.startswith("fpo"):
                 improvements[method] = row["improvement"]
         rows[method] = row
-    return {"reference": reference, "methods": rows, "verdict": verdict(improvements) if improvements else None}
+    runs = {m: rows[m]["seeds"] for m in [reference, *improvements]} if improvements else None
+    return {"reference": reference, "methods": rows, "verdict": verdict(improvements, runs) if improvements else None}
