@@ -50,7 +50,6 @@ def sb3_hyperparameters(env_id: str) -> dict:
 
 def train_sb3(env_id: str, seed: int, steps: int, every: int) -> dict:
     from stable_baselines3 import PPO
-    from stable_baselines3.common.callbacks import BaseCallback
     from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.vec_env import VecNormalize
 
@@ -61,23 +60,7 @@ def train_sb3(env_id: str, seed: int, steps: int, every: int) -> dict:
     if policy_kwargs.get("activation_fn") == "relu":
         policy_kwargs["activation_fn"] = torch.nn.ReLU
     model = PPO("MlpPolicy", env, seed=seed, device="cpu", verbose=0, policy_kwargs=policy_kwargs, **kwargs)
-    curve = base._Curve(env_id, every)
-
-    def act(obs):
-        a, _ = model.predict(env.normalize_obs(obs[None]), deterministic=True)
-        return a[0]
-
-    class Evaluate(BaseCallback):
-        def _on_step(self) -> bool:
-            curve.maybe(self.num_timesteps, act)
-            return True
-
-    start = time.perf_counter()
-    model.learn(total_timesteps=steps, callback=Evaluate())
-    wall = time.perf_counter() - start - curve.eval_s
-    if not curve.points or curve.points[-1][0] != model.num_timesteps:
-        curve.maybe(model.num_timesteps, act, final=True)
-    env.close()
+    wall, curve = base.learn_sb3(model, env, env_id, steps, every)
     hp["policy_kwargs"] = {k: str(v) for k, v in hp["policy_kwargs"].items()}
     return {"env_steps": int(model.num_timesteps), "iterations": int(model.num_timesteps // hp["n_steps"]),
             "wall_s": wall, "curve": curve.points, "config": hp}

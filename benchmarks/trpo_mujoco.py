@@ -137,16 +137,11 @@ def sb3_hyperparameters(env_id: str) -> dict:
                 target_kl=0.04 if env_id.startswith("HalfCheetah") else 0.01, normalize=True)
 
 
-def train_sb3(env_id: str, seed: int, steps: int, every: int) -> dict:
-    from sb3_contrib import TRPO
+def learn_sb3(model, env, env_id: str, steps: int, every: int) -> tuple[float, "_Curve"]:
+    """Trains an sb3 ``model`` on its ``VecNormalize`` ``env`` for ``steps`` steps, the deterministic policy evaluated
+    every ``every`` steps and at the end; returns the wall time without the evaluations, and the curve."""
     from stable_baselines3.common.callbacks import BaseCallback
-    from stable_baselines3.common.env_util import make_vec_env
-    from stable_baselines3.common.vec_env import VecNormalize
 
-    hp = sb3_hyperparameters(env_id)
-    env = VecNormalize(make_vec_env(env_id, n_envs=hp["n_envs"], seed=seed), gamma=hp["gamma"])
-    kwargs = {k: v for k, v in hp.items() if k not in ("n_envs", "normalize")}
-    model = TRPO("MlpPolicy", env, seed=seed, device="cpu", verbose=0, **kwargs)
     curve = _Curve(env_id, every)
 
     def act(obs):
@@ -164,6 +159,19 @@ def train_sb3(env_id: str, seed: int, steps: int, every: int) -> dict:
     if not curve.points or curve.points[-1][0] != model.num_timesteps:
         curve.maybe(model.num_timesteps, act, final=True)
     env.close()
+    return wall, curve
+
+
+def train_sb3(env_id: str, seed: int, steps: int, every: int) -> dict:
+    from sb3_contrib import TRPO
+    from stable_baselines3.common.env_util import make_vec_env
+    from stable_baselines3.common.vec_env import VecNormalize
+
+    hp = sb3_hyperparameters(env_id)
+    env = VecNormalize(make_vec_env(env_id, n_envs=hp["n_envs"], seed=seed), gamma=hp["gamma"])
+    kwargs = {k: v for k, v in hp.items() if k not in ("n_envs", "normalize")}
+    model = TRPO("MlpPolicy", env, seed=seed, device="cpu", verbose=0, **kwargs)
+    wall, curve = learn_sb3(model, env, env_id, steps, every)
     return {"env_steps": int(model.num_timesteps), "iterations": int(model.num_timesteps // (hp["n_envs"] * hp["n_steps"])),
             "wall_s": wall, "curve": curve.points, "config": hp}
 
