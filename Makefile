@@ -2,6 +2,7 @@
 #   make demo   # creates .venv, installs the pinned CPU torch first, then the package; runs the demo
 #   make test   # same set-up, then the default (fast) test suite
 #   make docs   # same set-up, then the documentation site (with the API reference) into site/
+#   make lint   # same set-up, then ruff's lint and format checks (pyproject.toml's [tool.ruff])
 PYTHON ?= python3
 VENV   ?= .venv
 PY     := $(VENV)/bin/python
@@ -11,7 +12,7 @@ STAMP  := $(VENV)/.installed
 # one process)
 TEST_WORKERS ?= 2
 
-.PHONY: install demo test test-slow docs clean
+.PHONY: install demo test test-slow docs lint clean
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
@@ -33,6 +34,10 @@ test: $(STAMP)
 test-slow: $(STAMP)   # the long tests; Ray's (row blocks on Ray actors) need the ray extra, installed here
 	$(PY) -m pip install --quiet -e '.[ray]'
 	$(PY) -m pytest -q -m slow
+
+lint: $(STAMP)   # what the pre-commit hooks check, on the whole tree
+	$(VENV)/bin/ruff check .
+	$(VENV)/bin/ruff format --check .
 
 docs: $(STAMP)   # the site (docs/ and the API reference from the docstrings) into site/; warnings fail
 	$(VENV)/bin/mkdocs build --strict --quiet

@@ -37,17 +37,16 @@ import sys
 import time
 from pathlib import Path
 
+
+import torch
+from botorch.generation.gen import gen_candidates_scipy
+
+from bo_scaling import synthetic_half_cheetah
+from torchrl_fpo.bo.model import FPOInputs, fit_fpo_gp, make_fpo_gp, warm_start
+from torchrl_fpo.bo.proposal import fix_context, maximize_over_psi_on_grid, ucb
+from torchrl_fpo.runs import provenance
+
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "benchmarks"))
-
-import torch  # noqa: E402
-from botorch.generation.gen import gen_candidates_scipy  # noqa: E402
-
-from bo_scaling import synthetic_half_cheetah  # noqa: E402
-from torchrl_fpo.bo.model import FPOInputs, fit_fpo_gp, make_fpo_gp, warm_start  # noqa: E402
-from torchrl_fpo.bo.proposal import fix_context, maximize_over_psi_on_grid, ucb  # noqa: E402
-from torchrl_fpo.runs import provenance  # noqa: E402
 
 LAYOUT = FPOInputs(psi_dim=1, fingerprint_dim=17)
 BOUNDS = torch.tensor([[0.0], [1.0]], dtype=torch.float64)

@@ -14,23 +14,21 @@ from __future__ import annotations
 
 import argparse
 import shutil
-import sys
 import tempfile
 from pathlib import Path
 
+
+import torch
+import yaml
+from omegaconf import OmegaConf
+
+from torchrl_fpo.runs import RunCheckpointer, upgrade_config
+
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "recipes"))
-
-import torch  # noqa: E402
-import yaml  # noqa: E402
-from omegaconf import OmegaConf  # noqa: E402
-
-from torchrl_fpo.runs import RunCheckpointer, upgrade_config  # noqa: E402
 
 
 def record(run_dir: Path) -> dict:
-    from train import build  # recipes/train.py
+    from torchrl_fpo.runs.build import build
 
     saved = upgrade_config(yaml.safe_load((run_dir / "config.yaml").read_text()))
     cfg = OmegaConf.create(saved)
@@ -46,10 +44,10 @@ def record(run_dir: Path) -> dict:
         raise ValueError(f"{run_dir} has no checkpoint to record")
     schedule = built.trainer.schedule
     state = schedule.state_dict()
-    if state.get("gp") is None:
+    if state["surrogate"]["name"] != "ucb" or state["surrogate"]["state"] is None:
         raise ValueError(f"{run_dir}'s schedule has no fitted UCB GP (method {saved['method']['name']!r})")
     return {"X": state["X"], "Y": state["Y"].reshape(-1, 1), "psi_bounds": schedule.variable.psi_bounds.to(torch.float64),
-            "layout": torch.tensor(state["layout"]), "gp": state["gp"],
+            "layout": torch.tensor(state["layout"]), "gp": state["surrogate"]["state"],
             "source": f"{saved['env']['name']} / {saved['method']['name']} / seed {saved['seed']}: checkpoint {step} of "
                       f"{saved['iterations']} iterations, batch {saved['batch_size']}"}
 

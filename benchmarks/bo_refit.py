@@ -24,14 +24,14 @@ import sys
 import time
 from pathlib import Path
 
+
+import torch
+
+from torchrl_fpo.bo.model import FPOInputs, fit_fpo_gp, make_fpo_gp, warm_start
+from torchrl_fpo.bo.proposal import maximize_over_psi, ucb
+from torchrl_fpo.runs import provenance
+
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-import torch  # noqa: E402
-
-from torchrl_fpo.bo.model import FPOInputs, fit_fpo_gp, make_fpo_gp, warm_start  # noqa: E402
-from torchrl_fpo.bo.proposal import maximize_over_psi, ucb  # noqa: E402
-from torchrl_fpo.runs import provenance  # noqa: E402
 
 
 def replay(data: dict, start: int, span: int, ks: list[int], window: int) -> dict:

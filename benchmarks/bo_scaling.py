@@ -37,17 +37,17 @@ from pathlib import Path
 
 import torch
 
+
+from botorch.acquisition import UpperConfidenceBound
+from botorch.models.transforms.input import Normalize
+
+from torchrl_fpo.bo.fitbo import FITBO, FITBOSampler, build_g_model, fpo_kernel_family
+from torchrl_fpo.bo.kernels import HellingerKernel
+from torchrl_fpo.bo.model import FPOInputs, fit_fpo_gp, make_fpo_gp
+from torchrl_fpo.bo.proposal import maximize_over_psi, ucb
+from torchrl_fpo.runs import provenance
+
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-from botorch.acquisition import UpperConfidenceBound  # noqa: E402
-from botorch.models.transforms.input import Normalize  # noqa: E402
-
-from torchrl_fpo.bo.fitbo import FITBO, FITBOSampler, build_g_model, fpo_kernel_family  # noqa: E402
-from torchrl_fpo.bo.kernels import HellingerKernel  # noqa: E402
-from torchrl_fpo.bo.model import FPOInputs, fit_fpo_gp, make_fpo_gp  # noqa: E402
-from torchrl_fpo.bo.proposal import maximize_over_psi, ucb  # noqa: E402
-from torchrl_fpo.runs import provenance  # noqa: E402
 
 LIKELIHOODS = ("warped", "linearised")  # FITBO's default first: the ratio column is against it
 

@@ -16,7 +16,7 @@ The same is done for each of three variants in one process, one after the other:
 - ``default``: the task's configuration as it is (the package's UCB; ψ by the grid search, the GP's
   hyperparameters re-optimised every 4th point);
 - ``multistart``: the same with BoTorch's multi-start L-BFGS-B search over ψ and a refit at every point
-  (``method.schedule.psi_search=multistart env.ucb_refit_every=1``, the settings before);
+  (``method.schedule.psi_search=multistart tuning.ucb_refit_every=1``, the settings before);
 - ``botorch``: as ``multistart``, with BoTorch's own ``UpperConfidenceBound`` as the acquisition (one GP
   call per candidate point).
 The share is given as the mean over the iterations of ``bo_fit_s + bo_acq_s`` over the mean iteration
@@ -34,17 +34,15 @@ import statistics
 import sys
 from pathlib import Path
 
+
+import torch
+from botorch.acquisition import UpperConfidenceBound
+
+from torchrl_fpo.bo import surrogates
+from torchrl_fpo.runs import compose_train_config, provenance
+from torchrl_fpo.schedules import ScheduleContext
+
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "recipes"))
-
-import torch  # noqa: E402
-from botorch.acquisition import UpperConfidenceBound  # noqa: E402
-from hydra import compose, initialize_config_dir  # noqa: E402
-
-from torchrl_fpo.bo import surrogates  # noqa: E402
-from torchrl_fpo.runs import provenance  # noqa: E402
-from torchrl_fpo.schedules import ScheduleContext  # noqa: E402
 
 PARTS = ("collect_s", "update_s", "eval_s", "bo_fit_s", "bo_acq_s")
 
@@ -55,8 +53,8 @@ def _botorch_ucb(model, kappa=2.0):
 
 VARIANTS = {  # name -> (overrides, BoTorch's UCB as the acquisition)
     "default": ([], False),
-    "multistart": (["method.schedule.psi_search=multistart", "env.ucb_refit_every=1"], False),
-    "botorch": (["method.schedule.psi_search=multistart", "env.ucb_refit_every=1"], True),
+    "multistart": (["method.schedule.psi_search=multistart", "tuning.ucb_refit_every=1"], False),
+    "botorch": (["method.schedule.psi_search=multistart", "tuning.ucb_refit_every=1"], True),
 }
 LABELS = {"default": "ours, the task's settings (grid search over ψ, refit every 4th point)",
           "multistart": "ours, multi-start search, refit at every point",
@@ -64,12 +62,11 @@ LABELS = {"default": "ours, the task's settings (grid search over ψ, refit ever
 
 
 def measure(data: dict, prefill: int, iterations: int, variant: str, seed: int) -> list[dict]:
-    from train import build  # recipes/train.py
+    from torchrl_fpo.runs.build import build
 
     overrides, botorch_ucb = VARIANTS[variant]
-    with initialize_config_dir(config_dir=str(ROOT / "recipes" / "config"), version_base=None):
-        cfg = compose("train", overrides=["env=half_cheetah_sre", "method=fpo_ucb_s", f"seed={seed}", "threads=1",
-                                          "progress=false", *overrides])
+    cfg = compose_train_config(ROOT / "recipes" / "config", ["env=half_cheetah_sre", "method=fpo_ucb_s", f"seed={seed}",
+                                                            "threads=1", "progress=false", *overrides])
     built = build(cfg)
     trainer = built.trainer
     try:

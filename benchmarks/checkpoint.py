@@ -28,22 +28,18 @@ import tempfile
 import time
 from pathlib import Path
 
+
+from torchrl_fpo.runs import RunCheckpointer, compose_train_config, provenance
+from torchrl_fpo.runs.build import build
+
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "recipes"))
-
-from hydra import compose, initialize_config_dir  # noqa: E402
-
-import train  # noqa: E402  (recipes/train.py: build())
-from torchrl_fpo.runs import RunCheckpointer, provenance  # noqa: E402
 
 EVERY = (1, 2, 5, 10, 20, 50)
 BUDGET = 0.02
 
 
 def _compose(overrides: list[str]):
-    with initialize_config_dir(config_dir=str(ROOT / "recipes" / "config"), version_base="1.3"):
-        return compose("train", overrides=overrides)
+    return compose_train_config(ROOT / "recipes" / "config", overrides)
 
 
 def _time_io(checkpointer: RunCheckpointer, repeats: int) -> dict:
@@ -62,7 +58,7 @@ def _time_io(checkpointer: RunCheckpointer, repeats: int) -> dict:
 
 def measure(task: str, iterations: int, repeats: int) -> dict:
     cfg = _compose([f"env={task}", "method=fpo_ucb_s", "threads=1", "progress=false"])
-    built = train.build(cfg)
+    built = build(cfg)
     trainer = built.trainer
     try:
         trainer.start()

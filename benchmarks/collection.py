@@ -14,7 +14,7 @@ Rows, each timed over at least `--steps` env steps (random initial policy):
 - physics-batch: the same physics for `--rows` envs in one `mujoco.batch.Batch`
   on one thread (one C++ call per env step; no `mj_rnePostConstraint`, which the
   batch lacks);
-- ours-1: `EpisodeBatchCollector` over one `MujocoSREEnv` with `--rows` rows
+- ours-1: `EpisodeBatchCollector` over one `MujocoTaskEnv` with `--rows` rows
   (whole-episode batches, θ sampled per row; the direct stepper; rows past their
   quota frozen), counting only the steps the batches keep;
 - ours-1b (HalfCheetah): the same with the batch stepper (`stepper="batch"`);
@@ -54,13 +54,13 @@ import torch
 from torchrl.collectors import Collector
 from torchrl.envs import DoubleToFloat, GymEnv, TransformedEnv
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
 
-from torchrl_fpo.runs import provenance  # noqa: E402
-from torchrl_fpo.envs import make_env  # noqa: E402
-from torchrl_fpo.models import make_actor  # noqa: E402
-from torchrl_fpo.trainer import EpisodeBatchCollector  # noqa: E402
+from torchrl_fpo.runs import provenance
+from torchrl_fpo.envs import make_env
+from torchrl_fpo.models import make_actor
+from torchrl_fpo.collectors import EpisodeBatchCollector
+
+ROOT = Path(__file__).resolve().parents[1]
 
 TASKS = {"HalfCheetah-v5": "half_cheetah_sre", "Ant-v5": "ant_sre"}
 
@@ -242,18 +242,15 @@ def ours(task: str, rows: int, workers: int, steps: int, actor_sd, threads: int 
 def train_ours(iterations: int) -> dict:
     from omegaconf import OmegaConf
 
-    sys.path.insert(0, str(ROOT / "recipes"))
-    from hydra import compose, initialize_config_dir
+    from torchrl_fpo.runs import compose_train_config
+    from torchrl_fpo.runs.lifecycle import run
 
-    import train
-
-    with initialize_config_dir(config_dir=str(ROOT / "recipes" / "config"), version_base="1.3"):
-        cfg = compose(config_name="train", overrides=["env=half_cheetah_sre", "method=naive", f"iterations={iterations}",
-                                                      "progress=false", "final_eval.rollouts_per_node=1"])
+    cfg = compose_train_config(ROOT / "recipes" / "config", ["env=half_cheetah_sre", "method=naive", f"iterations={iterations}",
+                                                            "progress=false", "final_eval.rollouts_per_node=1"])
     import tempfile
 
     out = Path(tempfile.mkdtemp(prefix="collection_bench_ours_"))  # a fresh run each round (an old folder would
-    train.run(cfg, out)                                             # be read back as finished, not measured)
+    run(cfg, out)                                                   # be read back as finished, not measured)
     import csv
 
     rows = list(csv.DictReader(open(out / "metrics.csv")))

@@ -33,14 +33,14 @@ from pathlib import Path
 
 import torch
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
 
-from torchrl_fpo.bo.fitbo import (  # noqa: E402
+from torchrl_fpo.bo.fitbo import (
     KernelFamily, ard_rbf_family, linearised_log_likelihood, log_orthant_probability, sign_sum_log_likelihood,
     warped_log_likelihood,
 )
-from torchrl_fpo.runs import provenance  # noqa: E402
+from torchrl_fpo.runs import provenance
+
+ROOT = Path(__file__).resolve().parents[1]
 
 ORTHANT_POINTS = inspect.signature(log_orthant_probability).parameters["num_points"].default
 LENGTHSCALES = (0.01, 0.02, 0.03, 0.05, 0.1, 0.3, 1.0, 3.0)

@@ -42,18 +42,18 @@ from pathlib import Path
 import torch
 import yaml
 
+
+from botorch.models.transforms.input import Normalize
+
+from torchrl_fpo.bo.fitbo import KernelFamily, likelihoods
+from torchrl_fpo.bo.fitbo.samples import FITBOSamples
+from torchrl_fpo.bo.model import FPOInputs
+from torchrl_fpo.bo.proposal import search_psi
+from torchrl_fpo.bo.surrogates import FITBOSurrogate
+from torchrl_fpo.runs import load_bo_data, provenance
+from torchrl_fpo.envs.registry import ENV_REGISTRY
+
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-from botorch.models.transforms.input import Normalize  # noqa: E402
-
-from torchrl_fpo.bo.fitbo import KernelFamily, likelihoods  # noqa: E402
-from torchrl_fpo.bo.fitbo.samples import FITBOSamples  # noqa: E402
-from torchrl_fpo.bo.model import FPOInputs  # noqa: E402
-from torchrl_fpo.bo.proposal import search_psi  # noqa: E402
-from torchrl_fpo.bo.surrogates import FITBOSurrogate  # noqa: E402
-from torchrl_fpo.runs import load_bo_data, provenance  # noqa: E402
-from torchrl_fpo.envs.registry import ENV_REGISTRY  # noqa: E402
 
 DEFAULT_RUNS = [f"experiments/cliff_walker_fitbo/runs/{m}/seed{s}"
                 for m, seeds in (("fpo_fitbo_s", (9,)), ("fpo_fitbo_a", (6, 7, 8, 9))) for s in seeds]

@@ -49,10 +49,10 @@ from botorch.optim import optimize_acqf
 from botorch.test_functions import Branin, Hartmann
 from gpytorch.mlls import ExactMarginalLogLikelihood
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
 
-from torchrl_fpo.bo.fitbo import FITBO, FITBOSampler, ard_rbf_family, build_g_model  # noqa: E402
+from torchrl_fpo.bo.fitbo import FITBO, FITBOSampler, ard_rbf_family, build_g_model
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def forrester(x: torch.Tensor) -> torch.Tensor:

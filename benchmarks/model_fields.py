@@ -27,21 +27,21 @@ import sys
 import time
 from pathlib import Path
 
+
+import torch
+from tensordict import TensorDict
+
+from torchrl_fpo.runs import provenance
+from torchrl_fpo.envs.mujoco import MujocoTaskEnv
+from torchrl_fpo.envs.tasks import ModelFieldTask, StandardTask
+from torchrl_fpo.variables import BetaVariable, DiscreteVariable, ProductVariable
+
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-import torch  # noqa: E402
-from tensordict import TensorDict  # noqa: E402
-
-from torchrl_fpo.runs import provenance  # noqa: E402
-from torchrl_fpo.envs.mujoco import MujocoSREEnv  # noqa: E402
-from torchrl_fpo.envs.sre import ModelFieldTask, StandardTask  # noqa: E402
-from torchrl_fpo.variables import BetaVariable, DiscreteVariable, ProductVariable  # noqa: E402
 
 TASKS = {"HalfCheetah-v5": ("ffoot", "direct"), "Hopper-v5": ("foot_geom", "gymnasium")}
 
 
-def make(env_id: str, fields: bool, rows: int, horizon: int) -> MujocoSREEnv:
+def make(env_id: str, fields: bool, rows: int, horizon: int) -> MujocoTaskEnv:
     foot, stepper = TASKS[env_id]
     if fields:
         theta = ProductVariable([DiscreteVariable([1.0, 2.0], [0.9, 0.1]), BetaVariable((2.0, 2.0))],
@@ -49,10 +49,10 @@ def make(env_id: str, fields: bool, rows: int, horizon: int) -> MujocoSREEnv:
         task = ModelFieldTask(env_id, theta, ("body_mass:torso", f"geom_friction:{foot}:0"), scale=True)
     else:  # the task's own reward, θ a constant that writes nothing
         task = StandardTask(env_id)
-    return MujocoSREEnv(task, rows, horizon=horizon, seed=0, stepper=stepper)
+    return MujocoTaskEnv(task, rows, horizon=horizon, seed=0, stepper=stepper)
 
 
-def episodes(env: MujocoSREEnv, n: int, horizon: int, seed: int) -> tuple[int, float]:
+def episodes(env: MujocoTaskEnv, n: int, horizon: int, seed: int) -> tuple[int, float]:
     """``n`` episodes of every row (each reset draws θ from p(θ)); ``(simulated row-steps, seconds)``."""
     g = torch.Generator().manual_seed(seed)
     rows, act = env.batch_size[0], env.action_spec.shape[-1]

@@ -7,7 +7,7 @@ Each round runs, for each environment in turn (A, then B, the order swapped ever
 measures on one thread:
 - physics: ``mj_step(nstep=frame_skip)`` + ``mj_rnePostConstraint`` under random controls
   (``benchmarks/collection.py``'s ``physics``), steps/s;
-- ours-1: ``EpisodeBatchCollector`` over one ``MujocoSREEnv`` with ``--rows`` rows, the direct stepper, a fixed
+- ours-1: ``EpisodeBatchCollector`` over one ``MujocoTaskEnv`` with ``--rows`` rows, the direct stepper, a fixed
   random (100, 100) policy (``collection.py``'s ``ours``), steps/s;
 - trajectory: a hash of the observations of 1,000 gymnasium ``env.step`` calls from ``reset(seed=0)`` under a
   fixed control sequence (equal hashes: the release steps the same numbers).
@@ -29,12 +29,12 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 TASKS = {"HalfCheetah-v5": "half_cheetah_sre", "Ant-v5": "ant_sre"}
 
-# what one subprocess measures: argv = env_id, task, steps, rows; prints one JSON line
+# what one subprocess measures: argv = env_id, task, steps, rows; prints one JSON line (the checkout and
+# benchmarks/ on its PYTHONPATH: environment B need not have the package installed)
 _PROBE = r"""
 import hashlib, json, sys
 import numpy as np, torch
 torch.set_num_threads(1)
-sys.path.insert(0, sys.argv[5])
 import gymnasium as gym, mujoco
 import collection
 from torchrl_fpo.envs import make_env
@@ -58,9 +58,10 @@ print(json.dumps({"mujoco": mujoco.__version__, "trajectory": h.hexdigest()[:16]
 
 
 def measure(python: str, env_id: str, steps: int, rows: int) -> dict:
-    res = subprocess.run([python, "-c", _PROBE, env_id, TASKS[env_id], str(steps), str(rows),
-                          str(ROOT / "benchmarks")], capture_output=True, text=True, cwd=ROOT,
-                         env={**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"})
+    path = os.pathsep.join([str(ROOT), str(ROOT / "benchmarks"), *filter(None, [os.environ.get("PYTHONPATH")])])
+    res = subprocess.run([python, "-c", _PROBE, env_id, TASKS[env_id], str(steps), str(rows)],
+                         capture_output=True, text=True, cwd=ROOT,
+                         env={**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "PYTHONPATH": path})
     if res.returncode != 0:
         raise RuntimeError(f"{python} on {env_id} failed:\n{res.stderr[-3000:]}")
     return json.loads(res.stdout.strip().splitlines()[-1])
@@ -102,7 +103,6 @@ def main(argv=None):
     for name in ("rounds", "steps", "rows"):
         if getattr(args, name) < 1:
             p.error(f"--{name} must be >= 1, got {getattr(args, name)}")
-    sys.path.insert(0, str(ROOT))
     from torchrl_fpo.runs import provenance
 
     pythons = {"A": args.python_a, "B": args.python_b}

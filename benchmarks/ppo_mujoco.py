@@ -25,16 +25,13 @@ run, ``<out>.md`` and learning curves ``<out>_<task>.png``.
 
 from __future__ import annotations
 
-import sys
 import time
-from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-import trpo_mujoco as base  # noqa: E402  (the shared runner: evaluation, sweep, report)
+import trpo_mujoco as base  # (the shared runner: evaluation, sweep, report)
 
 
 def sb3_hyperparameters(env_id: str) -> dict:

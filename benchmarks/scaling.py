@@ -47,12 +47,12 @@ import tempfile
 import time
 from pathlib import Path
 
+
+import torch
+
+from torchrl_fpo.runs import provenance
+
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-
-import torch  # noqa: E402
-
-from torchrl_fpo.runs import provenance  # noqa: E402
 
 FPO, BASELINE = "fpo", "baseline"
 # The paper's grid, by task: every TRPO method the package runs there and its cost class.

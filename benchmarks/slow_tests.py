@@ -10,10 +10,10 @@ import subprocess
 import sys
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
 
-from torchrl_fpo.runs import provenance  # noqa: E402
+from torchrl_fpo.runs import provenance
+
+ROOT = Path(__file__).resolve().parents[1]
 
 TESTS = ["tests/envs/test_mujoco_ray.py", "tests/recipes/test_train_recipe.py::test_ray_multirun_on_a_local_ray_instance"]
 

@@ -26,10 +26,10 @@ import statistics
 import sys
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
 
-from torchrl_fpo.reporting import label_variants, load_runs  # noqa: E402
+from torchrl_fpo.reporting import label_variants, load_runs
+
+ROOT = Path(__file__).resolve().parents[1]
 
 PARTS = ("collect_s", "update_s", "eval_s", "schedule_s", "bo_fit_s", "bo_acq_s")
 

@@ -28,10 +28,10 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
 
-from torchrl_fpo.runs import provenance  # noqa: E402
+from torchrl_fpo.runs import provenance
+
+ROOT = Path(__file__).resolve().parents[1]
 
 # arm -> (overrides of the default optimizer and model groups, what it changes). The first round ran before the default's
 # initial log-std became −1 (it was 0): those arms name init_log_std=0 explicitly, so every row reads as what ran.

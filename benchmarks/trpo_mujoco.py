@@ -41,11 +41,10 @@ import gymnasium as gym
 import numpy as np
 import torch
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "recipes"))
 
-from torchrl_fpo.runs import provenance  # noqa: E402
+from torchrl_fpo.runs import provenance
+
+ROOT = Path(__file__).resolve().parents[1]
 
 TASKS = {"HalfCheetah-v5": "half_cheetah", "Ant-v5": "ant"}
 SYSTEMS = ("ours", "ours_rllab", "sb3")
@@ -90,18 +89,19 @@ class _Curve:
 def train_ours(env_id: str, seed: int, steps: int, every: int, overrides=()) -> dict:
     """``recipes/train.py env=<task> method=naive`` plus ``overrides`` (e.g. ``optimizer=ppo``) for ``steps`` env
     steps in the recipe's own loop, the deterministic policy evaluated every ``every`` steps."""
-    from hydra import compose, initialize_config_dir
     from omegaconf import OmegaConf
-    import train
+
+    from torchrl_fpo.runs import compose_train_config
+    from torchrl_fpo.runs.build import build
 
     task = TASKS[env_id]
-    with initialize_config_dir(config_dir=str(ROOT / "recipes" / "config"), version_base="1.3"):
-        probe = compose(config_name="train", overrides=[f"env={task}"])
-        iterations = 2 * math.ceil(steps / int(probe.batch_size))  # an upper bound: the loop stops at `steps`
-        cfg = compose(config_name="train", overrides=[
-            f"env={task}", "method=naive", f"seed={seed}", f"iterations={iterations}", f"eval_every={iterations}",
-            "progress=false", "threads=1", "output_dir=unused", *overrides])
-    built = train.build(cfg)
+    config_dir = ROOT / "recipes" / "config"
+    probe = compose_train_config(config_dir, [f"env={task}"])
+    iterations = 2 * math.ceil(steps / int(probe.batch_size))  # an upper bound: the loop stops at `steps`
+    cfg = compose_train_config(config_dir, [
+        f"env={task}", "method=naive", f"seed={seed}", f"iterations={iterations}", f"eval_every={iterations}",
+        "progress=false", "threads=1", "output_dir=unused", *overrides])
+    built = build(cfg)
     trainer, actor = built.trainer, built.actor
     head = actor.module[0]  # writes the Gaussian's loc / scale
 

@@ -14,23 +14,20 @@ with the return on each floor.
 from __future__ import annotations
 
 import argparse
-import sys
 from functools import partial
-from pathlib import Path
 
 import torch
 from torchrl.envs import DoubleToFloat, GymEnv, SerialEnv, TransformedEnv
 from torchrl.envs.transforms import Compose
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from torchrl_fpo import DiscreteVariable, SampleEnvVariable  # noqa: E402
-from torchrl_fpo.adapters import MujocoModelFields, SetThetaAtReset  # noqa: E402
-from torchrl_fpo.evaluation import ExpectedReturn  # noqa: E402
-from torchrl_fpo.models import make_actor, make_critic, make_obs_norm  # noqa: E402
-from torchrl_fpo.objectives import TRPOLoss  # noqa: E402
-from torchrl_fpo.schedules import BOSchedule, NaiveSchedule  # noqa: E402
-from torchrl_fpo.trainer import FPOTrainer  # noqa: E402
+from torchrl_fpo import DiscreteVariable, SampleEnvVariable
+from torchrl_fpo.adapters import MujocoModelFields, SetThetaAtReset
+from torchrl_fpo.evaluation import ExpectedReturn
+from torchrl_fpo.models import make_actor, make_critic, make_obs_norm
+from torchrl_fpo.objectives import TRPOLoss
+from torchrl_fpo.schedules import BOSchedule, NaiveSchedule
+from torchrl_fpo.trainer import FPOTrainer
 
 ICE, FLOOR = 0.1, 1.0
 

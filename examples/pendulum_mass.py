@@ -13,21 +13,18 @@ iteration and the final table.
 from __future__ import annotations
 
 import argparse
-import sys
-from pathlib import Path
 
 import torch
 from torchrl.envs import GymEnv, SerialEnv, TransformedEnv
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from torchrl_fpo import BetaVariable, SampleEnvVariable  # noqa: E402
-from torchrl_fpo.adapters import SetThetaAtReset  # noqa: E402
-from torchrl_fpo.evaluation import ExpectedReturn  # noqa: E402
-from torchrl_fpo.models import make_actor, make_critic  # noqa: E402
-from torchrl_fpo.objectives import TRPOLoss  # noqa: E402
-from torchrl_fpo.schedules import BOSchedule, NaiveSchedule  # noqa: E402
-from torchrl_fpo.trainer import FPOTrainer  # noqa: E402
+from torchrl_fpo import BetaVariable, SampleEnvVariable
+from torchrl_fpo.adapters import SetThetaAtReset
+from torchrl_fpo.evaluation import ExpectedReturn
+from torchrl_fpo.models import make_actor, make_critic
+from torchrl_fpo.objectives import TRPOLoss
+from torchrl_fpo.schedules import BOSchedule, NaiveSchedule
+from torchrl_fpo.trainer import FPOTrainer
 
 HORIZON = 200  # Pendulum-v1's time limit
 

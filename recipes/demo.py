@@ -8,21 +8,19 @@ For the paper's budget see the README ("Results").
 
 from __future__ import annotations
 
+import subprocess
 import sys
 import time
 from pathlib import Path
-
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-import sweep  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
 def main():
     out = ROOT / "demo_output" / time.strftime("%Y%m%d-%H%M%S")
-    sweep.main(["--env", "cliff_walker", "--methods", "fpo_ucb_s", "naive", "--seeds", "0",
-                "--iterations", "40", "--batch-size", "5000", "--jobs", "2", "--out", str(out),
-                "--extra", "num_envs=10"])
+    subprocess.run([sys.executable, str(ROOT / "recipes" / "sweep.py"), "--env", "cliff_walker",
+                    "--methods", "fpo_ucb_s", "naive", "--seeds", "0", "--iterations", "40", "--batch-size", "5000",
+                    "--jobs", "2", "--out", str(out), "--extra", "num_envs=10"], check=True)
     print(f"learning curves: {out / 'learning_curves.png'}")
 
 

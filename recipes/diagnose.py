@@ -48,15 +48,12 @@ import warnings
 from collections import Counter
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "recipes"))
+from scipy import stats
 
-from scipy import stats  # noqa: E402
-
-from torchrl_fpo.envs.registry import import_task_modules  # noqa: E402
-from torchrl_fpo.runs import policy_file, policy_iterations  # noqa: E402
-from torchrl_fpo.reporting import final_action_ratio, final_theta_profile, label_variants, load_runs  # noqa: E402
+from torchrl_fpo.envs.registry import import_task_modules
+from torchrl_fpo.reporting import label_variants, load_runs, run_variable
+from torchrl_fpo.rollouts import final_action_ratio, final_theta_profile
+from torchrl_fpo.runs import policy_file, policy_iterations
 
 ML_COLUMNS = ("ML noise", "run's noise", "ML iteration lengthscale", "run's iteration lengthscale")
 
@@ -103,11 +100,22 @@ def run_diagnostics(run: dict, after: int) -> dict:
     return out
 
 
+def _surrogate_of(run: dict):
+    """The registered surrogate class the run's config names (``method.schedule.surrogate._target_``), found in the
+    registry: nothing the run names is imported (your own surrogate: pass the module that registers it, --imports)."""
+    from torchrl_fpo.bo.surrogates import surrogate_class
+    from torchrl_fpo.runs import upgrade_config
+
+    schedule = upgrade_config(run.get("config") or {}).get("method", {}).get("schedule") or {}
+    target = (schedule.get("surrogate") or {}).get("_target_") if isinstance(schedule, dict) else None
+    if not isinstance(target, str):
+        raise ValueError(f"{run['path']}: the run's config names no surrogate (method.schedule.surrogate._target_)")
+    return surrogate_class(target)
+
+
 def ml_refit(run: dict, window: int) -> dict | None:
     """Medians over a BO run's windows of the ML refit's noise and iteration lengthscale and of the run's own
     at the windows' last iterations (``None`` for a run without GP data)."""
-
-    from report import run_variable  # recipes/report.py
 
     from torchrl_fpo.bo.model import FPOInputs, fit_fpo_gp, gp_hyperparameters, make_fpo_gp
     from torchrl_fpo.runs import load_bo_data
@@ -119,7 +127,7 @@ def ml_refit(run: dict, window: int) -> dict | None:
     layout = FPOInputs(*data["layout"])
     variable = run_variable(run["env"], run["config"])
     by_iteration = {int(r["iteration"]): r for r in run["metrics"] if isinstance(r.get("iteration"), float)}
-    prefix = "fitbo" if any(k.startswith("fitbo_") for k in (run["metrics"][0] if run["metrics"] else {})) else "gp"
+    prefix = _surrogate_of(run).metrics_prefix  # where the run's own fit logged its noise and lengthscales
     ml_noise, ml_ls, own_noise, own_ls = [], [], [], []
     for end in range(window, X.shape[0] + 1, window):
         Xw, Yw = X[end - window:end], Y[end - window:end, None]

@@ -18,13 +18,10 @@ import shlex
 import sys
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "recipes"))
+from torchrl_fpo.reporting import PAPER, label_variants, load_runs, unfinished_runs
+from torchrl_fpo.reporting.statistics import FEW_SEEDS, MIN_RUNS, compare_methods, few_seeds_caveat
 
-from torchrl_fpo.reporting import label_variants, load_runs, unfinished_runs  # noqa: E402
-from torchrl_fpo.statistics import FEW_SEEDS, MIN_RUNS, compare_methods, few_seeds_caveat  # noqa: E402
-from report import PAPER  # noqa: E402  (recipes/report.py)
+ROOT = Path(__file__).resolve().parents[1]
 
 SENTENCE = {
     "supported": "every interval of P(FPO-UCB(S) > X) lies above 0.5: **FPO beats every baseline** here, at this "

@@ -27,24 +27,19 @@ import time
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
+import yaml
+from omegaconf import OmegaConf
+
+from torchrl_fpo.envs.registry import import_task_modules
+from torchrl_fpo.reporting import write_report
+from torchrl_fpo.runs import compose_train_config, config_differences, upgrade_config
+from torchrl_fpo.runs.lifecycle import RESUME_NEUTRAL_KEYS
+
 ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "recipes"))
-
-import yaml  # noqa: E402
-
-from torchrl_fpo.runs import config_differences, upgrade_config  # noqa: E402
-from torchrl_fpo.envs.registry import import_task_modules  # noqa: E402
-from train import RESUME_NEUTRAL_KEYS  # noqa: E402  (recipes/train.py; also registers its config resolver)
-from report import write_report  # noqa: E402  (recipes/report.py)
 
 def _composed_config(overrides: list[str]) -> dict:
     """The resolved config train.py would run with these overrides (Hydra's compose API)."""
-    from hydra import compose, initialize_config_dir
-    from omegaconf import OmegaConf
-
-    with initialize_config_dir(config_dir=str(ROOT / "recipes" / "config"), version_base="1.3"):
-        return OmegaConf.to_container(compose("train", overrides=overrides), resolve=True)
+    return OmegaConf.to_container(compose_train_config(ROOT / "recipes" / "config", overrides), resolve=True)
 
 
 def _check_folder(run_dir: Path, overrides: list[str]) -> str:

@@ -23,22 +23,12 @@ from pathlib import Path
 import hydra
 from hydra.core.hydra_config import HydraConfig
 from hydra.types import RunMode
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig
 
-from torchrl_fpo.runs.build import Built, build, make_optimizer
-from torchrl_fpo.runs.lifecycle import RESUME_NEUTRAL_KEYS, run
-from torchrl_fpo.runs.loggers import close_logger, make_logger
+from torchrl_fpo.runs.config import register_resolvers, renamed_group_error
+from torchrl_fpo.runs.lifecycle import run
 
-# what other scripts (sweep.py, the benchmarks) use from the recipe: the library's run lifecycle and builder
-__all__ = ["main", "run", "build", "Built", "make_optimizer", "make_logger", "close_logger", "RESUME_NEUTRAL_KEYS",
-           "refuse_renamed_groups"]
-
-
-# hydra.run.dir is output_dir when one is given, so that Hydra writes nothing outside it
-OmegaConf.register_new_resolver("first_given", lambda *values: next((v for v in values if v is not None), None),
-                                replace=True)
-# a multirun job's leaf folder: its other overrides, or "default" (so no run folder holds another)
-OmegaConf.register_new_resolver("or_default", lambda value: value if value else "default", replace=True)
+register_resolvers()  # the config's first_given and or_default
 
 
 def _die_with_parent() -> None:
@@ -77,17 +67,7 @@ def main(cfg: DictConfig) -> None:
     run(cfg, run_dir)
 
 
-def refuse_renamed_groups(argv: list[str]) -> None:
-    """Exits naming the replacement of a ``trpo`` override (the group split into ``optimizer`` and ``model``)."""
-    for arg in argv:
-        key = arg.lstrip("+~").split("=", 1)[0]
-        if key == "trpo" or key.startswith("trpo."):
-            sys.exit(f"{arg}: the trpo config group is now two: optimizer (trpo, trpo_rllab or ppo; its options as "
-                     "optimizer.<key>, e.g. optimizer.max_kl) and model (default or rllab; init_log_std, obs_norm, "
-                     "obs_norm_clip, critic_time as model.<key>). trpo=default is optimizer=trpo model=default, "
-                     "trpo=rllab is optimizer=trpo_rllab model=rllab")
-
-
 if __name__ == "__main__":
-    refuse_renamed_groups(sys.argv[1:])
+    if (error := renamed_group_error(sys.argv[1:])) is not None:
+        sys.exit(error)
     main()

@@ -15,6 +15,7 @@ from torchrl.data import Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase
 
 from torchrl_fpo.envs import CliffWalkerEnv
+from torchrl_fpo.protocols import PerThetaDiagnostic
 from torchrl_fpo.variables import BetaVariable
 
 # One intra-op thread per test process: `make test` runs one pytest-xdist worker per core, and torch's default of
@@ -83,7 +84,10 @@ class ThetaReturnEnv(EnvBase):
 
 
 class LengthVelocityEnv(ThetaReturnEnv):
-    """Episodes of length θ (an integer θ), reward 1 per step, forward velocity t at step t."""
+    """Episodes of length θ (an integer θ), reward 1 per step, forward velocity t at step t (declared as the
+    per-θ figure ``v``)."""
+
+    per_theta_diagnostics = (PerThetaDiagnostic("v", "x_velocity", "step_mean"),)
 
     def __init__(self, batch_size):
         super().__init__(batch_size, lambda t: t, episode_len=0)

@@ -6,35 +6,13 @@ import torch
 from scipy import integrate
 
 from torchrl_fpo.envs import CliffWalkerEnv
-from torchrl_fpo.evaluation import ExpectedReturn, first_episode_mask, gauss_kronrod_15, kronrod_interval
+from torchrl_fpo.evaluation import ExpectedReturn, first_episode_mask
+from torchrl_fpo.quadrature import kronrod_interval
 from torchrl_fpo.variables import BetaVariable, DiscreteVariable
 
 
 def _zero_policy(td):
     return td.set("action", torch.zeros(*td.batch_size, 1))
-
-
-def test_gauss_nodes_are_gauss_legendre():
-    nodes, kw, gw = gauss_kronrod_15()
-    x, w = np.polynomial.legendre.leggauss(7)
-    mask = gw != 0
-    assert mask.sum() == 7
-    assert np.allclose(nodes[mask].numpy(), x, atol=1e-14)
-    assert np.allclose(gw[mask].numpy(), w, atol=1e-14)
-    assert kw.sum().item() == pytest.approx(2.0, abs=1e-14)
-
-
-@pytest.mark.parametrize("k", range(0, 25))
-def test_kronrod_exact_to_degree_22(k):
-    nodes, kw, gw = gauss_kronrod_15()
-    exact = (1 - (-1) ** (k + 1)) / (k + 1)  # ∫_{-1}^{1} x^k
-    err = abs(float((kw * nodes**k).sum()) - exact)
-    if k <= 22 or k % 2 == 1:  # odd powers vanish by symmetry
-        assert err < 1e-13
-    else:
-        assert err > 1e-10  # degree 24 (error 5.7e-9): no further, the rule is what it claims
-    g_err = abs(float((gw * nodes**k).sum()) - exact)
-    assert (g_err < 1e-13) == (k <= 13 or k % 2 == 1)
 
 
 def test_interval_mapping(estimator, theta_return_env):
@@ -117,14 +95,42 @@ def test_per_node_diagnostics_of_an_enumeration(estimator, length_velocity_env):
         "R_theta_m0p5", "len_theta_m0p5", "R_theta_1", "len_theta_1"}
 
 
+def test_per_node_reports_only_what_the_env_declares(theta_return_env):
+    from torchrl_fpo.protocols import PerThetaDiagnostic, per_theta_diagnostics
+
+    base = type(theta_return_env(1, lambda t: t))
+
+    class Undeclared(base):  # declares nothing
+        pass
+
+    assert per_theta_diagnostics(Undeclared.__new__(Undeclared)) == ()
+
+    class Declares(base):
+        per_theta_diagnostics = (PerThetaDiagnostic("v", "x_velocity", "step_mean"),)  # which its steps lack
+
+    var = DiscreteVariable([2.0, 4.0], [0.5, 0.5])
+    est = ExpectedReturn(lambda b: Declares(b, lambda t: t), var, max_steps=1, rollouts_per_node=2)
+    with pytest.raises(ValueError, match="'v' of the step entry 'x_velocity'"):
+        est(_zero_policy).per_node()
+    for bad, match in (((("v", "x", "step_mean"),), "tuple of PerThetaDiagnostic"),
+                       ((PerThetaDiagnostic("R", "x", "step_mean"),), "not R or len")):
+        Declares.per_theta_diagnostics = bad
+        with pytest.raises(ValueError, match=match):
+            per_theta_diagnostics(Declares.__new__(Declares))
+    with pytest.raises(ValueError, match="reduce must be one of"):
+        PerThetaDiagnostic("v", "x_velocity", "median")
+    with pytest.raises(ValueError, match="name must be an identifier"):
+        PerThetaDiagnostic("v theta", "x_velocity", "step_mean")
+
+
 def test_per_node_counts_rare_event_steps_per_episode():
-    from torchrl_fpo.envs.mujoco import HalfCheetahSRE, MujocoSREEnv
+    from torchrl_fpo.envs.mujoco import HalfCheetahSRE, MujocoTaskEnv
     from torchrl_fpo.models import make_actor
 
     task = HalfCheetahSRE(tolerance=100.0)  # every θ = 4 step is a bonus step
-    est = ExpectedReturn(lambda b: MujocoSREEnv(task, b, horizon=15, seed=0), task.variable(), max_steps=15,
+    est = ExpectedReturn(lambda b: MujocoTaskEnv(task, b, horizon=15, seed=0), task.variable(), max_steps=15,
                          rollouts_per_node=2)
-    res = est(make_actor(MujocoSREEnv(task, 1, horizon=15), hidden=(4,)))
+    res = est(make_actor(MujocoTaskEnv(task, 1, horizon=15), hidden=(4,)))
     d = res.per_node()
     assert d["events_theta_4"] == 15.0 and d["events_theta_2"] == 0.0
     est.close()
@@ -239,42 +245,6 @@ def test_rows_whose_episode_ended_are_not_stepped(theta_length_env):
     assert res.value == pytest.approx(0.5 * 0.0 + 0.5 * 3.0)
     assert sorted(log).count(0) == 2 * 1 and sorted(log).count(3) == 2 * 4  # no step after an episode's end
     est.close()
-
-
-@pytest.mark.parametrize("fn,a,b", [(lambda x: np.exp(-3 * x) * np.sin(7 * x), 0.0, 2.0),
-                                    (lambda x: np.abs(x - 0.3) ** 0.5, 0.0, 1.0),
-                                    (lambda x: 1.0 / (1.0 + 25 * x**2), -1.0, 1.0)])
-def test_adaptive_gauss_kronrod_against_scipy_without_any_env(fn, a, b):
-    from torchrl_fpo.evaluation import adaptive_gauss_kronrod
-
-    exact, _ = integrate.quad(fn, a, b, limit=200, epsabs=1e-13)
-    seen = []
-
-    def f(x):
-        seen.append(x.numel())
-        return torch.as_tensor(fn(x.numpy()))
-
-    q = adaptive_gauss_kronrod(f, a, b, max_nodes=255)
-    assert abs(q.value - exact) <= max(q.error, 1e-12)  # the estimate bounds the true error
-    assert abs(q.value - exact) < 1e-4
-    assert seen == [15] + [30] * (q.calls - 1) and sum(seen) <= 255
-    assert len(q.intervals) == q.calls and q.nodes.numel() == 15 * len(q.intervals)  # each bisection: one more
-    lefts = [lo for lo, _ in q.intervals]
-    assert lefts == sorted(lefts) and q.intervals[0][0] == a and q.intervals[-1][1] == b
-    # tol stops early; max_nodes=15 is one interval
-    assert adaptive_gauss_kronrod(f, a, b, max_nodes=255, tol=1e-2).calls <= q.calls
-    assert adaptive_gauss_kronrod(f, a, b, max_nodes=15).calls == 1
-
-
-def test_adaptive_gauss_kronrod_bad_arguments():
-    from torchrl_fpo.evaluation import adaptive_gauss_kronrod
-
-    with pytest.raises(ValueError, match="a < b"):
-        adaptive_gauss_kronrod(torch.sin, 1.0, 0.0)
-    with pytest.raises(ValueError, match="max_nodes must be 15"):
-        adaptive_gauss_kronrod(torch.sin, 0.0, 1.0, max_nodes=30)
-    with pytest.raises(ValueError, match="tol must be"):
-        adaptive_gauss_kronrod(torch.sin, 0.0, 1.0, tol=-1.0)
 
 
 def test_a_policy_for_other_observations_is_named(theta_return_env):

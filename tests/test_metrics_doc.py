@@ -137,6 +137,18 @@ def _fstring_prefixes() -> set[str]:
     return out
 
 
+def _declared_per_theta_prefixes() -> set[str]:
+    """``<name>_theta_`` for each per-θ figure a task declares in the package (``PerThetaDiagnostic("v", ...)``):
+    the columns ``ExpectedReturnResult.per_node`` writes from a declaration rather than a literal."""
+    out = set()
+    for tree in _trees().values():
+        for node in ast.walk(tree):
+            if isinstance(node, ast.Call) and getattr(node.func, "id", None) == "PerThetaDiagnostic" and node.args \
+                    and isinstance(node.args[0], ast.Constant):
+                out.add(f"{node.args[0].value}_theta_")
+    return out
+
+
 def test_the_page_has_its_tables():
     entries = _page()
     assert len(entries) >= 60, entries
@@ -167,7 +179,8 @@ def test_every_column_the_code_writes_by_name_is_documented():
 
 def test_every_documented_column_is_still_written_by_the_code():
     text = "\n".join((ROOT / rel).read_text() for rel in _trees())
-    prefixes = [p for p in _fstring_prefixes() if len(p) >= 3]
+    prefixes = [p for p in _fstring_prefixes() | _declared_per_theta_prefixes() if len(p) >= 3]
+    assert {"v_theta_", "events_theta_"} <= _declared_per_theta_prefixes()  # the MuJoCo tasks' declarations
     stale = []
     for entry in _page():
         head = PLACEHOLDER.split(entry)[0]

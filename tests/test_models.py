@@ -56,7 +56,7 @@ def test_collector_batches_with_the_lean_policy_equal_the_actors():
 
     from torchrl_fpo.envs import make_env
     from torchrl_fpo.models import make_actor
-    from torchrl_fpo.trainer import EpisodeBatchCollector
+    from torchrl_fpo.collectors import EpisodeBatchCollector
 
     batches = []
     for lean in (True, False):

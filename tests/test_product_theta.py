@@ -10,7 +10,8 @@ from tensordict import TensorDict
 from torchrl.envs import TransformedEnv
 
 from torchrl_fpo.evaluation import ExpectedReturn, ExpectedReturnResult, theta_from_tag, theta_tag
-from torchrl_fpo.schedules import BOSchedule, FITBOSurrogate, RandomSchedule, ScheduleContext
+from torchrl_fpo.bo.surrogates import FITBOSurrogate
+from torchrl_fpo.schedules import BOSchedule, RandomSchedule, ScheduleContext
 from torchrl_fpo.transforms import SampleEnvVariable
 from torchrl_fpo.variables import BetaVariable, ConstantVariable, DiscreteVariable, ProductVariable
 

@@ -4,7 +4,7 @@ import pytest
 from torchrl.envs import SerialEnv
 
 from torchrl_fpo.envs import CliffWalkerEnv
-from torchrl_fpo.envs.mujoco import HalfCheetahSRE, MujocoSREEnv
+from torchrl_fpo.envs.mujoco import HalfCheetahSRE, MujocoTaskEnv
 from torchrl_fpo.evaluation import ExpectedReturn
 from torchrl_fpo.models import make_actor
 from torchrl_fpo.protocols import SupportsEpisodeQuota, SupportsNoiseGroups, supports
@@ -13,7 +13,7 @@ from torchrl_fpo.variables import BetaVariable
 
 def test_capabilities_are_read_from_the_class():
     assert supports(CliffWalkerEnv(2), SupportsNoiseGroups) and not supports(CliffWalkerEnv(2), SupportsEpisodeQuota)
-    env = MujocoSREEnv(HalfCheetahSRE(), 2)
+    env = MujocoTaskEnv(HalfCheetahSRE(), 2)
     assert supports(env, SupportsNoiseGroups) and supports(env, SupportsEpisodeQuota)
     env.close()
     serial = SerialEnv(2, partial(CliffWalkerEnv, 1))  # unstarted: probing it through forwarding recursed before

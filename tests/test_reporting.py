@@ -39,12 +39,12 @@ def test_table_and_plot(tmp_path, fake_run):
 
 
 def test_curves_skip_iterations_without_an_estimate(tmp_path, fake_run):
-    from torchrl_fpo.reporting import _curves
+    from torchrl_fpo.reporting import metric_curves
 
     fake_run(tmp_path, "naive", 0, ["nan", 2.0, "nan", 4.0], final=1.0)
     fake_run(tmp_path, "naive", 1, ["nan", 3.0, "nan", 5.0], final=1.0)
     fake_run(tmp_path, "fpo_ucb_s", 0, [1.0, 2.0, 3.0, 4.0], final=1.0)
-    curves = _curves(load_runs(tmp_path), "iteration", "J")
+    curves = metric_curves(load_runs(tmp_path), "iteration", "J")
     xs, ys = curves["naive"]
     assert xs.tolist() == [2, 4] and ys.tolist() == [[2.0, 4.0], [3.0, 5.0]]
     assert curves["fpo_ucb_s"][0].tolist() == [1, 2, 3, 4]
@@ -166,14 +166,14 @@ def test_paired_comparison_seed_for_seed():
 def test_curves_are_drawn_where_every_method_estimated_j(tmp_path, fake_run):
     """FPO estimates J every iteration, a baseline every 5th: both curves at iterations 5, 10, ..., the values as
     logged; curves already on one grid are left alone, and so are curves sharing fewer than two iterations."""
-    from torchrl_fpo.reporting import _curves, _every, common_iterations
+    from torchrl_fpo.reporting import metric_curves, every_label, common_iterations
 
     fpo = [float(i) for i in range(1, 21)]
     sparse = ["nan" if i % 5 else float(10 * i) for i in range(1, 21)]
     fake_run(tmp_path, "fpo_ucb_s", 0, fpo)
     fake_run(tmp_path, "fpo_ucb_s", 1, [v + 1 for v in fpo])
     fake_run(tmp_path, "naive", 0, sparse)
-    curves, note = common_iterations(_curves(load_runs(tmp_path), "iteration", "J"))
+    curves, note = common_iterations(metric_curves(load_runs(tmp_path), "iteration", "J"))
     assert curves["fpo_ucb_s"][0].tolist() == curves["naive"][0].tolist() == [5, 10, 15, 20]
     assert curves["fpo_ucb_s"][1].tolist() == [[5, 10, 15, 20], [6, 11, 16, 21]]
     assert curves["naive"][1].tolist() == [[50, 100, 150, 200]]
@@ -185,7 +185,7 @@ def test_curves_are_drawn_where_every_method_estimated_j(tmp_path, fake_run):
     assert common_iterations(apart) == (apart, "")  # one shared iteration: drawn as logged
     uneven = {"a": (np.arange(1, 11), np.ones((1, 10))), "b": (np.array([2, 3, 7]), np.ones((1, 3)))}
     assert common_iterations(uneven)[1] == "J drawn at 3 iterations: where every method estimated it"
-    assert [_every(k) for k in (1, 2, 3, 4, 10, 11, 12, 21, 22, 112)] == [
+    assert [every_label(k) for k in (1, 2, 3, 4, 10, 11, 12, 21, 22, 112)] == [
         "every iteration", "every 2nd iteration", "every 3rd iteration", "every 4th iteration", "every 10th iteration",
         "every 11th iteration", "every 12th iteration", "every 21st iteration", "every 22nd iteration",
         "every 112th iteration"]

@@ -1,4 +1,4 @@
-"""torchrl_fpo.statistics: the IQM, the probability of improvement and their bootstrap intervals, against hand
+"""torchrl_fpo.reporting.statistics: the IQM, the probability of improvement and their bootstrap intervals, against hand
 computations and an exact enumeration of the bootstrap distribution on tiny tables."""
 
 import itertools
@@ -6,7 +6,7 @@ import itertools
 import numpy as np
 import pytest
 
-from torchrl_fpo.statistics import (
+from torchrl_fpo.reporting.statistics import (
     Estimate, improvement_estimate, iqm, iqm_estimate, median_estimate, probability_of_improvement, verdict,
 )
 

@@ -10,7 +10,9 @@ from torchrl_fpo.objectives.functional import flatten
 from torchrl_fpo.schedules import PsiSchedule, RandomSchedule
 from torchrl_fpo.transforms import SampleEnvVariable
 from torchrl_fpo.variables import BetaVariable
-from torchrl_fpo.trainer import BatchProcessor, EpisodeBatchCollector, FPOTrainer, whole_episode_mask
+from torchrl_fpo.collectors import EpisodeBatchCollector, whole_episode_mask
+from torchrl_fpo.processors import BatchProcessor
+from torchrl_fpo.trainer import FPOTrainer
 
 
 def test_whole_episode_mask():

@@ -59,7 +59,7 @@ class EpisodeBatchCollector:
 
     Rows keep stepping until the last row's kept episodes end; the steps after a
     row's own last kept episode are discarded. Where the base env offers
-    ``set_episode_quota`` (:class:`~torchrl_fpo.envs.mujoco.MujocoSREEnv`), the
+    ``set_episode_quota`` (:class:`~torchrl_fpo.envs.mujoco.MujocoTaskEnv`), the
     collector sets it to the per-row quota for the batch, so those rows are
     frozen rather than simulated: the batch is the same, its physics cost is
     that of the kept steps.
@@ -110,7 +110,7 @@ class EpisodeBatchCollector:
             auto_register_policy_transforms=False,
         )
         self._iter = iter(self.collector)
-        # an env that can skip the steps the mask would discard (MujocoSREEnv, MujocoParallelEnv)
+        # an env that can skip the steps the mask would discard (MujocoTaskEnv, MujocoParallelEnv)
         base = getattr(env, "base_env", env)
         self._quota_env = base if supports(base, SupportsEpisodeQuota) else None
 

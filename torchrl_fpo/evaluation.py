@@ -1,9 +1,8 @@
 """ExpectedReturn: J(π) = E_{θ~p}[R(π, θ)] by enumeration or adaptive Gauss–Kronrod (the rules and the
-adaptive quadrature are in :mod:`torchrl_fpo.quadrature`, re-exported here)."""
+adaptive quadrature are in :mod:`torchrl_fpo.quadrature`)."""
 
 from __future__ import annotations
 
-import math
 import warnings
 from dataclasses import dataclass
 from typing import Callable
@@ -15,13 +14,16 @@ from torchrl.envs import EnvBase, TransformedEnv
 from torchrl.envs.batched_envs import BatchedEnvBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
 
-from torchrl_fpo.protocols import SupportsNoiseGroups, supports
-from torchrl_fpo.quadrature import QuadratureResult, adaptive_gauss_kronrod, gauss_kronrod_15, kronrod_interval
+from torchrl_fpo.models import is_plain_gaussian
+from torchrl_fpo.protocols import PerThetaDiagnostic, SupportsNoiseGroups, per_theta_diagnostics, supports
+from torchrl_fpo.quadrature import (
+    adaptive_gauss_kronrod, replicate_interval, sobol_rule, tensor_product_rule,
+)
 from torchrl_fpo.transforms import SampleEnvVariable
 from torchrl_fpo.variables import EnvVariable, ProductVariable
 
-__all__ = ["ExpectedReturn", "close_env_if_started", "ExpectedReturnResult", "QuadratureResult", "adaptive_gauss_kronrod", "gauss_kronrod_15",
-           "kronrod_interval", "first_episode_mask", "theta_tag", "theta_from_tag"]
+__all__ = ["ExpectedReturn", "close_env_if_started", "ExpectedReturnResult", "first_episode_mask", "theta_tag",
+           "theta_from_tag"]
 
 
 def first_episode_mask(done: torch.Tensor) -> torch.Tensor:
@@ -79,6 +81,8 @@ class ExpectedReturnResult:
         node_weights: Weight of each node in the estimate, ``K``.
         enumeration: True for an enumeration over a discrete support (rollouts node-major,
             ``m`` per node), False for quadrature or quasi-Monte Carlo.
+        diagnostics: The per-θ figures the rollouts' env declares
+            (:func:`~torchrl_fpo.protocols.per_theta_diagnostics`), which :meth:`per_node` reports.
     """
 
     value: float
@@ -90,17 +94,17 @@ class ExpectedReturnResult:
     node_weights: torch.Tensor
 
     enumeration: bool = True
+    diagnostics: tuple[PerThetaDiagnostic, ...] = ()
 
     def per_node(self, prefix: str = "") -> dict[str, float]:
         """Per-θ diagnostics of an enumeration estimate (discrete θ), as flat scalars.
 
         For each support value θ_l (tagged by :func:`theta_tag`):
         ``R_theta_<tag>`` the mean return R̂(θ_l), ``len_theta_<tag>`` the mean episode length
-        (short episodes at one θ show its terminations, e.g. the Ant's fragile penalty), and,
-        where the rollouts carry ``("next", "x_velocity")`` (the MuJoCo tasks),
-        ``v_theta_<tag>`` the mean forward velocity over the episodes' steps, and where they carry
-        ``("next", "sre_event")``, ``events_theta_<tag>`` the mean number of rare-event steps per
-        episode (HalfCheetah SRE: bonus steps; Ant SRE: the fraction of episodes the penalty ended).
+        (short episodes at one θ show its terminations, e.g. the Ant's fragile penalty), and
+        ``<name>_theta_<tag>`` for each figure the task's env declares (:attr:`diagnostics`,
+        :class:`~torchrl_fpo.protocols.PerThetaDiagnostic`; the MuJoCo tasks: ``v``, the mean forward
+        velocity over the episodes' steps, and ``events``, the rare-event steps per episode).
 
         Args:
             prefix: Prepended to every key (e.g. ``"final_"``).
@@ -115,34 +119,35 @@ class ExpectedReturnResult:
             raise ValueError(f"rollouts ({R} rows) are not a whole number per node ({K} nodes)")
         mask = self.rollouts.get("mask").to(torch.float64).reshape(K, R // K, -1)
         lengths = mask.sum(-1)  # ≥ 1: every episode has its first step
+        figures = {}
+        for d in self.diagnostics:
+            x = self.rollouts.get(("next", d.key), None)
+            if x is None:
+                raise ValueError(f"the task declares the per-θ figure {d.name!r} of the step entry {d.key!r}, "
+                                 "which its rollouts do not carry")
+            x = x.reshape(K, R // K, -1).to(torch.float64) * mask
+            figures[d.name] = x.sum((1, 2)) / lengths.sum(1) if d.reduce == "step_mean" else x.sum(-1).mean(1)
         out = {}
-        vel = self.rollouts.get(("next", "x_velocity"), None)
-        if vel is not None:
-            v_mean = (vel.reshape(K, R // K, -1).to(torch.float64) * mask).sum((1, 2)) / lengths.sum(1)
-        ev = self.rollouts.get(("next", "sre_event"), None)
-        if ev is not None:
-            events = (ev.reshape(K, R // K, -1).to(torch.float64) * mask).sum(-1).mean(1)
         for l in range(K):
             tag = theta_tag(self.nodes[l])
             out[f"{prefix}R_theta_{tag}"] = float(self.node_returns[l])
             out[f"{prefix}len_theta_{tag}"] = float(lengths[l].mean())
-            if vel is not None:
-                out[f"{prefix}v_theta_{tag}"] = float(v_mean[l])
-            if ev is not None:
-                out[f"{prefix}events_theta_{tag}"] = float(events[l])
+            for name, values in figures.items():
+                out[f"{prefix}{name}_theta_{tag}"] = float(values[l])
         return out
-
 
     def state_dict(self) -> dict:
         """The result as plain tensors and numbers (a checkpoint's copy; :meth:`from_state_dict` inverts it)."""
         return {"value": self.value, "error": self.error, "num_steps": self.num_steps, "enumeration": self.enumeration,
                 "nodes": self.nodes.clone(), "node_returns": self.node_returns.clone(),
                 "node_weights": self.node_weights.clone(),
-                "rollouts": self.rollouts.to_dict(), "rollouts_batch_size": list(self.rollouts.batch_size)}
+                "rollouts": self.rollouts.to_dict(), "rollouts_batch_size": list(self.rollouts.batch_size),
+                "diagnostics": [[d.name, d.key, d.reduce] for d in self.diagnostics]}
 
     @classmethod
     def from_state_dict(cls, state: dict) -> "ExpectedReturnResult":
-        """The result :meth:`state_dict` describes."""
+        """The result :meth:`state_dict` describes (one written before results named their diagnostics reports
+        only the return and the episode length per θ)."""
         missing = {"value", "error", "num_steps", "enumeration", "nodes", "node_returns", "node_weights", "rollouts",
                    "rollouts_batch_size"} - set(state)
         if missing:
@@ -150,7 +155,8 @@ class ExpectedReturnResult:
         rollouts = TensorDict.from_dict(state["rollouts"], batch_size=torch.Size(state["rollouts_batch_size"]))
         return cls(float(state["value"]), float(state["error"]), rollouts, int(state["num_steps"]),
                    state["nodes"].clone(), state["node_returns"].clone(), state["node_weights"].clone(),
-                   enumeration=bool(state["enumeration"]))
+                   enumeration=bool(state["enumeration"]),
+                   diagnostics=tuple(PerThetaDiagnostic(*d) for d in state.get("diagnostics", ())))
 
 
 class ExpectedReturn:
@@ -250,6 +256,7 @@ class ExpectedReturn:
         self.deterministic = deterministic
         self.allow_truncation = bool(allow_truncation)
         self.product_rule, self.qmc_points, self.qmc_replicates = product_rule, qmc_points, qmc_replicates
+        self.diagnostics: tuple[PerThetaDiagnostic, ...] = ()  # declared by the rollouts' env (set by rollout())
         self.theta_key = theta_key
         self._seeds = torch.Generator().manual_seed(int(seed))
         self._envs: dict[int, TransformedEnv] = {}
@@ -290,7 +297,7 @@ class ExpectedReturn:
     def _action(self, policy, td: TensorDictBase, z: torch.Tensor | None) -> TensorDictBase:
         if isinstance(policy, ProbabilisticTensorDictSequential):
             action_key = policy.dist_sample_keys[0]
-            if _is_plain_gaussian(policy):
+            if is_plain_gaussian(policy):
                 # IndependentNormal / Normal with (loc, scale): build the action directly (no distribution object)
                 td = policy.module[0](td) if len(policy.module) > 1 else td
                 loc, scale = td.get("loc"), td.get("scale")
@@ -357,6 +364,7 @@ class ExpectedReturn:
             groups = groups.reshape(-1)
         streams = int(groups.max()) + 1
         base = env.base_env
+        self.diagnostics = per_theta_diagnostics(base)
         crn = supports(base, SupportsNoiseGroups)
         if crn:
             base.set_noise_groups(groups.reshape(shape))
@@ -402,7 +410,8 @@ class ExpectedReturn:
         return self._quadrature(policy, seed)
 
     @staticmethod
-    def _returns(td: TensorDictBase) -> torch.Tensor:
+    def episode_returns(td: TensorDictBase) -> torch.Tensor:
+        """The return of the first episode of each row of a rollout (``K x T`` with ``"mask"``), float64: ``K``."""
         r = td.get(("next", "reward")).reshape(td.shape[0], td.shape[1])
         return (r * td.get("mask")).sum(1).to(torch.float64)
 
@@ -412,13 +421,14 @@ class ExpectedReturn:
         K = support.values.shape[0]
         theta = support.values.to(torch.float32).reshape(K, 1, d).expand(K, self.m, d)
         td = self.rollout(policy, theta, seed)
-        ret = self._returns(td).reshape(K, self.m)
+        ret = self.episode_returns(td).reshape(K, self.m)
         p = support.probs.to(torch.float64)
         means = ret.mean(1)
         value = float((p * means).sum())
         var = ret.var(1, unbiased=True) / self.m if self.m > 1 else torch.zeros(K, dtype=torch.float64)
         error = float(torch.sqrt((p**2 * var).sum()))
-        return ExpectedReturnResult(value, error, td, int(td.get("mask").sum()), support.values.clone(), means, p)
+        return ExpectedReturnResult(value, error, td, int(td.get("mask").sum()), support.values.clone(), means, p,
+                                    diagnostics=self.diagnostics)
 
     def _quadrature(self, policy, seed: int) -> ExpectedReturnResult:
         lo, hi = self.variable.support
@@ -428,7 +438,7 @@ class ExpectedReturn:
         def integrand(nodes):  # p(θ) · R̂(θ), one batched rollout per call (m rollouts per node)
             theta = nodes.to(torch.float32).reshape(-1, 1).expand(-1, self.m)
             tds.append(self.rollout(policy, theta, seed))
-            means.append(self._returns(tds[-1]).reshape(-1, self.m).mean(1))
+            means.append(self.episode_returns(tds[-1]).reshape(-1, self.m).mean(1))
             return prior.log_prob(nodes).exp() * means[-1]
 
         q = adaptive_gauss_kronrod(integrand, float(lo), float(hi), max_nodes=self.max_nodes, tol=self.tol)
@@ -437,7 +447,7 @@ class ExpectedReturn:
         node_means = torch.cat([means[c][o : o + 15] for c, o in q.sources])
         weights = q.weights * prior.log_prob(q.nodes).exp()
         return ExpectedReturnResult(q.value, q.error, rollouts, int(rollouts.get("mask").sum()), q.nodes,
-                                    node_means, weights, enumeration=False)
+                                    node_means, weights, enumeration=False, diagnostics=self.diagnostics)
 
 
     def _product(self, policy, seed: int) -> ExpectedReturnResult:
@@ -459,21 +469,14 @@ class ExpectedReturn:
             return torch.stack([p.log_prob(x[:, j]) for j, p in enumerate(priors)], -1).sum(-1).exp()
 
         if rule == "tensor":
-            rules = [kronrod_interval(lo, hi) for lo, hi in bounds]
-            x = torch.cartesian_prod(*[r[0] for r in rules]).reshape(-1, len(cont))
-            wk = torch.cartesian_prod(*[r[1] for r in rules]).reshape(-1, len(cont)).prod(1)
-            wg = torch.cartesian_prod(*[r[2] for r in rules]).reshape(-1, len(cont)).prod(1)
+            x, wk, wg = tensor_product_rule(bounds)
             c_weights = torch.stack([wk, wg]) * density(x)  # [2, G]: Kronrod and Gauss weights times p
             groups = 1
         else:
-            from torch.quasirandom import SobolEngine
-
             lo = torch.tensor([b[0] for b in bounds], dtype=torch.float64)
             hi = torch.tensor([b[1] for b in bounds], dtype=torch.float64)
-            u = torch.cat([SobolEngine(len(cont), scramble=True, seed=seed + r).draw(self.qmc_points, dtype=torch.float64)
-                           for r in range(self.qmc_replicates)])
-            x = lo + (hi - lo) * u
-            c_weights = (torch.prod(hi - lo) / self.qmc_points * density(x)).unsqueeze(0)  # [1, R·n]
+            x, w = sobol_rule(lo, hi, self.qmc_points, self.qmc_replicates, seed)
+            c_weights = (w * density(x)).unsqueeze(0)  # [1, R·n]
             groups = self.qmc_replicates
         L, G = d_values.shape[0], x.shape[0]
         nodes = torch.empty(L, G, var.theta_dim, dtype=torch.float64)
@@ -488,31 +491,13 @@ class ExpectedReturn:
         replicate = torch.arange(G) // self.qmc_points if rule == "qmc" else torch.zeros(G, dtype=torch.int64)
         streams = (replicate.repeat(L).unsqueeze(1) * self.m + torch.arange(self.m)).reshape(L * G, self.m)
         td = self.rollout(policy, theta, seed, streams)
-        means = self._returns(td).reshape(L * G, self.m).mean(1)
+        means = self.episode_returns(td).reshape(L * G, self.m).mean(1)
         if rule == "tensor":
             value = float((weights[0] * means).sum())
             error = abs(value - float((weights[1] * means).sum()))
         else:
-            from scipy.stats import t as student_t
-
             per_rep = (weights[0] * means).reshape(L, groups, self.qmc_points).sum((0, 2))  # one estimate per replicate
-            value = float(per_rep.mean())
-            error = float(student_t.ppf(0.975, groups - 1) * per_rep.std(unbiased=True) / math.sqrt(groups))
+            value, error = replicate_interval(per_rep)
             weights = weights / groups  # Σ w R̂ = the mean over replicates
         return ExpectedReturnResult(value, error, td, int(td.get("mask").sum()), nodes, means, weights[0],
-                                    enumeration=False)
-
-
-def _is_plain_gaussian(policy: ProbabilisticTensorDictSequential) -> bool:
-    """True when the policy's distribution is a Normal parameterised by ``loc`` / ``scale`` (mean = loc)."""
-    from tensordict.nn import ProbabilisticTensorDictModule
-    from torch import distributions as D
-    from torchrl.modules import IndependentNormal
-
-    head = policy.module[-1]
-    if not isinstance(head, ProbabilisticTensorDictModule) or sorted(head.in_keys) != ["loc", "scale"]:
-        return False
-    cls = head.distribution_class
-    if cls is IndependentNormal:
-        return not head.distribution_kwargs.get("tanh_loc", False)
-    return cls is D.Normal
+                                    enumeration=False, diagnostics=self.diagnostics)

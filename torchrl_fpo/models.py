@@ -6,7 +6,9 @@ from typing import Sequence
 
 import torch
 from tensordict import TensorDictBase
-from tensordict.nn import AddStateIndependentNormalScale, TensorDictModule, TensorDictModuleBase
+from tensordict.nn import (
+    AddStateIndependentNormalScale, ProbabilisticTensorDictSequential, TensorDictModule, TensorDictModuleBase,
+)
 from tensordict.nn.probabilistic import InteractionType, interaction_type
 from torch import nn
 from torchrl.envs import EnvBase
@@ -14,7 +16,7 @@ from torchrl.modules import MLP, IndependentNormal, ProbabilisticActor
 
 from torchrl_fpo.normalization import RunningObservationNorm
 
-__all__ = ["ConcatMLP", "GaussianHead", "GaussianSampler", "ReturnScale", "sampling_policy", "TimeToGo", "make_actor",
+__all__ = ["ConcatMLP", "GaussianHead", "GaussianSampler", "ReturnScale", "sampling_policy", "is_plain_gaussian", "TimeToGo", "make_actor",
            "make_critic", "make_obs_norm", "make_models", "MODEL_OPTIONS", "count_parameters"]
 
 _ACTIVATIONS = {"tanh": nn.Tanh, "relu": nn.ReLU}
@@ -79,7 +81,7 @@ class GaussianHead(TensorDictModuleBase):
 
     The same as ``TensorDictModule(net, [obs_key], ["loc", "scale"])``, minus the
     generic output conversion that module runs per output tensor: this head is
-    called at every env step (measured: about 100 µs saved per call).
+    called at every env step.
     """
 
     def __init__(self, net: nn.Module, obs_key: str = "observation"):
@@ -104,7 +106,7 @@ class GaussianSampler(TensorDictModuleBase):
     left to the actor itself.
 
     A policy call per env step: the distribution and the probabilistic module's dispatch cost about as much
-    as the network itself (measured: 330 µs against 150 µs a call for 26 rows).
+    as the network itself (``benchmarks/results/collection.md``).
     """
 
     def __init__(self, actor: ProbabilisticActor):
@@ -130,14 +132,27 @@ class GaussianSampler(TensorDictModuleBase):
         return tensordict
 
 
+def is_plain_gaussian(policy: ProbabilisticTensorDictSequential) -> bool:
+    """True when the policy's distribution is a Normal parameterised by ``loc`` / ``scale`` (mean = loc)."""
+    from tensordict.nn import ProbabilisticTensorDictModule
+    from torch import distributions as D
+    from torchrl.modules import IndependentNormal
+
+    head = policy.module[-1]
+    if not isinstance(head, ProbabilisticTensorDictModule) or sorted(head.in_keys) != ["loc", "scale"]:
+        return False
+    cls = head.distribution_class
+    if cls is IndependentNormal:
+        return not head.distribution_kwargs.get("tanh_loc", False)
+    return cls is D.Normal
+
+
 def sampling_policy(policy):
     """``policy`` as a collector should call it: a :class:`GaussianSampler` over it if it is a
     :func:`make_actor` policy (a ``GaussianHead`` then an untransformed Normal of ``loc`` / ``scale``, no
     log-probability written, no generator of its own), else ``policy`` itself."""
-    from torchrl_fpo.evaluation import _is_plain_gaussian  # the J-rollouts' own test of the same policies
-
     if not isinstance(policy, ProbabilisticActor) or len(policy.module) != 2 or \
-            not isinstance(policy.module[0], GaussianHead) or not _is_plain_gaussian(policy):
+            not isinstance(policy.module[0], GaussianHead) or not is_plain_gaussian(policy):
         return policy
     prob = policy.module[1]
     if prob.return_log_prob or prob.num_samples is not None \

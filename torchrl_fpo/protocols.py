@@ -7,7 +7,10 @@ forwarding): :func:`supports` looks it up on ``type(env)``.
 - :class:`SupportsNoiseGroups`: rows with the same group id share their randomness
   (common random numbers for :class:`~torchrl_fpo.evaluation.ExpectedReturn`).
 - :class:`SupportsEpisodeQuota`: rows past a per-row step quota start no new episode
-  (:class:`~torchrl_fpo.trainer.EpisodeBatchCollector` sets it around each batch).
+  (:class:`~torchrl_fpo.collectors.EpisodeBatchCollector` sets it around each batch).
+- ``per_theta_diagnostics``: a class attribute, a tuple of :class:`PerThetaDiagnostic`, the task's own figures
+  per θ value beside the return and the episode length (the MuJoCo tasks: forward velocity, rare-event steps);
+  :func:`per_theta_diagnostics` reads it.
 
 And what the training loop needs of a policy optimiser, whichever it is:
 :class:`PolicyOptimizer` (:func:`check_policy_optimizer` names what one lacks).
@@ -15,12 +18,13 @@ And what the training loop needs of a policy optimiser, whichever it is:
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Protocol
 
 import torch
 
 __all__ = ["SupportsNoiseGroups", "SupportsEpisodeQuota", "supports", "SupportsClose", "PolicyOptimizer",
-           "check_policy_optimizer", "missing_optimizer_methods"]
+           "check_policy_optimizer", "missing_optimizer_methods", "PerThetaDiagnostic", "per_theta_diagnostics"]
 
 
 class SupportsNoiseGroups(Protocol):
@@ -44,6 +48,51 @@ def supports(env, capability: type) -> bool:
         raise ValueError(f"capability must be a protocol class (e.g. SupportsNoiseGroups), got {capability!r}")
     methods = [name for name, value in vars(capability).items() if callable(value) and not name.startswith("_")]
     return all(callable(getattr(type(env), name, None)) for name in methods)
+
+
+PER_THETA_REDUCTIONS = ("step_mean", "episode_sum")
+
+
+@dataclass(frozen=True)
+class PerThetaDiagnostic:
+    """A figure per θ value that a task's env declares, reported for an enumeration estimate beside the mean
+    return and episode length (:meth:`~torchrl_fpo.evaluation.ExpectedReturnResult.per_node`).
+
+    Attributes:
+        name: The column's short name: ``"v"`` gives ``v_theta_<tag>``.
+        key: The entry each step writes under ``"next"`` (e.g. ``"x_velocity"``), a scalar per row.
+        reduce: ``"step_mean"``, the mean over every step of the θ value's episodes, or ``"episode_sum"``, the sum
+            over each episode's steps, averaged over its episodes.
+    """
+
+    name: str
+    key: str
+    reduce: str
+
+    def __post_init__(self):
+        if not isinstance(self.name, str) or not self.name.isidentifier():
+            raise ValueError(f"name must be an identifier (the column's prefix), got {self.name!r}")
+        if not isinstance(self.key, str) or not self.key:
+            raise ValueError(f"key must be the name of a step entry, got {self.key!r}")
+        if self.reduce not in PER_THETA_REDUCTIONS:
+            raise ValueError(f"reduce must be one of {PER_THETA_REDUCTIONS}, got {self.reduce!r}")
+
+
+def per_theta_diagnostics(env) -> tuple[PerThetaDiagnostic, ...]:
+    """The :class:`PerThetaDiagnostic` tuple ``env``'s class declares (``per_theta_diagnostics``; empty if none).
+
+    Raises:
+        ValueError: if the declaration is not a tuple of :class:`PerThetaDiagnostic` with distinct names.
+    """
+    declared = getattr(type(env), "per_theta_diagnostics", ())
+    if not isinstance(declared, tuple) or not all(isinstance(d, PerThetaDiagnostic) for d in declared):
+        raise ValueError(f"{type(env).__name__}.per_theta_diagnostics must be a tuple of PerThetaDiagnostic, "
+                         f"got {declared!r}")
+    names = [d.name for d in declared]
+    if len(set(names)) != len(names) or {"R", "len"} & set(names):
+        raise ValueError(f"{type(env).__name__}.per_theta_diagnostics names must be distinct and not R or len, "
+                         f"got {names}")
+    return declared
 
 
 class PolicyOptimizer(Protocol):

@@ -1,5 +1,6 @@
-"""The G7–K15 Gauss–Kronrod rules and adaptive Gauss–Kronrod quadrature: pure functions of torch tensors, no
-envs. :class:`~torchrl_fpo.evaluation.ExpectedReturn` integrates J(π) over a continuous θ with them."""
+"""The G7–K15 Gauss–Kronrod rules, adaptive Gauss–Kronrod quadrature, their tensor products over a box and
+randomised quasi-Monte Carlo (scrambled Sobol replicates): pure functions of torch tensors, no envs.
+:class:`~torchrl_fpo.evaluation.ExpectedReturn` integrates J(π) over a continuous θ with them."""
 
 from __future__ import annotations
 
@@ -9,7 +10,8 @@ from typing import Callable
 
 import torch
 
-__all__ = ["QuadratureResult", "adaptive_gauss_kronrod", "gauss_kronrod_15", "kronrod_interval"]
+__all__ = ["QuadratureResult", "adaptive_gauss_kronrod", "gauss_kronrod_15", "kronrod_interval", "tensor_product_rule",
+           "sobol_rule", "replicate_interval"]
 
 # Gauss–Kronrod (7, 15) on [-1, 1] (QUADPACK's qk15): Kronrod nodes x_k ≥ 0 and
 # weights; the Gauss nodes are x_1, x_3, x_5, x_7 (and their negatives).
@@ -54,6 +56,64 @@ def kronrod_interval(a: float, b: float) -> tuple[torch.Tensor, torch.Tensor, to
     nodes, kw, gw = gauss_kronrod_15()
     c, h = 0.5 * (a + b), 0.5 * (b - a)
     return c + h * nodes, h * kw, h * gw
+
+
+def tensor_product_rule(bounds: list[tuple[float, float]]) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """The tensor product of the G7–K15 rule over the box ``bounds`` (``c`` intervals ``(lo, hi)``): ``15^c`` nodes.
+
+    Returns:
+        ``(nodes, kronrod_weights, gauss_weights)``: ``15^c x c`` and two ``15^c`` float64 tensors, with
+        ``∫_box f ≈ Σ_k w_k f(x_k)``; the product of the Kronrod rules is exact for polynomials of degree ≤ 22 in
+        each variable, that of the Gauss rules (zero weight off the 7^c Gauss nodes) for degree ≤ 13, and the
+        difference of the two sums is the error estimate.
+    """
+    if not bounds:
+        raise ValueError("bounds must name at least one interval")
+    rules = [kronrod_interval(float(lo), float(hi)) for lo, hi in bounds]
+    c = len(rules)
+    x = torch.cartesian_prod(*[r[0] for r in rules]).reshape(-1, c)
+    wk = torch.cartesian_prod(*[r[1] for r in rules]).reshape(-1, c).prod(1)
+    wg = torch.cartesian_prod(*[r[2] for r in rules]).reshape(-1, c).prod(1)
+    return x, wk, wg
+
+
+def sobol_rule(lo: torch.Tensor, hi: torch.Tensor, points: int, replicates: int, seed: int
+               ) -> tuple[torch.Tensor, float]:
+    """Randomised quasi-Monte Carlo on the box ``[lo, hi]`` (``c`` float64 tensors): ``replicates`` independently
+    scrambled Sobol sets of ``points`` points each (replicate r scrambled by ``seed + r``), uniform on the box.
+
+    Returns:
+        ``(nodes, weight)``: ``replicates·points x c`` nodes, replicate by replicate, and the weight of each node
+        within its replicate, vol(box) / ``points``: ``Σ_{k in replicate r} weight·f(x_k)`` is replicate r's
+        unbiased estimate of ``∫_box f`` (:func:`replicate_interval` turns the replicates into an estimate and
+        an interval).
+    """
+    from torch.quasirandom import SobolEngine
+
+    lo, hi = torch.as_tensor(lo, dtype=torch.float64), torch.as_tensor(hi, dtype=torch.float64)
+    if lo.ndim != 1 or lo.shape != hi.shape or not bool((hi > lo).all()):
+        raise ValueError(f"lo and hi must be 1-D tensors of one length with hi > lo, got {lo.tolist()}, {hi.tolist()}")
+    if isinstance(points, bool) or not isinstance(points, int) or points < 1:
+        raise ValueError(f"points must be a positive int, got {points!r}")
+    if isinstance(replicates, bool) or not isinstance(replicates, int) or replicates < 1:
+        raise ValueError(f"replicates must be a positive int, got {replicates!r}")
+    c = lo.numel()
+    u = torch.cat([SobolEngine(c, scramble=True, seed=seed + r).draw(points, dtype=torch.float64)
+                   for r in range(replicates)])
+    return lo + (hi - lo) * u, float(torch.prod(hi - lo)) / points
+
+
+def replicate_interval(estimates: torch.Tensor, level: float = 0.95) -> tuple[float, float]:
+    """The mean of independent replicate estimates (``R ≥ 2``) and the half-width of its Student-t interval at
+    ``level``: ``t_{(1+level)/2, R−1} · s / √R``."""
+    from scipy.stats import t as student_t
+
+    estimates = torch.as_tensor(estimates, dtype=torch.float64).reshape(-1)
+    R = estimates.numel()
+    if R < 2:
+        raise ValueError(f"an interval needs at least two replicate estimates, got {R}")
+    return (float(estimates.mean()),
+            float(student_t.ppf(0.5 + 0.5 * level, R - 1) * estimates.std(unbiased=True) / math.sqrt(R)))
 
 
 @dataclass

@@ -25,13 +25,12 @@ import torch
 
 from torchrl_fpo.bo.model import FPOInputs
 from torchrl_fpo.bo.proposal import PSI_SEARCHES, search_psi
-from torchrl_fpo.bo.surrogates import FITBOSurrogate, Surrogate, UCBSurrogate, make_surrogate
+from torchrl_fpo.bo.surrogates import Surrogate, make_surrogate
 from torchrl_fpo.evaluation import ExpectedReturnResult
 from torchrl_fpo.fingerprints import action_fingerprint, state_fingerprint
 from torchrl_fpo.variables import EnvVariable
 
-__all__ = ["ScheduleContext", "PsiSchedule", "NaiveSchedule", "FixedSchedule", "RandomSchedule", "BOSchedule",
-           "UCBSurrogate", "FITBOSurrogate"]
+__all__ = ["ScheduleContext", "PsiSchedule", "NaiveSchedule", "FixedSchedule", "RandomSchedule", "BOSchedule"]
 
 
 @dataclass
@@ -259,35 +258,51 @@ class BOSchedule(PsiSchedule):
 
     # -- checkpointing -------------------------------------------------------------------
     def state_dict(self) -> dict:
-        """The data, the generator and the surrogate's state (UCB: the GP's hyperparameters under ``"gp"``;
-        FITBO: its chains, priors and generator under ``"fitbo"``).
+        """The data, the generator and the surrogate's state under ``"surrogate"``, tagged by its name
+        (``{"name": "ucb", "state": <the GP's hyperparameters>}``; FITBO: its chains, priors and generator; any
+        registered surrogate: its own :meth:`~torchrl_fpo.bo.surrogates.Surrogate.state_dict`).
 
         Everything derived from these (the GP's posterior, the outcome
         standardisation, FITBO's g-GPs, the fingerprint of the current context)
         is rebuilt by :meth:`load_state_dict`, the same numbers as before.
         """
-        state = {
+        return {
             "X": torch.stack(self.X) if self.X else torch.zeros(0, dtype=torch.float64),
             "Y": torch.tensor(self.Y, dtype=torch.float64),
             "layout": None if self.layout is None else [self.layout.psi_dim, self.layout.fingerprint_dim],
             "generator": self.generator.get_state(),
             "fit_failures": self.surrogate.fit_failures,
             "diag": dict(self._diag),
-            "gp": None,
-            "fitbo": None,
+            "surrogate": {"name": self.surrogate.name, "state": self.surrogate.state_dict()},
         }
-        state[self.surrogate.state_key] = self.surrogate.state_dict()
+
+    @staticmethod
+    def _upgrade_state(state: dict) -> dict:
+        """A state written before the surrogate's was tagged (its keys ``"gp"`` and ``"fitbo"``, one of them
+        ``None``) in today's layout."""
+        if "surrogate" in state or not {"gp", "fitbo"} <= set(state):
+            return state
+        state = dict(state)
+        gp, fitbo = state.pop("gp"), state.pop("fitbo")
+        if gp is not None and fitbo is not None:
+            raise ValueError("a BOSchedule state holds both a 'gp' and a 'fitbo' state: not one schedule's")
+        name = "fitbo" if fitbo is not None else "ucb" if gp is not None else None
+        state["surrogate"] = {"name": name, "state": fitbo if fitbo is not None else gp}
         return state
 
     def load_state_dict(self, state: dict) -> None:
-        keys = {"X", "Y", "layout", "generator", "fit_failures", "diag", "gp", "fitbo"}
+        state = self._upgrade_state(state)
+        keys = {"X", "Y", "layout", "generator", "fit_failures", "diag", "surrogate"}
         if set(state) != keys:
             raise ValueError(f"a BOSchedule state holds {sorted(keys)}, got keys {sorted(state)}")
-        other = "fitbo" if self.surrogate.state_key == "gp" else "gp"
-        if state[other] is not None or (state[self.surrogate.state_key] is None) != (len(state["Y"]) == 0):
+        tagged = state["surrogate"]
+        if not isinstance(tagged, dict) or set(tagged) != {"name", "state"}:
+            raise ValueError(f"a BOSchedule state's 'surrogate' is {{'name': ..., 'state': ...}}, got {tagged!r}")
+        has_data = len(state["Y"]) > 0
+        if (tagged["state"] is None) == has_data or (has_data and tagged["name"] != self.surrogate.name):
             raise ValueError(f"the state is not of a BOSchedule with acquisition={self.acquisition!r} "
-                             f"(its surrogate {self.surrogate!r})")
-        self.X = list(state["X"].to(torch.float64).unbind(0)) if len(state["Y"]) else []
+                             f"(its surrogate {self.surrogate!r}; the state's: {tagged['name']!r})")
+        self.X = list(state["X"].to(torch.float64).unbind(0)) if has_data else []
         self.Y = [float(v) for v in state["Y"]]
         self.layout = None if state["layout"] is None else FPOInputs(*[int(v) for v in state["layout"]])
         self.generator.set_state(state["generator"])
@@ -298,7 +313,7 @@ class BOSchedule(PsiSchedule):
         if not self.Y:
             return
         X, Y = self._data()
-        self.surrogate.load_state_dict(state[self.surrogate.state_key], X, Y, self.layout, self.variable.psi_bounds)
+        self.surrogate.load_state_dict(tagged["state"], X, Y, self.layout, self.variable.psi_bounds)
 
     def __repr__(self) -> str:
         return f"BOSchedule({self.surrogate!r}, fingerprint={self.fingerprint!r}, points={len(self.Y)})"

@@ -29,7 +29,7 @@ from tensordict import TensorDictBase
 from torchrl.envs import Compose, TransformedEnv
 from tqdm.auto import tqdm
 
-from torchrl_fpo.collectors import EpisodeBatchCollector, whole_episode_mask
+from torchrl_fpo.collectors import EpisodeBatchCollector
 
 from torchrl_fpo.evaluation import ExpectedReturn, ExpectedReturnResult
 from torchrl_fpo.normalization import normalizers_of
@@ -38,9 +38,7 @@ from torchrl_fpo.protocols import PolicyOptimizer, SupportsClose, check_policy_o
 from torchrl_fpo.schedules import PsiSchedule, ScheduleContext
 from torchrl_fpo.transforms import SampleEnvVariable
 
-# BatchProcessor, EpisodeBatchCollector and whole_episode_mask live in processors.py / collectors.py;
-# they are re-exported here, where the loop that uses them is.
-__all__ = ["BatchProcessor", "EpisodeBatchCollector", "FPOTrainer", "whole_episode_mask"]
+__all__ = ["FPOTrainer"]
 
 
 class FPOTrainer:

@@ -115,9 +115,12 @@ class EnvVariable(abc.ABC):
             )
         return t
 
-    def proposal(self, psi) -> D.Distribution:
-        """q_ψ(θ), a distribution over scalars; raises ``ValueError`` for a bad ψ."""
-        return self._proposal(self.validate_psi(psi))
+    def proposal(self, psi, *, validate: bool = True) -> D.Distribution:
+        """q_ψ(θ), a distribution over scalars; raises ``ValueError`` for a bad ψ.
+
+        ``validate=False`` takes ``psi`` as it is (a float64 tensor already known to be valid), so that the
+        distribution is a differentiable function of it, e.g. under ``torch.func.grad`` (OFFER's score of ψ)."""
+        return self._proposal(self.validate_psi(psi) if validate else psi)
 
     def sample(self, psi, shape: Sequence[int], generator: torch.Generator | None = None) -> torch.Tensor:
         """Draws θ ~ q_ψ.
@@ -130,7 +133,7 @@ class EnvVariable(abc.ABC):
                 forked state of the CPU generator: the global RNG is untouched
                 (only the CPU generator is seeded, not the accelerators' lazily
                 seeded ones, which ``torch.manual_seed`` would change for good
-                and which cost ~0.1 ms per call to queue).
+                and which would cost a queue per call).
 
         Returns:
             A ``[*shape, 1]`` float32 tensor.
@@ -303,9 +306,10 @@ class DiscreteVariable(EnvVariable):
         e = -torch.log(torch.rand(self.psi_dim, generator=generator, dtype=torch.float64))
         return e / e.sum()
 
-    def probs_of(self, psi) -> torch.Tensor:
-        """The ``L`` probabilities of the support under q_ψ."""
-        return self._probs_from_psi(self.validate_psi(psi))
+    def probs_of(self, psi, *, validate: bool = True) -> torch.Tensor:
+        """The ``L`` probabilities of the support under q_ψ (``validate=False``: ``psi`` as it is, differentiably;
+        see :meth:`EnvVariable.proposal`)."""
+        return self._probs_from_psi(self.validate_psi(psi) if validate else psi)
 
     @property
     def prior(self):

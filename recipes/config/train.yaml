@@ -4,6 +4,7 @@ defaults:
   - optimizer: trpo               # the policy optimiser: trpo, trpo_rllab (the paper's; the cliff walker's), ppo
   - model: default                # how the policy and critic are built; model=rllab: the paper's (the cliff walker's)
   - env: cliff_walker
+  - optional tuning: ${env}        # the task's own settings of the methods (tuning/<env>.yaml) over `tuning` below
   - method: naive
   - logger: csv                   # TorchRL's loggers: csv, tensorboard, wandb (metrics.csv is always written)
   - launcher: joblib              # multirun (-m): joblib (local processes), basic, submitit_local, submitit_slurm
@@ -11,6 +12,7 @@ defaults:
 method:
   name: ${hydra:runtime.choices.method}   # a method config without its own name: the config group's choice
 imports: []                       # modules imported first, e.g. one that calls torchrl_fpo.envs.register_env for your task
+config_version: 6                 # the layout of this config (torchrl_fpo.runs.migrations reads older ones as this)
 seed: 0
 iterations: ${env.iterations}     # N, TRPO iterations
 batch_size: ${env.batch_size}     # steps per TRPO batch (whole episodes)
@@ -22,6 +24,12 @@ policy_every: 0                   # save the policy after every k-th update unde
 progress: true                    # tqdm bar
 threads: null                     # torch intra-op threads (null: torch's default; 1 for parallel sweeps)
 eval_every: ${oc.select:method.eval_every,${oc.select:env.eval_every,1}}  # estimate J after every k-th update (and the last); FPO's BO needs 1
+tuning:                           # the methods' settings that depend on the task; tuning/<env>.yaml overrides them
+  epopt_epsilon: 0.2              # EPOpt's ε: the share of the batch's episodes its update keeps
+  epopt_tail: lower               # ... the lowest returns (upper: the highest)
+  ucb_fit_max_points: null        # FPO-UCB's hyperparameters fit on the most recent points (null: all)
+  ucb_refit_every: 1              # ... re-optimised every k-th point (1: always)
+  bo_psi_search: multistart       # FPO's ψ search: multistart | grid (1-D ψ) | auto (see BOSchedule)
 eval:                             # J estimation
   rollouts_per_node: null         # m; null: 5 for discrete θ, 2 for continuous
   max_nodes: 45                   # Gauss–Kronrod node budget (continuous θ)

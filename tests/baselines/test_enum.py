@@ -8,7 +8,7 @@ from torchrl_fpo.models import make_actor, make_critic
 from torchrl_fpo.objectives import TRPOLoss
 from torchrl_fpo.objectives.functional import flatten
 from torchrl_fpo.schedules import ScheduleContext
-from torchrl_fpo.trainer import EpisodeBatchCollector
+from torchrl_fpo.collectors import EpisodeBatchCollector
 
 
 def test_rows_are_split_over_the_support_and_weights_enumerate():

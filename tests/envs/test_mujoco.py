@@ -9,7 +9,7 @@ from torchrl.envs import TransformedEnv
 from torchrl.envs.utils import check_env_specs
 
 from torchrl_fpo.envs import make_env
-from torchrl_fpo.envs.mujoco import AntSRE, HalfCheetahSRE, MujocoSREEnv, make_mujoco_env
+from torchrl_fpo.envs.mujoco import AntSRE, HalfCheetahSRE, MujocoTaskEnv, make_mujoco_env
 from torchrl_fpo.transforms import SampleEnvVariable
 
 
@@ -29,9 +29,9 @@ def _rollout(env, theta, steps, seed=0):
 
 @pytest.mark.parametrize("task", [HalfCheetahSRE(), AntSRE()])
 def test_check_env_specs(task):
-    env = MujocoSREEnv(task, 2, horizon=20, seed=0)
+    env = MujocoTaskEnv(task, 2, horizon=20, seed=0)
     check_env_specs(env)
-    check_env_specs(TransformedEnv(MujocoSREEnv(task, 2, horizon=20, seed=0),
+    check_env_specs(TransformedEnv(MujocoTaskEnv(task, 2, horizon=20, seed=0),
                                    SampleEnvVariable(task.variable(), psi=[0.5], seed=0)))
 
 
@@ -46,7 +46,7 @@ def test_check_env_specs_two_workers():
 
 
 def test_half_cheetah_reward_step_by_step():
-    env = MujocoSREEnv(HalfCheetahSRE(), 2, horizon=100, seed=3)
+    env = MujocoTaskEnv(HalfCheetahSRE(), 2, horizon=100, seed=3)
     td = _rollout(env, [2.0, 4.0], 40)
     v = td["next", "x_velocity"].squeeze(-1).double()
     a = td["action"].double().clamp(-1, 1)  # the executed action
@@ -60,7 +60,7 @@ def test_half_cheetah_reward_step_by_step():
 
 def test_half_cheetah_bonus_branch():
     # a tolerance wide enough that every θ = 4 step earns the bonus: reward = base + B exactly there
-    env = MujocoSREEnv(HalfCheetahSRE(bonus=1000.0, tolerance=100.0), 2, horizon=50, seed=0)
+    env = MujocoTaskEnv(HalfCheetahSRE(bonus=1000.0, tolerance=100.0), 2, horizon=50, seed=0)
     td = _rollout(env, [2.0, 4.0], 10)
     v = td["next", "x_velocity"].squeeze(-1).double()
     a = td["action"].double().clamp(-1, 1)
@@ -79,7 +79,7 @@ def test_half_cheetah_bonus_branch():
 
 def test_ant_matches_gymnasium_when_not_fragile():
     """θ = 0: the env's own reward and termination, step for step (same seed, same actions)."""
-    env = MujocoSREEnv(AntSRE(), 1, horizon=60, seed=5)
+    env = MujocoTaskEnv(AntSRE(), 1, horizon=60, seed=5)
     td = _rollout(env, [0.0], 60, seed=1)
     ref = gym.make("Ant-v5").unwrapped
     seed = int(np.random.default_rng(5).integers(0, 2**31 - 1, size=1)[0])
@@ -95,7 +95,7 @@ def test_ant_matches_gymnasium_when_not_fragile():
 
 def test_ant_fragile_penalty_and_termination():
     # threshold below any velocity: a fragile (θ = 1) episode ends at its first step with −P
-    env = MujocoSREEnv(AntSRE(penalty=50_000.0, speed_threshold=-1e9), 2, horizon=30, seed=0)
+    env = MujocoTaskEnv(AntSRE(penalty=50_000.0, speed_threshold=-1e9), 2, horizon=30, seed=0)
     td = _rollout(env, [0.0, 1.0], 1)
     r = td["next", "reward"].squeeze(-1)
     assert td["next", "terminated"][1, 0] and not td["next", "terminated"][0, 0]
@@ -126,19 +126,19 @@ def test_truncation_partial_reset_and_theta_per_episode():
 
 
 def test_same_seed_same_rollout():
-    a = _rollout(MujocoSREEnv(HalfCheetahSRE(), 2, horizon=20, seed=7), [2.0, 4.0], 10)
-    b = _rollout(MujocoSREEnv(HalfCheetahSRE(), 2, horizon=20, seed=7), [2.0, 4.0], 10)
+    a = _rollout(MujocoTaskEnv(HalfCheetahSRE(), 2, horizon=20, seed=7), [2.0, 4.0], 10)
+    b = _rollout(MujocoTaskEnv(HalfCheetahSRE(), 2, horizon=20, seed=7), [2.0, 4.0], 10)
     assert torch.equal(a["next", "observation"], b["next", "observation"])
 
 
 def test_bad_input():
     with pytest.raises(ValueError, match="task"):
-        MujocoSREEnv("HalfCheetah-v5", 2)
+        MujocoTaskEnv("HalfCheetah-v5", 2)
     with pytest.raises(ValueError, match="batch_size"):
-        MujocoSREEnv(HalfCheetahSRE(), 0)
+        MujocoTaskEnv(HalfCheetahSRE(), 0)
     with pytest.raises(ValueError, match="multiple of num_workers"):
         make_mujoco_env(HalfCheetahSRE(), 3, num_workers=2)
-    env = MujocoSREEnv(HalfCheetahSRE(), 2)
+    env = MujocoTaskEnv(HalfCheetahSRE(), 2)
     with pytest.raises(ValueError, match="theta must take values"):
         env.reset(TensorDict({"theta": torch.tensor([[3.0], [2.0]])}, [2]))
     with pytest.raises(ValueError, match="rare_prob"):
@@ -151,9 +151,9 @@ def test_expected_return_shares_initial_states_across_theta():
     from torchrl_fpo.models import make_actor
 
     task = HalfCheetahSRE()
-    env = MujocoSREEnv(task, 1)
+    env = MujocoTaskEnv(task, 1)
     actor = make_actor(env, hidden=(8,), activation="relu")
-    est = ExpectedReturn(lambda b: MujocoSREEnv(task, b, horizon=5, seed=0), task.variable(), max_steps=5,
+    est = ExpectedReturn(lambda b: MujocoTaskEnv(task, b, horizon=5, seed=0), task.variable(), max_steps=5,
                          rollouts_per_node=3, seed=0)
     res = est(actor)
     obs0 = res.rollouts["observation"][:, 0].reshape(2, 3, -1)  # θ = 2 rows, then θ = 4 rows
@@ -163,12 +163,12 @@ def test_expected_return_shares_initial_states_across_theta():
 
 
 def test_threads_give_the_same_rollout():
-    a = _rollout(MujocoSREEnv(AntSRE(), 5, horizon=20, seed=2), [0.0, 1.0, 0.0, 0.0, 1.0], 15)
-    b = _rollout(MujocoSREEnv(AntSRE(), 5, horizon=20, seed=2, num_threads=2), [0.0, 1.0, 0.0, 0.0, 1.0], 15)
+    a = _rollout(MujocoTaskEnv(AntSRE(), 5, horizon=20, seed=2), [0.0, 1.0, 0.0, 0.0, 1.0], 15)
+    b = _rollout(MujocoTaskEnv(AntSRE(), 5, horizon=20, seed=2, num_threads=2), [0.0, 1.0, 0.0, 0.0, 1.0], 15)
     assert torch.equal(a["next", "observation"], b["next", "observation"])
     assert torch.equal(a["next", "reward"], b["next", "reward"])
     with pytest.raises(ValueError, match="num_threads"):
-        MujocoSREEnv(AntSRE(), 2, num_threads=0)
+        MujocoTaskEnv(AntSRE(), 2, num_threads=0)
 
 
 def _row_states(env):
@@ -196,7 +196,7 @@ def test_direct_and_batch_steppers_equal_gymnasium_step_bit_for_bit(task, kwargs
     ``step``: same seeds, same actions, over episodes that end early (Ant's unhealthy and fragile
     terminations) and are reset; with threads and row processes too."""
     make = lambda **kw: TransformedEnv(  # noqa: E731
-        MujocoSREEnv(task, 4, horizon=40, seed=11, env_kwargs=kwargs, **kw),
+        MujocoTaskEnv(task, 4, horizon=40, seed=11, env_kwargs=kwargs, **kw),
         SampleEnvVariable(task.variable(), psi=[0.5], seed=3))
     envs = [make(stepper="gymnasium"), make(stepper="direct"), make(stepper="direct", num_threads=2),
             make(stepper="gymnasium", num_processes=2), make(stepper="direct", num_processes=3, num_threads=2)]
@@ -229,24 +229,24 @@ def test_direct_and_batch_steppers_equal_gymnasium_step_bit_for_bit(task, kwargs
 
 
 def test_stepper_choice_and_bad_input():
-    assert MujocoSREEnv(AntSRE(), 1).stepper == "direct"
-    assert MujocoSREEnv(HalfCheetahSRE(), 1).stepper == "batch"
-    assert MujocoSREEnv(HalfCheetahSRE(), 1, stepper="batch").stepper == "batch"
-    assert MujocoSREEnv(HalfCheetahSRE(), 1, stepper="direct").stepper == "direct"
+    assert MujocoTaskEnv(AntSRE(), 1).stepper == "direct"
+    assert MujocoTaskEnv(HalfCheetahSRE(), 1).stepper == "batch"
+    assert MujocoTaskEnv(HalfCheetahSRE(), 1, stepper="batch").stepper == "batch"
+    assert MujocoTaskEnv(HalfCheetahSRE(), 1, stepper="direct").stepper == "direct"
     with pytest.raises(ValueError, match="stepper='batch' supports \\['HalfCheetahEnv'\\]"):
-        MujocoSREEnv(AntSRE(), 1, stepper="batch")  # Ant's observation needs mj_rnePostConstraint
-    assert MujocoSREEnv(AntSRE(), 1, stepper="gymnasium").stepper == "gymnasium"
-    assert MujocoSREEnv(AntSRE(), 1, env_kwargs={"render_mode": "rgb_array"}).stepper == "gymnasium"
+        MujocoTaskEnv(AntSRE(), 1, stepper="batch")  # Ant's observation needs mj_rnePostConstraint
+    assert MujocoTaskEnv(AntSRE(), 1, stepper="gymnasium").stepper == "gymnasium"
+    assert MujocoTaskEnv(AntSRE(), 1, env_kwargs={"render_mode": "rgb_array"}).stepper == "gymnasium"
     with pytest.raises(ValueError, match="stepper='direct' supports"):
-        MujocoSREEnv(AntSRE(), 1, stepper="direct", env_kwargs={"render_mode": "rgb_array"})
+        MujocoTaskEnv(AntSRE(), 1, stepper="direct", env_kwargs={"render_mode": "rgb_array"})
     with pytest.raises(ValueError, match="stepper must be"):
-        MujocoSREEnv(AntSRE(), 1, stepper="fast")
+        MujocoTaskEnv(AntSRE(), 1, stepper="fast")
     with pytest.raises(ValueError, match="quota must be a positive int or None"):
-        MujocoSREEnv(AntSRE(), 1).set_episode_quota(0)
+        MujocoTaskEnv(AntSRE(), 1).set_episode_quota(0)
     with pytest.raises(ValueError, match="num_processes must be an int in"):
-        MujocoSREEnv(AntSRE(), 2, num_processes=3)
+        MujocoTaskEnv(AntSRE(), 2, num_processes=3)
     with pytest.raises(ValueError, match="num_processes must be an int in"):
-        MujocoSREEnv(AntSRE(), 2, num_processes=True)
+        MujocoTaskEnv(AntSRE(), 2, num_processes=True)
     with pytest.raises(ValueError, match=r"num_processes must be an int in \[1, 2\] \(the rows of each of the 2"):
         make_mujoco_env(AntSRE(), 4, num_workers=2, num_processes=3)
 
@@ -254,8 +254,8 @@ def test_stepper_choice_and_bad_input():
 def test_a_failed_step_leaves_no_worker_a_reply_behind():
     """The parent's own block fails after the workers' blocks were stepped: every reply is still read,
     so the next steps equal a one-process env given the same partial step."""
-    env = MujocoSREEnv(HalfCheetahSRE(), 6, horizon=50, seed=4, num_processes=3)
-    ref = MujocoSREEnv(HalfCheetahSRE(), 6, horizon=50, seed=4)
+    env = MujocoTaskEnv(HalfCheetahSRE(), 6, horizon=50, seed=4, num_processes=3)
+    ref = MujocoTaskEnv(HalfCheetahSRE(), 6, horizon=50, seed=4)
     g = torch.Generator().manual_seed(0)
     act = lambda: torch.rand(6, 6, generator=g) * 2 - 1  # noqa: E731
     td, tr = env.reset(), ref.reset()
@@ -281,7 +281,7 @@ def test_a_failed_step_leaves_no_worker_a_reply_behind():
 
 
 def test_worker_processes_stop_on_close_and_report_errors():
-    env = MujocoSREEnv(HalfCheetahSRE(), 4, horizon=5, num_processes=2)
+    env = MujocoTaskEnv(HalfCheetahSRE(), 4, horizon=5, num_processes=2)
     assert len(env.envs) == 2 and env.num_processes == 2
     (worker,) = env._workers
     td = env.reset()
@@ -297,7 +297,7 @@ def test_worker_processes_stop_on_close_and_report_errors():
 
 @pytest.mark.parametrize("stepper", ["direct", "batch", "gymnasium"])
 def test_a_row_stepped_past_its_end_is_frozen(stepper):
-    env = MujocoSREEnv(HalfCheetahSRE(), 2, horizon=3, seed=0, stepper=stepper)
+    env = MujocoTaskEnv(HalfCheetahSRE(), 2, horizon=3, seed=0, stepper=stepper)
     td = env.reset()
     for _ in range(3):
         td = env.step(td.set("action", torch.ones(2, 6)))["next"].set("action", torch.ones(2, 6))
@@ -313,7 +313,7 @@ def test_a_row_stepped_past_its_end_is_frozen(stepper):
 
 
 def test_rows_the_quota_froze_restart_once_it_is_lifted():
-    env = MujocoSREEnv(HalfCheetahSRE(), 2, horizon=3, seed=0)
+    env = MujocoTaskEnv(HalfCheetahSRE(), 2, horizon=3, seed=0)
     env.set_episode_quota(1)
     td = env.reset()
     for _ in range(6):
@@ -328,7 +328,7 @@ def test_rows_the_quota_froze_restart_once_it_is_lifted():
 
 
 def test_episode_quota_freezes_rows_past_it():
-    env = MujocoSREEnv(AntSRE(), 2, horizon=4, seed=0)
+    env = MujocoTaskEnv(AntSRE(), 2, horizon=4, seed=0)
     env.set_episode_quota(6)
     td = env.reset()
     a = torch.zeros(2, 8)
@@ -351,7 +351,7 @@ def test_episode_batches_unchanged_by_the_quota_and_cheaper(workers, monkeypatch
     kept steps only, in the next batch too (the rows the quota froze are reset). Ant under a random
     initial policy: its episodes end early (unhealthy or fragile), at different times (asserted)."""
     from torchrl_fpo.models import make_actor
-    from torchrl_fpo.trainer import EpisodeBatchCollector
+    from torchrl_fpo.collectors import EpisodeBatchCollector
 
     def collect(use_quota):
         task = AntSRE()
@@ -391,8 +391,8 @@ def test_row_workers_end_when_their_process_is_killed():
     import sys
     import time
 
-    code = ("import time\nfrom torchrl_fpo.envs.mujoco import MujocoSREEnv, HalfCheetahSRE\n"
-            "env = MujocoSREEnv(HalfCheetahSRE(), 4, num_processes=3)\n"
+    code = ("import time\nfrom torchrl_fpo.envs.mujoco import MujocoTaskEnv, HalfCheetahSRE\n"
+            "env = MujocoTaskEnv(HalfCheetahSRE(), 4, num_processes=3)\n"
             "print(' '.join(str(w.proc.pid) for w in env._workers), flush=True)\ntime.sleep(120)\n")
     proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
     pids = [int(p) for p in proc.stdout.readline().split()]
@@ -415,11 +415,11 @@ def test_row_workers_end_when_their_process_is_killed():
 
 
 def test_state_dict_restores_the_row_seeds():
-    env = MujocoSREEnv(HalfCheetahSRE(), 3, seed=5)
+    env = MujocoTaskEnv(HalfCheetahSRE(), 3, seed=5)
     env.reset()
     state = env.state_dict()
     a = env.reset()["observation"]
-    other = MujocoSREEnv(HalfCheetahSRE(), 3, seed=123)
+    other = MujocoTaskEnv(HalfCheetahSRE(), 3, seed=123)
     other.load_state_dict(state)
     assert torch.equal(other.reset()["observation"], a)
     assert other.simulated_steps == env.simulated_steps
@@ -433,7 +433,7 @@ def test_state_dict_restores_the_row_seeds():
 def test_standard_task_is_gymnasiums_own_reward_and_termination(env_id):
     from torchrl_fpo.envs.mujoco import StandardTask
 
-    env = MujocoSREEnv(StandardTask(env_id), 1, horizon=80, seed=5)
+    env = MujocoTaskEnv(StandardTask(env_id), 1, horizon=80, seed=5)
     td = _rollout(env, [0.0], 80, seed=1)
     ref = gym.make(env_id).unwrapped
     seed = int(np.random.default_rng(5).integers(0, 2**31 - 1, size=1)[0])
@@ -479,14 +479,14 @@ def _reference_rows(env_id, targets, theta, seeds, actions, scale):
 def test_model_fields_per_row_equal_a_model_changed_by_hand(env_id, stepper, processes):
     """θ = (torso mass factor, foot friction) per row, in this process and in a row worker: each row steps
     exactly like a gymnasium env whose model was changed by hand (same seed, same actions)."""
-    from torchrl_fpo.envs.sre import ModelFieldTask
+    from torchrl_fpo.envs.tasks import ModelFieldTask
     from torchrl_fpo.variables import BetaVariable, DiscreteVariable, ProductVariable
 
     foot = "ffoot" if env_id.startswith("Half") else "foot_geom"
     targets = ("body_mass:torso", f"geom_friction:{foot}:0")
     var = ProductVariable([BetaVariable((2.0, 2.0)), DiscreteVariable([1.0, 0.05], [0.9, 0.1])], names=["m", "mu"])
     task = ModelFieldTask(env_id, var, targets, scale=True)  # θ: factors of the nominal mass and friction
-    env = MujocoSREEnv(task, 4, horizon=30, seed=7, stepper=stepper, num_processes=processes)
+    env = MujocoTaskEnv(task, 4, horizon=30, seed=7, stepper=stepper, num_processes=processes)
     assert env.stepper == stepper and env.observation_spec["theta"].shape == (4, 2)
     theta = [[0.3, 1.0], [0.9, 0.05], [0.5, 1.0], [0.7, 0.05]]
     seeds = np.random.default_rng(7).integers(0, 2**31 - 1, size=4)
@@ -514,11 +514,11 @@ def test_model_fields_per_row_equal_a_model_changed_by_hand(env_id, stepper, pro
 def test_a_discrete_theta_reaches_the_model_as_its_float64_support_value():
     """θ travels as float32 (0.2 arrives as 0.2000000030): the model field gets the variable's own 0.2, and a part of
     a product variable likewise, beside a continuous part widened as it is."""
-    from torchrl_fpo.envs.sre import ModelFieldTask
+    from torchrl_fpo.envs.tasks import ModelFieldTask
     from torchrl_fpo.variables import BetaVariable, DiscreteVariable, ProductVariable
 
     icy = DiscreteVariable([1.0, 0.2], [0.9, 0.1])
-    env = MujocoSREEnv(ModelFieldTask("Hopper-v5", icy, ("geom_friction:floor:0",)), 2, horizon=10, seed=0)
+    env = MujocoTaskEnv(ModelFieldTask("Hopper-v5", icy, ("geom_friction:floor:0",)), 2, horizon=10, seed=0)
     env.reset(TensorDict({"theta": torch.tensor([[0.2], [1.0]])}, [2]))
     assert [float(e.model.geom("floor").friction[0]) for e in env.envs] == [0.2, 1.0]  # exactly, not 0.2000000030
     env.close()
@@ -527,11 +527,11 @@ def test_a_discrete_theta_reaches_the_model_as_its_float64_support_value():
 
 
 def test_model_field_task_scale_and_bad_input():
-    from torchrl_fpo.envs.sre import ModelFieldTask
+    from torchrl_fpo.envs.tasks import ModelFieldTask
     from torchrl_fpo.variables import BetaVariable
 
     task = ModelFieldTask("HalfCheetah-v5", BetaVariable((2.0, 2.0)), ("body_mass:torso",), scale=True)
-    env = MujocoSREEnv(task, 2, horizon=10, seed=0)
+    env = MujocoTaskEnv(task, 2, horizon=10, seed=0)
     nominal = float(env.envs[0].model.body("torso").mass[0])
     env.reset(TensorDict({"theta": torch.tensor([[0.5], [0.25]])}, [2]))
     env.reset(TensorDict({"theta": torch.tensor([[0.5], [0.75]])}, [2]))  # a factor of the nominal, not compounded
@@ -546,7 +546,7 @@ def test_model_field_task_scale_and_bad_input():
     with pytest.raises(ValueError, match="opt.timestep"):
         ModelFieldTask("Hopper-v5", BetaVariable(), ("opt.timestep",))
     with pytest.raises(ValueError, match="no body named 'tail'"):
-        MujocoSREEnv(ModelFieldTask("Hopper-v5", BetaVariable(), ("body_mass:tail",)), 1).reset()
+        MujocoTaskEnv(ModelFieldTask("Hopper-v5", BetaVariable(), ("body_mass:tail",)), 1).reset()
 
 
 def test_compile_warnings_become_python_warnings_and_leave_no_log_file(tmp_path, monkeypatch):
@@ -568,7 +568,7 @@ def test_compile_warnings_become_python_warnings_and_leave_no_log_file(tmp_path,
     mujoco.set_mju_user_warning(seen.append)
     try:
         with pytest.warns(RuntimeWarning, match="MuJoCo, building HalfCheetah-v5: .*settotalmass") as record:
-            env = MujocoSREEnv(HalfCheetahSRE(), 3, env_kwargs={"xml_file": str(tmp_path / "cheetah.xml")})
+            env = MujocoTaskEnv(HalfCheetahSRE(), 3, env_kwargs={"xml_file": str(tmp_path / "cheetah.xml")})
         assert sum("settotalmass" in str(w.message) for w in record) == 1  # three models, one warning
         assert seen == [] and not (tmp_path / "MUJOCO_LOG.TXT").exists()
         assert mujoco.get_mju_user_warning() == seen.append

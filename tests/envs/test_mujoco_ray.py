@@ -10,7 +10,7 @@ pytest.importorskip("mujoco")
 from torchrl.envs import TransformedEnv  # noqa: E402
 
 from torchrl_fpo.collectors import EpisodeBatchCollector  # noqa: E402
-from torchrl_fpo.envs.mujoco import AntSRE, HalfCheetahSRE, MujocoSREEnv  # noqa: E402
+from torchrl_fpo.envs.mujoco import AntSRE, HalfCheetahSRE, MujocoTaskEnv  # noqa: E402
 from torchrl_fpo.models import make_actor  # noqa: E402
 from torchrl_fpo.transforms import SampleEnvVariable  # noqa: E402
 
@@ -19,9 +19,9 @@ def test_ray_backend_needs_ray_started_and_a_known_backend():
     if ray.is_initialized():
         pytest.skip("Ray is running in this process")
     with pytest.raises(RuntimeError, match="ray.init"):
-        MujocoSREEnv(HalfCheetahSRE(), 2, num_processes=2, row_backend="ray")
+        MujocoTaskEnv(HalfCheetahSRE(), 2, num_processes=2, row_backend="ray")
     with pytest.raises(ValueError, match="row_backend must be"):
-        MujocoSREEnv(HalfCheetahSRE(), 2, row_backend="mpi")
+        MujocoTaskEnv(HalfCheetahSRE(), 2, row_backend="mpi")
 
 
 @pytest.fixture(scope="module")
@@ -32,7 +32,7 @@ def local_ray():
 
 
 def _make(task, backend, processes):
-    return TransformedEnv(MujocoSREEnv(task, 5, horizon=30, seed=4, num_processes=processes, row_backend=backend),
+    return TransformedEnv(MujocoTaskEnv(task, 5, horizon=30, seed=4, num_processes=processes, row_backend=backend),
                           SampleEnvVariable(task.variable(), psi=[0.5], seed=2))
 
 

@@ -1,12 +1,9 @@
 """The Hopper example at a tiny budget: ψ = P(ice) moves under FPO, and each row's floor has its θ's friction."""
 
-import sys
-from pathlib import Path
 
 import pytest
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "examples"))
-import hopper_friction  # noqa: E402
+import hopper_friction
 
 
 def test_fpo_moves_psi_and_each_row_gets_its_floor():

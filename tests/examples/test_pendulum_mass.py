@@ -1,10 +1,7 @@
 """The Pendulum example at a tiny budget: ψ moves under FPO, and each row's pendulum has its own mass."""
 
-import sys
-from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "examples"))
-import pendulum_mass  # noqa: E402
+import pendulum_mass
 
 
 def test_fpo_moves_psi_and_each_row_gets_its_mass():

@@ -8,7 +8,7 @@ from torchrl_fpo.envs import make_env
 from torchrl_fpo.models import make_actor, make_critic
 from torchrl_fpo.objectives import PPOLoss
 from torchrl_fpo.objectives.functional import flatten
-from torchrl_fpo.trainer import EpisodeBatchCollector
+from torchrl_fpo.collectors import EpisodeBatchCollector
 
 
 def _setup(seed=0, rows=4, horizon=50, **kw):

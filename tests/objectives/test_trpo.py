@@ -8,7 +8,8 @@ from torchrl_fpo.models import count_parameters, make_actor, make_critic
 from torchrl_fpo.objectives import TRPOLoss
 from torchrl_fpo.objectives.functional import flatten
 from torchrl_fpo.schedules import NaiveSchedule
-from torchrl_fpo.trainer import EpisodeBatchCollector, FPOTrainer
+from torchrl_fpo.collectors import EpisodeBatchCollector
+from torchrl_fpo.trainer import FPOTrainer
 
 
 def _setup(seed=0, rows=8, horizon=100, fall_reward=-5000.0):

@@ -2,16 +2,15 @@
 
 import csv
 import json
-import sys
 from pathlib import Path
 
 import pytest
 from scipy import stats
 
-ROOT = Path(__file__).resolve().parents[2]
-sys.path.insert(0, str(ROOT / "recipes"))
 
-import diagnose  # noqa: E402
+import diagnose
+
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def _run(root: Path, seed: int, final_j: float, j_error: list[float], noise: list[float], psi: list[tuple]):
@@ -95,13 +94,20 @@ def _bo_run_with_gp_data(root: Path, seed: int, X, Y, own_noise: float, via: str
         save_bo_data(d, Schedule().state_dict())
     (d / "summary.json").write_text(json.dumps({"env": "cliff_walker", "method": "fpo_fitbo_s", "seed": seed,
                                                 "final_J": 400.0 + seed,
-                                                "config": {"env": {"name": "cliff_walker", "options": {}}}}))
+                                                "config": {"env": {"name": "cliff_walker", "options": {}},
+                                                           "method": {"name": "fpo_fitbo_s", "schedule": {
+                                                               "_target_": "torchrl_fpo.schedules.BOSchedule",
+                                                               "surrogate": {"_target_": FITBO_TARGET,
+                                                                             "likelihood": "warped"}}}}}))
     with open(d / "metrics.csv", "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["iteration", "J", "fitbo_noise", "fitbo_ls_iteration", "psi_alpha", "psi_beta"])
         for i in range(1, X.shape[0] + 1):
             w.writerow([i, float(Y[i - 1]), own_noise, 0.01, 1.0, 1.0])
     return torch
+
+
+FITBO_TARGET = "torchrl_fpo.bo.surrogates.FITBOSurrogate"
 
 
 def test_ml_refit_reads_the_runs_gp_data_and_tells_noisy_from_smooth(tmp_path):
@@ -165,7 +171,8 @@ def _walking_run(trained: Path, root: Path, direction: float) -> Path:
 
 
 def test_final_theta_profile_matches_a_walk_computed_by_hand(trained_run, tmp_path):
-    from torchrl_fpo.reporting import final_theta_profile, load_runs
+    from torchrl_fpo.reporting import load_runs
+    from torchrl_fpo.rollouts import final_theta_profile
 
     run = load_runs(_walking_run(trained_run, tmp_path, +1.0) / "runs")[0]
     low, high = final_theta_profile(run, [0.0, 1.0], episodes=8)
@@ -204,7 +211,8 @@ def test_policy_at_is_the_mean_over_the_std(trained_run, tmp_path):
     from tensordict import TensorDict
 
     from torchrl_fpo.runs import load_policy
-    from torchrl_fpo.reporting import final_action_ratio, load_runs
+    from torchrl_fpo.reporting import load_runs
+    from torchrl_fpo.rollouts import final_action_ratio
 
     root = _walking_run(trained_run, tmp_path, -1.0)  # mean action -5 standard deviations everywhere
     run = load_runs(root / "runs")[0]

@@ -4,33 +4,31 @@ nothing (a checkpoint that fails half-way leaves a true fresh start)."""
 
 import json
 import shutil
-import sys
 import zipfile
 from pathlib import Path
 
 import pytest
 import yaml
-from hydra import compose, initialize_config_dir
+
+import diagnose
+import report
+
+from torchrl_fpo.runs import compose_train_config
+from torchrl_fpo.runs import lifecycle
+from torchrl_fpo.runs import CheckpointConfigError, UnsafeFileError, load_policy
 
 ROOT = Path(__file__).resolve().parents[2]
-sys.path.insert(0, str(ROOT / "recipes"))
-import diagnose  # noqa: E402
-import report  # noqa: E402
-import train  # noqa: E402
-
-from torchrl_fpo.runs import CheckpointConfigError, UnsafeFileError, load_policy  # noqa: E402
 
 TINY = ["env=cliff_walker", "iterations=2", "batch_size=400", "num_envs=2", "env.horizon=100", "progress=false",
         "eval.max_nodes=15", "final_eval.rollouts_per_node=2", "final_eval.max_nodes=15", "checkpoint_every=1"]
 
 
 def _compose(overrides):
-    with initialize_config_dir(config_dir=str(ROOT / "recipes" / "config"), version_base="1.3"):
-        return compose(config_name="train", overrides=overrides)
+    return compose_train_config(ROOT / "recipes" / "config", overrides)
 
 
 def _train(folder: Path, *extra) -> Path:
-    train.run(_compose([*TINY, "method=naive", f"output_dir={folder}", *extra]), folder)
+    lifecycle.run(_compose([*TINY, "method=naive", f"output_dir={folder}", *extra]), folder)
     return folder
 
 
@@ -50,7 +48,7 @@ def run_copy(finished_run, tmp_path):
 def test_resuming_from_a_crafted_checkpoint_is_refused(run_copy, crafted):
     crafted.pickle_in_checkpoint(run_copy / "checkpoints" / "checkpoint-000000000002.torchrl", "loss")
     with pytest.raises(UnsafeFileError, match=r"checkpoint-000000000002\.torchrl, component 'loss'"):
-        train.run(_compose([*TINY, "method=naive", f"output_dir={run_copy}"]), run_copy)
+        lifecycle.run(_compose([*TINY, "method=naive", f"output_dir={run_copy}"]), run_copy)
     assert not crafted.marker.exists()
 
 
@@ -106,7 +104,7 @@ def test_a_checkpoint_copied_in_from_another_config_is_refused(run_copy, tmp_pat
     shutil.copy(other / "checkpoints" / name, run_copy / "checkpoints" / name)
     (run_copy / "summary.json").unlink()  # not finished: the resume reads the checkpoint
     with pytest.raises(CheckpointConfigError, match=r"optimizer\.max_kl: 0\.05 \(checkpoint\) vs 0\.01 \(this run\)"):
-        train.run(_compose([*TINY, "method=naive", f"output_dir={run_copy}"]), run_copy)
+        lifecycle.run(_compose([*TINY, "method=naive", f"output_dir={run_copy}"]), run_copy)
 
 
 def _break_python_rng_state(checkpoint: Path) -> None:
@@ -133,6 +131,6 @@ def test_a_checkpoint_failing_half_way_falls_back_or_starts_truly_fresh(run_copy
         _break_python_rng_state(run_copy / "checkpoints" / f"checkpoint-00000000000{n}.torchrl")
     (run_copy / "summary.json").unlink()
     with pytest.warns(RuntimeWarning, match="could not be loaded"):
-        fresh = train.run(_compose([*TINY, "method=naive", f"output_dir={run_copy}"]), run_copy)
+        fresh = lifecycle.run(_compose([*TINY, "method=naive", f"output_dir={run_copy}"]), run_copy)
     assert fresh["final_J"] == clean["final_J"] and fresh["final_J_mean_action"] == clean["final_J_mean_action"]
     assert (run_copy / "metrics.csv").read_text().count("\n") == (finished_run / "metrics.csv").read_text().count("\n")

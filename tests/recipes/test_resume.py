@@ -258,7 +258,7 @@ def test_a_run_written_before_an_option_existed_still_resumes(naive_reference, t
     short = [o if not o.startswith("iterations=") else "iterations=3" for o in CASES["cliff-naive"]]
     run_to_end(test, short)
     config = yaml.safe_load((test / "config.yaml").read_text())
-    del config["imports"]
+    del config["imports"], config["config_version"]  # configs carried no version then
     trpo = {**config.pop("optimizer"), **config.pop("model")}
     del trpo["_target_"]
     config["env"]["policy"]["init_log_std"] = trpo.pop("init_log_std")

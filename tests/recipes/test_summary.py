@@ -1,11 +1,10 @@
 """recipes/summary.py: the experiments' summary page, its tables and the sentence read from the intervals."""
 
-import sys
 from pathlib import Path
 
+import summary
+
 ROOT = Path(__file__).resolve().parents[2]
-sys.path.insert(0, str(ROOT / "recipes"))
-import summary  # noqa: E402
 
 
 def _folder(root: Path, fake_run, finals: dict[str, list[float]]) -> Path:

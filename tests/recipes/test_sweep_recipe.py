@@ -9,9 +9,9 @@ from pathlib import Path
 
 import pytest
 
+import sweep
+
 ROOT = Path(__file__).resolve().parents[2]
-sys.path.insert(0, str(ROOT / "recipes"))
-import sweep  # noqa: E402
 
 
 def test_sweep_runs_reports_and_resumes(tmp_path, tmp_path_factory, capsys):
@@ -107,7 +107,8 @@ def test_sweep_on_a_discrete_mujoco_task(tmp_path):
 
 
 def test_final_velocities_are_the_steps_of_the_final_policy(tmp_path):
-    from torchrl_fpo.reporting import final_velocities, load_runs
+    from torchrl_fpo.reporting import load_runs
+    from torchrl_fpo.rollouts import final_velocities
 
     sweep.main(["--env", "half_cheetah_sre", "--methods", "naive", "--seeds", "0", "--iterations", "1",
                 "--batch-size", "40", "--jobs", "1", "--out", str(tmp_path),
@@ -192,20 +193,20 @@ def test_a_relative_out_is_the_callers_folder_wherever_the_sweep_is_started(tmp_
 def test_psi_plot_leaves_out_the_methods_without_psi(tmp_path):
     """ALOQ searches the policy's parameters, not ψ: its metrics have no ψ columns, and the ψ plot draws the other
     methods (or nothing, when no method has ψ) instead of failing on them."""
-    import report
+    from torchrl_fpo import reporting as report
 
     fpo = {"method": "fpo_ucb_s", "config": {}, "metrics": [{"psi_alpha": 2.0, "psi_beta": 1.0 + i} for i in range(3)]}
     aloq = {"method": "aloq", "config": {}, "metrics": [{"aloq_theta": 0.5, "J": 1.0}] * 3}
-    report._plot_psi("cliff_walker", [aloq, fpo], tmp_path / "psi.png")
+    report.plot_psi_schedule("cliff_walker", [aloq, fpo], tmp_path / "psi.png")
     assert (tmp_path / "psi.png").read_bytes()[:4] == b"\x89PNG"
-    report._plot_psi("cliff_walker", [aloq], tmp_path / "none.png")
+    report.plot_psi_schedule("cliff_walker", [aloq], tmp_path / "none.png")
     assert not (tmp_path / "none.png").exists()
 
 
 def test_the_fixed_grid_is_plotted_apart_with_the_fpo_runs(tmp_path, fake_run):
     """Fixed(x) runs beside other methods: the main plot keeps the others, a second plot (the paper's Figure 5)
     draws the grid with the FPO runs; once no Fixed(x) run is left, that plot goes."""
-    import report
+    from torchrl_fpo import reporting as report
 
     targets = {"fixed_0.3": "torchrl_fpo.schedules.FixedSchedule", "fixed_0.5": "torchrl_fpo.schedules.FixedSchedule",
                "fpo_ucb_s": "torchrl_fpo.schedules.BOSchedule", "naive": None}

@@ -11,13 +11,14 @@ from pathlib import Path
 
 import pytest
 import torch
-from hydra import compose, initialize_config_dir
+
+from torchrl_fpo.runs import compose_train_config
+from torchrl_fpo.runs import lifecycle
+from torchrl_fpo.runs.build import build
+from torchrl_fpo.runs.loggers import close_logger, make_logger
+from torchrl_fpo.runs import load_bo_data, read_component_state
 
 ROOT = Path(__file__).resolve().parents[2]
-sys.path.insert(0, str(ROOT / "recipes"))
-import train  # noqa: E402
-
-from torchrl_fpo.runs import load_bo_data, read_component_state  # noqa: E402
 
 TINY = ["iterations=2", "batch_size=600", "num_envs=2", "env.horizon=100", "progress=false",
         "eval.max_nodes=15", "final_eval.rollouts_per_node=2", "final_eval.max_nodes=15"]
@@ -27,8 +28,7 @@ REQUIRED_SUMMARY = ["env", "method", "seed", "iterations", "env_steps", "final_J
 
 
 def _compose(overrides):
-    with initialize_config_dir(config_dir=str(ROOT / "recipes" / "config"), version_base="1.3"):
-        return compose(config_name="train", overrides=overrides)
+    return compose_train_config(ROOT / "recipes" / "config", overrides)
 
 
 def _check_run(run_dir: Path, env: str, method: str, psi_cols, iterations=2):
@@ -53,7 +53,7 @@ def _check_run(run_dir: Path, env: str, method: str, psi_cols, iterations=2):
                                           ("fixed", ["method.schedule.psi=[0.5,3.0]"])])
 def test_recipe_runs(tmp_path, env, method, extra):
     cfg = _compose([f"env={env}", f"method={method}", f"output_dir={tmp_path}", *TINY, *extra])
-    summary = train.run(cfg, tmp_path)
+    summary = lifecycle.run(cfg, tmp_path)
     rows, _ = _check_run(tmp_path, env, method, ["psi_alpha", "psi_beta"])
     if method == "naive":
         assert all(float(r["psi_alpha"]) == 2.0 and float(r["psi_beta"]) == 1.0 for r in rows)
@@ -72,7 +72,7 @@ def test_fpo_recipes_run(tmp_path, method):
     extra = ["method.schedule.surrogate.num_samples=4", "method.schedule.surrogate.burn_in=10"] if "fitbo" in method else []
     cfg = _compose(["env=cliff_walker", f"method={method}", f"output_dir={tmp_path}", *TINY,
                     "iterations=3", "method.schedule.raw_samples=32", "method.schedule.num_restarts=2", *extra])
-    train.run(cfg, tmp_path)
+    lifecycle.run(cfg, tmp_path)
     with open(tmp_path / "metrics.csv") as f:
         rows = list(csv.DictReader(f))
     assert len(rows) == 3
@@ -105,7 +105,7 @@ def test_mujoco_recipes_run(tmp_path, env, method, workers):
     cfg = _compose([f"env={env}", f"method={method}", f"output_dir={tmp_path}", "iterations=2", "batch_size=80",
                     "num_envs=4", "env.horizon=20", f"env.options.num_workers={workers}", "progress=false",
                     "final_eval.rollouts_per_node=2", "method.schedule.raw_samples=32" if "fpo" in method else "seed=0"])
-    summary = train.run(cfg, tmp_path)
+    summary = lifecycle.run(cfg, tmp_path)
     with open(tmp_path / "metrics.csv") as f:
         rows = list(csv.DictReader(f))
     assert len(rows) == 2 and summary["env"] == env
@@ -132,7 +132,7 @@ def test_mujoco_recipes_run(tmp_path, env, method, workers):
 
 def test_epopt_recipe_on_the_cliff_walker_keeps_the_lower_tail_after_its_warmup(tmp_path):
     cfg = _compose(["method=epopt", f"output_dir={tmp_path}", *TINY, "iterations=3", "method.processor.warmup=1"])
-    summary = train.run(cfg, tmp_path)
+    summary = lifecycle.run(cfg, tmp_path)
     rows, _ = _check_run(tmp_path, "cliff_walker", "epopt", ["psi_alpha", "psi_beta"], iterations=3)
     assert float(rows[0]["epopt_kept_fraction"]) == 1.0 and float(rows[2]["epopt_kept_fraction"]) < 1.0
     assert summary["config"]["method"]["processor"] == {"_target_": "torchrl_fpo.baselines.EPOpt", "epsilon": 0.2,
@@ -141,7 +141,7 @@ def test_epopt_recipe_on_the_cliff_walker_keeps_the_lower_tail_after_its_warmup(
 
 def test_offer_recipe_on_the_cliff_walker_moves_psi_and_weights_the_batch(tmp_path):
     cfg = _compose(["method=offer", f"output_dir={tmp_path}", *TINY, "iterations=3"])
-    train.run(cfg, tmp_path)
+    lifecycle.run(cfg, tmp_path)
     rows, _ = _check_run(tmp_path, "cliff_walker", "offer", ["psi_alpha", "psi_beta"], iterations=3)
     assert (float(rows[0]["psi_alpha"]), float(rows[0]["psi_beta"])) == (2.0, 1.0)  # starts at p(θ)
     assert (rows[1]["psi_alpha"], rows[1]["psi_beta"]) != (rows[0]["psi_alpha"], rows[0]["psi_beta"])
@@ -153,19 +153,19 @@ def test_eval_every(tmp_path):
     import math
 
     cfg = _compose(["method=random", f"output_dir={tmp_path}", "eval_every=2", *TINY])
-    train.run(cfg, tmp_path)
+    lifecycle.run(cfg, tmp_path)
     rows, summary = _check_run(tmp_path, "cliff_walker", "random", [])
     assert math.isnan(float(rows[0]["J"])) and not math.isnan(float(rows[1]["J"]))  # the last is always estimated
     assert not math.isnan(summary["final_J"])
     cfg = _compose(["method=fpo_ucb_s", f"output_dir={tmp_path / 'fpo'}", "eval_every=2", *TINY])
     with pytest.raises(ValueError, match="eval_every must be 1 with BOSchedule"):
-        train.run(cfg, tmp_path / "fpo")
+        lifecycle.run(cfg, tmp_path / "fpo")
 
 
 def test_fixed_without_psi_fails_clearly(tmp_path):
     cfg = _compose(["method=fixed", f"output_dir={tmp_path}", *TINY])
     with pytest.raises(Exception, match="psi"):
-        train.run(cfg, tmp_path)
+        lifecycle.run(cfg, tmp_path)
 
 
 def test_cli(tmp_path):
@@ -205,7 +205,6 @@ def test_multirun_resumes_into_a_fixed_sweep_dir(tmp_path):
                          timeout=300)
     assert res.returncode == 0, res.stderr[-3000:]
     assert res.stdout.count("already finished") == 4  # progress and the launcher are not part of the folder name
-    sys.path.insert(0, str(ROOT / "recipes"))
     import report
 
     md = report.main([str(tmp_path / "sweep")])
@@ -231,7 +230,7 @@ def test_multirun_resumes_into_a_fixed_sweep_dir(tmp_path):
 def test_bad_options_are_named(tmp_path, override, message):
     cfg = _compose(["env=cliff_walker", "method=naive", f"output_dir={tmp_path}", *TINY, "iterations=1", override])
     with pytest.raises(ValueError, match=re.escape(message)):
-        train.run(cfg, tmp_path)
+        lifecycle.run(cfg, tmp_path)
 
 
 def _run_users_task(tmp_path, module: str, source: str, name: str, env_yaml: str, overrides: list[str]):
@@ -280,7 +279,7 @@ def test_a_users_mujoco_task_with_a_two_part_theta_runs_fpo(tmp_path):
     pytest.importorskip("mujoco")
     source = ("from torchrl_fpo.envs import register_env\n"
               "from torchrl_fpo.envs.registry import mujoco_task\n"
-              "from torchrl_fpo.envs.sre import ModelFieldTask\n"
+              "from torchrl_fpo.envs.tasks import ModelFieldTask\n"
               "from torchrl_fpo.variables import BetaVariable, DiscreteVariable, ProductVariable\n"
               "def task(heavy_prob):\n"
               "    theta = ProductVariable([DiscreteVariable([1.0, 2.0], [1 - heavy_prob, heavy_prob]),\n"
@@ -310,7 +309,7 @@ def test_a_users_mujoco_task_with_a_two_part_theta_runs_fpo(tmp_path):
 def test_imports_must_be_module_names(tmp_path):
     cfg = _compose(["env=cliff_walker", "method=naive", f"output_dir={tmp_path}", *TINY, "imports=torchrl_fpo"])
     with pytest.raises(ValueError, match="imports must be a list of module names"):
-        train.run(cfg, tmp_path)
+        lifecycle.run(cfg, tmp_path)
 
 
 ALOQ_TINY = ["method=aloq", "iterations=4", "eval_every=2", "env.horizon=60", "method.aloq.init_points=2",
@@ -320,7 +319,7 @@ ALOQ_TINY = ["method=aloq", "iterations=4", "eval_every=2", "env.horizon=60", "m
 
 def test_aloq_recipe_runs_its_own_loop_with_the_same_columns(tmp_path):
     cfg = _compose([f"output_dir={tmp_path}", *ALOQ_TINY])
-    summary = train.run(cfg, tmp_path)
+    summary = lifecycle.run(cfg, tmp_path)
     with open(tmp_path / "metrics.csv") as f:
         rows = list(csv.DictReader(f))
     assert [int(r["iteration"]) for r in rows] == [1, 2, 3, 4]
@@ -337,15 +336,15 @@ def test_aloq_resumes_exactly(tmp_path):
     def rows_of(built, n):
         return [built.trainer.step() for _ in range(n)]
 
-    straight = train.build(_compose([f"output_dir={tmp_path}", *ALOQ_TINY]))
+    straight = build(_compose([f"output_dir={tmp_path}", *ALOQ_TINY]))
     ref = rows_of(straight, 4)
     straight.trainer.shutdown()
-    first = train.build(_compose([f"output_dir={tmp_path}", *ALOQ_TINY]))
+    first = build(_compose([f"output_dir={tmp_path}", *ALOQ_TINY]))
     rows_of(first, 2)
     ck = RunCheckpointer(tmp_path / "ck", first.trainer.checkpoint_components())
     ck.save(2)
     first.trainer.shutdown()
-    second = train.build(_compose([f"output_dir={tmp_path}", *ALOQ_TINY]))
+    second = build(_compose([f"output_dir={tmp_path}", *ALOQ_TINY]))
     assert RunCheckpointer(tmp_path / "ck", second.trainer.checkpoint_components()).load_latest() == 2
     rest = rows_of(second, 2)
     second.trainer.shutdown()
@@ -357,10 +356,10 @@ def test_aloq_resumes_exactly(tmp_path):
 def test_the_logger_group(tmp_path):
     cfg = _compose(["method=naive", f"output_dir={tmp_path}", *TINY])
     assert cfg.logger.backend == "csv"
-    train.run(cfg, tmp_path)
+    lifecycle.run(cfg, tmp_path)
     assert (tmp_path / "logs" / "scalars" / "kl.csv").exists()
     with pytest.raises(ValueError, match="logger.backend must be one of"):
-        train.make_logger(_compose(["method=naive", "logger.backend=nope"]), tmp_path)
+        make_logger(_compose(["method=naive", "logger.backend=nope"]), tmp_path)
 
 
 def test_the_tensorboard_logger_writes_every_iterations_scalars(tmp_path):
@@ -369,7 +368,7 @@ def test_the_tensorboard_logger_writes_every_iterations_scalars(tmp_path):
     from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
 
     cfg = _compose(["method=naive", "logger=tensorboard", f"output_dir={tmp_path}", *TINY])
-    train.run(cfg, tmp_path)
+    lifecycle.run(cfg, tmp_path)
     events = EventAccumulator(str(tmp_path / "logs"))
     events.Reload()
     with open(tmp_path / "metrics.csv") as f:
@@ -384,7 +383,7 @@ def test_the_wandb_logger_runs_offline_with_the_runs_name_and_config(tmp_path, m
     run's resolved config, its files under <run>/logs; a whole recipe run with it finishes."""
     monkeypatch.setenv("WANDB_SILENT", "true")
     cfg = _compose(["method=naive", "logger=wandb", f"output_dir={tmp_path}", *TINY, "seed=3"])
-    logger = train.make_logger(cfg, tmp_path / "probe")
+    logger = make_logger(cfg, tmp_path / "probe")
     try:
         run = logger.experiment
         assert run.name == "cliff_walker-naive-seed3" and run.settings.mode == "offline"
@@ -392,8 +391,8 @@ def test_the_wandb_logger_runs_offline_with_the_runs_name_and_config(tmp_path, m
         assert run.config["seed"] == 3
         assert Path(run.dir).resolve().is_relative_to((tmp_path / "probe" / "logs").resolve())
     finally:
-        train.close_logger(logger)
-    train.run(cfg, tmp_path / "run")
+        close_logger(logger)
+    lifecycle.run(cfg, tmp_path / "run")
     assert list((tmp_path / "run" / "logs" / "wandb").glob("offline-run-*/run-*.wandb"))
 
 
@@ -503,7 +502,7 @@ def test_every_fpo_loop_method_trains_with_ppo(tmp_path, method):
     extra = ["method.processor.warmup=1"] if method == "epopt" else []
     env = "half_cheetah_sre" if method == "enum" else "cliff_walker"  # Enum needs a discrete θ
     cfg = _compose([f"env={env}", f"method={method}", "optimizer=ppo", f"output_dir={tmp_path}", *TINY, *extra])
-    train.run(cfg, tmp_path)
+    lifecycle.run(cfg, tmp_path)
     with open(tmp_path / "metrics.csv") as f:
         rows = list(csv.DictReader(f))
     assert len(rows) == 2 and all(math.isfinite(float(r["J"])) for r in rows)
@@ -519,7 +518,7 @@ def test_every_fpo_loop_method_trains_with_ppo(tmp_path, method):
 def test_aloq_refuses_a_policy_optimiser(tmp_path):
     cfg = _compose([f"output_dir={tmp_path}", *ALOQ_TINY, "optimizer=ppo"])
     with pytest.raises(ValueError, match=r"method=aloq \(ALOQ\) has no policy optimiser.*PPOLoss"):
-        train.run(cfg, tmp_path)
+        lifecycle.run(cfg, tmp_path)
 
 
 @pytest.mark.parametrize("override, message", [
@@ -530,4 +529,4 @@ def test_aloq_refuses_a_policy_optimiser(tmp_path):
 def test_bad_optimizer_and_model_options_are_named(tmp_path, override, message):
     cfg = _compose(["env=cliff_walker", "method=naive", "optimizer=ppo", f"output_dir={tmp_path}", *TINY, override])
     with pytest.raises(ValueError, match=message):
-        train.run(cfg, tmp_path)
+        lifecycle.run(cfg, tmp_path)

@@ -4,64 +4,73 @@ standard MuJoCo tasks run with the default; old run configs upgrade to today's l
 import csv
 import json
 import math
+import subprocess
 import sys
 from pathlib import Path
 
 import pytest
 import yaml
-from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 
-ROOT = Path(__file__).resolve().parents[2]
-sys.path.insert(0, str(ROOT / "recipes"))
-import train  # noqa: E402
-
-from torchrl_fpo.runs import (  # noqa: E402
+from torchrl_fpo.runs import compose_train_config, renamed_group_error
+from torchrl_fpo.runs import lifecycle
+from torchrl_fpo.runs.lifecycle import RESUME_NEUTRAL_KEYS
+from torchrl_fpo.runs import (
     config_differences, cpu_kind, load_policy, upgrade_config, upgrade_method_name,
 )
-from torchrl_fpo.reporting import load_runs  # noqa: E402
-from torchrl_fpo.normalization import RunningObservationNorm  # noqa: E402
+from torchrl_fpo.reporting import load_runs
+from torchrl_fpo.normalization import RunningObservationNorm
+
+ROOT = Path(__file__).resolve().parents[2]
 
 GOLDEN = json.loads((Path(__file__).parent / "data" / "rllab_golden.json").read_text())
 
 
 def _compose(overrides):
-    with initialize_config_dir(config_dir=str(ROOT / "recipes" / "config"), version_base="1.3"):
-        return compose(config_name="train", overrides=overrides)
+    return compose_train_config(ROOT / "recipes" / "config", overrides)
 
 
-def _matches(ref: dict, rows: list[dict], summary: dict) -> str | None:
-    """None if the run equals the reference, else the first column that differs."""
+def _matches(ref: dict, rows: list[dict], summary: dict, rel: float = 5e-7) -> str | None:
+    """None if the run equals the reference (to ``rel``), else the first column that differs."""
     for col, values in ref["metrics"].items():  # metrics.csv holds 7 significant digits
-        if [float(r[col]) for r in rows] != pytest.approx(values, rel=5e-7, abs=1e-12, nan_ok=True):
+        if [float(r[col]) for r in rows] != pytest.approx(values, rel=rel, abs=1e-12, nan_ok=True):
             return col
     # the final estimates depend on every step of the run, and summary.json keeps them whole
     for key in ("final_J", "final_J_mean_action"):
-        if summary[key] != pytest.approx(ref[key], rel=1e-9):
+        if summary[key] != pytest.approx(ref[key], rel=max(rel, 1e-9)):
             return key
     return None
 
 
+# The cliff walker's three iterations are torch arithmetic only: on another CPU its kernels differ in the last bits
+# (the two recorded sets differ by at most 5.5e-6 relative), so it must equal every recorded set to 1e-5 on any CPU.
+# HalfCheetah's are not: MuJoCo's contact dynamics amplify those last bits into other returns within two
+# iterations (the recorded sets' first J differ by 15 %), so its check is bit-level and only on a CPU kind with a set.
+CROSS_CPU_REL = {"cliff": 1e-5}
+
+
 @pytest.mark.parametrize("name", sorted(GOLDEN["references"][0]["runs"]))
 def test_rllab_reproduces_the_previous_code(tmp_path, name):
-    """``optimizer=trpo_rllab model=rllab`` (once ``trpo=rllab``) gives the numbers of the code before the trpo group, on the CPU they were recorded on.
-
-    The references hold one set per CPU: the same code gives other numbers on another CPU (MKL's kernels
-    differ in the last bits and MuJoCo's dynamics amplify them), so the run must equal this CPU's set; on a CPU
-    without one it must equal some recorded set or the test is skipped, saying how to record one."""
+    """``optimizer=trpo_rllab model=rllab`` (once ``trpo=rllab``) gives the numbers of the code before the trpo
+    group: the cliff walker's on any CPU (to 1e-5), and on a CPU kind with a recorded set, every run to its bits."""
     refs = GOLDEN["references"]
     overrides = refs[0]["runs"][name]["overrides"]
     assert all(r["runs"][name]["overrides"] == overrides for r in refs)
-    cfg = _compose([*overrides, "optimizer=trpo_rllab", "model=rllab", f"output_dir={tmp_path}", "progress=false", "threads=1"])
-    summary = train.run(cfg, tmp_path)
+    cfg = _compose([*overrides, "optimizer=trpo_rllab", "model=rllab", f"output_dir={tmp_path}", "progress=false",
+                    "threads=1"])
+    summary = lifecycle.run(cfg, tmp_path)
     rows = list(csv.DictReader(open(tmp_path / "metrics.csv")))
+    if name in CROSS_CPU_REL:
+        for ref in refs:
+            differing = _matches(ref["runs"][name], rows, summary, rel=CROSS_CPU_REL[name])
+            assert differing is None, f"{differing} differs from the {ref['cpu']} reference beyond round-off"
     cpu = cpu_kind()
     own = [r for r in refs if r["cpu"] == cpu]
     if own:
         differing = _matches(own[0]["runs"][name], rows, summary)
         assert differing is None, f"{differing} differs from the {cpu} reference"
-    elif not any(_matches(r["runs"][name], rows, summary) is None for r in refs):
-        pytest.skip(f"no rllab reference recorded on this CPU ({cpu}) and the run equals none of the others "
+    elif name not in CROSS_CPU_REL and not any(_matches(r["runs"][name], rows, summary) is None for r in refs):
+        pytest.skip(f"no rllab reference recorded on this CPU ({cpu}) and the MuJoCo run equals none of the others "
                     "(expected across CPUs); record one by running the reference's overrides at commit ec6dab1 here")
 
 
@@ -87,9 +96,11 @@ def test_the_cliff_walker_keeps_rllab_and_the_mujoco_tasks_use_the_default():
 
 def test_an_override_of_the_old_trpo_group_names_its_replacement():
     for arg in ("trpo=rllab", "trpo.max_kl=0.02", "+trpo.x=1"):
-        with pytest.raises(SystemExit, match="optimizer=trpo_rllab model=rllab"):
-            train.refuse_renamed_groups(["env=cliff_walker", arg])
-    train.refuse_renamed_groups(["optimizer.max_kl=0.02", "method=naive"])  # today's spelling passes
+        assert "optimizer=trpo_rllab model=rllab" in renamed_group_error(["env=cliff_walker", arg])
+    assert renamed_group_error(["optimizer.max_kl=0.02", "method=naive"]) is None  # today's spelling passes
+    out = subprocess.run([sys.executable, str(ROOT / "recipes" / "train.py"), "trpo=rllab"], capture_output=True,
+                         text=True, cwd=ROOT)
+    assert out.returncode != 0 and "optimizer=trpo_rllab model=rllab" in out.stderr  # the recipe exits with it
 
 
 @pytest.mark.parametrize("env", ["half_cheetah", "ant"])
@@ -97,7 +108,7 @@ def test_standard_task_smoke_run_and_its_policy_loads_with_the_statistics(tmp_pa
     cfg = _compose([f"env={env}", "method=naive", "iterations=2", "batch_size=200", "num_envs=2", "env.horizon=100",
                     "eval_every=1", "eval.rollouts_per_node=1", "final_eval.rollouts_per_node=1",
                     f"output_dir={tmp_path}", "progress=false", "threads=1"])
-    summary = train.run(cfg, tmp_path)
+    summary = lifecycle.run(cfg, tmp_path)
     rows = list(csv.DictReader(open(tmp_path / "metrics.csv")))
     assert len(rows) == 2 and all(math.isfinite(float(r["J"])) for r in rows)
     assert [c for c in rows[0] if c.startswith("psi")] == []  # θ is a constant: no ψ
@@ -127,7 +138,7 @@ def test_a_committed_run_of_the_old_layout_matches_todays_config():
     cfg = _compose(["env=cliff_walker", "method=fpo_fitbo_s_linearised", "seed=0", f"output_dir={saved['output_dir']}",
                     "progress=false", "threads=1"])
     assert config_differences(upgrade_config(saved), OmegaConf.to_container(cfg, resolve=True),
-                              train.RESUME_NEUTRAL_KEYS) == []
+                              RESUME_NEUTRAL_KEYS) == []
 
 
 def test_a_half_cheetah_fpo_run_from_before_the_grid_search_reads_as_multistart():
@@ -140,10 +151,10 @@ def test_a_half_cheetah_fpo_run_from_before_the_grid_search_reads_as_multistart(
             "progress=false", "threads=1", "iterations=1000", "batch_size=5000", "num_envs=10"]
     today = OmegaConf.to_container(_compose(base), resolve=True)
     assert today["method"]["schedule"]["psi_search"] == "grid"
-    assert config_differences(saved, today, train.RESUME_NEUTRAL_KEYS) == [
+    assert config_differences(saved, today, RESUME_NEUTRAL_KEYS) == [
         "method.schedule.psi_search", "method.schedule.surrogate.refit_every"]
-    before = _compose([*base, "env.bo_psi_search=multistart", "env.ucb_refit_every=1"])
-    assert config_differences(saved, OmegaConf.to_container(before, resolve=True), train.RESUME_NEUTRAL_KEYS) == []
+    before = _compose([*base, "tuning.bo_psi_search=multistart", "tuning.ucb_refit_every=1"])
+    assert config_differences(saved, OmegaConf.to_container(before, resolve=True), RESUME_NEUTRAL_KEYS) == []
     naive = upgrade_config({"method": {"schedule": {"_target_": "torchrl_fpo.schedules.NaiveSchedule"}}})
     assert "psi_search" not in naive["method"]["schedule"]  # only a BO schedule has the option
 
@@ -162,7 +173,8 @@ def test_flat_bo_schedule_options_read_as_the_surrogate(method):
     else:
         flat.update(kappa=2.0, refit_every=1, ucb_fit_max_points=None)
     cfg = OmegaConf.to_container(_compose(["env=cliff_walker", f"method={method}", "seed=0"]), resolve=True)
-    old = {**cfg, "method": {**cfg["method"], "schedule": flat}}
+    old = {**{k: v for k, v in cfg.items() if k != "config_version"},  # configs carried no version then
+           "method": {**cfg["method"], "schedule": flat}}
     assert config_differences(upgrade_config(old), cfg) == []
     changed = upgrade_config({**old, "method": {**old["method"], "schedule": {**flat, "per_dimension": True}}})
     assert changed["method"]["schedule"]["surrogate"]["per_dimension"] is True
@@ -179,10 +191,10 @@ def test_a_ucb_run_from_before_the_output_warp_reads_as_none():
     assert saved["method"]["schedule"]["surrogate"]["output_warp"] == "none"
     cfg = _compose(["env=cliff_walker", "method=fpo_ucb_a", "seed=3", f"output_dir={saved['output_dir']}",
                     "progress=false", "threads=1"])
-    assert config_differences(saved, OmegaConf.to_container(cfg, resolve=True), train.RESUME_NEUTRAL_KEYS) == []
+    assert config_differences(saved, OmegaConf.to_container(cfg, resolve=True), RESUME_NEUTRAL_KEYS) == []
     bilog = _compose(["env=cliff_walker", "method=fpo_ucb_a_bilog", "seed=3", f"output_dir={saved['output_dir']}",
                       "progress=false", "threads=1"])
-    assert config_differences(saved, OmegaConf.to_container(bilog, resolve=True), train.RESUME_NEUTRAL_KEYS) == [
+    assert config_differences(saved, OmegaConf.to_container(bilog, resolve=True), RESUME_NEUTRAL_KEYS) == [
         "method.name", "method.schedule.surrogate.output_warp"]
     fitbo = ROOT / "experiments" / "cliff_walker_fitbo" / "runs" / "fpo_fitbo_s_linearised" / "seed0" / "config.yaml"
     assert "output_warp" not in upgrade_config(yaml.safe_load(fitbo.read_text()))["method"]["schedule"]["surrogate"]
@@ -201,10 +213,10 @@ def test_a_fitbo_run_from_before_the_noise_prior_option_reads_as_the_reference_p
     assert saved["method"]["schedule"]["surrogate"]["noise_prior_log_var"] == 0.1
     base = ["env=cliff_walker", "seed=0", f"output_dir={saved['output_dir']}", "progress=false", "threads=1"]
     cfg = _compose([*base, f"method={method}"])
-    assert config_differences(saved, OmegaConf.to_container(cfg, resolve=True), train.RESUME_NEUTRAL_KEYS) == []
+    assert config_differences(saved, OmegaConf.to_container(cfg, resolve=True), RESUME_NEUTRAL_KEYS) == []
     if method == "fpo_fitbo_s":
         broad = _compose([*base, f"method={method}_broad"])
-        assert config_differences(saved, OmegaConf.to_container(broad, resolve=True), train.RESUME_NEUTRAL_KEYS) == [
+        assert config_differences(saved, OmegaConf.to_container(broad, resolve=True), RESUME_NEUTRAL_KEYS) == [
             "method.name", "method.schedule.surrogate.noise_prior_log_var", "method.schedule.surrogate.noise_prior_median"]
 
 

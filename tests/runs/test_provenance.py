@@ -60,7 +60,7 @@ def test_the_cpu_is_named_by_vendor_and_torchs_kernels():
 
 
 def test_the_page_counts_the_runs_per_cpu_and_those_without_one():
-    from torchrl_fpo.reporting import _provenance_lines
+    from torchrl_fpo.reporting import provenance_lines
 
     def run(commit, kind=None, model=None):
         prov = {"git_commit": commit, "git_dirty": False, "versions": {"torch": "2"}, "python": "3.12", "cpu": "x86_64"}
@@ -70,9 +70,9 @@ def test_the_page_counts_the_runs_per_cpu_and_those_without_one():
 
     runs = [run("a" * 40, "AuthenticAMD/AVX2", "AMD EPYC"), run("a" * 40, "AuthenticAMD/AVX2", "AMD EPYC"),
             run("b" * 40, "GenuineIntel/AVX512"), run("b" * 40)]
-    lines = _provenance_lines(runs)
+    lines = provenance_lines(runs)
     cpus = [line for line in lines if line.startswith("CPUs the runs ran on")]
     assert len(cpus) == 1 and cpus[0].startswith(
         "CPUs the runs ran on (runs): AMD EPYC, AuthenticAMD/AVX2 (2), model not named, GenuineIntel/AVX512 (1), "
         "not recorded (1).")
-    assert not any(line.startswith("CPUs") for line in _provenance_lines([]))
+    assert not any(line.startswith("CPUs") for line in provenance_lines([]))

@@ -318,7 +318,7 @@ class ALOQTrainer:
         seed = int(torch.randint(0, 2**31 - 1, (1,), generator=self._seeds))
         t0 = time.perf_counter()
         td = self.rollouts.rollout(self.actor, torch.tensor([[theta]], dtype=torch.float32), seed)
-        ret = float(ExpectedReturn._returns(td)[0])
+        ret = float(ExpectedReturn.episode_returns(td)[0])
         steps = int(td.get("mask").sum())
         t1 = time.perf_counter()
         self.aloq.observe(x, theta, ret)

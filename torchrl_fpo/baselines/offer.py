@@ -49,7 +49,7 @@ def _score(variable: EnvVariable, psi: torch.Tensor, theta: torch.Tensor) -> tor
     theta = _thetas(variable, theta)
     psi = psi.detach().to(torch.float64)
     values, index = torch.unique(theta, dim=0, return_inverse=True)  # discrete θ: a few values, many episodes
-    grad = torch.func.grad(lambda p, t: variable._proposal(p).log_prob(t.unsqueeze(0)).sum())
+    grad = torch.func.grad(lambda p, t: variable.proposal(p, validate=False).log_prob(t.unsqueeze(0)).sum())
     return torch.stack([grad(psi, v) for v in values])[index]
 
 
@@ -65,11 +65,11 @@ def fisher_information(variable: EnvVariable, psi: torch.Tensor) -> torch.Tensor
         return torch.block_diag(*blocks)
     if isinstance(variable, DiscreteVariable):  # KL between the categoricals, written out (differentiable)
         def kl(p):
-            a, b = variable._probs_from_psi(psi), variable._probs_from_psi(p)
+            a, b = variable.probs_of(psi, validate=False), variable.probs_of(p, validate=False)
             return (a * (torch.log(a) - torch.log(b))).sum()
     else:
         def kl(p):
-            return D.kl_divergence(variable._proposal(psi), variable._proposal(p))
+            return D.kl_divergence(variable.proposal(psi, validate=False), variable.proposal(p, validate=False))
     return torch.func.hessian(kl)(psi)
 
 

@@ -1,9 +1,12 @@
 """FPO's surrogates: how :class:`~torchrl_fpo.schedules.BOSchedule` models J over ``[ψ, n/N, fingerprint]``
 and scores the next ψ.
 
-A surrogate is refitted on all observations after each one (:meth:`Surrogate.fit`)
-and then gives the acquisition function the proposal maximises over ψ
-(:meth:`Surrogate.acquisition`). Both use the same FPO kernel (``bo.model.fpo_kernel``).
+A surrogate is refitted on all observations after each one (:meth:`Surrogate.fit`, the model);
+the acquisition the proposal maximises over ψ is then built on the fitted model
+(:meth:`Surrogate.make_acquisition`, BoTorch's way: every acquisition takes a fitted model).
+Both surrogates here use the same FPO kernel (``bo.model.fpo_kernel``). Your own is a subclass,
+registered (:func:`register_surrogate`) so that a run's config names it by ``_target_`` and the
+readers of a run folder find it without importing anything the folder names.
 
 - :class:`UCBSurrogate`: the GP's hyperparameters fitted by maximum marginal likelihood
   (warm-started, optionally on a recent window), the upper confidence bound μ + κσ.
@@ -31,7 +34,8 @@ from torchrl_fpo.bo.model import (
 )
 from torchrl_fpo.bo.proposal import ucb
 
-__all__ = ["Surrogate", "UCBSurrogate", "FITBOSurrogate", "make_surrogate", "warp_outputs", "OUTPUT_WARPS"]
+__all__ = ["Surrogate", "UCBSurrogate", "FITBOSurrogate", "make_surrogate", "register_surrogate", "surrogate_class",
+           "SURROGATES", "warp_outputs", "OUTPUT_WARPS"]
 
 OUTPUT_WARPS = ("none", "bilog")
 
@@ -61,14 +65,16 @@ class Surrogate(abc.ABC):
     """A model of J over the FPO inputs that scores candidate ψ.
 
     Attributes:
-        name: ``"ucb"`` or ``"fitbo"`` (the acquisition, as the metrics and checkpoints name it).
-        state_key: The key of its state in a :class:`~torchrl_fpo.schedules.BOSchedule` checkpoint.
-        model: The fitted GP (``None`` before the first fit).
+        name: ``"ucb"``, ``"fitbo"`` or your own (what the registry, the checkpoints and ``BOSchedule.acquisition``
+            call it).
+        metrics_prefix: The prefix of its fit's diagnostics in ``metrics.csv`` (``gp``: ``gp_noise``, ...;
+            ``fitbo``: its samples' medians), which ``recipes/diagnose.py`` reads.
+        model: The fitted model (``None`` before the first fit).
         fit_failures: How many fits fell back to the previous hyperparameters.
     """
 
     name: str
-    state_key: str
+    metrics_prefix: str = "gp"
 
     def __init__(self, per_dimension: bool = False):
         if not isinstance(per_dimension, bool):
@@ -86,8 +92,14 @@ class Surrogate(abc.ABC):
         """Refits on all observations (``X``: ``n x D``, ``Y``: ``n x 1``); returns diagnostics."""
 
     @abc.abstractmethod
+    def make_acquisition(self, model) -> AcquisitionFunction:
+        """The acquisition function over the FPO inputs on a fitted ``model`` (:attr:`model` after :meth:`fit`)."""
+
     def acquisition(self) -> AcquisitionFunction:
-        """The acquisition function over the FPO inputs, from the last fit."""
+        """The acquisition function of the last fit: :meth:`make_acquisition` on :attr:`model`."""
+        if self.model is None:
+            raise RuntimeError(f"{type(self).__name__} has no fitted model yet: call fit() first")
+        return self.make_acquisition(self.model)
 
     @abc.abstractmethod
     def state_dict(self) -> dict | None:
@@ -119,7 +131,7 @@ class UCBSurrogate(Surrogate):
     """
 
     name = "ucb"
-    state_key = "gp"
+    metrics_prefix = "gp"
 
     def __init__(self, kappa: float = 2.0, per_dimension: bool = False, refit_every: int = 1,
                  fit_max_points: int | None = None, output_warp: str = "none"):
@@ -158,15 +170,15 @@ class UCBSurrogate(Surrogate):
         return dict(bo_refit=float(refit), bo_fit_failures=float(self.fit_failures), bo_fit_points=float(fit_points),
                     **gp_hyperparameters(model, layout, psi_names))
 
-    def acquisition(self):
-        return ucb(self.model, self.kappa)
+    def make_acquisition(self, model):
+        return ucb(model, self.kappa)
 
     def state_dict(self):
         return None if self.model is None else hyperparameter_state(self.model)
 
     def load_state_dict(self, state, X, Y, layout, psi_bounds):
         if state is None:
-            raise ValueError("a UCBSurrogate with data needs its GP's hyperparameters ('gp' of the state)")
+            raise ValueError("a UCBSurrogate with data needs its GP's hyperparameters (the surrogate's state)")
         model = make_fpo_gp(X, warp_outputs(Y, self.output_warp), layout, psi_bounds, self.per_dimension)
         model.load_state_dict(state, strict=False)
         model.eval()
@@ -200,7 +212,7 @@ class FITBOSurrogate(Surrogate):
     """
 
     name = "fitbo"
-    state_key = "fitbo"
+    metrics_prefix = "fitbo"
 
     def __init__(self, num_samples: int = 20, burn_in: int = 300, warm_burn_in: int = 10,
                  max_points: int | None = 100, reference_variance: bool = False, likelihood: str = "warped",
@@ -267,8 +279,9 @@ class FITBOSurrogate(Surrogate):
                     fitbo_xi=float(samples.log_xi.exp().median()))
         return diag
 
-    def acquisition(self):
-        return FITBO(*self._g, reference_variance=self.reference_variance)
+    def make_acquisition(self, model):
+        _, eta, noise = self._g  # the g-GPs' η and noise, of the same fit as the model
+        return FITBO(model, eta, noise, reference_variance=self.reference_variance)
 
     def state_dict(self):
         s = self._sampler
@@ -279,7 +292,7 @@ class FITBOSurrogate(Surrogate):
 
     def load_state_dict(self, state, X, Y, layout, psi_bounds):
         if state is None:
-            raise ValueError("a FITBOSurrogate with data needs its chains ('fitbo' of the state)")
+            raise ValueError("a FITBOSurrogate with data needs its chains (the surrogate's state)")
         self._sampler = self._new_sampler(layout, FITBOPriors(**{k: float(v) for k, v in state["priors"].items()}))
         self._sampler.state = None if state["chains"] is None else state["chains"].to(torch.float64).clone()
         self._sampler.generator.set_state(state["generator"])
@@ -298,14 +311,60 @@ class FITBOSurrogate(Surrogate):
                 f"noise_prior_median={self.noise_prior_median}, noise_prior_log_var={self.noise_prior_log_var})")
 
 
-_SURROGATES = {"ucb": UCBSurrogate, "fitbo": FITBOSurrogate}
+#: The registered surrogates, by name and by ``_target_`` (``module.Class``): see :func:`register_surrogate`.
+SURROGATES: dict[str, type[Surrogate]] = {}
+
+
+def _target(cls: type) -> str:
+    return f"{cls.__module__}.{cls.__qualname__}"
+
+
+def register_surrogate(cls: type[Surrogate], *, replace: bool = False) -> type[Surrogate]:
+    """Adds a :class:`Surrogate` subclass to :data:`SURROGATES` under its ``name`` and its ``_target_``; returns it
+    (usable as a class decorator). A run names its surrogate in ``method.schedule.surrogate._target_``; a reader
+    of the run folder (``recipes/diagnose.py``) finds the class here, from the modules you import
+    (``--imports``), never by importing what the folder names.
+
+    Raises:
+        ValueError: ``cls`` is not a Surrogate subclass with a ``name``, or the name is taken by another class
+            and ``replace`` is false.
+    """
+    if not (isinstance(cls, type) and issubclass(cls, Surrogate)):
+        raise ValueError(f"cls must be a subclass of Surrogate, got {cls!r}")
+    name = getattr(cls, "name", None)
+    if not isinstance(name, str) or not name.isidentifier():
+        raise ValueError(f"{cls.__name__}.name must be an identifier (what the registry calls it), got {name!r}")
+    for key in (name, _target(cls)):
+        if key in SURROGATES and SURROGATES[key] is not cls and not replace:
+            raise ValueError(f"a surrogate {key!r} is registered already ({SURROGATES[key].__name__}); pass "
+                             "replace=True to replace it")
+    SURROGATES[name] = SURROGATES[_target(cls)] = cls
+    return cls
+
+
+def surrogate_class(name_or_target: str) -> type[Surrogate]:
+    """The registered surrogate of a name (``"ucb"``) or a ``_target_`` (``"torchrl_fpo.bo.surrogates.UCBSurrogate"``).
+
+    Raises:
+        ValueError: naming the registered ones, if it is not registered (import the module that registers it).
+    """
+    if name_or_target not in SURROGATES:
+        names = sorted(k for k in SURROGATES if "." not in k)
+        raise ValueError(f"no surrogate {name_or_target!r} is registered (registered: {names}); import the module "
+                         "that calls register_surrogate for it first")
+    return SURROGATES[name_or_target]
+
+
+register_surrogate(UCBSurrogate)
+register_surrogate(FITBOSurrogate)
 
 
 def make_surrogate(surrogate) -> Surrogate:
-    """A :class:`Surrogate` from an instance (returned as is) or a name (``"ucb"``, ``"fitbo"``: the defaults)."""
+    """A :class:`Surrogate` from an instance (returned as is) or a registered name (``"ucb"``, ``"fitbo"``, or one
+    of yours: its defaults)."""
     if isinstance(surrogate, Surrogate):
         return surrogate
-    if isinstance(surrogate, str) and surrogate in _SURROGATES:
-        return _SURROGATES[surrogate]()
-    raise ValueError(f"surrogate must be a Surrogate (UCBSurrogate, FITBOSurrogate) or one of {sorted(_SURROGATES)}, "
-                     f"got {surrogate!r}")
+    if isinstance(surrogate, str) and surrogate in SURROGATES:
+        return SURROGATES[surrogate]()
+    raise ValueError(f"surrogate must be a Surrogate (UCBSurrogate, FITBOSurrogate, or your own) or one of "
+                     f"{sorted(k for k in SURROGATES if '.' not in k)}, got {surrogate!r}")

@@ -9,7 +9,7 @@ from typing import Any, Callable
 from torchrl.envs import EnvBase, TransformedEnv
 
 from torchrl_fpo.envs.cliff_walker import CliffWalkerEnv
-from torchrl_fpo.envs.sre import AntSRE, HalfCheetahSRE, StandardTask
+from torchrl_fpo.envs.tasks import AntSRE, HalfCheetahSRE, StandardTask
 from torchrl_fpo.transforms import SampleEnvVariable
 from torchrl_fpo.variables import BetaVariable, EnvVariable
 
@@ -127,15 +127,15 @@ _ROW_OPTIONS = ("horizon", "num_workers", "num_threads", "num_processes", "row_b
 
 
 def mujoco_task(name: str, make_task: Callable[..., Any], **defaults) -> EnvSpec:
-    """An :class:`EnvSpec` for a MuJoCo task stepped by the batched MuJoCo env (``MujocoSREEnv``).
+    """An :class:`EnvSpec` for a MuJoCo task stepped by the batched MuJoCo env (``MujocoTaskEnv``).
 
     Args:
         name: The registry name.
-        make_task: ``make_task(**task_options) -> SRETask`` (a ``ModelFieldTask``, an SRE task, ...).
+        make_task: ``make_task(**task_options) -> MujocoTask`` (a ``ModelFieldTask``, an SRE task, ...).
         **defaults: The task's options with their defaults, and the env's: ``horizon`` (default 1000),
             ``num_workers``, ``num_threads``, ``num_processes`` (default 1 each), ``row_backend``
             (``"fork"``; ``"ray"`` puts the row blocks on Ray actors), ``stepper`` (``"auto"``; see
-            :class:`~torchrl_fpo.envs.mujoco.MujocoSREEnv`).
+            :class:`~torchrl_fpo.envs.mujoco.MujocoTaskEnv`).
 
     Example::
 
@@ -143,7 +143,7 @@ def mujoco_task(name: str, make_task: Callable[..., Any], **defaults) -> EnvSpec
             "Hopper-v5", BetaVariable((2.0, 2.0)), ("body_mass:torso",), scale=True)))
     """
     if not callable(make_task):
-        raise ValueError(f"make_task must be callable (**options) -> SRETask, got {type(make_task).__name__}")
+        raise ValueError(f"make_task must be callable (**options) -> MujocoTask, got {type(make_task).__name__}")
     options = {"horizon": 1000, "num_workers": 1, "num_threads": 1, "num_processes": 1, "row_backend": "fork",
                "stepper": "auto", **defaults}
 

@@ -17,7 +17,7 @@ from torchrl.objectives.value import GAE
 
 from torchrl_fpo.models import ReturnScale
 
-__all__ = ["OnPolicyLoss"]
+__all__ = ["OnPolicyLoss", "check_positive"]
 
 
 def _episodes_as_rows(tensordict: TensorDictBase, keys: list, done_key: NestedKey = ("next", "done")
@@ -57,7 +57,9 @@ def _upgrade_value_scale(state_dict, prefix, *_):
     state_dict[head + "loc"], state_dict[head + "scale"] = state_dict.pop(old[0]), state_dict.pop(old[1])
 
 
-def _positive(name, value, *, integer=False, allow_zero=False):
+def check_positive(name, value, *, integer=False, allow_zero=False):
+    """Raises ``ValueError`` naming ``name`` unless ``value`` is a positive (``allow_zero``: non-negative) finite
+    number (``integer``: an int; a bool is refused)."""
     ok = isinstance(value, int) if integer else isinstance(value, (int, float)) and math.isfinite(value)
     if not ok or isinstance(value, bool) or (value < 0 if allow_zero else value <= 0):
         kind = "an int" if integer else "a finite number"
@@ -127,9 +129,9 @@ class OnPolicyLoss(LossModule):
                                                                               nn.Module):
             raise ValueError(f"critic_network must be a TensorDictModule over one torch module (its value is rescaled "
                              f"to return units by a ReturnScale around it), got {type(critic_network).__name__}")
-        _positive("critic_lr", critic_lr)
-        _positive("critic_epochs", critic_epochs, integer=True, allow_zero=True)
-        _positive("critic_minibatch", critic_minibatch, integer=True)
+        check_positive("critic_lr", critic_lr)
+        check_positive("critic_epochs", critic_epochs, integer=True, allow_zero=True)
+        check_positive("critic_minibatch", critic_minibatch, integer=True)
         for name, value, ok, interval in (("gamma", gamma, lambda v: 0 < v <= 1, "(0, 1]"),
                                           ("lmbda", lmbda, lambda v: 0 <= v <= 1, "[0, 1]")):
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not ok(value):

@@ -9,7 +9,7 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import ProbabilisticTensorDictSequential, TensorDictModule
 from torchrl.objectives import ClipPPOLoss
 
-from torchrl_fpo.objectives.base import OnPolicyLoss, _positive
+from torchrl_fpo.objectives.base import OnPolicyLoss, check_positive
 
 __all__ = ["PPOLoss"]
 
@@ -56,15 +56,15 @@ class PPOLoss(OnPolicyLoss):
                  gamma: float = 0.99, lmbda: float = 0.95, bootstrap_truncated: bool = False,
                  normalize_advantage: bool = True, critic_lr: float = 1e-3, critic_epochs: int = 10,
                  critic_minibatch: int = 64, theta_key: str = "theta"):
-        _positive("clip_epsilon", clip_epsilon)
-        _positive("entropy_coeff", entropy_coeff, allow_zero=True)
-        _positive("lr", lr)
-        _positive("epochs", epochs, integer=True)
-        _positive("minibatch", minibatch, integer=True)
+        check_positive("clip_epsilon", clip_epsilon)
+        check_positive("entropy_coeff", entropy_coeff, allow_zero=True)
+        check_positive("lr", lr)
+        check_positive("epochs", epochs, integer=True)
+        check_positive("minibatch", minibatch, integer=True)
         if max_grad_norm is not None:
-            _positive("max_grad_norm", max_grad_norm)
+            check_positive("max_grad_norm", max_grad_norm)
         if target_kl is not None:
-            _positive("target_kl", target_kl)
+            check_positive("target_kl", target_kl)
         super().__init__(actor_network, critic_network, gamma=gamma, lmbda=lmbda,
                          bootstrap_truncated=bootstrap_truncated, normalize_advantage=normalize_advantage,
                          critic_lr=critic_lr, critic_epochs=critic_epochs, critic_minibatch=critic_minibatch,

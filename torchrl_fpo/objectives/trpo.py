@@ -6,7 +6,7 @@ import torch
 from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import ProbabilisticTensorDictSequential, TensorDictModule
 
-from torchrl_fpo.objectives.base import OnPolicyLoss, _positive
+from torchrl_fpo.objectives.base import OnPolicyLoss, check_positive
 from torchrl_fpo.objectives.functional import conjugate_gradient, fisher_vector_product, flat_grad, flatten, unflatten_into
 
 __all__ = ["TRPOLoss"]
@@ -71,10 +71,10 @@ class TRPOLoss(OnPolicyLoss):
         critic_minibatch: int = 256,
         theta_key: str = "theta",
     ):
-        _positive("max_kl", max_kl)
-        _positive("cg_iters", cg_iters, integer=True)
-        _positive("cg_damping", cg_damping, allow_zero=True)
-        _positive("max_backtracks", max_backtracks, integer=True)
+        check_positive("max_kl", max_kl)
+        check_positive("cg_iters", cg_iters, integer=True)
+        check_positive("cg_damping", cg_damping, allow_zero=True)
+        check_positive("max_backtracks", max_backtracks, integer=True)
         if isinstance(backtrack_ratio, bool) or not isinstance(backtrack_ratio, (int, float)) or not 0 < backtrack_ratio < 1:
             raise ValueError(f"backtrack_ratio must be a number in (0, 1), got {backtrack_ratio!r}")
         super().__init__(actor_network, critic_network, gamma=gamma, lmbda=lmbda,

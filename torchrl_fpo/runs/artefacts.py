@@ -9,7 +9,7 @@ import re
 from pathlib import Path
 from typing import Any, Mapping
 
-from torchrl_fpo.runs.config import upgrade_config
+from torchrl_fpo.runs.migrations import upgrade_config
 from torchrl_fpo.runs.store import UnsafeFileError, read_component_state
 
 __all__ = ["POLICIES_DIR", "policy_file", "policy_iterations", "save_policy", "load_policy", "BO_DATA_FILE",

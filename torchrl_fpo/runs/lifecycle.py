@@ -21,7 +21,8 @@ from torchrl_fpo.runs.artefacts import (
     BO_DATA_FILE, POLICIES_DIR, load_policy, policy_file, read_json_lines, save_bo_data, save_policy,
 )
 from torchrl_fpo.runs.build import Built, build
-from torchrl_fpo.runs.config import config_differences, flatten_config, upgrade_config
+from torchrl_fpo.runs.config import config_differences, flatten_config
+from torchrl_fpo.runs.migrations import upgrade_config
 from torchrl_fpo.runs.lock import RunLock
 from torchrl_fpo.runs.loggers import close_logger, make_logger
 from torchrl_fpo.runs.metrics import MetricsFile
@@ -36,9 +37,11 @@ RESUME_NEUTRAL_KEYS = {"progress", "threads", "output_dir", "resume", "checkpoin
                        "env.iterations", "env.options.num_threads", "env.options.num_processes",
                        "env.options.row_backend", "logger.backend", "logger.wandb_kwargs.project",
                        "logger.wandb_kwargs.mode",
-                       # per-task defaults read only through method.schedule.psi_search and the UCB surrogate's
-                       # refit_every, which are compared themselves (a baseline's run does not depend on them)
-                       "env.ucb_refit_every", "env.bo_psi_search"}
+                       # the task's settings of the methods, read only through the method's own options (its
+                       # psi_search, its surrogate's refit_every and fit_max_points, EPOpt's epsilon and tail), which
+                       # are compared themselves: a run of another method does not depend on them
+                       "tuning.ucb_refit_every", "tuning.bo_psi_search", "tuning.ucb_fit_max_points",
+                       "tuning.epopt_epsilon", "tuning.epopt_tail"}
 RUN_FILES = ("config.yaml", "metrics.csv", "summary.json", "final_policy.pt", BO_DATA_FILE, "checkpoints", "logs",
              "resume_log.jsonl", POLICIES_DIR)
 

@@ -31,7 +31,8 @@ from typing import Any, Mapping
 
 from torchrl.checkpoint import Checkpoint, CheckpointRotation, GlobalRNGState, StateDictCheckpointAdapter
 
-from torchrl_fpo.runs.config import flatten_config, unflatten_config, upgrade_config
+from torchrl_fpo.runs.config import flatten_config, unflatten_config
+from torchrl_fpo.runs.migrations import upgrade_config
 
 __all__ = ["PREFIX", "RunCheckpointer", "UnsafeFileError", "CheckpointConfigError", "read_component_state"]
 

@@ -6,7 +6,6 @@ iterations: 200
 batch_size: 5000
 num_envs: 5                 # rows (5,000 / 1,000)
 eval_every: 10              # J (5 rollouts) after every 10th update
-ucb_fit_max_points: null
 options:                    # passed to torchrl_fpo.envs.make_env
   horizon: ${env.horizon}
   num_workers: 1

@@ -4,12 +4,6 @@ horizon: 500
 iterations: 1000
 batch_size: 12500
 num_envs: 25                # rows (12,500 / 500); a multiple of options.num_workers
-ucb_fit_max_points: 200     # FPO-UCB fits its GP hyperparameters on the most recent 200 points: at 1000
-                            # iterations the full fit grew to seconds per iteration (benchmarks/bo_scaling.py)
-ucb_refit_every: 4          # ... and re-optimises them every 4th point (the GP conditions on every point): the
-                            # same ψ as a refit every iteration in 25-40 of 40 iterations (benchmarks/bo_refit.py)
-bo_psi_search: grid         # ψ is one-dimensional: a 256-point grid refined by L-BFGS-B from its best point
-                            # (the multi-start search's ψ at a third of its cost, benchmarks/bo_share.py)
 options:                    # passed to torchrl_fpo.envs.make_env
   penalty: 50000.0
   speed_threshold: 2.0

@@ -7,7 +7,6 @@ horizon: 500
 iterations: 500
 batch_size: 10000
 num_envs: 20
-ucb_fit_max_points: null    # FPO-UCB fits its GP hyperparameters on all points (500 iterations)
 options:                  # passed to torchrl_fpo.envs.make_env
   fall_reward: 0.0
   horizon: ${env.horizon}

@@ -13,6 +13,6 @@ schedule:
   fingerprint: state
   num_restarts: 8
   raw_samples: 256
-  psi_search: ${oc.select:env.bo_psi_search,multistart}  # multistart | grid (1-D ψ) | auto: see BOSchedule
+  psi_search: ${tuning.bo_psi_search}  # the task's (multistart | grid (1-D ψ) | auto: see BOSchedule)
   seed: ${seed}
 processor: null

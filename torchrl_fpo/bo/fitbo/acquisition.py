@@ -91,7 +91,7 @@ class FITBO(AcquisitionFunction):
         All the points go to the M GPs as one ``M x B x d`` batch and only the
         marginal variances are read (the lazy covariance's diagonal): a
         ``B x M x 1 x d`` layout would make every point multiply its own copy of
-        each GP's ``n x n`` cache (measured 6x slower at B = 256, n = 100).
+        each GP's ``n x n`` cache.
         """
         batch, d = X.shape[:-2], X.shape[-1]
         post = self.model.posterior(X.reshape(-1, d), observation_noise=self.reference_variance)  # M x B x 1

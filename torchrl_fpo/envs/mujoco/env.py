@@ -1,8 +1,8 @@
-"""The batched env: :class:`MujocoSREEnv` (``batch_size`` gymnasium MuJoCo envs per TorchRL step, with
+"""The batched env: :class:`MujocoTaskEnv` (``batch_size`` gymnasium MuJoCo envs per TorchRL step, with
 per-row partial resets, per-row θ and frozen rows), :class:`MujocoParallelEnv` (a ``ParallelEnv`` of them)
 and :func:`make_mujoco_env`, which builds one or the other. The rows are stepped by the row backends of
-:mod:`torchrl_fpo.envs.mujoco.rows`; the tasks (:class:`~torchrl_fpo.envs.sre.SRETask`) are those of
-:mod:`torchrl_fpo.envs.sre`."""
+:mod:`torchrl_fpo.envs.mujoco.rows`; the tasks (:class:`~torchrl_fpo.envs.tasks.MujocoTask`) are those of
+:mod:`torchrl_fpo.envs.tasks`."""
 
 from __future__ import annotations
 
@@ -15,15 +15,16 @@ from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase, ParallelEnv
 from torchrl.envs.batched_envs import _dispatch_caller_parallel
 
-from torchrl_fpo.envs.mujoco.rows import STEPPERS, _check_num_processes, _RowGroup, _RowWorker
-from torchrl_fpo.envs.sre import SRETask
+from torchrl_fpo.envs.mujoco.rows import STEPPERS, check_num_processes, RowGroup, RowWorker
+from torchrl_fpo.envs.tasks import MujocoTask
+from torchrl_fpo.protocols import PerThetaDiagnostic
 from torchrl_fpo.rng import numpy_rng_state, set_numpy_rng_state
 from torchrl_fpo.variables import EnvVariable
 
-__all__ = ["MujocoSREEnv", "MujocoParallelEnv", "make_mujoco_env"]
+__all__ = ["MujocoTaskEnv", "MujocoParallelEnv", "make_mujoco_env"]
 
 
-class MujocoSREEnv(EnvBase):
+class MujocoTaskEnv(EnvBase):
     """``batch_size`` gymnasium MuJoCo envs stepped together as one batched TorchRL env.
 
     Keys: ``"observation"`` (the gymnasium observation), ``"theta"`` (``theta_dim``
@@ -46,7 +47,7 @@ class MujocoSREEnv(EnvBase):
     whole-episode batches do not simulate the steps they would throw away).
 
     Args:
-        task: An :class:`SRETask` (``HalfCheetahSRE()``, ``AntSRE()``).
+        task: An :class:`MujocoTask` (``HalfCheetahSRE()``, ``AntSRE()``).
         batch_size: Number of rows (gymnasium envs).
         horizon: Steps before truncation (default 500).
         seed: Seed of the row-seed generator.
@@ -77,11 +78,15 @@ class MujocoSREEnv(EnvBase):
 
     _batch_locked = True
 
-    def __init__(self, task: SRETask, batch_size: int = 1, *, horizon: int = 500, seed: int | None = None,
+    # the per-θ figures of an enumeration estimate beside the return and the episode length
+    per_theta_diagnostics = (PerThetaDiagnostic("v", "x_velocity", "step_mean"),
+                             PerThetaDiagnostic("events", "sre_event", "episode_sum"))
+
+    def __init__(self, task: MujocoTask, batch_size: int = 1, *, horizon: int = 500, seed: int | None = None,
                  env_kwargs: dict | None = None, num_threads: int = 1, num_processes: int = 1,
                  row_backend: str = "fork", ray_actor_options: dict | None = None, stepper: str = "auto", device=None):
-        if not isinstance(task, SRETask):
-            raise ValueError(f"task must be an SRETask, got {type(task).__name__}")
+        if not isinstance(task, MujocoTask):
+            raise ValueError(f"task must be an MujocoTask, got {type(task).__name__}")
         if not isinstance(batch_size, int) or batch_size < 1:
             raise ValueError(f"batch_size must be a positive int, got {batch_size!r}")
         if not isinstance(horizon, int) or horizon < 1:
@@ -90,7 +95,7 @@ class MujocoSREEnv(EnvBase):
             raise ValueError(f"num_threads must be a positive int, got {num_threads!r}")
         if stepper not in STEPPERS:
             raise ValueError(f"stepper must be one of {STEPPERS}, got {stepper!r}")
-        _check_num_processes(num_processes, batch_size, f"batch_size={batch_size}", "rows of this env")
+        check_num_processes(num_processes, batch_size, f"batch_size={batch_size}", "rows of this env")
         if row_backend not in ("fork", "ray"):
             raise ValueError(f"row_backend must be 'fork' (row processes on this host) or 'ray' (Ray actors), "
                              f"got {row_backend!r}")
@@ -101,8 +106,8 @@ class MujocoSREEnv(EnvBase):
         kwargs = dict(env_kwargs or {})
         blocks = np.array_split(np.arange(batch_size), num_processes)  # this process steps the first block
         fields = (tuple(task.model_targets), bool(task.model_scale))
-        self._local = _RowGroup(task.env_id, len(blocks[0]), kwargs, stepper, num_threads, fields)
-        self._workers: list = []  # _RowWorker (forked) or RayRowWorker handles
+        self._local = RowGroup(task.env_id, len(blocks[0]), kwargs, stepper, num_threads, fields)
+        self._workers: list = []  # RowWorker (forked) or RayRowWorker handles
         self.row_backend = row_backend
         if row_backend == "ray":
             from torchrl_fpo.envs.mujoco.ray_rows import RayRowWorker  # Ray only when asked for
@@ -117,7 +122,7 @@ class MujocoSREEnv(EnvBase):
                     self._workers.append(RayRowWorker(int(b[0]), len(b), task.env_id, kwargs, stepper, num_threads,
                                                       act_dim, self._local.obs_dim, fields, ray_actor_options))
                 else:
-                    self._workers.append(_RowWorker(int(b[0]), len(b), task.env_id, kwargs, stepper, num_threads,
+                    self._workers.append(RowWorker(int(b[0]), len(b), task.env_id, kwargs, stepper, num_threads,
                                                     act_dim, self._local.obs_dim, fields))
         except BaseException:
             for w in self._workers:
@@ -185,7 +190,7 @@ class MujocoSREEnv(EnvBase):
         """From now on, a row whose clock (steps since this call) has reached
         ``quota`` starts no new episode: its resets leave it frozen until a reset
         that comes after ``set_episode_quota(None)`` or a new quota. Whole-episode
-        batches (:class:`~torchrl_fpo.trainer.EpisodeBatchCollector`) call it with
+        batches (:class:`~torchrl_fpo.collectors.EpisodeBatchCollector`) call it with
         their per-row quota, so the episodes they keep are the ones they would
         keep without it, and the ones they would discard are not simulated. Rows
         the previous quota froze report ``truncated`` at their next step (not
@@ -344,7 +349,7 @@ def _check_quota(quota) -> None:
 
 
 class MujocoParallelEnv(ParallelEnv):
-    """A ``ParallelEnv`` of :class:`MujocoSREEnv` workers that forwards :meth:`set_episode_quota` to each."""
+    """A ``ParallelEnv`` of :class:`MujocoTaskEnv` workers that forwards :meth:`set_episode_quota` to each."""
 
     def set_episode_quota(self, quota: int | None) -> None:
         _check_quota(quota)  # here: a worker's error would only reach this process as a dead pipe
@@ -353,31 +358,28 @@ class MujocoParallelEnv(ParallelEnv):
         _dispatch_caller_parallel("set_episode_quota", self)(quota)
 
 
-def make_mujoco_env(task: SRETask, batch_size: int, *, num_workers: int = 1, num_threads: int = 1,
+def make_mujoco_env(task: MujocoTask, batch_size: int, *, num_workers: int = 1, num_threads: int = 1,
                     num_processes: int = 1, horizon: int = 500, seed: int | None = None,
                     row_backend: str = "fork", stepper: str = "auto") -> EnvBase:
-    """``batch_size`` rows: one :class:`MujocoSREEnv` (its rows on ``num_threads`` threads in each of
+    """``batch_size`` rows: one :class:`MujocoTaskEnv` (its rows on ``num_threads`` threads in each of
     ``num_processes`` processes), or a :class:`MujocoParallelEnv` of ``num_workers`` of them (batch
     ``[num_workers, batch_size / num_workers]``).
 
-    Which is fastest depends on the task and machine (``benchmarks/collection.py``).
-    On the 2-vCPU reference machine one process with one thread was fastest in
-    the collector loop (two runs): on Ant two threads measured 0.78–0.84×, two
-    processes 0.71–0.72×, two ``ParallelEnv`` workers 0.59–0.70×; on HalfCheetah
-    threads 0.88–1.01×, processes 0.83–0.98×, workers about 0.5× (README, Speed).
+    Which is fastest depends on the task and machine: ``benchmarks/collection.py`` measures the layouts
+    (``benchmarks/results/collection.md``, ``docs/performance.md``).
     """
     if not isinstance(num_workers, int) or num_workers < 1:
         raise ValueError(f"num_workers must be a positive int, got {num_workers!r}")
     if batch_size % num_workers:
         raise ValueError(f"batch_size ({batch_size}) must be a multiple of num_workers ({num_workers})")
     if num_workers == 1:
-        return MujocoSREEnv(task, batch_size, horizon=horizon, seed=seed, num_threads=num_threads,
+        return MujocoTaskEnv(task, batch_size, horizon=horizon, seed=seed, num_threads=num_threads,
                             num_processes=num_processes, row_backend=row_backend, stepper=stepper)
     per = batch_size // num_workers
     # checked here: in a worker the error would only reach this process as a dead pipe
-    _check_num_processes(num_processes, per, str(per), f"the rows of each of the {num_workers} worker envs")
+    check_num_processes(num_processes, per, str(per), f"the rows of each of the {num_workers} worker envs")
     base_seed = 0 if seed is None else seed
-    makers = [partial(MujocoSREEnv, task, per, horizon=horizon, seed=base_seed + 1000 * w, num_threads=num_threads,
+    makers = [partial(MujocoTaskEnv, task, per, horizon=horizon, seed=base_seed + 1000 * w, num_threads=num_threads,
                       num_processes=num_processes, row_backend=row_backend, stepper=stepper)
               for w in range(num_workers)]
     return MujocoParallelEnv(num_workers, makers, mp_start_method="fork")

@@ -1,4 +1,4 @@
-"""Row blocks of a :class:`~torchrl_fpo.envs.mujoco.env.MujocoSREEnv` on Ray actors, on this host or any
+"""Row blocks of a :class:`~torchrl_fpo.envs.mujoco.env.MujocoTaskEnv` on Ray actors, on this host or any
 host of a Ray cluster (``row_backend="ray"``; the ``ray`` extra).
 
 Each actor holds a block of rows (their gymnasium envs, stepped by the same row group as a forked row
@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from torchrl_fpo.envs.mujoco.rows import _RowGroup
+from torchrl_fpo.envs.mujoco.rows import RowGroup
 
 __all__ = ["RayRowWorker"]
 
@@ -37,7 +37,7 @@ class _RowActor:
     """The remote side: a row group on a Ray worker."""
 
     def __init__(self, env_id, n, env_kwargs, stepper, num_threads, fields):
-        self.group = _RowGroup(env_id, n, env_kwargs, stepper, num_threads, fields)
+        self.group = RowGroup(env_id, n, env_kwargs, stepper, num_threads, fields)
 
     def obs_dim(self) -> int:
         return self.group.obs_dim
@@ -78,16 +78,16 @@ class RayRowWorker:
             remote_dim = ray.get(self.actor.obs_dim.remote())
         except Exception as err:  # noqa: BLE001 - the actor's own error, reported with its rows
             self.close()
-            raise RuntimeError(f"a MujocoSREEnv Ray worker (rows {offset}..{offset + n - 1}) failed to start: "
+            raise RuntimeError(f"a MujocoTaskEnv Ray worker (rows {offset}..{offset + n - 1}) failed to start: "
                                f"{err}") from err
         if remote_dim != obs_dim:
             self.close()
-            raise RuntimeError(f"a MujocoSREEnv Ray worker built observations of size {remote_dim}, this process "
+            raise RuntimeError(f"a MujocoTaskEnv Ray worker built observations of size {remote_dim}, this process "
                                f"{obs_dim}: the hosts run different gymnasium or MuJoCo versions")
 
     def send(self, cmd, payload):
         if self._pending is not None:
-            raise RuntimeError("a MujocoSREEnv Ray worker was sent a command before its last reply was read")
+            raise RuntimeError("a MujocoTaskEnv Ray worker was sent a command before its last reply was read")
         if cmd == "step":
             self._pending = ("step", payload, self.actor.step.remote(payload, self.buf.actions.copy()))
         elif cmd == "reset":
@@ -104,7 +104,7 @@ class RayRowWorker:
         try:
             out = ray.get(ref)
         except Exception as err:  # noqa: BLE001 - the actor's error, with its rows
-            raise RuntimeError(f"a MujocoSREEnv Ray worker (rows {self.offset}..{self.offset + self.n - 1}) "
+            raise RuntimeError(f"a MujocoTaskEnv Ray worker (rows {self.offset}..{self.offset + self.n - 1}) "
                                f"failed:\n{err}") from err
         if kind == "reset":
             self.buf.obs[local] = out

@@ -1,7 +1,7 @@
-"""The row backends of :class:`~torchrl_fpo.envs.mujoco.env.MujocoSREEnv`: a block of rows' gymnasium
-envs stepped on threads in the process that holds them (:class:`_RowGroup`, with a direct stepper of
+"""The row backends of :class:`~torchrl_fpo.envs.mujoco.env.MujocoTaskEnv`: a block of rows' gymnasium
+envs stepped on threads in the process that holds them (:class:`RowGroup`, with a direct stepper of
 :mod:`torchrl_fpo.envs.mujoco.steppers` where one applies), and the forked worker processes that hold
-the other blocks (:class:`_RowWorker`, :func:`_row_worker`), their actions and results passed through
+the other blocks (:class:`RowWorker`, :func:`_row_worker`), their actions and results passed through
 shared memory (:class:`_SharedRows`)."""
 
 from __future__ import annotations
@@ -67,7 +67,7 @@ def _compile_warnings_as_python(env_id: str):
         warnings.warn(f"MuJoCo, building {env_id}: {message}", RuntimeWarning, stacklevel=3)
 
 
-class _RowGroup:
+class RowGroup:
     """The gymnasium envs of a block of rows, stepped in the process that holds them (local row indices)."""
 
     def __init__(self, env_id: str, n: int, env_kwargs: dict, stepper: str, num_threads: int,
@@ -182,7 +182,7 @@ def _row_worker(conn, env_id, n, env_kwargs, stepper, num_threads, shm_name, act
     if parent_end is not None:
         parent_end.close()
     try:
-        group = _RowGroup(env_id, n, env_kwargs, stepper, num_threads, fields)
+        group = RowGroup(env_id, n, env_kwargs, stepper, num_threads, fields)
         buf = _SharedRows(n, act_dim, group.obs_dim, name=shm_name)
         conn.send(("ok", None))
     except BaseException:
@@ -213,7 +213,7 @@ def _row_worker(conn, env_id, n, env_kwargs, stepper, num_threads, shm_name, act
             conn.send(("error", traceback.format_exc()))
 
 
-class _RowWorker:
+class RowWorker:
     """The parent's handle on one worker process and its shared block (rows ``offset ... offset + n - 1``)."""
 
     def __init__(self, offset, n, env_id, env_kwargs, stepper, num_threads, act_dim, obs_dim, fields):
@@ -222,7 +222,7 @@ class _RowWorker:
         fork = "fork" in mp.get_all_start_methods()
         ctx = mp.get_context("fork" if fork else "spawn")
         self.conn, child = ctx.Pipe()
-        self.proc = ctx.Process(target=_row_worker, daemon=True, name=f"MujocoSREEnv-rows-{offset}",
+        self.proc = ctx.Process(target=_row_worker, daemon=True, name=f"MujocoTaskEnv-rows-{offset}",
                                 args=(child, env_id, n, env_kwargs, stepper, num_threads, self.buf.shm.name, act_dim,
                                       fields, self.conn if fork else None))
         self.proc.start()
@@ -236,7 +236,7 @@ class _RowWorker:
 
     def send(self, cmd, payload):
         if self.pending:  # one command at a time: a reply left unread would put every later one out of step
-            raise RuntimeError("a MujocoSREEnv worker was sent a command before its last reply was read")
+            raise RuntimeError("a MujocoTaskEnv worker was sent a command before its last reply was read")
         self.conn.send((cmd, payload))
         self.pending = True
 
@@ -244,7 +244,7 @@ class _RowWorker:
         status, info = self.conn.recv()
         self.pending = False
         if status == "error":
-            raise RuntimeError(f"a MujocoSREEnv worker process (rows {self.offset}..{self.offset + self.n - 1}) "
+            raise RuntimeError(f"a MujocoTaskEnv worker process (rows {self.offset}..{self.offset + self.n - 1}) "
                                f"failed:\n{info}")
 
     def close(self):
@@ -268,6 +268,6 @@ class _RowWorker:
             self.buf.close()
 
 
-def _check_num_processes(num_processes, rows: int, upper: str, what: str) -> None:
+def check_num_processes(num_processes, rows: int, upper: str, what: str) -> None:
     if not isinstance(num_processes, int) or isinstance(num_processes, bool) or not 1 <= num_processes <= rows:
         raise ValueError(f"num_processes must be an int in [1, {upper}] ({what}), got {num_processes!r}")

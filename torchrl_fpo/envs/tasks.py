@@ -1,6 +1,8 @@
-"""The significant-rare-event tasks: θ's variable and how θ changes reward and termination (numpy only).
+"""The MuJoCo tasks: θ's variable and how θ changes reward, termination and the model (numpy only). The
+significant-rare-event tasks (:class:`HalfCheetahSRE`, :class:`AntSRE`), the standard gymnasium tasks
+(:class:`StandardTask`, θ constant) and tasks whose θ sets model fields (:class:`ModelFieldTask`).
 
-The MuJoCo env that steps them is :class:`~torchrl_fpo.envs.mujoco.MujocoSREEnv`; these definitions do not
+The MuJoCo env that steps them is :class:`~torchrl_fpo.envs.mujoco.MujocoTaskEnv`; these definitions do not
 need MuJoCo, so a task's variable (and the reports over its runs) can be built without it.
 """
 
@@ -13,10 +15,10 @@ import numpy as np
 
 from torchrl_fpo.variables import ConstantVariable, DiscreteVariable, EnvVariable
 
-__all__ = ["SRETask", "StandardTask", "ModelFieldTask", "HalfCheetahSRE", "AntSRE"]
+__all__ = ["MujocoTask", "StandardTask", "ModelFieldTask", "HalfCheetahSRE", "AntSRE"]
 
 
-class SRETask(abc.ABC):
+class MujocoTask(abc.ABC):
     """The θ-dependent part of a task: its variable and how θ changes reward, termination and the model."""
 
     env_id: str
@@ -50,7 +52,7 @@ class SRETask(abc.ABC):
 
 
 @dataclass
-class StandardTask(SRETask):
+class StandardTask(MujocoTask):
     """The gymnasium task itself: its own reward and termination, θ a constant 0 (no rare event).
 
     ``StandardTask("HalfCheetah-v5")`` and ``StandardTask("Ant-v5")`` are the standard benchmarks,
@@ -68,7 +70,7 @@ class StandardTask(SRETask):
 
 
 @dataclass
-class ModelFieldTask(SRETask):
+class ModelFieldTask(MujocoTask):
     """A gymnasium MuJoCo task whose θ sets model fields of each row at its reset: a body's mass, a
     geom's friction, an actuator's gear, gravity, ... The task's own reward and termination.
 
@@ -86,7 +88,7 @@ class ModelFieldTask(SRETask):
     Example::
 
         task = ModelFieldTask("HalfCheetah-v5", BetaVariable((2.0, 2.0)), ("body_mass:torso",), scale=True)
-        env = MujocoSREEnv(task, 10)       # θ ∈ [0, 1] scales the torso's mass per row
+        env = MujocoTaskEnv(task, 10)       # θ ∈ [0, 1] scales the torso's mass per row
     """
 
     env_id: str = "Hopper-v5"
@@ -117,7 +119,7 @@ class ModelFieldTask(SRETask):
 
 
 @dataclass
-class HalfCheetahSRE(SRETask):
+class HalfCheetahSRE(MujocoTask):
     """HalfCheetah SRE: θ = target velocity ∈ {2, 4}, p(θ = 4) = 0.02.
 
     ``r = −|v − θ| − ctrl_weight·‖a‖² + 1[θ = rare_value]·bonus·1[|v − rare_value| < tolerance]``,
@@ -158,7 +160,7 @@ class HalfCheetahSRE(SRETask):
 
 
 @dataclass
-class AntSRE(SRETask):
+class AntSRE(MujocoTask):
     """Ant SRE: θ ∈ {0, 1}, p(θ = 1) = 0.05 (a "fragile" episode).
 
     The env's own reward and termination; when θ = 1 and the torso's x velocity
