@@ -37,11 +37,10 @@ import sys
 import time
 from pathlib import Path
 
-
 import torch
+from bo_scaling import synthetic_half_cheetah
 from botorch.generation.gen import gen_candidates_scipy
 
-from bo_scaling import synthetic_half_cheetah
 from torchrl_fpo.bo.model import FPOInputs, fit_fpo_gp, make_fpo_gp, warm_start
 from torchrl_fpo.bo.proposal import fix_context, maximize_over_psi_on_grid, ucb
 from torchrl_fpo.runs import provenance
@@ -73,7 +72,9 @@ def _measure(n: int, seed: int, points: int, dense: bool) -> dict:
     prev, _ = fit_fpo_gp(make_fpo_gp(X[:-1], Y[:-1], LAYOUT, BOUNDS), max_points=200)
     prev.train()
     prev.eval()
-    maximize_over_psi_on_grid(ucb(prev, 2.0, dense=dense), LAYOUT, BOUNDS, X[-2, 1:], points=points)  # the step on n − 1
+    maximize_over_psi_on_grid(
+        ucb(prev, 2.0, dense=dense), LAYOUT, BOUNDS, X[-2, 1:], points=points
+    )  # the step on n − 1
     context = X[-1, 1:]
 
     model = _model(X, Y, prev)
@@ -87,8 +88,9 @@ def _measure(n: int, seed: int, points: int, dense: bool) -> dict:
         values = ff(grid)
     t2 = time.perf_counter()
     best = int(values.argmax())
-    gen_candidates_scipy(grid[best : best + 1].clone(), ff, lower_bounds=BOUNDS[0], upper_bounds=BOUNDS[1],
-                         options={"maxiter": 200})
+    gen_candidates_scipy(
+        grid[best : best + 1].clone(), ff, lower_bounds=BOUNDS[0], upper_bounds=BOUNDS[1], options={"maxiter": 200}
+    )
     t3 = time.perf_counter()
 
     fresh = _model(X, Y, prev)
@@ -115,8 +117,11 @@ def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--sizes", nargs="+", type=int, default=[250, 500, 1000])
     p.add_argument("--repeats", type=int, default=5)
-    p.add_argument("--iterations-from", default=None,
-                   help="a finished 1000-iteration FPO-UCB(S) run folder: the parts as shares of its iterations")
+    p.add_argument(
+        "--iterations-from",
+        default=None,
+        help="a finished 1000-iteration FPO-UCB(S) run folder: the parts as shares of its iterations",
+    )
     p.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "bo_proposal_parts"))
     args = p.parse_args(argv)
     if args.repeats < 1:
@@ -133,39 +138,59 @@ def main(argv=None):
             for way in POSTERIORS:
                 runs[way].append(measure(n, r, posterior=way))
         for way in POSTERIORS:
-            row = {"n": n, "posterior": way, **{k: statistics.median(x[k] for x in runs[way]) for k in runs[way][0]},
-                   "runs": runs[way]}
+            row = {
+                "n": n,
+                "posterior": way,
+                **{k: statistics.median(x[k] for x in runs[way]) for k in runs[way][0]},
+                "runs": runs[way],
+            }
             rows.append(row)
             print(json.dumps({k: v for k, v in row.items() if k != "runs"}), flush=True)
 
     def share(x):
         return f"{100 * x / iteration:.1f} %" if iteration else "–"
 
-    md = ["# FPO-UCB's proposal: its parts as the GP grows", "",
-          "| n points | posterior | posterior caches (s) | grid, 256 ψ (s) | refinement (s) | parts together (s) | "
-          "whole proposal (s) | whole / gpytorch's | whole proposal / iteration | caches / iteration |",
-          "|---|---|---|---|---|---|---|---|---|---|"]
+    md = [
+        "# FPO-UCB's proposal: its parts as the GP grows",
+        "",
+        "| n points | posterior | posterior caches (s) | grid, 256 ψ (s) | refinement (s) | parts together (s) | "
+        "whole proposal (s) | whole / gpytorch's | whole proposal / iteration | caches / iteration |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
     ref = {r["n"]: r["whole_s"] for r in rows if r["posterior"] == "gpytorch"}
     for r in rows:
         parts = r["caches_s"] + r["grid_s"] + r["refine_s"]
-        md.append(f"| {r['n']} | {r['posterior']} | {r['caches_s']:.3f} | {r['grid_s']:.3f} | {r['refine_s']:.3f} | "
-                  f"{parts:.3f} | {r['whole_s']:.3f} | {r['whole_s'] / ref[r['n']]:.2f} | {share(r['whole_s'])} | "
-                  f"{share(r['caches_s'])} |")
+        md.append(
+            f"| {r['n']} | {r['posterior']} | {r['caches_s']:.3f} | {r['grid_s']:.3f} | {r['refine_s']:.3f} | "
+            f"{parts:.3f} | {r['whole_s']:.3f} | {r['whole_s'] / ref[r['n']]:.2f} | {share(r['whole_s'])} | "
+            f"{share(r['caches_s'])} |"
+        )
     cmd = shlex.join(["python", "benchmarks/bo_proposal_parts.py", *(argv if argv is not None else sys.argv[1:])])
     v = prov["versions"]
-    md += ["", f"Medians of {args.repeats} repeats, one torch thread, synthetic HalfCheetah-shaped data (ψ 1-D, "
-           "fingerprint 17-D). "
-           + (f"*Iteration*: {iteration:.3f} s, the mean of iterations 901–1000 of `{args.iterations_from}`. "
-              if iteration else "")
-           + f"Command: `{cmd}`", "",
-           f"Commit {prov['git_commit']} (uncommitted changes: {prov['git_dirty']}); torch {v['torch']}, botorch "
-           f"{v['botorch']}, gpytorch {v['gpytorch']}; Python {prov['python']}; {prov['cpu_count']} CPUs "
-           f"({prov['cpu']}); load average {load[0]:.2f} at the start."]
+    md += [
+        "",
+        f"Medians of {args.repeats} repeats, one torch thread, synthetic HalfCheetah-shaped data (ψ 1-D, "
+        "fingerprint 17-D). "
+        + (
+            f"*Iteration*: {iteration:.3f} s, the mean of iterations 901–1000 of `{args.iterations_from}`. "
+            if iteration
+            else ""
+        )
+        + f"Command: `{cmd}`",
+        "",
+        f"Commit {prov['git_commit']} (uncommitted changes: {prov['git_dirty']}); torch {v['torch']}, botorch "
+        f"{v['botorch']}, gpytorch {v['gpytorch']}; Python {prov['python']}; {prov['cpu_count']} CPUs "
+        f"({prov['cpu']}); load average {load[0]:.2f} at the start.",
+    ]
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.with_suffix(".md").write_text("\n".join(md) + "\n")
-    out.with_suffix(".json").write_text(json.dumps({"rows": rows, "iteration_s": iteration, "command": cmd,
-                                                    "provenance": prov, "load_average_at_start": load}, indent=2))
+    out.with_suffix(".json").write_text(
+        json.dumps(
+            {"rows": rows, "iteration_s": iteration, "command": cmd, "provenance": prov, "load_average_at_start": load},
+            indent=2,
+        )
+    )
     print("\n".join(md))
 
 

@@ -17,7 +17,6 @@ import shutil
 import tempfile
 from pathlib import Path
 
-
 import torch
 import yaml
 from omegaconf import OmegaConf
@@ -46,10 +45,15 @@ def record(run_dir: Path) -> dict:
     state = schedule.state_dict()
     if state["surrogate"]["name"] != "ucb" or state["surrogate"]["state"] is None:
         raise ValueError(f"{run_dir}'s schedule has no fitted UCB GP (method {saved['method']['name']!r})")
-    return {"X": state["X"], "Y": state["Y"].reshape(-1, 1), "psi_bounds": schedule.variable.psi_bounds.to(torch.float64),
-            "layout": torch.tensor(state["layout"]), "gp": state["surrogate"]["state"],
-            "source": f"{saved['env']['name']} / {saved['method']['name']} / seed {saved['seed']}: checkpoint {step} of "
-                      f"{saved['iterations']} iterations, batch {saved['batch_size']}"}
+    return {
+        "X": state["X"],
+        "Y": state["Y"].reshape(-1, 1),
+        "psi_bounds": schedule.variable.psi_bounds.to(torch.float64),
+        "layout": torch.tensor(state["layout"]),
+        "gp": state["surrogate"]["state"],
+        "source": f"{saved['env']['name']} / {saved['method']['name']} / seed {saved['seed']}: checkpoint {step} of "
+        f"{saved['iterations']} iterations, batch {saved['batch_size']}",
+    }
 
 
 def main(argv=None):

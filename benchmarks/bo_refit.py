@@ -24,7 +24,6 @@ import sys
 import time
 from pathlib import Path
 
-
 import torch
 
 from torchrl_fpo.bo.model import FPOInputs, fit_fpo_gp, make_fpo_gp, warm_start
@@ -63,7 +62,7 @@ def replay(data: dict, start: int, span: int, ks: list[int], window: int) -> dic
                 warm_start(stale, fresh[last])
                 stale.eval()
                 keep_s.append(time.perf_counter() - t)
-            ctx = X[min(n, X.shape[0] - 1), layout.psi_dim:]
+            ctx = X[min(n, X.shape[0] - 1), layout.psi_dim :]
             acq = ucb(fresh[n], 2.0)
             p_ref, v_ref = maximize_over_psi(acq, layout, bounds, ctx, seed=n)
             p_stale, _ = maximize_over_psi(ucb(stale, 2.0), layout, bounds, ctx, seed=n)
@@ -72,29 +71,42 @@ def replay(data: dict, start: int, span: int, ks: list[int], window: int) -> dic
             same += bool((p_ref - p_stale).abs().max() <= 1e-3 * width)
             lost.append(max(v_ref - v_stale, 0.0) / std)
         refits = len(range(start + 1, start + span + 1, k))
-        out["k"][k] = {"same_psi": same, "of": span, "max_lost": max(lost), "median_lost": statistics.median(lost),
-                       "refit_s_per_iteration": (refits * out["refit_s"] + sum(keep_s)) / span}
+        out["k"][k] = {
+            "same_psi": same,
+            "of": span,
+            "max_lost": max(lost),
+            "median_lost": statistics.median(lost),
+            "refit_s_per_iteration": (refits * out["refit_s"] + sum(keep_s)) / span,
+        }
         print(json.dumps({"start": start, "k": k, **out["k"][k]}), flush=True)
     return out
 
 
 def to_markdown(res: list[dict], data: dict, command: str, prov: dict, load: tuple[float, float]) -> str:
-    lines = ["# Refitting FPO-UCB's hyperparameters every k-th iteration: proposals on a recorded run", "",
-             f"Command: `{command}`  ", f"Commit {prov.get('git_commit', '?')}"
-             f"{' (dirty tree)' if prov.get('git_dirty') else ''}; botorch {prov['versions'].get('botorch')}, "
-             f"gpytorch {prov['versions'].get('gpytorch')}; {prov.get('cpu_count')} CPUs; load average "
-             f"{load[0]:.1f} at the start, {load[1]:.1f} at the end.", "",
-             f"Recorded run: {data['source']}. Against a refit every iteration (the reference): how often the "
-             "proposed ψ is the same, and the reference UCB lost by the stale choice in units of std(J) (max and "
-             "median over the iterations); the refit time per iteration of each schedule.", "",
-             "| iterations | k | same ψ | UCB lost, max | UCB lost, median | refit s / iteration (k = 1: s) |",
-             "|---|---|---|---|---|---|"]
+    lines = [
+        "# Refitting FPO-UCB's hyperparameters every k-th iteration: proposals on a recorded run",
+        "",
+        f"Command: `{command}`  ",
+        f"Commit {prov.get('git_commit', '?')}"
+        f"{' (dirty tree)' if prov.get('git_dirty') else ''}; botorch {prov['versions'].get('botorch')}, "
+        f"gpytorch {prov['versions'].get('gpytorch')}; {prov.get('cpu_count')} CPUs; load average "
+        f"{load[0]:.1f} at the start, {load[1]:.1f} at the end.",
+        "",
+        f"Recorded run: {data['source']}. Against a refit every iteration (the reference): how often the "
+        "proposed ψ is the same, and the reference UCB lost by the stale choice in units of std(J) (max and "
+        "median over the iterations); the refit time per iteration of each schedule.",
+        "",
+        "| iterations | k | same ψ | UCB lost, max | UCB lost, median | refit s / iteration (k = 1: s) |",
+        "|---|---|---|---|---|---|",
+    ]
     for r in res:
         span = f"{r['start'] + 1}–{r['start'] + r['span']}"
         lines.append(f"| {span} | 1 | — | — | — | {r['refit_s']:.3f} |")
         for k, v in r["k"].items():
-            lines.append(f"| {span} | {k} | {v['same_psi']} / {v['of']} | {v['max_lost']:.2g} | {v['median_lost']:.2g} | "
-                         f"{v['refit_s_per_iteration']:.3f} |")
+            lines.append(
+                f"| {span} | {k} | {v['same_psi']} / {v['of']} | {v['max_lost']:.2g} | {v['median_lost']:.2g} | "
+                f"{v['refit_s_per_iteration']:.3f} |"
+            )
     return "\n".join(lines) + "\n"
 
 
@@ -124,8 +136,12 @@ def main(argv=None):
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.with_suffix(".md").write_text(md)
-    out.with_suffix(".json").write_text(json.dumps({"command": command, "provenance": prov, "load_average": load,
-                                                    "source": data["source"], "results": res}, indent=2))
+    out.with_suffix(".json").write_text(
+        json.dumps(
+            {"command": command, "provenance": prov, "load_average": load, "source": data["source"], "results": res},
+            indent=2,
+        )
+    )
     print(md)
     return res
 

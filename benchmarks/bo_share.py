@@ -34,7 +34,6 @@ import statistics
 import sys
 from pathlib import Path
 
-
 import torch
 from botorch.acquisition import UpperConfidenceBound
 
@@ -56,25 +55,33 @@ VARIANTS = {  # name -> (overrides, BoTorch's UCB as the acquisition)
     "multistart": (["method.schedule.psi_search=multistart", "tuning.ucb_refit_every=1"], False),
     "botorch": (["method.schedule.psi_search=multistart", "tuning.ucb_refit_every=1"], True),
 }
-LABELS = {"default": "ours, the task's settings (grid search over ψ, refit every 4th point)",
-          "multistart": "ours, multi-start search, refit at every point",
-          "botorch": "BoTorch's `UpperConfidenceBound`, multi-start, refit at every point"}
+LABELS = {
+    "default": "ours, the task's settings (grid search over ψ, refit every 4th point)",
+    "multistart": "ours, multi-start search, refit at every point",
+    "botorch": "BoTorch's `UpperConfidenceBound`, multi-start, refit at every point",
+}
 
 
 def measure(data: dict, prefill: int, iterations: int, variant: str, seed: int) -> list[dict]:
     from torchrl_fpo.runs.build import build
 
     overrides, botorch_ucb = VARIANTS[variant]
-    cfg = compose_train_config(ROOT / "recipes" / "config", ["env=half_cheetah_sre", "method=fpo_ucb_s", f"seed={seed}",
-                                                            "threads=1", "progress=false", *overrides])
+    cfg = compose_train_config(
+        ROOT / "recipes" / "config",
+        ["env=half_cheetah_sre", "method=fpo_ucb_s", f"seed={seed}", "threads=1", "progress=false", *overrides],
+    )
     built = build(cfg)
     trainer = built.trainer
     try:
         schedule = trainer.schedule
         trainer.start()  # J(π_0): the first context's rollouts give the fingerprint
         state = schedule.state_dict()
-        state.update(X=data["X"][:prefill].clone(), Y=data["Y"][:prefill].reshape(-1).clone(),
-                     layout=[int(v) for v in data["layout"]], gp=data["gp"])
+        state.update(
+            X=data["X"][:prefill].clone(),
+            Y=data["Y"][:prefill].reshape(-1).clone(),
+            layout=[int(v) for v in data["layout"]],
+            gp=data["gp"],
+        )
         schedule.load_state_dict(state)
         trainer.context = ScheduleContext(prefill, trainer.iterations, trainer.context.evaluation)
         original = surrogates.ucb
@@ -96,31 +103,46 @@ def summarise(rows: list[dict]) -> dict:
     med = {k: statistics.median(r[k] for r in rows) for k in (*PARTS, "iteration_s")}
     shares = [(r["bo_fit_s"] + r["bo_acq_s"]) / r["iteration_s"] for r in rows]
     mean = {k: statistics.fmean(r[k] for r in rows) for k in (*PARTS, "iteration_s")}
-    return {**med, "bo_s": med["bo_fit_s"] + med["bo_acq_s"], "bo_share": statistics.median(shares),
-            "mean": mean, "bo_share_mean": (mean["bo_fit_s"] + mean["bo_acq_s"]) / mean["iteration_s"],
-            "bo_points": [int(rows[0]["bo_points"]), int(rows[-1]["bo_points"])], "iterations": len(rows),
-            "first_iteration": int(rows[0]["iteration"])}
+    return {
+        **med,
+        "bo_s": med["bo_fit_s"] + med["bo_acq_s"],
+        "bo_share": statistics.median(shares),
+        "mean": mean,
+        "bo_share_mean": (mean["bo_fit_s"] + mean["bo_acq_s"]) / mean["iteration_s"],
+        "bo_points": [int(rows[0]["bo_points"]), int(rows[-1]["bo_points"])],
+        "iterations": len(rows),
+        "first_iteration": int(rows[0]["iteration"]),
+    }
 
 
 def to_markdown(res: dict, command: str, prov: dict, load: tuple[float, float]) -> str:
-    lines = ["# FPO's BO step inside a HalfCheetah SRE run at the paper's batch", "",
-             f"Command: `{command}`  ", f"Commit {prov.get('git_commit', '?')}"
-             f"{' (dirty tree)' if prov.get('git_dirty') else ''}; torch {prov['versions'].get('torch')}, "
-             f"botorch {prov['versions'].get('botorch')}, gpytorch {prov['versions'].get('gpytorch')}; "
-             f"{prov.get('cpu_count')} CPUs ({prov.get('cpu')}); load average {load[0]:.1f} at the start, "
-             f"{load[1]:.1f} at the end.", "",
-             f"FPO-UCB(S), 12,500 steps over 25 rows per iteration, the GP pre-filled with {res['prefill']} points of "
-             f"a recorded run ({res['source']}); the run's iterations {res['default']['first_iteration']}–"
-             f"{res['default']['first_iteration'] + res['default']['iterations'] - 1}: each part's mean per iteration "
-             "(a GP refit every 4th iteration counts at that rate), the BO step's share of the mean iteration, and "
-             "the median of the per-iteration shares.", "",
-             "| variant | collect (s) | update (s) | J estimate (s) | GP refit (s) | proposal (s) | iteration (s) "
-             "| BO step / iteration (mean) | per-iteration share (median) |", "|---|---|---|---|---|---|---|---|---|"]
+    lines = [
+        "# FPO's BO step inside a HalfCheetah SRE run at the paper's batch",
+        "",
+        f"Command: `{command}`  ",
+        f"Commit {prov.get('git_commit', '?')}"
+        f"{' (dirty tree)' if prov.get('git_dirty') else ''}; torch {prov['versions'].get('torch')}, "
+        f"botorch {prov['versions'].get('botorch')}, gpytorch {prov['versions'].get('gpytorch')}; "
+        f"{prov.get('cpu_count')} CPUs ({prov.get('cpu')}); load average {load[0]:.1f} at the start, "
+        f"{load[1]:.1f} at the end.",
+        "",
+        f"FPO-UCB(S), 12,500 steps over 25 rows per iteration, the GP pre-filled with {res['prefill']} points of "
+        f"a recorded run ({res['source']}); the run's iterations {res['default']['first_iteration']}–"
+        f"{res['default']['first_iteration'] + res['default']['iterations'] - 1}: each part's mean per iteration "
+        "(a GP refit every 4th iteration counts at that rate), the BO step's share of the mean iteration, and "
+        "the median of the per-iteration shares.",
+        "",
+        "| variant | collect (s) | update (s) | J estimate (s) | GP refit (s) | proposal (s) | iteration (s) "
+        "| BO step / iteration (mean) | per-iteration share (median) |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
     for key in VARIANTS:
         s, m = res[key], res[key]["mean"]
-        lines.append(f"| {LABELS[key]} | {m['collect_s']:.2f} | {m['update_s']:.2f} | {m['eval_s']:.2f} | "
-                     f"{m['bo_fit_s']:.3f} | {m['bo_acq_s']:.3f} | {m['iteration_s']:.2f} | "
-                     f"{100 * s['bo_share_mean']:.1f} % | {100 * s['bo_share']:.1f} % |")
+        lines.append(
+            f"| {LABELS[key]} | {m['collect_s']:.2f} | {m['update_s']:.2f} | {m['eval_s']:.2f} | "
+            f"{m['bo_fit_s']:.3f} | {m['bo_acq_s']:.3f} | {m['iteration_s']:.2f} | "
+            f"{100 * s['bo_share_mean']:.1f} % | {100 * s['bo_share']:.1f} % |"
+        )
     return "\n".join(lines) + "\n"
 
 
@@ -128,11 +150,15 @@ def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--data", type=Path, default=ROOT / "tests" / "data" / "bo_half_cheetah_sre.pt")
     p.add_argument("--prefill", type=int, default=900)
-    p.add_argument("--iterations", type=int, default=17, help="iterations per variant (the first, the run's "
-                   "start, is not counted)")
+    p.add_argument(
+        "--iterations", type=int, default=17, help="iterations per variant (the first, the run's start, is not counted)"
+    )
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "bo_share"),
-                   help="output prefix (writes <out>.md and <out>.json)")
+    p.add_argument(
+        "--out",
+        default=str(ROOT / "benchmarks" / "results" / "bo_share"),
+        help="output prefix (writes <out>.md and <out>.json)",
+    )
     p.add_argument("--report-only", action="store_true", help="rewrite <out>.md from <out>.json, measuring nothing")
     args = p.parse_args(argv)
     if args.report_only:
@@ -161,8 +187,9 @@ def main(argv=None):
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.with_suffix(".md").write_text(md)
-    out.with_suffix(".json").write_text(json.dumps({"command": command, "provenance": prov, "load_average": load,
-                                                    **res}, indent=2))
+    out.with_suffix(".json").write_text(
+        json.dumps({"command": command, "provenance": prov, "load_average": load, **res}, indent=2)
+    )
     print(md)
     return res
 

@@ -28,7 +28,6 @@ import tempfile
 import time
 from pathlib import Path
 
-
 from torchrl_fpo.runs import RunCheckpointer, compose_train_config, provenance
 from torchrl_fpo.runs.build import build
 
@@ -52,8 +51,11 @@ def _time_io(checkpointer: RunCheckpointer, repeats: int) -> dict:
         step = checkpointer.load_latest()
         loads.append(time.perf_counter() - t)
         assert step == r + 1
-    return {"size_mb": path.stat().st_size / 2**20, "write_s": statistics.median(writes),
-            "load_s": statistics.median(loads)}
+    return {
+        "size_mb": path.stat().st_size / 2**20,
+        "write_s": statistics.median(writes),
+        "load_s": statistics.median(loads),
+    }
 
 
 def measure(task: str, iterations: int, repeats: int) -> dict:
@@ -82,28 +84,50 @@ def measure(task: str, iterations: int, repeats: int) -> dict:
         trainer.shutdown()
     share = {k: end["write_s"] / (k * iteration_s) for k in EVERY}
     ok = [k for k in EVERY if share[k] <= BUDGET]
-    return {"task": task, "batch_size": int(cfg.batch_size), "iterations_run": iterations, "iteration_s": iteration_s,
-            "N": int(cfg.iterations), "after_iterations": now, "at_N": end, "write_share_at_N": share,
-            "smallest_every_within_budget": ok[0] if ok else None}
+    return {
+        "task": task,
+        "batch_size": int(cfg.batch_size),
+        "iterations_run": iterations,
+        "iteration_s": iteration_s,
+        "N": int(cfg.iterations),
+        "after_iterations": now,
+        "at_N": end,
+        "write_share_at_N": share,
+        "smallest_every_within_budget": ok[0] if ok else None,
+    }
 
 
 def to_markdown(results: list[dict], command: str, prov: dict) -> str:
-    lines = ["# Checkpoint cost", "", f"Command: `{command}`", "",
-             f"Commit {prov['git_commit']} (uncommitted changes: {prov['git_dirty']}), torch "
-             f"{prov['versions']['torch']}, torchrl {prov['versions']['torchrl']}, Python {prov['python']}, "
-             f"{prov['cpu_count']} CPUs ({prov['cpu']}), one torch thread.", "",
-             "FPO-UCB(S) at each config's batch size. *After k it.*: the checkpoint after the iterations run here; "
-             "*at N*: grown to the config's last iteration (N metrics rows and GP points). Medians over the repeats.",
-             "", "| task | batch | iteration (s) | size after k it. (MB) | write (s) | load (s) | size at N (MB) | "
-             "write at N (s) | load at N (s) |", "|---|---|---|---|---|---|---|---|---|"]
+    lines = [
+        "# Checkpoint cost",
+        "",
+        f"Command: `{command}`",
+        "",
+        f"Commit {prov['git_commit']} (uncommitted changes: {prov['git_dirty']}), torch "
+        f"{prov['versions']['torch']}, torchrl {prov['versions']['torchrl']}, Python {prov['python']}, "
+        f"{prov['cpu_count']} CPUs ({prov['cpu']}), one torch thread.",
+        "",
+        "FPO-UCB(S) at each config's batch size. *After k it.*: the checkpoint after the iterations run here; "
+        "*at N*: grown to the config's last iteration (N metrics rows and GP points). Medians over the repeats.",
+        "",
+        "| task | batch | iteration (s) | size after k it. (MB) | write (s) | load (s) | size at N (MB) | "
+        "write at N (s) | load at N (s) |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
     for r in results:
         a, e = r["after_iterations"], r["at_N"]
-        lines.append(f"| {r['task']} | {r['batch_size']} | {r['iteration_s']:.2f} | {a['size_mb']:.2f} | "
-                     f"{a['write_s']:.3f} | {a['load_s']:.3f} | {e['size_mb']:.2f} (N = {r['N']}) | "
-                     f"{e['write_s']:.3f} | {e['load_s']:.3f} |")
-    lines += ["", "Share of the run's time spent writing the end-of-run checkpoint, by `checkpoint_every` (k):", "",
-              "| task | " + " | ".join(f"k = {k}" for k in EVERY) + " | smallest k within 2 % |",
-              "|---|" + "---|" * (len(EVERY) + 1)]
+        lines.append(
+            f"| {r['task']} | {r['batch_size']} | {r['iteration_s']:.2f} | {a['size_mb']:.2f} | "
+            f"{a['write_s']:.3f} | {a['load_s']:.3f} | {e['size_mb']:.2f} (N = {r['N']}) | "
+            f"{e['write_s']:.3f} | {e['load_s']:.3f} |"
+        )
+    lines += [
+        "",
+        "Share of the run's time spent writing the end-of-run checkpoint, by `checkpoint_every` (k):",
+        "",
+        "| task | " + " | ".join(f"k = {k}" for k in EVERY) + " | smallest k within 2 % |",
+        "|---|" + "---|" * (len(EVERY) + 1),
+    ]
     for r in results:
         cells = " | ".join(f"{100 * r['write_share_at_N'][k]:.2f} %" for k in EVERY)
         lines.append(f"| {r['task']} | {cells} | {r['smallest_every_within_budget']} |")
@@ -115,8 +139,11 @@ def main(argv=None):
     p.add_argument("--tasks", nargs="+", default=["cliff_walker", "half_cheetah_sre"])
     p.add_argument("--iterations", type=int, default=3, help="iterations timed per task (>= 1)")
     p.add_argument("--repeats", type=int, default=5, help="writes and loads timed (>= 1)")
-    p.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "checkpoint"),
-                   help="output prefix (writes <out>.md and <out>.json)")
+    p.add_argument(
+        "--out",
+        default=str(ROOT / "benchmarks" / "results" / "checkpoint"),
+        help="output prefix (writes <out>.md and <out>.json)",
+    )
     args = p.parse_args(argv)
     if args.iterations < 1:
         p.error(f"--iterations must be >= 1, got {args.iterations}")
@@ -133,8 +160,11 @@ def main(argv=None):
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.with_suffix(".md").write_text(md)
-    out.with_suffix(".json").write_text(json.dumps({"command": command, "provenance": prov, "platform":
-                                                    platform.platform(), "results": results}, indent=2))
+    out.with_suffix(".json").write_text(
+        json.dumps(
+            {"command": command, "provenance": prov, "platform": platform.platform(), "results": results}, indent=2
+        )
+    )
     print(md)
 
 

@@ -54,11 +54,10 @@ import torch
 from torchrl.collectors import Collector
 from torchrl.envs import DoubleToFloat, GymEnv, TransformedEnv
 
-
-from torchrl_fpo.runs import provenance
+from torchrl_fpo.collectors import EpisodeBatchCollector
 from torchrl_fpo.envs import make_env
 from torchrl_fpo.models import make_actor
-from torchrl_fpo.collectors import EpisodeBatchCollector
+from torchrl_fpo.runs import provenance
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -137,8 +136,14 @@ def raw(env_id: str, actor, steps: int) -> float:
 
 def torchrl_collector(env_id: str, actor, steps: int) -> float:
     env = TransformedEnv(GymEnv(env_id), DoubleToFloat())  # gymnasium's MuJoCo observations are float64
-    col = Collector(env, actor, frames_per_batch=1000, total_frames=-1, max_frames_per_traj=500,
-                    auto_register_policy_transforms=False)
+    col = Collector(
+        env,
+        actor,
+        frames_per_batch=1000,
+        total_frames=-1,
+        max_frames_per_traj=500,
+        auto_register_policy_transforms=False,
+    )
     it = iter(col)
     next(it)  # warm-up
     n, t = 0, time.perf_counter()
@@ -221,10 +226,19 @@ def physics_share(task: str, rows: int, steps: int, actor_sd) -> dict:
     return {"share": clock.seconds / elapsed, "physics_steps_per_s": n / clock.seconds, "steps_per_s": n / elapsed}
 
 
-def ours(task: str, rows: int, workers: int, steps: int, actor_sd, threads: int = 1, processes: int = 1,
-         stepper: str = "auto") -> float:
-    env, _ = make_env(task, rows, seed=0, num_workers=workers, num_threads=threads, num_processes=processes,
-                      stepper=stepper)
+def ours(
+    task: str,
+    rows: int,
+    workers: int,
+    steps: int,
+    actor_sd,
+    threads: int = 1,
+    processes: int = 1,
+    stepper: str = "auto",
+) -> float:
+    env, _ = make_env(
+        task, rows, seed=0, num_workers=workers, num_threads=threads, num_processes=processes, stepper=stepper
+    )
     actor = make_actor(env, hidden=(100, 100), activation="relu")
     actor.load_state_dict(actor_sd)
     col = EpisodeBatchCollector(env, actor, batch_size=rows * 500, horizon=500)
@@ -245,20 +259,31 @@ def train_ours(iterations: int) -> dict:
     from torchrl_fpo.runs import compose_train_config
     from torchrl_fpo.runs.lifecycle import run
 
-    cfg = compose_train_config(ROOT / "recipes" / "config", ["env=half_cheetah_sre", "method=naive", f"iterations={iterations}",
-                                                            "progress=false", "final_eval.rollouts_per_node=1"])
+    cfg = compose_train_config(
+        ROOT / "recipes" / "config",
+        [
+            "env=half_cheetah_sre",
+            "method=naive",
+            f"iterations={iterations}",
+            "progress=false",
+            "final_eval.rollouts_per_node=1",
+        ],
+    )
     import tempfile
 
     out = Path(tempfile.mkdtemp(prefix="collection_bench_ours_"))  # a fresh run each round (an old folder would
-    run(cfg, out)                                                   # be read back as finished, not measured)
+    run(cfg, out)  # be read back as finished, not measured)
     import csv
 
     rows = list(csv.DictReader(open(out / "metrics.csv")))
     steps = sum(float(r["batch_steps"]) for r in rows)
     train_s = sum(float(r["collect_s"]) + float(r["update_s"]) for r in rows)
     total_s = sum(float(r["collect_s"]) + float(r["update_s"]) + float(r["eval_s"]) for r in rows)
-    return {"ours_train_steps_per_s": steps / train_s, "ours_with_eval_steps_per_s": steps / total_s,
-            "num_envs": OmegaConf.to_container(cfg.env, resolve=True)["num_envs"]}
+    return {
+        "ours_train_steps_per_s": steps / train_s,
+        "ours_with_eval_steps_per_s": steps / total_s,
+        "num_envs": OmegaConf.to_container(cfg.env, resolve=True)["num_envs"],
+    }
 
 
 def train_sb3(iterations: int) -> float | None:
@@ -267,8 +292,17 @@ def train_sb3(iterations: int) -> float | None:
     except ImportError:
         return None
     env = gym.make("HalfCheetah-v5", max_episode_steps=500)
-    model = TRPO("MlpPolicy", env, n_steps=12_500, batch_size=12_500, target_kl=0.01, seed=0, verbose=0,
-                 policy_kwargs=dict(net_arch=dict(pi=[100, 100], vf=[100, 100])), device="cpu")
+    model = TRPO(
+        "MlpPolicy",
+        env,
+        n_steps=12_500,
+        batch_size=12_500,
+        target_kl=0.01,
+        seed=0,
+        verbose=0,
+        policy_kwargs=dict(net_arch=dict(pi=[100, 100], vf=[100, 100])),
+        device="cpu",
+    )
     t = time.perf_counter()
     model.learn(total_timesteps=iterations * 12_500)
     return iterations * 12_500 / (time.perf_counter() - t)
@@ -302,9 +336,12 @@ def train_tianshou(iterations: int) -> dict | None:
     obs_shape, act_shape = probe.observation_space.shape, probe.action_space.shape
     actor = ContinuousActorProbabilistic(
         preprocess_net=Net(state_shape=obs_shape, hidden_sizes=[64, 64], activation=torch.nn.Tanh),
-        action_shape=act_shape, unbounded=True)
-    critic = ContinuousCritic(preprocess_net=Net(state_shape=obs_shape, hidden_sizes=[64, 64],
-                                                 activation=torch.nn.Tanh))
+        action_shape=act_shape,
+        unbounded=True,
+    )
+    critic = ContinuousCritic(
+        preprocess_net=Net(state_shape=obs_shape, hidden_sizes=[64, 64], activation=torch.nn.Tanh)
+    )
     torch.nn.init.constant_(actor.sigma_param, -0.5)
     for m in list(actor.modules()) + list(critic.modules()):
         if isinstance(m, torch.nn.Linear):
@@ -314,18 +351,42 @@ def train_tianshou(iterations: int) -> dict | None:
         if isinstance(m, torch.nn.Linear):
             torch.nn.init.zeros_(m.bias)
             m.weight.data.copy_(0.01 * m.weight.data)
-    policy = ProbabilisticActorPolicy(actor=actor, dist_fn=lambda ls: Independent(Normal(*ls), 1), action_scaling=True,
-                                      action_bound_method="clip", action_space=probe.action_space)
-    algorithm = TRPO(policy=policy, critic=critic, optim=AdamOptimizerFactory(lr=1e-3), gamma=0.99, gae_lambda=0.95,
-                     return_scaling=True, advantage_normalization=True, optim_critic_iters=20, max_kl=0.01,
-                     backtrack_coeff=0.8, max_backtracks=10)
+    policy = ProbabilisticActorPolicy(
+        actor=actor,
+        dist_fn=lambda ls: Independent(Normal(*ls), 1),
+        action_scaling=True,
+        action_bound_method="clip",
+        action_space=probe.action_space,
+    )
+    algorithm = TRPO(
+        policy=policy,
+        critic=critic,
+        optim=AdamOptimizerFactory(lr=1e-3),
+        gamma=0.99,
+        gae_lambda=0.95,
+        return_scaling=True,
+        advantage_normalization=True,
+        optim_critic_iters=20,
+        max_kl=0.01,
+        backtrack_coeff=0.8,
+        max_backtracks=10,
+    )
     per_env = -(-batch // num_envs) + 1
-    collector = Collector[CollectStats](algorithm, envs, VectorReplayBuffer(per_env * num_envs, num_envs),
-                                        exploration_noise=True)
-    params = OnPolicyTrainerParams(training_collector=collector, test_collector=None, max_epochs=1,
-                                   epoch_num_steps=iterations * batch, collection_step_num_env_steps=batch,
-                                   batch_size=None, update_step_num_repetitions=1, verbose=False, show_progress=False,
-                                   test_in_training=False)
+    collector = Collector[CollectStats](
+        algorithm, envs, VectorReplayBuffer(per_env * num_envs, num_envs), exploration_noise=True
+    )
+    params = OnPolicyTrainerParams(
+        training_collector=collector,
+        test_collector=None,
+        max_epochs=1,
+        epoch_num_steps=iterations * batch,
+        collection_step_num_env_steps=batch,
+        batch_size=None,
+        update_step_num_repetitions=1,
+        verbose=False,
+        show_progress=False,
+        test_in_training=False,
+    )
     t = time.perf_counter()
     algorithm.run_training(params)
     elapsed = time.perf_counter() - t
@@ -336,24 +397,33 @@ def train_tianshou(iterations: int) -> dict | None:
 
 def _provenance_line(prov: dict, load: tuple[float, float, float]) -> str:
     v = prov["versions"]
-    return (f"Commit {prov['git_commit']} (uncommitted changes: {prov['git_dirty']}); torch {v['torch']}, torchrl "
-            f"{v['torchrl']}, mujoco {v['mujoco']}, gymnasium {v['gymnasium']}, sb3-contrib {v['sb3-contrib']}, "
-            f"tianshou {v['tianshou']}; Python {prov['python']}; {prov['cpu_count']} CPUs ({prov['cpu']}); "
-            f"load average {load[0]:.2f} at the start; one torch thread.")
+    return (
+        f"Commit {prov['git_commit']} (uncommitted changes: {prov['git_dirty']}); torch {v['torch']}, torchrl "
+        f"{v['torchrl']}, mujoco {v['mujoco']}, gymnasium {v['gymnasium']}, sb3-contrib {v['sb3-contrib']}, "
+        f"tianshou {v['tianshou']}; Python {prov['python']}; {prov['cpu_count']} CPUs ({prov['cpu']}); "
+        f"load average {load[0]:.2f} at the start; one torch thread."
+    )
 
 
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--envs", nargs="+", default=list(TASKS), choices=list(TASKS))
-    p.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "collection"),
-                   help="output prefix (writes <out>.md and <out>.json)")
+    p.add_argument(
+        "--out",
+        default=str(ROOT / "benchmarks" / "results" / "collection"),
+        help="output prefix (writes <out>.md and <out>.json)",
+    )
     p.add_argument("--steps", type=int, default=10_000)
     p.add_argument("--rows", type=int, default=26)
     p.add_argument("--repeats", type=int, default=3, help="rounds over all variants; the table gives medians")
     # end to end uses the env config as it is (half_cheetah_sre: 25 rows, one process, one thread)
     p.add_argument("--train-iterations", type=int, default=3, help="0 skips the end-to-end comparison")
-    p.add_argument("--from-json", metavar="JSON", help="measure nothing: write the page of a saved run (its .json) "
-                                                        "to <out>.md, e.g. after a change of the page's layout")
+    p.add_argument(
+        "--from-json",
+        metavar="JSON",
+        help="measure nothing: write the page of a saved run (its .json) "
+        "to <out>.md, e.g. after a change of the page's layout",
+    )
     args = p.parse_args(argv)
     if args.from_json:
         saved = json.loads(Path(args.from_json).read_text())
@@ -379,17 +449,19 @@ def main(argv=None):
         probe, _ = make_env(TASKS[env_id], 1, seed=0)
         actor = make_actor(probe, hidden=(100, 100), activation="relu")
         sd, task = actor.state_dict(), TASKS[env_id]
-        variants = {"physics": lambda: physics(env_id, args.steps),
-                    "physics-2t": lambda: physics(env_id, args.steps, threads=2),
-                    "physics-batch": lambda: physics_batch(env_id, args.steps, args.rows),
-                    "raw": lambda: raw(env_id, actor, args.steps),
-                    "torchrl": lambda: torchrl_collector(env_id, actor, args.steps),
-                    "ours-1": lambda: ours(task, args.rows, 1, args.steps, sd, stepper="direct"),
-                    "share": lambda: physics_share(task, args.rows, args.steps, sd),
-                    "no-physics": lambda: without_physics(task, args.rows, args.steps, sd),
-                    "ours-2t": lambda: ours(task, args.rows, 1, args.steps, sd, threads=2),
-                    "ours-2p": lambda: ours(task, args.rows, 1, args.steps, sd, processes=2),
-                    "ours-2": lambda: ours(task, args.rows, 2, args.steps, sd)}
+        variants = {
+            "physics": lambda: physics(env_id, args.steps),
+            "physics-2t": lambda: physics(env_id, args.steps, threads=2),
+            "physics-batch": lambda: physics_batch(env_id, args.steps, args.rows),
+            "raw": lambda: raw(env_id, actor, args.steps),
+            "torchrl": lambda: torchrl_collector(env_id, actor, args.steps),
+            "ours-1": lambda: ours(task, args.rows, 1, args.steps, sd, stepper="direct"),
+            "share": lambda: physics_share(task, args.rows, args.steps, sd),
+            "no-physics": lambda: without_physics(task, args.rows, args.steps, sd),
+            "ours-2t": lambda: ours(task, args.rows, 1, args.steps, sd, threads=2),
+            "ours-2p": lambda: ours(task, args.rows, 1, args.steps, sd, processes=2),
+            "ours-2": lambda: ours(task, args.rows, 2, args.steps, sd),
+        }
         if env_id == "HalfCheetah-v5":  # the batch stepper: HalfCheetah only (Ant needs mj_rnePostConstraint)
             variants["ours-1b"] = lambda: ours(task, args.rows, 1, args.steps, sd, stepper="batch")
         # round robin: a slow spell of the (shared, virtual) machine hits every variant alike
@@ -398,10 +470,14 @@ def main(argv=None):
             for k, f in variants.items():
                 runs[k].append(f())
         shares = runs.pop("share")
-        r = {"env": env_id, **{k: float(np.median(v)) for k, v in runs.items()}, "runs": runs,
-             "physics_share": float(np.median([x["share"] for x in shares])),
-             "physics_in_ours_steps_per_s": float(np.median([x["physics_steps_per_s"] for x in shares])),
-             "share_runs": shares}
+        r = {
+            "env": env_id,
+            **{k: float(np.median(v)) for k, v in runs.items()},
+            "runs": runs,
+            "physics_share": float(np.median([x["share"] for x in shares])),
+            "physics_in_ours_steps_per_s": float(np.median([x["physics_steps_per_s"] for x in shares])),
+            "share_runs": shares,
+        }
         r["auto_stepper"] = probe.base_env.stepper
         results.append(r)
         print(r, flush=True)
@@ -415,18 +491,31 @@ def main(argv=None):
             r["tianshou_trpo_steps_per_s"] = ts["steps_per_s"] if ts else None
             rounds.append(r)
             print(r, flush=True)
-        end_to_end = {k: (float(np.median([r[k] for r in rounds])) if rounds[0][k] is not None else None)
-                      for k in E2E_KEYS}
+        end_to_end = {
+            k: (float(np.median([r[k] for r in rounds])) if rounds[0][k] is not None else None) for k in E2E_KEYS
+        }
         end_to_end.update(num_envs=rounds[0]["num_envs"], rounds=rounds)
     cmd = shlex.join(["python", "benchmarks/collection.py", *(argv if argv is not None else sys.argv[1:])])
-    saved = {"results": results, "end_to_end": end_to_end, "command": cmd, "provenance": prov,
-             "load_average_at_start": load, "rows": args.rows, "repeats": args.repeats, "steps": args.steps,
-             "train_iterations": args.train_iterations}
+    saved = {
+        "results": results,
+        "end_to_end": end_to_end,
+        "command": cmd,
+        "provenance": prov,
+        "load_average_at_start": load,
+        "rows": args.rows,
+        "repeats": args.repeats,
+        "steps": args.steps,
+        "train_iterations": args.train_iterations,
+    }
     _write(saved, Path(args.out))
 
 
-E2E_KEYS = ("ours_train_steps_per_s", "ours_with_eval_steps_per_s", "sb3_contrib_trpo_steps_per_s",
-            "tianshou_trpo_steps_per_s")
+E2E_KEYS = (
+    "ours_train_steps_per_s",
+    "ours_with_eval_steps_per_s",
+    "sb3_contrib_trpo_steps_per_s",
+    "tianshou_trpo_steps_per_s",
+)
 
 
 def _paired(runs: dict, a: str, b: str) -> float:
@@ -443,44 +532,74 @@ def render(saved: dict) -> str:
     for r in results:
         runs = r["runs"]
         per_round[r["env"]] = {
-            **runs, "best-ours": [max(runs[k][i] for k in ours_keys if k in runs) for i in range(len(runs["ours-1"]))],
-            "ceiling": [1.0 / (1.0 / p + 1.0 / q) for p, q in zip(runs["physics"], runs["no-physics"])]}
-    lines = ["| env | raw gymnasium (steps/s) | TorchRL Collector, one GymEnv | ours: 1 process, 1 thread | "
-             "ours: 2 threads | ours: 2 processes | ours: ParallelEnv, 2 workers | best ours / TorchRL | "
-             "best ours / raw |", "|---|---|---|---|---|---|---|---|---|"]
+            **runs,
+            "best-ours": [max(runs[k][i] for k in ours_keys if k in runs) for i in range(len(runs["ours-1"]))],
+            "ceiling": [1.0 / (1.0 / p + 1.0 / q) for p, q in zip(runs["physics"], runs["no-physics"])],
+        }
+    lines = [
+        "| env | raw gymnasium (steps/s) | TorchRL Collector, one GymEnv | ours: 1 process, 1 thread | "
+        "ours: 2 threads | ours: 2 processes | ours: ParallelEnv, 2 workers | best ours / TorchRL | "
+        "best ours / raw |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
     for r in results:
         runs = per_round[r["env"]]
-        lines.append(f"| {r['env']} | {r['raw']:.0f} | {r['torchrl']:.0f} | {r['ours-1']:.0f} | {r['ours-2t']:.0f} | "
-                     f"{r['ours-2p']:.0f} | {r['ours-2']:.0f} | {_paired(runs, 'best-ours', 'torchrl'):.2f} | "
-                     f"{_paired(runs, 'best-ours', 'raw'):.2f} |")
-    lines += ["", "| env | physics alone, 1 thread (steps/s) | physics alone, 2 threads | 2 threads / 1 | "
-              "1-thread physics / TorchRL Collector | best ours / 1-thread physics | physics inside ours-1: share of "
-              "its time | physics inside ours-1 (steps/s) |", "|---|---|---|---|---|---|---|---|"]
+        lines.append(
+            f"| {r['env']} | {r['raw']:.0f} | {r['torchrl']:.0f} | {r['ours-1']:.0f} | {r['ours-2t']:.0f} | "
+            f"{r['ours-2p']:.0f} | {r['ours-2']:.0f} | {_paired(runs, 'best-ours', 'torchrl'):.2f} | "
+            f"{_paired(runs, 'best-ours', 'raw'):.2f} |"
+        )
+    lines += [
+        "",
+        "| env | physics alone, 1 thread (steps/s) | physics alone, 2 threads | 2 threads / 1 | "
+        "1-thread physics / TorchRL Collector | best ours / 1-thread physics | physics inside ours-1: share of "
+        "its time | physics inside ours-1 (steps/s) |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
     for r in results:
         runs = per_round[r["env"]]
-        lines.append(f"| {r['env']} | {r['physics']:.0f} | {r['physics-2t']:.0f} | "
-                     f"{_paired(runs, 'physics-2t', 'physics'):.2f} | {_paired(runs, 'physics', 'torchrl'):.2f} | "
-                     f"{_paired(runs, 'best-ours', 'physics'):.2f} | {r['physics_share']:.2f} | "
-                     f"{r['physics_in_ours_steps_per_s']:.0f} |")
-    lines += ["", "| env | ours-1 without the physics (steps/s) | its time per step of all rows (ms) | ceiling: 1-thread "
-              "physics plus that time, / 1-thread physics | ours-1 / 1-thread physics |", "|---|---|---|---|---|"]
+        lines.append(
+            f"| {r['env']} | {r['physics']:.0f} | {r['physics-2t']:.0f} | "
+            f"{_paired(runs, 'physics-2t', 'physics'):.2f} | {_paired(runs, 'physics', 'torchrl'):.2f} | "
+            f"{_paired(runs, 'best-ours', 'physics'):.2f} | {r['physics_share']:.2f} | "
+            f"{r['physics_in_ours_steps_per_s']:.0f} |"
+        )
+    lines += [
+        "",
+        "| env | ours-1 without the physics (steps/s) | its time per step of all rows (ms) | ceiling: 1-thread "
+        "physics plus that time, / 1-thread physics | ours-1 / 1-thread physics |",
+        "|---|---|---|---|---|",
+    ]
     for r in results:
         runs = per_round[r["env"]]
         rest = 1.0 / r["no-physics"]  # seconds per row-step outside the physics
-        lines.append(f"| {r['env']} | {r['no-physics']:.0f} | {1000 * rest * rows:.2f} | "
-                     f"{_paired(runs, 'ceiling', 'physics'):.2f} | {_paired(runs, 'ours-1', 'physics'):.2f} |")
-    lines += ["", f"| env | physics in one mujoco.batch.Batch of {rows} rows, 1 thread (steps/s) | / 1-thread "
-              "physics | ours-1, direct stepper | ours-1, batch stepper | batch / direct | stepper `auto` picks |",
-              "|---|---|---|---|---|---|---|"]
+        lines.append(
+            f"| {r['env']} | {r['no-physics']:.0f} | {1000 * rest * rows:.2f} | "
+            f"{_paired(runs, 'ceiling', 'physics'):.2f} | {_paired(runs, 'ours-1', 'physics'):.2f} |"
+        )
+    lines += [
+        "",
+        f"| env | physics in one mujoco.batch.Batch of {rows} rows, 1 thread (steps/s) | / 1-thread "
+        "physics | ours-1, direct stepper | ours-1, batch stepper | batch / direct | stepper `auto` picks |",
+        "|---|---|---|---|---|---|---|",
+    ]
     for r in results:
         runs, b = per_round[r["env"]], r.get("ours-1b")
-        batch, ratio_b = (f"{b:.0f}", f"{_paired(runs, 'ours-1b', 'ours-1'):.2f}") if b else ("– (no batch stepper)", "–")
-        lines.append(f"| {r['env']} | {r['physics-batch']:.0f} | {_paired(runs, 'physics-batch', 'physics'):.2f} | "
-                     f"{r['ours-1']:.0f} | {batch} | {ratio_b} | {r['auto_stepper']} |")
+        batch, ratio_b = (
+            (f"{b:.0f}", f"{_paired(runs, 'ours-1b', 'ours-1'):.2f}") if b else ("– (no batch stepper)", "–")
+        )
+        lines.append(
+            f"| {r['env']} | {r['physics-batch']:.0f} | {_paired(runs, 'physics-batch', 'physics'):.2f} | "
+            f"{r['ours-1']:.0f} | {batch} | {ratio_b} | {r['auto_stepper']} |"
+        )
     if end_to_end:
         rounds = end_to_end["rounds"]
-        lines += ["", "| end to end, HalfCheetah, batch 12,500 | steps/s | ratio to sb3-contrib TRPO | ratio to "
-                  "tianshou TRPO | ratio to the faster of the two |", "|---|---|---|---|---|"]
+        lines += [
+            "",
+            "| end to end, HalfCheetah, batch 12,500 | steps/s | ratio to sb3-contrib TRPO | ratio to "
+            "tianshou TRPO | ratio to the faster of the two |",
+            "|---|---|---|---|---|",
+        ]
 
         def ratio(key, ref):
             if ref is None:
@@ -495,23 +614,29 @@ def render(saved: dict) -> str:
 
         sb3 = "sb3_contrib_trpo_steps_per_s" if end_to_end["sb3_contrib_trpo_steps_per_s"] else None
         ts = "tianshou_trpo_steps_per_s" if end_to_end["tianshou_trpo_steps_per_s"] else None
-        for key, label in (("ours_train_steps_per_s", "ours: collection + TRPO update"),
-                           ("ours_with_eval_steps_per_s", "ours: the whole iteration, J estimate included"),
-                           ("sb3_contrib_trpo_steps_per_s", "sb3-contrib TRPO (one env, 100 × 100 networks)"),
-                           ("tianshou_trpo_steps_per_s", "tianshou TRPO (its MuJoCo example's settings, 16 envs in "
-                                                         "one process)")):
+        for key, label in (
+            ("ours_train_steps_per_s", "ours: collection + TRPO update"),
+            ("ours_with_eval_steps_per_s", "ours: the whole iteration, J estimate included"),
+            ("sb3_contrib_trpo_steps_per_s", "sb3-contrib TRPO (one env, 100 × 100 networks)"),
+            ("tianshou_trpo_steps_per_s", "tianshou TRPO (its MuJoCo example's settings, 16 envs in one process)"),
+        ):
             x = end_to_end[key]
-            lines.append(f"| {label} | {x:.0f} | {ratio(key, sb3)} | {ratio(key, ts)} | {faster(key)} |" if x else
-                         f"| {label} | not installed (`pip install -e '.[bench]'`) | – | – | – |")
-    note = (f"\n{rows} rows for ours; each steps/s figure the median of {saved['repeats']} rounds over all variants, "
-            f"each measurement at least {saved['steps']} steps; each ratio the median over rounds of the ratio within "
-            f"a round (a slow spell of the machine hits both sides of a round alike); end to end, "
-            f"{saved['train_iterations']} iterations per system per round. *Physics inside ours-1*: the seconds its "
-            f"`mj_step` / `mj_rnePostConstraint` calls take, timed inside the collection, over its wall time. "
-            f"*Without the physics*: ours-1 with `mj_step` / `mj_rnePostConstraint` skipped (the rows stay at their "
-            f"reset states), what the collection costs around the physics; the bare physics plus that cost is the "
-            f"ceiling of a collection built this way (policy, observations, TorchRL's step machinery). "
-            f"Command: `{cmd}`\n\n{_provenance_line(saved['provenance'], saved['load_average_at_start'])}\n")
+            lines.append(
+                f"| {label} | {x:.0f} | {ratio(key, sb3)} | {ratio(key, ts)} | {faster(key)} |"
+                if x
+                else f"| {label} | not installed (`pip install -e '.[bench]'`) | – | – | – |"
+            )
+    note = (
+        f"\n{rows} rows for ours; each steps/s figure the median of {saved['repeats']} rounds over all variants, "
+        f"each measurement at least {saved['steps']} steps; each ratio the median over rounds of the ratio within "
+        f"a round (a slow spell of the machine hits both sides of a round alike); end to end, "
+        f"{saved['train_iterations']} iterations per system per round. *Physics inside ours-1*: the seconds its "
+        f"`mj_step` / `mj_rnePostConstraint` calls take, timed inside the collection, over its wall time. "
+        f"*Without the physics*: ours-1 with `mj_step` / `mj_rnePostConstraint` skipped (the rows stay at their "
+        f"reset states), what the collection costs around the physics; the bare physics plus that cost is the "
+        f"ceiling of a collection built this way (policy, observations, TorchRL's step machinery). "
+        f"Command: `{cmd}`\n\n{_provenance_line(saved['provenance'], saved['load_average_at_start'])}\n"
+    )
     return "\n".join(lines) + "\n" + note
 
 

@@ -33,9 +33,12 @@ from pathlib import Path
 
 import torch
 
-
 from torchrl_fpo.bo.fitbo import (
-    KernelFamily, ard_rbf_family, linearised_log_likelihood, log_orthant_probability, sign_sum_log_likelihood,
+    KernelFamily,
+    ard_rbf_family,
+    linearised_log_likelihood,
+    log_orthant_probability,
+    sign_sum_log_likelihood,
     warped_log_likelihood,
 )
 from torchrl_fpo.runs import provenance
@@ -67,7 +70,9 @@ def orthant_accuracy(seed: int) -> list[dict]:
                 ref, how = math.log(hits / 10**6), f"Monte Carlo, 10⁶ draws ({hits} inside)"
             else:
                 ref = log_orthant_probability(L, num_points=65536).item()
-                how = "GHK, 65,536 points" + (f" (Monte Carlo: {hits} of 10⁶ inside, too few)" if hits is not None else "")
+                how = "GHK, 65,536 points" + (
+                    f" (Monte Carlo: {hits} of 10⁶ inside, too few)" if hits is not None else ""
+                )
             rows.append({"n": n, "lengthscale": ls, "estimate": est, "reference": ref, "reference_kind": how})
     return rows
 
@@ -84,8 +89,15 @@ def likelihoods() -> list[dict]:
         K = KernelFamily.gram(D, z[:, :1].exp(), z[:, 1].exp()) + 1e-3 * torch.eye(8, dtype=torch.float64)
         log_p = log_orthant_probability(torch.linalg.cholesky(K)).item()
         warped = warped_log_likelihood(z, D, y).item()
-        rows.append({"lengthscale": ls, "either_sign": sign_sum_log_likelihood(z, D, y).item(), "warped": warped,
-                     "positive_root_unnormalised": warped + log_p, "log_orthant_probability": log_p})
+        rows.append(
+            {
+                "lengthscale": ls,
+                "either_sign": sign_sum_log_likelihood(z, D, y).item(),
+                "warped": warped,
+                "positive_root_unnormalised": warped + log_p,
+                "log_orthant_probability": log_p,
+            }
+        )
     return rows
 
 
@@ -120,26 +132,53 @@ def main(argv=None):
     acc, lik, tim = orthant_accuracy(args.seed), likelihoods(), timing(args.repeats)
     prov = provenance(ROOT)
     cmd = shlex.join(["python", "benchmarks/fitbo_likelihoods.py", *(argv if argv is not None else sys.argv[1:])])
-    md = ["# FITBO likelihoods", "", f"Command: `{cmd}`", "",
-          f"Commit {prov['git_commit']} (uncommitted changes: {prov['git_dirty']}), torch {prov['versions']['torch']}, "
-          f"Python {prov['python']}, one torch thread.", "",
-          f"## log P(g > 0): the estimator ({ORTHANT_POINTS:,} points) against a reference", "",
-          "| n | lengthscale | estimate | reference | difference | reference by |", "|---|---|---|---|---|---|"]
-    md += [f"| {r['n']} | {r['lengthscale']} | {r['estimate']:.3f} | {r['reference']:.3f} | "
-           f"{r['estimate'] - r['reference']:+.3f} | {r['reference_kind']} |" for r in acc]
-    md += ["", "## Log-likelihoods of 8 observations (σ² = 1, σ_n² = 1e-3, ξ = 0.5)", "",
-           "| lengthscale | either sign (2⁸ patterns) | warped (positive g, normalised) | positive root, "
-           "unnormalised | log P(g > 0) |", "|---|---|---|---|---|"]
-    md += [f"| {r['lengthscale']} | {r['either_sign']:.2f} | {r['warped']:.2f} | "
-           f"{r['positive_root_unnormalised']:.2f} | {r['log_orthant_probability']:.3f} |" for r in lik]
-    md += ["", "## Seconds per evaluation (M = 20 samples, n = 100 points, median)", "",
-           "| linearised | warped |", "|---|---|", f"| {tim['linearised']:.4f} | {tim['warped']:.4f} |", ""]
+    md = [
+        "# FITBO likelihoods",
+        "",
+        f"Command: `{cmd}`",
+        "",
+        f"Commit {prov['git_commit']} (uncommitted changes: {prov['git_dirty']}), torch {prov['versions']['torch']}, "
+        f"Python {prov['python']}, one torch thread.",
+        "",
+        f"## log P(g > 0): the estimator ({ORTHANT_POINTS:,} points) against a reference",
+        "",
+        "| n | lengthscale | estimate | reference | difference | reference by |",
+        "|---|---|---|---|---|---|",
+    ]
+    md += [
+        f"| {r['n']} | {r['lengthscale']} | {r['estimate']:.3f} | {r['reference']:.3f} | "
+        f"{r['estimate'] - r['reference']:+.3f} | {r['reference_kind']} |"
+        for r in acc
+    ]
+    md += [
+        "",
+        "## Log-likelihoods of 8 observations (σ² = 1, σ_n² = 1e-3, ξ = 0.5)",
+        "",
+        "| lengthscale | either sign (2⁸ patterns) | warped (positive g, normalised) | positive root, "
+        "unnormalised | log P(g > 0) |",
+        "|---|---|---|---|---|",
+    ]
+    md += [
+        f"| {r['lengthscale']} | {r['either_sign']:.2f} | {r['warped']:.2f} | "
+        f"{r['positive_root_unnormalised']:.2f} | {r['log_orthant_probability']:.3f} |"
+        for r in lik
+    ]
+    md += [
+        "",
+        "## Seconds per evaluation (M = 20 samples, n = 100 points, median)",
+        "",
+        "| linearised | warped |",
+        "|---|---|",
+        f"| {tim['linearised']:.4f} | {tim['warped']:.4f} |",
+        "",
+    ]
     text = "\n".join(md)
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.with_suffix(".md").write_text(text)
-    out.with_suffix(".json").write_text(json.dumps({"command": cmd, "provenance": prov, "orthant": acc,
-                                                    "likelihoods": lik, "seconds": tim}, indent=2))
+    out.with_suffix(".json").write_text(
+        json.dumps({"command": cmd, "provenance": prov, "orthant": acc, "likelihoods": lik, "seconds": tim}, indent=2)
+    )
     print(text)
 
 

@@ -1,4 +1,5 @@
-"""FITBO's orthant normaliser at the hyperparameters recorded runs visit, and what its estimator changes in the proposals.
+"""FITBO's orthant normaliser at the hyperparameters recorded runs visit, and what its estimator changes in the
+proposals.
 
     python benchmarks/fitbo_replay.py [--runs RUN_DIR ...] [--states 100 300 499] [--steps 20] [--points N]
 
@@ -41,8 +42,6 @@ from pathlib import Path
 
 import torch
 import yaml
-
-
 from botorch.models.transforms.input import Normalize
 
 from torchrl_fpo.bo.fitbo import KernelFamily, likelihoods
@@ -50,13 +49,16 @@ from torchrl_fpo.bo.fitbo.samples import FITBOSamples
 from torchrl_fpo.bo.model import FPOInputs
 from torchrl_fpo.bo.proposal import search_psi
 from torchrl_fpo.bo.surrogates import FITBOSurrogate
-from torchrl_fpo.runs import load_bo_data, provenance
 from torchrl_fpo.envs.registry import ENV_REGISTRY
+from torchrl_fpo.runs import load_bo_data, provenance
 
 ROOT = Path(__file__).resolve().parents[1]
 
-DEFAULT_RUNS = [f"experiments/cliff_walker_fitbo/runs/{m}/seed{s}"
-                for m, seeds in (("fpo_fitbo_s", (9,)), ("fpo_fitbo_a", (6, 7, 8, 9))) for s in seeds]
+DEFAULT_RUNS = [
+    f"experiments/cliff_walker_fitbo/runs/{m}/seed{s}"
+    for m, seeds in (("fpo_fitbo_s", (9,)), ("fpo_fitbo_a", (6, 7, 8, 9)))
+    for s in seeds
+]
 ORDERS = ("natural", "genz")
 REFERENCE_POINTS = 16384
 REFERENCE_SCRAMBLINGS = 4  # the reference: Genz's order on 4 scramblings of 16,384 points (65,536 in all)
@@ -88,8 +90,11 @@ def _run_settings(run: Path) -> tuple[dict, dict]:
 def _start(row: dict, psi_names: list[str], num_ls: int, M: int) -> torch.Tensor:
     """M copies of the recorded posterior medians as flat log-hyperparameters."""
     ls = [float(row[f"fitbo_ls_{n}"]) for n in psi_names] + [float(row["fitbo_ls_iteration"])]
-    ls += [float(row["fitbo_ls_fingerprint"])] if num_ls == len(ls) + 1 else \
-        [float(row[f"fitbo_ls_fingerprint_{i}"]) for i in range(num_ls - len(ls))]
+    ls += (
+        [float(row["fitbo_ls_fingerprint"])]
+        if num_ls == len(ls) + 1
+        else [float(row[f"fitbo_ls_fingerprint_{i}"]) for i in range(num_ls - len(ls))]
+    )
     z = [math.log(v) for v in ls] + [math.log(float(row[k])) for k in ("fitbo_outputscale", "fitbo_noise", "fitbo_xi")]
     return torch.tensor(z, dtype=torch.float64).expand(M, -1).clone()
 
@@ -108,17 +113,26 @@ def accuracy(L: torch.Tensor) -> dict:
     """Each estimator's error on the factors ``L`` over :data:`ACCURACY_SEEDS` scramblings (seeds 0–7), against
     Genz's order on :data:`REFERENCE_SCRAMBLINGS` other scramblings of :data:`REFERENCE_POINTS` points (and that
     reference's own precision: the largest disagreement between its two halves)."""
-    parts = torch.stack([torch.cat([_ORTHANT(L[i : i + 5], num_points=REFERENCE_POINTS, seed=100 + k)
-                                    for i in range(0, L.shape[0], 5)]) for k in range(REFERENCE_SCRAMBLINGS)])
+    parts = torch.stack(
+        [
+            torch.cat(
+                [_ORTHANT(L[i : i + 5], num_points=REFERENCE_POINTS, seed=100 + k) for i in range(0, L.shape[0], 5)]
+            )
+            for k in range(REFERENCE_SCRAMBLINGS)
+        ]
+    )
     ref = torch.logsumexp(parts, 0) - math.log(REFERENCE_SCRAMBLINGS)  # the mean over all their points
     half = REFERENCE_SCRAMBLINGS // 2
     halves = [torch.logsumexp(parts[:half], 0), torch.logsumexp(parts[half:], 0)]
     out = {"samples": L.shape[0], "reference_disagreement": float((halves[0] - halves[1]).abs().max())}
     for order, points in ESTIMATORS:
         err = torch.stack([_ORTHANT(L, num_points=points, order=order, seed=k) - ref for k in range(ACCURACY_SEEDS)])
-        out[f"{order}/{points}"] = {"bias": float(err.mean()), "rms": float(err.pow(2).mean().sqrt()),
-                                    "largest": float(err.abs().max()),
-                                    "seed0_spread": float(err[0].max() - err[0].min())}
+        out[f"{order}/{points}"] = {
+            "bias": float(err.mean()),
+            "rms": float(err.pow(2).mean().sqrt()),
+            "largest": float(err.abs().max()),
+            "seed0_spread": float(err[0].max() - err[0].min()),
+        }
     return out
 
 
@@ -139,8 +153,9 @@ def replay_state(run: Path, t: int, steps: int, points: int, search_seed: int = 
     schedule = config["method"]["schedule"]
     opts = {k: v for k, v in schedule["surrogate"].items() if k != "_target_"}
     if opts.get("likelihood") != "warped":
-        raise ValueError(f"{run}: its FITBO likelihood is {opts.get('likelihood')!r}; only the warped one has the "
-                         "orthant normaliser")
+        raise ValueError(
+            f"{run}: its FITBO likelihood is {opts.get('likelihood')!r}; only the warped one has the orthant normaliser"
+        )
     base_seed = int(opts.pop("seed") if opts.get("seed") is not None else config["seed"])
     opts.pop("seed", None)
     out = {"run": str(run), "t": t, "recorded_psi": X[t, : layout.psi_dim].tolist(), "variants": {}}
@@ -155,22 +170,37 @@ def replay_state(run: Path, t: int, steps: int, points: int, search_seed: int = 
             t0 = time.perf_counter()
             with orthant_estimator(order, n_points):
                 sur.fit(X[:t], Y[:t].unsqueeze(-1), layout, variable.psi_bounds, variable.psi_names)
-            psi, value = search_psi(schedule["psi_search"], sur.acquisition(), layout, variable.psi_bounds,
-                                    X[t, layout.psi_dim :], num_restarts=schedule["num_restarts"],
-                                    raw_samples=schedule["raw_samples"], seed=search_seed,
-                                    maxiter=schedule.get("maxiter", 200))
+            psi, value = search_psi(
+                schedule["psi_search"],
+                sur.acquisition(),
+                layout,
+                variable.psi_bounds,
+                X[t, layout.psi_dim :],
+                num_restarts=schedule["num_restarts"],
+                raw_samples=schedule["raw_samples"],
+                seed=search_seed,
+                maxiter=schedule.get("maxiter", 200),
+            )
             s = FITBOSamples.from_flat(sampler.state)
             out["variants"][f"{name}/{k}"] = {
-                "psi": psi.tolist(), "psi_unit": ((psi - lo) / (hi - lo)).tolist(), "acq_value": value,
+                "psi": psi.tolist(),
+                "psi_unit": ((psi - lo) / (hi - lo)).tolist(),
+                "acq_value": value,
                 "median_lengthscales": s.log_lengthscales.exp().median(0).values.tolist(),
-                "seconds": time.perf_counter() - t0, "chains": sampler.state}
+                "seconds": time.perf_counter() - t0,
+                "chains": sampler.state,
+            }
     v = out["variants"]
 
     def dist(a, b):
         return float(torch.linalg.vector_norm(torch.tensor(v[a]["psi_unit"]) - torch.tensor(v[b]["psi_unit"])))
 
-    out["distance"] = {"orders, seed 0": dist("natural/0", "genz/0"), "orders, seed 1": dist("natural/1", "genz/1"),
-                       "seeds, natural": dist("natural/0", "natural/1"), "seeds, genz": dist("genz/0", "genz/1")}
+    out["distance"] = {
+        "orders, seed 0": dist("natural/0", "genz/0"),
+        "orders, seed 1": dist("natural/1", "genz/1"),
+        "seeds, natural": dist("natural/0", "natural/1"),
+        "seeds, genz": dist("genz/0", "genz/1"),
+    }
     # the estimators at the hyperparameters the Genz chains visit
     s = FITBOSamples.from_flat(v["genz/0"]["chains"])
     D = FITBOSurrogate(**opts)._new_sampler(layout).family.distances(normalize(Xw))
@@ -186,11 +216,16 @@ def replay_state(run: Path, t: int, steps: int, points: int, search_seed: int = 
 def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--runs", nargs="+", default=DEFAULT_RUNS, help="FPO-FITBO run folders with bo_data.pt")
-    p.add_argument("--states", nargs="+", type=int, default=[100, 300, 499],
-                   help="observations t at which to replay the proposal")
+    p.add_argument(
+        "--states", nargs="+", type=int, default=[100, 300, 499], help="observations t at which to replay the proposal"
+    )
     p.add_argument("--steps", type=int, default=20, help="elliptical-slice steps from the recorded medians")
-    p.add_argument("--points", type=int, default=inspect.signature(_ORTHANT).parameters["num_points"].default,
-                   help="QMC points of the Genz-order normaliser the proposals use (default: the library's)")
+    p.add_argument(
+        "--points",
+        type=int,
+        default=inspect.signature(_ORTHANT).parameters["num_points"].default,
+        help="QMC points of the Genz-order normaliser the proposals use (default: the library's)",
+    )
     p.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "fitbo_replay"))
     args = p.parse_args(argv)
     if args.steps < 1:
@@ -208,68 +243,106 @@ def main(argv=None):
             print(f"{run} t={t}: {json.dumps(r['distance'])} {time.perf_counter() - t0:.0f} s", flush=True)
     prov = provenance(ROOT)
     cmd = shlex.join(["python", "benchmarks/fitbo_replay.py", *(argv if argv is not None else sys.argv[1:])])
-    md = ["# FITBO's proposals with the orthant normaliser in Genz's order and in the natural one", "",
-          f"Command: `{cmd}`", "",
-          f"Commit {prov['git_commit']} (uncommitted changes: {prov['git_dirty']}), torch {prov['versions']['torch']}, "
-          f"Python {prov['python']}, one torch thread.", "",
-          f"Recorded FPO-FITBO runs (warped likelihood, recorded with the natural order on 256 points); at each state t "
-          f"the 20 chains start at the run's posterior medians and take {args.steps} elliptical-slice steps under each "
-          f"normaliser (natural order on 256 points; Genz's on {args.points}) with two sampler seeds; each sample set "
-          "proposes ψ by the run's own search. Distances are between "
-          "proposals, ψ scaled to [0, 1]² by its bounds (the diagonal is 1.41).", "",
-          "## Proposals", "",
-          "| run | t | recorded ψ | natural, seed 0 | Genz, seed 0 | natural, seed 1 | Genz, seed 1 | "
-          "orders (seed 0 / 1) | seeds (natural / Genz) |", "|---|---|---|---|---|---|---|---|---|"]
+    md = [
+        "# FITBO's proposals with the orthant normaliser in Genz's order and in the natural one",
+        "",
+        f"Command: `{cmd}`",
+        "",
+        f"Commit {prov['git_commit']} (uncommitted changes: {prov['git_dirty']}), torch {prov['versions']['torch']}, "
+        f"Python {prov['python']}, one torch thread.",
+        "",
+        f"Recorded FPO-FITBO runs (warped likelihood, recorded with the natural order on 256 points); at each state t "
+        f"the 20 chains start at the run's posterior medians and take {args.steps} elliptical-slice steps under each "
+        f"normaliser (natural order on 256 points; Genz's on {args.points}) with two sampler seeds; each sample set "
+        "proposes ψ by the run's own search. Distances are between "
+        "proposals, ψ scaled to [0, 1]² by its bounds (the diagonal is 1.41).",
+        "",
+        "## Proposals",
+        "",
+        "| run | t | recorded ψ | natural, seed 0 | Genz, seed 0 | natural, seed 1 | Genz, seed 1 | "
+        "orders (seed 0 / 1) | seeds (natural / Genz) |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
 
     def fmt(psi):
         return "(" + ", ".join(f"{x:.2f}" for x in psi) + ")"
 
     for r in results:
         v, d = r["variants"], r["distance"]
-        md.append(f"| `{r['run']}` | {r['t']} | {fmt(r['recorded_psi'])} | {fmt(v['natural/0']['psi'])} | "
-                  f"{fmt(v['genz/0']['psi'])} | {fmt(v['natural/1']['psi'])} | {fmt(v['genz/1']['psi'])} | "
-                  f"{d['orders, seed 0']:.2f} / {d['orders, seed 1']:.2f} | "
-                  f"{d['seeds, natural']:.2f} / {d['seeds, genz']:.2f} |")
+        md.append(
+            f"| `{r['run']}` | {r['t']} | {fmt(r['recorded_psi'])} | {fmt(v['natural/0']['psi'])} | "
+            f"{fmt(v['genz/0']['psi'])} | {fmt(v['natural/1']['psi'])} | {fmt(v['genz/1']['psi'])} | "
+            f"{d['orders, seed 0']:.2f} / {d['orders, seed 1']:.2f} | "
+            f"{d['seeds, natural']:.2f} / {d['seeds, genz']:.2f} |"
+        )
     between = [r["distance"][k] for r in results for k in ("orders, seed 0", "orders, seed 1")]
     within = [r["distance"][k] for r in results for k in ("seeds, natural", "seeds, genz")]
-    summary = {"orders_median": statistics.median(between), "seeds_median": statistics.median(within),
-               "orders_mean": statistics.fmean(between), "seeds_mean": statistics.fmean(within)}
-    md += ["", f"Over the {len(results)} states: between the normalisers (same seed) the proposals lie a median "
-           f"{summary['orders_median']:.2f} apart (mean {summary['orders_mean']:.2f}); between the sampler's two "
-           f"seeds (same normaliser) a median {summary['seeds_median']:.2f} (mean {summary['seeds_mean']:.2f}).", "",
-           "## Median sampled lengthscales (ψ…, iteration, fingerprint)", "",
-           "| run | t | natural, seed 0 | Genz, seed 0 | natural, seed 1 | Genz, seed 1 |", "|---|---|---|---|---|---|"]
+    summary = {
+        "orders_median": statistics.median(between),
+        "seeds_median": statistics.median(within),
+        "orders_mean": statistics.fmean(between),
+        "seeds_mean": statistics.fmean(within),
+    }
+    md += [
+        "",
+        f"Over the {len(results)} states: between the normalisers (same seed) the proposals lie a median "
+        f"{summary['orders_median']:.2f} apart (mean {summary['orders_mean']:.2f}); between the sampler's two "
+        f"seeds (same normaliser) a median {summary['seeds_median']:.2f} (mean {summary['seeds_mean']:.2f}).",
+        "",
+        "## Median sampled lengthscales (ψ…, iteration, fingerprint)",
+        "",
+        "| run | t | natural, seed 0 | Genz, seed 0 | natural, seed 1 | Genz, seed 1 |",
+        "|---|---|---|---|---|---|",
+    ]
 
     def fls(x):
         return ", ".join(f"{a:.3g}" for a in x)
 
     for r in results:
         v = r["variants"]
-        md.append(f"| `{r['run']}` | {r['t']} | " + " | ".join(fls(v[k]["median_lengthscales"]) for k in
-                                                          ("natural/0", "genz/0", "natural/1", "genz/1")) + " |")
-    md += ["", "## The estimators at the visited hyperparameters", "",
-           f"At each state, the 20 samples of the Genz chains (seed 0); each estimator at {ACCURACY_SEEDS} scramblings of "
-           f"its points against Genz's order on {REFERENCE_SCRAMBLINGS} other scramblings of {REFERENCE_POINTS:,} "
-           "points (nats; *bias*: the mean error, *RMS*: its root mean square, *largest*: the largest |error| over "
-           "samples and scramblings; *reference*: the largest disagreement between the reference's two halves).", "",
-           "| run | t | reference | " + " | ".join(f"{o}, {n}: bias / RMS / largest" for o, n in ESTIMATORS) + " |",
-           "|---|---|---|" + "---|" * len(ESTIMATORS)]
+        md.append(
+            f"| `{r['run']}` | {r['t']} | "
+            + " | ".join(fls(v[k]["median_lengthscales"]) for k in ("natural/0", "genz/0", "natural/1", "genz/1"))
+            + " |"
+        )
+    md += [
+        "",
+        "## The estimators at the visited hyperparameters",
+        "",
+        f"At each state, the 20 samples of the Genz chains (seed 0); each estimator at {ACCURACY_SEEDS} scramblings of "
+        f"its points against Genz's order on {REFERENCE_SCRAMBLINGS} other scramblings of {REFERENCE_POINTS:,} "
+        "points (nats; *bias*: the mean error, *RMS*: its root mean square, *largest*: the largest |error| over "
+        "samples and scramblings; *reference*: the largest disagreement between the reference's two halves).",
+        "",
+        "| run | t | reference | " + " | ".join(f"{o}, {n}: bias / RMS / largest" for o, n in ESTIMATORS) + " |",
+        "|---|---|---|" + "---|" * len(ESTIMATORS),
+    ]
     for r in results:
         a = r["accuracy"]
-        md.append(f"| `{r['run']}` | {r['t']} | {a['reference_disagreement']:.3f} | " + " | ".join(
-            f"{a[f'{o}/{n}']['bias']:+.3f} / {a[f'{o}/{n}']['rms']:.3f} / {a[f'{o}/{n}']['largest']:.3f}"
-            for o, n in ESTIMATORS) + " |")
+        md.append(
+            f"| `{r['run']}` | {r['t']} | {a['reference_disagreement']:.3f} | "
+            + " | ".join(
+                f"{a[f'{o}/{n}']['bias']:+.3f} / {a[f'{o}/{n}']['rms']:.3f} / {a[f'{o}/{n}']['largest']:.3f}"
+                for o, n in ESTIMATORS
+            )
+            + " |"
+        )
     worst = {f"{o}/{n}": max(r["accuracy"][f"{o}/{n}"]["rms"] for r in results) for o, n in ESTIMATORS}
     summary["worst_rms"] = worst
-    md += ["", "Largest RMS error over the states: " + ", ".join(
-        f"{k.replace('/', ', ')} points {v:.3f}" for k, v in worst.items()) + "."]
+    md += [
+        "",
+        "Largest RMS error over the states: "
+        + ", ".join(f"{k.replace('/', ', ')} points {v:.3f}" for k, v in worst.items())
+        + ".",
+    ]
     md.append("")
     text = "\n".join(md)
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.with_suffix(".md").write_text(text)
-    out.with_suffix(".json").write_text(json.dumps({"command": cmd, "provenance": prov, "summary": summary,
-                                                    "states": results}, indent=2))
+    out.with_suffix(".json").write_text(
+        json.dumps({"command": cmd, "provenance": prov, "summary": summary, "states": results}, indent=2)
+    )
     print(text)
 
 

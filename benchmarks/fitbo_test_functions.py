@@ -3,7 +3,8 @@
     python benchmarks/fitbo_test_functions.py --seeds 10 --evaluations 50
 
 All three maximise −f (the functions are minimisation problems). Each run
-starts from 3 uniform random points (the FITBO reference code starts from 3), then proposes one point at a time until `--evaluations`
+starts from 3 uniform random points (the FITBO reference code starts from 3), then proposes one point at a time until
+`--evaluations`
 points are observed; observations get Gaussian noise of std `--noise` times
 the function's range. Reported, median and quartiles over seeds, two simple
 regrets f(x̂) − f* (true values, so noise does not flatter): x̂ the best
@@ -49,7 +50,6 @@ from botorch.optim import optimize_acqf
 from botorch.test_functions import Branin, Hartmann
 from gpytorch.mlls import ExactMarginalLogLikelihood
 
-
 from torchrl_fpo.bo.fitbo import FITBO, FITBOSampler, ard_rbf_family, build_g_model
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -82,13 +82,19 @@ def propose(method: str, X01: torch.Tensor, y: torch.Tensor, state: dict, seed: 
     else:
         fam = ard_rbf_family(d)
         if "sampler" not in state:
-            state["sampler"] = FITBOSampler(fam, state["M"], burn_in=state["burn_in"], warm_burn_in=state["warm"],
-                                            likelihood="warped" if method == "fitbo-warped" else "linearised",
-                                            seed=seed)
+            state["sampler"] = FITBOSampler(
+                fam,
+                state["M"],
+                burn_in=state["burn_in"],
+                warm_burn_in=state["warm"],
+                likelihood="warped" if method == "fitbo-warped" else "linearised",
+                seed=seed,
+            )
         samples = state["sampler"].sample(X01, ys)
         acq = FITBO(*build_g_model(X01, ys, samples, fam))
-    cand, _ = optimize_acqf(acq, bounds=bounds, q=1, num_restarts=restarts, raw_samples=raw,
-                            options={"seed": seed, "maxiter": 200})
+    cand, _ = optimize_acqf(
+        acq, bounds=bounds, q=1, num_restarts=restarts, raw_samples=raw, options={"seed": seed, "maxiter": 200}
+    )
     return cand.detach().reshape(1, d)
 
 
@@ -116,9 +122,15 @@ def run_one(name, method, seed, evaluations, noise_frac, args):
         U, y, fx = torch.cat([U, u]), torch.cat([y, yn]), torch.cat([fx, fn])
     best = int(torch.argmax(y))  # the point a user would pick without a model: the best noisy observation
     u_rec = recommend(U, y, seed, args.restarts, args.raw_samples)
-    return {"problem": name, "method": method, "seed": seed, "regret": float(fx[best] - f_star),
-            "recommended_regret": float(f(to_x(u_rec)).reshape(()) - f_star),
-            "best_true_regret": float(fx.min() - f_star), "seconds_per_proposal": float(np.median(times))}
+    return {
+        "problem": name,
+        "method": method,
+        "seed": seed,
+        "regret": float(fx[best] - f_star),
+        "recommended_regret": float(f(to_x(u_rec)).reshape(()) - f_star),
+        "best_true_regret": float(fx.min() - f_star),
+        "seconds_per_proposal": float(np.median(times)),
+    }
 
 
 def recommend(X01: torch.Tensor, y: torch.Tensor, seed: int, restarts: int, raw: int) -> torch.Tensor:
@@ -127,8 +139,14 @@ def recommend(X01: torch.Tensor, y: torch.Tensor, seed: int, restarts: int, raw:
     model = SingleTaskGP(X01, y.unsqueeze(-1), outcome_transform=Standardize(m=1))
     fit_gpytorch_mll(ExactMarginalLogLikelihood(model.likelihood, model))
     bounds = torch.stack([torch.zeros(d), torch.ones(d)]).to(torch.float64)
-    cand, _ = optimize_acqf(PosteriorMean(model), bounds=bounds, q=1, num_restarts=restarts, raw_samples=raw,
-                            options={"seed": seed, "maxiter": 200})
+    cand, _ = optimize_acqf(
+        PosteriorMean(model),
+        bounds=bounds,
+        q=1,
+        num_restarts=restarts,
+        raw_samples=raw,
+        options={"seed": seed, "maxiter": 200},
+    )
     return cand.detach().reshape(1, d)
 
 
@@ -137,8 +155,17 @@ METRICS_VERSION = 2  # 2: the recommended point's regret is recorded too (cached
 # a method's own version: cached rows of another version rerun (fitbo-warped 2: the likelihood normalised by the
 # orthant probability)
 METHOD_VERSIONS = {"fitbo-warped": 2}
-SETTINGS = ("metrics_version", "evaluations", "noise", "restarts", "raw_samples", "fitbo_samples", "fitbo_burn_in",
-            "fitbo_warm_burn_in", "threads")
+SETTINGS = (
+    "metrics_version",
+    "evaluations",
+    "noise",
+    "restarts",
+    "raw_samples",
+    "fitbo_samples",
+    "fitbo_burn_in",
+    "fitbo_warm_burn_in",
+    "threads",
+)
 
 
 def _worker(job):
@@ -183,7 +210,9 @@ def main(argv=None):
     if cache.exists():
         for line in cache.read_text().splitlines():
             row = json.loads(line)
-            if row.get("settings") == settings and row.get("method_version", 1) == METHOD_VERSIONS.get(row["method"], 1):
+            if row.get("settings") == settings and row.get("method_version", 1) == METHOD_VERSIONS.get(
+                row["method"], 1
+            ):
                 done[(row["problem"], row["method"], row["seed"])] = row
     wanted = [(n, m, s) for n in args.problems for m in args.methods for s in range(args.seeds)]
     todo = [(n, m, s, args) for (n, m, s) in wanted if (n, m, s) not in done]
@@ -198,20 +227,26 @@ def main(argv=None):
             done[(row["problem"], row["method"], row["seed"])] = row
             print({k: v for k, v in row.items() if k != "settings"}, flush=True)
     rows = [done[k] for k in wanted]
-    table = ["| problem | method | regret of the best observation: Q1 / median / Q3 | "
-             "regret of the recommendation: Q1 / median / Q3 | seconds per proposal (median) |",
-             "|---|---|---|---|---|"]
+    table = [
+        "| problem | method | regret of the best observation: Q1 / median / Q3 | "
+        "regret of the recommendation: Q1 / median / Q3 | seconds per proposal (median) |",
+        "|---|---|---|---|---|",
+    ]
     quart = lambda v: " / ".join(f"{q:.3g}" for q in np.percentile(v, [25, 50, 75]))  # noqa: E731
     for name in args.problems:
         for method in args.methods:
             r = [x for x in rows if x["problem"] == name and x["method"] == method]
             sec = np.median([x["seconds_per_proposal"] for x in r])
-            table.append(f"| {name} | {method} | {quart([x['regret'] for x in r])} | "
-                         f"{quart([x['recommended_regret'] for x in r])} | {sec:.2f} |")
+            table.append(
+                f"| {name} | {method} | {quart([x['regret'] for x in r])} | "
+                f"{quart([x['recommended_regret'] for x in r])} | {sec:.2f} |"
+            )
     cmd = shlex.join(["python", "benchmarks/fitbo_test_functions.py", *(argv if argv is not None else sys.argv[1:])])
-    note = (f"\n{args.seeds} seeds, {args.evaluations} evaluations (3 initial), noise std {args.noise} × range, "
-            f"{args.threads} torch thread(s) per run, {args.jobs} run(s) at a time on {os.cpu_count()} CPU(s); "
-            f"this invocation ran {len(todo)} run(s) in {time.perf_counter() - start:.0f} s. Command: `{cmd}`\n")
+    note = (
+        f"\n{args.seeds} seeds, {args.evaluations} evaluations (3 initial), noise std {args.noise} × range, "
+        f"{args.threads} torch thread(s) per run, {args.jobs} run(s) at a time on {os.cpu_count()} CPU(s); "
+        f"this invocation ran {len(todo)} run(s) in {time.perf_counter() - start:.0f} s. Command: `{cmd}`\n"
+    )
     Path(f"{out}.md").write_text("\n".join(table) + "\n" + note)
     Path(f"{out}.json").write_text(json.dumps({"rows": rows, "command": cmd, "args": vars(args)}, indent=2))
     print("\n".join(table) + note)

@@ -27,13 +27,12 @@ import sys
 import time
 from pathlib import Path
 
-
 import torch
 from tensordict import TensorDict
 
-from torchrl_fpo.runs import provenance
 from torchrl_fpo.envs.mujoco import MujocoTaskEnv
 from torchrl_fpo.envs.tasks import ModelFieldTask, StandardTask
+from torchrl_fpo.runs import provenance
 from torchrl_fpo.variables import BetaVariable, DiscreteVariable, ProductVariable
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -44,8 +43,9 @@ TASKS = {"HalfCheetah-v5": ("ffoot", "direct"), "Hopper-v5": ("foot_geom", "gymn
 def make(env_id: str, fields: bool, rows: int, horizon: int) -> MujocoTaskEnv:
     foot, stepper = TASKS[env_id]
     if fields:
-        theta = ProductVariable([DiscreteVariable([1.0, 2.0], [0.9, 0.1]), BetaVariable((2.0, 2.0))],
-                                names=["mass", "friction"])
+        theta = ProductVariable(
+            [DiscreteVariable([1.0, 2.0], [0.9, 0.1]), BetaVariable((2.0, 2.0))], names=["mass", "friction"]
+        )
         task = ModelFieldTask(env_id, theta, ("body_mass:torso", f"geom_friction:{foot}:0"), scale=True)
     else:  # the task's own reward, θ a constant that writes nothing
         task = StandardTask(env_id)
@@ -84,25 +84,43 @@ def measure(env_id: str, rows: int, n: int, horizon: int, rounds: int) -> dict:
             env.close()
     plain, fields = statistics.median(rates["plain"]), statistics.median(rates["fields"])
     ratios = [f / p for f, p in zip(rates["fields"], rates["plain"])]
-    return {"env_id": env_id, "stepper": TASKS[env_id][1], "rows": rows, "episodes": n, "horizon": horizon,
-            "plain_steps_per_s": plain, "fields_steps_per_s": fields, "ratio": statistics.median(ratios),
-            "ratio_min": min(ratios), "ratio_max": max(ratios), "rounds": rounds}
+    return {
+        "env_id": env_id,
+        "stepper": TASKS[env_id][1],
+        "rows": rows,
+        "episodes": n,
+        "horizon": horizon,
+        "plain_steps_per_s": plain,
+        "fields_steps_per_s": fields,
+        "ratio": statistics.median(ratios),
+        "ratio_min": min(ratios),
+        "ratio_max": max(ratios),
+        "rounds": rounds,
+    }
 
 
 def to_markdown(results: list[dict], command: str, prov: dict, load: tuple[float, float]) -> str:
-    lines = ["# Per-row model fields in the batched MuJoCo env", "",
-             f"Command: `{command}`  ", f"Commit {prov.get('git_commit', '?')}"
-             f"{' (dirty tree)' if prov.get('git_dirty') else ''}; torch {prov['versions'].get('torch')}, "
-             f"mujoco {prov['versions'].get('mujoco')}, gymnasium {prov['versions'].get('gymnasium')}; "
-             f"{prov.get('cpu_count')} CPUs ({prov.get('cpu')}); "
-             f"load average {load[0]:.1f} at the start, {load[1]:.1f} at the end.", "",
-             "Simulated row-steps per second with random actions, no policy (resets included; every episode of every row),",
-             "median over the rounds; the ratio is fields / plain within each round (median, and its range).", "",
-             "| task | stepper | rows | plain (steps/s) | θ → 2 model fields per reset (steps/s) | ratio | range |",
-             "|---|---|---|---|---|---|---|"]
+    lines = [
+        "# Per-row model fields in the batched MuJoCo env",
+        "",
+        f"Command: `{command}`  ",
+        f"Commit {prov.get('git_commit', '?')}"
+        f"{' (dirty tree)' if prov.get('git_dirty') else ''}; torch {prov['versions'].get('torch')}, "
+        f"mujoco {prov['versions'].get('mujoco')}, gymnasium {prov['versions'].get('gymnasium')}; "
+        f"{prov.get('cpu_count')} CPUs ({prov.get('cpu')}); "
+        f"load average {load[0]:.1f} at the start, {load[1]:.1f} at the end.",
+        "",
+        "Simulated row-steps per second with random actions, no policy (resets included; every episode of every row),",
+        "median over the rounds; the ratio is fields / plain within each round (median, and its range).",
+        "",
+        "| task | stepper | rows | plain (steps/s) | θ → 2 model fields per reset (steps/s) | ratio | range |",
+        "|---|---|---|---|---|---|---|",
+    ]
     for r in results:
-        lines.append(f"| {r['env_id']} | {r['stepper']} | {r['rows']} | {r['plain_steps_per_s']:,.0f} | "
-                     f"{r['fields_steps_per_s']:,.0f} | {r['ratio']:.3f} | {r['ratio_min']:.3f}–{r['ratio_max']:.3f} |")
+        lines.append(
+            f"| {r['env_id']} | {r['stepper']} | {r['rows']} | {r['plain_steps_per_s']:,.0f} | "
+            f"{r['fields_steps_per_s']:,.0f} | {r['ratio']:.3f} | {r['ratio_min']:.3f}–{r['ratio_max']:.3f} |"
+        )
     return "\n".join(lines) + "\n"
 
 
@@ -113,8 +131,11 @@ def main(argv=None):
     p.add_argument("--episodes", type=int, default=4, help="episodes of every row per round")
     p.add_argument("--horizon", type=int, default=500)
     p.add_argument("--rounds", type=int, default=5)
-    p.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "model_fields"),
-                   help="output prefix (writes <out>.md and <out>.json)")
+    p.add_argument(
+        "--out",
+        default=str(ROOT / "benchmarks" / "results" / "model_fields"),
+        help="output prefix (writes <out>.md and <out>.json)",
+    )
     args = p.parse_args(argv)
     for name in ("rows", "episodes", "horizon", "rounds"):
         if getattr(args, name) < 1:
@@ -133,8 +154,18 @@ def main(argv=None):
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.with_suffix(".md").write_text(md)
-    out.with_suffix(".json").write_text(json.dumps({"command": command, "provenance": prov, "load_average": load,
-                                                    "platform": platform.platform(), "results": results}, indent=2))
+    out.with_suffix(".json").write_text(
+        json.dumps(
+            {
+                "command": command,
+                "provenance": prov,
+                "load_average": load,
+                "platform": platform.platform(),
+                "results": results,
+            },
+            indent=2,
+        )
+    )
     print(md)
     return results
 

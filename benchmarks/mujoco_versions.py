@@ -59,9 +59,13 @@ print(json.dumps({"mujoco": mujoco.__version__, "trajectory": h.hexdigest()[:16]
 
 def measure(python: str, env_id: str, steps: int, rows: int) -> dict:
     path = os.pathsep.join([str(ROOT), str(ROOT / "benchmarks"), *filter(None, [os.environ.get("PYTHONPATH")])])
-    res = subprocess.run([python, "-c", _PROBE, env_id, TASKS[env_id], str(steps), str(rows)],
-                         capture_output=True, text=True, cwd=ROOT,
-                         env={**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "PYTHONPATH": path})
+    res = subprocess.run(
+        [python, "-c", _PROBE, env_id, TASKS[env_id], str(steps), str(rows)],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        env={**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "PYTHONPATH": path},
+    )
     if res.returncode != 0:
         raise RuntimeError(f"{python} on {env_id} failed:\n{res.stderr[-3000:]}")
     return json.loads(res.stdout.strip().splitlines()[-1])
@@ -69,24 +73,34 @@ def measure(python: str, env_id: str, steps: int, rows: int) -> dict:
 
 def render(saved: dict) -> str:
     a, b = saved["versions"]["A"], saved["versions"]["B"]
-    lines = [f"# MuJoCo {a} against {b}", "",
-             f"Command: `{saved['command']}`", "",
-             f"Commit {saved['provenance']['git_commit']}, {saved['provenance']['cpu']}, "
-             f"{saved['rounds']} paired rounds of {saved['steps']:,} steps each, one thread, ours-1 with "
-             f"{saved['rows']} rows. Steps/s: the median over rounds; B / A: the median of the rounds' ratios "
-             "(min–max).", "",
-             f"| task | measure | A: mujoco {a} | B: mujoco {b} | B / A |", "|---|---|---|---|---|"]
+    lines = [
+        f"# MuJoCo {a} against {b}",
+        "",
+        f"Command: `{saved['command']}`",
+        "",
+        f"Commit {saved['provenance']['git_commit']}, {saved['provenance']['cpu']}, "
+        f"{saved['rounds']} paired rounds of {saved['steps']:,} steps each, one thread, ours-1 with "
+        f"{saved['rows']} rows. Steps/s: the median over rounds; B / A: the median of the rounds' ratios "
+        "(min–max).",
+        "",
+        f"| task | measure | A: mujoco {a} | B: mujoco {b} | B / A |",
+        "|---|---|---|---|---|",
+    ]
     for env_id, runs in saved["tasks"].items():
         for key in ("physics", "ours-1"):
             ra, rb = [r[key] for r in runs["A"]], [r[key] for r in runs["B"]]
             ratios = [y / x for x, y in zip(ra, rb)]
-            lines.append(f"| {env_id} | {key} | {statistics.median(ra):,.0f} | {statistics.median(rb):,.0f} | "
-                         f"{statistics.median(ratios):.3f} ({min(ratios):.3f}–{max(ratios):.3f}) |")
+            lines.append(
+                f"| {env_id} | {key} | {statistics.median(ra):,.0f} | {statistics.median(rb):,.0f} | "
+                f"{statistics.median(ratios):.3f} ({min(ratios):.3f}–{max(ratios):.3f}) |"
+            )
     lines += ["", "Same trajectory (1,000 gymnasium steps under fixed controls, observations hashed):", ""]
     for env_id, runs in saved["tasks"].items():
         ha, hb = {r["trajectory"] for r in runs["A"]}, {r["trajectory"] for r in runs["B"]}
-        lines.append(f"- {env_id}: {'yes' if ha == hb and len(ha) == 1 else 'no'} "
-                     f"(A {', '.join(sorted(ha))}; B {', '.join(sorted(hb))})")
+        lines.append(
+            f"- {env_id}: {'yes' if ha == hb and len(ha) == 1 else 'no'} "
+            f"(A {', '.join(sorted(ha))}; B {', '.join(sorted(hb))})"
+        )
     return "\n".join(lines) + "\n"
 
 
@@ -106,17 +120,26 @@ def main(argv=None):
     from torchrl_fpo.runs import provenance
 
     pythons = {"A": args.python_a, "B": args.python_b}
-    saved = {"command": "python benchmarks/mujoco_versions.py " + shlex.join(sys.argv[1:] if argv is None else argv),
-             "provenance": provenance(ROOT), "rounds": args.rounds, "steps": args.steps, "rows": args.rows,
-             "versions": {}, "tasks": {t: {"A": [], "B": []} for t in args.tasks}}
+    saved = {
+        "command": "python benchmarks/mujoco_versions.py " + shlex.join(sys.argv[1:] if argv is None else argv),
+        "provenance": provenance(ROOT),
+        "rounds": args.rounds,
+        "steps": args.steps,
+        "rows": args.rows,
+        "versions": {},
+        "tasks": {t: {"A": [], "B": []} for t in args.tasks},
+    }
     for k in range(args.rounds):
         for env_id in args.tasks:
             for side in ("A", "B") if k % 2 == 0 else ("B", "A"):
                 r = measure(pythons[side], env_id, args.steps, args.rows)
                 saved["versions"][side] = r["mujoco"]
                 saved["tasks"][env_id][side].append(r)
-                print(f"round {k + 1} {env_id} {side} (mujoco {r['mujoco']}): physics {r['physics']:,.0f}/s, "
-                      f"ours-1 {r['ours-1']:,.0f}/s", flush=True)
+                print(
+                    f"round {k + 1} {env_id} {side} (mujoco {r['mujoco']}): physics {r['physics']:,.0f}/s, "
+                    f"ours-1 {r['ours-1']:,.0f}/s",
+                    flush=True,
+                )
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.with_suffix(".json").write_text(json.dumps(saved, indent=1))

@@ -30,19 +30,44 @@ import time
 import gymnasium as gym
 import numpy as np
 import torch
-
 import trpo_mujoco as base  # (the shared runner: evaluation, sweep, report)
 
 
 def sb3_hyperparameters(env_id: str) -> dict:
     """rl-zoo's PPO settings (its hyperparams/ppo.yml: HalfCheetah-v3's tuned entry, Ant-v3's MuJoCo defaults)."""
     if env_id.startswith("HalfCheetah"):
-        return dict(n_envs=1, n_steps=512, batch_size=64, gamma=0.98, learning_rate=2.0633e-05, ent_coef=0.000401762,
-                    clip_range=0.1, n_epochs=20, gae_lambda=0.92, max_grad_norm=0.8, vf_coef=0.58096,
-                    policy_kwargs=dict(log_std_init=-2, ortho_init=False, activation_fn="relu",
-                                       net_arch=dict(pi=[256, 256], vf=[256, 256])), normalize=True)
-    return dict(n_envs=1, n_steps=2048, batch_size=64, gamma=0.99, learning_rate=3e-4, ent_coef=0.0, clip_range=0.2,
-                n_epochs=10, gae_lambda=0.95, max_grad_norm=0.5, vf_coef=0.5, policy_kwargs={}, normalize=True)
+        return dict(
+            n_envs=1,
+            n_steps=512,
+            batch_size=64,
+            gamma=0.98,
+            learning_rate=2.0633e-05,
+            ent_coef=0.000401762,
+            clip_range=0.1,
+            n_epochs=20,
+            gae_lambda=0.92,
+            max_grad_norm=0.8,
+            vf_coef=0.58096,
+            policy_kwargs=dict(
+                log_std_init=-2, ortho_init=False, activation_fn="relu", net_arch=dict(pi=[256, 256], vf=[256, 256])
+            ),
+            normalize=True,
+        )
+    return dict(
+        n_envs=1,
+        n_steps=2048,
+        batch_size=64,
+        gamma=0.99,
+        learning_rate=3e-4,
+        ent_coef=0.0,
+        clip_range=0.2,
+        n_epochs=10,
+        gae_lambda=0.95,
+        max_grad_norm=0.5,
+        vf_coef=0.5,
+        policy_kwargs={},
+        normalize=True,
+    )
 
 
 def train_sb3(env_id: str, seed: int, steps: int, every: int) -> dict:
@@ -59,12 +84,30 @@ def train_sb3(env_id: str, seed: int, steps: int, every: int) -> dict:
     model = PPO("MlpPolicy", env, seed=seed, device="cpu", verbose=0, policy_kwargs=policy_kwargs, **kwargs)
     wall, curve = base.learn_sb3(model, env, env_id, steps, every)
     hp["policy_kwargs"] = {k: str(v) for k, v in hp["policy_kwargs"].items()}
-    return {"env_steps": int(model.num_timesteps), "iterations": int(model.num_timesteps // hp["n_steps"]),
-            "wall_s": wall, "curve": curve.points, "config": hp}
+    return {
+        "env_steps": int(model.num_timesteps),
+        "iterations": int(model.num_timesteps // hp["n_steps"]),
+        "wall_s": wall,
+        "curve": curve.points,
+        "config": hp,
+    }
 
 
-TIANSHOU = dict(num_envs=8, hidden=[64, 64], lr=3e-4, gamma=0.99, step_per_collect=2048, repeat=10, batch_size=64,
-                vf_coef=0.25, ent_coef=0.0, gae_lambda=0.95, max_grad_norm=0.5, eps_clip=0.2, init_log_std=-0.5)
+TIANSHOU = dict(
+    num_envs=8,
+    hidden=[64, 64],
+    lr=3e-4,
+    gamma=0.99,
+    step_per_collect=2048,
+    repeat=10,
+    batch_size=64,
+    vf_coef=0.25,
+    ent_coef=0.0,
+    gae_lambda=0.95,
+    max_grad_norm=0.5,
+    eps_clip=0.2,
+    init_log_std=-0.5,
+)
 
 
 def train_tianshou(env_id: str, seed: int, steps: int, every: int) -> dict:
@@ -86,9 +129,12 @@ def train_tianshou(env_id: str, seed: int, steps: int, every: int) -> dict:
     obs_shape, act_shape = probe.observation_space.shape, probe.action_space.shape
     actor = ContinuousActorProbabilistic(
         preprocess_net=Net(state_shape=obs_shape, hidden_sizes=hp["hidden"], activation=torch.nn.Tanh),
-        action_shape=act_shape, unbounded=True)
-    critic = ContinuousCritic(preprocess_net=Net(state_shape=obs_shape, hidden_sizes=hp["hidden"],
-                                                 activation=torch.nn.Tanh))
+        action_shape=act_shape,
+        unbounded=True,
+    )
+    critic = ContinuousCritic(
+        preprocess_net=Net(state_shape=obs_shape, hidden_sizes=hp["hidden"], activation=torch.nn.Tanh)
+    )
     torch.nn.init.constant_(actor.sigma_param, hp["init_log_std"])
     for m in ActorCritic(actor, critic).modules():
         if isinstance(m, torch.nn.Linear):
@@ -100,16 +146,35 @@ def train_tianshou(env_id: str, seed: int, steps: int, every: int) -> dict:
             m.weight.data.copy_(0.01 * m.weight.data)
     epochs = -(-steps // every)  # one evaluation per trainer epoch
     optim = AdamOptimizerFactory(lr=hp["lr"]).with_lr_scheduler_factory(
-        LRSchedulerFactoryLinear(max_epochs=epochs, epoch_num_steps=every,
-                                 collection_step_num_env_steps=hp["step_per_collect"]))
-    policy = ProbabilisticActorPolicy(actor=actor, dist_fn=lambda ls: Independent(Normal(*ls), 1), action_scaling=True,
-                                      action_bound_method="clip", action_space=probe.action_space)
-    algorithm = PPO(policy=policy, critic=critic, optim=optim, eps_clip=hp["eps_clip"], value_clip=False,
-                    advantage_normalization=False, recompute_advantage=True, vf_coef=hp["vf_coef"],
-                    ent_coef=hp["ent_coef"], max_grad_norm=hp["max_grad_norm"], gae_lambda=hp["gae_lambda"],
-                    gamma=hp["gamma"], return_scaling=True)
-    collector = Collector[CollectStats](algorithm, envs, VectorReplayBuffer(4096, hp["num_envs"]),
-                                        exploration_noise=True)
+        LRSchedulerFactoryLinear(
+            max_epochs=epochs, epoch_num_steps=every, collection_step_num_env_steps=hp["step_per_collect"]
+        )
+    )
+    policy = ProbabilisticActorPolicy(
+        actor=actor,
+        dist_fn=lambda ls: Independent(Normal(*ls), 1),
+        action_scaling=True,
+        action_bound_method="clip",
+        action_space=probe.action_space,
+    )
+    algorithm = PPO(
+        policy=policy,
+        critic=critic,
+        optim=optim,
+        eps_clip=hp["eps_clip"],
+        value_clip=False,
+        advantage_normalization=False,
+        recompute_advantage=True,
+        vf_coef=hp["vf_coef"],
+        ent_coef=hp["ent_coef"],
+        max_grad_norm=hp["max_grad_norm"],
+        gae_lambda=hp["gae_lambda"],
+        gamma=hp["gamma"],
+        return_scaling=True,
+    )
+    collector = Collector[CollectStats](
+        algorithm, envs, VectorReplayBuffer(4096, hp["num_envs"]), exploration_noise=True
+    )
     curve = base._Curve(env_id, every)
 
     def act(obs):
@@ -122,10 +187,19 @@ def train_tianshou(env_id: str, seed: int, steps: int, every: int) -> dict:
         if env_step > 0:
             curve.maybe(env_step, act)
 
-    params = OnPolicyTrainerParams(training_collector=collector, test_collector=None, max_epochs=epochs,
-                                   epoch_num_steps=every, collection_step_num_env_steps=hp["step_per_collect"],
-                                   batch_size=hp["batch_size"], update_step_num_repetitions=hp["repeat"],
-                                   training_fn=on_epoch, verbose=False, show_progress=False, test_in_training=False)
+    params = OnPolicyTrainerParams(
+        training_collector=collector,
+        test_collector=None,
+        max_epochs=epochs,
+        epoch_num_steps=every,
+        collection_step_num_env_steps=hp["step_per_collect"],
+        batch_size=hp["batch_size"],
+        update_step_num_repetitions=hp["repeat"],
+        training_fn=on_epoch,
+        verbose=False,
+        show_progress=False,
+        test_in_training=False,
+    )
     start = time.perf_counter()
     algorithm.run_training(params)
     wall = time.perf_counter() - start - curve.eval_s
@@ -133,15 +207,29 @@ def train_tianshou(env_id: str, seed: int, steps: int, every: int) -> dict:
     if not curve.points or curve.points[-1][0] != done:
         curve.maybe(done, act, final=True)
     envs.close()
-    return {"env_steps": done, "iterations": done // hp["step_per_collect"], "wall_s": wall, "curve": curve.points,
-            "config": dict(hp)}
+    return {
+        "env_steps": done,
+        "iterations": done // hp["step_per_collect"],
+        "wall_s": wall,
+        "curve": curve.points,
+        "config": dict(hp),
+    }
 
 
-TRAINERS = {"ours": lambda *a: base.train_ours(*a, overrides=["optimizer=ppo"]), "sb3": train_sb3,
-            "tianshou": train_tianshou}
+TRAINERS = {
+    "ours": lambda *a: base.train_ours(*a, overrides=["optimizer=ppo"]),
+    "sb3": train_sb3,
+    "tianshou": train_tianshou,
+}
 
 
 if __name__ == "__main__":
-    base.main(doc=__doc__, script="benchmarks/ppo_mujoco.py", trainers=TRAINERS,
-              needs={"sb3": "stable_baselines3", "tianshou": "tianshou"}, default_out="ppo_mujoco",
-              title="PPO on the standard MuJoCo tasks: ours against sb3 and tianshou", peers=("sb3", "tianshou"))
+    base.main(
+        doc=__doc__,
+        script="benchmarks/ppo_mujoco.py",
+        trainers=TRAINERS,
+        needs={"sb3": "stable_baselines3", "tianshou": "tianshou"},
+        default_out="ppo_mujoco",
+        title="PPO on the standard MuJoCo tasks: ours against sb3 and tianshou",
+        peers=("sb3", "tianshou"),
+    )

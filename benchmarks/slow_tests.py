@@ -10,12 +10,14 @@ import subprocess
 import sys
 from pathlib import Path
 
-
 from torchrl_fpo.runs import provenance
 
 ROOT = Path(__file__).resolve().parents[1]
 
-TESTS = ["tests/envs/test_mujoco_ray.py", "tests/recipes/test_train_recipe.py::test_ray_multirun_on_a_local_ray_instance"]
+TESTS = [
+    "tests/envs/test_mujoco_ray.py",
+    "tests/recipes/test_train_recipe.py::test_ray_multirun_on_a_local_ray_instance",
+]
 
 
 def main(argv=None):
@@ -23,10 +25,18 @@ def main(argv=None):
     cmd = [sys.executable, "-m", "pytest", "-q", "-m", "slow", "-rA", *TESTS]
     out = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, check=False)
     tail = "\n".join((out.stdout + out.stderr).strip().splitlines()[-25:])
-    md = ["# The slow tests of the distributed paths", "",
-          "Command: `python benchmarks/slow_tests.py` (runs `pytest -q -m slow -rA " + " ".join(TESTS) + "`)  ",
-          f"Commit {prov.get('git_commit', '?')}{' (dirty tree)' if prov.get('git_dirty') else ''}; "
-          f"{prov.get('cpu_count')} CPUs; exit status {out.returncode}.", "", "```", tail, "```", ""]
+    md = [
+        "# The slow tests of the distributed paths",
+        "",
+        "Command: `python benchmarks/slow_tests.py` (runs `pytest -q -m slow -rA " + " ".join(TESTS) + "`)  ",
+        f"Commit {prov.get('git_commit', '?')}{' (dirty tree)' if prov.get('git_dirty') else ''}; "
+        f"{prov.get('cpu_count')} CPUs; exit status {out.returncode}.",
+        "",
+        "```",
+        tail,
+        "```",
+        "",
+    ]
     path = ROOT / "benchmarks" / "results" / "slow_tests.md"
     path.write_text("\n".join(md))
     print("\n".join(md))

@@ -3,7 +3,8 @@
     python benchmarks/trpo_mujoco.py --tasks HalfCheetah-v5 Ant-v5 --seeds 0 1 2 --steps 1000000 --jobs 2
 
 Systems, each trained for ``--steps`` env steps, one torch thread, one process per run:
-- ``ours``: ``recipes/train.py env=<half_cheetah|ant> method=naive`` with the default ``optimizer`` (trpo) and ``model`` groups
+- ``ours``: ``recipes/train.py env=<half_cheetah|ant> method=naive`` with the default ``optimizer`` (trpo) and
+``model`` groups
   (observation normalisation, an initial log-std of −1, a critic that sees the time left, GAE λ 0.95,
   no bootstrap at the horizon), stepped by our batched MuJoCo env, in the recipe's own loop (``FPOTrainer``);
 - ``ours_rllab``: the same with ``optimizer=trpo_rllab model=rllab`` (the paper's settings);
@@ -40,7 +41,6 @@ from pathlib import Path
 import gymnasium as gym
 import numpy as np
 import torch
-
 
 from torchrl_fpo.runs import provenance
 
@@ -98,9 +98,20 @@ def train_ours(env_id: str, seed: int, steps: int, every: int, overrides=()) -> 
     config_dir = ROOT / "recipes" / "config"
     probe = compose_train_config(config_dir, [f"env={task}"])
     iterations = 2 * math.ceil(steps / int(probe.batch_size))  # an upper bound: the loop stops at `steps`
-    cfg = compose_train_config(config_dir, [
-        f"env={task}", "method=naive", f"seed={seed}", f"iterations={iterations}", f"eval_every={iterations}",
-        "progress=false", "threads=1", "output_dir=unused", *overrides])
+    cfg = compose_train_config(
+        config_dir,
+        [
+            f"env={task}",
+            "method=naive",
+            f"seed={seed}",
+            f"iterations={iterations}",
+            f"eval_every={iterations}",
+            "progress=false",
+            "threads=1",
+            "output_dir=unused",
+            *overrides,
+        ],
+    )
     built = build(cfg)
     trainer, actor = built.trainer, built.actor
     head = actor.module[0]  # writes the Gaussian's loc / scale
@@ -109,6 +120,7 @@ def train_ours(env_id: str, seed: int, steps: int, every: int, overrides=()) -> 
         with torch.no_grad():
             td = {"observation": torch.as_tensor(obs, dtype=torch.float32).unsqueeze(0)}
             from tensordict import TensorDict
+
             return head(TensorDict(td, [1]))["loc"][0].numpy().astype(np.float64)
 
     curve = _Curve(env_id, every)
@@ -123,18 +135,38 @@ def train_ours(env_id: str, seed: int, steps: int, every: int, overrides=()) -> 
     if not curve.points or curve.points[-1][0] != env_steps:
         curve.maybe(env_steps, act, final=True)
     trainer.shutdown()
-    return {"env_steps": env_steps, "iterations": trainer.iteration, "wall_s": wall, "curve": curve.points,
-            "config": {"optimizer": OmegaConf.to_container(cfg.optimizer),
-                       "model": OmegaConf.to_container(cfg.model), "batch_size": int(cfg.batch_size),
-                       "num_envs": int(cfg.num_envs), "policy": OmegaConf.to_container(cfg.env.policy),
-                       "critic": OmegaConf.to_container(cfg.env.critic)}}
+    return {
+        "env_steps": env_steps,
+        "iterations": trainer.iteration,
+        "wall_s": wall,
+        "curve": curve.points,
+        "config": {
+            "optimizer": OmegaConf.to_container(cfg.optimizer),
+            "model": OmegaConf.to_container(cfg.model),
+            "batch_size": int(cfg.batch_size),
+            "num_envs": int(cfg.num_envs),
+            "policy": OmegaConf.to_container(cfg.env.policy),
+            "critic": OmegaConf.to_container(cfg.env.critic),
+        },
+    }
 
 
 def sb3_hyperparameters(env_id: str) -> dict:
     """rl-zoo's TRPO settings for the MuJoCo tasks (its hyperparams/trpo.yml, the v4 entries)."""
-    return dict(n_envs=2, n_steps=1024, batch_size=128, gamma=0.99, gae_lambda=0.95, sub_sampling_factor=1,
-                cg_max_steps=25, cg_damping=0.1, n_critic_updates=20, learning_rate=1e-3,
-                target_kl=0.04 if env_id.startswith("HalfCheetah") else 0.01, normalize=True)
+    return dict(
+        n_envs=2,
+        n_steps=1024,
+        batch_size=128,
+        gamma=0.99,
+        gae_lambda=0.95,
+        sub_sampling_factor=1,
+        cg_max_steps=25,
+        cg_damping=0.1,
+        n_critic_updates=20,
+        learning_rate=1e-3,
+        target_kl=0.04 if env_id.startswith("HalfCheetah") else 0.01,
+        normalize=True,
+    )
 
 
 def learn_sb3(model, env, env_id: str, steps: int, every: int) -> tuple[float, "_Curve"]:
@@ -172,21 +204,35 @@ def train_sb3(env_id: str, seed: int, steps: int, every: int) -> dict:
     kwargs = {k: v for k, v in hp.items() if k not in ("n_envs", "normalize")}
     model = TRPO("MlpPolicy", env, seed=seed, device="cpu", verbose=0, **kwargs)
     wall, curve = learn_sb3(model, env, env_id, steps, every)
-    return {"env_steps": int(model.num_timesteps), "iterations": int(model.num_timesteps // (hp["n_envs"] * hp["n_steps"])),
-            "wall_s": wall, "curve": curve.points, "config": hp}
+    return {
+        "env_steps": int(model.num_timesteps),
+        "iterations": int(model.num_timesteps // (hp["n_envs"] * hp["n_steps"])),
+        "wall_s": wall,
+        "curve": curve.points,
+        "config": hp,
+    }
 
 
-TRAINERS = {"ours": lambda *a: train_ours(*a),
-            "ours_rllab": lambda *a: train_ours(*a, overrides=["optimizer=trpo_rllab", "model=rllab"]),
-            "sb3": lambda *a: train_sb3(*a)}
+TRAINERS = {
+    "ours": lambda *a: train_ours(*a),
+    "ours_rllab": lambda *a: train_ours(*a, overrides=["optimizer=trpo_rllab", "model=rllab"]),
+    "sb3": lambda *a: train_sb3(*a),
+}
 
 
 def one(env_id: str, system: str, seed: int, steps: int, every: int, path: Path, trainers=None) -> None:
     torch.set_num_threads(1)
     torch.manual_seed(seed)
     res = (trainers or TRAINERS)[system](env_id, seed, steps, every)
-    res.update(task=env_id, system=system, seed=seed, final_return=res["curve"][-1][1],
-               steps_per_s=res["env_steps"] / res["wall_s"], budget=steps, provenance=provenance(ROOT))
+    res.update(
+        task=env_id,
+        system=system,
+        seed=seed,
+        final_return=res["curve"][-1][1],
+        steps_per_s=res["env_steps"] / res["wall_s"],
+        budget=steps,
+        provenance=provenance(ROOT),
+    )
     tmp = path.with_suffix(".tmp")
     tmp.write_text(json.dumps(res, indent=1))
     os.replace(tmp, path)
@@ -196,8 +242,14 @@ def _load(out: Path) -> list[dict]:
     return [json.loads(p.read_text()) for p in sorted(out.glob("*/*/seed*.json"))]
 
 
-def report(out: Path, commands: list[str], title: str = "TRPO on the standard MuJoCo tasks: ours against sb3-contrib",
-           systems=SYSTEMS, script: str = "benchmarks/trpo_mujoco.py", peers=("sb3",)) -> str:
+def report(
+    out: Path,
+    commands: list[str],
+    title: str = "TRPO on the standard MuJoCo tasks: ours against sb3-contrib",
+    systems=SYSTEMS,
+    script: str = "benchmarks/trpo_mujoco.py",
+    peers=("sb3",),
+) -> str:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -221,7 +273,8 @@ def report(out: Path, commands: list[str], title: str = "TRPO on the standard Mu
         *commands,
         "```",
         "",
-        "| task | system | seeds | env steps | final return, median | quartiles | per seed | steps/s (median) | wall s (median) |",
+        "| task | system | seeds | env steps | final return, median | quartiles | per seed | steps/s (median) "
+        "| wall s (median) |",
         "|---|---|---|---|---|---|---|---|---|",
     ]
     for task in TASKS:
@@ -232,9 +285,11 @@ def report(out: Path, commands: list[str], title: str = "TRPO on the standard Mu
                 continue
             final = np.array([r["final_return"] for r in rs])
             q1, med, q3 = np.percentile(final, [25, 50, 75])
-            lines.append(f"| {task} | {system} | {len(rs)} | {int(np.median([r['env_steps'] for r in rs])):,} | "
-                         f"{med:.0f} | {q1:.0f} – {q3:.0f} | {', '.join(f'{v:.0f}' for v in final)} | "
-                         f"{np.median([r['steps_per_s'] for r in rs]):.0f} | {np.median([r['wall_s'] for r in rs]):.0f} |")
+            lines.append(
+                f"| {task} | {system} | {len(rs)} | {int(np.median([r['env_steps'] for r in rs])):,} | "
+                f"{med:.0f} | {q1:.0f} – {q3:.0f} | {', '.join(f'{v:.0f}' for v in final)} | "
+                f"{np.median([r['steps_per_s'] for r in rs]):.0f} | {np.median([r['wall_s'] for r in rs]):.0f} |"
+            )
             grid = np.linspace(0, min(r["curve"][-1][0] for r in rs), 41)[1:]
             ys = np.array([np.interp(grid, *zip(*r["curve"])) for r in rs])
             lo, mid, hi = np.percentile(ys, [25, 50, 75], axis=0)
@@ -247,8 +302,13 @@ def report(out: Path, commands: list[str], title: str = "TRPO on the standard Mu
         fig.tight_layout()
         fig.savefig(f"{out}_{task}.png", dpi=110)
         plt.close(fig)
-    lines += ["", f"Ours (the default settings) against {', '.join(peers)}, medians over the seeds of each:", "",
-              "| task | peer | final return, ours / peer | wall time, ours / peer |", "|---|---|---|---|"]
+    lines += [
+        "",
+        f"Ours (the default settings) against {', '.join(peers)}, medians over the seeds of each:",
+        "",
+        "| task | peer | final return, ours / peer | wall time, ours / peer |",
+        "|---|---|---|---|",
+    ]
     for task in TASKS:
         for peer in peers:
             med = {s: [r for r in runs if r["task"] == task and r["system"] == s] for s in ("ours", peer)}
@@ -259,15 +319,27 @@ def report(out: Path, commands: list[str], title: str = "TRPO on the standard Mu
                 lines.append(f"| {task} | {peer} | {ratio} | {wall['ours'] / wall[peer]:.2f}× |")
     commits = sorted({r["provenance"]["git_commit"] for r in runs if r.get("provenance")})
     unrecorded = sum(1 for r in runs if not r.get("provenance"))
-    lines += ["", f"Runs' commits: {', '.join(f'`{c}`' for c in commits) or 'none recorded'}"
-              + (f" ({unrecorded} runs from before the commit was recorded in their files)" if unrecorded else "") + "."]
+    lines += [
+        "",
+        f"Runs' commits: {', '.join(f'`{c}`' for c in commits) or 'none recorded'}"
+        + (f" ({unrecorded} runs from before the commit was recorded in their files)" if unrecorded else "")
+        + ".",
+    ]
     text = "\n".join(lines) + "\n"
     Path(f"{out}.md").write_text(text)
     return text
 
 
-def main(argv=None, *, doc: str = __doc__, script: str = "benchmarks/trpo_mujoco.py", trainers=None,
-         needs: dict | None = None, default_out: str = "trpo_mujoco", **report_options):
+def main(
+    argv=None,
+    *,
+    doc: str = __doc__,
+    script: str = "benchmarks/trpo_mujoco.py",
+    trainers=None,
+    needs: dict | None = None,
+    default_out: str = "trpo_mujoco",
+    **report_options,
+):
     """The sweep and its report; ``trainers`` (system -> ``train(env_id, seed, steps, every)``) and ``needs``
     (system -> the module it imports, named when missing) let another benchmark run other systems."""
     trainers = trainers or TRAINERS
@@ -305,8 +377,20 @@ def main(argv=None, *, doc: str = __doc__, script: str = "benchmarks/trpo_mujoco
         path = out / task / system / f"seed{seed}.json"
         if path.exists() and json.loads(path.read_text()).get("budget") == args.steps:
             return f"skip {path} (finished)"
-        cmd = [sys.executable, str(ROOT / script), "--one", task, system, str(seed), "--steps", str(args.steps),
-               "--eval-every", str(args.eval_every), "--out", str(out)]
+        cmd = [
+            sys.executable,
+            str(ROOT / script),
+            "--one",
+            task,
+            system,
+            str(seed),
+            "--steps",
+            str(args.steps),
+            "--eval-every",
+            str(args.eval_every),
+            "--out",
+            str(out),
+        ]
         t = time.perf_counter()
         log = out / task / system / f"seed{seed}.log"
         log.parent.mkdir(parents=True, exist_ok=True)

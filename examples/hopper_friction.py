@@ -20,7 +20,6 @@ import torch
 from torchrl.envs import DoubleToFloat, GymEnv, SerialEnv, TransformedEnv
 from torchrl.envs.transforms import Compose
 
-
 from torchrl_fpo import DiscreteVariable, SampleEnvVariable
 from torchrl_fpo.adapters import MujocoModelFields, SetThetaAtReset
 from torchrl_fpo.evaluation import ExpectedReturn
@@ -34,9 +33,10 @@ ICE, FLOOR = 0.1, 1.0
 
 def make_hopper(horizon: int):
     """One Hopper-v5 whose floor friction follows its row's θ (the adapter), float32 observations."""
-    return TransformedEnv(GymEnv("Hopper-v5", max_episode_steps=horizon),
-                          Compose(SetThetaAtReset(MujocoModelFields(["geom_friction:floor:0"], scale=True)),
-                                  DoubleToFloat()))
+    return TransformedEnv(
+        GymEnv("Hopper-v5", max_episode_steps=horizon),
+        Compose(SetThetaAtReset(MujocoModelFields(["geom_friction:floor:0"], scale=True)), DoubleToFloat()),
+    )
 
 
 def train(method: str, iterations: int, rows: int, batch_size: int, horizon: int, seed: int) -> FPOTrainer:
@@ -48,18 +48,39 @@ def train(method: str, iterations: int, rows: int, batch_size: int, horizon: int
     norm = make_obs_norm(env, True)
     actor = make_actor(env, hidden=(64, 64), activation="tanh", init_log_std=-0.5, obs_norm=norm)
     loss = TRPOLoss(actor, make_critic(env, obs_norm=norm), max_kl=0.01, lmbda=0.95)
-    evaluator = ExpectedReturn(lambda b: SerialEnv(b, partial(make_hopper, horizon)), variable, max_steps=horizon,
-                               rollouts_per_node=3, seed=seed + 1)
-    schedule = BOSchedule(variable, seed=seed, num_restarts=4, raw_samples=128) if method == "fpo_ucb_s" \
+    evaluator = ExpectedReturn(
+        lambda b: SerialEnv(b, partial(make_hopper, horizon)),
+        variable,
+        max_steps=horizon,
+        rollouts_per_node=3,
+        seed=seed + 1,
+    )
+    schedule = (
+        BOSchedule(variable, seed=seed, num_restarts=4, raw_samples=128)
+        if method == "fpo_ucb_s"
         else NaiveSchedule(variable)
-    trainer = FPOTrainer(env=env, actor=actor, loss=loss, schedule=schedule, evaluator=evaluator,
-                         iterations=iterations, batch_size=batch_size, horizon=horizon, progress=False, seed=seed)
+    )
+    trainer = FPOTrainer(
+        env=env,
+        actor=actor,
+        loss=loss,
+        schedule=schedule,
+        evaluator=evaluator,
+        iterations=iterations,
+        batch_size=batch_size,
+        horizon=horizon,
+        progress=False,
+        seed=seed,
+    )
     try:
         for row in trainer.train():
             if row["iteration"] % 5 == 0 or row["iteration"] == iterations:
-                print(f"{method:9s} iteration {row['iteration']:3d}  J = {row['J']:8.1f}  P(ice) = "
-                      f"{row['psi_p0.1']:.2f}  return on ice {row['R_theta_0p1']:7.1f}, on the floor "
-                      f"{row['R_theta_1']:7.1f}", flush=True)
+                print(
+                    f"{method:9s} iteration {row['iteration']:3d}  J = {row['J']:8.1f}  P(ice) = "
+                    f"{row['psi_p0.1']:.2f}  return on ice {row['R_theta_0p1']:7.1f}, on the floor "
+                    f"{row['R_theta_1']:7.1f}",
+                    flush=True,
+                )
     finally:
         trainer.shutdown()
     return trainer

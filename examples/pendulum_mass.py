@@ -17,7 +17,6 @@ import argparse
 import torch
 from torchrl.envs import GymEnv, SerialEnv, TransformedEnv
 
-
 from torchrl_fpo import BetaVariable, SampleEnvVariable
 from torchrl_fpo.adapters import SetThetaAtReset
 from torchrl_fpo.evaluation import ExpectedReturn
@@ -46,17 +45,39 @@ def train(method: str, iterations: int, rows: int, batch_size: int, max_nodes: i
     env.set_seed(seed)
     actor = make_actor(env, hidden=(32, 32), activation="tanh")
     loss = TRPOLoss(actor, make_critic(env), max_kl=0.01)
-    evaluator = ExpectedReturn(lambda b: SerialEnv(b, make_pendulum), variable, max_steps=HORIZON,
-                               rollouts_per_node=1, max_nodes=max_nodes, seed=seed + 1)
-    schedule = BOSchedule(variable, seed=seed, num_restarts=4, raw_samples=128) if method == "fpo_ucb_s" \
+    evaluator = ExpectedReturn(
+        lambda b: SerialEnv(b, make_pendulum),
+        variable,
+        max_steps=HORIZON,
+        rollouts_per_node=1,
+        max_nodes=max_nodes,
+        seed=seed + 1,
+    )
+    schedule = (
+        BOSchedule(variable, seed=seed, num_restarts=4, raw_samples=128)
+        if method == "fpo_ucb_s"
         else NaiveSchedule(variable)
-    trainer = FPOTrainer(env=env, actor=actor, loss=loss, schedule=schedule, evaluator=evaluator,
-                         iterations=iterations, batch_size=batch_size, horizon=HORIZON, progress=False, seed=seed)
+    )
+    trainer = FPOTrainer(
+        env=env,
+        actor=actor,
+        loss=loss,
+        schedule=schedule,
+        evaluator=evaluator,
+        iterations=iterations,
+        batch_size=batch_size,
+        horizon=HORIZON,
+        progress=False,
+        seed=seed,
+    )
     try:
         for row in trainer.train():
             if row["iteration"] % 5 == 0 or row["iteration"] == iterations:
-                print(f"{method:9s} iteration {row['iteration']:3d}  J = {row['J']:9.1f}  "
-                      f"psi = ({row['psi_alpha']:.2f}, {row['psi_beta']:.2f})", flush=True)
+                print(
+                    f"{method:9s} iteration {row['iteration']:3d}  J = {row['J']:9.1f}  "
+                    f"psi = ({row['psi_alpha']:.2f}, {row['psi_beta']:.2f})",
+                    flush=True,
+                )
     finally:
         trainer.shutdown()
     return trainer
@@ -73,8 +94,9 @@ def main(argv=None):
     args = p.parse_args(argv)
     if args.iterations < 1 or args.rows < 1 or args.batch_size < 1:
         p.error("--iterations, --rows and --batch-size must be >= 1")
-    results = {m: train(m, args.iterations, args.rows, args.batch_size, args.max_nodes, args.seed)
-               for m in args.methods}
+    results = {
+        m: train(m, args.iterations, args.rows, args.batch_size, args.max_nodes, args.seed) for m in args.methods
+    }
     print("\n| method | final J (last estimate) |\n|---|---|")
     for m, trainer in results.items():
         print(f"| {m} | {trainer.history[-1]['J']:.1f} |")

@@ -18,9 +18,30 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def main():
     out = ROOT / "demo_output" / time.strftime("%Y%m%d-%H%M%S")
-    subprocess.run([sys.executable, str(ROOT / "recipes" / "sweep.py"), "--env", "cliff_walker",
-                    "--methods", "fpo_ucb_s", "naive", "--seeds", "0", "--iterations", "40", "--batch-size", "5000",
-                    "--jobs", "2", "--out", str(out), "--extra", "num_envs=10"], check=True)
+    subprocess.run(
+        [
+            sys.executable,
+            str(ROOT / "recipes" / "sweep.py"),
+            "--env",
+            "cliff_walker",
+            "--methods",
+            "fpo_ucb_s",
+            "naive",
+            "--seeds",
+            "0",
+            "--iterations",
+            "40",
+            "--batch-size",
+            "5000",
+            "--jobs",
+            "2",
+            "--out",
+            str(out),
+            "--extra",
+            "num_envs=10",
+        ],
+        check=True,
+    )
     print(f"learning curves: {out / 'learning_curves.png'}")
 
 

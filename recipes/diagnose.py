@@ -12,7 +12,8 @@ one point, e.g. a corner of the box); and the GP fit failures. Per method, the S
 the final J with each diagnostic over the seeds. Writes ``<folder>/diagnostics.md`` and ``.json``
 (``--out`` to change), with the command.
 
-With ``--ml-refit K``, each BO run's own GP data (its ``bo_data.pt``, else its newest checkpoint) are refitted by maximum
+With ``--ml-refit K``, each BO run's own GP data (its ``bo_data.pt``, else its newest checkpoint) are refitted by
+maximum
 marginal likelihood (the UCB surrogate's GP and priors) on windows of its most recent K points ending
 every K iterations, outputs standardised on the window as FITBO does; the page sets the fitted noise and
 iteration lengthscale beside the run's own (FITBO's sample medians, UCB's fit) at the same iterations.
@@ -58,19 +59,22 @@ from torchrl_fpo.runs import policy_file, policy_iterations
 ML_COLUMNS = ("ML noise", "run's noise", "ML iteration lengthscale", "run's iteration lengthscale")
 
 # (column label, the metrics columns that hold it: UCB's GP, FITBO's sample medians)
-DIAGNOSTICS = (("J error", ("J_error",)),
-               ("GP noise", ("gp_noise", "fitbo_noise")),
-               ("GP output scale", ("gp_outputscale", "fitbo_outputscale")),
-               ("lengthscale: iteration", ("gp_ls_iteration", "fitbo_ls_iteration")),
-               ("lengthscale: fingerprint", ("gp_ls_fingerprint", "fitbo_ls_fingerprint")),
-               ("acquisition value", ("bo_acq_value",)),
-               ("batch terminated", ("batch_terminated",)))
+DIAGNOSTICS = (
+    ("J error", ("J_error",)),
+    ("GP noise", ("gp_noise", "fitbo_noise")),
+    ("GP output scale", ("gp_outputscale", "fitbo_outputscale")),
+    ("lengthscale: iteration", ("gp_ls_iteration", "fitbo_ls_iteration")),
+    ("lengthscale: fingerprint", ("gp_ls_fingerprint", "fitbo_ls_fingerprint")),
+    ("acquisition value", ("bo_acq_value",)),
+    ("batch terminated", ("batch_terminated",)),
+)
 
 
 def _median_after(rows: list[dict], columns: tuple[str, ...], after: int) -> float | None:
     for col in columns:
-        vals = [r[col] for r in rows if r.get("iteration", 0) > after and isinstance(r.get(col), float)
-                and r[col] == r[col]]
+        vals = [
+            r[col] for r in rows if r.get("iteration", 0) > after and isinstance(r.get(col), float) and r[col] == r[col]
+        ]
         if vals:
             return statistics.median(vals)
     return None
@@ -94,8 +98,11 @@ def run_diagnostics(run: dict, after: int) -> dict:
         out["modal psi"], out["modal psi share"] = list(psi), n / len(late)
     else:
         out["modal psi"], out["modal psi share"] = None, None
-    fails = [r["bo_fit_failures"] for r in rows if isinstance(r.get("bo_fit_failures"), float)
-             and r["bo_fit_failures"] == r["bo_fit_failures"]]
+    fails = [
+        r["bo_fit_failures"]
+        for r in rows
+        if isinstance(r.get("bo_fit_failures"), float) and r["bo_fit_failures"] == r["bo_fit_failures"]
+    ]
     out["fit failures"] = int(sum(fails)) if fails else None
     return out
 
@@ -130,7 +137,7 @@ def ml_refit(run: dict, window: int) -> dict | None:
     prefix = _surrogate_of(run).metrics_prefix  # where the run's own fit logged its noise and lengthscales
     ml_noise, ml_ls, own_noise, own_ls = [], [], [], []
     for end in range(window, X.shape[0] + 1, window):
-        Xw, Yw = X[end - window:end], Y[end - window:end, None]
+        Xw, Yw = X[end - window : end], Y[end - window : end, None]
         model, _ = fit_fpo_gp(make_fpo_gp(Xw, Yw, layout, variable.psi_bounds))
         h = gp_hyperparameters(model, layout, variable.psi_names)
         ml_noise.append(h["gp_noise"])
@@ -142,8 +149,13 @@ def ml_refit(run: dict, window: int) -> dict | None:
     if not ml_noise:
         return None
     med = lambda v: statistics.median(v) if v else None  # noqa: E731
-    return {"windows": len(ml_noise), "ML noise": med(ml_noise), "run's noise": med(own_noise),
-            "ML iteration lengthscale": med(ml_ls), "run's iteration lengthscale": med(own_ls)}
+    return {
+        "windows": len(ml_noise),
+        "ML noise": med(ml_noise),
+        "run's noise": med(own_noise),
+        "ML iteration lengthscale": med(ml_ls),
+        "run's iteration lengthscale": med(own_ls),
+    }
 
 
 def _needs_policy(run: dict, option: str, parser) -> None:
@@ -153,8 +165,7 @@ def _needs_policy(run: dict, option: str, parser) -> None:
             parser.error(f"{option} needs each run's {needed}: {run['path']} has none")
 
 
-def policy_history(run: dict, first: int, last: int, thetas, observations, episodes: int,
-                   every: int = 1) -> list[dict]:
+def policy_history(run: dict, first: int, last: int, thetas, observations, episodes: int, every: int = 1) -> list[dict]:
     """Per policy the run saved after an update n in [first, last], n a multiple of ``every``: n, the run's J
     and ψ there, and (for ``thetas`` / ``observations`` not ``None``) :func:`final_theta_profile` /
     :func:`final_action_ratio` of that policy."""
@@ -193,76 +204,135 @@ def _share(v) -> str:
     return "–" if v is None else f"{v:.2f}"
 
 
-def markdown(per_run: list[dict], correlations: dict, folder: str, after: int, command: str,
-             ml_window: int | None = None, episodes: int | None = None,
-             history: tuple[int, int, int] | None = None) -> str:
+def markdown(
+    per_run: list[dict],
+    correlations: dict,
+    folder: str,
+    after: int,
+    command: str,
+    ml_window: int | None = None,
+    episodes: int | None = None,
+    history: tuple[int, int, int] | None = None,
+) -> str:
     labels = [label for label, _ in DIAGNOSTICS]
-    lines = [f"# Per-seed diagnostics: `{folder}`", "",
-             f"Generated by `{command}` from the finished runs of [`{folder}`](README.md). Each diagnostic is the "
-             f"median over the iterations after {after}; *modal ψ*: the run's most frequent ψ there (to 2 decimals) and "
-             "the share of those iterations that proposed it. *J error*: the J estimate's error estimate (large when "
-             "J(θ) is not smooth in θ). GP columns: UCB's fitted hyperparameters, or the medians of FITBO's samples "
-             "(on standardised J). *Batch terminated*: the share of the training batch's episodes that ended by "
-             "termination (on the cliff walker: fell; runs from before it was recorded: –).", "",
-             "| method | seed | final J | " + " | ".join(labels) + " | modal ψ | its share | fit failures |",
-             "|---|---|---|" + "---|" * len(labels) + "---|---|---|"]
+    lines = [
+        f"# Per-seed diagnostics: `{folder}`",
+        "",
+        f"Generated by `{command}` from the finished runs of [`{folder}`](README.md). Each diagnostic is the "
+        f"median over the iterations after {after}; *modal ψ*: the run's most frequent ψ there (to 2 decimals) and "
+        "the share of those iterations that proposed it. *J error*: the J estimate's error estimate (large when "
+        "J(θ) is not smooth in θ). GP columns: UCB's fitted hyperparameters, or the medians of FITBO's samples "
+        "(on standardised J). *Batch terminated*: the share of the training batch's episodes that ended by "
+        "termination (on the cliff walker: fell; runs from before it was recorded: –).",
+        "",
+        "| method | seed | final J | " + " | ".join(labels) + " | modal ψ | its share | fit failures |",
+        "|---|---|---|" + "---|" * len(labels) + "---|---|---|",
+    ]
     for d in per_run:
-        lines.append(f"| {d['method']} | {d['seed']} | {_fmt(d['final_J'], 4)} | "
-                     + " | ".join(_fmt(d[label]) for label in labels)
-                     + f" | {_fmt(d['modal psi'])} | {_fmt(d['modal psi share'], 2)} | "
-                     + (str(d["fit failures"]) if d["fit failures"] is not None else "–") + " |")
-    lines += ["", "Spearman rank correlation of the final J with each diagnostic over a method's seeds (– below 3 seeds "
-              "or where a diagnostic is absent):", "",
-              "| method | seeds | " + " | ".join(labels) + " | modal ψ share |", "|---|---|" + "---|" * (len(labels) + 1)]
+        lines.append(
+            f"| {d['method']} | {d['seed']} | {_fmt(d['final_J'], 4)} | "
+            + " | ".join(_fmt(d[label]) for label in labels)
+            + f" | {_fmt(d['modal psi'])} | {_fmt(d['modal psi share'], 2)} | "
+            + (str(d["fit failures"]) if d["fit failures"] is not None else "–")
+            + " |"
+        )
+    lines += [
+        "",
+        "Spearman rank correlation of the final J with each diagnostic over a method's seeds (– below 3 seeds "
+        "or where a diagnostic is absent):",
+        "",
+        "| method | seeds | " + " | ".join(labels) + " | modal ψ share |",
+        "|---|---|" + "---|" * (len(labels) + 1),
+    ]
     for method, entry in correlations.items():
-        lines.append(f"| {method} | {entry['seeds']} | "
-                     + " | ".join(_fmt(entry[label], 2) for label in [*labels, "modal psi share"]) + " |")
+        lines.append(
+            f"| {method} | {entry['seeds']} | "
+            + " | ".join(_fmt(entry[label], 2) for label in [*labels, "modal psi share"])
+            + " |"
+        )
     refits = [d for d in per_run if d.get("ml refit")]
     if ml_window and refits:
-        lines += ["", f"Maximum-likelihood refit of each run's own GP data (the UCB surrogate's GP and priors) on windows "
-                  f"of its most recent {ml_window} points ending every {ml_window} iterations, outputs standardised on "
-                  "the window; medians over the windows, beside the run's own values (FITBO: its sample medians; "
-                  "UCB: its fit on all points) at the windows' last iterations:", "",
-                  "| method | seed | final J | windows | " + " | ".join(ML_COLUMNS) + " |",
-                  "|---|---|---|---|" + "---|" * len(ML_COLUMNS)]
+        lines += [
+            "",
+            f"Maximum-likelihood refit of each run's own GP data (the UCB surrogate's GP and priors) on windows "
+            f"of its most recent {ml_window} points ending every {ml_window} iterations, outputs standardised on "
+            "the window; medians over the windows, beside the run's own values (FITBO: its sample medians; "
+            "UCB: its fit on all points) at the windows' last iterations:",
+            "",
+            "| method | seed | final J | windows | " + " | ".join(ML_COLUMNS) + " |",
+            "|---|---|---|---|" + "---|" * len(ML_COLUMNS),
+        ]
         for d in refits:
             r = d["ml refit"]
-            lines.append(f"| {d['method']} | {d['seed']} | {_fmt(d['final_J'], 4)} | {r['windows']} | "
-                         + " | ".join(_fmt(r[c]) for c in ML_COLUMNS) + " |")
+            lines.append(
+                f"| {d['method']} | {d['seed']} | {_fmt(d['final_J'], 4)} | {r['windows']} | "
+                + " | ".join(_fmt(r[c]) for c in ML_COLUMNS)
+                + " |"
+            )
     profiled = [d for d in per_run if d.get("per theta")]
     if profiled:
         thetas = [e["theta"] for e in profiled[0]["per theta"]]
         has_obs = any("final_observation" in e for e in profiled[0]["per theta"])
-        lines += ["", f"The final policy (as trained, stochastic) at fixed θ, {episodes} fresh episodes at each value: the share "
-                  "that terminated (on the cliff walker: fell), then the mean return"
-                  + (f"; *final observation*: the mean last observation of the episodes not terminated at θ = "
-                     f"{thetas[-1]:g} (on the cliff walker: where the walker stops); *below start*: the share of the "
-                     f"episodes at θ = {thetas[-1]:g} whose last observation is below their first (on the cliff "
-                     "walker: walked away from the cliff)" if has_obs else "") + ".", "",
-                  "| method | seed | final J | " + ("final observation | below start | " if has_obs else "")
-                  + " | ".join(f"terminated, θ = {t:g}" for t in thetas) + " | "
-                  + " | ".join(f"return, θ = {t:g}" for t in thetas) + " |",
-                  "|---|---|---|" + ("---|---|" if has_obs else "") + "---|" * (2 * len(thetas))]
+        lines += [
+            "",
+            f"The final policy (as trained, stochastic) at fixed θ, {episodes} fresh episodes at each value: the share "
+            "that terminated (on the cliff walker: fell), then the mean return"
+            + (
+                f"; *final observation*: the mean last observation of the episodes not terminated at θ = "
+                f"{thetas[-1]:g} (on the cliff walker: where the walker stops); *below start*: the share of the "
+                f"episodes at θ = {thetas[-1]:g} whose last observation is below their first (on the cliff "
+                "walker: walked away from the cliff)"
+                if has_obs
+                else ""
+            )
+            + ".",
+            "",
+            "| method | seed | final J | "
+            + ("final observation | below start | " if has_obs else "")
+            + " | ".join(f"terminated, θ = {t:g}" for t in thetas)
+            + " | "
+            + " | ".join(f"return, θ = {t:g}" for t in thetas)
+            + " |",
+            "|---|---|---|" + ("---|---|" if has_obs else "") + "---|" * (2 * len(thetas)),
+        ]
         for d in profiled:
             prof = d["per theta"]
-            lines.append(f"| {d['method']} | {d['seed']} | {_fmt(d['final_J'], 4)} | "
-                         + (f"{_fmt(prof[-1].get('final_observation'), 4)} | {_share(prof[-1].get('below_start'))} | "
-                            if has_obs else "")
-                         + " | ".join(f"{e['terminated']:.2f}" for e in prof) + " | "
-                         + " | ".join(f"{e['return']:.0f}" for e in prof) + " |")
+            lines.append(
+                f"| {d['method']} | {d['seed']} | {_fmt(d['final_J'], 4)} | "
+                + (
+                    f"{_fmt(prof[-1].get('final_observation'), 4)} | {_share(prof[-1].get('below_start'))} | "
+                    if has_obs
+                    else ""
+                )
+                + " | ".join(f"{e['terminated']:.2f}" for e in prof)
+                + " | "
+                + " | ".join(f"{e['return']:.0f}" for e in prof)
+                + " |"
+            )
         if has_obs:
-            lines += ["", "Spearman rank correlation of the final J with the final observation over a method's seeds: "
-                      + ", ".join(f"{m} {_fmt(c, 2)}" for m, c in _profile_correlations(profiled).items()) + "."]
+            lines += [
+                "",
+                "Spearman rank correlation of the final J with the final observation over a method's seeds: "
+                + ", ".join(f"{m} {_fmt(c, 2)}" for m, c in _profile_correlations(profiled).items())
+                + ".",
+            ]
     at = [d for d in per_run if d.get("policy at")]
     if at:
         obs = [o for o, _ in at[0]["policy at"]]
-        lines += ["", "The final policy's mean action over its standard deviation at fixed observations (|ratio| ≥ 3: "
-                  "fewer than 0.14 % of its actions there take the other sign):", "",
-                  "| method | seed | final J | " + " | ".join(f"observation {o:g}" for o in obs) + " |",
-                  "|---|---|---|" + "---|" * len(obs)]
+        lines += [
+            "",
+            "The final policy's mean action over its standard deviation at fixed observations (|ratio| ≥ 3: "
+            "fewer than 0.14 % of its actions there take the other sign):",
+            "",
+            "| method | seed | final J | " + " | ".join(f"observation {o:g}" for o in obs) + " |",
+            "|---|---|---|" + "---|" * len(obs),
+        ]
         for d in at:
-            lines.append(f"| {d['method']} | {d['seed']} | {_fmt(d['final_J'], 4)} | "
-                         + " | ".join(f"{r:.1f}" for _, r in d["policy at"]) + " |")
+            lines.append(
+                f"| {d['method']} | {d['seed']} | {_fmt(d['final_J'], 4)} | "
+                + " | ".join(f"{r:.1f}" for _, r in d["policy at"])
+                + " |"
+            )
     if history is not None:
         lines += _history_lines(per_run, history, episodes)
     return "\n".join(lines) + "\n"
@@ -270,12 +340,20 @@ def markdown(per_run: list[dict], correlations: dict, folder: str, after: int, c
 
 def _history_lines(per_run: list[dict], history: tuple[int, int, int], episodes: int | None) -> list[str]:
     first, last, every = history
-    lines = ["", f"## Saved policies, updates {first}–{last}" + (f", every {every} updates" if every > 1 else ""), "",
-             "Each policy the run saved during training (`policy_every`), as above: the run's J and ψ at that "
-             "iteration (ψ: the proposal that batch was drawn with)"
-             + (f"; of {episodes} fresh episodes at each θ, the share at the largest θ that ended below their start "
-                "and the share terminated at each θ" if episodes is not None else "")
-             + "; the mean action over its standard deviation at each observation."]
+    lines = [
+        "",
+        f"## Saved policies, updates {first}–{last}" + (f", every {every} updates" if every > 1 else ""),
+        "",
+        "Each policy the run saved during training (`policy_every`), as above: the run's J and ψ at that "
+        "iteration (ψ: the proposal that batch was drawn with)"
+        + (
+            f"; of {episodes} fresh episodes at each θ, the share at the largest θ that ended below their start "
+            "and the share terminated at each θ"
+            if episodes is not None
+            else ""
+        )
+        + "; the mean action over its standard deviation at each observation.",
+    ]
     for d in per_run:
         hist = d.get("history")
         lines += ["", f"### {d['method']}, seed {d['seed']} (final J {_fmt(d['final_J'], 4)})", ""]
@@ -284,16 +362,21 @@ def _history_lines(per_run: list[dict], history: tuple[int, int, int], episodes:
             continue
         thetas = [e["theta"] for e in hist[0].get("per theta", [])]
         obs = [o for o, _ in hist[0].get("policy at", [])]
-        lines += ["| iteration | J | ψ | " + ("below start | " if thetas else "")
-                  + "".join(f"terminated, θ = {t:g} | " for t in thetas)
-                  + "".join(f"observation {o:g} | " for o in obs),
-                  "|---|---|---|" + ("---|" if thetas else "") + "---|" * (len(thetas) + len(obs))]
+        lines += [
+            "| iteration | J | ψ | "
+            + ("below start | " if thetas else "")
+            + "".join(f"terminated, θ = {t:g} | " for t in thetas)
+            + "".join(f"observation {o:g} | " for o in obs),
+            "|---|---|---|" + ("---|" if thetas else "") + "---|" * (len(thetas) + len(obs)),
+        ]
         for e in hist:
             prof = e.get("per theta", [])
-            lines.append(f"| {e['iteration']} | {_fmt(e['J'], 4)} | {_fmt(e['psi'])} | "
-                         + (f"{_share(prof[-1].get('below_start'))} | " if prof else "")
-                         + "".join(f"{p['terminated']:.2f} | " for p in prof)
-                         + "".join(f"{r:.1f} | " for _, r in e.get("policy at", [])))
+            lines.append(
+                f"| {e['iteration']} | {_fmt(e['J'], 4)} | {_fmt(e['psi'])} | "
+                + (f"{_share(prof[-1].get('below_start'))} | " if prof else "")
+                + "".join(f"{p['terminated']:.2f} | " for p in prof)
+                + "".join(f"{r:.1f} | " for _, r in e.get("policy at", []))
+            )
     return lines
 
 
@@ -301,8 +384,11 @@ def _profile_correlations(profiled: list[dict]) -> dict:
     """Per method: Spearman's correlation of the final J with the final observation at the largest θ."""
     out = {}
     for method in sorted({d["method"] for d in profiled}):
-        pairs = [(d["final_J"], d["per theta"][-1].get("final_observation")) for d in profiled
-                 if d["method"] == method and d["final_J"] is not None]
+        pairs = [
+            (d["final_J"], d["per theta"][-1].get("final_observation"))
+            for d in profiled
+            if d["method"] == method and d["final_J"] is not None
+        ]
         pairs = [(a, b) for a, b in pairs if b is not None]
         out[method] = spearman([a for a, _ in pairs], [b for _, b in pairs]) if pairs else None
     return out
@@ -313,19 +399,52 @@ def main(argv=None) -> str:
     p.add_argument("folder", help="an experiment folder (its runs under runs/)")
     p.add_argument("--after", type=int, default=50, help="diagnostics over the iterations after this one")
     p.add_argument("--out", default=None, help="path without suffix (default <folder>/diagnostics)")
-    p.add_argument("--ml-refit", type=int, default=None, metavar="K",
-                   help="refit each BO run's GP data by maximum likelihood on windows of K points")
-    p.add_argument("--per-theta", type=float, nargs="+", default=None, metavar="THETA",
-                   help="roll each run's final policy out at these θ values (a scalar θ)")
-    p.add_argument("--policy-at", type=float, nargs="+", default=None, metavar="OBS",
-                   help="the final policy's mean action / std at these observations (scalar observation and action)")
+    p.add_argument(
+        "--ml-refit",
+        type=int,
+        default=None,
+        metavar="K",
+        help="refit each BO run's GP data by maximum likelihood on windows of K points",
+    )
+    p.add_argument(
+        "--per-theta",
+        type=float,
+        nargs="+",
+        default=None,
+        metavar="THETA",
+        help="roll each run's final policy out at these θ values (a scalar θ)",
+    )
+    p.add_argument(
+        "--policy-at",
+        type=float,
+        nargs="+",
+        default=None,
+        metavar="OBS",
+        help="the final policy's mean action / std at these observations (scalar observation and action)",
+    )
     p.add_argument("--per-theta-episodes", type=int, default=20, metavar="M", help="episodes at each θ (default 20)")
-    p.add_argument("--history", type=int, nargs=2, default=None, metavar=("FIRST", "LAST"),
-                   help="--per-theta / --policy-at also for the policies the runs saved after updates FIRST to LAST")
-    p.add_argument("--history-every", type=int, default=1, metavar="K",
-                   help="with --history: only the policies saved after every K-th update (default 1: all)")
-    p.add_argument("--imports", nargs="+", default=None, metavar="MODULE",
-                   help="modules to import first: where your own tasks call register_env (never read from the runs)")
+    p.add_argument(
+        "--history",
+        type=int,
+        nargs=2,
+        default=None,
+        metavar=("FIRST", "LAST"),
+        help="--per-theta / --policy-at also for the policies the runs saved after updates FIRST to LAST",
+    )
+    p.add_argument(
+        "--history-every",
+        type=int,
+        default=1,
+        metavar="K",
+        help="with --history: only the policies saved after every K-th update (default 1: all)",
+    )
+    p.add_argument(
+        "--imports",
+        nargs="+",
+        default=None,
+        metavar="MODULE",
+        help="modules to import first: where your own tasks call register_env (never read from the runs)",
+    )
     args = p.parse_args(argv)
     import_task_modules(args.imports)
     if args.after < 0:
@@ -347,12 +466,18 @@ def main(argv=None) -> str:
     runs = label_variants(load_runs(folder / "runs"))
     if not runs:
         p.error(f"folder: {folder} holds no finished run (no summary.json under runs/)")
-    empty = [f"{r['method']} seed {r['seed']} ({len(r['metrics'])} iterations)" for r in runs
-             if not any(row.get("iteration", 0) > args.after for row in r["metrics"])]
+    empty = [
+        f"{r['method']} seed {r['seed']} ({len(r['metrics'])} iterations)"
+        for r in runs
+        if not any(row.get("iteration", 0) > args.after for row in r["metrics"])
+    ]
     if empty:
-        warnings.warn(f"--after {args.after} leaves no iteration of {len(empty)} of {len(runs)} runs, whose "
-                      f"diagnostics are empty: {', '.join(empty[:5])}{' ...' if len(empty) > 5 else ''}",
-                      RuntimeWarning, stacklevel=2)
+        warnings.warn(
+            f"--after {args.after} leaves no iteration of {len(empty)} of {len(runs)} runs, whose "
+            f"diagnostics are empty: {', '.join(empty[:5])}{' ...' if len(empty) > 5 else ''}",
+            RuntimeWarning,
+            stacklevel=2,
+        )
     per_run = []
     for r in runs:
         d = run_diagnostics(r, args.after)
@@ -365,8 +490,9 @@ def main(argv=None) -> str:
             _needs_policy(r, "--policy-at", p)
             d["policy at"] = list(zip(args.policy_at, final_action_ratio(r, args.policy_at)))
         if args.history is not None:
-            d["history"] = policy_history(r, *args.history, args.per_theta, args.policy_at, args.per_theta_episodes,
-                                          args.history_every)
+            d["history"] = policy_history(
+                r, *args.history, args.per_theta, args.policy_at, args.per_theta_episodes, args.history_every
+            )
         per_run.append(d)
     per_run.sort(key=lambda d: (d["method"], d["seed"]))
     correlations = {}
@@ -378,13 +504,21 @@ def main(argv=None) -> str:
             entry[label] = spearman([a for a, _ in pairs], [b for _, b in pairs]) if pairs else None
         correlations[method] = entry
     command = shlex.join(["python", "recipes/diagnose.py", *(argv if argv is not None else sys.argv[1:])])
-    page = markdown(per_run, correlations, args.folder.rstrip("/"), args.after, command, args.ml_refit,
-                    args.per_theta_episodes if args.per_theta is not None else None,
-                    (*args.history, args.history_every) if args.history is not None else None)
+    page = markdown(
+        per_run,
+        correlations,
+        args.folder.rstrip("/"),
+        args.after,
+        command,
+        args.ml_refit,
+        args.per_theta_episodes if args.per_theta is not None else None,
+        (*args.history, args.history_every) if args.history is not None else None,
+    )
     out = Path(args.out) if args.out else folder / "diagnostics"
     out.with_suffix(".md").write_text(page)
-    out.with_suffix(".json").write_text(json.dumps({"runs": per_run, "correlations": correlations,
-                                                    "command": command}, indent=2))
+    out.with_suffix(".json").write_text(
+        json.dumps({"runs": per_run, "correlations": correlations, "command": command}, indent=2)
+    )
     print(page)
     return page
 

@@ -32,8 +32,13 @@ def main(argv=None) -> str:
     p.add_argument("--env", default=None, help="the task to report (default: the only one under root)")
     p.add_argument("--out", default=None, help="where the report goes (default: root)")
     p.add_argument("--title", default=None, help="the README's heading")
-    p.add_argument("--imports", nargs="+", default=None, metavar="MODULE",
-                   help="modules to import first: where your own tasks call register_env (never read from the runs)")
+    p.add_argument(
+        "--imports",
+        nargs="+",
+        default=None,
+        metavar="MODULE",
+        help="modules to import first: where your own tasks call register_env (never read from the runs)",
+    )
     args = p.parse_args(argv)
     import_task_modules(args.imports)
     root = Path(args.root)

@@ -25,13 +25,13 @@ ROOT = Path(__file__).resolve().parents[1]
 
 SENTENCE = {
     "supported": "every interval of P(FPO-UCB(S) > X) lies above 0.5: **FPO beats every baseline** here, at this "
-                 "budget and seed count",
+    "budget and seed count",
     "contradicted": "some interval of P(FPO-UCB(S) > X) lies below 0.5: that FPO beats every baseline is "
-                    "**contradicted** here, at this budget and seed count",
+    "**contradicted** here, at this budget and seed count",
     "undecided": "some interval of P(FPO-UCB(S) > X) reaches 0.5: whether FPO beats every baseline is "
-                 "**undecided** here, at this budget and seed count",
+    "**undecided** here, at this budget and seed count",
     "too few runs": f"fewer than {MIN_RUNS} runs of FPO-UCB(S) or of a baseline: whether FPO beats every baseline is "
-                    "**not yet decided** here (no interval to read at this seed count)",
+    "**not yet decided** here (no interval to read at this seed count)",
 }
 
 
@@ -52,14 +52,21 @@ def task_section(label: str, folder: Path, out: Path) -> tuple[list[str], dict]:
     paper = PAPER.get(envs[0], {})
     link = os.path.relpath(folder / "README.md", out.parent)
     name = os.path.relpath(folder, ROOT) if folder.is_relative_to(ROOT) else str(folder)
-    lines = [f"## {label}", "", f"[`{name}`]({link}): {envs[0]}, budget {budget} (iterations × steps per batch).", "",
-             "| method | seeds | IQM of final J [95% CI] | median [95% CI] | P(fpo_ucb_s > X) [95% CI] | paper's median |",
-             "|---|---|---|---|---|---|"]
+    lines = [
+        f"## {label}",
+        "",
+        f"[`{name}`]({link}): {envs[0]}, budget {budget} (iterations × steps per batch).",
+        "",
+        "| method | seeds | IQM of final J [95% CI] | median [95% CI] | P(fpo_ucb_s > X) [95% CI] | paper's median |",
+        "|---|---|---|---|---|---|",
+    ]
     for method, row in comparison["methods"].items():
         improvement = row["improvement"].format(2) if "improvement" in row else "–"
         paper_median = paper[method].split(" / ")[1] if method in paper else "–"
-        lines.append(f"| {method} | {row['seeds']} | {row['iqm'].format()} | {row['median'].format()} | "
-                     f"{improvement} | {paper_median} |")
+        lines.append(
+            f"| {method} | {row['seeds']} | {row['iqm'].format()} | {row['median'].format()} | "
+            f"{improvement} | {paper_median} |"
+        )
     verdict = comparison["verdict"]
     lines.append("")
     if verdict is None:
@@ -67,12 +74,20 @@ def task_section(label: str, folder: Path, out: Path) -> tuple[list[str], dict]:
     else:
         others = [m for m in comparison["methods"] if m != "fpo_ucb_s" and not m.startswith("fpo")]
         caveat = few_seeds_caveat({m: comparison["methods"][m]["seeds"] for m in ["fpo_ucb_s", *others]})
-        lines.append(f"{SENTENCE[verdict][0].upper()}{SENTENCE[verdict][1:]}"
-                     + (f"; but {caveat}." if caveat and verdict != "too few runs" else "."))
+        lines.append(
+            f"{SENTENCE[verdict][0].upper()}{SENTENCE[verdict][1:]}"
+            + (f"; but {caveat}." if caveat and verdict != "too few runs" else ".")
+        )
     unfinished = unfinished_runs(folder / "runs")
     if unfinished:
-        lines += ["", "Unfinished runs (not in the table): " + ", ".join(
-            f"{u['method']} seed {u['seed']} ({u['iterations_done']} of {u['iterations']})" for u in unfinished) + "."]
+        lines += [
+            "",
+            "Unfinished runs (not in the table): "
+            + ", ".join(
+                f"{u['method']} seed {u['seed']} ({u['iterations_done']} of {u['iterations']})" for u in unfinished
+            )
+            + ".",
+        ]
     return lines + [""], comparison
 
 
@@ -82,8 +97,11 @@ README_START, README_END = "<!-- experiments summary: start -->", "<!-- experime
 def headline_rows(tasks: list[tuple[str, dict]], page: str) -> str:
     """Per task, FPO-UCB(S) beside its strongest baseline (by IQM) and the verdict: the block the README shows,
     linking to ``page``."""
-    lines = ["| task | FPO-UCB(S): seeds, IQM [95% CI] | strongest baseline: seeds, IQM [95% CI] | "
-             "P(FPO-UCB(S) > it) [95% CI] | FPO beats every baseline |", "|---|---|---|---|---|"]
+    lines = [
+        "| task | FPO-UCB(S): seeds, IQM [95% CI] | strongest baseline: seeds, IQM [95% CI] | "
+        "P(FPO-UCB(S) > it) [95% CI] | FPO beats every baseline |",
+        "|---|---|---|---|---|",
+    ]
     for label, comparison in tasks:
         rows = comparison["methods"]
         baselines = [m for m in rows if not m.startswith("fpo")]
@@ -92,12 +110,27 @@ def headline_rows(tasks: list[tuple[str, dict]], page: str) -> str:
         best = max(baselines, key=lambda m: rows[m]["iqm"].value)
         ref = rows["fpo_ucb_s"]
         fewest = min(rows[m]["seeds"] for m in ["fpo_ucb_s", *baselines])
-        verdict = comparison["verdict"] + (f" (at {fewest} seeds)" if fewest < MIN_RUNS else
-                                           f" (at {fewest} seeds: too few to trust)" if fewest < FEW_SEEDS else "")
-        lines.append(f"| {label} | {ref['seeds']}, {ref['iqm'].format()} | `{best}`: {rows[best]['seeds']}, "
-                     f"{rows[best]['iqm'].format()} | {rows[best]['improvement'].format(2)} | {verdict} |")
-    return "\n".join([README_START, *lines, "", f"Every method, the paper's medians and what each verdict rests on: "
-                       f"[{page}]({page}) (generated by `recipes/summary.py`).", README_END])
+        verdict = comparison["verdict"] + (
+            f" (at {fewest} seeds)"
+            if fewest < MIN_RUNS
+            else f" (at {fewest} seeds: too few to trust)"
+            if fewest < FEW_SEEDS
+            else ""
+        )
+        lines.append(
+            f"| {label} | {ref['seeds']}, {ref['iqm'].format()} | `{best}`: {rows[best]['seeds']}, "
+            f"{rows[best]['iqm'].format()} | {rows[best]['improvement'].format(2)} | {verdict} |"
+        )
+    return "\n".join(
+        [
+            README_START,
+            *lines,
+            "",
+            f"Every method, the paper's medians and what each verdict rests on: "
+            f"[{page}]({page}) (generated by `recipes/summary.py`).",
+            README_END,
+        ]
+    )
 
 
 def update_readme(readme: Path, block: str) -> None:
@@ -106,13 +139,18 @@ def update_readme(readme: Path, block: str) -> None:
     start, end = text.find(README_START), text.find(README_END)
     if start < 0 or end < start:
         raise ValueError(f"--readme {readme} has no {README_START} ... {README_END} block to replace")
-    readme.write_text(text[:start] + block + text[end + len(README_END):])
+    readme.write_text(text[:start] + block + text[end + len(README_END) :])
 
 
 def main(argv=None) -> str:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--task", action="append", required=True, metavar="LABEL=FOLDER",
-                   help="a task's label and its experiment folder (repeat, in the page's order)")
+    p.add_argument(
+        "--task",
+        action="append",
+        required=True,
+        metavar="LABEL=FOLDER",
+        help="a task's label and its experiment folder (repeat, in the page's order)",
+    )
     p.add_argument("--out", required=True, help="the page to write (its folder's about.md goes on top)")
     p.add_argument("--readme", default=None, help="a README whose summary block gets the headline rows")
     args = p.parse_args(argv)
@@ -127,19 +165,28 @@ def main(argv=None) -> str:
     lines = ["# Experiments", "", "*Generated by `recipes/summary.py` from the run folders; do not edit.*", ""]
     if about.exists():
         lines += [about.read_text().strip(), ""]
-    lines += ["Per task, final J of the trained policy under p(θ) over the seeds: the interquartile mean (IQM) and the "
-              "median, each with its 95% percentile-bootstrap interval, and the probability of improvement "
-              "P(fpo_ucb_s > X), the chance that a run of FPO-UCB(S) ends above a run of X (0.5: a tie), with its "
-              "interval (Agarwal et al., NeurIPS 2021). The sentence under each table reads the intervals against "
-              "the baselines (every method but FPO's), not the medians. The paper's medians used its own budgets, "
-              "seeds and reward constants: only the ordering compares.", ""]
+    lines += [
+        "Per task, final J of the trained policy under p(θ) over the seeds: the interquartile mean (IQM) and the "
+        "median, each with its 95% percentile-bootstrap interval, and the probability of improvement "
+        "P(fpo_ucb_s > X), the chance that a run of FPO-UCB(S) ends above a run of X (0.5: a tie), with its "
+        "interval (Agarwal et al., NeurIPS 2021). The sentence under each table reads the intervals against "
+        "the baselines (every method but FPO's), not the medians. The paper's medians used its own budgets, "
+        "seeds and reward constants: only the ordering compares.",
+        "",
+    ]
     comparisons = []
     for label, folder in tasks:
         section, comparison = task_section(label, folder, out)
         lines += section
         comparisons.append((label, comparison))
-    lines += ["Command:", "", "```", shlex.join(["python", "recipes/summary.py",
-                                                 *(argv if argv is not None else sys.argv[1:])]), "```", ""]
+    lines += [
+        "Command:",
+        "",
+        "```",
+        shlex.join(["python", "recipes/summary.py", *(argv if argv is not None else sys.argv[1:])]),
+        "```",
+        "",
+    ]
     page = "\n".join(lines)
     out.write_text(page)
     if args.readme is not None:

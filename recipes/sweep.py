@@ -37,6 +37,7 @@ from torchrl_fpo.runs.lifecycle import RESUME_NEUTRAL_KEYS
 
 ROOT = Path(__file__).resolve().parents[1]
 
+
 def _composed_config(overrides: list[str]) -> dict:
     """The resolved config train.py would run with these overrides (Hydra's compose API)."""
     return OmegaConf.to_container(compose_train_config(ROOT / "recipes" / "config", overrides), resolve=True)
@@ -51,8 +52,10 @@ def _check_folder(run_dir: Path, overrides: list[str]) -> str:
     new = _composed_config(overrides)
     diffs = config_differences(saved, new, RESUME_NEUTRAL_KEYS)
     if diffs:
-        raise ValueError(f"{run_dir} holds a run trained with other settings (differing: {', '.join(diffs[:10])}); "
-                         "sweep into another --out, or delete that run folder")
+        raise ValueError(
+            f"{run_dir} holds a run trained with other settings (differing: {', '.join(diffs[:10])}); "
+            "sweep into another --out, or delete that run folder"
+        )
     summary = run_dir / "summary.json"
     if summary.exists() and json.loads(summary.read_text()).get("iterations") == new["iterations"]:
         return "finished"
@@ -75,18 +78,36 @@ def main(argv=None):
     p.add_argument("--jobs", type=int, default=2)
     p.add_argument("--out", required=True)
     p.add_argument("--extra", nargs="*", default=[], help="more Hydra overrides for every run")
-    p.add_argument("--title", default=None, help="the heading of the folder's generated README.md (an about.md "
-                   "in --out, if any, is included under it)")
-    p.add_argument("--compare-with", nargs="+", default=None, metavar="FOLDER",
-                   help="other experiment folders whose runs the page sets beside these, seed for seed (written to "
-                        "--out's compare.txt, relative to --out, so --report-only keeps them)")
-    p.add_argument("--include", nargs="+", default=None, metavar="FOLDER:METHOD[,METHOD]",
-                   help="add those methods' finished runs of another experiment folder to the table and plots, "
-                        "as rows of their own (written to --out's include.txt, relative to --out, so "
-                        "--report-only keeps them)")
-    p.add_argument("--pool", nargs="+", default=None, metavar="LABEL=METHOD,METHOD[,...]",
-                   help="add a table row LABEL over the runs of those methods together (say, one setting over "
-                        "both fingerprints; written to --out's pool.txt, so --report-only keeps them)")
+    p.add_argument(
+        "--title",
+        default=None,
+        help="the heading of the folder's generated README.md (an about.md in --out, if any, is included under it)",
+    )
+    p.add_argument(
+        "--compare-with",
+        nargs="+",
+        default=None,
+        metavar="FOLDER",
+        help="other experiment folders whose runs the page sets beside these, seed for seed (written to "
+        "--out's compare.txt, relative to --out, so --report-only keeps them)",
+    )
+    p.add_argument(
+        "--include",
+        nargs="+",
+        default=None,
+        metavar="FOLDER:METHOD[,METHOD]",
+        help="add those methods' finished runs of another experiment folder to the table and plots, "
+        "as rows of their own (written to --out's include.txt, relative to --out, so "
+        "--report-only keeps them)",
+    )
+    p.add_argument(
+        "--pool",
+        nargs="+",
+        default=None,
+        metavar="LABEL=METHOD,METHOD[,...]",
+        help="add a table row LABEL over the runs of those methods together (say, one setting over "
+        "both fingerprints; written to --out's pool.txt, so --report-only keeps them)",
+    )
     args = p.parse_args(argv)
     config_dir = ROOT / "recipes" / "config"
     envs = sorted(f.stem for f in (config_dir / "env").glob("*.yaml"))
@@ -106,8 +127,9 @@ def main(argv=None):
         missing = [f for f in args.compare_with if not Path(f).is_dir()]
         if missing:
             p.error(f"--compare-with must name experiment folders, got {missing} (not folders)")
-        (out / "compare.txt").write_text("".join(os.path.relpath(Path(f).resolve(), out.resolve()) + "\n"
-                                                 for f in args.compare_with))
+        (out / "compare.txt").write_text(
+            "".join(os.path.relpath(Path(f).resolve(), out.resolve()) + "\n" for f in args.compare_with)
+        )
     if args.include is not None:
         lines = []
         for item in args.include:
@@ -122,16 +144,25 @@ def main(argv=None):
             label, _, names = item.partition("=")
             members = [m for m in names.split(",") if m]
             if not label or " " in label or len(members) < 2:
-                p.error(f"--pool takes LABEL=METHOD,METHOD[,...] (a label without spaces, two methods or more), "
-                        f"got {item!r}")
+                p.error(
+                    f"--pool takes LABEL=METHOD,METHOD[,...] (a label without spaces, two methods or more), "
+                    f"got {item!r}"
+                )
             lines.append(" ".join([label, *members]) + "\n")
         (out / "pool.txt").write_text("".join(lines))
 
     def overrides_of(method, seed):
         run_dir = out / "runs" / method / f"seed{seed}"
         # the run starts in the checkout (cwd=ROOT): a relative --out is the caller's folder, so it goes absolute
-        ov = [f"env={args.env}", f"method={method}", f"seed={seed}", f"output_dir={run_dir.resolve()}",
-              "progress=false", "threads=1", *args.extra]
+        ov = [
+            f"env={args.env}",
+            f"method={method}",
+            f"seed={seed}",
+            f"output_dir={run_dir.resolve()}",
+            "progress=false",
+            "threads=1",
+            *args.extra,
+        ]
         if args.iterations is not None:
             ov.append(f"iterations={args.iterations}")
         if args.batch_size is not None:
@@ -149,11 +180,15 @@ def main(argv=None):
         with open(run_dir / "stdout.txt", "a") as log:  # a resumed run appends to its log
             rc = subprocess.call(cmd, stdout=log, stderr=subprocess.STDOUT, cwd=ROOT, env=env)
         if rc != 0:
-            raise RuntimeError(f"run failed (exit code {rc}): {shlex.join(cmd)}\nlast lines of "
-                               f"{run_dir / 'stdout.txt'}:\n{_tail(run_dir / 'stdout.txt')}")
+            raise RuntimeError(
+                f"run failed (exit code {rc}): {shlex.join(cmd)}\nlast lines of "
+                f"{run_dir / 'stdout.txt'}:\n{_tail(run_dir / 'stdout.txt')}"
+            )
         final = json.loads((run_dir / "summary.json").read_text()).get("final_J")
-        return (f"{'resumed' if state == 'resume' else 'done'} {method} seed {seed}: final J "
-                f"{final:.1f} in {time.perf_counter() - t:.0f} s ({run_dir})")
+        return (
+            f"{'resumed' if state == 'resume' else 'done'} {method} seed {seed}: final J "
+            f"{final:.1f} in {time.perf_counter() - t:.0f} s ({run_dir})"
+        )
 
     start = time.perf_counter()
     grid = [] if args.report_only else [(m, s) for s in args.seeds for m in args.methods]

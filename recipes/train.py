@@ -61,8 +61,10 @@ def main(cfg: DictConfig) -> None:
     hydra_cfg = HydraConfig.get()
     if cfg.output_dir and hydra_cfg.mode == RunMode.MULTIRUN:
         _discard_refused_sweep(Path(hydra_cfg.sweep.dir))
-        raise ValueError(f"output_dir={cfg.output_dir} in a multirun would send every job to one folder: give "
-                         "hydra.sweep.dir instead (each job then writes runs/<method>/seed<k>/... under it)")
+        raise ValueError(
+            f"output_dir={cfg.output_dir} in a multirun would send every job to one folder: give "
+            "hydra.sweep.dir instead (each job then writes runs/<method>/seed<k>/... under it)"
+        )
     run_dir = cfg.output_dir or hydra_cfg.runtime.output_dir
     run(cfg, run_dir)
 

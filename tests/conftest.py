@@ -48,8 +48,9 @@ class ThetaReturnEnv(EnvBase):
 
     _batch_locked = True
 
-    def __init__(self, batch_size: int, f: Callable[[torch.Tensor], torch.Tensor], episode_len: int = 1,
-                 theta_dim: int = 1):
+    def __init__(
+        self, batch_size: int, f: Callable[[torch.Tensor], torch.Tensor], episode_len: int = 1, theta_dim: int = 1
+    ):
         super().__init__(batch_size=torch.Size([batch_size]))
         self.f = f
         self.episode_len = episode_len
@@ -68,16 +69,34 @@ class ThetaReturnEnv(EnvBase):
         B = self.batch_size
         theta = td.get("theta") if td is not None and "theta" in td.keys() else torch.zeros(*B, self.theta_dim)
         z = torch.zeros(*B, 1, dtype=torch.bool)
-        return TensorDict({"observation": torch.zeros(*B, 1), "theta": theta.clone(), "t": torch.zeros(*B, 1),
-                           "done": z, "terminated": z.clone(), "truncated": z.clone()}, B)
+        return TensorDict(
+            {
+                "observation": torch.zeros(*B, 1),
+                "theta": theta.clone(),
+                "t": torch.zeros(*B, 1),
+                "done": z,
+                "terminated": z.clone(),
+                "truncated": z.clone(),
+            },
+            B,
+        )
 
     def _step(self, td):
         t = td.get("t") + 1
         last = t >= self.episode_len
         reward = torch.where(last, self.f(td.get("theta").to(torch.float64)).to(torch.float32), torch.zeros_like(t))
-        return TensorDict({"observation": td.get("observation"), "theta": td.get("theta"), "t": t,
-                           "reward": reward, "done": last, "terminated": last, "truncated": torch.zeros_like(last)},
-                          self.batch_size)
+        return TensorDict(
+            {
+                "observation": td.get("observation"),
+                "theta": td.get("theta"),
+                "t": t,
+                "reward": reward,
+                "done": last,
+                "terminated": last,
+                "truncated": torch.zeros_like(last),
+            },
+            self.batch_size,
+        )
 
     def _set_seed(self, seed):
         pass
@@ -99,9 +118,19 @@ class LengthVelocityEnv(ThetaReturnEnv):
     def _step(self, td):
         t = td.get("t") + 1
         last = t >= td.get("theta")
-        return TensorDict({"observation": td.get("observation"), "theta": td.get("theta"), "t": t, "x_velocity": t,
-                           "reward": torch.ones_like(t), "done": last, "terminated": last,
-                           "truncated": torch.zeros_like(last)}, self.batch_size)
+        return TensorDict(
+            {
+                "observation": td.get("observation"),
+                "theta": td.get("theta"),
+                "t": t,
+                "x_velocity": t,
+                "reward": torch.ones_like(t),
+                "done": last,
+                "terminated": last,
+                "truncated": torch.zeros_like(last),
+            },
+            self.batch_size,
+        )
 
 
 class NoThetaEnv(ThetaReturnEnv):
@@ -132,14 +161,30 @@ class RenamedThetaEnv(EnvBase):
     def _reset(self, td, **kw):
         B = self.batch_size
         z = torch.zeros(*B, 1, dtype=torch.bool)
-        return TensorDict({"observation": torch.zeros(*B, 1), "mass": td.get("mass").clone(), "done": z,
-                           "terminated": z.clone(), "truncated": z.clone()}, B)
+        return TensorDict(
+            {
+                "observation": torch.zeros(*B, 1),
+                "mass": td.get("mass").clone(),
+                "done": z,
+                "terminated": z.clone(),
+                "truncated": z.clone(),
+            },
+            B,
+        )
 
     def _step(self, td):
         done = torch.ones(*self.batch_size, 1, dtype=torch.bool)
-        return TensorDict({"observation": td.get("observation"), "mass": td.get("mass"),
-                           "reward": self.f(td.get("mass").to(torch.float64)).to(torch.float32), "done": done,
-                           "terminated": done.clone(), "truncated": torch.zeros_like(done)}, self.batch_size)
+        return TensorDict(
+            {
+                "observation": td.get("observation"),
+                "mass": td.get("mass"),
+                "reward": self.f(td.get("mass").to(torch.float64)).to(torch.float32),
+                "done": done,
+                "terminated": done.clone(),
+                "truncated": torch.zeros_like(done),
+            },
+            self.batch_size,
+        )
 
     def _set_seed(self, seed):
         pass
@@ -152,9 +197,18 @@ class NoisyThetaEnv(ThetaReturnEnv):
     def _step(self, td):
         done = torch.ones(*self.batch_size, 1, dtype=torch.bool)
         reward = self.f(td.get("theta").to(torch.float64)).to(torch.float32) + td.get("action")
-        return TensorDict({"observation": td.get("observation"), "theta": td.get("theta"), "t": td.get("t") + 1,
-                           "reward": reward, "done": done, "terminated": done.clone(),
-                           "truncated": torch.zeros_like(done)}, self.batch_size)
+        return TensorDict(
+            {
+                "observation": td.get("observation"),
+                "theta": td.get("theta"),
+                "t": td.get("t") + 1,
+                "reward": reward,
+                "done": done,
+                "terminated": done.clone(),
+                "truncated": torch.zeros_like(done),
+            },
+            self.batch_size,
+        )
 
 
 @pytest.fixture
@@ -194,9 +248,17 @@ class QuadraticThetaEnv(ThetaReturnEnv):
     def _step(self, td):
         done = torch.ones(*self.batch_size, 1, dtype=torch.bool)
         reward = -((td.get("action") - td.get("theta")) ** 2)
-        return TensorDict({"observation": td.get("observation"), "theta": td.get("theta"), "reward": reward,
-                           "done": done, "terminated": done.clone(), "truncated": torch.zeros_like(done)},
-                          self.batch_size)
+        return TensorDict(
+            {
+                "observation": td.get("observation"),
+                "theta": td.get("theta"),
+                "reward": reward,
+                "done": done,
+                "terminated": done.clone(),
+                "truncated": torch.zeros_like(done),
+            },
+            self.batch_size,
+        )
 
     def _set_seed(self, seed):
         pass
@@ -235,6 +297,7 @@ def quadratic_theta_env():
 def theta_return_env():
     """``make(batch_size, f, theta_dim=1, episode_len=1)``: a :class:`ThetaReturnEnv` whose every episode
     returns ``f(θ)`` (``f`` maps ``[B, theta_dim]`` float64 to ``[B, 1]``)."""
+
     def make(batch_size, f, theta_dim=1, episode_len=1):
         return ThetaReturnEnv(batch_size, f, episode_len=episode_len, theta_dim=theta_dim)
 
@@ -288,8 +351,16 @@ def pendulum_maker():
     return make
 
 
-def _write_fake_run(folder: Path, method: str, seed: int, curve: list, final: float | None = None,
-                    mean_action: float | None = None, wall_s: float = 10.0, config: dict | None = None) -> Path:
+def _write_fake_run(
+    folder: Path,
+    method: str,
+    seed: int,
+    curve: list,
+    final: float | None = None,
+    mean_action: float | None = None,
+    wall_s: float = 10.0,
+    config: dict | None = None,
+) -> Path:
     """A finished run as the report reads it: ``folder/<method>/seed<seed>`` with summary.json and metrics.csv.
 
     ``curve`` is J per iteration (a "nan" entry for an iteration without an estimate); ``final`` defaults to the
@@ -298,9 +369,16 @@ def _write_fake_run(folder: Path, method: str, seed: int, curve: list, final: fl
     d = folder / method / f"seed{seed}"
     d.mkdir(parents=True)
     final = float(curve[-1]) if final is None else final
-    summary = {"env": "cliff_walker", "method": method, "seed": seed, "iterations": len(curve), "env_steps": 100,
-               "final_J": final, "final_J_mean_action": final if mean_action is None else mean_action,
-               "wall_s": wall_s}
+    summary = {
+        "env": "cliff_walker",
+        "method": method,
+        "seed": seed,
+        "iterations": len(curve),
+        "env_steps": 100,
+        "final_J": final,
+        "final_J_mean_action": final if mean_action is None else mean_action,
+        "wall_s": wall_s,
+    }
     if config is not None:
         summary["config"] = config
     (d / "summary.json").write_text(json.dumps(summary))
@@ -341,8 +419,11 @@ class CraftedPayloads:
 
         with tempfile.TemporaryDirectory() as tmp:
             TensorDict({"tensor_99999999": NonTensorData(_TouchOnUnpickle(self.marker))}, []).save(Path(tmp) / "td")
-            extra = {p.relative_to(Path(tmp) / "td").as_posix(): p.read_bytes()
-                     for p in (Path(tmp) / "td").rglob("*") if p.is_file()}
+            extra = {
+                p.relative_to(Path(tmp) / "td").as_posix(): p.read_bytes()
+                for p in (Path(tmp) / "td").rglob("*")
+                if p.is_file()
+            }
         with zipfile.ZipFile(checkpoint) as z:
             entries = {n: z.read(n) for n in z.namelist()}
         manifest = json.loads(entries["manifest.json"])

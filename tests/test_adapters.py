@@ -18,15 +18,20 @@ def _masses(env):
 
 
 @pytest.mark.filterwarnings("ignore:A lambda function was passed to ParallelEnv")
-@pytest.mark.parametrize("kind,factory", [(SerialEnv, "function"), (ParallelEnv, "function"),
-                                          (ParallelEnv, "lambda"), (ParallelEnv, "EnvCreator")])
+@pytest.mark.parametrize(
+    "kind,factory",
+    [(SerialEnv, "function"), (ParallelEnv, "function"), (ParallelEnv, "lambda"), (ParallelEnv, "EnvCreator")],
+)
 def test_each_row_gets_its_theta(pendulum_maker, kind, factory):
     """In a SerialEnv and a ParallelEnv of two workers, from a function, a lambda (the README's form) or an
     EnvCreator (both of which reset a throwaway copy, without θ, for the specs)."""
     from torchrl.envs import EnvCreator
 
-    make = {"function": pendulum_maker, "lambda": lambda: pendulum_maker(),
-            "EnvCreator": EnvCreator(pendulum_maker) if factory == "EnvCreator" else None}[factory]
+    make = {
+        "function": pendulum_maker,
+        "lambda": lambda: pendulum_maker(),
+        "EnvCreator": EnvCreator(pendulum_maker) if factory == "EnvCreator" else None,
+    }[factory]
     env = TransformedEnv(kind(2, make), SampleEnvVariable(BetaVariable((2.0, 2.0)), seed=0))
     try:
         td = env.reset()
@@ -64,15 +69,17 @@ def test_bad_use_is_named(pendulum_maker):
 def _hopper(targets, scale=False):
     from torchrl_fpo.adapters import MujocoModelFields
 
-    return TransformedEnv(GymEnv("Hopper-v5"), SetThetaAtReset(MujocoModelFields(targets, scale=scale),
-                                                               theta_dim=len(targets)))
+    return TransformedEnv(
+        GymEnv("Hopper-v5"), SetThetaAtReset(MujocoModelFields(targets, scale=scale), theta_dim=len(targets))
+    )
 
 
 def test_mujoco_model_fields_per_row():
     from functools import partial
 
-    env = TransformedEnv(SerialEnv(2, partial(_hopper, ["body_mass:torso"], True)),
-                         SampleEnvVariable(BetaVariable((2.0, 2.0)), seed=1))
+    env = TransformedEnv(
+        SerialEnv(2, partial(_hopper, ["body_mass:torso"], True)), SampleEnvVariable(BetaVariable((2.0, 2.0)), seed=1)
+    )
     try:
         theta = env.reset()["theta"].flatten()
         models = [e.transform.simulator().model for e in env.base_env._envs]
@@ -100,16 +107,22 @@ def test_mujoco_model_fields_set_friction_and_gravity_and_name_mistakes():
     hopper.close()
 
 
-@pytest.mark.parametrize("target,message", [
-    ("geom_friction:floor", r"geom_friction\[floor\] has 3 values: name the component, 'geom_friction:floor:<0..2>'"),
-    ("geom_friction:floor:7", r"component 7 is out of range; geom_friction\[floor\] has components 0..2"),
-    ("geom_friction:floor:x", r"the component 'x' is not an integer"),
-    ("body_mass:torso:0", r"body_mass\[torso\] is a single value: give no component"),
-    ("opt.gravity", r"model.opt.gravity has 3 values"),
-    ("opt.timestep:0", r"model.opt.timestep is a single value"),
-    ("actuator_gear:#9:0", r"index 9 is out of range; the model has 3 actuator objects \(#0..#2\)"),
-    ("actuator_gear:#a:0", r"'#a' must be '#<index>'"),
-])
+@pytest.mark.parametrize(
+    "target,message",
+    [
+        (
+            "geom_friction:floor",
+            r"geom_friction\[floor\] has 3 values: name the component, 'geom_friction:floor:<0..2>'",
+        ),
+        ("geom_friction:floor:7", r"component 7 is out of range; geom_friction\[floor\] has components 0..2"),
+        ("geom_friction:floor:x", r"the component 'x' is not an integer"),
+        ("body_mass:torso:0", r"body_mass\[torso\] is a single value: give no component"),
+        ("opt.gravity", r"model.opt.gravity has 3 values"),
+        ("opt.timestep:0", r"model.opt.timestep is a single value"),
+        ("actuator_gear:#9:0", r"index 9 is out of range; the model has 3 actuator objects \(#0..#2\)"),
+        ("actuator_gear:#a:0", r"'#a' must be '#<index>'"),
+    ],
+)
 def test_every_model_field_mistake_names_its_target(target, message):
     import gymnasium as gym
 
@@ -139,8 +152,10 @@ def test_one_model_fields_instance_serves_each_rows_own_model():
     from torchrl_fpo.adapters import MujocoModelFields
 
     fields = MujocoModelFields(["body_mass:torso"], scale=True)
-    env = TransformedEnv(SerialEnv(2, lambda: TransformedEnv(GymEnv("Hopper-v5"), SetThetaAtReset(fields))),
-                         SampleEnvVariable(BetaVariable((2.0, 2.0)), seed=0))
+    env = TransformedEnv(
+        SerialEnv(2, lambda: TransformedEnv(GymEnv("Hopper-v5"), SetThetaAtReset(fields))),
+        SampleEnvVariable(BetaVariable((2.0, 2.0)), seed=0),
+    )
     try:
         theta = env.reset()["theta"].flatten().tolist()
         nominal = GymEnv("Hopper-v5")._env.unwrapped.model.body("torso").mass[0]

@@ -16,8 +16,9 @@ def test_the_configuration_reference_names_every_group_choice_and_top_level_opti
     for group in sorted(p for p in CONFIG.iterdir() if p.is_dir()):
         assert f"`{group.name}`" in page, group.name
         for choice in sorted(group.glob("*.yaml")):
-            assert f"`{choice.stem}`" in page or (group.name == "method" and choice.stem.startswith("fixed_0.")), \
+            assert f"`{choice.stem}`" in page or (group.name == "method" and choice.stem.startswith("fixed_0.")), (
                 f"{group.name}/{choice.name}"
+            )
     train = yaml.safe_load((CONFIG / "train.yaml").read_text())
     for key, value in train.items():
         if key in ("defaults", "hydra", "method"):
@@ -34,15 +35,24 @@ def _roles():
     return module
 
 
-@pytest.mark.parametrize("text,expected", [
-    (":class:`~torchrl_fpo.trainer.FPOTrainer`",
-     '<autoref identifier="torchrl_fpo.trainer.FPOTrainer" optional><code>FPOTrainer</code></autoref>'),
-    (":meth:`FPOTrainer.shutdown <torchrl_fpo.trainer.FPOTrainer.shutdown>`",
-     '<autoref identifier="torchrl_fpo.trainer.FPOTrainer.shutdown" optional><code>FPOTrainer.shutdown</code>'
-     '</autoref>'),
-    (":func:`torchrl_fpo.envs.make_env`",
-     '<autoref identifier="torchrl_fpo.envs.make_env" optional><code>torchrl_fpo.envs.make_env</code></autoref>'),
-    ("no role here, ``code`` stays", "no role here, ``code`` stays"),
-])
+@pytest.mark.parametrize(
+    "text,expected",
+    [
+        (
+            ":class:`~torchrl_fpo.trainer.FPOTrainer`",
+            '<autoref identifier="torchrl_fpo.trainer.FPOTrainer" optional><code>FPOTrainer</code></autoref>',
+        ),
+        (
+            ":meth:`FPOTrainer.shutdown <torchrl_fpo.trainer.FPOTrainer.shutdown>`",
+            '<autoref identifier="torchrl_fpo.trainer.FPOTrainer.shutdown" optional><code>FPOTrainer.shutdown</code>'
+            "</autoref>",
+        ),
+        (
+            ":func:`torchrl_fpo.envs.make_env`",
+            '<autoref identifier="torchrl_fpo.envs.make_env" optional><code>torchrl_fpo.envs.make_env</code></autoref>',
+        ),
+        ("no role here, ``code`` stays", "no role here, ``code`` stays"),
+    ],
+)
 def test_sphinx_roles_become_optional_cross_references(text, expected):
     assert _roles().convert(text) == expected

@@ -23,6 +23,7 @@ def test_interval_mapping(estimator, theta_return_env):
 @pytest.fixture
 def estimator(theta_return_env):
     """``make(f, variable, **kw)``: an ExpectedReturn over the fake env whose every return is ``f(θ)``."""
+
     def make(f, variable, **kw):
         return ExpectedReturn(lambda b: theta_return_env(b, f), variable, max_steps=3, **kw)
 
@@ -64,8 +65,9 @@ def test_quadrature_stops_at_tol(estimator):
 def test_quadrature_under_another_prior(estimator):
     var = BetaVariable((0.5, 3.0), psi_low=0.1, psi_high=5.0)
     f = lambda t: torch.cos(3 * t)  # noqa: E731
-    exact = integrate.quad(lambda t: np.cos(3 * t) * __import__("scipy").stats.beta(0.5, 3.0).pdf(t), 0, 1,
-                           limit=200)[0]
+    exact = integrate.quad(lambda t: np.cos(3 * t) * __import__("scipy").stats.beta(0.5, 3.0).pdf(t), 0, 1, limit=200)[
+        0
+    ]
     res = estimator(f, var, max_nodes=105)(_zero_policy)
     assert res.value == pytest.approx(exact, abs=2e-2)  # integrable singularity at 0
 
@@ -82,17 +84,31 @@ def test_enumeration_is_the_exact_sum(estimator):
 def test_per_node_diagnostics_of_an_enumeration(estimator, length_velocity_env):
     var = DiscreteVariable([2.0, 4.0], [0.98, 0.02])
     res = estimator(lambda t: t**2 + 1, var)(_zero_policy)
-    assert res.per_node() == {"R_theta_2": pytest.approx(5.0), "len_theta_2": 1.0,  # one-step episodes
-                              "R_theta_4": pytest.approx(17.0), "len_theta_4": 1.0}
+    assert res.per_node() == {
+        "R_theta_2": pytest.approx(5.0),
+        "len_theta_2": 1.0,  # one-step episodes
+        "R_theta_4": pytest.approx(17.0),
+        "len_theta_4": 1.0,
+    }
     # lengths and velocities from a direct count: θ = 2 runs 2 steps (v = 1, 2), θ = 5 runs 5 (v = 1..5)
     var = DiscreteVariable([2.0, 5.0], [0.5, 0.5])
     est = ExpectedReturn(lambda b: length_velocity_env(b), var, max_steps=6, rollouts_per_node=3)
     d = est(_zero_policy).per_node("final_")
-    assert d == {"final_R_theta_2": 2.0, "final_len_theta_2": 2.0, "final_v_theta_2": pytest.approx(1.5),
-                 "final_R_theta_5": 5.0, "final_len_theta_5": 5.0, "final_v_theta_5": pytest.approx(3.0)}
+    assert d == {
+        "final_R_theta_2": 2.0,
+        "final_len_theta_2": 2.0,
+        "final_v_theta_2": pytest.approx(1.5),
+        "final_R_theta_5": 5.0,
+        "final_len_theta_5": 5.0,
+        "final_v_theta_5": pytest.approx(3.0),
+    }
     var = DiscreteVariable([-0.5, 1.0], [0.5, 0.5])
     assert set(estimator(lambda t: t, var)(_zero_policy).per_node()) == {
-        "R_theta_m0p5", "len_theta_m0p5", "R_theta_1", "len_theta_1"}
+        "R_theta_m0p5",
+        "len_theta_m0p5",
+        "R_theta_1",
+        "len_theta_1",
+    }
 
 
 def test_per_node_reports_only_what_the_env_declares(theta_return_env):
@@ -112,8 +128,10 @@ def test_per_node_reports_only_what_the_env_declares(theta_return_env):
     est = ExpectedReturn(lambda b: Declares(b, lambda t: t), var, max_steps=1, rollouts_per_node=2)
     with pytest.raises(ValueError, match="'v' of the step entry 'x_velocity'"):
         est(_zero_policy).per_node()
-    for bad, match in (((("v", "x", "step_mean"),), "tuple of PerThetaDiagnostic"),
-                       ((PerThetaDiagnostic("R", "x", "step_mean"),), "not R or len")):
+    for bad, match in (
+        ((("v", "x", "step_mean"),), "tuple of PerThetaDiagnostic"),
+        ((PerThetaDiagnostic("R", "x", "step_mean"),), "not R or len"),
+    ):
         Declares.per_theta_diagnostics = bad
         with pytest.raises(ValueError, match=match):
             per_theta_diagnostics(Declares.__new__(Declares))
@@ -128,8 +146,9 @@ def test_per_node_counts_rare_event_steps_per_episode():
     from torchrl_fpo.models import make_actor
 
     task = HalfCheetahSRE(tolerance=100.0)  # every θ = 4 step is a bonus step
-    est = ExpectedReturn(lambda b: MujocoTaskEnv(task, b, horizon=15, seed=0), task.variable(), max_steps=15,
-                         rollouts_per_node=2)
+    est = ExpectedReturn(
+        lambda b: MujocoTaskEnv(task, b, horizon=15, seed=0), task.variable(), max_steps=15, rollouts_per_node=2
+    )
     res = est(make_actor(MujocoTaskEnv(task, 1, horizon=15), hidden=(4,)))
     d = res.per_node()
     assert d["events_theta_4"] == 15.0 and d["events_theta_2"] == 0.0
@@ -181,10 +200,15 @@ def test_cliff_walker_threshold_policy_reference():
     assert res.value == pytest.approx(475, abs=12)
 
 
-@pytest.mark.parametrize("kw,match", [
-    (dict(max_steps=0), "max_steps"), (dict(rollouts_per_node=0), "rollouts_per_node"), (dict(tol=-1.0), "tol"),
-    (dict(max_nodes=30), "max_nodes"),
-])
+@pytest.mark.parametrize(
+    "kw,match",
+    [
+        (dict(max_steps=0), "max_steps"),
+        (dict(rollouts_per_node=0), "rollouts_per_node"),
+        (dict(tol=-1.0), "tol"),
+        (dict(max_nodes=30), "max_nodes"),
+    ],
+)
 def test_bad_arguments(kw, match, theta_return_env):
     kw = {"max_steps": 5, **kw}
     with pytest.raises(ValueError, match=match):
@@ -207,8 +231,15 @@ def test_quadrature_rounds_share_the_env_noise():
     from torchrl_fpo.variables import BetaVariable
 
     still = TensorDictModule(lambda obs: torch.zeros_like(obs), in_keys=["observation"], out_keys=["action"])
-    est = ExpectedReturn(lambda b: CliffWalkerEnv(b), BetaVariable((2.0, 1.0)), max_steps=30, rollouts_per_node=2,
-                         max_nodes=45, deterministic=True, allow_truncation=True)
+    est = ExpectedReturn(
+        lambda b: CliffWalkerEnv(b),
+        BetaVariable((2.0, 1.0)),
+        max_steps=30,
+        rollouts_per_node=2,
+        max_nodes=45,
+        deterministic=True,
+        allow_truncation=True,
+    )
     theta = torch.full((15, 2), 0.9)
     a = est.rollout(still, theta, seed=11)
     b = est.rollout(still, torch.full((30, 2), 0.9), seed=11)
@@ -239,8 +270,7 @@ def test_rows_whose_episode_ended_are_not_stepped(theta_length_env):
 
     log: list[int] = []
     var = DiscreteVariable([0.0, 3.0], [0.5, 0.5])
-    est = ExpectedReturn(lambda b: SerialEnv(b, partial(theta_length_env, log)), var, max_steps=4,
-                         rollouts_per_node=2)
+    est = ExpectedReturn(lambda b: SerialEnv(b, partial(theta_length_env, log)), var, max_steps=4, rollouts_per_node=2)
     res = est(_zero_policy)
     assert res.value == pytest.approx(0.5 * 0.0 + 0.5 * 3.0)
     assert sorted(log).count(0) == 2 * 1 and sorted(log).count(3) == 2 * 4  # no step after an episode's end
@@ -254,6 +284,9 @@ def test_a_policy_for_other_observations_is_named(theta_return_env):
 
     policy = TensorDictModule(torch.nn.Linear(3, 1), in_keys=["observation"], out_keys=["action"])
     est = ExpectedReturn(lambda b: theta_return_env(b, lambda t: t), BetaVariable(), max_steps=3, max_nodes=15)
-    with pytest.raises(ValueError, match=r"cannot act on the evaluation env's observations .*'observation': \(30, 1\)"
-                                         r".*in_keys \['observation'\]"):
+    with pytest.raises(
+        ValueError,
+        match=r"cannot act on the evaluation env's observations .*'observation': \(30, 1\)"
+        r".*in_keys \['observation'\]",
+    ):
         est(policy)

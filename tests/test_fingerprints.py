@@ -7,15 +7,18 @@ from torchrl_fpo.fingerprints import STD_FLOOR, action_fingerprint, gaussian_fin
 
 def test_known_moments_with_masked_steps():
     # two rollouts of 4 steps, 2-D observations; rollout 1 ends after 2 steps (steps 2, 3 are padding)
-    obs = torch.tensor([
-        [[1.0, 10.0], [3.0, 10.0], [5.0, 10.0], [7.0, 10.0]],
-        [[2.0, 20.0], [4.0, 30.0], [99.0, 99.0], [-99.0, -99.0]],
-    ])
+    obs = torch.tensor(
+        [
+            [[1.0, 10.0], [3.0, 10.0], [5.0, 10.0], [7.0, 10.0]],
+            [[2.0, 20.0], [4.0, 30.0], [99.0, 99.0], [-99.0, -99.0]],
+        ]
+    )
     mask = torch.tensor([[True, True, True, True], [True, True, False, False]])
     td = TensorDict({"observation": obs, "action": obs[..., :1] * 2, "mask": mask}, [2, 4])
     fgp = state_fingerprint(td)
-    valid = torch.tensor([[1.0, 10.0], [3.0, 10.0], [5.0, 10.0], [7.0, 10.0], [2.0, 20.0], [4.0, 30.0]],
-                         dtype=torch.float64)
+    valid = torch.tensor(
+        [[1.0, 10.0], [3.0, 10.0], [5.0, 10.0], [7.0, 10.0], [2.0, 20.0], [4.0, 30.0]], dtype=torch.float64
+    )
     assert fgp.dtype == torch.float64 and fgp.shape == (4,)
     assert torch.allclose(fgp[:2], valid.mean(0))
     assert torch.allclose(fgp[2:], valid.std(0, unbiased=False))

@@ -18,14 +18,19 @@ PLACEHOLDER = re.compile(r"<([A-Za-z_]+)>")
 TAG = {"i": r"[0-9]+"}  # any other placeholder: a θ tag, a ψ name (letters, digits, '_', '.', '+', '-')
 ANY_TAG = r"[A-Za-z0-9_.+-]+"
 # the committed run folders: the experiments', the benchmarks' and the tests' own
-METRICS_GLOBS = ("experiments/*/runs/*/*/metrics.csv", "benchmarks/results/**/metrics.csv",
-                 "tests/data/**/metrics.csv")
+METRICS_GLOBS = ("experiments/*/runs/*/*/metrics.csv", "benchmarks/results/**/metrics.csv", "tests/data/**/metrics.csv")
 SOURCE_DIRS = ("torchrl_fpo", "recipes")
 # where columns are written under fixed names: the rows of the two loops, and the diagnostics dicts
 ROW_FILES = ("torchrl_fpo/trainer.py", "torchrl_fpo/baselines/aloq.py")
-DIAGNOSTICS_FILES = ("torchrl_fpo/schedules.py", "torchrl_fpo/bo/surrogates.py", "torchrl_fpo/bo/model.py",
-                     "torchrl_fpo/baselines/enum.py", "torchrl_fpo/baselines/epopt.py",
-                     "torchrl_fpo/baselines/offer.py", "torchrl_fpo/baselines/aloq.py")
+DIAGNOSTICS_FILES = (
+    "torchrl_fpo/schedules.py",
+    "torchrl_fpo/bo/surrogates.py",
+    "torchrl_fpo/bo/model.py",
+    "torchrl_fpo/baselines/enum.py",
+    "torchrl_fpo/baselines/epopt.py",
+    "torchrl_fpo/baselines/offer.py",
+    "torchrl_fpo/baselines/aloq.py",
+)
 DIAGNOSTICS_NAMES = {"_diag", "diag", "last_diag", "out"}
 
 
@@ -112,14 +117,20 @@ def fixed_columns() -> set[str]:
                 continue
             if isinstance(node, ast.Call):  # diag.update(k=...), self._diag.update(k=...), dict(k=...)
                 func = node.func
-                if (isinstance(func, ast.Attribute) and func.attr == "update"
-                        and _target_name(func.value) in DIAGNOSTICS_NAMES) or \
-                        (isinstance(func, ast.Name) and func.id == "dict"):
+                if (
+                    isinstance(func, ast.Attribute)
+                    and func.attr == "update"
+                    and _target_name(func.value) in DIAGNOSTICS_NAMES
+                ) or (isinstance(func, ast.Name) and func.id == "dict"):
                     names |= {k.arg for k in node.keywords if k.arg is not None}
             if isinstance(node, ast.Assign):  # out["name"] = ...
                 for t in node.targets:
-                    if isinstance(t, ast.Subscript) and _target_name(t.value) in DIAGNOSTICS_NAMES and \
-                            isinstance(t.slice, ast.Constant) and isinstance(t.slice.value, str):
+                    if (
+                        isinstance(t, ast.Subscript)
+                        and _target_name(t.value) in DIAGNOSTICS_NAMES
+                        and isinstance(t.slice, ast.Constant)
+                        and isinstance(t.slice.value, str)
+                    ):
                         names.add(t.slice.value)
     return names
 
@@ -143,8 +154,12 @@ def _declared_per_theta_prefixes() -> set[str]:
     out = set()
     for tree in _trees().values():
         for node in ast.walk(tree):
-            if isinstance(node, ast.Call) and getattr(node.func, "id", None) == "PerThetaDiagnostic" and node.args \
-                    and isinstance(node.args[0], ast.Constant):
+            if (
+                isinstance(node, ast.Call)
+                and getattr(node.func, "id", None) == "PerThetaDiagnostic"
+                and node.args
+                and isinstance(node.args[0], ast.Constant)
+            ):
                 out.add(f"{node.args[0].value}_theta_")
     return out
 
@@ -165,14 +180,28 @@ def test_every_column_of_the_committed_runs_is_documented():
         for c in _undocumented(columns, entries):
             missing.setdefault(c, path)
     assert not missing, "columns missing from docs/metrics.md (and a file that has each): " + ", ".join(
-        f"{c} ({p})" for c, p in sorted(missing.items()))
+        f"{c} ({p})" for c, p in sorted(missing.items())
+    )
 
 
 def test_every_column_the_code_writes_by_name_is_documented():
     names = fixed_columns()
     # the collection itself still finds what it should (one of each writer)
-    assert {"iteration", "wall_s", "kl", "clip_fraction", "step_fraction", "bo_refit", "gp_noise", "fitbo_xi",
-            "bo_acq_value", "epopt_threshold", "offer_weight_max", "aloq_theta", "aloq_fit_s"} <= names, names
+    assert {
+        "iteration",
+        "wall_s",
+        "kl",
+        "clip_fraction",
+        "step_fraction",
+        "bo_refit",
+        "gp_noise",
+        "fitbo_xi",
+        "bo_acq_value",
+        "epopt_threshold",
+        "offer_weight_max",
+        "aloq_theta",
+        "aloq_fit_s",
+    } <= names, names
     missing = _undocumented(names, _page())
     assert not missing, f"columns the code writes that docs/metrics.md lacks: {missing}"
 

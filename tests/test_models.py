@@ -54,9 +54,9 @@ def test_gaussian_sampler_acts_as_the_actor_does_bit_for_bit():
 def test_collector_batches_with_the_lean_policy_equal_the_actors():
     import torch
 
+    from torchrl_fpo.collectors import EpisodeBatchCollector
     from torchrl_fpo.envs import make_env
     from torchrl_fpo.models import make_actor
-    from torchrl_fpo.collectors import EpisodeBatchCollector
 
     batches = []
     for lean in (True, False):

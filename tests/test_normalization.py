@@ -10,8 +10,10 @@ from torchrl_fpo.normalization import RunningObservationNorm, normalizers_of
 def test_batches_merge_to_the_statistics_of_all_samples():
     g = torch.Generator().manual_seed(0)
     norm = RunningObservationNorm(3, clip=math.inf)
-    parts = [torch.randn(n, 3, generator=g) * torch.tensor([1.0, 10.0, 0.1]) + torch.tensor([5.0, -2.0, 0.0])
-             for n in (7, 1, 250, 40)]
+    parts = [
+        torch.randn(n, 3, generator=g) * torch.tensor([1.0, 10.0, 0.1]) + torch.tensor([5.0, -2.0, 0.0])
+        for n in (7, 1, 250, 40)
+    ]
     for p in parts:
         norm.update(p)
     everything = torch.cat(parts).double().numpy()

@@ -9,8 +9,8 @@ from scipy import integrate, stats
 from tensordict import TensorDict
 from torchrl.envs import TransformedEnv
 
-from torchrl_fpo.evaluation import ExpectedReturn, ExpectedReturnResult, theta_from_tag, theta_tag
 from torchrl_fpo.bo.surrogates import FITBOSurrogate
+from torchrl_fpo.evaluation import ExpectedReturn, ExpectedReturnResult, theta_from_tag, theta_tag
 from torchrl_fpo.schedules import BOSchedule, RandomSchedule, ScheduleContext
 from torchrl_fpo.transforms import SampleEnvVariable
 from torchrl_fpo.variables import BetaVariable, ConstantVariable, DiscreteVariable, ProductVariable
@@ -22,8 +22,9 @@ def _zero_policy(td):
 
 @pytest.fixture
 def mass_friction():
-    return ProductVariable([BetaVariable((2.0, 2.0)), DiscreteVariable([1.0, 0.2], [0.95, 0.05])],
-                           names=["mass", "friction"])
+    return ProductVariable(
+        [BetaVariable((2.0, 2.0)), DiscreteVariable([1.0, 0.2], [0.95, 0.05])], names=["mass", "friction"]
+    )
 
 
 def test_psi_is_the_concatenation(mass_friction):
@@ -53,8 +54,10 @@ def test_construction_errors():
         ProductVariable([BetaVariable(), BetaVariable()], names=["a"])
     with pytest.raises(ValueError, match="distinct"):
         ProductVariable([BetaVariable(), BetaVariable()], names=["a", "a"])
-    nested = ProductVariable([ProductVariable([BetaVariable(), BetaVariable()], names=["a", "b"]),
-                              DiscreteVariable([0, 1], [0.9, 0.1])], names=["ab", "c"])
+    nested = ProductVariable(
+        [ProductVariable([BetaVariable(), BetaVariable()], names=["a", "b"]), DiscreteVariable([0, 1], [0.9, 0.1])],
+        names=["ab", "c"],
+    )
     assert nested.names == ["ab_a", "ab_b", "c"] and nested.theta_dim == 3
     unnamed = ProductVariable([ProductVariable([BetaVariable(), BetaVariable()]), BetaVariable()])
     assert unnamed.names == ["theta0_theta0", "theta0_theta1", "theta1"]
@@ -68,8 +71,9 @@ def test_densities_and_samples_are_the_parts(mass_friction):
     assert v.prior.log_prob(theta).tolist() == pytest.approx(expected, abs=1e-12)
     psi = torch.tensor([0.5, 3.0, 0.5], dtype=torch.float64)
     q = v.proposal(psi).log_prob(theta)
-    assert q.tolist() == pytest.approx([stats.beta(0.5, 3).logpdf(0.3) + math.log(0.5),
-                                        stats.beta(0.5, 3).logpdf(0.7) + math.log(0.5)], abs=1e-12)
+    assert q.tolist() == pytest.approx(
+        [stats.beta(0.5, 3).logpdf(0.3) + math.log(0.5), stats.beta(0.5, 3).logpdf(0.7) + math.log(0.5)], abs=1e-12
+    )
     x = v.sample(psi, (20_000,), generator=torch.Generator().manual_seed(1))
     assert x.shape == (20_000, 2) and x.dtype == torch.float32
     assert float(x[:, 0].mean()) == pytest.approx(0.5 / 3.5, abs=0.01)
@@ -112,8 +116,9 @@ def test_sampler_refuses_an_env_with_a_scalar_theta(theta_return_env, mass_frict
 
 
 def test_enumeration_over_a_discrete_product(theta_return_env):
-    v = ProductVariable([DiscreteVariable([0.0, 1.0], [0.9, 0.1]), DiscreteVariable([1.0, 3.0], [0.75, 0.25])],
-                        names=["a", "b"])
+    v = ProductVariable(
+        [DiscreteVariable([0.0, 1.0], [0.9, 0.1]), DiscreteVariable([1.0, 3.0], [0.75, 0.25])], names=["a", "b"]
+    )
     f = lambda t: (t[:, :1] + 1.0) * t[:, 1:]  # noqa: E731
     est = ExpectedReturn(lambda b: theta_return_env(b, f, theta_dim=2), v, max_steps=2, rollouts_per_node=2)
     res = est(_zero_policy)
@@ -157,8 +162,14 @@ def test_qmc_rule_and_its_confidence_interval(theta_return_env):
     exact = 0.5 + 0.5 + 2 / 3 + 2 / 3 + 0.5 * 2 / 3
 
     def estimate(points, seed=0):
-        est = ExpectedReturn(lambda b: theta_return_env(b, f, theta_dim=4), v, max_steps=2, rollouts_per_node=1,
-                             qmc_points=points, seed=seed)
+        est = ExpectedReturn(
+            lambda b: theta_return_env(b, f, theta_dim=4),
+            v,
+            max_steps=2,
+            rollouts_per_node=1,
+            qmc_points=points,
+            seed=seed,
+        )
         return est(_zero_policy)
 
     small, large = estimate(16), estimate(256)
@@ -189,8 +200,14 @@ def test_qmc_interval_covers_the_rollouts_noise(noisy_theta_env):
     exact = 4 * 0.5 + mu
     hits = 0
     for seed in range(40):
-        est = ExpectedReturn(lambda b: noisy_theta_env(b, lambda t: t.sum(-1, keepdim=True), theta_dim=4), v,
-                             max_steps=2, rollouts_per_node=2, qmc_points=16, seed=seed)
+        est = ExpectedReturn(
+            lambda b: noisy_theta_env(b, lambda t: t.sum(-1, keepdim=True), theta_dim=4),
+            v,
+            max_steps=2,
+            rollouts_per_node=2,
+            qmc_points=16,
+            seed=seed,
+        )
         res = est(actor)
         hits += abs(res.value - exact) <= res.error
     assert hits >= 30  # 95 % nominal; 30 of 40 leaves room for sampling
@@ -201,8 +218,14 @@ def test_qmc_by_hand_on_two_parts_matches_tensor_rule(theta_return_env):
     f = lambda t: torch.cos(3 * t[:, :1]) + t[:, 1:] ** 3  # noqa: E731
 
     def make(rule):
-        return ExpectedReturn(lambda b: theta_return_env(b, f, theta_dim=2), v, max_steps=2, rollouts_per_node=1,
-                              product_rule=rule, qmc_points=512)
+        return ExpectedReturn(
+            lambda b: theta_return_env(b, f, theta_dim=2),
+            v,
+            max_steps=2,
+            rollouts_per_node=1,
+            product_rule=rule,
+            qmc_points=512,
+        )
 
     tensor, qmc = make("tensor")(_zero_policy), make("qmc")(_zero_policy)
     assert tensor.error < 1e-6
@@ -211,8 +234,14 @@ def test_qmc_by_hand_on_two_parts_matches_tensor_rule(theta_return_env):
 
 def _ctx(n, N, seed):
     g = torch.Generator().manual_seed(seed)
-    td = TensorDict({"observation": 0.1 * n + 0.1 * torch.randn(3, 20, 1, generator=g),
-                     "action": torch.randn(3, 20, 1, generator=g), "mask": torch.ones(3, 20, dtype=torch.bool)}, [3, 20])
+    td = TensorDict(
+        {
+            "observation": 0.1 * n + 0.1 * torch.randn(3, 20, 1, generator=g),
+            "action": torch.randn(3, 20, 1, generator=g),
+            "mask": torch.ones(3, 20, dtype=torch.bool),
+        },
+        [3, 20],
+    )
     return ScheduleContext(n, N, ExpectedReturnResult(0.0, 0.0, td, 60, torch.zeros(1), torch.zeros(1), torch.ones(1)))
 
 
@@ -276,11 +305,21 @@ def test_fpo_trains_on_a_product_theta(theta_return_env):
     actor = make_actor(env, hidden=(8,))
     critic = make_critic(env, hidden=(8,))
     assert critic.module.net.mlp[0].in_features == 1 + 2
-    ev = ExpectedReturn(lambda b: theta_return_env(b, f, theta_dim=2, episode_len=3), var, max_steps=3,
-                        rollouts_per_node=1)
-    trainer = FPOTrainer(env=env, actor=actor, loss=TRPOLoss(actor, critic), evaluator=ev, iterations=3, batch_size=24,
-                         horizon=3, schedule=BOSchedule(var, seed=0, num_restarts=2, raw_samples=16, maxiter=10),
-                         progress=False, seed=0)
+    ev = ExpectedReturn(
+        lambda b: theta_return_env(b, f, theta_dim=2, episode_len=3), var, max_steps=3, rollouts_per_node=1
+    )
+    trainer = FPOTrainer(
+        env=env,
+        actor=actor,
+        loss=TRPOLoss(actor, critic),
+        evaluator=ev,
+        iterations=3,
+        batch_size=24,
+        horizon=3,
+        schedule=BOSchedule(var, seed=0, num_restarts=2, raw_samples=16, maxiter=10),
+        progress=False,
+        seed=0,
+    )
     rows = list(trainer.train())
     trainer.shutdown()
     exact = 0.5 * (0.9 * 1.0 + 0.1 * 0.2)
@@ -297,8 +336,9 @@ def test_callback_adapter_sets_both_entries_per_row(kind):
     from torchrl.envs import ParallelEnv, SerialEnv
 
     var = ProductVariable([BetaVariable((2.0, 2.0)), DiscreteVariable([1.0, 1.5], [0.8, 0.2])], names=["m", "l"])
-    env = TransformedEnv((SerialEnv if kind == "serial" else ParallelEnv)(2, _pendulum_mass_length),
-                         SampleEnvVariable(var, seed=0))
+    env = TransformedEnv(
+        (SerialEnv if kind == "serial" else ParallelEnv)(2, _pendulum_mass_length), SampleEnvVariable(var, seed=0)
+    )
     try:
         theta = torch.tensor([[0.25, 1.5], [0.75, 1.0]])
         env.transform.fix(theta)
@@ -306,10 +346,12 @@ def test_callback_adapter_sets_both_entries_per_row(kind):
         td["action"] = torch.ones(2, 1)
         nxt = env.step(td)["next"]
         cos, sin, thdot = td["observation"].double().unbind(-1)
-        m, l = 1.0 + theta[:, 0].double(), theta[:, 1].double()
-        expected = (thdot + (3 * 10.0 / (2 * l) * sin + 3.0 / (m * l**2) * 1.0) * 0.05).clamp(-8, 8)
+        m, length = 1.0 + theta[:, 0].double(), theta[:, 1].double()
+        expected = (thdot + (3 * 10.0 / (2 * length) * sin + 3.0 / (m * length**2) * 1.0) * 0.05).clamp(-8, 8)
         assert torch.allclose(nxt["observation"][:, 2].double(), expected, atol=1e-5)
-        other = (thdot + (3 * 10.0 / (2 * l.flip(0)) * sin + 3.0 / (m.flip(0) * l.flip(0) ** 2)) * 0.05).clamp(-8, 8)
+        other = (
+            thdot + (3 * 10.0 / (2 * length.flip(0)) * sin + 3.0 / (m.flip(0) * length.flip(0) ** 2)) * 0.05
+        ).clamp(-8, 8)
         assert not torch.allclose(nxt["observation"][:, 2].double(), other, atol=1e-3)  # the rows' θ differ
     finally:
         env.close()

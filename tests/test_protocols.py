@@ -25,8 +25,9 @@ def test_capabilities_are_read_from_the_class():
 def test_expected_return_on_an_unstarted_serial_env():
     var = BetaVariable((2.0, 1.0))
     actor = make_actor(CliffWalkerEnv(1))
-    est = ExpectedReturn(lambda b: SerialEnv(b, partial(CliffWalkerEnv, 1, horizon=20)), var, max_steps=20,
-                         max_nodes=15)
+    est = ExpectedReturn(
+        lambda b: SerialEnv(b, partial(CliffWalkerEnv, 1, horizon=20)), var, max_steps=20, max_nodes=15
+    )
     res = est(actor)
     assert res.rollouts.shape[0] == 30 and res.num_steps > 0
     est.close()

@@ -9,7 +9,11 @@ import torch
 from scipy import integrate
 
 from torchrl_fpo.quadrature import (
-    adaptive_gauss_kronrod, gauss_kronrod_15, replicate_interval, sobol_rule, tensor_product_rule,
+    adaptive_gauss_kronrod,
+    gauss_kronrod_15,
+    replicate_interval,
+    sobol_rule,
+    tensor_product_rule,
 )
 
 
@@ -36,9 +40,14 @@ def test_kronrod_exact_to_degree_22(k):
     assert (g_err < 1e-13) == (k <= 13 or k % 2 == 1)
 
 
-@pytest.mark.parametrize("fn,a,b", [(lambda x: np.exp(-3 * x) * np.sin(7 * x), 0.0, 2.0),
-                                    (lambda x: np.abs(x - 0.3) ** 0.5, 0.0, 1.0),
-                                    (lambda x: 1.0 / (1.0 + 25 * x**2), -1.0, 1.0)])
+@pytest.mark.parametrize(
+    "fn,a,b",
+    [
+        (lambda x: np.exp(-3 * x) * np.sin(7 * x), 0.0, 2.0),
+        (lambda x: np.abs(x - 0.3) ** 0.5, 0.0, 1.0),
+        (lambda x: 1.0 / (1.0 + 25 * x**2), -1.0, 1.0),
+    ],
+)
 def test_adaptive_gauss_kronrod_against_scipy_without_any_env(fn, a, b):
     exact, _ = integrate.quad(fn, a, b, limit=200, epsabs=1e-13)
     seen = []
@@ -103,7 +112,7 @@ def test_sobol_rule_replicates_are_unbiased_estimates_of_the_integral():
     assert bool(((x >= lo) & (x <= hi)).all())
     assert not torch.equal(x[:256], x[256:512])  # each replicate scrambled apart
     assert torch.equal(x, sobol_rule(lo, hi, 256, 4, seed=7)[0])  # a deterministic function of its seed
-    f = (x[:, 0] ** 2 * torch.exp(x[:, 1]) * x[:, 2])  # ∫ = (1/3) · (e − 1/e) · (2² − 0.5²) / 2
+    f = x[:, 0] ** 2 * torch.exp(x[:, 1]) * x[:, 2]  # ∫ = (1/3) · (e − 1/e) · (2² − 0.5²) / 2
     exact = (1 / 3) * (math.e - 1 / math.e) * (4.0 - 0.25) / 2
     per_rep = (w * f).reshape(4, 256).sum(1)
     assert torch.allclose(per_rep, torch.full((4,), exact, dtype=torch.float64), rtol=5e-3)

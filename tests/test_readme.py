@@ -8,7 +8,7 @@ README = Path(__file__).resolve().parents[1] / "README.md"
 
 def _block_after(heading: str) -> str:
     text = README.read_text()
-    section = text[text.index(heading):]
+    section = text[text.index(heading) :]
     return re.search(r"```python\n(.*?)```", section, re.S).group(1)
 
 
@@ -44,7 +44,6 @@ def test_add_your_own_method_runs_as_written():
 
 
 def test_add_your_own_policy_optimiser_runs_as_written():
-    from torchrl.envs import TransformedEnv
 
     from torchrl_fpo.envs import CliffWalkerEnv, make_env
     from torchrl_fpo.evaluation import ExpectedReturn
@@ -57,9 +56,17 @@ def test_add_your_own_policy_optimiser_runs_as_written():
     env, var = make_env("cliff_walker", 2, seed=0, horizon=20)
     actor, critic = make_actor(env), make_critic(env)
     ev = ExpectedReturn(lambda b: CliffWalkerEnv(b, horizon=20, seed=1), var, max_steps=20, max_nodes=15)
-    trainer = FPOTrainer(env=env, actor=actor, loss=scope["VanillaPG"](actor, critic, gamma=0.99),
-                         schedule=RandomSchedule(var), evaluator=ev, iterations=2, batch_size=80, horizon=20,
-                         progress=False)
+    trainer = FPOTrainer(
+        env=env,
+        actor=actor,
+        loss=scope["VanillaPG"](actor, critic, gamma=0.99),
+        schedule=RandomSchedule(var),
+        evaluator=ev,
+        iterations=2,
+        batch_size=80,
+        horizon=20,
+        progress=False,
+    )
     rows = trainer.train()
     trainer.shutdown()
     assert all("surrogate" in r and "step_fraction" not in r for r in rows)

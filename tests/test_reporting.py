@@ -4,7 +4,13 @@ import numpy as np
 import pytest
 
 from torchrl_fpo.reporting import (
-    format_markdown, load_runs, moving_average, plot_learning_curves, plot_psi_mean, quartiles, results_table,
+    format_markdown,
+    load_runs,
+    moving_average,
+    plot_learning_curves,
+    plot_psi_mean,
+    quartiles,
+    results_table,
 )
 
 
@@ -54,20 +60,44 @@ def test_curves_skip_iterations_without_an_estimate(tmp_path, fake_run):
 def test_per_theta_table():
     from torchrl_fpo.reporting import per_theta_markdown
 
-    runs = [{"method": "naive", "final_R_theta_2": 1.0, "final_len_theta_2": 500.0, "final_v_theta_2": 2.0,
-             "final_R_theta_4": -10.0, "final_len_theta_4": 500.0, "final_v_theta_4": 2.5},
-            {"method": "naive", "final_R_theta_2": 3.0, "final_len_theta_2": 400.0, "final_v_theta_2": 1.0,
-             "final_R_theta_4": -20.0, "final_len_theta_4": 300.0, "final_v_theta_4": 1.5},
-            {"method": "enum", "final_R_theta_2": 5.0, "final_len_theta_2": 10.0, "final_R_theta_4": 6.0,
-             "final_len_theta_4": 20.0}]
+    runs = [
+        {
+            "method": "naive",
+            "final_R_theta_2": 1.0,
+            "final_len_theta_2": 500.0,
+            "final_v_theta_2": 2.0,
+            "final_R_theta_4": -10.0,
+            "final_len_theta_4": 500.0,
+            "final_v_theta_4": 2.5,
+        },
+        {
+            "method": "naive",
+            "final_R_theta_2": 3.0,
+            "final_len_theta_2": 400.0,
+            "final_v_theta_2": 1.0,
+            "final_R_theta_4": -20.0,
+            "final_len_theta_4": 300.0,
+            "final_v_theta_4": 1.5,
+        },
+        {
+            "method": "enum",
+            "final_R_theta_2": 5.0,
+            "final_len_theta_2": 10.0,
+            "final_R_theta_4": 6.0,
+            "final_len_theta_4": 20.0,
+        },
+    ]
     md = per_theta_markdown(runs).splitlines()
-    assert md[0] == ("| method | seeds | return at θ = 2 | episode length at θ = 2 | forward velocity at θ = 2 | "
-                     "return at θ = 4 | episode length at θ = 4 | forward velocity at θ = 4 |")
+    assert md[0] == (
+        "| method | seeds | return at θ = 2 | episode length at θ = 2 | forward velocity at θ = 2 | "
+        "return at θ = 4 | episode length at θ = 4 | forward velocity at θ = 4 |"
+    )
     assert md[2] == "| enum | 1 | 5.0 | 10.0 | – | 6.0 | 20.0 | – |"
     assert md[3] == "| naive | 2 | 2.0 | 450.0 | 1.5 | -15.0 | 400.0 | 2.0 |"
     assert per_theta_markdown([{"method": "naive", "final_J": 1.0}]) == ""
-    head = per_theta_markdown([{"method": "a", "final_R_theta_m0p5": 1.0, "final_R_theta_10": 2.0,
-                                "final_R_theta_2": 3.0}]).splitlines()
+    head = per_theta_markdown(
+        [{"method": "a", "final_R_theta_m0p5": 1.0, "final_R_theta_10": 2.0, "final_R_theta_2": 3.0}]
+    ).splitlines()
     assert head[0] == "| method | seeds | return at θ = -0.5 | return at θ = 2 | return at θ = 10 |"  # by value
     assert head[2] == "| a | 1 | 1.0 | 3.0 | 2.0 |"
 
@@ -92,8 +122,9 @@ def test_psi_plot_smooths_and_survives_short_runs(tmp_path):
         path = plot_psi_mean(runs, tmp_path / f"psi{smooth}.png", lambda row: row["psi_p1"], 0.05, smooth=smooth)
         assert path.stat().st_size > 0
     # a method whose only run has no metrics rows yet (a run just started) is left out, not a min() of nothing
-    path = plot_psi_mean([*runs, {"method": "new", "metrics": []}], tmp_path / "psi_new.png",
-                         lambda row: row["psi_p1"], 0.05)
+    path = plot_psi_mean(
+        [*runs, {"method": "new", "metrics": []}], tmp_path / "psi_new.png", lambda row: row["psi_p1"], 0.05
+    )
     assert path.stat().st_size > 0
 
 
@@ -123,11 +154,28 @@ def test_runs_of_other_settings_are_labelled_apart_and_set_aside_folders_skipped
 
     def write(folder, seed, max_kl, final_j):
         folder.mkdir(parents=True)
-        config = {"seed": seed, "threads": 1, "trpo": {"max_kl": max_kl}, "method": {"name": "naive"},
-                  "env": {"name": "cliff_walker"}, "output_dir": str(folder)}
-        (folder / "summary.json").write_text(json.dumps({
-            "env": "cliff_walker", "method": "naive", "seed": seed, "iterations": 2, "env_steps": 10,
-            "final_J": final_j, "wall_s": 1.0, "config": config}))
+        config = {
+            "seed": seed,
+            "threads": 1,
+            "trpo": {"max_kl": max_kl},
+            "method": {"name": "naive"},
+            "env": {"name": "cliff_walker"},
+            "output_dir": str(folder),
+        }
+        (folder / "summary.json").write_text(
+            json.dumps(
+                {
+                    "env": "cliff_walker",
+                    "method": "naive",
+                    "seed": seed,
+                    "iterations": 2,
+                    "env_steps": 10,
+                    "final_J": final_j,
+                    "wall_s": 1.0,
+                    "config": config,
+                }
+            )
+        )
 
     for seed in (0, 1):
         write(tmp_path / "runs" / "naive" / f"seed{seed}" / "max_kl=0.01", seed, 0.01, 1.0 + seed)
@@ -166,7 +214,7 @@ def test_paired_comparison_seed_for_seed():
 def test_curves_are_drawn_where_every_method_estimated_j(tmp_path, fake_run):
     """FPO estimates J every iteration, a baseline every 5th: both curves at iterations 5, 10, ..., the values as
     logged; curves already on one grid are left alone, and so are curves sharing fewer than two iterations."""
-    from torchrl_fpo.reporting import metric_curves, every_label, common_iterations
+    from torchrl_fpo.reporting import common_iterations, every_label, metric_curves
 
     fpo = [float(i) for i in range(1, 21)]
     sparse = ["nan" if i % 5 else float(10 * i) for i in range(1, 21)]
@@ -186,9 +234,17 @@ def test_curves_are_drawn_where_every_method_estimated_j(tmp_path, fake_run):
     uneven = {"a": (np.arange(1, 11), np.ones((1, 10))), "b": (np.array([2, 3, 7]), np.ones((1, 3)))}
     assert common_iterations(uneven)[1] == "J drawn at 3 iterations: where every method estimated it"
     assert [every_label(k) for k in (1, 2, 3, 4, 10, 11, 12, 21, 22, 112)] == [
-        "every iteration", "every 2nd iteration", "every 3rd iteration", "every 4th iteration", "every 10th iteration",
-        "every 11th iteration", "every 12th iteration", "every 21st iteration", "every 22nd iteration",
-        "every 112th iteration"]
+        "every iteration",
+        "every 2nd iteration",
+        "every 3rd iteration",
+        "every 4th iteration",
+        "every 10th iteration",
+        "every 11th iteration",
+        "every 12th iteration",
+        "every 21st iteration",
+        "every 22nd iteration",
+        "every 112th iteration",
+    ]
     assert plot_learning_curves(load_runs(tmp_path), tmp_path / "c.png").read_bytes()[:4] == b"\x89PNG"
 
 
@@ -213,11 +269,14 @@ def test_every_series_gets_its_own_colour_and_line_style(tmp_path, fake_run):
     assert wide[1] == narrow[1] and wide[0] > narrow[0]
 
 
-@pytest.mark.parametrize("text,message", [
-    ("iteration,J\n1,2.0\n2,abc\n", r"metrics\.csv, line 3, column 'J': 'abc' is not a number"),
-    ("iteration,J\n1,2.0,7\n", r"metrics\.csv, line 2: 3 cells for the header's 2 columns"),
-    ("iteration,J\n1\n", r"metrics\.csv, line 2: no cell for the columns \['J'\]"),
-])
+@pytest.mark.parametrize(
+    "text,message",
+    [
+        ("iteration,J\n1,2.0\n2,abc\n", r"metrics\.csv, line 3, column 'J': 'abc' is not a number"),
+        ("iteration,J\n1,2.0,7\n", r"metrics\.csv, line 2: 3 cells for the header's 2 columns"),
+        ("iteration,J\n1\n", r"metrics\.csv, line 2: no cell for the columns \['J'\]"),
+    ],
+)
 def test_a_hand_edited_metrics_file_is_named_with_its_line(tmp_path, fake_run, text, message):
     from torchrl_fpo.reporting import load_runs
 

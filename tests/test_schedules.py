@@ -58,8 +58,8 @@ def test_bad_variable():
 # -- BOSchedule ---------------------------------------------------------------------------
 from tensordict import TensorDict  # noqa: E402
 
-from torchrl_fpo.evaluation import ExpectedReturnResult  # noqa: E402
 from torchrl_fpo.bo.surrogates import FITBOSurrogate, UCBSurrogate  # noqa: E402
+from torchrl_fpo.evaluation import ExpectedReturnResult  # noqa: E402
 from torchrl_fpo.schedules import BOSchedule  # noqa: E402
 
 
@@ -125,8 +125,9 @@ def test_bo_schedule_grid_search_proposes_the_grid_searchs_psi():
         c = _ctx(i, 10, 0.1 * i, 0.0, seed=i)
         psi = s.propose(c)
         if i > 0:  # the first ψ is the seeded uniform draw
-            ref, value = maximize_over_psi_on_grid(s.surrogate.acquisition(), s.layout, v.psi_bounds,
-                                                   s._context_vector(c), points=64)
+            ref, value = maximize_over_psi_on_grid(
+                s.surrogate.acquisition(), s.layout, v.psi_bounds, s._context_vector(c), points=64
+            )
             assert torch.equal(psi, ref) and s.diagnostics()["bo_acq_value"] == value
         s.observe(psi, c, float((psi.item() - 0.3) ** 2))
 
@@ -136,9 +137,11 @@ def test_bo_schedule_ucb_fit_window(monkeypatch):
 
     fitted_on = []  # the training points of every model whose marginal likelihood was optimised
     real_mll_fit = model_mod.fit_gpytorch_mll
-    monkeypatch.setattr(model_mod, "fit_gpytorch_mll",
-                        lambda mll, **kw: (fitted_on.append(mll.model.train_targets.shape[-1]),
-                                           real_mll_fit(mll, **kw))[1])
+    monkeypatch.setattr(
+        model_mod,
+        "fit_gpytorch_mll",
+        lambda mll, **kw: (fitted_on.append(mll.model.train_targets.shape[-1]), real_mll_fit(mll, **kw))[1],
+    )
     assert surrogates_mod.fit_fpo_gp is model_mod.fit_fpo_gp
     v = DiscreteVariable([2.0, 4.0], [0.98, 0.02])
     s = BOSchedule(v, UCBSurrogate(fit_max_points=3), seed=0, num_restarts=2, raw_samples=32)
@@ -193,16 +196,23 @@ def test_bo_schedule_bad_arguments():
 
 def test_bo_schedule_with_fitbo():
     v = BetaVariable()
-    s = BOSchedule(v, FITBOSurrogate(num_samples=4, burn_in=10, warm_burn_in=2), seed=0, num_restarts=2,
-                   raw_samples=32)
+    s = BOSchedule(v, FITBOSurrogate(num_samples=4, burn_in=10, warm_burn_in=2), seed=0, num_restarts=2, raw_samples=32)
     for i in range(4):
         c = _ctx(i, 4, obs_mean=0.1 * i, act_mean=0.0, seed=i)
         psi = s.propose(c)
         v.validate_psi(psi)
         s.observe(psi, c, float(10 * i))
     d = s.diagnostics()
-    for key in ("fitbo_ls_psi_alpha", "fitbo_ls_iteration", "fitbo_ls_fingerprint", "fitbo_xi", "fitbo_noise",
-                "bo_fit_s", "bo_acq_s", "bo_acq_value"):
+    for key in (
+        "fitbo_ls_psi_alpha",
+        "fitbo_ls_iteration",
+        "fitbo_ls_fingerprint",
+        "fitbo_xi",
+        "fitbo_noise",
+        "bo_fit_s",
+        "bo_acq_s",
+        "bo_acq_value",
+    ):
         assert key in d, key
     assert d["bo_acq_value"] >= 0  # FITBO's information gain
     assert s.surrogate._sampler.calls == 4 and s.model.batch_shape == torch.Size([4])
@@ -211,8 +221,13 @@ def test_bo_schedule_with_fitbo():
 
 def test_bo_schedule_fitbo_uses_the_recent_window():
     v = BetaVariable()
-    s = BOSchedule(v, FITBOSurrogate(num_samples=2, burn_in=3, warm_burn_in=1, max_points=3), seed=0,
-                   num_restarts=2, raw_samples=16)
+    s = BOSchedule(
+        v,
+        FITBOSurrogate(num_samples=2, burn_in=3, warm_burn_in=1, max_points=3),
+        seed=0,
+        num_restarts=2,
+        raw_samples=16,
+    )
     for i in range(5):
         c = _ctx(i, 5, obs_mean=0.1 * i, act_mean=0.0, seed=i)
         s.observe(s.propose(c), c, float(i))
@@ -244,11 +259,18 @@ def test_random_schedule_state_dict():
         NaiveSchedule(v).load_state_dict({"generator": None})
 
 
-@pytest.mark.parametrize("surrogate", [lambda: UCBSurrogate(), lambda: UCBSurrogate(fit_max_points=3),
-                                       lambda: UCBSurrogate(output_warp="bilog"),
-                                       lambda: FITBOSurrogate(num_samples=3, burn_in=5, warm_burn_in=2, max_points=4),
-                                       lambda: FITBOSurrogate(num_samples=3, burn_in=5, warm_burn_in=2, max_points=4,
-                                                              noise_prior_median=0.1, noise_prior_log_var=1.5)])
+@pytest.mark.parametrize(
+    "surrogate",
+    [
+        lambda: UCBSurrogate(),
+        lambda: UCBSurrogate(fit_max_points=3),
+        lambda: UCBSurrogate(output_warp="bilog"),
+        lambda: FITBOSurrogate(num_samples=3, burn_in=5, warm_burn_in=2, max_points=4),
+        lambda: FITBOSurrogate(
+            num_samples=3, burn_in=5, warm_burn_in=2, max_points=4, noise_prior_median=0.1, noise_prior_log_var=1.5
+        ),
+    ],
+)
 def test_bo_schedule_state_dict_continues_exactly(surrogate):
     """A schedule restored mid-run proposes and observes exactly as the one it was saved from."""
     v = BetaVariable()
@@ -271,10 +293,11 @@ def test_bo_schedule_state_dict_continues_exactly(surrogate):
         torch.manual_seed(i)
         restored.observe(b, ctxs[i], float(i))
     da, db = live.diagnostics(), restored.diagnostics()
-    assert {k: v for k, v in da.items() if not k.endswith("_s")} == {k: v for k, v in db.items() if not k.endswith("_s")}
+    assert {k: v for k, v in da.items() if not k.endswith("_s")} == {
+        k: v for k, v in db.items() if not k.endswith("_s")
+    }
     with pytest.raises(ValueError, match="not of a BOSchedule with acquisition="):
-        BOSchedule(v, "fitbo" if live.acquisition == "ucb" else "ucb").load_state_dict(
-            live.state_dict())
+        BOSchedule(v, "fitbo" if live.acquisition == "ucb" else "ucb").load_state_dict(live.state_dict())
 
 
 def test_bilog_output_warp_is_monotone_robust_and_checked_by_hand():
@@ -295,7 +318,6 @@ def test_bilog_output_warp_is_monotone_robust_and_checked_by_hand():
         warp_outputs(Y, "rank")
 
 
-
 def test_fitbo_noise_prior_reaches_the_sampler_and_moves_the_sampled_noise():
     """The surrogate's noise prior is the sampler's (the defaults are FITBOPriors' own), and on data whose
     noise is large (a standardised sine plus noise of variance ~0.25) a broad prior centred on 0.1 lets the
@@ -312,12 +334,21 @@ def test_fitbo_noise_prior_reaches_the_sampler_and_moves_the_sampled_noise():
     assert broad.priors.log_noise_mean == pytest.approx(math.log(0.1)) and broad.priors.log_noise_var == 1.5
     g = torch.Generator().manual_seed(0)
     n = 40
-    X = torch.cat([torch.rand(n, 1, generator=g, dtype=torch.float64), torch.linspace(0, 1, n, dtype=torch.float64)[:, None],
-                   torch.zeros(n, 1, dtype=torch.float64), torch.ones(n, 1, dtype=torch.float64)], -1)
+    X = torch.cat(
+        [
+            torch.rand(n, 1, generator=g, dtype=torch.float64),
+            torch.linspace(0, 1, n, dtype=torch.float64)[:, None],
+            torch.zeros(n, 1, dtype=torch.float64),
+            torch.ones(n, 1, dtype=torch.float64),
+        ],
+        -1,
+    )
     y = torch.sin(6 * X[:, 0]) + 0.5 * torch.randn(n, generator=g, dtype=torch.float64)
     y = (y - y.mean()) / y.std()
     noise = {}
-    for name, s in (("default", FITBOSurrogate(num_samples=8, burn_in=60)),
-                    ("broad", FITBOSurrogate(num_samples=8, burn_in=60, noise_prior_median=0.1, noise_prior_log_var=1.5))):
+    for name, s in (
+        ("default", FITBOSurrogate(num_samples=8, burn_in=60)),
+        ("broad", FITBOSurrogate(num_samples=8, burn_in=60, noise_prior_median=0.1, noise_prior_log_var=1.5)),
+    ):
         noise[name] = float(s._new_sampler(layout).sample(X, y).log_noise.exp().median())
     assert noise["default"] < 3e-3 < 0.03 < noise["broad"], noise

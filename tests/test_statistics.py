@@ -7,7 +7,13 @@ import numpy as np
 import pytest
 
 from torchrl_fpo.reporting.statistics import (
-    Estimate, improvement_estimate, iqm, iqm_estimate, median_estimate, probability_of_improvement, verdict,
+    Estimate,
+    improvement_estimate,
+    iqm,
+    iqm_estimate,
+    median_estimate,
+    probability_of_improvement,
+    verdict,
 )
 
 X = [1.0, 2.0, 3.0, 4.0, 10.0]
@@ -45,8 +51,11 @@ def test_the_bootstrap_interval_matches_the_exact_bootstrap_distribution(statist
 
 def test_the_improvement_interval_matches_the_exact_two_sample_bootstrap():
     x, y = [1.0, 4.0, 6.0, 9.0], [0.0, 2.0, 5.0]
-    dist = [probability_of_improvement(rx, ry) for rx in itertools.product(x, repeat=4)
-            for ry in itertools.product(y, repeat=3)]
+    dist = [
+        probability_of_improvement(rx, ry)
+        for rx in itertools.product(x, repeat=4)
+        for ry in itertools.product(y, repeat=3)
+    ]
     low, high = np.percentile(dist, [2.5, 97.5])
     e = improvement_estimate(x, y)
     assert e.value == pytest.approx(9 / 12)

@@ -2,32 +2,38 @@ import pytest
 import torch
 from torchrl.envs import TransformedEnv
 
+from torchrl_fpo.collectors import EpisodeBatchCollector, whole_episode_mask
 from torchrl_fpo.envs import CliffWalkerEnv, make_env
 from torchrl_fpo.evaluation import ExpectedReturn
 from torchrl_fpo.models import make_actor, make_critic
 from torchrl_fpo.objectives import TRPOLoss
 from torchrl_fpo.objectives.functional import flatten
+from torchrl_fpo.processors import BatchProcessor
 from torchrl_fpo.schedules import PsiSchedule, RandomSchedule
+from torchrl_fpo.trainer import FPOTrainer
 from torchrl_fpo.transforms import SampleEnvVariable
 from torchrl_fpo.variables import BetaVariable
-from torchrl_fpo.collectors import EpisodeBatchCollector, whole_episode_mask
-from torchrl_fpo.processors import BatchProcessor
-from torchrl_fpo.trainer import FPOTrainer
 
 
 def test_whole_episode_mask():
     # row 0: episodes of length 2, 2, 3 (quota 3: the first two start before 3 kept steps... the third starts at 4)
-    d = torch.tensor([
-        [0, 1, 0, 1, 0, 0, 1, 0],
-        [0, 0, 0, 0, 0, 0, 0, 1],
-        [0, 0, 1, 0, 0, 0, 0, 0],
-    ], dtype=torch.bool)
+    d = torch.tensor(
+        [
+            [0, 1, 0, 1, 0, 0, 1, 0],
+            [0, 0, 0, 0, 0, 0, 0, 1],
+            [0, 0, 1, 0, 0, 0, 0, 0],
+        ],
+        dtype=torch.bool,
+    )
     mask, complete = whole_episode_mask(d, steps_per_row=3)
-    expected = torch.tensor([
-        [1, 1, 1, 1, 0, 0, 0, 0],   # episodes starting at 0 and 2 (< 3) kept; the one at 4 is not
-        [1, 1, 1, 1, 1, 1, 1, 1],   # one long episode
-        [1, 1, 1, 0, 0, 0, 0, 0],   # the episode starting at 3 is not wanted
-    ], dtype=torch.bool)
+    expected = torch.tensor(
+        [
+            [1, 1, 1, 1, 0, 0, 0, 0],  # episodes starting at 0 and 2 (< 3) kept; the one at 4 is not
+            [1, 1, 1, 1, 1, 1, 1, 1],  # one long episode
+            [1, 1, 1, 0, 0, 0, 0, 0],  # the episode starting at 3 is not wanted
+        ],
+        dtype=torch.bool,
+    )
     assert complete and torch.equal(mask, expected)
     # an unfinished wanted episode: collect more
     mask, complete = whole_episode_mask(torch.tensor([[0, 1, 0, 0]], dtype=torch.bool), steps_per_row=3)
@@ -38,8 +44,9 @@ def _parts(seed=0, rows=4, horizon=60):
     torch.manual_seed(seed)
     env, var = make_env("cliff_walker", rows, seed=seed, horizon=horizon)
     actor, critic = make_actor(env), make_critic(env)
-    ev = ExpectedReturn(lambda b: CliffWalkerEnv(b, horizon=horizon, seed=1), var, max_steps=horizon,
-                        max_nodes=15, seed=3)
+    ev = ExpectedReturn(
+        lambda b: CliffWalkerEnv(b, horizon=horizon, seed=1), var, max_steps=horizon, max_nodes=15, seed=3
+    )
     return env, var, actor, critic, ev
 
 
@@ -127,9 +134,19 @@ def test_loop_calls_the_schedule_as_specified():
     env, var, actor, critic, ev = _parts()
     sched, proc = Recording(var), Counting()
     rows = []
-    tr = FPOTrainer(env=env, actor=actor, loss=TRPOLoss(actor, critic), schedule=sched, evaluator=ev,
-                    iterations=3, batch_size=240, horizon=60, processor=proc, on_iteration=rows.append,
-                    progress=False)
+    tr = FPOTrainer(
+        env=env,
+        actor=actor,
+        loss=TRPOLoss(actor, critic),
+        schedule=sched,
+        evaluator=ev,
+        iterations=3,
+        batch_size=240,
+        horizon=60,
+        processor=proc,
+        on_iteration=rows.append,
+        progress=False,
+    )
     hist = tr.train()
     tr.shutdown()
     assert [p[0] for p in sched.proposed] == [0, 1, 2]  # ψ_{n-1} proposed from π_{n-1}'s context
@@ -141,8 +158,18 @@ def test_loop_calls_the_schedule_as_specified():
     assert torch.allclose(proc.psi_at_collect, torch.tensor([2.5, 1.0], dtype=torch.float64))
     assert [h["psi_alpha"] for h in hist] == [0.5, 1.5, 2.5]
     assert hist[-1]["calls"] == 3.0 and rows == hist
-    for key in ("iteration", "env_steps", "eval_steps", "J", "J_error", "psi_alpha", "psi_beta", "kl",
-                "step_fraction", "wall_s"):
+    for key in (
+        "iteration",
+        "env_steps",
+        "eval_steps",
+        "J",
+        "J_error",
+        "psi_alpha",
+        "psi_beta",
+        "kl",
+        "step_fraction",
+        "wall_s",
+    ):
         assert key in hist[0]
     assert hist[1]["env_steps"] > hist[0]["env_steps"] and hist[1]["eval_steps"] > hist[0]["eval_steps"]
 
@@ -152,13 +179,25 @@ def test_batch_terminated_is_the_share_of_episodes_that_fell():
     # long strides from near the cliffs: many walkers reach one within the 30 steps; a fall costs 1e6, far above the
     # positions' sum, so the falls can be counted from the batch's total reward
     var = BetaVariable((2.0, 1.0))
-    env = TransformedEnv(CliffWalkerEnv(4, horizon=30, fall_reward=-1e6, step_size=0.3, init_low=0.5, init_high=1.0,
-                                        variable=var, seed=0),
-                         SampleEnvVariable(var, seed=0))
+    env = TransformedEnv(
+        CliffWalkerEnv(
+            4, horizon=30, fall_reward=-1e6, step_size=0.3, init_low=0.5, init_high=1.0, variable=var, seed=0
+        ),
+        SampleEnvVariable(var, seed=0),
+    )
     actor, critic = make_actor(env), make_critic(env)
     ev = ExpectedReturn(lambda b: CliffWalkerEnv(b, horizon=30, seed=1), var, max_steps=30, max_nodes=15, seed=3)
-    tr = FPOTrainer(env=env, actor=actor, loss=TRPOLoss(actor, critic), schedule=RandomSchedule(var, seed=0),
-                    evaluator=ev, iterations=2, batch_size=240, horizon=30, progress=False)
+    tr = FPOTrainer(
+        env=env,
+        actor=actor,
+        loss=TRPOLoss(actor, critic),
+        schedule=RandomSchedule(var, seed=0),
+        evaluator=ev,
+        iterations=2,
+        batch_size=240,
+        horizon=30,
+        progress=False,
+    )
     hist = tr.train()
     tr.shutdown()
     for h in hist:
@@ -172,8 +211,18 @@ def test_eval_every_estimates_j_on_schedule_and_the_last_iteration():
 
     env, var, actor, critic, ev = _parts()
     sched = Recording(var)
-    tr = FPOTrainer(env=env, actor=actor, loss=TRPOLoss(actor, critic), schedule=sched, evaluator=ev,
-                    iterations=5, batch_size=240, horizon=60, progress=False, eval_every=2)
+    tr = FPOTrainer(
+        env=env,
+        actor=actor,
+        loss=TRPOLoss(actor, critic),
+        schedule=sched,
+        evaluator=ev,
+        iterations=5,
+        batch_size=240,
+        horizon=60,
+        progress=False,
+        eval_every=2,
+    )
     hist = tr.train()
     tr.shutdown()
     evaluated = [not math.isnan(h["J"]) for h in hist]
@@ -193,8 +242,16 @@ def test_eval_every_must_be_one_for_a_schedule_that_needs_j():
         needs_evaluation = True
 
     env, var, actor, critic, ev = _parts()
-    kw = dict(env=env, actor=actor, loss=TRPOLoss(actor, critic), evaluator=ev, iterations=1, batch_size=100,
-              horizon=60, progress=False)
+    kw = dict(
+        env=env,
+        actor=actor,
+        loss=TRPOLoss(actor, critic),
+        evaluator=ev,
+        iterations=1,
+        batch_size=100,
+        horizon=60,
+        progress=False,
+    )
     with pytest.raises(ValueError, match="eval_every must be 1 with NeedsJ"):
         FPOTrainer(schedule=NeedsJ(var), eval_every=2, **kw)
     FPOTrainer(schedule=NeedsJ(var), eval_every=1, **kw).shutdown()
@@ -214,8 +271,18 @@ def test_a_processor_that_zeroes_weights_freezes_the_policy():
 
     env, var, actor, critic, ev = _parts()
     before = flatten([p.detach().clone() for p in actor.parameters()])
-    tr = FPOTrainer(env=env, actor=actor, loss=TRPOLoss(actor, critic), schedule=RandomSchedule(var),
-                    evaluator=ev, iterations=2, batch_size=240, horizon=60, processor=ZeroWeights(), progress=False)
+    tr = FPOTrainer(
+        env=env,
+        actor=actor,
+        loss=TRPOLoss(actor, critic),
+        schedule=RandomSchedule(var),
+        evaluator=ev,
+        iterations=2,
+        batch_size=240,
+        horizon=60,
+        processor=ZeroWeights(),
+        progress=False,
+    )
     hist = tr.train()
     tr.shutdown()
     assert torch.equal(flatten([p.detach() for p in actor.parameters()]), before)
@@ -225,8 +292,18 @@ def test_a_processor_that_zeroes_weights_freezes_the_policy():
 def test_same_seed_same_run():
     def run():
         env, var, actor, critic, ev = _parts(seed=4)
-        tr = FPOTrainer(env=env, actor=actor, loss=TRPOLoss(actor, critic), schedule=RandomSchedule(var, seed=4),
-                        evaluator=ev, iterations=2, batch_size=240, horizon=60, progress=False, seed=4)
+        tr = FPOTrainer(
+            env=env,
+            actor=actor,
+            loss=TRPOLoss(actor, critic),
+            schedule=RandomSchedule(var, seed=4),
+            evaluator=ev,
+            iterations=2,
+            batch_size=240,
+            horizon=60,
+            progress=False,
+            seed=4,
+        )
         h = tr.train()
         tr.shutdown()
         return [(r["J"], r["kl"], r["env_steps"]) for r in h]
@@ -237,8 +314,17 @@ def test_same_seed_same_run():
 def test_bad_arguments():
     env, var, actor, critic, ev = _parts()
     loss = TRPOLoss(actor, critic)
-    kw = dict(env=env, actor=actor, loss=loss, schedule=RandomSchedule(var), evaluator=ev, iterations=1,
-              batch_size=100, horizon=60, progress=False)
+    kw = dict(
+        env=env,
+        actor=actor,
+        loss=loss,
+        schedule=RandomSchedule(var),
+        evaluator=ev,
+        iterations=1,
+        batch_size=100,
+        horizon=60,
+        progress=False,
+    )
     with pytest.raises(ValueError, match="SampleEnvVariable"):
         FPOTrainer(**{**kw, "env": env.base_env})
     with pytest.raises(ValueError, match="iterations"):
@@ -259,23 +345,51 @@ def test_nan_from_the_env_is_an_error_naming_the_key_and_iteration(nan_reward_cl
     env = TransformedEnv(nan_reward_cliff(4, horizon=60, seed=0), SampleEnvVariable(var, seed=0))
     actor, critic = make_actor(env), make_critic(env)
     ev = ExpectedReturn(lambda b: CliffWalkerEnv(b, horizon=60, seed=1), var, max_steps=60, max_nodes=15, seed=3)
-    tr = FPOTrainer(env=env, actor=actor, loss=TRPOLoss(actor, critic), schedule=RandomSchedule(var), evaluator=ev,
-                    iterations=2, batch_size=240, horizon=60, progress=False)
+    tr = FPOTrainer(
+        env=env,
+        actor=actor,
+        loss=TRPOLoss(actor, critic),
+        schedule=RandomSchedule(var),
+        evaluator=ev,
+        iterations=2,
+        batch_size=240,
+        horizon=60,
+        progress=False,
+    )
     with pytest.raises(ValueError, match=r"iteration 1: the training batch has non-finite values in 'next/reward'"):
         tr.train()
     tr.shutdown()
     # in the J-rollouts (the first estimate, of π_0)
-    ev_nan = ExpectedReturn(lambda b: nan_reward_cliff(b, horizon=60, seed=1, nan_above=0.0), var, max_steps=60,
-                            max_nodes=15, seed=3)
+    ev_nan = ExpectedReturn(
+        lambda b: nan_reward_cliff(b, horizon=60, seed=1, nan_above=0.0), var, max_steps=60, max_nodes=15, seed=3
+    )
     env2, _ = make_env("cliff_walker", 4, seed=0, horizon=60)
-    tr = FPOTrainer(env=env2, actor=actor, loss=TRPOLoss(actor, critic), schedule=RandomSchedule(var),
-                    evaluator=ev_nan, iterations=1, batch_size=240, horizon=60, progress=False)
+    tr = FPOTrainer(
+        env=env2,
+        actor=actor,
+        loss=TRPOLoss(actor, critic),
+        schedule=RandomSchedule(var),
+        evaluator=ev_nan,
+        iterations=1,
+        batch_size=240,
+        horizon=60,
+        progress=False,
+    )
     with pytest.raises(ValueError, match=r"iteration 0: the J-rollouts has non-finite values in 'next/reward'"):
         tr.train()
     tr.shutdown()
     with pytest.raises(ValueError, match="evaluator must be"):
-        FPOTrainer(env=env2, actor=actor, loss=TRPOLoss(actor, critic), schedule=RandomSchedule(var), evaluator=None,
-                   iterations=1, batch_size=240, horizon=60, progress=False)
+        FPOTrainer(
+            env=env2,
+            actor=actor,
+            loss=TRPOLoss(actor, critic),
+            schedule=RandomSchedule(var),
+            evaluator=None,
+            iterations=1,
+            batch_size=240,
+            horizon=60,
+            progress=False,
+        )
 
 
 def test_an_actor_for_another_observation_size_is_named():
@@ -284,8 +398,17 @@ def test_an_actor_for_another_observation_size_is_named():
 
     wrong = make_actor(ContinuousActionVecMockEnv())  # reads a 7-D observation, the cliff walker has 1
     with pytest.raises(ValueError, match=r"actor cannot act on this env's observations \{'observation': \(4, 1\)\}"):
-        FPOTrainer(env=env, actor=wrong, loss=TRPOLoss(wrong, critic), schedule=RandomSchedule(var), evaluator=ev,
-                   iterations=1, batch_size=240, horizon=60, progress=False)
+        FPOTrainer(
+            env=env,
+            actor=wrong,
+            loss=TRPOLoss(wrong, critic),
+            schedule=RandomSchedule(var),
+            evaluator=ev,
+            iterations=1,
+            batch_size=240,
+            horizon=60,
+            progress=False,
+        )
 
 
 def test_an_actor_writing_a_two_dimensional_action_on_a_one_dimensional_env_is_refused():
@@ -296,12 +419,28 @@ def test_an_actor_writing_a_two_dimensional_action_on_a_one_dimensional_env_is_r
 
     env, var, _, critic, ev = _parts()
     net = torch.nn.Sequential(torch.nn.Linear(1, 4), NormalParamExtractor())
-    wide = ProbabilisticActor(TensorDictModule(net, ["observation"], ["loc", "scale"]), in_keys=["loc", "scale"],
-                              distribution_class=torch.distributions.Normal, return_log_prob=True)
-    with pytest.raises(ValueError, match=r"actor writes actions of shape \(4, 2\), the env's action spec has shape "
-                                         r"\(4, 1\)"):
-        FPOTrainer(env=env, actor=wide, loss=TRPOLoss(wide, critic), schedule=RandomSchedule(var), evaluator=ev,
-                   iterations=1, batch_size=240, horizon=60, progress=False)
+    wide = ProbabilisticActor(
+        TensorDictModule(net, ["observation"], ["loc", "scale"]),
+        in_keys=["loc", "scale"],
+        distribution_class=torch.distributions.Normal,
+        return_log_prob=True,
+    )
+    with pytest.raises(
+        ValueError,
+        match=r"actor writes actions of shape \(4, 2\), the env's action spec has shape "
+        r"\(4, 1\)",
+    ):
+        FPOTrainer(
+            env=env,
+            actor=wide,
+            loss=TRPOLoss(wide, critic),
+            schedule=RandomSchedule(var),
+            evaluator=ev,
+            iterations=1,
+            batch_size=240,
+            horizon=60,
+            progress=False,
+        )
 
 
 def _normalised_parts(seed=0, rows=4, horizon=60):
@@ -312,16 +451,26 @@ def _normalised_parts(seed=0, rows=4, horizon=60):
     norm = RunningObservationNorm(env.observation_spec["observation"].shape[-1])
     actor = make_actor(env, obs_norm=norm)
     critic = make_critic(env, obs_norm=norm, time_horizon=horizon)
-    ev = ExpectedReturn(lambda b: CliffWalkerEnv(b, horizon=horizon, seed=1), var, max_steps=horizon,
-                        max_nodes=15, seed=3)
+    ev = ExpectedReturn(
+        lambda b: CliffWalkerEnv(b, horizon=horizon, seed=1), var, max_steps=horizon, max_nodes=15, seed=3
+    )
     return env, var, actor, critic, ev, norm
 
 
 def test_observation_statistics_are_frozen_within_a_batch_and_updated_once_after_it():
     env, var, actor, critic, ev, norm = _normalised_parts()
     loss = TRPOLoss(actor, critic, bootstrap_truncated=False)
-    tr = FPOTrainer(env=env, actor=actor, loss=loss, schedule=RandomSchedule(var, seed=0), evaluator=ev,
-                    iterations=2, batch_size=240, horizon=60, progress=False)
+    tr = FPOTrainer(
+        env=env,
+        actor=actor,
+        loss=loss,
+        schedule=RandomSchedule(var, seed=0),
+        evaluator=ev,
+        iterations=2,
+        batch_size=240,
+        horizon=60,
+        progress=False,
+    )
     assert tr.normalizers == [norm]  # the one instance the actor and critic share
     seen: list = []
     norm.register_forward_hook(lambda m, args, out: seen.append(int(m.count)))
@@ -334,6 +483,7 @@ def test_observation_statistics_are_frozen_within_a_batch_and_updated_once_after
             if name == "collect":
                 batches.append(out)
             return out
+
         return call
 
     tr.collector.collect = marked("collect", tr.collector.collect)
@@ -427,8 +577,17 @@ def test_the_loop_takes_any_policy_optimiser_and_writes_its_columns():
     env, var, actor, critic, ev = _parts(rows=2, horizon=20)
     opt = _ThinOptimizer(actor, critic)
     before = flatten([p.detach() for p in actor.parameters()]).clone()
-    trainer = FPOTrainer(env=env, actor=actor, loss=opt, schedule=RandomSchedule(var), evaluator=ev, iterations=2,
-                         batch_size=80, horizon=20, progress=False)
+    trainer = FPOTrainer(
+        env=env,
+        actor=actor,
+        loss=opt,
+        schedule=RandomSchedule(var),
+        evaluator=ev,
+        iterations=2,
+        batch_size=80,
+        horizon=20,
+        progress=False,
+    )
     rows = trainer.train()
     trainer.shutdown()
     assert [c for c in rows[0] if c in ("surrogate", "grad_norm", "kl", "step_fraction")] == ["surrogate", "grad_norm"]
@@ -438,10 +597,14 @@ def test_the_loop_takes_any_policy_optimiser_and_writes_its_columns():
 
 def test_the_loop_names_what_a_policy_optimiser_lacks():
     env, var, actor, critic, ev = _parts(rows=2, horizon=20)
-    kw = dict(env=env, schedule=RandomSchedule(var), evaluator=ev, iterations=1, batch_size=40, horizon=20,
-              progress=False)
-    with pytest.raises(ValueError, match=r"loss must be a policy optimiser .*lacks compute_advantage, "
-                                         r"policy_advantage, action_log_prob, update_policy, fit_critic"):
+    kw = dict(
+        env=env, schedule=RandomSchedule(var), evaluator=ev, iterations=1, batch_size=40, horizon=20, progress=False
+    )
+    with pytest.raises(
+        ValueError,
+        match=r"loss must be a policy optimiser .*lacks compute_advantage, "
+        r"policy_advantage, action_log_prob, update_policy, fit_critic",
+    ):
         FPOTrainer(actor=actor, loss=torch.nn.Linear(2, 2), **kw)
     bad = _ThinOptimizer(actor, critic)
     bad.metrics_columns = ["surrogate"]

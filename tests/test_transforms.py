@@ -15,7 +15,6 @@ from torchrl_fpo.transforms import SampleEnvVariable
 from torchrl_fpo.variables import BetaVariable, DiscreteVariable
 
 
-
 def _single(b=4):
     return CliffWalkerEnv(b, seed=0)
 
@@ -101,8 +100,7 @@ def test_theta_constant_within_episodes_through_collector_auto_resets():
     # a policy that always walks right: episodes end by falling after ~40-80 steps
     env = TransformedEnv(CliffWalkerEnv(4, seed=0, horizon=500), SampleEnvVariable(BetaVariable(), seed=0))
     policy = lambda td: td.set("action", torch.ones(*td.batch_size, 1))  # noqa: E731
-    col = Collector(env, policy, frames_per_batch=4 * 300, total_frames=4 * 300,
-                    auto_register_policy_transforms=False)
+    col = Collector(env, policy, frames_per_batch=4 * 300, total_frames=4 * 300, auto_register_policy_transforms=False)
     batch = next(iter(col))
     col.shutdown()
     done = batch["next", "done"].squeeze(-1)

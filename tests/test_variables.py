@@ -19,14 +19,17 @@ def test_beta_variable_interface():
     assert torch.allclose(q.log_prob(x), torch.tensor(stats.beta(0.5, 3.0).logpdf(x.numpy())))
 
 
-@pytest.mark.parametrize("psi,match", [
-    ([0.05, 1.0], "outside the bounds"),
-    ([1.0, 6.0], "outside the bounds"),
-    ([1.0], r"shape \(2,\)"),
-    ([[1.0, 1.0]], r"shape \(2,\)"),
-    ([float("nan"), 1.0], "finite"),
-    ("abc", "number"),
-])
+@pytest.mark.parametrize(
+    "psi,match",
+    [
+        ([0.05, 1.0], "outside the bounds"),
+        ([1.0, 6.0], "outside the bounds"),
+        ([1.0], r"shape \(2,\)"),
+        ([[1.0, 1.0]], r"shape \(2,\)"),
+        ([float("nan"), 1.0], "finite"),
+        ("abc", "number"),
+    ],
+)
 def test_beta_bad_psi(psi, match):
     v = BetaVariable()
     with pytest.raises(ValueError, match=match) as err:
@@ -90,13 +93,16 @@ def test_discrete_many_values():
     assert torch.allclose(v.probs_of([0.2, 0.2, 0.6]), torch.tensor([0.2, 0.2, 0.6], dtype=torch.float64))
 
 
-@pytest.mark.parametrize("kw,match", [
-    (dict(values=[1.0], probs=[1.0]), "at least two"),
-    (dict(values=[1.0, 1.0], probs=[0.5, 0.5]), "distinct"),
-    (dict(values=[1.0, 2.0], probs=[0.5, 0.6]), "sum to 1"),
-    (dict(values=[1.0, 2.0], probs=[0.5]), "one entry per value"),
-    (dict(values=[1.0, 2.0], probs=[0.5, 0.5], rare_index=2), "rare_index"),
-])
+@pytest.mark.parametrize(
+    "kw,match",
+    [
+        (dict(values=[1.0], probs=[1.0]), "at least two"),
+        (dict(values=[1.0, 1.0], probs=[0.5, 0.5]), "distinct"),
+        (dict(values=[1.0, 2.0], probs=[0.5, 0.6]), "sum to 1"),
+        (dict(values=[1.0, 2.0], probs=[0.5]), "one entry per value"),
+        (dict(values=[1.0, 2.0], probs=[0.5, 0.5], rare_index=2), "rare_index"),
+    ],
+)
 def test_discrete_bad_constructor(kw, match):
     with pytest.raises(ValueError, match=match):
         DiscreteVariable(**kw)

@@ -55,8 +55,7 @@ class SetThetaAtReset(Transform):
     the simulator would silently keep its last θ.
     """
 
-    def __init__(self, set_theta: Callable[[object, torch.Tensor], None], theta_dim: int = 1,
-                 theta_key: str = "theta"):
+    def __init__(self, set_theta: Callable[[object, torch.Tensor], None], theta_dim: int = 1, theta_key: str = "theta"):
         if not callable(set_theta):
             raise ValueError(f"set_theta must be callable (simulator, theta) -> None, got {type(set_theta).__name__}")
         if isinstance(theta_dim, bool) or not isinstance(theta_dim, int) or theta_dim < 1:
@@ -78,20 +77,25 @@ class SetThetaAtReset(Transform):
         if theta is None and _in_env_creator_probe():
             return tensordict  # TorchRL's EnvCreator resets a throwaway copy for the specs: no θ to apply
         if theta is None:
-            raise ValueError(f"SetThetaAtReset: the reset carries no {self.theta_key!r}: put a SampleEnvVariable on "
-                             "the outer env (or pass the entry to reset)")
+            raise ValueError(
+                f"SetThetaAtReset: the reset carries no {self.theta_key!r}: put a SampleEnvVariable on "
+                "the outer env (or pass the entry to reset)"
+            )
         theta = theta.reshape(-1, self.theta_dim)
         if theta.shape[0] != 1:
-            raise ValueError(f"SetThetaAtReset sits on a single env (one row), got θ of shape {tuple(theta.shape)}: "
-                             "put it on each env inside the SerialEnv / ParallelEnv")
+            raise ValueError(
+                f"SetThetaAtReset sits on a single env (one row), got θ of shape {tuple(theta.shape)}: "
+                "put it on each env inside the SerialEnv / ParallelEnv"
+            )
         self.set_theta(self.simulator(), theta[0].detach().clone())
         self.calls += 1
         return tensordict
 
     def transform_state_spec(self, state_spec: Composite) -> Composite:
         if self.theta_key not in state_spec.keys():
-            state_spec[self.theta_key] = Unbounded(shape=(*state_spec.shape, self.theta_dim), dtype=torch.float32,
-                                                   device=state_spec.device)
+            state_spec[self.theta_key] = Unbounded(
+                shape=(*state_spec.shape, self.theta_dim), dtype=torch.float32, device=state_spec.device
+            )
         return state_spec
 
     def __repr__(self) -> str:
@@ -99,12 +103,27 @@ class SetThetaAtReset(Transform):
         return f"{type(self).__name__}(set_theta={name}, theta_dim={self.theta_dim})"
 
 
-_OBJECTS = {"body": "mjOBJ_BODY", "geom": "mjOBJ_GEOM", "actuator": "mjOBJ_ACTUATOR", "jnt": "mjOBJ_JOINT",
-            "dof": "mjOBJ_JOINT", "site": "mjOBJ_SITE"}
+_OBJECTS = {
+    "body": "mjOBJ_BODY",
+    "geom": "mjOBJ_GEOM",
+    "actuator": "mjOBJ_ACTUATOR",
+    "jnt": "mjOBJ_JOINT",
+    "dof": "mjOBJ_JOINT",
+    "site": "mjOBJ_SITE",
+}
 # Fields that mj_setConst's derived constants (invweight0, acc0, ...) do not depend on: a change of only these
 # needs no refresh. Any other changed field is followed by mj_setConst.
-_NO_REFRESH = ("geom_friction", "dof_damping", "dof_frictionloss", "geom_solref", "geom_solimp", "geom_margin",
-               "actuator_ctrlrange", "actuator_forcerange", "jnt_stiffness")
+_NO_REFRESH = (
+    "geom_friction",
+    "dof_damping",
+    "dof_frictionloss",
+    "geom_solref",
+    "geom_solimp",
+    "geom_margin",
+    "actuator_ctrlrange",
+    "actuator_forcerange",
+    "jnt_stiffness",
+)
 _POSITIVE = ("body_mass", "body_inertia")  # a mass or inertia must stay > 0
 
 
@@ -154,18 +173,24 @@ class MujocoModelFields:
         if not parts:
             if scalar or size == 1:
                 return () if scalar else (0,)
-            raise ValueError(f"target {target!r}: {what} has {size} values: name the component, "
-                             f"'{target}:<0..{size - 1}>'")
+            raise ValueError(
+                f"target {target!r}: {what} has {size} values: name the component, '{target}:<0..{size - 1}>'"
+            )
         if len(parts) > 1 or scalar:
-            raise ValueError(f"target {target!r}: {what} " + ("is a single value: give no component" if scalar else
-                             f"takes one component in 0..{size - 1}, got {len(parts)}"))
+            raise ValueError(
+                f"target {target!r}: {what} "
+                + (
+                    "is a single value: give no component"
+                    if scalar
+                    else f"takes one component in 0..{size - 1}, got {len(parts)}"
+                )
+            )
         try:
             k = int(parts[0])
         except ValueError:
             raise ValueError(f"target {target!r}: the component {parts[0]!r} is not an integer") from None
         if not 0 <= k < size:
-            raise ValueError(f"target {target!r}: component {k} is out of range; {what} has components "
-                             f"0..{size - 1}")
+            raise ValueError(f"target {target!r}: component {k} is out of range; {what} has components 0..{size - 1}")
         return (k,)
 
     def _resolve(self, model) -> list[tuple]:
@@ -182,30 +207,43 @@ class MujocoModelFields:
                 out.append((model.opt, attr, index))
                 continue
             if len(parts) not in (2, 3):
-                raise ValueError(f"target {target!r} must be '<field>:<name>[:<component>]' or "
-                                 "'opt.<field>[:<component>]'")
+                raise ValueError(
+                    f"target {target!r} must be '<field>:<name>[:<component>]' or 'opt.<field>[:<component>]'"
+                )
             field, name = parts[0], parts[1]
             kind = field.split("_")[0]
             if kind not in _OBJECTS or not hasattr(model, field):
-                raise ValueError(f"target {target!r}: {field!r} is not a model field of a body, geom, actuator, "
-                                 "joint (jnt_/dof_) or site")
+                raise ValueError(
+                    f"target {target!r}: {field!r} is not a model field of a body, geom, actuator, "
+                    "joint (jnt_/dof_) or site"
+                )
             obj = getattr(mujoco.mjtObj, _OBJECTS[kind])
-            count = {"body": model.nbody, "geom": model.ngeom, "actuator": model.nu, "jnt": model.njnt,
-                     "dof": model.njnt, "site": model.nsite}[kind]
+            count = {
+                "body": model.nbody,
+                "geom": model.ngeom,
+                "actuator": model.nu,
+                "jnt": model.njnt,
+                "dof": model.njnt,
+                "site": model.nsite,
+            }[kind]
             if name.startswith("#"):
                 try:
                     i = int(name[1:])
                 except ValueError:
                     raise ValueError(f"target {target!r}: {name!r} must be '#<index>' with an integer index") from None
                 if not 0 <= i < count:
-                    raise ValueError(f"target {target!r}: index {i} is out of range; the model has {count} "
-                                     f"{kind} objects (#0..#{count - 1})")
+                    raise ValueError(
+                        f"target {target!r}: index {i} is out of range; the model has {count} "
+                        f"{kind} objects (#0..#{count - 1})"
+                    )
             else:
                 i = mujoco.mj_name2id(model, obj, name)
                 if i < 0:
                     names = [mujoco.mj_id2name(model, obj, k) for k in range(count)]
-                    raise ValueError(f"target {target!r}: no {kind} named {name!r}; the model has {names} "
-                                     "(address an unnamed one as '#<index>')")
+                    raise ValueError(
+                        f"target {target!r}: no {kind} named {name!r}; the model has {names} "
+                        "(address an unnamed one as '#<index>')"
+                    )
             if kind == "dof":
                 i = int(model.jnt_dofadr[i])
             row = getattr(model, field)[i]
@@ -215,8 +253,10 @@ class MujocoModelFields:
     def _bind(self, simulator) -> tuple:
         model = getattr(simulator, "model", None)
         if model is None or not hasattr(simulator, "data") or not hasattr(model, "opt"):
-            raise ValueError(f"{self!r} needs a MuJoCo simulator (an env with .model and .data, e.g. a gymnasium "
-                             f"MuJoCo env), got {type(simulator).__name__}")
+            raise ValueError(
+                f"{self!r} needs a MuJoCo simulator (an env with .model and .data, e.g. a gymnasium "
+                f"MuJoCo env), got {type(simulator).__name__}"
+            )
         bound = self._bound.get(id(model))
         if bound is None or bound[0] is not model:
             resolved = self._resolve(model)
@@ -235,8 +275,7 @@ class MujocoModelFields:
         values = [n * value if self.scale else value for n, value in zip(nominal, theta64)]
         for target, v in zip(self.targets, values):
             if target.split(":")[0] in _POSITIVE and not v > 0:
-                raise ValueError(f"theta gives {target!r} the value {v} (θ = {theta64}): a mass or inertia "
-                                 "must be > 0")
+                raise ValueError(f"theta gives {target!r} the value {v} (θ = {theta64}): a mass or inertia must be > 0")
         refresh = False
         for (holder, attr, index), v, target in zip(resolved, values, self.targets):
             old = float(getattr(holder, attr)[index]) if index else float(getattr(holder, attr))

@@ -82,8 +82,15 @@ class EpisodeBatchCollector:
             terminations make common).
     """
 
-    def __init__(self, env: TransformedEnv, policy, batch_size: int, horizon: int, chunk_steps: int | None = None,
-                 lean_policy: bool = True):
+    def __init__(
+        self,
+        env: TransformedEnv,
+        policy,
+        batch_size: int,
+        horizon: int,
+        chunk_steps: int | None = None,
+        lean_policy: bool = True,
+    ):
         if not isinstance(batch_size, int) or batch_size < 1:
             raise ValueError(f"batch_size must be a positive int, got {batch_size!r}")
         if not isinstance(horizon, int) or horizon < 1:
@@ -91,7 +98,9 @@ class EpisodeBatchCollector:
         if chunk_steps is None:
             chunk_steps = math.ceil(horizon / 10)
         if not isinstance(chunk_steps, int) or chunk_steps < 1:
-            raise ValueError(f"chunk_steps must be a positive int (steps per row per collector batch), got {chunk_steps!r}")
+            raise ValueError(
+                f"chunk_steps must be a positive int (steps per row per collector batch), got {chunk_steps!r}"
+            )
         if len(env.batch_size) < 1 or env.batch_size.numel() < 1:
             raise ValueError(f"env must be batched (at least one row), got batch size {tuple(env.batch_size)}")
         self.env = env

@@ -17,13 +17,22 @@ from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
 from torchrl_fpo.models import is_plain_gaussian
 from torchrl_fpo.protocols import PerThetaDiagnostic, SupportsNoiseGroups, per_theta_diagnostics, supports
 from torchrl_fpo.quadrature import (
-    adaptive_gauss_kronrod, replicate_interval, sobol_rule, tensor_product_rule,
+    adaptive_gauss_kronrod,
+    replicate_interval,
+    sobol_rule,
+    tensor_product_rule,
 )
 from torchrl_fpo.transforms import SampleEnvVariable
 from torchrl_fpo.variables import EnvVariable, ProductVariable
 
-__all__ = ["ExpectedReturn", "close_env_if_started", "ExpectedReturnResult", "first_episode_mask", "theta_tag",
-           "theta_from_tag"]
+__all__ = [
+    "ExpectedReturn",
+    "close_env_if_started",
+    "ExpectedReturnResult",
+    "first_episode_mask",
+    "theta_tag",
+    "theta_from_tag",
+]
 
 
 def first_episode_mask(done: torch.Tensor) -> torch.Tensor:
@@ -123,40 +132,65 @@ class ExpectedReturnResult:
         for d in self.diagnostics:
             x = self.rollouts.get(("next", d.key), None)
             if x is None:
-                raise ValueError(f"the task declares the per-θ figure {d.name!r} of the step entry {d.key!r}, "
-                                 "which its rollouts do not carry")
+                raise ValueError(
+                    f"the task declares the per-θ figure {d.name!r} of the step entry {d.key!r}, "
+                    "which its rollouts do not carry"
+                )
             x = x.reshape(K, R // K, -1).to(torch.float64) * mask
             figures[d.name] = x.sum((1, 2)) / lengths.sum(1) if d.reduce == "step_mean" else x.sum(-1).mean(1)
         out = {}
-        for l in range(K):
-            tag = theta_tag(self.nodes[l])
-            out[f"{prefix}R_theta_{tag}"] = float(self.node_returns[l])
-            out[f"{prefix}len_theta_{tag}"] = float(lengths[l].mean())
+        for node in range(K):
+            tag = theta_tag(self.nodes[node])
+            out[f"{prefix}R_theta_{tag}"] = float(self.node_returns[node])
+            out[f"{prefix}len_theta_{tag}"] = float(lengths[node].mean())
             for name, values in figures.items():
-                out[f"{prefix}{name}_theta_{tag}"] = float(values[l])
+                out[f"{prefix}{name}_theta_{tag}"] = float(values[node])
         return out
 
     def state_dict(self) -> dict:
         """The result as plain tensors and numbers (a checkpoint's copy; :meth:`from_state_dict` inverts it)."""
-        return {"value": self.value, "error": self.error, "num_steps": self.num_steps, "enumeration": self.enumeration,
-                "nodes": self.nodes.clone(), "node_returns": self.node_returns.clone(),
-                "node_weights": self.node_weights.clone(),
-                "rollouts": self.rollouts.to_dict(), "rollouts_batch_size": list(self.rollouts.batch_size),
-                "diagnostics": [[d.name, d.key, d.reduce] for d in self.diagnostics]}
+        return {
+            "value": self.value,
+            "error": self.error,
+            "num_steps": self.num_steps,
+            "enumeration": self.enumeration,
+            "nodes": self.nodes.clone(),
+            "node_returns": self.node_returns.clone(),
+            "node_weights": self.node_weights.clone(),
+            "rollouts": self.rollouts.to_dict(),
+            "rollouts_batch_size": list(self.rollouts.batch_size),
+            "diagnostics": [[d.name, d.key, d.reduce] for d in self.diagnostics],
+        }
 
     @classmethod
     def from_state_dict(cls, state: dict) -> "ExpectedReturnResult":
         """The result :meth:`state_dict` describes (one written before results named their diagnostics reports
         only the return and the episode length per θ)."""
-        missing = {"value", "error", "num_steps", "enumeration", "nodes", "node_returns", "node_weights", "rollouts",
-                   "rollouts_batch_size"} - set(state)
+        missing = {
+            "value",
+            "error",
+            "num_steps",
+            "enumeration",
+            "nodes",
+            "node_returns",
+            "node_weights",
+            "rollouts",
+            "rollouts_batch_size",
+        } - set(state)
         if missing:
             raise ValueError(f"state is missing {sorted(missing)} (an ExpectedReturnResult state)")
         rollouts = TensorDict.from_dict(state["rollouts"], batch_size=torch.Size(state["rollouts_batch_size"]))
-        return cls(float(state["value"]), float(state["error"]), rollouts, int(state["num_steps"]),
-                   state["nodes"].clone(), state["node_returns"].clone(), state["node_weights"].clone(),
-                   enumeration=bool(state["enumeration"]),
-                   diagnostics=tuple(PerThetaDiagnostic(*d) for d in state.get("diagnostics", ())))
+        return cls(
+            float(state["value"]),
+            float(state["error"]),
+            rollouts,
+            int(state["num_steps"]),
+            state["nodes"].clone(),
+            state["node_returns"].clone(),
+            state["node_weights"].clone(),
+            enumeration=bool(state["enumeration"]),
+            diagnostics=tuple(PerThetaDiagnostic(*d) for d in state.get("diagnostics", ())),
+        )
 
 
 class ExpectedReturn:
@@ -240,13 +274,24 @@ class ExpectedReturn:
             raise ValueError(f"tol must be >= 0, got {tol}")
         scalar_quadrature = not variable.is_discrete and not isinstance(variable, ProductVariable)
         if scalar_quadrature and (not isinstance(max_nodes, int) or max_nodes < 15 or (max_nodes - 15) % 30):
-            raise ValueError(f"max_nodes must be 15 + 30·k (k ≥ 0: one interval, then two per bisection), got {max_nodes!r}")
+            raise ValueError(
+                f"max_nodes must be 15 + 30·k (k ≥ 0: one interval, then two per bisection), got {max_nodes!r}"
+            )
         if product_rule not in ("auto", "tensor", "qmc"):
             raise ValueError(f"product_rule must be 'auto', 'tensor' or 'qmc', got {product_rule!r}")
-        if isinstance(qmc_points, bool) or not isinstance(qmc_points, int) or qmc_points < 1 or qmc_points & (qmc_points - 1):
-            raise ValueError(f"qmc_points must be a power of 2 (Sobol points are balanced in those), got {qmc_points!r}")
+        if (
+            isinstance(qmc_points, bool)
+            or not isinstance(qmc_points, int)
+            or qmc_points < 1
+            or qmc_points & (qmc_points - 1)
+        ):
+            raise ValueError(
+                f"qmc_points must be a power of 2 (Sobol points are balanced in those), got {qmc_points!r}"
+            )
         if isinstance(qmc_replicates, bool) or not isinstance(qmc_replicates, int) or qmc_replicates < 2:
-            raise ValueError(f"qmc_replicates must be an int >= 2 (the confidence interval needs two), got {qmc_replicates!r}")
+            raise ValueError(
+                f"qmc_replicates must be an int >= 2 (the confidence interval needs two), got {qmc_replicates!r}"
+            )
         self.make_env = make_env
         self.variable = variable
         self.max_steps = max_steps
@@ -309,7 +354,8 @@ class ExpectedReturn:
             else:
                 if not self._warned:
                     warnings.warn(
-                        f"ExpectedReturn: {type(dist).__name__} is not Gaussian, so action noise is not shared across nodes",
+                        f"ExpectedReturn: {type(dist).__name__} is not Gaussian, so action noise is not shared "
+                        "across nodes",
                         stacklevel=3,
                     )
                     self._warned = True
@@ -327,9 +373,11 @@ class ExpectedReturn:
         except (RuntimeError, KeyError) as err:
             keys = getattr(policy, "in_keys", None)
             shapes = {str(k): tuple(v.shape) for k, v in td.items() if k != self.theta_key and not k.startswith("_")}
-            raise ValueError(f"the policy cannot act on the evaluation env's observations {shapes}"
-                             f"{f' (its in_keys {list(keys)})' if keys is not None else ''}: "
-                             f"{type(err).__name__}: {err}") from err
+            raise ValueError(
+                f"the policy cannot act on the evaluation env's observations {shapes}"
+                f"{f' (its in_keys {list(keys)})' if keys is not None else ''}: "
+                f"{type(err).__name__}: {err}"
+            ) from err
 
     @torch.no_grad()
     def rollout(self, policy, theta: torch.Tensor, seed: int, groups: torch.Tensor | None = None) -> TensorDictBase:
@@ -374,10 +422,13 @@ class ExpectedReturn:
         td = env.reset()
         steps = []
         alive = torch.ones(K * m, dtype=torch.bool)
-        act_shape = env.action_spec.shape[len(shape):]
+        act_shape = env.action_spec.shape[len(shape) :]
         for t in range(self.max_steps):
-            z = None if self.deterministic else \
-                torch.randn((streams, *act_shape), generator=gen)[groups].reshape(*shape, *act_shape)
+            z = (
+                None
+                if self.deterministic
+                else torch.randn((streams, *act_shape), generator=gen)[groups].reshape(*shape, *act_shape)
+            )
             if t == 0:
                 td = self._first_action(policy, td, z)
             else:
@@ -392,8 +443,10 @@ class ExpectedReturn:
                 break
             td = step_mdp(td, keep_other=True)
         if alive.any() and not self.allow_truncation:
-            raise ValueError(f"max_steps={self.max_steps} ended {int(alive.sum())} of {K * m} episodes before they were "
-                             "done: set max_steps to the env's horizon, or allow_truncation=True to score them there")
+            raise ValueError(
+                f"max_steps={self.max_steps} ended {int(alive.sum())} of {K * m} episodes before they were "
+                "done: set max_steps to the env's horizon, or allow_truncation=True to score them there"
+            )
         out = torch.stack(steps, dim=-1).reshape(K * m, len(steps))
         out.set("mask", first_episode_mask(out.get(("next", "done"))))
         if crn:
@@ -427,8 +480,9 @@ class ExpectedReturn:
         value = float((p * means).sum())
         var = ret.var(1, unbiased=True) / self.m if self.m > 1 else torch.zeros(K, dtype=torch.float64)
         error = float(torch.sqrt((p**2 * var).sum()))
-        return ExpectedReturnResult(value, error, td, int(td.get("mask").sum()), support.values.clone(), means, p,
-                                    diagnostics=self.diagnostics)
+        return ExpectedReturnResult(
+            value, error, td, int(td.get("mask").sum()), support.values.clone(), means, p, diagnostics=self.diagnostics
+        )
 
     def _quadrature(self, policy, seed: int) -> ExpectedReturnResult:
         lo, hi = self.variable.support
@@ -446,9 +500,17 @@ class ExpectedReturn:
         rollouts = torch.cat([pad(t, [0, 0, 0, T - t.shape[1]]) if t.shape[1] < T else t for t in tds], 0)
         node_means = torch.cat([means[c][o : o + 15] for c, o in q.sources])
         weights = q.weights * prior.log_prob(q.nodes).exp()
-        return ExpectedReturnResult(q.value, q.error, rollouts, int(rollouts.get("mask").sum()), q.nodes,
-                                    node_means, weights, enumeration=False, diagnostics=self.diagnostics)
-
+        return ExpectedReturnResult(
+            q.value,
+            q.error,
+            rollouts,
+            int(rollouts.get("mask").sum()),
+            q.nodes,
+            node_means,
+            weights,
+            enumeration=False,
+            diagnostics=self.diagnostics,
+        )
 
     def _product(self, policy, seed: int) -> ExpectedReturnResult:
         """A ProductVariable with continuous parts: enumeration × tensor-product G7–K15, or × RQMC."""
@@ -458,7 +520,9 @@ class ExpectedReturn:
         if disc:
             supports = [var.parts[i].support for i in disc]
             d_values = torch.cartesian_prod(*[s.values.to(torch.float64) for s in supports]).reshape(-1, len(disc))
-            d_probs = torch.cartesian_prod(*[s.probs.to(torch.float64) for s in supports]).reshape(-1, len(disc)).prod(1)
+            d_probs = (
+                torch.cartesian_prod(*[s.probs.to(torch.float64) for s in supports]).reshape(-1, len(disc)).prod(1)
+            )
         else:
             d_values, d_probs = torch.zeros(1, 0, dtype=torch.float64), torch.ones(1, dtype=torch.float64)
         bounds = [tuple(float(v) for v in var.parts[i].support) for i in cont]
@@ -499,5 +563,14 @@ class ExpectedReturn:
             per_rep = (weights[0] * means).reshape(L, groups, self.qmc_points).sum((0, 2))  # one estimate per replicate
             value, error = replicate_interval(per_rep)
             weights = weights / groups  # Σ w R̂ = the mean over replicates
-        return ExpectedReturnResult(value, error, td, int(td.get("mask").sum()), nodes, means, weights[0],
-                                    enumeration=False, diagnostics=self.diagnostics)
+        return ExpectedReturnResult(
+            value,
+            error,
+            td,
+            int(td.get("mask").sum()),
+            nodes,
+            means,
+            weights[0],
+            enumeration=False,
+            diagnostics=self.diagnostics,
+        )

@@ -17,8 +17,9 @@ __all__ = ["gaussian_fingerprint", "state_fingerprint", "action_fingerprint", "S
 STD_FLOOR = 1e-6
 
 
-def gaussian_fingerprint(rollouts: TensorDictBase, key: NestedKey, mask_key: NestedKey = "mask",
-                         std_floor: float = STD_FLOOR) -> torch.Tensor:
+def gaussian_fingerprint(
+    rollouts: TensorDictBase, key: NestedKey, mask_key: NestedKey = "mask", std_floor: float = STD_FLOOR
+) -> torch.Tensor:
     """Per-dimension mean and standard deviation of ``rollouts[key]`` over the valid steps.
 
     All rollouts are pooled unweighted; steps where ``rollouts[mask_key]`` is

@@ -7,7 +7,10 @@ from typing import Sequence
 import torch
 from tensordict import TensorDictBase
 from tensordict.nn import (
-    AddStateIndependentNormalScale, ProbabilisticTensorDictSequential, TensorDictModule, TensorDictModuleBase,
+    AddStateIndependentNormalScale,
+    ProbabilisticTensorDictSequential,
+    TensorDictModule,
+    TensorDictModuleBase,
 )
 from tensordict.nn.probabilistic import InteractionType, interaction_type
 from torch import nn
@@ -16,8 +19,21 @@ from torchrl.modules import MLP, IndependentNormal, ProbabilisticActor
 
 from torchrl_fpo.normalization import RunningObservationNorm
 
-__all__ = ["ConcatMLP", "GaussianHead", "GaussianSampler", "ReturnScale", "sampling_policy", "is_plain_gaussian", "TimeToGo", "make_actor",
-           "make_critic", "make_obs_norm", "make_models", "MODEL_OPTIONS", "count_parameters"]
+__all__ = [
+    "ConcatMLP",
+    "GaussianHead",
+    "GaussianSampler",
+    "ReturnScale",
+    "sampling_policy",
+    "is_plain_gaussian",
+    "TimeToGo",
+    "make_actor",
+    "make_critic",
+    "make_obs_norm",
+    "make_models",
+    "MODEL_OPTIONS",
+    "count_parameters",
+]
 
 _ACTIVATIONS = {"tanh": nn.Tanh, "relu": nn.ReLU}
 
@@ -52,17 +68,27 @@ def make_actor(
     observation before the MLP; it adds no trainable parameters.
     """
     spec = env.action_spec
-    if not spec.dtype.is_floating_point or type(spec).__name__ not in ("Bounded", "Unbounded", "BoundedContinuous",
-                                                                       "UnboundedContinuous"):
-        raise ValueError(f"make_actor builds a Gaussian policy for a continuous action space; the env's action spec is "
-                         f"{type(spec).__name__} of dtype {spec.dtype}")
+    if not spec.dtype.is_floating_point or type(spec).__name__ not in (
+        "Bounded",
+        "Unbounded",
+        "BoundedContinuous",
+        "UnboundedContinuous",
+    ):
+        raise ValueError(
+            f"make_actor builds a Gaussian policy for a continuous action space; the env's action spec is "
+            f"{type(spec).__name__} of dtype {spec.dtype}"
+        )
     obs_dim = env.observation_spec[obs_key].shape[-1]
     act_dim = spec.shape[-1]
     _check_norm(obs_norm, obs_dim, "obs_norm")
     net = nn.Sequential(
         *([obs_norm] if obs_norm is not None else []),
-        MLP(in_features=obs_dim, out_features=act_dim, num_cells=list(_check_hidden(hidden)),
-            activation_class=_activation(activation)),
+        MLP(
+            in_features=obs_dim,
+            out_features=act_dim,
+            num_cells=list(_check_hidden(hidden)),
+            activation_class=_activation(activation),
+        ),
         AddStateIndependentNormalScale(act_dim, init_value=float(init_log_std)),
     )
     module = GaussianHead(net, obs_key)
@@ -119,8 +145,12 @@ class GaussianSampler(TensorDictModuleBase):
 
     def forward(self, tensordict: TensorDictBase) -> TensorDictBase:
         mode = interaction_type()
-        if mode not in (InteractionType.RANDOM, InteractionType.DETERMINISTIC, InteractionType.MODE,
-                        InteractionType.MEAN):
+        if mode not in (
+            InteractionType.RANDOM,
+            InteractionType.DETERMINISTIC,
+            InteractionType.MODE,
+            InteractionType.MEAN,
+        ):
             return self.actor(tensordict)
         tensordict = self.head(tensordict)
         loc, scale = tensordict.get("loc"), tensordict.get("scale")
@@ -151,13 +181,21 @@ def sampling_policy(policy):
     """``policy`` as a collector should call it: a :class:`GaussianSampler` over it if it is a
     :func:`make_actor` policy (a ``GaussianHead`` then an untransformed Normal of ``loc`` / ``scale``, no
     log-probability written, no generator of its own), else ``policy`` itself."""
-    if not isinstance(policy, ProbabilisticActor) or len(policy.module) != 2 or \
-            not isinstance(policy.module[0], GaussianHead) or not is_plain_gaussian(policy):
+    if (
+        not isinstance(policy, ProbabilisticActor)
+        or len(policy.module) != 2
+        or not isinstance(policy.module[0], GaussianHead)
+        or not is_plain_gaussian(policy)
+    ):
         return policy
     prob = policy.module[1]
-    if prob.return_log_prob or prob.num_samples is not None \
-            or getattr(prob, "_generator", None) is not None or getattr(prob, "_generator_key", None) is not None \
-            or getattr(prob, "safe", False):
+    if (
+        prob.return_log_prob
+        or prob.num_samples is not None
+        or getattr(prob, "_generator", None) is not None
+        or getattr(prob, "_generator_key", None) is not None
+        or getattr(prob, "safe", False)
+    ):
         return policy
     return GaussianSampler(policy)
 
@@ -166,7 +204,9 @@ def _check_norm(norm, dim: int, name: str) -> None:
     if norm is None:
         return
     if not isinstance(norm, nn.Module):
-        raise ValueError(f"{name} must be an nn.Module (e.g. RunningObservationNorm) or None, got {type(norm).__name__}")
+        raise ValueError(
+            f"{name} must be an nn.Module (e.g. RunningObservationNorm) or None, got {type(norm).__name__}"
+        )
     if getattr(norm, "dim", dim) != dim:
         raise ValueError(f"{name} normalises {norm.dim} features but the observation has {dim}")
 
@@ -191,7 +231,9 @@ def make_critic(
     in_keys = list(in_keys)
     if time_horizon is not None:
         if isinstance(time_horizon, bool) or not isinstance(time_horizon, int) or time_horizon < 1:
-            raise ValueError(f"time_horizon must be a positive int (the episode length H) or None, got {time_horizon!r}")
+            raise ValueError(
+                f"time_horizon must be a positive int (the episode length H) or None, got {time_horizon!r}"
+            )
         if time_key in in_keys:
             raise ValueError(f"in_keys already holds {time_key!r}; with time_horizon the critic adds it itself")
         in_keys.append(time_key)
@@ -266,8 +308,12 @@ class ConcatMLP(nn.Module):
 
     def __init__(self, in_dim: int, hidden: Sequence[int], activation: str = "tanh", transforms=None):
         super().__init__()
-        self.mlp = MLP(in_features=in_dim, out_features=1, num_cells=list(_check_hidden(hidden)),
-                       activation_class=_activation(activation))
+        self.mlp = MLP(
+            in_features=in_dim,
+            out_features=1,
+            num_cells=list(_check_hidden(hidden)),
+            activation_class=_activation(activation),
+        )
         self.transforms = nn.ModuleList([t if t is not None else nn.Identity() for t in transforms or []])
 
     def forward(self, *xs: torch.Tensor) -> torch.Tensor:
@@ -305,8 +351,9 @@ def _check_model_options(model: dict, name: str) -> None:
             raise ValueError(f"{name}.{key} must be {what}, got {v!r}")
 
 
-def make_models(env: EnvBase, model: dict, policy: dict, critic: dict | None = None, horizon: int | None = None,
-                name: str = "model") -> tuple[ProbabilisticActor, TensorDictModule | None]:
+def make_models(
+    env: EnvBase, model: dict, policy: dict, critic: dict | None = None, horizon: int | None = None, name: str = "model"
+) -> tuple[ProbabilisticActor, TensorDictModule | None]:
     """The policy and the critic a run config describes, sharing one observation normaliser.
 
     Args:
@@ -327,7 +374,9 @@ def make_models(env: EnvBase, model: dict, policy: dict, critic: dict | None = N
     if critic is None:
         return actor, None
     if model["critic_time"] and (horizon is None or "step_count" not in env.observation_spec.keys()):
-        raise ValueError(f"{name}.critic_time needs the episode length (horizon) and a 'step_count' observation "
-                         "(torchrl.envs.StepCounter)")
+        raise ValueError(
+            f"{name}.critic_time needs the episode length (horizon) and a 'step_count' observation "
+            "(torchrl.envs.StepCounter)"
+        )
     value = make_critic(env, **critic, obs_norm=obs_norm, time_horizon=horizon if model["critic_time"] else None)
     return actor, value

@@ -6,7 +6,8 @@ when :meth:`RunningObservationNorm.update` is called: the trainer calls it once 
 the TRPO step and the critic's fit, with the batch's raw observations. So within an iteration the
 behaviour policy that collected the batch, the surrogate and KL of the policy step and the critic fit
 all see one fixed normalisation; then the statistics are updated, and the J-rollouts of the updated
-policy and the next batch both use the new ones (the policy J scores is the one that collects next). Because the statistics are buffers of the policy module, they
+policy and the next batch both use the new ones (the policy J scores is the one that collects next). Because the
+statistics are buffers of the policy module, they
 are saved with it (checkpoints, ``final_policy.pt``) and a loaded policy acts on raw observations.
 
 TorchRL's ``ObservationNorm`` keeps a fixed loc/scale and ``VecNorm`` updates at every env step;
@@ -67,15 +68,19 @@ class RunningObservationNorm(nn.Module):
     def update(self, x: torch.Tensor) -> None:
         """Merges the samples ``x`` (``[..., dim]``; every leading index is one sample) into the statistics."""
         if not isinstance(x, torch.Tensor) or x.shape[-1:] != (self.dim,):
-            raise ValueError(f"x must be a tensor with last dimension {self.dim}, got "
-                             f"{tuple(x.shape) if isinstance(x, torch.Tensor) else type(x).__name__}")
+            raise ValueError(
+                f"x must be a tensor with last dimension {self.dim}, got "
+                f"{tuple(x.shape) if isinstance(x, torch.Tensor) else type(x).__name__}"
+            )
         x = x.reshape(-1, self.dim).to(torch.float64)
         n = x.shape[0]
         if n == 0:
             return
         if not torch.isfinite(x).all():
-            raise ValueError(f"x holds non-finite values ({int((~torch.isfinite(x)).any(-1).sum())} of {n} samples); "
-                             f"the statistics were left unchanged")
+            raise ValueError(
+                f"x holds non-finite values ({int((~torch.isfinite(x)).any(-1).sum())} of {n} samples); "
+                f"the statistics were left unchanged"
+            )
         b_mean = x.mean(0)
         b_m2 = ((x - b_mean) ** 2).sum(0)
         total = self.count + n

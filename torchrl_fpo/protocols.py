@@ -23,8 +23,17 @@ from typing import Protocol
 
 import torch
 
-__all__ = ["SupportsNoiseGroups", "SupportsEpisodeQuota", "supports", "SupportsClose", "PolicyOptimizer",
-           "check_policy_optimizer", "missing_optimizer_methods", "PerThetaDiagnostic", "per_theta_diagnostics"]
+__all__ = [
+    "SupportsNoiseGroups",
+    "SupportsEpisodeQuota",
+    "supports",
+    "SupportsClose",
+    "PolicyOptimizer",
+    "check_policy_optimizer",
+    "missing_optimizer_methods",
+    "PerThetaDiagnostic",
+    "per_theta_diagnostics",
+]
 
 
 class SupportsNoiseGroups(Protocol):
@@ -86,12 +95,14 @@ def per_theta_diagnostics(env) -> tuple[PerThetaDiagnostic, ...]:
     """
     declared = getattr(type(env), "per_theta_diagnostics", ())
     if not isinstance(declared, tuple) or not all(isinstance(d, PerThetaDiagnostic) for d in declared):
-        raise ValueError(f"{type(env).__name__}.per_theta_diagnostics must be a tuple of PerThetaDiagnostic, "
-                         f"got {declared!r}")
+        raise ValueError(
+            f"{type(env).__name__}.per_theta_diagnostics must be a tuple of PerThetaDiagnostic, got {declared!r}"
+        )
     names = [d.name for d in declared]
     if len(set(names)) != len(names) or {"R", "len"} & set(names):
-        raise ValueError(f"{type(env).__name__}.per_theta_diagnostics names must be distinct and not R or len, "
-                         f"got {names}")
+        raise ValueError(
+            f"{type(env).__name__}.per_theta_diagnostics names must be distinct and not R or len, got {names}"
+        )
     return declared
 
 
@@ -133,8 +144,15 @@ class PolicyOptimizer(Protocol):
     def load_state_dict(self, state_dict): ...
 
 
-_OPTIMIZER_METHODS = ("compute_advantage", "policy_advantage", "action_log_prob", "update_policy", "fit_critic",
-                      "state_dict", "load_state_dict")
+_OPTIMIZER_METHODS = (
+    "compute_advantage",
+    "policy_advantage",
+    "action_log_prob",
+    "update_policy",
+    "fit_critic",
+    "state_dict",
+    "load_state_dict",
+)
 
 
 def missing_optimizer_methods(cls: type) -> list[str]:
@@ -147,8 +165,10 @@ def check_policy_optimizer(obj, name: str = "loss") -> None:
     missing = missing_optimizer_methods(type(obj))
     missing += [a for a in ("actor_network", "critic_network", "metrics_columns") if not hasattr(obj, a)]
     if missing:
-        raise ValueError(f"{name} must be a policy optimiser (torchrl_fpo.protocols.PolicyOptimizer: TRPOLoss, "
-                         f"PPOLoss or one of your own); {type(obj).__name__} lacks {', '.join(missing)}")
+        raise ValueError(
+            f"{name} must be a policy optimiser (torchrl_fpo.protocols.PolicyOptimizer: TRPOLoss, "
+            f"PPOLoss or one of your own); {type(obj).__name__} lacks {', '.join(missing)}"
+        )
     cols = obj.metrics_columns
     if not isinstance(cols, tuple) or not all(isinstance(c, str) and c for c in cols) or len(set(cols)) != len(cols):
         raise ValueError(f"{name}.metrics_columns must be a tuple of distinct non-empty names, got {cols!r}")

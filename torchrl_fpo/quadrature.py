@@ -10,26 +10,43 @@ from typing import Callable
 
 import torch
 
-__all__ = ["QuadratureResult", "adaptive_gauss_kronrod", "gauss_kronrod_15", "kronrod_interval", "tensor_product_rule",
-           "sobol_rule", "replicate_interval"]
+__all__ = [
+    "QuadratureResult",
+    "adaptive_gauss_kronrod",
+    "gauss_kronrod_15",
+    "kronrod_interval",
+    "tensor_product_rule",
+    "sobol_rule",
+    "replicate_interval",
+]
 
 # Gauss–Kronrod (7, 15) on [-1, 1] (QUADPACK's qk15): Kronrod nodes x_k ≥ 0 and
 # weights; the Gauss nodes are x_1, x_3, x_5, x_7 (and their negatives).
 _XGK = (
-    0.991455371120812639206854697526329, 0.949107912342758524526189684047851,
-    0.864864423359769072789712788640926, 0.741531185599394439863864773280788,
-    0.586087235467691130294144845693013, 0.405845151377397166906606412076961,
-    0.207784955007898467600689403773245, 0.000000000000000000000000000000000,
+    0.991455371120812639206854697526329,
+    0.949107912342758524526189684047851,
+    0.864864423359769072789712788640926,
+    0.741531185599394439863864773280788,
+    0.586087235467691130294144845693013,
+    0.405845151377397166906606412076961,
+    0.207784955007898467600689403773245,
+    0.000000000000000000000000000000000,
 )
 _WGK = (
-    0.022935322010529224963732008058970, 0.063092092629978553290700663189204,
-    0.104790010322250183839876322541518, 0.140653259715525918745189590510238,
-    0.169004726639267902826583426598550, 0.190350578064785409913256402421014,
-    0.204432940075298892414161999234649, 0.209482141084727828012999174891714,
+    0.022935322010529224963732008058970,
+    0.063092092629978553290700663189204,
+    0.104790010322250183839876322541518,
+    0.140653259715525918745189590510238,
+    0.169004726639267902826583426598550,
+    0.190350578064785409913256402421014,
+    0.204432940075298892414161999234649,
+    0.209482141084727828012999174891714,
 )
 _WG = (
-    0.129484966168869693270611432679082, 0.279705391489276667901467771423780,
-    0.381830050505118944950369775488975, 0.417959183673469387755102040816327,
+    0.129484966168869693270611432679082,
+    0.279705391489276667901467771423780,
+    0.381830050505118944950369775488975,
+    0.417959183673469387755102040816327,
 )
 
 
@@ -77,8 +94,9 @@ def tensor_product_rule(bounds: list[tuple[float, float]]) -> tuple[torch.Tensor
     return x, wk, wg
 
 
-def sobol_rule(lo: torch.Tensor, hi: torch.Tensor, points: int, replicates: int, seed: int
-               ) -> tuple[torch.Tensor, float]:
+def sobol_rule(
+    lo: torch.Tensor, hi: torch.Tensor, points: int, replicates: int, seed: int
+) -> tuple[torch.Tensor, float]:
     """Randomised quasi-Monte Carlo on the box ``[lo, hi]`` (``c`` float64 tensors): ``replicates`` independently
     scrambled Sobol sets of ``points`` points each (replicate r scrambled by ``seed + r``), uniform on the box.
 
@@ -98,8 +116,9 @@ def sobol_rule(lo: torch.Tensor, hi: torch.Tensor, points: int, replicates: int,
     if isinstance(replicates, bool) or not isinstance(replicates, int) or replicates < 1:
         raise ValueError(f"replicates must be a positive int, got {replicates!r}")
     c = lo.numel()
-    u = torch.cat([SobolEngine(c, scramble=True, seed=seed + r).draw(points, dtype=torch.float64)
-                   for r in range(replicates)])
+    u = torch.cat(
+        [SobolEngine(c, scramble=True, seed=seed + r).draw(points, dtype=torch.float64) for r in range(replicates)]
+    )
     return lo + (hi - lo) * u, float(torch.prod(hi - lo)) / points
 
 
@@ -112,8 +131,10 @@ def replicate_interval(estimates: torch.Tensor, level: float = 0.95) -> tuple[fl
     R = estimates.numel()
     if R < 2:
         raise ValueError(f"an interval needs at least two replicate estimates, got {R}")
-    return (float(estimates.mean()),
-            float(student_t.ppf(0.5 + 0.5 * level, R - 1) * estimates.std(unbiased=True) / math.sqrt(R)))
+    return (
+        float(estimates.mean()),
+        float(student_t.ppf(0.5 + 0.5 * level, R - 1) * estimates.std(unbiased=True) / math.sqrt(R)),
+    )
 
 
 @dataclass
@@ -141,8 +162,9 @@ class QuadratureResult:
     calls: int
 
 
-def adaptive_gauss_kronrod(f: Callable[[torch.Tensor], torch.Tensor], a: float, b: float, *, max_nodes: int = 45,
-                           tol: float = 0.0) -> QuadratureResult:
+def adaptive_gauss_kronrod(
+    f: Callable[[torch.Tensor], torch.Tensor], a: float, b: float, *, max_nodes: int = 45, tol: float = 0.0
+) -> QuadratureResult:
     """∫_a^b f by adaptive G7–K15: start with one interval, then bisect the interval with the largest
     ``|K15 − G7|`` (both halves evaluated in one call of ``f``) until the summed error is ≤ ``tol`` or
     another bisection would exceed ``max_nodes`` evaluations.
@@ -157,8 +179,9 @@ def adaptive_gauss_kronrod(f: Callable[[torch.Tensor], torch.Tensor], a: float, 
     if not (math.isfinite(a) and math.isfinite(b) and a < b):
         raise ValueError(f"the interval must be finite with a < b, got [{a}, {b}]")
     if not isinstance(max_nodes, int) or isinstance(max_nodes, bool) or max_nodes < 15 or (max_nodes - 15) % 30:
-        raise ValueError(f"max_nodes must be 15 + 30·k (k ≥ 0: one interval, then two per bisection), "
-                         f"got {max_nodes!r}")
+        raise ValueError(
+            f"max_nodes must be 15 + 30·k (k ≥ 0: one interval, then two per bisection), got {max_nodes!r}"
+        )
     if not tol >= 0:
         raise ValueError(f"tol must be >= 0, got {tol}")
     calls = 0
@@ -170,8 +193,17 @@ def adaptive_gauss_kronrod(f: Callable[[torch.Tensor], torch.Tensor], a: float, 
         parts = []
         for i, (x, kw, gw) in enumerate(rules):
             fi = fx[15 * i : 15 * (i + 1)]
-            parts.append(dict(interval=intervals[i], nodes=x, kw=kw, values=fi, source=(calls, 15 * i),
-                              K=float((kw * fi).sum()), G=float((gw * fi).sum())))
+            parts.append(
+                dict(
+                    interval=intervals[i],
+                    nodes=x,
+                    kw=kw,
+                    values=fi,
+                    source=(calls, 15 * i),
+                    K=float((kw * fi).sum()),
+                    G=float((gw * fi).sum()),
+                )
+            )
         calls += 1
         return parts
 
@@ -187,6 +219,12 @@ def adaptive_gauss_kronrod(f: Callable[[torch.Tensor], torch.Tensor], a: float, 
         parts = parts[:worst] + evaluate([(lo, mid), (mid, hi)]) + parts[worst + 1 :]
         used += 30
     return QuadratureResult(
-        value=sum(p["K"] for p in parts), error=err, intervals=[p["interval"] for p in parts],
-        nodes=torch.cat([p["nodes"] for p in parts]), weights=torch.cat([p["kw"] for p in parts]),
-        values=torch.cat([p["values"] for p in parts]), sources=[p["source"] for p in parts], calls=calls)
+        value=sum(p["K"] for p in parts),
+        error=err,
+        intervals=[p["interval"] for p in parts],
+        nodes=torch.cat([p["nodes"] for p in parts]),
+        weights=torch.cat([p["kw"] for p in parts]),
+        values=torch.cat([p["values"] for p in parts]),
+        sources=[p["source"] for p in parts],
+        calls=calls,
+    )

@@ -41,6 +41,8 @@ def set_numpy_rng_state(rng: np.random.Generator, state: dict) -> None:
     if not isinstance(rng, np.random.Generator):
         raise ValueError(f"rng must be a numpy.random.Generator, got {type(rng).__name__}")
     if not isinstance(state, dict) or state.get("bit_generator") != type(rng.bit_generator).__name__:
-        raise ValueError(f"state must be a {type(rng.bit_generator).__name__} state from numpy_rng_state, "
-                         f"got {state.get('bit_generator') if isinstance(state, dict) else type(state).__name__}")
+        raise ValueError(
+            f"state must be a {type(rng.bit_generator).__name__} state from numpy_rng_state, "
+            f"got {state.get('bit_generator') if isinstance(state, dict) else type(state).__name__}"
+        )
     rng.bit_generator.state = _integers(state)

@@ -15,18 +15,23 @@ def _final_rollout(run: dict, theta, seed: int, file: str = "final_policy.pt"):
     folder) on fresh rows of the run's task: ``theta`` is a ``K x m`` tensor (m episodes at each of K values);
     returns the ``K·m x T`` TensorDict with ``"mask"`` (:meth:`ExpectedReturn.rollout`), the noise seeded by the
     run's seed plus ``seed``."""
-    from torchrl_fpo.runs import load_policy
     from torchrl_fpo.envs import make_base_env
     from torchrl_fpo.evaluation import ExpectedReturn, close_env_if_started
+    from torchrl_fpo.runs import load_policy
 
     cfg = run["config"]
     policy = load_policy(run["path"], file)  # first: it imports the modules that registered the run's task
-    options = {k: (1 if k in ("num_workers", "num_threads", "num_processes") else v)
-               for k, v in cfg["env"]["options"].items()}
+    options = {
+        k: (1 if k in ("num_workers", "num_threads", "num_processes") else v) for k, v in cfg["env"]["options"].items()
+    }
     probe, variable = make_base_env(cfg["env"]["name"], 1, **options)
     close_env_if_started(probe)
-    ev = ExpectedReturn(lambda b: make_base_env(cfg["env"]["name"], b, seed=int(run["seed"]) + seed, **options)[0],
-                        variable, max_steps=int(cfg["env"]["horizon"]), rollouts_per_node=int(theta.shape[1]))
+    ev = ExpectedReturn(
+        lambda b: make_base_env(cfg["env"]["name"], b, seed=int(run["seed"]) + seed, **options)[0],
+        variable,
+        max_steps=int(cfg["env"]["horizon"]),
+        rollouts_per_node=int(theta.shape[1]),
+    )
     try:
         return ev.rollout(policy, theta, int(run["seed"]) + seed)
     finally:
@@ -55,7 +60,9 @@ def final_action_ratio(run: dict, observations: Sequence[float], file: str = "fi
         raise ValueError(f"final_action_ratio needs a policy of a scalar observation: {err}") from err
     loc, scale = td.get("loc"), td.get("scale")
     if loc.shape != (len(values), 1):
-        raise ValueError(f"final_action_ratio needs a scalar action, the policy's mean has shape {tuple(loc.shape[1:])}")
+        raise ValueError(
+            f"final_action_ratio needs a scalar action, the policy's mean has shape {tuple(loc.shape[1:])}"
+        )
     return (loc / scale).squeeze(-1).tolist()
 
 
@@ -70,8 +77,9 @@ def final_velocities(run: dict, theta: float, episodes: int = 5, seed: int = 70_
     return td.get(("next", "x_velocity")).squeeze(-1)[td.get("mask")].numpy()
 
 
-def final_theta_profile(run: dict, thetas: Sequence[float], episodes: int = 20, seed: int = 80_000,
-                        file: str = "final_policy.pt") -> list[dict]:
+def final_theta_profile(
+    run: dict, thetas: Sequence[float], episodes: int = 20, seed: int = 80_000, file: str = "final_policy.pt"
+) -> list[dict]:
     """What a run's final policy (as trained, stochastic; ``file``: another policy of the run folder, e.g.
     ``checkpoint.policy_file(n)``) does at each θ of ``thetas`` (a scalar θ), over ``episodes`` fresh episodes
     each, all in one batched rollout.
@@ -94,8 +102,9 @@ def final_theta_profile(run: dict, thetas: Sequence[float], episodes: int = 20, 
     if not isinstance(episodes, int) or episodes < 1:
         raise ValueError(f"episodes must be a positive int, got {episodes!r}")
     K = len(values)
-    td = _final_rollout(run, torch.tensor(values, dtype=torch.float64)[:, None].expand(K, episodes).contiguous(),
-                        seed, file)
+    td = _final_rollout(
+        run, torch.tensor(values, dtype=torch.float64)[:, None].expand(K, episodes).contiguous(), seed, file
+    )
     mask = td.get("mask")
     returns = ExpectedReturn.episode_returns(td).reshape(K, episodes)
     length = mask.sum(1)  # the episode's steps: the mask covers the first episode of each row
@@ -109,8 +118,12 @@ def final_theta_profile(run: dict, thetas: Sequence[float], episodes: int = 20, 
     for k, theta in enumerate(values):
         sl = slice(k * episodes, (k + 1) * episodes)
         kept = ~terminated[sl]
-        entry = {"theta": theta, "return": float(returns[k].mean()), "terminated": float(terminated[sl].double().mean()),
-                 "length": float(length[sl].double().mean())}
+        entry = {
+            "theta": theta,
+            "return": float(returns[k].mean()),
+            "terminated": float(terminated[sl].double().mean()),
+            "length": float(length[sl].double().mean()),
+        }
         if final_obs is not None:
             entry["final_observation"] = float(final_obs[sl][kept].double().mean()) if kept.any() else None
             entry["below_start"] = float((final_obs[sl] < first_obs[sl]).double().mean())

@@ -160,9 +160,20 @@ class BOSchedule(PsiSchedule):
     needs_evaluation = True
     depends_on_num_iterations = True  # the GP's iteration input is n/N
 
-    def __init__(self, variable: EnvVariable, surrogate: Surrogate | str = "ucb", fingerprint: str = "state", *,
-                 num_restarts: int = 8, raw_samples: int = 256, maxiter: int = 200, seed: int = 0,
-                 psi_search: str = "multistart", obs_key: str = "observation", action_key: str = "action"):
+    def __init__(
+        self,
+        variable: EnvVariable,
+        surrogate: Surrogate | str = "ucb",
+        fingerprint: str = "state",
+        *,
+        num_restarts: int = 8,
+        raw_samples: int = 256,
+        maxiter: int = 200,
+        seed: int = 0,
+        psi_search: str = "multistart",
+        obs_key: str = "observation",
+        action_key: str = "action",
+    ):
         super().__init__(variable)
         # the schedule's own copy: one surrogate object given to several schedules must not be shared by them
         self.surrogate = copy.deepcopy(make_surrogate(surrogate))
@@ -172,16 +183,21 @@ class BOSchedule(PsiSchedule):
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise ValueError(f"{name} must be a positive int, got {v!r}")
         if not variable.psi_is_box:
-            raise ValueError("BOSchedule needs a box ψ domain (a BetaVariable, a two-valued DiscreteVariable, or a "
-                             f"ProductVariable of them); {variable!r} has a ψ on a simplex")
+            raise ValueError(
+                "BOSchedule needs a box ψ domain (a BetaVariable, a two-valued DiscreteVariable, or a "
+                f"ProductVariable of them); {variable!r} has a ψ on a simplex"
+            )
         if psi_search not in PSI_SEARCHES:
             raise ValueError(f"psi_search must be one of {PSI_SEARCHES}, got {psi_search!r}")
         if psi_search == "grid" and variable.psi_dim != 1:
-            raise ValueError(f"psi_search='grid' needs a one-dimensional psi, {variable!r} has psi_dim="
-                             f"{variable.psi_dim} (use 'multistart' or 'auto')")
+            raise ValueError(
+                f"psi_search='grid' needs a one-dimensional psi, {variable!r} has psi_dim="
+                f"{variable.psi_dim} (use 'multistart' or 'auto')"
+            )
         if psi_search != "multistart" and raw_samples < 2:
-            raise ValueError(f"raw_samples (the grid's points) must be >= 2 for psi_search={psi_search!r}, "
-                             f"got {raw_samples}")
+            raise ValueError(
+                f"raw_samples (the grid's points) must be >= 2 for psi_search={psi_search!r}, got {raw_samples}"
+            )
         self.fingerprint = fingerprint
         self.psi_search = psi_search
         self.num_restarts, self.raw_samples, self.maxiter = num_restarts, raw_samples, maxiter
@@ -213,8 +229,11 @@ class BOSchedule(PsiSchedule):
         if self._fgp_cache is not None and self._fgp_cache[0] is context.evaluation:
             return self._fgp_cache[1]  # held by reference: an id() could be reused once the old one is freed
         rollouts = context.evaluation.rollouts
-        fgp = (state_fingerprint(rollouts, self.obs_key) if self.fingerprint == "state"
-               else action_fingerprint(rollouts, self.action_key))
+        fgp = (
+            state_fingerprint(rollouts, self.obs_key)
+            if self.fingerprint == "state"
+            else action_fingerprint(rollouts, self.action_key)
+        )
         self._fgp_cache = (context.evaluation, fgp)
         return fgp
 
@@ -233,9 +252,17 @@ class BOSchedule(PsiSchedule):
             return self.variable.sample_psi_uniform(self.generator)
         t = time.perf_counter()
         seed = int(torch.randint(0, 2**31 - 1, (1,), generator=self.generator))
-        psi, value = search_psi(self.psi_search, self.surrogate.acquisition(), self.layout, self.variable.psi_bounds,
-                                ctx, num_restarts=self.num_restarts, raw_samples=self.raw_samples, seed=seed,
-                                maxiter=self.maxiter)
+        psi, value = search_psi(
+            self.psi_search,
+            self.surrogate.acquisition(),
+            self.layout,
+            self.variable.psi_bounds,
+            ctx,
+            num_restarts=self.num_restarts,
+            raw_samples=self.raw_samples,
+            seed=seed,
+            maxiter=self.maxiter,
+        )
         self._diag.update(bo_acq_s=time.perf_counter() - t, bo_acq_value=value)
         return psi
 
@@ -300,8 +327,10 @@ class BOSchedule(PsiSchedule):
             raise ValueError(f"a BOSchedule state's 'surrogate' is {{'name': ..., 'state': ...}}, got {tagged!r}")
         has_data = len(state["Y"]) > 0
         if (tagged["state"] is None) == has_data or (has_data and tagged["name"] != self.surrogate.name):
-            raise ValueError(f"the state is not of a BOSchedule with acquisition={self.acquisition!r} "
-                             f"(its surrogate {self.surrogate!r}; the state's: {tagged['name']!r})")
+            raise ValueError(
+                f"the state is not of a BOSchedule with acquisition={self.acquisition!r} "
+                f"(its surrogate {self.surrogate!r}; the state's: {tagged['name']!r})"
+            )
         self.X = list(state["X"].to(torch.float64).unbind(0)) if has_data else []
         self.Y = [float(v) for v in state["Y"]]
         self.layout = None if state["layout"] is None else FPOInputs(*[int(v) for v in state["layout"]])

@@ -30,7 +30,6 @@ from torchrl.envs import Compose, TransformedEnv
 from tqdm.auto import tqdm
 
 from torchrl_fpo.collectors import EpisodeBatchCollector
-
 from torchrl_fpo.evaluation import ExpectedReturn, ExpectedReturnResult
 from torchrl_fpo.normalization import normalizers_of
 from torchrl_fpo.processors import BatchProcessor
@@ -93,8 +92,10 @@ class FPOTrainer:
         if not isinstance(schedule, PsiSchedule):
             raise ValueError(f"schedule must be a PsiSchedule, got {type(schedule).__name__}")
         if not callable(evaluator):
-            raise ValueError(f"evaluator must be an ExpectedReturn (or a callable policy -> ExpectedReturnResult), "
-                             f"got {type(evaluator).__name__}")
+            raise ValueError(
+                f"evaluator must be an ExpectedReturn (or a callable policy -> ExpectedReturnResult), "
+                f"got {type(evaluator).__name__}"
+            )
         if not isinstance(iterations, int) or iterations < 0:
             raise ValueError(f"iterations must be an int >= 0, got {iterations!r}")
         self.sampler = _find_sampler(env)
@@ -107,8 +108,10 @@ class FPOTrainer:
         if not isinstance(eval_every, int) or isinstance(eval_every, bool) or eval_every < 1:
             raise ValueError(f"eval_every must be an int >= 1, got {eval_every!r}")
         if schedule.needs_evaluation and eval_every != 1:
-            raise ValueError(f"eval_every must be 1 with {type(schedule).__name__}, which observes J after every "
-                             f"update; got {eval_every}")
+            raise ValueError(
+                f"eval_every must be 1 with {type(schedule).__name__}, which observes J after every "
+                f"update; got {eval_every}"
+            )
         self.iterations = iterations
         self.eval_every = eval_every
         if processor is None and isinstance(schedule, BatchProcessor):
@@ -237,8 +240,13 @@ class FPOTrainer:
     def train(self) -> list[dict]:
         """Runs the remaining iterations (all of them, or those after a loaded state) and returns the history."""
         self.start()
-        bar = tqdm(total=self.iterations, initial=self.iteration, disable=not self.progress, desc=self.label,
-                   dynamic_ncols=True)
+        bar = tqdm(
+            total=self.iterations,
+            initial=self.iteration,
+            disable=not self.progress,
+            desc=self.label,
+            dynamic_ncols=True,
+        )
         try:
             while self.iteration < self.iterations:
                 row = self.step()
@@ -282,8 +290,17 @@ class FPOTrainer:
             self.critic_generator.set_state(state["critic_generator"])
             self._wall_before, self._clock = 0.0, None
             return
-        keys = {"iteration", "num_iterations", "evaluation", "env_steps", "eval_steps", "node_keys", "history",
-                "critic_generator", "wall_s"}
+        keys = {
+            "iteration",
+            "num_iterations",
+            "evaluation",
+            "env_steps",
+            "eval_steps",
+            "node_keys",
+            "history",
+            "critic_generator",
+            "wall_s",
+        }
         if set(state) != keys:
             raise ValueError(f"a trainer state holds {sorted(keys)}, got keys {sorted(state)}")
         n = int(state["iteration"])
@@ -304,9 +321,15 @@ class FPOTrainer:
         loop, the loss (actor, critic, their buffers and the critic's optimiser), the training env's
         transforms (the θ sampler) and base env (its random state), the schedule, the processor and the
         J estimator. Process-global RNGs are not included (:mod:`torchrl_fpo.runs` adds them)."""
-        return {"trainer": self, "loss": self.loss, "env_transform": self.env.transform,
-                "env": self.env.base_env, "schedule": self.schedule, "processor": self.processor,
-                "evaluator": self.evaluator}
+        return {
+            "trainer": self,
+            "loss": self.loss,
+            "env_transform": self.env.transform,
+            "env": self.env.base_env,
+            "schedule": self.schedule,
+            "processor": self.processor,
+            "evaluator": self.evaluator,
+        }
 
     @property
     def variable(self):
@@ -346,12 +369,16 @@ def _check_actor_reads(actor, env) -> None:
             out = actor(fake.select(*actor.in_keys, strict=False).clone())
     except (RuntimeError, KeyError, ValueError) as err:
         shapes = {str(k): tuple(fake.get(k).shape) for k in actor.in_keys if k in fake.keys(True)}
-        raise ValueError(f"actor cannot act on this env's observations {shapes} (in_keys {actor.in_keys}): "
-                         f"{type(err).__name__}: {err}") from err
+        raise ValueError(
+            f"actor cannot act on this env's observations {shapes} (in_keys {actor.in_keys}): "
+            f"{type(err).__name__}: {err}"
+        ) from err
     action, expected = out.get("action", None), tuple(env.action_spec.shape)
     if action is not None and tuple(action.shape) != expected:
-        raise ValueError(f"actor writes actions of shape {tuple(action.shape)}, the env's action spec has shape "
-                         f"{expected} (batch dims, then the action's): the policy's output size must match the env")
+        raise ValueError(
+            f"actor writes actions of shape {tuple(action.shape)}, the env's action spec has shape "
+            f"{expected} (batch dims, then the action's): the policy's output size must match the env"
+        )
 
 
 def _check_finite(td: TensorDictBase, iteration: int, what: str) -> None:
@@ -359,8 +386,10 @@ def _check_finite(td: TensorDictBase, iteration: int, what: str) -> None:
     for key, value in td.items(include_nested=True, leaves_only=True):
         if value.dtype.is_floating_point and not torch.isfinite(value).all():
             name = key if isinstance(key, str) else "/".join(key)
-            raise ValueError(f"iteration {iteration}: {what} has non-finite values in {name!r} "
-                             f"({int((~torch.isfinite(value)).sum())} of {value.numel()}): check the env")
+            raise ValueError(
+                f"iteration {iteration}: {what} has non-finite values in {name!r} "
+                f"({int((~torch.isfinite(value)).sum())} of {value.numel()}): check the env"
+            )
 
 
 def _find_sampler(env) -> SampleEnvVariable:

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-
 import torch
 from tensordict import TensorDict, TensorDictBase
 from torchrl.data import Composite, Unbounded
@@ -44,8 +43,14 @@ class SampleEnvVariable(Transform):
     :class:`~torchrl_fpo.variables.ProductVariable`).
     """
 
-    def __init__(self, variable: EnvVariable, psi=None, seed: int | None = None, theta_key: str = "theta",
-                 allow_unconsumed: bool = False):
+    def __init__(
+        self,
+        variable: EnvVariable,
+        psi=None,
+        seed: int | None = None,
+        theta_key: str = "theta",
+        allow_unconsumed: bool = False,
+    ):
         if not isinstance(variable, EnvVariable):
             raise ValueError(f"variable must be an EnvVariable, got {type(variable).__name__}")
         if not isinstance(allow_unconsumed, bool):
@@ -108,8 +113,11 @@ class SampleEnvVariable(Transform):
                 t = t.expand(*batch, d)
             if t.shape != (*batch, d):
                 one = "a scalar" if d == 1 else f"a ({d},) vector"
-                raise ValueError(f"theta must be {one} or have shape {(*batch, d)}"
-                                 + (f" or {tuple(batch)}" if d == 1 else "") + f", got {tuple(t.shape)}")
+                raise ValueError(
+                    f"theta must be {one} or have shape {(*batch, d)}"
+                    + (f" or {tuple(batch)}" if d == 1 else "")
+                    + f", got {tuple(t.shape)}"
+                )
         self._fixed = t.clone()
 
     def unfix(self) -> None:
@@ -142,23 +150,28 @@ class SampleEnvVariable(Transform):
         if self.theta_key in below.state_spec.keys(True, True):
             d, shape = self.variable.theta_dim, below.state_spec[self.theta_key].shape
             if shape[-1:] != (d,):
-                raise ValueError(f"the base env {name} reads {self.theta_key!r} of shape {tuple(shape)} "
-                                 f"at reset, but the variable's θ has {d} entries per row ({self.variable!r})")
+                raise ValueError(
+                    f"the base env {name} reads {self.theta_key!r} of shape {tuple(shape)} "
+                    f"at reset, but the variable's θ has {d} entries per row ({self.variable!r})"
+                )
         else:
             raise ValueError(
                 f"the base env {name} does not list {self.theta_key!r} in its state spec, so the θ "
                 f"drawn here would never reach the simulator: read tensordict[{self.theta_key!r}] in the env's "
                 f"reset and add it to its state_spec (a SerialEnv / ParallelEnv passes it to its workers), or pass "
-                "allow_unconsumed=True if θ only informs the critic")
+                "allow_unconsumed=True if θ only informs the critic"
+            )
         self._consumption_checked = True  # only once it passed: a failed check fails again at the next reset
 
     def _check_batched_worker_compat(self) -> None:
         """TorchRL's hook, called by ``SerialEnv`` / ``ParallelEnv`` on each worker env's transforms when they are
         built: a sampler there is refused in the calling process (every worker would draw from a copy of one
         generator, the same θ in every row)."""
-        raise ValueError("SampleEnvVariable inside the workers of a SerialEnv / ParallelEnv would draw θ from a copy "
-                         "of the same generator in every worker (the same θ in every row): put it on the outer env, "
-                         "TransformedEnv(ParallelEnv(...), SampleEnvVariable(...))")
+        raise ValueError(
+            "SampleEnvVariable inside the workers of a SerialEnv / ParallelEnv would draw θ from a copy "
+            "of the same generator in every worker (the same θ in every row): put it on the outer env, "
+            "TransformedEnv(ParallelEnv(...), SampleEnvVariable(...))"
+        )
 
     def _reset_env_preprocess(self, tensordict: TensorDictBase | None) -> TensorDictBase:
         if not self._consumption_checked:
@@ -211,8 +224,9 @@ class SampleEnvVariable(Transform):
     def set_extra_state(self, state: dict) -> None:
         missing = {"psi", "generator", "theta", "fixed"} - set(state)
         if missing:
-            raise ValueError(f"state is missing {sorted(missing)} (a SampleEnvVariable state holds psi, generator, "
-                             "theta and fixed)")
+            raise ValueError(
+                f"state is missing {sorted(missing)} (a SampleEnvVariable state holds psi, generator, theta and fixed)"
+            )
         self._psi = self.variable.validate_psi(state["psi"], "state['psi']")
         self.generator.set_state(state["generator"])
         self._theta = None if state["theta"] is None else state["theta"].clone()

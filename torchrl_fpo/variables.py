@@ -18,8 +18,7 @@ from typing import Sequence
 import torch
 from torch import distributions as D
 
-__all__ = ["EnvVariable", "BetaVariable", "DiscreteVariable", "ConstantVariable", "ProductVariable",
-           "DiscreteSupport"]
+__all__ = ["EnvVariable", "BetaVariable", "DiscreteVariable", "ConstantVariable", "ProductVariable", "DiscreteSupport"]
 
 
 def _same_value(theta: torch.Tensor, values: torch.Tensor) -> torch.Tensor:
@@ -104,8 +103,7 @@ class EnvVariable(abc.ABC):
             t = t.reshape(1)
         if t.shape != (self.psi_dim,):
             raise ValueError(
-                f"{name} must have shape ({self.psi_dim},) for {type(self).__name__}, "
-                f"got shape {tuple(t.shape)}"
+                f"{name} must have shape ({self.psi_dim},) for {type(self).__name__}, got shape {tuple(t.shape)}"
             )
         lo, hi = self.psi_bounds.to(torch.float64)
         if (t < lo).any() or (t > hi).any():
@@ -199,13 +197,9 @@ class BetaVariable(EnvVariable):
     def __init__(self, prior_concentration=(2.0, 1.0), psi_low: float = 0.1, psi_high: float = 5.0):
         conc = _as_float_tensor(prior_concentration, "prior_concentration")
         if conc.shape != (2,) or (conc <= 0).any():
-            raise ValueError(
-                f"prior_concentration must be two positive numbers (a, b), got {conc.tolist()}"
-            )
+            raise ValueError(f"prior_concentration must be two positive numbers (a, b), got {conc.tolist()}")
         if not (0 < float(psi_low) < float(psi_high)):
-            raise ValueError(
-                f"psi_low and psi_high must satisfy 0 < psi_low < psi_high, got {psi_low}, {psi_high}"
-            )
+            raise ValueError(f"psi_low and psi_high must satisfy 0 < psi_low < psi_high, got {psi_low}, {psi_high}")
         self._conc = conc
         self._bounds = torch.tensor([[float(psi_low)] * 2, [float(psi_high)] * 2], dtype=torch.float64)
         if (conc < self._bounds[0]).any() or (conc > self._bounds[1]).any():
@@ -429,7 +423,9 @@ class ProductVariable(EnvVariable):
                 flat_parts.append(part)
                 flat_names.append(f"theta{i}" if names is None else names[i])
         if len(flat_parts) < 2:
-            raise ValueError(f"parts must hold at least two variables (one is the variable itself), got {len(flat_parts)}")
+            raise ValueError(
+                f"parts must hold at least two variables (one is the variable itself), got {len(flat_parts)}"
+            )
         for n in flat_names:
             if not isinstance(n, str) or not n or not n.replace("_", "").isalnum():
                 raise ValueError(f"names must be non-empty strings of letters, digits and '_', got {n!r}")
@@ -454,8 +450,10 @@ class ProductVariable(EnvVariable):
         if t.ndim == 0:
             t = t.reshape(1)
         if t.shape != (self.psi_dim,):
-            raise ValueError(f"{name} must have shape ({self.psi_dim},) for {self!r} (the parts' ψ concatenated: "
-                             f"{self.psi_names}), got shape {tuple(t.shape)}")
+            raise ValueError(
+                f"{name} must have shape ({self.psi_dim},) for {self!r} (the parts' ψ concatenated: "
+                f"{self.psi_names}), got shape {tuple(t.shape)}"
+            )
         for part, s, n in zip(self.parts, self._slices, self.names):
             part.validate_psi(t[s], f"{name}[{s.start}:{s.stop}] (part {n!r})")
         return t
@@ -476,11 +474,14 @@ class ProductVariable(EnvVariable):
         return torch.cat([p.sample_psi_uniform(generator) for p in self.parts])
 
     def exact_theta(self, theta) -> torch.Tensor:
-        """Each part's entry of θ (``[..., k]``) in float64 as that part defines it (:meth:`EnvVariable.exact_theta`)."""
+        """Each part's entry of θ (``[..., k]``) in float64 as that part defines it
+        (:meth:`EnvVariable.exact_theta`)."""
         t = torch.as_tensor(theta)
         if t.shape[-1:] != (len(self.parts),):
-            raise ValueError(f"theta must have {len(self.parts)} entries (one per part) in its last dimension, got "
-                             f"shape {tuple(t.shape)}")
+            raise ValueError(
+                f"theta must have {len(self.parts)} entries (one per part) in its last dimension, got "
+                f"shape {tuple(t.shape)}"
+            )
         return torch.stack([p.exact_theta(t[..., i]) for i, p in enumerate(self.parts)], -1)
 
     @property
@@ -504,13 +505,18 @@ class ProductVariable(EnvVariable):
 
     @property
     def psi_names(self):
-        return [f"psi_{n}_{c[4:] if c.startswith('psi_') else c}" for p, n in zip(self.parts, self.names)
-                for c in p.psi_names]
+        return [
+            f"psi_{n}_{c[4:] if c.startswith('psi_') else c}"
+            for p, n in zip(self.parts, self.names)
+            for c in p.psi_names
+        ]
 
     def _check_theta_values(self, t: torch.Tensor, name: str) -> torch.Tensor:
         if t.ndim == 0 or t.shape[-1] != self.theta_dim:
-            raise ValueError(f"{name} must have a last dimension of {self.theta_dim} (one entry per part "
-                             f"{self.names}), got shape {tuple(t.shape)}")
+            raise ValueError(
+                f"{name} must have a last dimension of {self.theta_dim} (one entry per part "
+                f"{self.names}), got shape {tuple(t.shape)}"
+            )
         for i, (part, n) in enumerate(zip(self.parts, self.names)):
             part._check_theta_values(t[..., i], f"{name}[..., {i}] (part {n!r})")
         return t

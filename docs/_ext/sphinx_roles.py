@@ -30,7 +30,7 @@ def convert(text: str, module: griffe.Object | None = None) -> str:
             member = module.members[head]
             if member.is_alias:  # imported into the module: its own path
                 try:
-                    identifier = member.target_path + identifier[len(head):]
+                    identifier = member.target_path + identifier[len(head) :]
                 except Exception:  # noqa: BLE001 - an unresolvable import: leave the name as it is
                     pass
             else:

@@ -7,7 +7,6 @@ returns when every job has ended. The job itself is the recipe's, so the run fol
 latest checkpoint and config refusal hold as under every launcher.
 """
 
-
 import logging
 from dataclasses import dataclass
 from pathlib import Path
@@ -31,17 +30,24 @@ class RayLauncherConf:
     init_kwargs: Optional[dict] = None  # more keyword arguments of ray.init
 
 
-ConfigStore.instance().store(group="hydra/launcher", name="torchrl_fpo_ray", node=RayLauncherConf,
-                             provider="torchrl_fpo")
+ConfigStore.instance().store(
+    group="hydra/launcher", name="torchrl_fpo_ray", node=RayLauncherConf, provider="torchrl_fpo"
+)
 
 
-def _execute(hydra_context: HydraContext, task_function: TaskFunction, config: DictConfig,
-             singleton_state: dict) -> JobReturn:
+def _execute(
+    hydra_context: HydraContext, task_function: TaskFunction, config: DictConfig, singleton_state: dict
+) -> JobReturn:
     """One job in a Ray worker: Hydra's global state as the driver had it, then the job."""
     setup_globals()
     Singleton.set_state(singleton_state)
-    return run_job(hydra_context=hydra_context, task_function=task_function, config=config,
-                   job_dir_key="hydra.sweep.dir", job_subdir_key="hydra.sweep.subdir")
+    return run_job(
+        hydra_context=hydra_context,
+        task_function=task_function,
+        config=config,
+        job_dir_key="hydra.sweep.dir",
+        job_subdir_key="hydra.sweep.subdir",
+    )
 
 
 class RayLauncher(Launcher):
@@ -67,8 +73,10 @@ class RayLauncher(Launcher):
         started = not ray.is_initialized()
         if started:
             ray.init(address=self.address, **self.init_kwargs)
-        log.info(f"Ray launcher: {len(job_overrides)} jobs, {self.num_cpus:g} CPUs each, "
-                 f"sweep output dir: {self.config.hydra.sweep.dir}")
+        log.info(
+            f"Ray launcher: {len(job_overrides)} jobs, {self.num_cpus:g} CPUs each, "
+            f"sweep output dir: {self.config.hydra.sweep.dir}"
+        )
         remote = ray.remote(num_cpus=self.num_cpus, max_retries=0)(_execute)
         state = Singleton.get_state()
         refs = []

@@ -17,7 +17,7 @@ def _fitted(dim=2, n=30, seed=0):
     for _ in range(n):
         x = torch.rand(dim, generator=g, dtype=torch.float64) * 2 - 1
         theta = float(torch.rand(1, generator=g))
-        aloq.observe(x, theta, float(torch.sin(3 * x).sum() + 2 * theta ** 2 + 0.05 * torch.randn(1, generator=g)))
+        aloq.observe(x, theta, float(torch.sin(3 * x).sum() + 2 * theta**2 + 0.05 * torch.randn(1, generator=g)))
     aloq.fit()
     return aloq, var
 
@@ -27,7 +27,7 @@ def test_the_quadrature_rule_integrates_under_p():
     nodes, w = quadrature_rule(var, 10)
     assert w.sum().item() == pytest.approx(1.0)
     assert (w * nodes).sum().item() == pytest.approx(2 / 3, abs=1e-6)  # E[θ]
-    assert (w * nodes ** 2).sum().item() == pytest.approx(1 / 2, abs=1e-6)  # E[θ²]
+    assert (w * nodes**2).sum().item() == pytest.approx(1 / 2, abs=1e-6)  # E[θ²]
     nodes, w = quadrature_rule(DiscreteVariable([0.0, 1.0], [0.95, 0.05]))
     assert nodes.tolist() == [0.0, 1.0] and w.tolist() == pytest.approx([0.95, 0.05])
 
@@ -73,7 +73,7 @@ def test_theta_is_the_fantasy_maximiser_of_the_variance_reduction(scale):
     for _ in range(25):
         x = torch.rand(3, generator=g, dtype=torch.float64) * 2 - 1
         theta = float(torch.rand(1, generator=g))
-        y = torch.sin(3 * x).sum() + 4 * theta ** 2 + 0.3 * torch.randn(1, generator=g, dtype=torch.float64)
+        y = torch.sin(3 * x).sum() + 4 * theta**2 + 0.3 * torch.randn(1, generator=g, dtype=torch.float64)
         aloq.observe(x, theta, float(scale * y))
     aloq.fit()
     for _ in range(12):
@@ -93,8 +93,16 @@ def test_aloq_improves_a_toy_policy_within_a_small_budget(quadratic_theta_env):
     ev = ExpectedReturn(quadratic_theta_env, var, max_steps=1, rollouts_per_node=4, max_nodes=15, seed=3)
     rollouts = ExpectedReturn(quadratic_theta_env, var, max_steps=1, rollouts_per_node=1, seed=4)
     aloq = ALOQ(var, 2, bound=2.0, init_points=5, num_restarts=2, raw_samples=64, seed=0)
-    tr = ALOQTrainer(actor=actor, variable=var, rollouts=rollouts, evaluator=ev, iterations=25, eval_every=5,
-                     aloq=aloq, progress=False)
+    tr = ALOQTrainer(
+        actor=actor,
+        variable=var,
+        rollouts=rollouts,
+        evaluator=ev,
+        iterations=25,
+        eval_every=5,
+        aloq=aloq,
+        progress=False,
+    )
     rows = tr.train()
     tr.shutdown()
     design_best = max(r["J"] for r in rows[:5] if r["J"] == r["J"])  # after the Sobol design

@@ -3,12 +3,12 @@ import torch
 from tensordict import TensorDict
 
 from torchrl_fpo.baselines import Enum
+from torchrl_fpo.collectors import EpisodeBatchCollector
 from torchrl_fpo.envs import make_env
 from torchrl_fpo.models import make_actor, make_critic
 from torchrl_fpo.objectives import TRPOLoss
 from torchrl_fpo.objectives.functional import flatten
 from torchrl_fpo.schedules import ScheduleContext
-from torchrl_fpo.collectors import EpisodeBatchCollector
 
 
 def test_rows_are_split_over_the_support_and_weights_enumerate():
@@ -28,10 +28,15 @@ def test_rows_are_split_over_the_support_and_weights_enumerate():
     assert torch.allclose(w[theta == 4.0], torch.full((20,), 0.02 * 2))
     # the weighted mean of any per-sample quantity is Σ_l p_l · mean_l
     x = torch.randn(40, dtype=torch.float64, generator=torch.Generator().manual_seed(0))
-    assert (w.double() * x).mean().item() == pytest.approx(0.98 * x[theta == 2].mean().item()
-                                                           + 0.02 * x[theta == 4].mean().item(), rel=1e-6, abs=1e-9)
-    assert enum.diagnostics() == {"enum_episodes_theta2": 2.0, "enum_steps_theta2": 20.0,
-                                  "enum_episodes_theta4": 2.0, "enum_steps_theta4": 20.0}
+    assert (w.double() * x).mean().item() == pytest.approx(
+        0.98 * x[theta == 2].mean().item() + 0.02 * x[theta == 4].mean().item(), rel=1e-6, abs=1e-9
+    )
+    assert enum.diagnostics() == {
+        "enum_episodes_theta2": 2.0,
+        "enum_steps_theta2": 20.0,
+        "enum_episodes_theta4": 2.0,
+        "enum_steps_theta4": 20.0,
+    }
 
 
 def _episodes(lengths_by_theta: list[tuple[float, int]]) -> TensorDict:
@@ -40,8 +45,9 @@ def _episodes(lengths_by_theta: list[tuple[float, int]]) -> TensorDict:
     for v, n in lengths_by_theta:
         theta += [v] * n
         done += [False] * (n - 1) + [True]
-    return TensorDict({"theta": torch.tensor(theta).unsqueeze(-1),
-                       "next": {"done": torch.tensor(done).unsqueeze(-1)}}, [len(theta)])
+    return TensorDict(
+        {"theta": torch.tensor(theta).unsqueeze(-1), "next": {"done": torch.tensor(done).unsqueeze(-1)}}, [len(theta)]
+    )
 
 
 def test_weights_count_episodes_not_steps():
@@ -59,7 +65,7 @@ def test_weights_count_episodes_not_steps():
     x = torch.randn(40, dtype=torch.float64)
     sums, i = {0.0: [], 1.0: []}, 0
     for v, n in spec:
-        sums[v].append(float(x[i:i + n].sum()))
+        sums[v].append(float(x[i : i + n].sum()))
         i += n
     mixture = 0.95 * sum(sums[0.0]) / 3 + 0.05 * sum(sums[1.0]) / 5
     assert (w.double() * x).mean().item() == pytest.approx(8 / 40 * mixture, rel=1e-6)
@@ -139,5 +145,6 @@ def test_a_discrete_product_enumerates_every_combination(theta_return_env):
     assert enum.diagnostics()["enum_episodes_theta1_3"] == 2.0
     with pytest.raises(ValueError, match=r"no episode with θ in \[\(1, 3\)\]"):
         keep = ~(flat == torch.tensor([1.0, 3.0])).all(-1)
-        enum.process(TensorDict({"theta": flat[keep], "next": {"done": done[keep]}}, [int(keep.sum())]),
-                     ScheduleContext(0, 1))
+        enum.process(
+            TensorDict({"theta": flat[keep], "next": {"done": done[keep]}}, [int(keep.sum())]), ScheduleContext(0, 1)
+        )

@@ -20,8 +20,13 @@ def _batch(lengths, returns):
         done += [False] * (n - 1) + [True]
         ep += [k] * n
     N = len(reward)
-    return TensorDict({"episode": torch.tensor(ep), "next": {"reward": torch.tensor(reward).unsqueeze(-1),
-                                                             "done": torch.tensor(done).unsqueeze(-1)}}, [N])
+    return TensorDict(
+        {
+            "episode": torch.tensor(ep),
+            "next": {"reward": torch.tensor(reward).unsqueeze(-1), "done": torch.tensor(done).unsqueeze(-1)},
+        },
+        [N],
+    )
 
 
 def _ctx(n):
@@ -70,12 +75,26 @@ def test_the_critic_is_fitted_on_the_whole_batch_and_the_policy_step_on_the_tail
     actor, critic = make_actor(env), make_critic(env)
     loss = TRPOLoss(actor, critic)
     ev = ExpectedReturn(lambda b: CliffWalkerEnv(b, horizon=40, seed=1), var, max_steps=40, max_nodes=15, seed=3)
-    tr = FPOTrainer(env=env, actor=actor, loss=loss, schedule=NaiveSchedule(var), evaluator=ev, iterations=2,
-                    batch_size=320, horizon=40, processor=EPOpt(0.5, "lower", warmup=1), progress=False)
+    tr = FPOTrainer(
+        env=env,
+        actor=actor,
+        loss=loss,
+        schedule=NaiveSchedule(var),
+        evaluator=ev,
+        iterations=2,
+        batch_size=320,
+        horizon=40,
+        processor=EPOpt(0.5, "lower", warmup=1),
+        progress=False,
+    )
     sizes = {}
     for name in ("actor_step", "fit_critic"):
         fn = getattr(loss, name)
-        setattr(loss, name, lambda td, *a, _f=fn, _n=name, **k: sizes.setdefault(_n, []).append(td.shape[0]) or _f(td, *a, **k))
+        setattr(
+            loss,
+            name,
+            lambda td, *a, _f=fn, _n=name, **k: sizes.setdefault(_n, []).append(td.shape[0]) or _f(td, *a, **k),
+        )
     rows = tr.train()
     tr.shutdown()
     assert sizes["actor_step"][0] == sizes["fit_critic"][0] == rows[0]["batch_steps"]  # warm-up: everything

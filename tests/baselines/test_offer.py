@@ -1,6 +1,6 @@
-
 import pytest
 import torch
+from torchrl.envs import TransformedEnv
 
 from torchrl_fpo.baselines import OFFER, second_moment_step
 from torchrl_fpo.evaluation import ExpectedReturn
@@ -9,7 +9,6 @@ from torchrl_fpo.objectives import TRPOLoss
 from torchrl_fpo.trainer import FPOTrainer
 from torchrl_fpo.transforms import SampleEnvVariable
 from torchrl_fpo.variables import BetaVariable, DiscreteVariable
-from torchrl.envs import TransformedEnv
 
 
 def _binary(p_rare=0.05):
@@ -70,8 +69,9 @@ def test_fisher_information_is_the_known_one():
 def test_projection_keeps_psi_inside_the_shrunk_bounds():
     var = _binary(0.05)
     theta = torch.ones(10)  # only rare episodes with large gradients: a push towards q = 1
-    new, _, _ = second_moment_step(var, torch.tensor([0.98], dtype=torch.float64), theta, torch.full((10,), 1e6),
-                                   beta=10.0, margin=0.01)
+    new, _, _ = second_moment_step(
+        var, torch.tensor([0.98], dtype=torch.float64), theta, torch.full((10,), 1e6), beta=10.0, margin=0.01
+    )
     assert new.item() == pytest.approx(0.99)
 
 
@@ -82,11 +82,25 @@ def test_weights_are_p_over_q_on_an_env_with_known_theta(theta_return_env):
     env = TransformedEnv(base, SampleEnvVariable(var, psi=[0.1], seed=0))
     actor = make_actor(env, hidden=(4,))
     loss = TRPOLoss(actor, make_critic(env, hidden=(4,)))
-    ev = ExpectedReturn(lambda b: theta_return_env(b, lambda th: 1.0 + 10.0 * th, episode_len=3), var, max_steps=3,
-                        rollouts_per_node=2, seed=1)
+    ev = ExpectedReturn(
+        lambda b: theta_return_env(b, lambda th: 1.0 + 10.0 * th, episode_len=3),
+        var,
+        max_steps=3,
+        rollouts_per_node=2,
+        seed=1,
+    )
     offer = OFFER(var, beta=0.05, psi0=[0.5])
-    tr = FPOTrainer(env=env, actor=actor, loss=loss, schedule=offer, evaluator=ev, iterations=1, batch_size=48,
-                    horizon=3, progress=False)
+    tr = FPOTrainer(
+        env=env,
+        actor=actor,
+        loss=loss,
+        schedule=offer,
+        evaluator=ev,
+        iterations=1,
+        batch_size=48,
+        horizon=3,
+        progress=False,
+    )
     assert tr.processor is offer  # the schedule serves as the processor
     seen = []
     step = loss.actor_step
@@ -96,7 +110,9 @@ def test_weights_are_p_over_q_on_an_env_with_known_theta(theta_return_env):
     batch = seen[0]
     theta, w = batch["theta"].flatten(), batch["weight"].flatten()
     assert set(theta.tolist()) == {0.0, 1.0}
-    assert torch.allclose(w[theta == 1.0], torch.tensor(0.1 / 0.5)) and torch.allclose(w[theta == 0.0], torch.tensor(0.9 / 0.5))
+    assert torch.allclose(w[theta == 1.0], torch.tensor(0.1 / 0.5)) and torch.allclose(
+        w[theta == 0.0], torch.tensor(0.9 / 0.5)
+    )
     assert row["psi_p1"] == 0.5 and offer.psi.item() != 0.5  # ψ moved after the batch
     assert set(offer.state_dict()) == {"psi"}
     fresh = OFFER(var)

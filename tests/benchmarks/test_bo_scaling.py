@@ -24,7 +24,9 @@ def test_tiny_run_times_both_fitbo_likelihoods(bench, tmp_path):
     md = Path(f"{out}.md").read_text()
     assert "| 12 | warped |" in md and md.split("| 12 | warped |")[1].splitlines()[0].endswith("| 1.00 |")
     ratio = row["fitbo"]["linearised"]["bo_step_s"] / row["fitbo"]["warped"]["bo_step_s"]
-    assert "| 12 | linearised |" in md and md.split("| 12 | linearised |")[1].splitlines()[0].endswith(f"| {ratio:.2f} |")
+    assert "| 12 | linearised |" in md and md.split("| 12 | linearised |")[1].splitlines()[0].endswith(
+        f"| {ratio:.2f} |"
+    )
 
 
 def test_ucb_only_has_no_fitbo_table(bench, tmp_path):

@@ -14,8 +14,16 @@ def bench(load_benchmark):
 
 
 def _row(i, fit, acq, it):
-    return {"iteration": i, "bo_points": i, "collect_s": 1.0, "update_s": 2.0, "eval_s": 0.5, "bo_fit_s": fit,
-            "bo_acq_s": acq, "iteration_s": it}
+    return {
+        "iteration": i,
+        "bo_points": i,
+        "collect_s": 1.0,
+        "update_s": 2.0,
+        "eval_s": 0.5,
+        "bo_fit_s": fit,
+        "bo_acq_s": acq,
+        "iteration_s": it,
+    }
 
 
 def test_share_is_the_median_of_each_iteration_s_share(bench):
@@ -26,8 +34,12 @@ def test_share_is_the_median_of_each_iteration_s_share(bench):
     # the mean share: mean BO seconds (0.3 + 0.1 + 0.5 + 0.3 + 0.1 + 0.1) / 3 over the mean iteration 16 / 3
     assert s["bo_share_mean"] == pytest.approx(1.4 / 16)
     assert s["bo_points"] == [901, 903] and s["first_iteration"] == 901 and s["iterations"] == 3
-    md = bench.to_markdown({"prefill": 900, "source": "x", **dict.fromkeys(bench.VARIANTS, s)},
-                           "python benchmarks/bo_share.py", {"versions": {}, "cpu_count": 2}, (0.0, 0.0))
+    md = bench.to_markdown(
+        {"prefill": 900, "source": "x", **dict.fromkeys(bench.VARIANTS, s)},
+        "python benchmarks/bo_share.py",
+        {"versions": {}, "cpu_count": 2},
+        (0.0, 0.0),
+    )
     assert "| 8.8 % | 10.0 % |" in md and "iterations 901–903" in md
     assert all(label in md for label in bench.LABELS.values())
 

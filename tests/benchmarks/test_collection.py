@@ -29,8 +29,22 @@ def test_results_record_the_command_and_provenance(bench, tmp_path):
     import json
 
     out = tmp_path / "collection"
-    bench.main(["--envs", "HalfCheetah-v5", "--steps", "100", "--rows", "2", "--repeats", "1",
-                "--train-iterations", "0", "--out", str(out)])
+    bench.main(
+        [
+            "--envs",
+            "HalfCheetah-v5",
+            "--steps",
+            "100",
+            "--rows",
+            "2",
+            "--repeats",
+            "1",
+            "--train-iterations",
+            "0",
+            "--out",
+            str(out),
+        ]
+    )
     saved = json.loads(out.with_suffix(".json").read_text())
     prov = saved["provenance"]
     assert set(prov["versions"]) >= {"torch", "torchrl", "mujoco", "sb3-contrib", "tianshou"}
@@ -68,12 +82,14 @@ def test_without_physics_skips_the_physics_and_restores_the_module(bench, monkey
     assert isinstance(calls[0], bench._NoPhysics) and steppers.mujoco is before
     # the stub steps nothing: the data stay as they are
     import gymnasium as gym
+
     env = gym.make("HalfCheetah-v5").unwrapped
     env.reset(seed=0)
     qpos = env.data.qpos.copy()
     env.data.ctrl[:] = 1.0
     calls[0].mj_step(env.model, env.data, nstep=5)
     assert (env.data.qpos == qpos).all()
+
 
 def test_paired_ratio_is_taken_within_rounds(bench):
     runs = {"a": [2.0, 10.0, 3.0], "b": [1.0, 10.0, 1.0]}

@@ -20,8 +20,22 @@ def _load():
 def test_tiny_run_writes_both_rates(tmp_path):
     bench = _load()
     out = tmp_path / "mf"
-    results = bench.main(["--tasks", "HalfCheetah-v5", "--rows", "2", "--episodes", "1", "--horizon", "20",
-                          "--rounds", "2", "--out", str(out)])
+    results = bench.main(
+        [
+            "--tasks",
+            "HalfCheetah-v5",
+            "--rows",
+            "2",
+            "--episodes",
+            "1",
+            "--horizon",
+            "20",
+            "--rounds",
+            "2",
+            "--out",
+            str(out),
+        ]
+    )
     (r,) = results
     assert r["plain_steps_per_s"] > 0 and r["fields_steps_per_s"] > 0 and r["ratio_min"] <= r["ratio"] <= r["ratio_max"]
     saved = json.loads(Path(f"{out}.json").read_text())

@@ -61,16 +61,27 @@ def test_committed_costs_are_read_from_the_runs(bench):
 
 
 def test_estimate_arithmetic_and_page(bench, monkeypatch, tmp_path):
-    t10 = {("half_cheetah_sre", bench.FPO): 3.0, ("half_cheetah_sre", bench.BASELINE): 2.0,
-           ("ant_sre", bench.FPO): 8.0, ("ant_sre", bench.BASELINE): 6.0}
+    t10 = {
+        ("half_cheetah_sre", bench.FPO): 3.0,
+        ("half_cheetah_sre", bench.BASELINE): 2.0,
+        ("ant_sre", bench.FPO): 8.0,
+        ("ant_sre", bench.BASELINE): 6.0,
+    }
     monkeypatch.setattr(bench, "first_iterations", lambda task, cls, k, workdir: {"t10_s": t10[task, cls]})
     growth = {}
 
     def committed(task, cls, k):
         growth[task, cls] = 1.0 + 0.1 * len(growth)
         it, batch = bench.PAPER[task]
-        return {"folder": f"experiments/{task}", "runs": 3, "methods": ["x"], "iterations": it, "batch_size": batch,
-                "growth": growth[task, cls], "train_wall_s": 900.0 + len(growth)}
+        return {
+            "folder": f"experiments/{task}",
+            "runs": 3,
+            "methods": ["x"],
+            "iterations": it,
+            "batch_size": batch,
+            "growth": growth[task, cls],
+            "train_wall_s": 900.0 + len(growth),
+        }
 
     monkeypatch.setattr(bench, "committed", committed)
     e = bench.estimate(10, seeds=10, cores=100, workdir=tmp_path)
@@ -83,8 +94,9 @@ def test_estimate_arithmetic_and_page(bench, monkeypatch, tmp_path):
     total = sum(cost[t, cls] * 10 for t, methods in bench.GRID.items() for cls in methods.values())
     assert e["core_hours"] == pytest.approx(total / 3600)
     assert e["wall_h"] >= e["lower_bound_h"] - 1e-12
-    md = bench.to_markdown({"estimate": e}, "python benchmarks/scaling.py", {"versions": {}, "cpu_count": 2},
-                           (0.0, 0.0))
+    md = bench.to_markdown(
+        {"estimate": e}, "python benchmarks/scaling.py", {"versions": {}, "cpu_count": 2}, (0.0, 0.0)
+    )
     assert f"**{e['core_hours']:.0f} core-hours**" in md and "| ant_sre | fpo | 1000 × 12,500 | 8.00 |" in md
 
 

@@ -16,8 +16,14 @@ def _rows(n, eval_every, collect, update, eval_s, sched, gap, bo=None):
     for i in range(1, n + 1):
         e = eval_s if i % eval_every == 0 else 0.0
         wall += collect + update + e + sched + gap
-        row = {"iteration": i, "collect_s": collect, "update_s": update, "eval_s": e, "schedule_s": sched,
-               "wall_s": wall}
+        row = {
+            "iteration": i,
+            "collect_s": collect,
+            "update_s": update,
+            "eval_s": e,
+            "schedule_s": sched,
+            "wall_s": wall,
+        }
         if bo:
             row.update(bo_fit_s=bo[0], bo_acq_s=bo[1])
         rows.append(row)
@@ -48,10 +54,12 @@ def test_split_medians_over_seeds_and_ratio(bench, tmp_path):
         d.mkdir(parents=True)
         rows = _rows(10, 1, collect, 0.5, 0.3, 0.3 if bo else 0.0, 0.0, bo)
         cols = sorted({k for r in rows for k in r})
-        (d / "metrics.csv").write_text(",".join(cols) + "\n" + "".join(",".join(str(r[c]) for c in cols) + "\n"
-                                                                       for r in rows))
-        (d / "summary.json").write_text(json.dumps({"env": "cliff_walker", "method": method, "seed": seed,
-                                                    "train_wall_s": wall, "config": {}}))
+        (d / "metrics.csv").write_text(
+            ",".join(cols) + "\n" + "".join(",".join(str(r[c]) for c in cols) + "\n" for r in rows)
+        )
+        (d / "summary.json").write_text(
+            json.dumps({"env": "cliff_walker", "method": method, "seed": seed, "train_wall_s": wall, "config": {}})
+        )
 
     run("naive", 0, 1.0, 100.0)
     run("naive", 1, 3.0, 300.0)

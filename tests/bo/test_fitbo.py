@@ -7,8 +7,19 @@ import torch
 from scipy import integrate, stats
 
 from torchrl_fpo.bo.fitbo import (
-    FITBO, FITBOPriors, FITBOSampler, FITBOSamples, KernelFamily, ard_rbf_family, build_g_model, elliptical_slice_step,
-    fitbo_information, linearised_log_likelihood, log_orthant_probability, mixture_moments, sign_sum_log_likelihood,
+    FITBO,
+    FITBOPriors,
+    FITBOSampler,
+    FITBOSamples,
+    KernelFamily,
+    ard_rbf_family,
+    build_g_model,
+    elliptical_slice_step,
+    fitbo_information,
+    linearised_log_likelihood,
+    log_orthant_probability,
+    mixture_moments,
+    sign_sum_log_likelihood,
     warped_log_likelihood,
 )
 
@@ -51,8 +62,10 @@ def test_information_is_nonnegative_and_grows_with_disagreement():
     assert (fitbo_information(m, v) >= -1e-12).all()
     same = torch.zeros(8, dtype=torch.float64)
     ones = torch.ones(8, dtype=torch.float64)
-    spread = [fitbo_information(same + s * torch.linspace(-1, 1, 8, dtype=torch.float64), ones).item()
-              for s in (0.0, 0.5, 1.0, 2.0)]
+    spread = [
+        fitbo_information(same + s * torch.linspace(-1, 1, 8, dtype=torch.float64), ones).item()
+        for s in (0.0, 0.5, 1.0, 2.0)
+    ]
     assert spread[0] == pytest.approx(0.0, abs=1e-12) and spread == sorted(spread) and spread[-1] > spread[1]
 
 
@@ -195,7 +208,7 @@ def _genz_order_by_swaps(K: torch.Tensor) -> tuple[list[int], list[float]]:
         S[:, [i, j]] = S[:, [j, i]]
         perm[i], perm[j] = perm[j], perm[i]
         C[i, i] = (S[i, i] - (C[i, :i] ** 2).sum()).clamp_min(1e-300).sqrt()
-        C[i + 1:, i] = (S[i + 1:, i] - C[i + 1:, :i] @ C[i, :i]) / C[i, i]
+        C[i + 1 :, i] = (S[i + 1 :, i] - C[i + 1 :, :i] @ C[i, :i]) / C[i, i]
         a = -(C[i, :i] @ y[:i]) / C[i, i]
         y[i] = torch.exp(-0.5 * a * a - torch.special.log_ndtr(-a)) / math.sqrt(2 * math.pi)
     return perm, margins
@@ -226,24 +239,39 @@ def test_orthant_probability_is_the_ghk_estimator_in_genz_order_computed_in_torc
     assert est.shape == (3, 2) and est.dtype == torch.float64
     assert torch.allclose(est, _ghk_in_torch(Lp).unsqueeze(1).expand(3, 2), rtol=0, atol=1e-8)
     # the natural order is GHK on L itself; another seed scrambles other points
-    assert torch.allclose(log_orthant_probability(L[:, 0], num_points=256, order="natural"),
-                          _ghk_in_torch(torch.linalg.cholesky(K), num_points=256), rtol=0, atol=1e-8)
-    assert torch.allclose(log_orthant_probability(L[:, 0], num_points=256, seed=3),
-                          _ghk_in_torch(Lp, num_points=256, seed=3), rtol=0, atol=1e-8)
+    assert torch.allclose(
+        log_orthant_probability(L[:, 0], num_points=256, order="natural"),
+        _ghk_in_torch(torch.linalg.cholesky(K), num_points=256),
+        rtol=0,
+        atol=1e-8,
+    )
+    assert torch.allclose(
+        log_orthant_probability(L[:, 0], num_points=256, seed=3),
+        _ghk_in_torch(Lp, num_points=256, seed=3),
+        rtol=0,
+        atol=1e-8,
+    )
     if n > 1:
-        assert not torch.equal(log_orthant_probability(L[:, 0], num_points=256, seed=3),
-                               log_orthant_probability(L[:, 0], num_points=256))
+        assert not torch.equal(
+            log_orthant_probability(L[:, 0], num_points=256, seed=3), log_orthant_probability(L[:, 0], num_points=256)
+        )
     # a strongly negative correlation puts later dimensions deep in the tail; still finite and equal
     S = torch.tensor([[1.0, -0.999], [-0.999, 1.0]], dtype=torch.float64)
     _, Ls = genz_cholesky(S.unsqueeze(0))
     assert torch.isfinite(log_orthant_probability(torch.linalg.cholesky(S).unsqueeze(0))).all()
-    assert torch.allclose(log_orthant_probability(torch.linalg.cholesky(S).unsqueeze(0)),
-                          _ghk_in_torch(Ls), rtol=0, atol=1e-10)
+    assert torch.allclose(
+        log_orthant_probability(torch.linalg.cholesky(S).unsqueeze(0)), _ghk_in_torch(Ls), rtol=0, atol=1e-10
+    )
 
 
-@pytest.mark.parametrize("kwargs, message", [({"order": "random"}, "order must be one of"),
-                                             ({"num_points": 0}, "num_points must be a positive int"),
-                                             ({"num_points": 10.0}, "num_points must be a positive int")])
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        ({"order": "random"}, "order must be one of"),
+        ({"num_points": 0}, "num_points must be a positive int"),
+        ({"num_points": 10.0}, "num_points must be a positive int"),
+    ],
+)
 def test_the_orthant_estimator_names_a_bad_option(kwargs, message):
     with pytest.raises(ValueError, match=message):
         log_orthant_probability(torch.eye(3, dtype=torch.float64).unsqueeze(0), **kwargs)
@@ -260,8 +288,10 @@ def test_the_orthant_estimate_is_accurate_at_the_short_lengthscales_the_sampler_
         est = log_orthant_probability(L).item()
         if reference == "mc":
             g = torch.Generator().manual_seed(0)
-            hits = sum(int(((L[0] @ torch.randn(100, 500_000, generator=g, dtype=torch.float64)) > 0).all(0).sum())
-                       for _ in range(4))
+            hits = sum(
+                int(((L[0] @ torch.randn(100, 500_000, generator=g, dtype=torch.float64)) > 0).all(0).sum())
+                for _ in range(4)
+            )
             ref = math.log(hits / 2_000_000)
         else:
             ref = log_orthant_probability(L, num_points=16384).item()  # reordered GHK: converged well before
@@ -269,8 +299,13 @@ def test_the_orthant_estimate_is_accurate_at_the_short_lengthscales_the_sampler_
 
 
 def _warped_z():
-    return torch.tensor([[math.log(0.2), math.log(1.5), math.log(2e-3), math.log(0.4)],
-                         [math.log(0.5), math.log(0.3), math.log(1e-2), math.log(1.1)]], dtype=torch.float64)
+    return torch.tensor(
+        [
+            [math.log(0.2), math.log(1.5), math.log(2e-3), math.log(0.4)],
+            [math.log(0.5), math.log(0.3), math.log(1e-2), math.log(1.1)],
+        ],
+        dtype=torch.float64,
+    )
 
 
 def _direct_gram_and_g(X, y, z):
@@ -287,8 +322,11 @@ def test_warped_likelihood_matches_a_direct_computation():
     ll = warped_log_likelihood(z, fam.distances(X), y)
     for j in range(2):
         K, g = _direct_gram_and_g(X, y, z[j])
-        direct = torch.distributions.MultivariateNormal(torch.zeros(8, dtype=torch.float64), K).log_prob(g) \
-            - torch.log(g).sum() - log_orthant_probability(torch.linalg.cholesky(K)).item()
+        direct = (
+            torch.distributions.MultivariateNormal(torch.zeros(8, dtype=torch.float64), K).log_prob(g)
+            - torch.log(g).sum()
+            - log_orthant_probability(torch.linalg.cholesky(K)).item()
+        )
         assert ll[j].item() == pytest.approx(direct.item(), rel=1e-10)
 
 
@@ -300,8 +338,10 @@ def test_sign_sum_likelihood_matches_a_loop_over_patterns():
     for j in range(2):
         K, g = _direct_gram_and_g(X, y, z[j])
         mvn = torch.distributions.MultivariateNormal(torch.zeros(5, dtype=torch.float64), K)
-        total = sum(math.exp(mvn.log_prob(g * torch.tensor(s, dtype=torch.float64)).item())
-                    for s in itertools.product((1.0, -1.0), repeat=5))
+        total = sum(
+            math.exp(mvn.log_prob(g * torch.tensor(s, dtype=torch.float64)).item())
+            for s in itertools.product((1.0, -1.0), repeat=5)
+        )
         assert ll[j].item() == pytest.approx(math.log(total) - torch.log(g).sum().item(), rel=1e-10)
     with pytest.raises(ValueError, match="n must be <= 16"):
         sign_sum_log_likelihood(z, torch.zeros(1, 17, 17, dtype=torch.float64), torch.zeros(17, dtype=torch.float64))
@@ -373,9 +413,12 @@ def test_sampler_likelihood_choice():
 def test_warped_moments_match_a_direct_computation():
     X, y = _toy(8)
     fam = ard_rbf_family(1)
-    smp = FITBOSamples(torch.tensor([[math.log(0.2)], [math.log(0.4)]], dtype=torch.float64),
-                       torch.tensor([0.1, -0.2], dtype=torch.float64), torch.log(torch.tensor([1e-3, 5e-3])).double(),
-                       torch.log(torch.tensor([0.5, 1.5])).double())
+    smp = FITBOSamples(
+        torch.tensor([[math.log(0.2)], [math.log(0.4)]], dtype=torch.float64),
+        torch.tensor([0.1, -0.2], dtype=torch.float64),
+        torch.log(torch.tensor([1e-3, 5e-3])).double(),
+        torch.log(torch.tensor([0.5, 1.5])).double(),
+    )
     model, eta, noise = build_g_model(X, y, smp, fam)
     xq = torch.tensor([[[0.33]], [[0.9]]], dtype=torch.float64)
     for ref_var in (False, True):
@@ -414,8 +457,10 @@ def test_batched_moments_equal_point_by_point_posteriors(reference_variance):
     X, y = _toy(12)
     X = torch.cat([X, torch.rand(12, 1, generator=torch.Generator().manual_seed(1), dtype=torch.float64)], -1)
     fam = ard_rbf_family(2)
-    acq = FITBO(*build_g_model(X, y, FITBOSampler(fam, 5, burn_in=30, seed=0).sample(X, y), fam),
-                reference_variance=reference_variance)
+    acq = FITBO(
+        *build_g_model(X, y, FITBOSampler(fam, 5, burn_in=30, seed=0).sample(X, y), fam),
+        reference_variance=reference_variance,
+    )
     Xt = torch.rand(3, 4, 1, 2, generator=torch.Generator().manual_seed(2), dtype=torch.float64, requires_grad=True)
     m, v = acq.moments(Xt)
     assert m.shape == v.shape == (3, 4, 5)
@@ -425,7 +470,7 @@ def test_batched_moments_equal_point_by_point_posteriors(reference_variance):
             m_g, v_g = post.mean.reshape(5), post.variance.reshape(5)
             assert torch.allclose(m[i, j], acq.eta - 0.5 * m_g**2, atol=1e-10)
             assert torch.allclose(v[i, j], m_g**2 * v_g + acq.noise, atol=1e-10)
-    g_joint, = torch.autograd.grad(acq(Xt).sum(), Xt)
+    (g_joint,) = torch.autograd.grad(acq(Xt).sum(), Xt)
     g_point = torch.stack([_point_grad(acq, Xt[i, j].detach()) for i in range(3) for j in range(4)])
     assert torch.allclose(g_joint.reshape(12, 1, 2), g_point, atol=1e-8)
 
@@ -457,8 +502,14 @@ def test_precomputed_gram_equals_the_gpytorch_kernel(per_dimension):
 
     layout = FPOInputs(psi_dim=2, fingerprint_dim=2)
     g = torch.Generator().manual_seed(0)
-    X = torch.cat([torch.rand(9, 3, generator=g, dtype=torch.float64), torch.randn(9, 2, generator=g, dtype=torch.float64),
-                   0.2 + torch.rand(9, 2, generator=g, dtype=torch.float64)], -1)
+    X = torch.cat(
+        [
+            torch.rand(9, 3, generator=g, dtype=torch.float64),
+            torch.randn(9, 2, generator=g, dtype=torch.float64),
+            0.2 + torch.rand(9, 2, generator=g, dtype=torch.float64),
+        ],
+        -1,
+    )
     for fam in (fpo_kernel_family(layout, per_dimension), ard_rbf_family(7)):
         M = 3
         ls = 0.2 + torch.rand(M, fam.num_lengthscales, generator=g, dtype=torch.float64)

@@ -1,4 +1,3 @@
-
 import numpy as np
 import pytest
 import torch
@@ -14,8 +13,10 @@ def _h2_numeric_1d(m1, s1, m2, s2):
     return 1 - bc
 
 
-@pytest.mark.parametrize("m1,s1,m2,s2", [(0.0, 1.0, 0.0, 1.0), (0.0, 1.0, 1.5, 1.0), (0.3, 0.2, -0.1, 0.9),
-                                         (5.0, 0.01, 5.001, 0.02), (0.0, 3.0, 4.0, 0.5)])
+@pytest.mark.parametrize(
+    "m1,s1,m2,s2",
+    [(0.0, 1.0, 0.0, 1.0), (0.0, 1.0, 1.5, 1.0), (0.3, 0.2, -0.1, 0.9), (5.0, 0.01, 5.001, 0.02), (0.0, 3.0, 4.0, 0.5)],
+)
 def test_h2_against_numerical_integration_1d(m1, s1, m2, s2):
     t = lambda v: torch.tensor([v], dtype=torch.float64)  # noqa: E731
     h2 = hellinger_squared(t(m1), t(s1), t(m2), t(s2)).item()
@@ -110,8 +111,8 @@ def test_joint_h2_is_one_minus_the_product_of_per_dimension_coefficients(grad):
     h2 = hellinger_squared(*args)
     assert torch.allclose(h2, reference, atol=1e-12)
     if grad:
-        g, = torch.autograd.grad(h2.sum(), x1)
-        g_ref, = torch.autograd.grad(reference.sum(), x1)
+        (g,) = torch.autograd.grad(h2.sum(), x1)
+        (g_ref,) = torch.autograd.grad(reference.sum(), x1)
         assert torch.allclose(g, g_ref, atol=1e-10)
 
 

@@ -12,8 +12,13 @@ def _data(n, seed=0):
     g = torch.Generator().manual_seed(seed)
     psi = 0.1 + 4.9 * torch.rand(n, 2, generator=g, dtype=torch.float64)
     it = torch.rand(n, 1, generator=g, dtype=torch.float64)
-    fp = torch.cat([torch.rand(n, 1, generator=g, dtype=torch.float64),
-                    0.1 + 0.5 * torch.rand(n, 1, generator=g, dtype=torch.float64)], -1)
+    fp = torch.cat(
+        [
+            torch.rand(n, 1, generator=g, dtype=torch.float64),
+            0.1 + 0.5 * torch.rand(n, 1, generator=g, dtype=torch.float64),
+        ],
+        -1,
+    )
     X = torch.cat([psi, it, fp], -1)
     f = -((psi[:, :1] - 2.0) ** 2) + 4.0 * fp[:, :1] + 2.0 * it
     Y = 300.0 + 50.0 * f + 5.0 * torch.randn(n, 1, generator=g, dtype=torch.float64)
@@ -45,8 +50,14 @@ def test_fit_predicts_held_out_points():
     rmse = (pred - Y[100:]).square().mean().sqrt()
     assert rmse < 0.3 * Y[100:].std()
     hp = gp_hyperparameters(m, LAYOUT, ["psi_alpha", "psi_beta"])
-    assert set(hp) == {"gp_ls_psi_alpha", "gp_ls_psi_beta", "gp_ls_iteration", "gp_ls_fingerprint",
-                       "gp_outputscale", "gp_noise"}
+    assert set(hp) == {
+        "gp_ls_psi_alpha",
+        "gp_ls_psi_beta",
+        "gp_ls_iteration",
+        "gp_ls_fingerprint",
+        "gp_outputscale",
+        "gp_noise",
+    }
     assert all(v > 0 for v in hp.values())
 
 
@@ -106,8 +117,9 @@ def test_fit_on_a_window_equals_a_fit_on_those_points_standardised_by_all():
     assert ok_ref
     a, b = gp_hyperparameters(m, LAYOUT), gp_hyperparameters(ref, LAYOUT)
     assert a.keys() == b.keys() and all(a[k] == pytest.approx(b[k], rel=1e-6) for k in a)
-    assert float(m.mean_module.constant.detach()) == pytest.approx(float(ref.mean_module.constant.detach()),
-                                                                    rel=1e-6, abs=1e-9)
+    assert float(m.mean_module.constant.detach()) == pytest.approx(
+        float(ref.mean_module.constant.detach()), rel=1e-6, abs=1e-9
+    )
     # the full model predicts on the original scale, also at the points outside the window
     assert torch.allclose(m.posterior(X[:5]).mean, Y[:5], atol=0.2 * float(Y.std()))
 

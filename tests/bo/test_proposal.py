@@ -70,8 +70,13 @@ def _fingerprint_model(n=60, d=5, seed=0):
     it = torch.linspace(0, 1, n, dtype=torch.float64).unsqueeze(-1)
     mu = torch.randn(n, d, generator=g, dtype=torch.float64)
     sd = 0.5 + torch.rand(n, d, generator=g, dtype=torch.float64)
-    y = (torch.sin(4 * psi[:, :1]) - psi[:, 1:] ** 2 + 0.3 * mu[:, :1] + it
-         + 0.05 * torch.randn(n, 1, generator=g, dtype=torch.float64))
+    y = (
+        torch.sin(4 * psi[:, :1])
+        - psi[:, 1:] ** 2
+        + 0.3 * mu[:, :1]
+        + it
+        + 0.05 * torch.randn(n, 1, generator=g, dtype=torch.float64)
+    )
     bounds = torch.tensor([[0.0, 0.0], [1.0, 1.0]], dtype=torch.float64)
     model, ok = fit_fpo_gp(make_fpo_gp(torch.cat([psi, it, mu, sd], -1), y, layout, bounds))
     assert ok
@@ -120,7 +125,7 @@ def test_proposals_on_recorded_runs_match_botorch_ucbs(path):
     scale = float(data["Y"].std())
     same = 0
     for i in range(1, 7):
-        ctx = data["X"][-i, layout.psi_dim:]
+        ctx = data["X"][-i, layout.psi_dim :]
         p_ours, v_ours = maximize_over_psi(ours, layout, bounds, ctx, seed=i)
         p_ref, v_ref = maximize_over_psi(ref, layout, bounds, ctx, seed=i)
         assert v_ours >= v_ref - 1e-6 * scale, (i, p_ours, p_ref)
@@ -167,7 +172,7 @@ def test_grid_search_on_a_recorded_run_matches_the_multistart_search(n):
     model.eval()
     acq, scale, same = ucb(model, 2.0), float(Y.std()), 0
     for k in range(6):
-        ctx = X[n - 6 + k, layout.psi_dim:]
+        ctx = X[n - 6 + k, layout.psi_dim :]
         p_grid, v_grid = maximize_over_psi_on_grid(acq, layout, bounds, ctx)
         p_ms, v_ms = maximize_over_psi(acq, layout, bounds, ctx, seed=k)
         assert v_grid >= v_ms - 1e-6 * scale, (k, p_grid, p_ms)
@@ -229,7 +234,7 @@ def test_proposals_with_the_dense_posterior_are_gpytorchs(path, monkeypatch):
     model, layout, data = _recorded(path)
     bounds = data["psi_bounds"]
     search = "grid" if layout.psi_dim == 1 else "multistart"
-    contexts = [data["X"][-i, layout.psi_dim:] for i in range(1, 5)]
+    contexts = [data["X"][-i, layout.psi_dim :] for i in range(1, 5)]
     kw = dict(num_restarts=8, raw_samples=256, maxiter=200)
     dense = [search_psi(search, ucb(model, 2.0), layout, bounds, c, seed=i, **kw) for i, c in enumerate(contexts)]
     monkeypatch.setattr(proposal._DensePosterior, "supports", staticmethod(lambda m: False))

@@ -10,14 +10,29 @@ import torch
 from botorch.acquisition.analytic import LogExpectedImprovement
 
 from torchrl_fpo.bo.surrogates import (
-    SURROGATES, FITBOSurrogate, Surrogate, UCBSurrogate, make_surrogate, register_surrogate, surrogate_class,
+    SURROGATES,
+    FITBOSurrogate,
+    Surrogate,
+    UCBSurrogate,
+    make_surrogate,
+    register_surrogate,
+    surrogate_class,
 )
 from torchrl_fpo.runs import compose_train_config, lifecycle, read_component_state
 
 ROOT = Path(__file__).resolve().parents[2]
-TINY = ["iterations=3", "batch_size=600", "num_envs=2", "env.horizon=100", "progress=false", "eval.max_nodes=15",
-        "final_eval.rollouts_per_node=2", "final_eval.max_nodes=15", "method.schedule.raw_samples=32",
-        "method.schedule.num_restarts=2"]
+TINY = [
+    "iterations=3",
+    "batch_size=600",
+    "num_envs=2",
+    "env.horizon=100",
+    "progress=false",
+    "eval.max_nodes=15",
+    "final_eval.rollouts_per_node=2",
+    "final_eval.max_nodes=15",
+    "method.schedule.raw_samples=32",
+    "method.schedule.num_restarts=2",
+]
 
 
 @register_surrogate
@@ -64,8 +79,12 @@ def test_the_registry_holds_both_surrogates_and_refuses_clashes():
 
 
 def test_a_logei_surrogate_of_our_own_runs_through_the_recipe_and_resumes(tmp_path):
-    overrides = ["env=cliff_walker", "method=fpo_ucb_s", *TINY,
-                 f"method.schedule.surrogate._target_={__name__}.LogEISurrogate"]
+    overrides = [
+        "env=cliff_walker",
+        "method=fpo_ucb_s",
+        *TINY,
+        f"method.schedule.surrogate._target_={__name__}.LogEISurrogate",
+    ]
     straight = tmp_path / "straight"
     lifecycle.run(compose_train_config(ROOT / "recipes" / "config", [*overrides, f"output_dir={straight}"]), straight)
     summary = json.loads((straight / "summary.json").read_text())
@@ -90,8 +109,10 @@ def test_a_logei_surrogate_of_our_own_runs_through_the_recipe_and_resumes(tmp_pa
     assert float(acquisition.best_f) == float(state["Y"].max())
     # stopped after 2 iterations and resumed: the same run
     resumed = tmp_path / "resumed"
-    lifecycle.run(compose_train_config(ROOT / "recipes" / "config", [*overrides, f"output_dir={resumed}",
-                                                                      "iterations=2"]), resumed)
+    lifecycle.run(
+        compose_train_config(ROOT / "recipes" / "config", [*overrides, f"output_dir={resumed}", "iterations=2"]),
+        resumed,
+    )
     lifecycle.run(compose_train_config(ROOT / "recipes" / "config", [*overrides, f"output_dir={resumed}"]), resumed)
     assert json.loads((resumed / "summary.json").read_text())["final_J"] == summary["final_J"]
     import diagnose
@@ -112,5 +133,11 @@ def test_a_schedule_state_written_before_the_tag_loads():
     assert torch.equal(s.state_dict()["Y"], state["Y"]) and s.state_dict()["surrogate"] == state["surrogate"]
     with pytest.raises(ValueError, match="its surrogate"):
         BOSchedule(BetaVariable((2.0, 1.0)), "fitbo", seed=0).load_state_dict(
-            state | {"Y": torch.ones(1, dtype=torch.float64), "X": torch.ones(1, 5, dtype=torch.float64),
-                     "layout": [2, 1], "surrogate": {"name": "ucb", "state": {}}})
+            state
+            | {
+                "Y": torch.ones(1, dtype=torch.float64),
+                "X": torch.ones(1, 5, dtype=torch.float64),
+                "layout": [2, 1],
+                "surrogate": {"name": "ucb", "state": {}},
+            }
+        )

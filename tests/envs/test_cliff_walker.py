@@ -75,8 +75,10 @@ def test_truncation_at_horizon():
 def test_same_seed_same_rollout():
     def roll(seed):
         env = CliffWalkerEnv(5, seed=seed)
-        return env.rollout(50, lambda td: td.set("action", torch.sin(td["observation"] * 10)),
-                           break_when_any_done=False)
+        return env.rollout(
+            50, lambda td: td.set("action", torch.sin(td["observation"] * 10)), break_when_any_done=False
+        )
+
     a, b, c = roll(3), roll(3), roll(4)
     assert torch.equal(a["next", "observation"], b["next", "observation"])
     assert torch.equal(a["theta"], b["theta"])
@@ -86,18 +88,30 @@ def test_same_seed_same_rollout():
 def test_noise_groups_share_randomness():
     env = CliffWalkerEnv(6, seed=0)
     env.set_noise_groups(torch.tensor([0, 1, 2, 0, 1, 2]))
-    td = env.rollout(20, lambda td: td.set("action", torch.ones(6, 1)), break_when_any_done=False,
-                     tensordict=env.reset(TensorDict({"theta": torch.ones(6, 1)}, [6])), auto_reset=False)
+    td = env.rollout(
+        20,
+        lambda td: td.set("action", torch.ones(6, 1)),
+        break_when_any_done=False,
+        tensordict=env.reset(TensorDict({"theta": torch.ones(6, 1)}, [6])),
+        auto_reset=False,
+    )
     obs = td["next", "observation"]
     assert torch.equal(obs[:3], obs[3:]) and not torch.equal(obs[0], obs[1])
     with pytest.raises(ValueError, match="groups"):
         env.set_noise_groups(torch.tensor([0, 1]))
 
 
-@pytest.mark.parametrize("kw,match", [
-    (dict(batch_size=0), "batch_size"), (dict(batch_size=(2, 2)), "batch_size"), (dict(horizon=0), "horizon"),
-    (dict(step_size=-1.0), "step_size"), (dict(noise_std=-0.1), "noise_std"), (dict(init_low=1.0, init_high=0.0), "init_low"),
-])
+@pytest.mark.parametrize(
+    "kw,match",
+    [
+        (dict(batch_size=0), "batch_size"),
+        (dict(batch_size=(2, 2)), "batch_size"),
+        (dict(horizon=0), "horizon"),
+        (dict(step_size=-1.0), "step_size"),
+        (dict(noise_std=-0.1), "noise_std"),
+        (dict(init_low=1.0, init_high=0.0), "init_low"),
+    ],
+)
 def test_bad_constructor(kw, match):
     kw = {"batch_size": 2, **kw}
     with pytest.raises(ValueError, match=match):

@@ -31,13 +31,18 @@ def _rollout(env, theta, steps, seed=0):
 def test_check_env_specs(task):
     env = MujocoTaskEnv(task, 2, horizon=20, seed=0)
     check_env_specs(env)
-    check_env_specs(TransformedEnv(MujocoTaskEnv(task, 2, horizon=20, seed=0),
-                                   SampleEnvVariable(task.variable(), psi=[0.5], seed=0)))
+    check_env_specs(
+        TransformedEnv(
+            MujocoTaskEnv(task, 2, horizon=20, seed=0), SampleEnvVariable(task.variable(), psi=[0.5], seed=0)
+        )
+    )
 
 
 def test_check_env_specs_two_workers():
-    env = TransformedEnv(make_mujoco_env(HalfCheetahSRE(), 4, num_workers=2, horizon=20, seed=0),
-                         SampleEnvVariable(HalfCheetahSRE().variable(), psi=[0.5], seed=0))
+    env = TransformedEnv(
+        make_mujoco_env(HalfCheetahSRE(), 4, num_workers=2, horizon=20, seed=0),
+        SampleEnvVariable(HalfCheetahSRE().variable(), psi=[0.5], seed=0),
+    )
     try:
         check_env_specs(env)
         assert env.batch_size == (2, 2)
@@ -72,8 +77,13 @@ def test_half_cheetah_bonus_branch():
     assert td["next", "sre_event"][1].all() and not td["next", "sre_event"][0].any()
     # and the rule itself on hand-made velocities
     task = HalfCheetahSRE()
-    r, term = task.reward(np.array([4.0, 4.0, 2.0]), np.array([4.3, 4.6, 4.0]),
-                          np.stack([np.zeros(6), np.zeros(6), np.ones(6)]), np.zeros(3), np.zeros(3, bool))
+    r, term = task.reward(
+        np.array([4.0, 4.0, 2.0]),
+        np.array([4.3, 4.6, 4.0]),
+        np.stack([np.zeros(6), np.zeros(6), np.ones(6)]),
+        np.zeros(3),
+        np.zeros(3, bool),
+    )
     assert r == pytest.approx([1000 - 0.3, -0.6, -2.0 - 0.6]) and not term.any()
 
 
@@ -102,8 +112,13 @@ def test_ant_fragile_penalty_and_termination():
     assert -50_000 - 100 < r[1, 0].item() < -50_000 + 100
     assert td["next", "sre_event"][:, 0].tolist() == [[False], [True]]  # the penalty step
     task = AntSRE()
-    r, term = task.reward(np.array([1.0, 1.0, 0.0, 0.0]), np.array([2.5, 1.5, 9.0, 0.0]), np.zeros((4, 8)),
-                          np.full(4, 3.0), np.array([False, False, False, True]))
+    r, term = task.reward(
+        np.array([1.0, 1.0, 0.0, 0.0]),
+        np.array([2.5, 1.5, 9.0, 0.0]),
+        np.zeros((4, 8)),
+        np.full(4, 3.0),
+        np.array([False, False, False, True]),
+    )
     assert r.tolist() == [3.0 - 50_000.0, 3.0, 3.0, 3.0] and term.tolist() == [True, False, False, True]
     assert task.event(np.array([1.0, 1.0, 0.0]), np.array([2.5, 1.5, 9.0])).tolist() == [True, False, False]
 
@@ -153,8 +168,9 @@ def test_expected_return_shares_initial_states_across_theta():
     task = HalfCheetahSRE()
     env = MujocoTaskEnv(task, 1)
     actor = make_actor(env, hidden=(8,), activation="relu")
-    est = ExpectedReturn(lambda b: MujocoTaskEnv(task, b, horizon=5, seed=0), task.variable(), max_steps=5,
-                         rollouts_per_node=3, seed=0)
+    est = ExpectedReturn(
+        lambda b: MujocoTaskEnv(task, b, horizon=5, seed=0), task.variable(), max_steps=5, rollouts_per_node=3, seed=0
+    )
     res = est(actor)
     obs0 = res.rollouts["observation"][:, 0].reshape(2, 3, -1)  # θ = 2 rows, then θ = 4 rows
     assert torch.equal(obs0[0], obs0[1]) and not torch.equal(obs0[0, 0], obs0[0, 1])
@@ -179,51 +195,98 @@ def _row_states(env):
     return np.stack([np.concatenate([e.data.qpos, e.data.qvel, e.data.cfrc_ext.ravel()]) for e in env.envs])
 
 
-@pytest.mark.parametrize("task,kwargs", [
-    (AntSRE(), {}),
-    # non-default gymnasium options are read from the env, not assumed
-    (AntSRE(), {"ctrl_cost_weight": 0.3, "contact_cost_weight": 2e-3, "healthy_reward": 0.5,
-                "healthy_z_range": (0.3, 0.9), "contact_force_range": (-0.5, 0.7), "frame_skip": 3,
-                "include_cfrc_ext_in_observation": False}),
-    (AntSRE(), {"terminate_when_unhealthy": False, "main_body": "torso", "forward_reward_weight": 0.7,
-                "exclude_current_positions_from_observation": False, "reset_noise_scale": 0.3}),
-    (HalfCheetahSRE(), {}),
-    (HalfCheetahSRE(), {"ctrl_cost_weight": 0.3, "forward_reward_weight": 2.0, "frame_skip": 4,
-                        "exclude_current_positions_from_observation": False}),
-])
+@pytest.mark.parametrize(
+    "task,kwargs",
+    [
+        (AntSRE(), {}),
+        # non-default gymnasium options are read from the env, not assumed
+        (
+            AntSRE(),
+            {
+                "ctrl_cost_weight": 0.3,
+                "contact_cost_weight": 2e-3,
+                "healthy_reward": 0.5,
+                "healthy_z_range": (0.3, 0.9),
+                "contact_force_range": (-0.5, 0.7),
+                "frame_skip": 3,
+                "include_cfrc_ext_in_observation": False,
+            },
+        ),
+        (
+            AntSRE(),
+            {
+                "terminate_when_unhealthy": False,
+                "main_body": "torso",
+                "forward_reward_weight": 0.7,
+                "exclude_current_positions_from_observation": False,
+                "reset_noise_scale": 0.3,
+            },
+        ),
+        (HalfCheetahSRE(), {}),
+        (
+            HalfCheetahSRE(),
+            {
+                "ctrl_cost_weight": 0.3,
+                "forward_reward_weight": 2.0,
+                "frame_skip": 4,
+                "exclude_current_positions_from_observation": False,
+            },
+        ),
+    ],
+)
 def test_direct_and_batch_steppers_equal_gymnasium_step_bit_for_bit(task, kwargs):
     """The direct stepper (and, on HalfCheetah, the batch stepper) against each env's own gymnasium
     ``step``: same seeds, same actions, over episodes that end early (Ant's unhealthy and fragile
     terminations) and are reset; with threads and row processes too."""
     make = lambda **kw: TransformedEnv(  # noqa: E731
         MujocoTaskEnv(task, 4, horizon=40, seed=11, env_kwargs=kwargs, **kw),
-        SampleEnvVariable(task.variable(), psi=[0.5], seed=3))
-    envs = [make(stepper="gymnasium"), make(stepper="direct"), make(stepper="direct", num_threads=2),
-            make(stepper="gymnasium", num_processes=2), make(stepper="direct", num_processes=3, num_threads=2)]
+        SampleEnvVariable(task.variable(), psi=[0.5], seed=3),
+    )
+    envs = [
+        make(stepper="gymnasium"),
+        make(stepper="direct"),
+        make(stepper="direct", num_threads=2),
+        make(stepper="gymnasium", num_processes=2),
+        make(stepper="direct", num_processes=3, num_threads=2),
+    ]
     names = ["gymnasium", "direct", "direct", "gymnasium", "direct"]
     if isinstance(task, HalfCheetahSRE):
-        envs += [make(stepper="batch"), make(stepper="batch", num_threads=2),
-                 make(stepper="batch", num_processes=2, num_threads=2)]
+        envs += [
+            make(stepper="batch"),
+            make(stepper="batch", num_threads=2),
+            make(stepper="batch", num_processes=2, num_threads=2),
+        ]
         names += ["batch"] * 3
     assert [e.base_env.stepper for e in envs] == names
     outs = []
     for env in envs:
         torch.manual_seed(0)
-        outs.append(env.rollout(120, lambda td: td.set("action", 1.5 * torch.randn(4, env.action_spec.shape[-1])),
-                                break_when_any_done=False))
+        outs.append(
+            env.rollout(
+                120,
+                lambda td: td.set("action", 1.5 * torch.randn(4, env.action_spec.shape[-1])),
+                break_when_any_done=False,
+            )
+        )
     ref, ends = outs[0], outs[0]["next", "done"].sum().item()
     assert ends >= 12  # every row truncated at 40 at least, some earlier
     if isinstance(task, AntSRE):  # early ends: unhealthy (where it terminates) or fragile (θ = 1)
         assert (ref["next", "terminated"] & (ref["next", "step_count"] < 40)).any()
     for out in outs[1:]:
-        for key in (("next", "observation"), ("next", "reward"), ("next", "terminated"), ("next", "truncated"),
-                    ("next", "x_velocity"), "theta"):
+        for key in (
+            ("next", "observation"),
+            ("next", "reward"),
+            ("next", "terminated"),
+            ("next", "truncated"),
+            ("next", "x_velocity"),
+            "theta",
+        ):
             assert torch.equal(out[key], ref[key]), key
     assert np.array_equal(_row_states(envs[0].base_env), _row_states(envs[1].base_env))
     assert np.array_equal(_row_states(envs[0].base_env), _row_states(envs[2].base_env))
     for k, env in enumerate(envs[5:]):  # the batch's rows hold the same states as the gymnasium envs' data
         mine = _row_states(env.base_env)
-        assert np.array_equal(_row_states(envs[0].base_env)[:len(mine), :mine.shape[1]], mine), k
+        assert np.array_equal(_row_states(envs[0].base_env)[: len(mine), : mine.shape[1]], mine), k
     for env in envs:
         env.close()
 
@@ -350,14 +413,15 @@ def test_episode_batches_unchanged_by_the_quota_and_cheaper(workers, monkeypatch
     """The kept batch with the quota (frozen rows) equals the batch without it; the physics is that of the
     kept steps only, in the next batch too (the rows the quota froze are reset). Ant under a random
     initial policy: its episodes end early (unhealthy or fragile), at different times (asserted)."""
-    from torchrl_fpo.models import make_actor
     from torchrl_fpo.collectors import EpisodeBatchCollector
+    from torchrl_fpo.models import make_actor
 
     def collect(use_quota):
         task = AntSRE()
-        env = TransformedEnv(make_mujoco_env(task, 4, num_workers=workers, horizon=30, seed=1,
-                                             num_processes=2 if workers == 1 else 1),
-                             SampleEnvVariable(task.variable(), psi=[0.3], seed=2))
+        env = TransformedEnv(
+            make_mujoco_env(task, 4, num_workers=workers, horizon=30, seed=1, num_processes=2 if workers == 1 else 1),
+            SampleEnvVariable(task.variable(), psi=[0.3], seed=2),
+        )
         torch.manual_seed(0)
         actor = make_actor(env, hidden=(8,), activation="relu")
         col = EpisodeBatchCollector(env, actor, batch_size=4 * 30, horizon=30, chunk_steps=10)
@@ -391,9 +455,11 @@ def test_row_workers_end_when_their_process_is_killed():
     import sys
     import time
 
-    code = ("import time\nfrom torchrl_fpo.envs.mujoco import MujocoTaskEnv, HalfCheetahSRE\n"
-            "env = MujocoTaskEnv(HalfCheetahSRE(), 4, num_processes=3)\n"
-            "print(' '.join(str(w.proc.pid) for w in env._workers), flush=True)\ntime.sleep(120)\n")
+    code = (
+        "import time\nfrom torchrl_fpo.envs.mujoco import MujocoTaskEnv, HalfCheetahSRE\n"
+        "env = MujocoTaskEnv(HalfCheetahSRE(), 4, num_processes=3)\n"
+        "print(' '.join(str(w.proc.pid) for w in env._workers), flush=True)\ntime.sleep(120)\n"
+    )
     proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
     pids = [int(p) for p in proc.stdout.readline().split()]
     assert len(pids) == 2
@@ -473,9 +539,16 @@ def _reference_rows(env_id, targets, theta, seeds, actions, scale):
     return np.stack(out)
 
 
-@pytest.mark.parametrize("env_id,stepper,processes", [("HalfCheetah-v5", "direct", 1), ("HalfCheetah-v5", "direct", 2),
-                                                      ("HalfCheetah-v5", "batch", 1), ("HalfCheetah-v5", "batch", 2),
-                                                      ("Hopper-v5", "gymnasium", 2)])
+@pytest.mark.parametrize(
+    "env_id,stepper,processes",
+    [
+        ("HalfCheetah-v5", "direct", 1),
+        ("HalfCheetah-v5", "direct", 2),
+        ("HalfCheetah-v5", "batch", 1),
+        ("HalfCheetah-v5", "batch", 2),
+        ("Hopper-v5", "gymnasium", 2),
+    ],
+)
 def test_model_fields_per_row_equal_a_model_changed_by_hand(env_id, stepper, processes):
     """θ = (torso mass factor, foot friction) per row, in this process and in a row worker: each row steps
     exactly like a gymnasium env whose model was changed by hand (same seed, same actions)."""
@@ -504,8 +577,9 @@ def test_model_fields_per_row_equal_a_model_changed_by_hand(env_id, stepper, pro
     ref = _reference_rows(env_id, targets, theta, seeds, actions[:, :steps].double().numpy(), scale=True)
     assert np.array_equal(np.stack(obs, 1), ref.astype(np.float32))
     nominal = float(gym.make(env_id).unwrapped.model.body("torso").mass[0])
-    assert [float(e.model.body("torso").mass[0]) for e in env.envs] == \
-        pytest.approx([nominal * t[0] for t in theta[:len(env.envs)]])
+    assert [float(e.model.body("torso").mass[0]) for e in env.envs] == pytest.approx(
+        [nominal * t[0] for t in theta[: len(env.envs)]]
+    )
     plain = _reference_rows(env_id, (), [[]] * 4, seeds, actions[:, :steps].double().numpy(), scale=True)
     assert not np.allclose(plain, ref, atol=1e-3)  # the fields changed the physics
     env.close()
@@ -573,8 +647,10 @@ def test_compile_warnings_become_python_warnings_and_leave_no_log_file(tmp_path,
         assert seen == [] and not (tmp_path / "MUJOCO_LOG.TXT").exists()
         assert mujoco.get_mju_user_warning() == seen.append
         # after construction, a compile warning reaches the handler that was there
-        mujoco.MjModel.from_xml_string('<mujoco><compiler settotalmass="1"/><worldbody><body><joint/>'
-                                       '<geom size="0.1"/></body></worldbody></mujoco>')
+        mujoco.MjModel.from_xml_string(
+            '<mujoco><compiler settotalmass="1"/><worldbody><body><joint/>'
+            '<geom size="0.1"/></body></worldbody></mujoco>'
+        )
         assert len(seen) == 1 and "settotalmass" in seen[0]
         env.close()
     finally:

@@ -32,8 +32,10 @@ def local_ray():
 
 
 def _make(task, backend, processes):
-    return TransformedEnv(MujocoTaskEnv(task, 5, horizon=30, seed=4, num_processes=processes, row_backend=backend),
-                          SampleEnvVariable(task.variable(), psi=[0.5], seed=2))
+    return TransformedEnv(
+        MujocoTaskEnv(task, 5, horizon=30, seed=4, num_processes=processes, row_backend=backend),
+        SampleEnvVariable(task.variable(), psi=[0.5], seed=2),
+    )
 
 
 @pytest.mark.slow  # starting Ray and its actors takes a minute or more on a small machine
@@ -44,11 +46,22 @@ def test_rows_on_ray_actors_step_exactly_like_one_process(local_ray, task):
     outs = []
     for env in envs:
         torch.manual_seed(0)
-        outs.append(env.rollout(70, lambda td: td.set("action", 1.5 * torch.randn(5, env.action_spec.shape[-1])),
-                                break_when_any_done=False))
+        outs.append(
+            env.rollout(
+                70,
+                lambda td: td.set("action", 1.5 * torch.randn(5, env.action_spec.shape[-1])),
+                break_when_any_done=False,
+            )
+        )
     assert outs[0]["next", "done"].sum() >= 10  # episodes ended (truncated at 30, some earlier) and were reset
-    for key in (("next", "observation"), ("next", "reward"), ("next", "terminated"), ("next", "truncated"),
-                ("next", "x_velocity"), "theta"):
+    for key in (
+        ("next", "observation"),
+        ("next", "reward"),
+        ("next", "terminated"),
+        ("next", "truncated"),
+        ("next", "x_velocity"),
+        "theta",
+    ):
         assert torch.equal(outs[0][key], outs[1][key]), key
     for env in envs:
         env.close()

@@ -1,9 +1,7 @@
 """The Hopper example at a tiny budget: ψ = P(ice) moves under FPO, and each row's floor has its θ's friction."""
 
-
-import pytest
-
 import hopper_friction
+import pytest
 
 
 def test_fpo_moves_psi_and_each_row_gets_its_floor():

@@ -1,6 +1,5 @@
 """The Pendulum example at a tiny budget: ψ moves under FPO, and each row's pendulum has its own mass."""
 
-
 import pendulum_mass
 
 

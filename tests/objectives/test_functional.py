@@ -6,7 +6,13 @@ from torch import nn
 from torchrl.modules import IndependentNormal, ProbabilisticActor
 
 from torchrl_fpo.objectives import TRPOLoss
-from torchrl_fpo.objectives.functional import conjugate_gradient, fisher_vector_product, flat_grad, flatten, unflatten_into
+from torchrl_fpo.objectives.functional import (
+    conjugate_gradient,
+    fisher_vector_product,
+    flat_grad,
+    flatten,
+    unflatten_into,
+)
 
 
 def test_cg_matches_linalg_solve():
@@ -47,8 +53,11 @@ def test_flatten_roundtrip():
 def _linear_gaussian_actor(s_dim, a_dim):
     torch.manual_seed(0)
     net = nn.Sequential(nn.Linear(s_dim, a_dim), AddStateIndependentNormalScale(a_dim, init_value=-0.3))
-    return ProbabilisticActor(TensorDictModule(net, ["observation"], ["loc", "scale"]), in_keys=["loc", "scale"],
-                              distribution_class=IndependentNormal)
+    return ProbabilisticActor(
+        TensorDictModule(net, ["observation"], ["loc", "scale"]),
+        in_keys=["loc", "scale"],
+        distribution_class=IndependentNormal,
+    )
 
 
 def test_fisher_vector_product_matches_explicit_fisher():

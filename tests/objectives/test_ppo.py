@@ -4,11 +4,11 @@ import pytest
 import torch
 from torchrl.objectives import ClipPPOLoss
 
+from torchrl_fpo.collectors import EpisodeBatchCollector
 from torchrl_fpo.envs import make_env
 from torchrl_fpo.models import make_actor, make_critic
 from torchrl_fpo.objectives import PPOLoss
 from torchrl_fpo.objectives.functional import flatten
-from torchrl_fpo.collectors import EpisodeBatchCollector
 
 
 def _setup(seed=0, rows=4, horizon=50, **kw):
@@ -79,12 +79,17 @@ def test_the_same_generator_gives_the_same_update_and_the_state_restores_both_op
     assert fresh.actor_optimizer.state_dict()["state"].keys() == loss.actor_optimizer.state_dict()["state"].keys()
 
 
-@pytest.mark.parametrize("kwargs, message", [({"clip_epsilon": 0}, "clip_epsilon must be a finite number > 0"),
-                                             ({"epochs": 0}, "epochs must be an int > 0"),
-                                             ({"minibatch": 2.5}, "minibatch must be an int > 0"),
-                                             ({"target_kl": -1.0}, "target_kl must be a finite number > 0"),
-                                             ({"entropy_coeff": -0.1}, "entropy_coeff must be a finite number >= 0"),
-                                             ({"lmbda": 2}, "lmbda must be a number in")])
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        ({"clip_epsilon": 0}, "clip_epsilon must be a finite number > 0"),
+        ({"epochs": 0}, "epochs must be an int > 0"),
+        ({"minibatch": 2.5}, "minibatch must be an int > 0"),
+        ({"target_kl": -1.0}, "target_kl must be a finite number > 0"),
+        ({"entropy_coeff": -0.1}, "entropy_coeff must be a finite number >= 0"),
+        ({"lmbda": 2}, "lmbda must be a number in"),
+    ],
+)
 def test_bad_options_are_named(kwargs, message):
     env, _ = make_env("cliff_walker", 1, seed=0, horizon=10)
     with pytest.raises(ValueError, match=message):

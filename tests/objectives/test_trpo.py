@@ -2,13 +2,13 @@ import pytest
 import torch
 from tensordict import TensorDict
 
+from torchrl_fpo.collectors import EpisodeBatchCollector
 from torchrl_fpo.envs import CliffWalkerEnv, make_env
 from torchrl_fpo.evaluation import ExpectedReturn
 from torchrl_fpo.models import count_parameters, make_actor, make_critic
 from torchrl_fpo.objectives import TRPOLoss
 from torchrl_fpo.objectives.functional import flatten
 from torchrl_fpo.schedules import NaiveSchedule
-from torchrl_fpo.collectors import EpisodeBatchCollector
 from torchrl_fpo.trainer import FPOTrainer
 
 
@@ -22,8 +22,9 @@ def _setup(seed=0, rows=8, horizon=100, fall_reward=-5000.0):
 
 def _batch(env, actor, seed=0):
     torch.manual_seed(seed)
-    col = EpisodeBatchCollector(env, actor, batch_size=env.batch_size[0] * env.base_env.horizon,
-                                horizon=env.base_env.horizon)
+    col = EpisodeBatchCollector(
+        env, actor, batch_size=env.batch_size[0] * env.base_env.horizon, horizon=env.base_env.horizon
+    )
     b = col.collect()
     col.shutdown()
     return b
@@ -47,7 +48,9 @@ def test_accepted_step_respects_trust_region_and_improves():
     assert after["kl"] <= 0.01 + 1e-6
     assert -after["loss_objective"] > -before["loss_objective"]
     assert after["kl"].item() == pytest.approx(out["kl"].item(), rel=1e-4)
-    assert (-after["loss_objective"] + before["loss_objective"]).item() == pytest.approx(out["improvement"].item(), rel=1e-3)
+    assert (-after["loss_objective"] + before["loss_objective"]).item() == pytest.approx(
+        out["improvement"].item(), rel=1e-3
+    )
     assert 0 < out["step_fraction"] <= 1
 
 
@@ -106,17 +109,25 @@ def test_gae_on_concatenated_trajectories():
     done = torch.tensor([False, False, True, False, True])
     term = torch.tensor([False, False, True, False, False])  # traj 2 is truncated: bootstrap V = 2
     N = 5
-    td = TensorDict({
-        "observation": torch.zeros(N, 1), "theta": torch.zeros(N, 1),
-        "next": {"observation": torch.zeros(N, 1), "theta": torch.zeros(N, 1), "reward": r.unsqueeze(-1),
-                 "done": done.unsqueeze(-1), "terminated": term.unsqueeze(-1)},
-    }, [N])
+    td = TensorDict(
+        {
+            "observation": torch.zeros(N, 1),
+            "theta": torch.zeros(N, 1),
+            "next": {
+                "observation": torch.zeros(N, 1),
+                "theta": torch.zeros(N, 1),
+                "reward": r.unsqueeze(-1),
+                "done": done.unsqueeze(-1),
+                "terminated": term.unsqueeze(-1),
+            },
+        },
+        [N],
+    )
     loss.compute_advantage(td)
     g = 0.9
     expected = torch.tensor([1 + g * 2 + g * g * 3, 2 + g * 3, 3.0, 4 + g * 5 + g * g * 2, 5 + g * 2])
     assert torch.allclose(td["value_target"].squeeze(-1), expected, atol=1e-5)
     assert torch.allclose(td["advantage"].squeeze(-1), expected - 2, atol=1e-5)
-
 
 
 @pytest.mark.parametrize("bootstrap_truncated", [True, False])
@@ -157,11 +168,20 @@ def test_without_bootstrapping_a_truncated_episode_ends_at_the_horizon():
     done = torch.tensor([False, False, True, False, True])
     term = torch.tensor([False, False, True, False, False])
     N = 5
-    td = TensorDict({
-        "observation": torch.zeros(N, 1), "theta": torch.zeros(N, 1),
-        "next": {"observation": torch.zeros(N, 1), "theta": torch.zeros(N, 1), "reward": r.unsqueeze(-1),
-                 "done": done.unsqueeze(-1), "terminated": term.unsqueeze(-1)},
-    }, [N])
+    td = TensorDict(
+        {
+            "observation": torch.zeros(N, 1),
+            "theta": torch.zeros(N, 1),
+            "next": {
+                "observation": torch.zeros(N, 1),
+                "theta": torch.zeros(N, 1),
+                "reward": r.unsqueeze(-1),
+                "done": done.unsqueeze(-1),
+                "terminated": term.unsqueeze(-1),
+            },
+        },
+        [N],
+    )
     loss.compute_advantage(td)
     g = 0.9
     expected = torch.tensor([1 + g * 2 + g * g * 3, 2 + g * 3, 3.0, 4 + g * 5, 5.0])
@@ -188,7 +208,7 @@ def test_critic_fits_standardised_targets():
     g = torch.Generator().manual_seed(0)
     N = 4096
     obs, theta = torch.rand(N, 1, generator=g) * 2 - 0.5, torch.rand(N, 1, generator=g)
-    target = 5000.0 + 2000.0 * obs - 3000.0 * theta ** 2
+    target = 5000.0 + 2000.0 * obs - 3000.0 * theta**2
     batch = TensorDict({"observation": obs, "theta": theta, "value_target": target}, [N])
     out = loss.fit_critic(batch, generator=g)
     assert loss.return_scale.loc.item() == pytest.approx(target.mean().item(), rel=1e-5)
@@ -229,8 +249,10 @@ def test_critic_fit_equals_a_plain_adam_loop_bit_for_bit():
     assert loss.return_scale.loc == loc and loss.return_scale.scale == scale
     # the critic reads in return units: its output is loc + scale · the inner network's
     x = [flat.get(k) for k in loss.critic_network.in_keys]
-    assert torch.equal(loss.critic_network(flat.select(*loss.critic_network.in_keys).copy()).get("state_value"),
-                       loss.critic_network.module.net(*x) * scale + loc)
+    assert torch.equal(
+        loss.critic_network(flat.select(*loss.critic_network.in_keys).copy()).get("state_value"),
+        loss.critic_network.module.net(*x) * scale + loc,
+    )
 
 
 def test_a_critic_of_several_modules_is_refused_by_name():
@@ -248,23 +270,42 @@ def test_trpo_learns_the_nosre_cliff_walker():
     env, var = make_env("cliff_walker_nosre", 10, seed=0, horizon=200)
     actor, critic = make_actor(env), make_critic(env)
     loss = TRPOLoss(actor, critic)
-    ev = ExpectedReturn(lambda b: CliffWalkerEnv(b, fall_reward=0.0, horizon=200, seed=1), var, max_steps=200,
-                        max_nodes=15, seed=2)
+    ev = ExpectedReturn(
+        lambda b: CliffWalkerEnv(b, fall_reward=0.0, horizon=200, seed=1), var, max_steps=200, max_nodes=15, seed=2
+    )
     j0 = ev(actor).value
-    trainer = FPOTrainer(env=env, actor=actor, loss=loss, schedule=NaiveSchedule(var), evaluator=ev,
-                         iterations=10, batch_size=2000, horizon=200, progress=False, seed=0)
+    trainer = FPOTrainer(
+        env=env,
+        actor=actor,
+        loss=loss,
+        schedule=NaiveSchedule(var),
+        evaluator=ev,
+        iterations=10,
+        batch_size=2000,
+        horizon=200,
+        progress=False,
+        seed=0,
+    )
     hist = trainer.train()
     trainer.shutdown()
     assert hist[-1]["J"] > j0 + 100, (j0, [round(h["J"]) for h in hist])
     assert all(h["kl"] <= 0.01 + 1e-6 for h in hist)
 
 
-@pytest.mark.parametrize("kw,match", [
-    (dict(max_kl=0.0), "max_kl"), (dict(cg_iters=0), "cg_iters"), (dict(backtrack_ratio=1.0), "backtrack_ratio"),
-    (dict(gamma=1.5), "gamma"), (dict(lmbda=-0.1), "lmbda"), (dict(critic_lr=-1.0), "critic_lr"),
-    (dict(max_backtracks=2.5), "max_backtracks"), (dict(cg_damping=-1.0), "cg_damping"),
-    (dict(bootstrap_truncated=1), "bootstrap_truncated must be a bool"),
-])
+@pytest.mark.parametrize(
+    "kw,match",
+    [
+        (dict(max_kl=0.0), "max_kl"),
+        (dict(cg_iters=0), "cg_iters"),
+        (dict(backtrack_ratio=1.0), "backtrack_ratio"),
+        (dict(gamma=1.5), "gamma"),
+        (dict(lmbda=-0.1), "lmbda"),
+        (dict(critic_lr=-1.0), "critic_lr"),
+        (dict(max_backtracks=2.5), "max_backtracks"),
+        (dict(cg_damping=-1.0), "cg_damping"),
+        (dict(bootstrap_truncated=1), "bootstrap_truncated must be a bool"),
+    ],
+)
 def test_bad_arguments(kw, match):
     env, _, actor, critic = _setup()
     with pytest.raises(ValueError, match=match):
@@ -274,6 +315,7 @@ def test_bad_arguments(kw, match):
 def test_actor_must_not_see_theta():
     env, _, _, critic = _setup()
     from torchrl_fpo.models import make_actor as mk
+
     bad = mk(env, obs_key="theta")
     with pytest.raises(ValueError, match="must not read 'theta'"):
         TRPOLoss(bad, critic)
@@ -296,8 +338,18 @@ def test_trpo_full_horizon_nosre_reaches_400():
     env, var = make_env("cliff_walker_nosre", 20, seed=0)
     actor, critic = make_actor(env), make_critic(env)
     ev = ExpectedReturn(lambda b: CliffWalkerEnv(b, fall_reward=0.0, seed=1), var, max_steps=500, seed=2)
-    trainer = FPOTrainer(env=env, actor=actor, loss=TRPOLoss(actor, critic), schedule=NaiveSchedule(var),
-                         evaluator=ev, iterations=20, batch_size=10_000, horizon=500, progress=False, seed=0)
+    trainer = FPOTrainer(
+        env=env,
+        actor=actor,
+        loss=TRPOLoss(actor, critic),
+        schedule=NaiveSchedule(var),
+        evaluator=ev,
+        iterations=20,
+        batch_size=10_000,
+        horizon=500,
+        progress=False,
+        seed=0,
+    )
     hist = trainer.train()
     trainer.shutdown()
     assert max(h["J"] for h in hist) > 400, [round(h["J"]) for h in hist]

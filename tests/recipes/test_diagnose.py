@@ -4,11 +4,9 @@ import csv
 import json
 from pathlib import Path
 
+import diagnose
 import pytest
 from scipy import stats
-
-
-import diagnose
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -16,8 +14,9 @@ ROOT = Path(__file__).resolve().parents[2]
 def _run(root: Path, seed: int, final_j: float, j_error: list[float], noise: list[float], psi: list[tuple]):
     d = root / "runs" / "fpo_ucb_a" / f"seed{seed}"
     d.mkdir(parents=True)
-    (d / "summary.json").write_text(json.dumps({"env": "cliff_walker", "method": "fpo_ucb_a", "seed": seed,
-                                                "final_J": final_j, "config": {}}))
+    (d / "summary.json").write_text(
+        json.dumps({"env": "cliff_walker", "method": "fpo_ucb_a", "seed": seed, "final_J": final_j, "config": {}})
+    )
     with open(d / "metrics.csv", "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["iteration", "J", "J_error", "gp_noise", "psi_alpha", "psi_beta", "bo_fit_failures"])
@@ -47,8 +46,9 @@ def test_diagnostics_are_medians_after_the_cut_and_the_modal_psi(tmp_path):
 def test_batch_terminated_is_a_diagnostic(tmp_path):
     d = tmp_path / "runs" / "naive" / "seed0"
     d.mkdir(parents=True)
-    (d / "summary.json").write_text(json.dumps({"env": "cliff_walker", "method": "naive", "seed": 0,
-                                                "final_J": 300.0, "config": {}}))
+    (d / "summary.json").write_text(
+        json.dumps({"env": "cliff_walker", "method": "naive", "seed": 0, "final_J": 300.0, "config": {}})
+    )
     (d / "metrics.csv").write_text("iteration,J,batch_terminated\n1,0,0.9\n2,0,0.1\n3,0,0.3\n4,0,0.2\n")
     diagnose.main([str(tmp_path), "--after", "1"])
     (run,) = json.loads((tmp_path / "diagnostics.json").read_text())["runs"]
@@ -92,13 +92,26 @@ def _bo_run_with_gp_data(root: Path, seed: int, X, Y, own_noise: float, via: str
         RunCheckpointer(d / "checkpoints", {"schedule": Schedule()}).save(X.shape[0])
     else:
         save_bo_data(d, Schedule().state_dict())
-    (d / "summary.json").write_text(json.dumps({"env": "cliff_walker", "method": "fpo_fitbo_s", "seed": seed,
-                                                "final_J": 400.0 + seed,
-                                                "config": {"env": {"name": "cliff_walker", "options": {}},
-                                                           "method": {"name": "fpo_fitbo_s", "schedule": {
-                                                               "_target_": "torchrl_fpo.schedules.BOSchedule",
-                                                               "surrogate": {"_target_": FITBO_TARGET,
-                                                                             "likelihood": "warped"}}}}}))
+    (d / "summary.json").write_text(
+        json.dumps(
+            {
+                "env": "cliff_walker",
+                "method": "fpo_fitbo_s",
+                "seed": seed,
+                "final_J": 400.0 + seed,
+                "config": {
+                    "env": {"name": "cliff_walker", "options": {}},
+                    "method": {
+                        "name": "fpo_fitbo_s",
+                        "schedule": {
+                            "_target_": "torchrl_fpo.schedules.BOSchedule",
+                            "surrogate": {"_target_": FITBO_TARGET, "likelihood": "warped"},
+                        },
+                    },
+                },
+            }
+        )
+    )
     with open(d / "metrics.csv", "w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["iteration", "J", "fitbo_noise", "fitbo_ls_iteration", "psi_alpha", "psi_beta"])
@@ -111,15 +124,22 @@ FITBO_TARGET = "torchrl_fpo.bo.surrogates.FITBOSurrogate"
 
 
 def test_ml_refit_reads_the_runs_gp_data_and_tells_noisy_from_smooth(tmp_path):
-    """The refit reads X, Y from each run's checkpoint or bo_data.pt: on outputs that are a smooth function of the inputs
+    """The refit reads X, Y from each run's checkpoint or bo_data.pt: on outputs that are a smooth function of the
+    inputs
     it finds a small noise, on the same function plus noise of variance 1/4 of the signal's a large one."""
     import torch
 
     g = torch.Generator().manual_seed(0)
     n = 60
-    X = torch.cat([0.1 + 4.9 * torch.rand(n, 2, generator=g, dtype=torch.float64),
-                   torch.linspace(0, 1, n, dtype=torch.float64)[:, None],
-                   torch.zeros(n, 1, dtype=torch.float64), 0.1 * torch.ones(n, 1, dtype=torch.float64)], -1)
+    X = torch.cat(
+        [
+            0.1 + 4.9 * torch.rand(n, 2, generator=g, dtype=torch.float64),
+            torch.linspace(0, 1, n, dtype=torch.float64)[:, None],
+            torch.zeros(n, 1, dtype=torch.float64),
+            0.1 * torch.ones(n, 1, dtype=torch.float64),
+        ],
+        -1,
+    )
     smooth = torch.sin(X[:, 0]) + torch.cos(0.7 * X[:, 1])
     noisy = smooth + 0.5 * smooth.std() * torch.randn(n, generator=g, dtype=torch.float64)
     _bo_run_with_gp_data(tmp_path, 0, X, smooth, own_noise=1e-3)
@@ -144,9 +164,30 @@ def trained_run(tmp_path_factory):
     import sweep  # recipes/sweep.py
 
     root = tmp_path_factory.mktemp("trained")
-    sweep.main(["--env", "cliff_walker", "--methods", "naive", "--seeds", "0", "--iterations", "1",
-                "--batch-size", "120", "--jobs", "1", "--out", str(root), "--extra", "num_envs=1", "env.horizon=60",
-                "eval.max_nodes=15", "final_eval.rollouts_per_node=1", "final_eval.max_nodes=15"])
+    sweep.main(
+        [
+            "--env",
+            "cliff_walker",
+            "--methods",
+            "naive",
+            "--seeds",
+            "0",
+            "--iterations",
+            "1",
+            "--batch-size",
+            "120",
+            "--jobs",
+            "1",
+            "--out",
+            str(root),
+            "--extra",
+            "num_envs=1",
+            "env.horizon=60",
+            "eval.max_nodes=15",
+            "final_eval.rollouts_per_node=1",
+            "final_eval.max_nodes=15",
+        ]
+    )
     return root
 
 
@@ -200,8 +241,9 @@ def test_per_theta_table_on_the_page(trained_run, tmp_path):
     assert d["per theta"][-1]["final_observation"] == pytest.approx(-1.5, abs=0.1)
     assert [e["below_start"] for e in d["per theta"]] == [1.0, 1.0]  # every episode ended behind its start
     md = (root / "diagnostics.md").read_text()
-    assert ("| method | seed | final J | final observation | below start | terminated, θ = 0 | terminated, θ = 0.5 |"
-            in md)
+    assert (
+        "| method | seed | final J | final observation | below start | terminated, θ = 0 | terminated, θ = 0.5 |" in md
+    )
     assert "| 1.00 | 0.00 | 0.00 |" in md  # below start, then terminated at each θ
     assert "4 fresh episodes" in md
 
@@ -210,9 +252,9 @@ def test_policy_at_is_the_mean_over_the_std(trained_run, tmp_path):
     import torch
     from tensordict import TensorDict
 
-    from torchrl_fpo.runs import load_policy
     from torchrl_fpo.reporting import load_runs
     from torchrl_fpo.rollouts import final_action_ratio
+    from torchrl_fpo.runs import load_policy
 
     root = _walking_run(trained_run, tmp_path, -1.0)  # mean action -5 standard deviations everywhere
     run = load_runs(root / "runs")[0]
@@ -238,8 +280,8 @@ def test_history_profiles_each_saved_policy(trained_run, tmp_path):
     (saved after update 1, the run's only one) and one walking away from it (a policy file after update 2)."""
     import shutil
 
-    from torchrl_fpo.runs import policy_file
     from torchrl_fpo.reporting import load_runs
+    from torchrl_fpo.runs import policy_file
 
     toward = _walking_run(trained_run, tmp_path / "toward", +1.0)
     root = _walking_run(trained_run, tmp_path / "away", -1.0)
@@ -248,8 +290,23 @@ def test_history_profiles_each_saved_policy(trained_run, tmp_path):
     shutil.copy(toward / "runs" / "naive" / "seed0" / "final_policy.pt", run / policy_file(1))
     shutil.copy(run / "final_policy.pt", run / policy_file(2))
     shutil.copy(run / "final_policy.pt", run / policy_file(7))  # outside the range: not profiled
-    diagnose.main([str(root), "--after", "0", "--per-theta", "0", "1", "--per-theta-episodes", "4", "--policy-at", "0.5",
-                   "--history", "1", "5"])
+    diagnose.main(
+        [
+            str(root),
+            "--after",
+            "0",
+            "--per-theta",
+            "0",
+            "1",
+            "--per-theta-episodes",
+            "4",
+            "--policy-at",
+            "0.5",
+            "--history",
+            "1",
+            "5",
+        ]
+    )
     (d,) = json.loads((root / "diagnostics.json").read_text())["runs"]
     one, two = d["history"]
     j = json.loads((run / "summary.json").read_text())

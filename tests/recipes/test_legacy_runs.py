@@ -22,10 +22,23 @@ import pytest
 ROOT = Path(__file__).resolve().parents[2]
 DATA = ROOT / "tests" / "data" / "legacy_runs"
 WALL_CLOCK = {"collect_s", "update_s", "eval_s", "schedule_s", "wall_s", "bo_fit_s", "bo_acq_s"}
-COMMON = ["env=cliff_walker", "iterations=3", "batch_size=200", "num_envs=2", "env.horizon=40", "eval.max_nodes=15",
-          "final_eval.max_nodes=15", "final_eval.rollouts_per_node=2", "checkpoint_every=1", "progress=false",
-          "threads=1"]
-CASES = {"naive": ["method=naive"], "fpo_ucb_s": ["method=fpo_ucb_s", "optimizer=trpo", "model=default"]}  # trpo=default then
+COMMON = [
+    "env=cliff_walker",
+    "iterations=3",
+    "batch_size=200",
+    "num_envs=2",
+    "env.horizon=40",
+    "eval.max_nodes=15",
+    "final_eval.max_nodes=15",
+    "final_eval.rollouts_per_node=2",
+    "checkpoint_every=1",
+    "progress=false",
+    "threads=1",
+]
+CASES = {
+    "naive": ["method=naive"],
+    "fpo_ucb_s": ["method=fpo_ucb_s", "optimizer=trpo", "model=default"],
+}  # trpo=default then
 
 
 def _rows(path: Path) -> list[dict]:
@@ -39,8 +52,13 @@ def test_a_run_folder_of_the_earlier_release_resumes_and_ends_as_it_would_have(t
     shutil.copytree(DATA / method, out)
     expected_metrics = out / "expected_metrics.csv"
     expected_summary = json.loads((out / "expected_summary.json").read_text())
-    res = subprocess.run([sys.executable, str(ROOT / "recipes" / "train.py"), *COMMON, *CASES[method],
-                          f"output_dir={out}"], capture_output=True, text=True, cwd=ROOT, timeout=600)
+    res = subprocess.run(
+        [sys.executable, str(ROOT / "recipes" / "train.py"), *COMMON, *CASES[method], f"output_dir={out}"],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        timeout=600,
+    )
     assert res.returncode == 0, res.stderr[-4000:]
     resumes = [json.loads(line) for line in (out / "resume_log.jsonl").read_text().splitlines()]
     assert [r["from_iteration"] for r in resumes] == [2]  # resumed from the old checkpoint, not started over

@@ -7,20 +7,27 @@ import shutil
 import zipfile
 from pathlib import Path
 
+import diagnose
 import pytest
+import report
 import yaml
 
-import diagnose
-import report
-
-from torchrl_fpo.runs import compose_train_config
-from torchrl_fpo.runs import lifecycle
-from torchrl_fpo.runs import CheckpointConfigError, UnsafeFileError, load_policy
+from torchrl_fpo.runs import CheckpointConfigError, UnsafeFileError, compose_train_config, lifecycle, load_policy
 
 ROOT = Path(__file__).resolve().parents[2]
 
-TINY = ["env=cliff_walker", "iterations=2", "batch_size=400", "num_envs=2", "env.horizon=100", "progress=false",
-        "eval.max_nodes=15", "final_eval.rollouts_per_node=2", "final_eval.max_nodes=15", "checkpoint_every=1"]
+TINY = [
+    "env=cliff_walker",
+    "iterations=2",
+    "batch_size=400",
+    "num_envs=2",
+    "env.horizon=100",
+    "progress=false",
+    "eval.max_nodes=15",
+    "final_eval.rollouts_per_node=2",
+    "final_eval.max_nodes=15",
+    "checkpoint_every=1",
+]
 
 
 def _compose(overrides):

@@ -27,10 +27,23 @@ TRAIN = ROOT / "recipes" / "train.py"
 PAUSING = Path(__file__).with_name("pausing_train.py")
 WALL_CLOCK = {"collect_s", "update_s", "eval_s", "schedule_s", "wall_s", "bo_fit_s", "bo_acq_s"}
 
-CLIFF = ["env=cliff_walker", "iterations=4", "batch_size=1000", "num_envs=4", "eval.max_nodes=15",
-         "final_eval.max_nodes=15", "final_eval.rollouts_per_node=2"]
-CHEETAH = ["env=half_cheetah_sre", "iterations=4", "batch_size=200", "num_envs=2", "env.horizon=50",
-           "final_eval.rollouts_per_node=2"]
+CLIFF = [
+    "env=cliff_walker",
+    "iterations=4",
+    "batch_size=1000",
+    "num_envs=4",
+    "eval.max_nodes=15",
+    "final_eval.max_nodes=15",
+    "final_eval.rollouts_per_node=2",
+]
+CHEETAH = [
+    "env=half_cheetah_sre",
+    "iterations=4",
+    "batch_size=200",
+    "num_envs=2",
+    "env.horizon=50",
+    "final_eval.rollouts_per_node=2",
+]
 CASES = {
     "cliff-naive": [*CLIFF, "method=naive"],
     "cliff-random": [*CLIFF, "method=random"],
@@ -48,8 +61,15 @@ SLOW_CASES = {"cliff-naive", "cliff-fpo_ucb_s", "half_cheetah_sre-enum"}
 
 
 def command(out: Path, overrides, script: Path = TRAIN) -> list[str]:
-    return [sys.executable, str(script), *overrides, f"output_dir={out}", "progress=false", "threads=1",
-            "checkpoint_every=1"]
+    return [
+        sys.executable,
+        str(script),
+        *overrides,
+        f"output_dir={out}",
+        "progress=false",
+        "threads=1",
+        "checkpoint_every=1",
+    ]
 
 
 def run_to_end(out: Path, overrides, check: bool = True) -> subprocess.CompletedProcess:
@@ -65,8 +85,14 @@ def start(out: Path, overrides, pause: str | None = None) -> tuple[subprocess.Po
     env = {**os.environ, "FPO_TEST_MARKER": str(marker)}
     if pause:
         env["FPO_TEST_PAUSE"] = pause
-    proc = subprocess.Popen(command(out, overrides, PAUSING), cwd=ROOT, env=env, stdout=subprocess.DEVNULL,
-                            stderr=subprocess.PIPE, text=True)
+    proc = subprocess.Popen(
+        command(out, overrides, PAUSING),
+        cwd=ROOT,
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     return proc, marker
 
 
@@ -101,8 +127,11 @@ def summary(folder: Path) -> dict:
 def checkpoints(folder: Path) -> list[int]:
     """The steps of the checkpoints in place (a temporary file of an interrupted write is not one)."""
     d = folder / "checkpoints"
-    return sorted(int(p.name.split("-")[1].split(".")[0]) for p in d.iterdir() if p.name.startswith("checkpoint-")) \
-        if d.is_dir() else []
+    return (
+        sorted(int(p.name.split("-")[1].split(".")[0]) for p in d.iterdir() if p.name.startswith("checkpoint-"))
+        if d.is_dir()
+        else []
+    )
 
 
 def logged_steps(folder: Path, name: str = "kl") -> list[int]:
@@ -114,14 +143,16 @@ def assert_same_run(ref: Path, other: Path) -> None:
     a, b = metrics(ref), metrics(other)
     assert len(a) == len(b)
     for i, (x, y) in enumerate(zip(a, b)):
-        assert x == y, f"iteration {i + 1}: " + str({k: (x.get(k), y.get(k)) for k in set(x) | set(y)
-                                                    if x.get(k) != y.get(k)})
+        assert x == y, f"iteration {i + 1}: " + str(
+            {k: (x.get(k), y.get(k)) for k in set(x) | set(y) if x.get(k) != y.get(k)}
+        )
     assert summary(ref) == summary(other)
     assert logged_steps(other) == logged_steps(ref) == list(range(1, len(a) + 1))
 
 
-@pytest.mark.parametrize("case", [pytest.param(c, marks=pytest.mark.slow) if c in SLOW_CASES else c
-                                  for c in sorted(CASES)])
+@pytest.mark.parametrize(
+    "case", [pytest.param(c, marks=pytest.mark.slow) if c in SLOW_CASES else c for c in sorted(CASES)]
+)
 def test_killed_and_resumed_run_equals_the_uninterrupted_run(case, tmp_path):
     overrides = CASES[case]
     ref, test = tmp_path / "uninterrupted", tmp_path / "killed"
@@ -185,8 +216,9 @@ def test_a_corrupt_checkpoint_is_skipped_with_a_warning(naive_reference, tmp_pat
 
 def test_a_different_config_is_refused_naming_the_keys(naive_reference, tmp_path):
     before = (naive_reference / "metrics.csv").read_text()
-    res = run_to_end(naive_reference, [*CASES["cliff-naive"], "eval.max_nodes=45", "optimizer.max_kl=0.02"],
-                     check=False)
+    res = run_to_end(
+        naive_reference, [*CASES["cliff-naive"], "eval.max_nodes=45", "optimizer.max_kl=0.02"], check=False
+    )
     assert res.returncode != 0
     assert "eval.max_nodes: 15 -> 45" in res.stderr and "optimizer.max_kl: 0.01 -> 0.02" in res.stderr
     assert (naive_reference / "metrics.csv").read_text() == before

@@ -8,17 +8,35 @@ import time
 from pathlib import Path
 
 import pytest
-
 import sweep
 
 ROOT = Path(__file__).resolve().parents[2]
 
 
 def test_sweep_runs_reports_and_resumes(tmp_path, tmp_path_factory, capsys):
-    args = ["--env", "cliff_walker", "--methods", "naive", "random", "--seeds", "0", "--iterations", "1",
-            "--batch-size", "300", "--jobs", "2", "--out", str(tmp_path),
-            "--extra", "num_envs=1", "env.horizon=60", "eval.max_nodes=15", "final_eval.rollouts_per_node=2",
-            "final_eval.max_nodes=15"]
+    args = [
+        "--env",
+        "cliff_walker",
+        "--methods",
+        "naive",
+        "random",
+        "--seeds",
+        "0",
+        "--iterations",
+        "1",
+        "--batch-size",
+        "300",
+        "--jobs",
+        "2",
+        "--out",
+        str(tmp_path),
+        "--extra",
+        "num_envs=1",
+        "env.horizon=60",
+        "eval.max_nodes=15",
+        "final_eval.rollouts_per_node=2",
+        "final_eval.max_nodes=15",
+    ]
     capsys.readouterr()
     sweep.main(args)
     lines = [line for line in capsys.readouterr().out.splitlines() if line.startswith("done ")]
@@ -81,8 +99,11 @@ def test_sweep_runs_reports_and_resumes(tmp_path, tmp_path_factory, capsys):
     table = (tmp_path / "table.md").read_text()
     assert "| both | 2 |" in table and "- `both`: `naive`, `random`" in table
     assert {r["method"] for r in res["table"]} == {"naive", "random"}  # the own rows stay as they were
-    for bad, match in (("naive naive random\n", "is a method of this table"),
-                       ("both naive epopt\n", r"no finished run of \['epopt'\]"), ("both naive\n", "fewer than two")):
+    for bad, match in (
+        ("naive naive random\n", "is a method of this table"),
+        ("both naive epopt\n", r"no finished run of \['epopt'\]"),
+        ("both naive\n", "fewer than two"),
+    ):
         (tmp_path / "pool.txt").write_text(bad)
         with pytest.raises(ValueError, match=match):
             sweep.main(["--env", "cliff_walker", "--report-only", "--out", str(tmp_path)])
@@ -93,9 +114,27 @@ def test_sweep_runs_reports_and_resumes(tmp_path, tmp_path_factory, capsys):
 
 def test_sweep_on_a_discrete_mujoco_task(tmp_path):
     """The ψ plot of a discrete θ (q of the rare value) and the paper's column for the MuJoCo tasks."""
-    args = ["--env", "half_cheetah_sre", "--methods", "naive", "enum", "--seeds", "0", "--iterations", "1",
-            "--batch-size", "40", "--jobs", "2", "--out", str(tmp_path),
-            "--extra", "num_envs=2", "env.horizon=20", "final_eval.rollouts_per_node=2"]
+    args = [
+        "--env",
+        "half_cheetah_sre",
+        "--methods",
+        "naive",
+        "enum",
+        "--seeds",
+        "0",
+        "--iterations",
+        "1",
+        "--batch-size",
+        "40",
+        "--jobs",
+        "2",
+        "--out",
+        str(tmp_path),
+        "--extra",
+        "num_envs=2",
+        "env.horizon=20",
+        "final_eval.rollouts_per_node=2",
+    ]
     sweep.main(args)
     table = (tmp_path / "table.md").read_text()
     assert "| enum | 1 |" in table and "2442.8 / 2796.0 / 3428.4" in table  # Enum's HalfCheetah row in the paper
@@ -110,9 +149,28 @@ def test_final_velocities_are_the_steps_of_the_final_policy(tmp_path):
     from torchrl_fpo.reporting import load_runs
     from torchrl_fpo.rollouts import final_velocities
 
-    sweep.main(["--env", "half_cheetah_sre", "--methods", "naive", "--seeds", "0", "--iterations", "1",
-                "--batch-size", "40", "--jobs", "1", "--out", str(tmp_path),
-                "--extra", "num_envs=2", "env.horizon=20", "final_eval.rollouts_per_node=1"])
+    sweep.main(
+        [
+            "--env",
+            "half_cheetah_sre",
+            "--methods",
+            "naive",
+            "--seeds",
+            "0",
+            "--iterations",
+            "1",
+            "--batch-size",
+            "40",
+            "--jobs",
+            "1",
+            "--out",
+            str(tmp_path),
+            "--extra",
+            "num_envs=2",
+            "env.horizon=20",
+            "final_eval.rollouts_per_node=1",
+        ]
+    )
     run = load_runs(tmp_path / "runs")[0]
     v = final_velocities(run, theta=2.0, episodes=3)
     assert v.shape == (3 * 20,) and abs(v).max() < 20  # every step of three 20-step episodes, plausible speeds
@@ -121,10 +179,30 @@ def test_final_velocities_are_the_steps_of_the_final_policy(tmp_path):
 
 def small(out, iterations, *extra):
     """A tiny one-run Naive sweep's arguments (``extra``: more overrides)."""
-    return ["--env", "cliff_walker", "--methods", "naive", "--seeds", "0", "--batch-size", "300", "--jobs", "1",
-            "--iterations", str(iterations), "--out", str(out), "--extra", "num_envs=1", "env.horizon=60",
-            "eval.max_nodes=15", "final_eval.rollouts_per_node=2", "final_eval.max_nodes=15", "checkpoint_every=1",
-            *extra]
+    return [
+        "--env",
+        "cliff_walker",
+        "--methods",
+        "naive",
+        "--seeds",
+        "0",
+        "--batch-size",
+        "300",
+        "--jobs",
+        "1",
+        "--iterations",
+        str(iterations),
+        "--out",
+        str(out),
+        "--extra",
+        "num_envs=1",
+        "env.horizon=60",
+        "eval.max_nodes=15",
+        "final_eval.rollouts_per_node=2",
+        "final_eval.max_nodes=15",
+        "checkpoint_every=1",
+        *extra,
+    ]
 
 
 def _alive(pid: int) -> bool:
@@ -139,8 +217,12 @@ def _alive(pid: int) -> bool:
 
 def test_killing_a_sweep_ends_its_runs_and_a_locked_run_is_refused(tmp_path):
     args = small(tmp_path, 200)
-    proc = subprocess.Popen([sys.executable, str(ROOT / "recipes" / "sweep.py"), *args], cwd=ROOT,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    proc = subprocess.Popen(
+        [sys.executable, str(ROOT / "recipes" / "sweep.py"), *args],
+        cwd=ROOT,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     run_dir = tmp_path / "runs" / "naive" / "seed0"
     deadline = time.monotonic() + 120
     while not (run_dir / "checkpoints").is_dir():  # the run has started training
@@ -171,8 +253,11 @@ def test_a_sweep_refuses_runs_trained_with_other_settings(tmp_path, capsys):
 def test_a_failed_run_shows_its_error_and_bad_arguments_are_named(tmp_path, capsys):
     with pytest.raises(RuntimeError, match="max_kl must be a finite number > 0"):
         sweep.main(small(tmp_path, 1, "optimizer.max_kl=-1"))
-    for bad, message in ((["--methods", "nope"], "--methods must be among"), ([], "--methods needs at least one"),
-                         (["--methods", "naive", "--jobs", "0"], "--jobs must be >= 1")):
+    for bad, message in (
+        (["--methods", "nope"], "--methods must be among"),
+        ([], "--methods needs at least one"),
+        (["--methods", "naive", "--jobs", "0"], "--jobs must be >= 1"),
+    ):
         with pytest.raises(SystemExit):
             sweep.main(["--out", str(tmp_path), *bad])
         assert message in capsys.readouterr().err
@@ -208,8 +293,12 @@ def test_the_fixed_grid_is_plotted_apart_with_the_fpo_runs(tmp_path, fake_run):
     draws the grid with the FPO runs; once no Fixed(x) run is left, that plot goes."""
     from torchrl_fpo import reporting as report
 
-    targets = {"fixed_0.3": "torchrl_fpo.schedules.FixedSchedule", "fixed_0.5": "torchrl_fpo.schedules.FixedSchedule",
-               "fpo_ucb_s": "torchrl_fpo.schedules.BOSchedule", "naive": None}
+    targets = {
+        "fixed_0.3": "torchrl_fpo.schedules.FixedSchedule",
+        "fixed_0.5": "torchrl_fpo.schedules.FixedSchedule",
+        "fpo_ucb_s": "torchrl_fpo.schedules.BOSchedule",
+        "naive": None,
+    }
     for method, target in targets.items():
         config = {"method": {"name": method, "schedule": {"_target_": target} if target else None}}
         fake_run(tmp_path / "runs", method, 0, [1.0, 2.0], wall_s=1.0, config=config)

@@ -12,19 +12,35 @@ from pathlib import Path
 import pytest
 import torch
 
-from torchrl_fpo.runs import compose_train_config
-from torchrl_fpo.runs import lifecycle
+from torchrl_fpo.runs import compose_train_config, lifecycle, load_bo_data, read_component_state
 from torchrl_fpo.runs.build import build
 from torchrl_fpo.runs.loggers import close_logger, make_logger
-from torchrl_fpo.runs import load_bo_data, read_component_state
 
 ROOT = Path(__file__).resolve().parents[2]
 
-TINY = ["iterations=2", "batch_size=600", "num_envs=2", "env.horizon=100", "progress=false",
-        "eval.max_nodes=15", "final_eval.rollouts_per_node=2", "final_eval.max_nodes=15"]
+TINY = [
+    "iterations=2",
+    "batch_size=600",
+    "num_envs=2",
+    "env.horizon=100",
+    "progress=false",
+    "eval.max_nodes=15",
+    "final_eval.rollouts_per_node=2",
+    "final_eval.max_nodes=15",
+]
 REQUIRED_METRICS = ["iteration", "env_steps", "eval_steps", "J", "J_error", "kl", "step_fraction", "wall_s"]
-REQUIRED_SUMMARY = ["env", "method", "seed", "iterations", "env_steps", "final_J", "final_J_error",
-                    "final_J_mean_action", "wall_s", "config"]
+REQUIRED_SUMMARY = [
+    "env",
+    "method",
+    "seed",
+    "iterations",
+    "env_steps",
+    "final_J",
+    "final_J_error",
+    "final_J_mean_action",
+    "wall_s",
+    "config",
+]
 
 
 def _compose(overrides):
@@ -49,8 +65,7 @@ def _check_run(run_dir: Path, env: str, method: str, psi_cols, iterations=2):
 
 
 @pytest.mark.parametrize("env", ["cliff_walker", "cliff_walker_nosre"])
-@pytest.mark.parametrize("method,extra", [("naive", []), ("random", []),
-                                          ("fixed", ["method.schedule.psi=[0.5,3.0]"])])
+@pytest.mark.parametrize("method,extra", [("naive", []), ("random", []), ("fixed", ["method.schedule.psi=[0.5,3.0]"])])
 def test_recipe_runs(tmp_path, env, method, extra):
     cfg = _compose([f"env={env}", f"method={method}", f"output_dir={tmp_path}", *TINY, *extra])
     summary = lifecycle.run(cfg, tmp_path)
@@ -65,20 +80,51 @@ def test_recipe_runs(tmp_path, env, method, extra):
     assert not (tmp_path / "bo_data.pt").exists()  # no GP data without BO
 
 
-@pytest.mark.parametrize("method", ["fpo_ucb_s", "fpo_ucb_a", "fpo_ucb_s_bilog", "fpo_ucb_a_bilog", "fpo_fitbo_s",
-                                    "fpo_fitbo_a", "fpo_fitbo_s_linearised", "fpo_fitbo_a_linearised",
-                                    "fpo_fitbo_s_broad"])
+@pytest.mark.parametrize(
+    "method",
+    [
+        "fpo_ucb_s",
+        "fpo_ucb_a",
+        "fpo_ucb_s_bilog",
+        "fpo_ucb_a_bilog",
+        "fpo_fitbo_s",
+        "fpo_fitbo_a",
+        "fpo_fitbo_s_linearised",
+        "fpo_fitbo_a_linearised",
+        "fpo_fitbo_s_broad",
+    ],
+)
 def test_fpo_recipes_run(tmp_path, method):
-    extra = ["method.schedule.surrogate.num_samples=4", "method.schedule.surrogate.burn_in=10"] if "fitbo" in method else []
-    cfg = _compose(["env=cliff_walker", f"method={method}", f"output_dir={tmp_path}", *TINY,
-                    "iterations=3", "method.schedule.raw_samples=32", "method.schedule.num_restarts=2", *extra])
+    extra = (
+        ["method.schedule.surrogate.num_samples=4", "method.schedule.surrogate.burn_in=10"] if "fitbo" in method else []
+    )
+    cfg = _compose(
+        [
+            "env=cliff_walker",
+            f"method={method}",
+            f"output_dir={tmp_path}",
+            *TINY,
+            "iterations=3",
+            "method.schedule.raw_samples=32",
+            "method.schedule.num_restarts=2",
+            *extra,
+        ]
+    )
     lifecycle.run(cfg, tmp_path)
     with open(tmp_path / "metrics.csv") as f:
         rows = list(csv.DictReader(f))
     assert len(rows) == 3
     prefix = "fitbo" if "fitbo" in method else "gp"
-    for key in ("bo_fit_s", "bo_acq_s", "schedule_s", f"{prefix}_ls_psi_alpha", f"{prefix}_ls_iteration",
-                f"{prefix}_ls_fingerprint", f"{prefix}_outputscale", f"{prefix}_noise"):
+    for key in (
+        "bo_fit_s",
+        "bo_acq_s",
+        "schedule_s",
+        f"{prefix}_ls_psi_alpha",
+        f"{prefix}_ls_iteration",
+        f"{prefix}_ls_fingerprint",
+        f"{prefix}_outputscale",
+        f"{prefix}_noise",
+    ):
         assert key in rows[0], key
     assert rows[-1][f"{prefix}_noise"] != ""  # the GP exists from the first observation on
     # the GP data are kept beside the policy: those of the final checkpoint, whatever becomes of it
@@ -97,14 +143,34 @@ def test_fpo_recipes_run(tmp_path, method):
         assert surrogate["output_warp"] == ("bilog" if method.endswith("_bilog") else "none")
 
 
-@pytest.mark.parametrize("env,method,workers", [("half_cheetah_sre", "naive", 1), ("half_cheetah_sre", "enum", 2),
-                                                ("ant_sre", "random", 1), ("ant_sre", "fpo_ucb_s", 1),
-                                                ("half_cheetah_sre", "epopt", 1), ("half_cheetah_sre", "offer", 1),
-                                                ("ant_sre", "fixed_0.3", 1)])
+@pytest.mark.parametrize(
+    "env,method,workers",
+    [
+        ("half_cheetah_sre", "naive", 1),
+        ("half_cheetah_sre", "enum", 2),
+        ("ant_sre", "random", 1),
+        ("ant_sre", "fpo_ucb_s", 1),
+        ("half_cheetah_sre", "epopt", 1),
+        ("half_cheetah_sre", "offer", 1),
+        ("ant_sre", "fixed_0.3", 1),
+    ],
+)
 def test_mujoco_recipes_run(tmp_path, env, method, workers):
-    cfg = _compose([f"env={env}", f"method={method}", f"output_dir={tmp_path}", "iterations=2", "batch_size=80",
-                    "num_envs=4", "env.horizon=20", f"env.options.num_workers={workers}", "progress=false",
-                    "final_eval.rollouts_per_node=2", "method.schedule.raw_samples=32" if "fpo" in method else "seed=0"])
+    cfg = _compose(
+        [
+            f"env={env}",
+            f"method={method}",
+            f"output_dir={tmp_path}",
+            "iterations=2",
+            "batch_size=80",
+            "num_envs=4",
+            "env.horizon=20",
+            f"env.options.num_workers={workers}",
+            "progress=false",
+            "final_eval.rollouts_per_node=2",
+            "method.schedule.raw_samples=32" if "fpo" in method else "seed=0",
+        ]
+    )
     summary = lifecycle.run(cfg, tmp_path)
     with open(tmp_path / "metrics.csv") as f:
         rows = list(csv.DictReader(f))
@@ -135,8 +201,12 @@ def test_epopt_recipe_on_the_cliff_walker_keeps_the_lower_tail_after_its_warmup(
     summary = lifecycle.run(cfg, tmp_path)
     rows, _ = _check_run(tmp_path, "cliff_walker", "epopt", ["psi_alpha", "psi_beta"], iterations=3)
     assert float(rows[0]["epopt_kept_fraction"]) == 1.0 and float(rows[2]["epopt_kept_fraction"]) < 1.0
-    assert summary["config"]["method"]["processor"] == {"_target_": "torchrl_fpo.baselines.EPOpt", "epsilon": 0.2,
-                                                       "tail": "lower", "warmup": 1}
+    assert summary["config"]["method"]["processor"] == {
+        "_target_": "torchrl_fpo.baselines.EPOpt",
+        "epsilon": 0.2,
+        "tail": "lower",
+        "warmup": 1,
+    }
 
 
 def test_offer_recipe_on_the_cliff_walker_moves_psi_and_weights_the_batch(tmp_path):
@@ -171,9 +241,21 @@ def test_fixed_without_psi_fails_clearly(tmp_path):
 def test_cli(tmp_path):
     """The command of the issue, with a tiny budget on top."""
     out = tmp_path / "run"
-    cmd = [sys.executable, str(ROOT / "recipes" / "train.py"), "env=cliff_walker", "method=naive", "iterations=3",
-           f"output_dir={out}", "batch_size=600", "num_envs=2", "env.horizon=100", "progress=false",
-           "eval.max_nodes=15", "final_eval.rollouts_per_node=2", "final_eval.max_nodes=15"]
+    cmd = [
+        sys.executable,
+        str(ROOT / "recipes" / "train.py"),
+        "env=cliff_walker",
+        "method=naive",
+        "iterations=3",
+        f"output_dir={out}",
+        "batch_size=600",
+        "num_envs=2",
+        "env.horizon=100",
+        "progress=false",
+        "eval.max_nodes=15",
+        "final_eval.rollouts_per_node=2",
+        "final_eval.max_nodes=15",
+    ]
     res = subprocess.run(cmd, capture_output=True, text=True, cwd=tmp_path, timeout=300)
     assert res.returncode == 0, res.stderr[-3000:]
     with open(out / "metrics.csv") as f:
@@ -191,18 +273,31 @@ def test_multirun_resumes_into_a_fixed_sweep_dir(tmp_path):
     """Hydra's multirun (the joblib launcher, two jobs at a time) with a fixed ``hydra.sweep.dir``: one folder per
     job in the sweep layout runs/<method>/seed<k>/<the other overrides>, a rerun resumes (here: skips), and
     recipes/report.py reports the folder."""
-    cmd = [sys.executable, str(ROOT / "recipes" / "train.py"), "-m", "env=cliff_walker", "method=naive,random",
-           "seed=0,1", f"hydra.sweep.dir={tmp_path / 'sweep'}", *TINY, "iterations=1", "threads=1"]
+    cmd = [
+        sys.executable,
+        str(ROOT / "recipes" / "train.py"),
+        "-m",
+        "env=cliff_walker",
+        "method=naive,random",
+        "seed=0,1",
+        f"hydra.sweep.dir={tmp_path / 'sweep'}",
+        *TINY,
+        "iterations=1",
+        "threads=1",
+    ]
     res = subprocess.run(cmd, capture_output=True, text=True, cwd=tmp_path, timeout=300)
     assert res.returncode == 0, res.stderr[-3000:]
     assert "Joblib.Parallel(n_jobs=2" in res.stdout + res.stderr  # the default launcher
-    rest = ("batch_size=600,env.horizon=100,env=cliff_walker,eval.max_nodes=15,final_eval.max_nodes=15,"
-            "final_eval.rollouts_per_node=2,iterations=1,num_envs=2")
+    rest = (
+        "batch_size=600,env.horizon=100,env=cliff_walker,eval.max_nodes=15,final_eval.max_nodes=15,"
+        "final_eval.rollouts_per_node=2,iterations=1,num_envs=2"
+    )
     runs = tmp_path / "sweep" / "runs"
     expected = [runs / m / f"seed{k}" / rest for m in ("naive", "random") for k in (0, 1)]
     assert sorted(p.parent for p in runs.rglob("summary.json")) == expected
-    res = subprocess.run([*cmd, "progress=true", "launcher=basic"], capture_output=True, text=True, cwd=tmp_path,
-                         timeout=300)
+    res = subprocess.run(
+        [*cmd, "progress=true", "launcher=basic"], capture_output=True, text=True, cwd=tmp_path, timeout=300
+    )
     assert res.returncode == 0, res.stderr[-3000:]
     assert res.stdout.count("already finished") == 4  # progress and the launcher are not part of the folder name
     import report
@@ -214,19 +309,24 @@ def test_multirun_resumes_into_a_fixed_sweep_dir(tmp_path):
         report.main([str(tmp_path / "sweep"), "--env", "ant_sre"])
 
 
-@pytest.mark.parametrize("override,message", [("seed=abc", "seed must be an int >= 0, got 'abc'"),
-                                              ("seed=-5", "seed must be an int >= 0, got -5"),
-                                              ("num_envs=0", "num_envs must be an int >= 1, got 0"),
-                                              ("batch_size=-5", "batch_size must be an int >= 1, got -5"),
-                                              ("resume=maybe", "resume must be 'auto'"),
-                                              ("checkpoint_every=-1", "checkpoint_every must be an int >= 0"),
-                                              ("threads=abc", "threads must be null (torch's default) or an int >= 1"),
-                                              ("threads=0", "threads must be null (torch's default) or an int >= 1"),
-                                              ("progress=maybe", "progress must be true or false, got 'maybe'"),
-                                              ("final_eval.rollouts_per_node=0", "rollouts_per_node must be a positive int"),
-                                              ("optimizer.max_kl=nan", "optimizer.max_kl must be a finite number > 0"),
-                                              ("optimizer.gamma=abc", "optimizer.gamma must be a number in (0, 1], got 'abc'"),
-                                              ("optimizer.lmbda=2", "optimizer.lmbda must be a number in [0, 1], got 2")])
+@pytest.mark.parametrize(
+    "override,message",
+    [
+        ("seed=abc", "seed must be an int >= 0, got 'abc'"),
+        ("seed=-5", "seed must be an int >= 0, got -5"),
+        ("num_envs=0", "num_envs must be an int >= 1, got 0"),
+        ("batch_size=-5", "batch_size must be an int >= 1, got -5"),
+        ("resume=maybe", "resume must be 'auto'"),
+        ("checkpoint_every=-1", "checkpoint_every must be an int >= 0"),
+        ("threads=abc", "threads must be null (torch's default) or an int >= 1"),
+        ("threads=0", "threads must be null (torch's default) or an int >= 1"),
+        ("progress=maybe", "progress must be true or false, got 'maybe'"),
+        ("final_eval.rollouts_per_node=0", "rollouts_per_node must be a positive int"),
+        ("optimizer.max_kl=nan", "optimizer.max_kl must be a finite number > 0"),
+        ("optimizer.gamma=abc", "optimizer.gamma must be a number in (0, 1], got 'abc'"),
+        ("optimizer.lmbda=2", "optimizer.lmbda must be a number in [0, 1], got 2"),
+    ],
+)
 def test_bad_options_are_named(tmp_path, override, message):
     cfg = _compose(["env=cliff_walker", "method=naive", f"output_dir={tmp_path}", *TINY, "iterations=1", override])
     with pytest.raises(ValueError, match=re.escape(message)):
@@ -240,8 +340,14 @@ def _run_users_task(tmp_path, module: str, source: str, name: str, env_yaml: str
     configs = tmp_path / "configs" / "env"
     configs.mkdir(parents=True)
     (configs / f"{name}.yaml").write_text(env_yaml)
-    cmd = [sys.executable, str(ROOT / "recipes" / "train.py"), f"env={name}", f"imports=[{module}]",
-           f"hydra.searchpath=[file://{tmp_path / 'configs'}]", *overrides]
+    cmd = [
+        sys.executable,
+        str(ROOT / "recipes" / "train.py"),
+        f"env={name}",
+        f"imports=[{module}]",
+        f"hydra.searchpath=[file://{tmp_path / 'configs'}]",
+        *overrides,
+    ]
     env = {**__import__("os").environ, "PYTHONPATH": str(tmp_path)}
     return subprocess.run(cmd, capture_output=True, text=True, cwd=tmp_path, timeout=300, env=env)
 
@@ -249,22 +355,30 @@ def _run_users_task(tmp_path, module: str, source: str, name: str, env_yaml: str
 def test_a_users_registered_task_runs_by_name(tmp_path):
     """A task of the user's own: a module that calls register_env, an env config in the user's config folder,
     and the recipe run by name with ``imports`` and Hydra's search path (no change to the package)."""
-    source = ("from torchrl_fpo.envs import CliffWalkerEnv, register_env\n"
-              "from torchrl_fpo.envs.registry import EnvSpec\n"
-              "from torchrl_fpo.variables import BetaVariable\n"
-              "def build(batch_size, seed, *, cliff_shift, horizon):\n"
-              "    return CliffWalkerEnv(batch_size, horizon=horizon, seed=seed, variable=BetaVariable((2.0, 2.0)),\n"
-              "                          init_low=cliff_shift, init_high=cliff_shift)\n"
-              "register_env(EnvSpec('shifted_cliff', build, lambda **o: BetaVariable((2.0, 2.0)),\n"
-              "                     dict(cliff_shift=0.0, horizon=60)))\n")
+    source = (
+        "from torchrl_fpo.envs import CliffWalkerEnv, register_env\n"
+        "from torchrl_fpo.envs.registry import EnvSpec\n"
+        "from torchrl_fpo.variables import BetaVariable\n"
+        "def build(batch_size, seed, *, cliff_shift, horizon):\n"
+        "    return CliffWalkerEnv(batch_size, horizon=horizon, seed=seed, variable=BetaVariable((2.0, 2.0)),\n"
+        "                          init_low=cliff_shift, init_high=cliff_shift)\n"
+        "register_env(EnvSpec('shifted_cliff', build, lambda **o: BetaVariable((2.0, 2.0)),\n"
+        "                     dict(cliff_shift=0.0, horizon=60)))\n"
+    )
     env_yaml = (ROOT / "recipes" / "config" / "env" / "cliff_walker.yaml").read_text()
     env_yaml = env_yaml.replace("name: cliff_walker", "name: shifted_cliff")
     start = env_yaml.index("options:")
     end = env_yaml.index("policy:")
     env_yaml = env_yaml[:start] + "options:\n  cliff_shift: 0.02\n  horizon: ${env.horizon}\n" + env_yaml[end:]
     out = tmp_path / "run"
-    res = _run_users_task(tmp_path, "my_tasks", source, "shifted_cliff", env_yaml,
-                          ["method=random", f"output_dir={out}", *TINY, "iterations=1", "threads=1"])
+    res = _run_users_task(
+        tmp_path,
+        "my_tasks",
+        source,
+        "shifted_cliff",
+        env_yaml,
+        ["method=random", f"output_dir={out}", *TINY, "iterations=1", "threads=1"],
+    )
     assert res.returncode == 0, res.stderr[-3000:]
     summary = json.loads((out / "summary.json").read_text())
     assert summary["env"] == "shifted_cliff" and summary["config"]["env"]["options"]["cliff_shift"] == 0.02
@@ -277,25 +391,45 @@ def test_a_users_mujoco_task_with_a_two_part_theta_runs_fpo(tmp_path):
     written into each row's model (ModelFieldTask, registered with mujoco_task), trained by FPO-UCB(S): ψ has the
     three columns of the two parts and J is estimated over the product (enumeration × Gauss–Kronrod)."""
     pytest.importorskip("mujoco")
-    source = ("from torchrl_fpo.envs import register_env\n"
-              "from torchrl_fpo.envs.registry import mujoco_task\n"
-              "from torchrl_fpo.envs.tasks import ModelFieldTask\n"
-              "from torchrl_fpo.variables import BetaVariable, DiscreteVariable, ProductVariable\n"
-              "def task(heavy_prob):\n"
-              "    theta = ProductVariable([DiscreteVariable([1.0, 2.0], [1 - heavy_prob, heavy_prob]),\n"
-              "                             BetaVariable((2.0, 2.0))], names=['mass', 'friction'])\n"
-              "    return ModelFieldTask('Hopper-v5', theta, ('body_mass:torso', 'geom_friction:foot_geom:0'), "
-              "scale=True)\n"
-              "register_env(mujoco_task('hopper_mass_friction', task, heavy_prob=0.1))\n")
+    source = (
+        "from torchrl_fpo.envs import register_env\n"
+        "from torchrl_fpo.envs.registry import mujoco_task\n"
+        "from torchrl_fpo.envs.tasks import ModelFieldTask\n"
+        "from torchrl_fpo.variables import BetaVariable, DiscreteVariable, ProductVariable\n"
+        "def task(heavy_prob):\n"
+        "    theta = ProductVariable([DiscreteVariable([1.0, 2.0], [1 - heavy_prob, heavy_prob]),\n"
+        "                             BetaVariable((2.0, 2.0))], names=['mass', 'friction'])\n"
+        "    return ModelFieldTask('Hopper-v5', theta, ('body_mass:torso', 'geom_friction:foot_geom:0'), "
+        "scale=True)\n"
+        "register_env(mujoco_task('hopper_mass_friction', task, heavy_prob=0.1))\n"
+    )
     env_yaml = (ROOT / "recipes" / "config" / "env" / "half_cheetah.yaml").read_text()
-    env_yaml = env_yaml.replace("name: half_cheetah", "name: hopper_mass_friction").replace(
-        "options:                    # passed to torchrl_fpo.envs.make_env\n",
-        "options:                    # passed to torchrl_fpo.envs.make_env\n  heavy_prob: 0.1\n").replace(
-        "eval_every: 10", "eval_every: 1")
+    env_yaml = (
+        env_yaml.replace("name: half_cheetah", "name: hopper_mass_friction")
+        .replace(
+            "options:                    # passed to torchrl_fpo.envs.make_env\n",
+            "options:                    # passed to torchrl_fpo.envs.make_env\n  heavy_prob: 0.1\n",
+        )
+        .replace("eval_every: 10", "eval_every: 1")
+    )
     out = tmp_path / "run"
-    res = _run_users_task(tmp_path, "my_mj_tasks", source, "hopper_mass_friction", env_yaml,
-                          ["method=fpo_ucb_s", f"output_dir={out}", *TINY, "env.horizon=40", "eval.rollouts_per_node=1",
-                           "method.schedule.num_restarts=2", "method.schedule.raw_samples=32", "threads=1"])
+    res = _run_users_task(
+        tmp_path,
+        "my_mj_tasks",
+        source,
+        "hopper_mass_friction",
+        env_yaml,
+        [
+            "method=fpo_ucb_s",
+            f"output_dir={out}",
+            *TINY,
+            "env.horizon=40",
+            "eval.rollouts_per_node=1",
+            "method.schedule.num_restarts=2",
+            "method.schedule.raw_samples=32",
+            "threads=1",
+        ],
+    )
     assert res.returncode == 0, res.stderr[-3000:]
     with open(out / "metrics.csv") as f:
         rows = list(csv.DictReader(f))
@@ -312,9 +446,19 @@ def test_imports_must_be_module_names(tmp_path):
         lifecycle.run(cfg, tmp_path)
 
 
-ALOQ_TINY = ["method=aloq", "iterations=4", "eval_every=2", "env.horizon=60", "method.aloq.init_points=2",
-             "method.aloq.num_restarts=1", "method.aloq.raw_samples=16", "eval.max_nodes=15",
-             "final_eval.rollouts_per_node=2", "final_eval.max_nodes=15", "progress=false"]
+ALOQ_TINY = [
+    "method=aloq",
+    "iterations=4",
+    "eval_every=2",
+    "env.horizon=60",
+    "method.aloq.init_points=2",
+    "method.aloq.num_restarts=1",
+    "method.aloq.raw_samples=16",
+    "eval.max_nodes=15",
+    "final_eval.rollouts_per_node=2",
+    "final_eval.max_nodes=15",
+    "progress=false",
+]
 
 
 def test_aloq_recipe_runs_its_own_loop_with_the_same_columns(tmp_path):
@@ -349,8 +493,9 @@ def test_aloq_resumes_exactly(tmp_path):
     rest = rows_of(second, 2)
     second.trainer.shutdown()
     drop = ("wall_s", "aloq_fit_s", "aloq_acq_s", "collect_s", "eval_s")
-    assert [{k: v for k, v in r.items() if k not in drop} for r in rest] == \
-        [{k: v for k, v in r.items() if k not in drop} for r in ref[2:]]
+    assert [{k: v for k, v in r.items() if k not in drop} for r in rest] == [
+        {k: v for k, v in r.items() if k not in drop} for r in ref[2:]
+    ]
 
 
 def test_the_logger_group(tmp_path):
@@ -406,17 +551,30 @@ def test_submitit_local_multirun_requeues_a_preempted_job_which_resumes(tmp_path
     import time
 
     sweep = tmp_path / "sweep"
-    cmd = [sys.executable, str(ROOT / "recipes" / "train.py"), "-m", "launcher=submitit_local", "env=cliff_walker",
-           "method=naive,random", f"hydra.sweep.dir={sweep}", *TINY, "iterations=24", "checkpoint_every=2",
-           "threads=1"]
+    cmd = [
+        sys.executable,
+        str(ROOT / "recipes" / "train.py"),
+        "-m",
+        "launcher=submitit_local",
+        "env=cliff_walker",
+        "method=naive,random",
+        f"hydra.sweep.dir={sweep}",
+        *TINY,
+        "iterations=24",
+        "checkpoint_every=2",
+        "threads=1",
+    ]
     proc = subprocess.Popen(cmd, cwd=tmp_path, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
     try:
         deadline = time.monotonic() + 240
         naive = None
         while time.monotonic() < deadline and proc.poll() is None:
             try:  # checkpoints appear (and older ones go) while we look
-                found = [c for d in (sweep / "runs" / "naive" / "seed0").glob("*/checkpoints")
-                         for c in d.glob("checkpoint-*.torchrl")]
+                found = [
+                    c
+                    for d in (sweep / "runs" / "naive" / "seed0").glob("*/checkpoints")
+                    for c in d.glob("checkpoint-*.torchrl")
+                ]
             except FileNotFoundError:
                 found = []
             if any(int(c.stem.split("-")[1]) >= 6 for c in found):
@@ -442,14 +600,28 @@ def test_submitit_local_multirun_requeues_a_preempted_job_which_resumes(tmp_path
 
 
 def test_output_dir_is_refused_in_a_multirun(tmp_path):
-    cmd = [sys.executable, str(ROOT / "recipes" / "train.py"), "-m", "launcher=basic", "method=naive,random",
-           f"output_dir={tmp_path / 'one'}", f"hydra.sweep.dir={tmp_path / 'sweep'}", *TINY, "iterations=1"]
+    cmd = [
+        sys.executable,
+        str(ROOT / "recipes" / "train.py"),
+        "-m",
+        "launcher=basic",
+        "method=naive,random",
+        f"output_dir={tmp_path / 'one'}",
+        f"hydra.sweep.dir={tmp_path / 'sweep'}",
+        *TINY,
+        "iterations=1",
+    ]
     res = subprocess.run(cmd, capture_output=True, text=True, cwd=tmp_path, timeout=300)
     assert res.returncode != 0 and "would send every job to one folder" in res.stderr
     assert not (tmp_path / "one" / "summary.json").exists()
     assert not (tmp_path / "sweep").exists()  # a refused multirun leaves no folder of its own
-    res = subprocess.run([c for c in cmd if not c.startswith("hydra.sweep.dir=")], capture_output=True, text=True,
-                         cwd=tmp_path, timeout=300)
+    res = subprocess.run(
+        [c for c in cmd if not c.startswith("hydra.sweep.dir=")],
+        capture_output=True,
+        text=True,
+        cwd=tmp_path,
+        timeout=300,
+    )
     assert res.returncode != 0 and not (tmp_path / "multirun").exists()  # the default sweep folder: none either
     from omegaconf import OmegaConf
 
@@ -462,8 +634,18 @@ def test_ray_multirun_on_a_local_ray_instance(tmp_path):
     """launcher=ray: a 2-job multirun as Ray tasks on a Ray instance of this machine, in the sweep layout; a rerun
     skips the finished runs."""
     pytest.importorskip("ray")
-    cmd = [sys.executable, str(ROOT / "recipes" / "train.py"), "-m", "launcher=ray", "env=cliff_walker",
-           "method=naive,random", f"hydra.sweep.dir={tmp_path / 'sweep'}", *TINY, "iterations=1", "threads=1"]
+    cmd = [
+        sys.executable,
+        str(ROOT / "recipes" / "train.py"),
+        "-m",
+        "launcher=ray",
+        "env=cliff_walker",
+        "method=naive,random",
+        f"hydra.sweep.dir={tmp_path / 'sweep'}",
+        *TINY,
+        "iterations=1",
+        "threads=1",
+    ]
     env = {k: v for k, v in __import__("os").environ.items() if k != "RAY_ADDRESS"}  # a Ray instance of its own
     res = subprocess.run(cmd, capture_output=True, text=True, cwd=tmp_path, timeout=600, env=env)
     assert res.returncode == 0, res.stderr[-3000:]
@@ -481,11 +663,20 @@ def test_a_users_method_config_without_a_name_takes_its_config_name(tmp_path):
     configs = tmp_path / "configs" / "method"
     configs.mkdir(parents=True)
     text = (ROOT / "recipes" / "config" / "method" / "random.yaml").read_text()
-    (configs / "my_random.yaml").write_text("\n".join(line for line in text.splitlines()
-                                                      if not line.startswith("name:")))
+    (configs / "my_random.yaml").write_text(
+        "\n".join(line for line in text.splitlines() if not line.startswith("name:"))
+    )
     out = tmp_path / "run"
-    cmd = [sys.executable, str(ROOT / "recipes" / "train.py"), "method=my_random", f"output_dir={out}",
-           f"hydra.searchpath=[file://{tmp_path / 'configs'}]", *TINY, "iterations=1", "threads=1"]
+    cmd = [
+        sys.executable,
+        str(ROOT / "recipes" / "train.py"),
+        "method=my_random",
+        f"output_dir={out}",
+        f"hydra.searchpath=[file://{tmp_path / 'configs'}]",
+        *TINY,
+        "iterations=1",
+        "threads=1",
+    ]
     res = subprocess.run(cmd, capture_output=True, text=True, cwd=tmp_path, timeout=300)
     assert res.returncode == 0, res.stderr[-3000:]
     assert json.loads((out / "summary.json").read_text())["method"] == "my_random"
@@ -521,11 +712,15 @@ def test_aloq_refuses_a_policy_optimiser(tmp_path):
         lifecycle.run(cfg, tmp_path)
 
 
-@pytest.mark.parametrize("override, message", [
-    ("optimizer._target_=torch.nn.Linear", "torch.nn.Linear must be a policy optimiser .*lacks compute_advantage"),
-    ("optimizer._target_=no.such.Loss", "optimizer._target_: cannot import 'no.such.Loss'"),
-    ("+optimizer.no_such_option=1", "optimizer \\(torchrl_fpo.objectives.PPOLoss\\): .*no_such_option"),
-    ("model.obs_norm=maybe", "model.obs_norm must be a bool, got 'maybe'")])
+@pytest.mark.parametrize(
+    "override, message",
+    [
+        ("optimizer._target_=torch.nn.Linear", "torch.nn.Linear must be a policy optimiser .*lacks compute_advantage"),
+        ("optimizer._target_=no.such.Loss", "optimizer._target_: cannot import 'no.such.Loss'"),
+        ("+optimizer.no_such_option=1", "optimizer \\(torchrl_fpo.objectives.PPOLoss\\): .*no_such_option"),
+        ("model.obs_norm=maybe", "model.obs_norm must be a bool, got 'maybe'"),
+    ],
+)
 def test_bad_optimizer_and_model_options_are_named(tmp_path, override, message):
     cfg = _compose(["env=cliff_walker", "method=naive", "optimizer=ppo", f"output_dir={tmp_path}", *TINY, override])
     with pytest.raises(ValueError, match=message):

@@ -101,19 +101,36 @@ class ALOQ:
         seed: Seeds the design, θ draws and the optimiser's starts.
     """
 
-    def __init__(self, variable: EnvVariable, dim: int, *, bound: float = 2.0, init_points: int = 20,
-                 quadrature_nodes: int = 10, theta_grid: int = 101, num_restarts: int = 5, raw_samples: int = 256,
-                 seed: int = 0):
-        for name, v, low in (("dim", dim, 1), ("init_points", init_points, 1), ("quadrature_nodes", quadrature_nodes, 2),
-                             ("theta_grid", theta_grid, 2), ("num_restarts", num_restarts, 1),
-                             ("raw_samples", raw_samples, 1)):
+    def __init__(
+        self,
+        variable: EnvVariable,
+        dim: int,
+        *,
+        bound: float = 2.0,
+        init_points: int = 20,
+        quadrature_nodes: int = 10,
+        theta_grid: int = 101,
+        num_restarts: int = 5,
+        raw_samples: int = 256,
+        seed: int = 0,
+    ):
+        for name, v, low in (
+            ("dim", dim, 1),
+            ("init_points", init_points, 1),
+            ("quadrature_nodes", quadrature_nodes, 2),
+            ("theta_grid", theta_grid, 2),
+            ("num_restarts", num_restarts, 1),
+            ("raw_samples", raw_samples, 1),
+        ):
             if isinstance(v, bool) or not isinstance(v, int) or v < low:
                 raise ValueError(f"{name} must be an int >= {low}, got {v!r}")
         if isinstance(bound, bool) or not isinstance(bound, (int, float)) or not (bound > 0 and math.isfinite(bound)):
             raise ValueError(f"bound must be a finite number > 0, got {bound!r}")
         if variable.theta_dim != 1:
-            raise ValueError(f"ALOQ models the return over (policy parameters, θ) with a scalar θ; {variable!r} has "
-                             f"{variable.theta_dim} entries (its quadrature and θ choice would need a grid over each)")
+            raise ValueError(
+                f"ALOQ models the return over (policy parameters, θ) with a scalar θ; {variable!r} has "
+                f"{variable.theta_dim} entries (its quadrature and θ choice would need a grid over each)"
+            )
         self.variable, self.dim, self.bound = variable, dim, float(bound)
         self.init_points, self.num_restarts, self.raw_samples = init_points, num_restarts, raw_samples
         self.nodes, self.weights = quadrature_rule(variable, quadrature_nodes)
@@ -205,8 +222,9 @@ class ALOQ:
         bounds = torch.stack([torch.zeros(self.dim), torch.ones(self.dim)]).to(torch.float64)
         with torch.random.fork_rng(devices=[]):
             torch.default_generator.manual_seed(int(torch.randint(0, 2**31 - 1, (1,), generator=self.generator)))
-            cand, _ = optimize_acqf(acq, bounds=bounds, q=1, num_restarts=self.num_restarts,
-                                    raw_samples=self.raw_samples)
+            cand, _ = optimize_acqf(
+                acq, bounds=bounds, q=1, num_restarts=self.num_restarts, raw_samples=self.raw_samples
+            )
         x_unit = cand.reshape(-1).detach()
         theta = self._best_theta(x_unit)
         t2 = time.perf_counter()
@@ -233,9 +251,14 @@ class ALOQ:
 
     # -- state -------------------------------------------------------------------------
     def state_dict(self) -> dict:
-        return {"X": self.X.clone(), "theta": self.theta.clone(), "Y": self.Y.clone(),
-                "generator": self.generator.get_state(), "fit_failures": self.fit_failures,
-                "hypers": {} if self.hypers is None else {k: v.clone() for k, v in self.hypers.items()}}
+        return {
+            "X": self.X.clone(),
+            "theta": self.theta.clone(),
+            "Y": self.Y.clone(),
+            "generator": self.generator.get_state(),
+            "fit_failures": self.fit_failures,
+            "hypers": {} if self.hypers is None else {k: v.clone() for k, v in self.hypers.items()},
+        }
 
     def load_state_dict(self, state: dict) -> None:
         keys = {"X", "theta", "Y", "generator", "fit_failures", "hypers"}
@@ -263,9 +286,22 @@ class ALOQTrainer:
         aloq: The proposal object (defaults from ``ALOQ(variable, dim, seed=seed)``).
     """
 
-    def __init__(self, *, actor, variable: EnvVariable, rollouts: ExpectedReturn, evaluator: ExpectedReturn,
-                 iterations: int, eval_every: int = 10, aloq: ALOQ | None = None, seed: int = 0,
-                 progress: bool = True, on_iteration=None, logger=None, label: str = "ALOQ"):
+    def __init__(
+        self,
+        *,
+        actor,
+        variable: EnvVariable,
+        rollouts: ExpectedReturn,
+        evaluator: ExpectedReturn,
+        iterations: int,
+        eval_every: int = 10,
+        aloq: ALOQ | None = None,
+        seed: int = 0,
+        progress: bool = True,
+        on_iteration=None,
+        logger=None,
+        label: str = "ALOQ",
+    ):
         if isinstance(iterations, bool) or not isinstance(iterations, int) or iterations < 0:
             raise ValueError(f"iterations must be an int >= 0, got {iterations!r}")
         if isinstance(eval_every, bool) or not isinstance(eval_every, int) or eval_every < 1:
@@ -332,11 +368,22 @@ class ALOQTrainer:
         self._env_steps += steps
         ev = self.evaluation
         nodes = ev.per_node() if evaluated else dict.fromkeys(self._node_keys, math.nan)
-        row = {"iteration": n, "env_steps": self._env_steps, "eval_steps": self._eval_steps,
-               "J": ev.value if evaluated else math.nan, "J_error": ev.error if evaluated else math.nan, **nodes,
-               "aloq_theta": theta, "aloq_return": ret, "aloq_episode_steps": steps,
-               "aloq_fit_failures": self.aloq.fit_failures, **self.aloq.last_diag,
-               "collect_s": t1 - t0, "eval_s": t2 - t1, "wall_s": self._wall()}
+        row = {
+            "iteration": n,
+            "env_steps": self._env_steps,
+            "eval_steps": self._eval_steps,
+            "J": ev.value if evaluated else math.nan,
+            "J_error": ev.error if evaluated else math.nan,
+            **nodes,
+            "aloq_theta": theta,
+            "aloq_return": ret,
+            "aloq_episode_steps": steps,
+            "aloq_fit_failures": self.aloq.fit_failures,
+            **self.aloq.last_diag,
+            "collect_s": t1 - t0,
+            "eval_s": t2 - t1,
+            "wall_s": self._wall(),
+        }
         self.history.append(row)
         self.log_row(row)
         if self.on_iteration is not None:
@@ -364,9 +411,16 @@ class ALOQTrainer:
         """The loop's state; before :meth:`start` that of a fresh loop (``{"fresh": True, "seeds": ...}``)."""
         if self.evaluation is None:
             return {"fresh": True, "seeds": self._seeds.get_state()}
-        return {"iteration": self._iteration, "evaluation": self.evaluation.state_dict(), "env_steps": self._env_steps,
-                "eval_steps": self._eval_steps, "node_keys": list(self._node_keys), "history": json.dumps(self.history),
-                "seeds": self._seeds.get_state(), "wall_s": self._wall() if self._clock is not None else self._wall_before}
+        return {
+            "iteration": self._iteration,
+            "evaluation": self.evaluation.state_dict(),
+            "env_steps": self._env_steps,
+            "eval_steps": self._eval_steps,
+            "node_keys": list(self._node_keys),
+            "history": json.dumps(self.history),
+            "seeds": self._seeds.get_state(),
+            "wall_s": self._wall() if self._clock is not None else self._wall_before,
+        }
 
     def load_state_dict(self, state: dict) -> None:
         if state.get("fresh") is True and set(state) == {"fresh", "seeds"}:  # before start()
@@ -389,8 +443,13 @@ class ALOQTrainer:
 
     def checkpoint_components(self) -> dict[str, object]:
         """This loop, the ALOQ data, the actor (the incumbent), and both ExpectedReturns' seeds."""
-        return {"trainer": self, "aloq": self.aloq, "actor": self.actor, "rollouts": self.rollouts,
-                "evaluator": self.evaluator}
+        return {
+            "trainer": self,
+            "aloq": self.aloq,
+            "actor": self.actor,
+            "rollouts": self.rollouts,
+            "evaluator": self.evaluator,
+        }
 
     def shutdown(self) -> None:
         for ev in (self.rollouts, self.evaluator):

@@ -5,8 +5,8 @@ from __future__ import annotations
 import torch
 from tensordict import TensorDictBase
 
-from torchrl_fpo.schedules import ScheduleContext
 from torchrl_fpo.processors import BatchProcessor
+from torchrl_fpo.schedules import ScheduleContext
 from torchrl_fpo.transforms import SampleEnvVariable
 
 __all__ = ["Enum"]
@@ -71,8 +71,7 @@ class Enum(BatchProcessor):
                 raise ValueError(f"batch has θ = {_label(v)}, outside the support {_labels(sorted(probs))}")
         missing = sorted(set(probs) - set(keys))
         if missing:
-            raise ValueError(f"batch has no episode with θ in {_labels(missing)}: Enum needs every "
-                             "support value")
+            raise ValueError(f"batch has no episode with θ in {_labels(missing)}: Enum needs every support value")
         episodes = int(ends.sum())
         weight = torch.zeros(theta.shape[0], dtype=theta.dtype, device=theta.device)
         diag = {}

@@ -7,8 +7,8 @@ import math
 import torch
 from tensordict import TensorDictBase
 
-from torchrl_fpo.schedules import ScheduleContext
 from torchrl_fpo.processors import BatchProcessor
+from torchrl_fpo.schedules import ScheduleContext
 
 __all__ = ["EPOpt", "episode_returns"]
 
@@ -64,13 +64,19 @@ class EPOpt(BatchProcessor):
         returns, episode = episode_returns(batch)
         n = context.iteration + 1  # the iteration this batch serves
         if n <= self.warmup:
-            self._diag = {"epopt_threshold": math.nan, "epopt_kept_episodes": float(returns.numel()),
-                          "epopt_kept_fraction": 1.0}
+            self._diag = {
+                "epopt_threshold": math.nan,
+                "epopt_kept_episodes": float(returns.numel()),
+                "epopt_kept_fraction": 1.0,
+            }
             return batch
         threshold = torch.quantile(returns, self.epsilon)
         keep = returns <= threshold if self.tail == "lower" else returns >= threshold
-        self._diag = {"epopt_threshold": float(threshold), "epopt_kept_episodes": float(keep.sum()),
-                      "epopt_kept_fraction": float(keep.sum()) / returns.numel()}
+        self._diag = {
+            "epopt_threshold": float(threshold),
+            "epopt_kept_episodes": float(keep.sum()),
+            "epopt_kept_fraction": float(keep.sum()) / returns.numel(),
+        }
         return batch[keep[episode]]
 
     def diagnostics(self) -> dict[str, float]:

@@ -30,8 +30,8 @@ import torch
 from tensordict import TensorDictBase
 
 from torchrl_fpo.baselines.epopt import episode_returns
-from torchrl_fpo.schedules import PsiSchedule, ScheduleContext
 from torchrl_fpo.processors import BatchProcessor
+from torchrl_fpo.schedules import PsiSchedule, ScheduleContext
 from torchrl_fpo.variables import DiscreteVariable, EnvVariable, ProductVariable
 
 __all__ = ["OFFER", "fisher_information", "second_moment_step"]
@@ -60,21 +60,28 @@ def fisher_information(variable: EnvVariable, psi: torch.Tensor) -> torch.Tensor
 
     psi = psi.detach().to(torch.float64)
     if isinstance(variable, ProductVariable):
-        blocks = [fisher_information(part, piece) for part, piece in zip(variable.parts, variable.split_psi(psi))
-                  if part.psi_dim]
+        blocks = [
+            fisher_information(part, piece)
+            for part, piece in zip(variable.parts, variable.split_psi(psi))
+            if part.psi_dim
+        ]
         return torch.block_diag(*blocks)
     if isinstance(variable, DiscreteVariable):  # KL between the categoricals, written out (differentiable)
+
         def kl(p):
             a, b = variable.probs_of(psi, validate=False), variable.probs_of(p, validate=False)
             return (a * (torch.log(a) - torch.log(b))).sum()
     else:
+
         def kl(p):
             return D.kl_divergence(variable.proposal(psi, validate=False), variable.proposal(p, validate=False))
+
     return torch.func.hessian(kl)(psi)
 
 
-def second_moment_step(variable: EnvVariable, psi: torch.Tensor, theta: torch.Tensor, sq_norms: torch.Tensor,
-                       beta: float, margin: float) -> tuple[torch.Tensor, float, torch.Tensor]:
+def second_moment_step(
+    variable: EnvVariable, psi: torch.Tensor, theta: torch.Tensor, sq_norms: torch.Tensor, beta: float, margin: float
+) -> tuple[torch.Tensor, float, torch.Tensor]:
     """One OFFER update from episodes with environment variables ``theta`` drawn from q_ψ and squared
     gradient norms ``sq_norms``: ``(new ψ, M̂, F⁻¹ d / M̂)`` (see the module docstring)."""
     theta = _thetas(variable, theta)
@@ -101,15 +108,18 @@ class OFFER(PsiSchedule, BatchProcessor):
         theta_key: The batch entry holding θ.
     """
 
-    def __init__(self, variable: EnvVariable, beta: float = 0.05, margin: float = 0.01, psi0=None,
-                 theta_key: str = "theta"):
+    def __init__(
+        self, variable: EnvVariable, beta: float = 0.05, margin: float = 0.01, psi0=None, theta_key: str = "theta"
+    ):
         PsiSchedule.__init__(self, variable)
         self.theta_key = theta_key
         if variable.psi_dim == 0:
             raise ValueError(f"OFFER needs a ψ to adapt; {variable!r} has none")
         if not variable.psi_is_box:
-            raise ValueError(f"OFFER needs a box ψ domain (a discrete θ with two values, ψ a probability); {variable!r} "
-                             "has a ψ on a simplex, which would need a projection onto it")
+            raise ValueError(
+                f"OFFER needs a box ψ domain (a discrete θ with two values, ψ a probability); {variable!r} "
+                "has a ψ on a simplex, which would need a projection onto it"
+            )
         for name, value, low, high in (("beta", beta, 0, math.inf), ("margin", margin, 0, 0.5)):
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not low < value < high:
                 raise ValueError(f"{name} must be a number in ({low}, {high}), got {value!r}")
@@ -119,8 +129,10 @@ class OFFER(PsiSchedule, BatchProcessor):
         lo, hi = variable.psi_bounds.to(torch.float64)
         inner_lo, inner_hi = lo + self.margin * (hi - lo), hi - self.margin * (hi - lo)
         if ((psi < inner_lo) | (psi > inner_hi)).any():
-            raise ValueError(f"psi0 {psi.tolist()} must lie within the bounds shrunk by margin: "
-                             f"[{inner_lo.tolist()}, {inner_hi.tolist()}]")
+            raise ValueError(
+                f"psi0 {psi.tolist()} must lie within the bounds shrunk by margin: "
+                f"[{inner_lo.tolist()}, {inner_hi.tolist()}]"
+            )
         self.psi = psi.clone()
         self._actor = None
         self._loss = None
@@ -160,9 +172,13 @@ class OFFER(PsiSchedule, BatchProcessor):
         batch.set("weight", w[episode].to(torch.float32).reshape(*batch.shape, 1))
         sq = self._episode_sq_norms(batch, episode)
         self.psi, m_hat, direction = second_moment_step(self.variable, psi, theta, sq, self.beta, self.margin)
-        self._diag = {"offer_second_moment": m_hat, "offer_weight_mean": float(w.mean()),
-                      "offer_weight_max": float(w.max()), "offer_direction_norm": float(direction.norm()),
-                      "offer_episodes": float(theta.shape[0])}
+        self._diag = {
+            "offer_second_moment": m_hat,
+            "offer_weight_mean": float(w.mean()),
+            "offer_weight_max": float(w.max()),
+            "offer_direction_norm": float(direction.norm()),
+            "offer_episodes": float(theta.shape[0]),
+        }
         return batch
 
     def diagnostics(self) -> dict[str, float]:

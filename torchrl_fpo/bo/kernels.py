@@ -107,8 +107,10 @@ class HellingerKernel(Kernel):
     def _split(self, x: torch.Tensor):
         d = self.fingerprint_dim
         if x.shape[-1] != 2 * d:
-            raise ValueError(f"HellingerKernel(fingerprint_dim={d}) needs inputs with {2 * d} columns "
-                             f"[means, stds], got {x.shape[-1]}")
+            raise ValueError(
+                f"HellingerKernel(fingerprint_dim={d}) needs inputs with {2 * d} columns "
+                f"[means, stds], got {x.shape[-1]}"
+            )
         return x[..., :d], x[..., d:]
 
     def _pairwise_h2(self, x1, x2, mu1, s1, mu2, s2) -> torch.Tensor:
@@ -125,18 +127,30 @@ class HellingerKernel(Kernel):
         cacheable = not (x1.requires_grad or x2.requires_grad)
         if cacheable and self._h2_cache is not None:
             c1, c2, h2 = self._h2_cache
-            k, l = c1.shape[-2], c2.shape[-2]
-            if (c1.shape[:-2] == x1.shape[:-2] and c2.shape[:-2] == x2.shape[:-2] and c1.shape[-1] == x1.shape[-1]
-                    and k <= x1.shape[-2] and l <= x2.shape[-2] and c1.dtype == x1.dtype and c1.device == x1.device
-                    and torch.equal(c1, x1[..., :k, :]) and torch.equal(c2, x2[..., :l, :])):
-                if k == x1.shape[-2] and l == x2.shape[-2]:
+            n1, n2 = c1.shape[-2], c2.shape[-2]  # the cached rows and columns
+            if (
+                c1.shape[:-2] == x1.shape[:-2]
+                and c2.shape[:-2] == x2.shape[:-2]
+                and c1.shape[-1] == x1.shape[-1]
+                and n1 <= x1.shape[-2]
+                and n2 <= x2.shape[-2]
+                and c1.dtype == x1.dtype
+                and c1.device == x1.device
+                and torch.equal(c1, x1[..., :n1, :])
+                and torch.equal(c2, x2[..., :n2, :])
+            ):
+                if n1 == x1.shape[-2] and n2 == x2.shape[-2]:
                     return h2
                 pair = lambda a, b: hellinger_squared(  # noqa: E731
-                    mu1[..., a, :].unsqueeze(-2), s1[..., a, :].unsqueeze(-2),
-                    mu2[..., b, :].unsqueeze(-3), s2[..., b, :].unsqueeze(-3), self.per_dimension)
+                    mu1[..., a, :].unsqueeze(-2),
+                    s1[..., a, :].unsqueeze(-2),
+                    mu2[..., b, :].unsqueeze(-3),
+                    s2[..., b, :].unsqueeze(-3),
+                    self.per_dimension,
+                )
                 col = -2 if self.per_dimension else -1  # H²'s column dimension (per-dimension H² ends in d)
-                top = torch.cat([h2, pair(slice(None, k), slice(l, None))], dim=col)
-                out = torch.cat([top, pair(slice(k, None), slice(None))], dim=col - 1)
+                top = torch.cat([h2, pair(slice(None, n1), slice(n2, None))], dim=col)
+                out = torch.cat([top, pair(slice(n1, None), slice(None))], dim=col - 1)
                 self._store(x1, x2, out)
                 return out
         batch = torch.broadcast_shapes(x1.shape[:-2], x2.shape[:-2])
@@ -149,10 +163,14 @@ class HellingerKernel(Kernel):
         if cacheable and x1.shape[-2] > 1 and x1.shape != x2.shape and _rows_all_equal(x1):
             # every row the same fingerprint: a proposal's candidates differ in ψ only, their context is fixed
             one = self._pairwise_h2(x1[..., :1, :], x2, mu1[..., :1, :], s1[..., :1, :], mu2, s2)
-            return one.expand(*one.shape[:-3], x1.shape[-2], *one.shape[-2:]) if self.per_dimension else \
-                one.expand(*one.shape[:-2], x1.shape[-2], one.shape[-1])
-        h2 = hellinger_squared(mu1.unsqueeze(-2), s1.unsqueeze(-2), mu2.unsqueeze(-3), s2.unsqueeze(-3),
-                               self.per_dimension)
+            return (
+                one.expand(*one.shape[:-3], x1.shape[-2], *one.shape[-2:])
+                if self.per_dimension
+                else one.expand(*one.shape[:-2], x1.shape[-2], one.shape[-1])
+            )
+        h2 = hellinger_squared(
+            mu1.unsqueeze(-2), s1.unsqueeze(-2), mu2.unsqueeze(-3), s2.unsqueeze(-3), self.per_dimension
+        )
         if cacheable:
             self._store(x1, x2, h2)
         return h2
@@ -163,8 +181,13 @@ class HellingerKernel(Kernel):
         # candidates against themselves (several rows when they go to the GP as one set) change every call and
         # would evict the one worth keeping
         kept = self._h2_cache[0].shape[-2] if self._h2_cache is not None else 0
-        if (x1.shape == x2.shape and x1.shape[-2] > 1 and x1.shape[-2] >= kept and h2.numel() <= self.cache_max_numel
-                and torch.equal(x1, x2)):
+        if (
+            x1.shape == x2.shape
+            and x1.shape[-2] > 1
+            and x1.shape[-2] >= kept
+            and h2.numel() <= self.cache_max_numel
+            and torch.equal(x1, x2)
+        ):
             self._h2_cache = (x1.clone(), x2.clone(), h2)
 
     def clear_cache(self) -> None:
@@ -178,8 +201,9 @@ class HellingerKernel(Kernel):
         if other.per_dimension == self.per_dimension and other.fingerprint_dim == self.fingerprint_dim:
             self._h2_cache = other._h2_cache
 
-    def forward(self, x1: torch.Tensor, x2: torch.Tensor, diag: bool = False, last_dim_is_batch: bool = False,
-                **params) -> torch.Tensor:
+    def forward(
+        self, x1: torch.Tensor, x2: torch.Tensor, diag: bool = False, last_dim_is_batch: bool = False, **params
+    ) -> torch.Tensor:
         if last_dim_is_batch:
             raise NotImplementedError("HellingerKernel does not support last_dim_is_batch")
         mu1, s1 = self._split(x1)

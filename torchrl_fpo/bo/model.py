@@ -19,8 +19,17 @@ from gpytorch.priors import GammaPrior, LogNormalPrior
 
 from torchrl_fpo.bo.kernels import HellingerKernel
 
-__all__ = ["FPOInputs", "fpo_kernel", "make_fpo_gp", "fit_fpo_gp", "gp_hyperparameters", "hyperparameter_state",
-           "inherit_kernel_caches", "warm_start", "check_max_points"]
+__all__ = [
+    "FPOInputs",
+    "fpo_kernel",
+    "make_fpo_gp",
+    "fit_fpo_gp",
+    "gp_hyperparameters",
+    "hyperparameter_state",
+    "inherit_kernel_caches",
+    "warm_start",
+    "check_max_points",
+]
 
 log = logging.getLogger(__name__)
 
@@ -59,8 +68,9 @@ class FPOInputs:
         return self.psi_dim + 1 + 2 * self.fingerprint_dim
 
 
-def fpo_kernel(layout: FPOInputs, per_dimension: bool = False, batch_shape: torch.Size = torch.Size(),
-               priors: bool = False) -> ScaleKernel:
+def fpo_kernel(
+    layout: FPOInputs, per_dimension: bool = False, batch_shape: torch.Size = torch.Size(), priors: bool = False
+) -> ScaleKernel:
     """The FPO kernel ``σ²·k_ψ(ψ, ψ')·k_n(n, n')·k_fp(fgp, fgp')``, the one both surrogates use.
 
     k_ψ is an ARD squared exponential on the ψ columns, k_n a squared exponential on n/N, k_fp the
@@ -75,16 +85,28 @@ def fpo_kernel(layout: FPOInputs, per_dimension: bool = False, batch_shape: torc
     """
     b = torch.Size(batch_shape)
     ls_prior = (lambda: GammaPrior(3.0, 6.0)) if priors else (lambda: None)
-    k_psi = RBFKernel(ard_num_dims=layout.psi_dim, active_dims=layout.psi_cols, batch_shape=b,
-                      lengthscale_prior=ls_prior())
+    k_psi = RBFKernel(
+        ard_num_dims=layout.psi_dim, active_dims=layout.psi_cols, batch_shape=b, lengthscale_prior=ls_prior()
+    )
     k_n = RBFKernel(active_dims=[layout.iteration_col], batch_shape=b, lengthscale_prior=ls_prior())
-    k_fp = HellingerKernel(layout.fingerprint_dim, per_dimension=per_dimension, active_dims=layout.fingerprint_cols,
-                           batch_shape=b, lengthscale_prior=LogNormalPrior(-0.5, 1.0) if priors else None)
+    k_fp = HellingerKernel(
+        layout.fingerprint_dim,
+        per_dimension=per_dimension,
+        active_dims=layout.fingerprint_cols,
+        batch_shape=b,
+        lengthscale_prior=LogNormalPrior(-0.5, 1.0) if priors else None,
+    )
     return ScaleKernel(k_psi * k_n * k_fp, batch_shape=b, outputscale_prior=GammaPrior(2.0, 0.15) if priors else None)
 
 
-def make_fpo_gp(train_X: torch.Tensor, train_Y: torch.Tensor, layout: FPOInputs, psi_bounds: torch.Tensor,
-                per_dimension: bool = False, standardize: bool = True) -> SingleTaskGP:
+def make_fpo_gp(
+    train_X: torch.Tensor,
+    train_Y: torch.Tensor,
+    layout: FPOInputs,
+    psi_bounds: torch.Tensor,
+    per_dimension: bool = False,
+    standardize: bool = True,
+) -> SingleTaskGP:
     """A ``SingleTaskGP`` with the FPO kernel (:func:`fpo_kernel`, with its priors).
 
     ψ is normalised to the unit cube (by ``psi_bounds``) before k_ψ; the
@@ -107,8 +129,9 @@ def make_fpo_gp(train_X: torch.Tensor, train_Y: torch.Tensor, layout: FPOInputs,
     X, Y = train_X.to(torch.float64), train_Y.to(torch.float64)
     covar = fpo_kernel(layout, per_dimension, priors=True)
     normalize = Normalize(layout.dim, indices=layout.psi_cols, bounds=psi_bounds.to(torch.float64))
-    return SingleTaskGP(X, Y, covar_module=covar, input_transform=normalize,
-                        outcome_transform=Standardize(m=1) if standardize else None).to(torch.float64)
+    return SingleTaskGP(
+        X, Y, covar_module=covar, input_transform=normalize, outcome_transform=Standardize(m=1) if standardize else None
+    ).to(torch.float64)
 
 
 def check_max_points(name: str, value) -> None:
@@ -125,8 +148,10 @@ def warm_start(model: SingleTaskGP, previous: SingleTaskGP) -> None:
 
 def inherit_kernel_caches(model: SingleTaskGP, previous: SingleTaskGP) -> None:
     """Hands ``previous``'s kept Hellinger H² to ``model`` (same kernel structure, data extended by new rows)."""
-    for new, old in zip((m for m in model.modules() if isinstance(m, HellingerKernel)),
-                        (m for m in previous.modules() if isinstance(m, HellingerKernel))):
+    for new, old in zip(
+        (m for m in model.modules() if isinstance(m, HellingerKernel)),
+        (m for m in previous.modules() if isinstance(m, HellingerKernel)),
+    ):
         new.inherit_cache(old)
 
 
@@ -135,9 +160,14 @@ def hyperparameter_state(model: SingleTaskGP) -> dict:
     return {k: v.clone() for k, v in model.state_dict().items() if not k.startswith("outcome_transform")}
 
 
-def fit_fpo_gp(model: SingleTaskGP, previous: SingleTaskGP | None = None,
-               jitters: tuple[float, ...] = (1e-8, 1e-6, 1e-4), maxiter: int = 100,
-               max_attempts: int = 2, max_points: int | None = None) -> tuple[SingleTaskGP, bool]:
+def fit_fpo_gp(
+    model: SingleTaskGP,
+    previous: SingleTaskGP | None = None,
+    jitters: tuple[float, ...] = (1e-8, 1e-6, 1e-4),
+    maxiter: int = 100,
+    max_attempts: int = 2,
+    max_points: int | None = None,
+) -> tuple[SingleTaskGP, bool]:
     """Fits the hyperparameters by maximum marginal likelihood, never raising.
 
     Starts from ``previous``'s hyperparameters when given (warm start); L-BFGS-B
@@ -172,11 +202,15 @@ def fit_fpo_gp(model: SingleTaskGP, previous: SingleTaskGP | None = None,
         warm_start(model, previous)
     model.train()  # BoTorch keeps the raw inputs in train mode
     if max_points is not None and model.train_targets.shape[-1] > max_points:
-        window = SingleTaskGP(model.train_inputs[0][-max_points:], model.train_targets[-max_points:].unsqueeze(-1),
-                              likelihood=copy.deepcopy(model.likelihood),
-                              covar_module=copy.deepcopy(model.covar_module),
-                              mean_module=copy.deepcopy(model.mean_module),
-                              input_transform=copy.deepcopy(model.input_transform), outcome_transform=None)
+        window = SingleTaskGP(
+            model.train_inputs[0][-max_points:],
+            model.train_targets[-max_points:].unsqueeze(-1),
+            likelihood=copy.deepcopy(model.likelihood),
+            covar_module=copy.deepcopy(model.covar_module),
+            mean_module=copy.deepcopy(model.mean_module),
+            input_transform=copy.deepcopy(model.input_transform),
+            outcome_transform=None,
+        )
         for k in window.modules():  # the copied H² is of all points, never the window's: drop it
             if isinstance(k, HellingerKernel):
                 k.clear_cache()
@@ -199,8 +233,7 @@ def fit_fpo_gp(model: SingleTaskGP, previous: SingleTaskGP | None = None,
             with gpytorch.settings.cholesky_jitter(float_value=jitter, double_value=jitter), warnings.catch_warnings():
                 warnings.simplefilter("ignore")
                 mll = ExactMarginalLogLikelihood(model.likelihood, model)
-                fit_gpytorch_mll(mll, optimizer_kwargs={"options": {"maxiter": maxiter}},
-                                 max_attempts=max_attempts)
+                fit_gpytorch_mll(mll, optimizer_kwargs={"options": {"maxiter": maxiter}}, max_attempts=max_attempts)
             model.eval()
             if _posterior_is_finite(model):
                 return model, True

@@ -11,8 +11,15 @@ from botorch.optim import optimize_acqf
 
 from torchrl_fpo.bo.model import FPOInputs
 
-__all__ = ["PointwiseUCB", "ucb", "fix_context", "maximize_over_psi", "maximize_over_psi_on_grid", "search_psi",
-           "PSI_SEARCHES"]
+__all__ = [
+    "PointwiseUCB",
+    "ucb",
+    "fix_context",
+    "maximize_over_psi",
+    "maximize_over_psi_on_grid",
+    "search_psi",
+    "PSI_SEARCHES",
+]
 
 PSI_SEARCHES = ("multistart", "grid", "auto")
 """How ψ is searched: BoTorch's multi-start L-BFGS-B (:func:`maximize_over_psi`), a dense grid refined by
@@ -66,10 +73,15 @@ class _DensePosterior:
         from gpytorch.means import ConstantMean
 
         tf = getattr(model, "outcome_transform", None)
-        return (type(model) is SingleTaskGP and type(model.likelihood) is GaussianLikelihood
-                and type(model.mean_module) is ConstantMean and model.num_outputs == 1
-                and model.train_inputs[0].dim() == 2 and (tf is None or type(tf) is Standardize)
-                and not model.training)
+        return (
+            type(model) is SingleTaskGP
+            and type(model.likelihood) is GaussianLikelihood
+            and type(model.mean_module) is ConstantMean
+            and model.num_outputs == 1
+            and model.train_inputs[0].dim() == 2
+            and (tf is None or type(tf) is Standardize)
+            and not model.training
+        )
 
 
 class PointwiseUCB(UpperConfidenceBound):
@@ -96,10 +108,17 @@ class PointwiseUCB(UpperConfidenceBound):
         model = self.model
         if not self.use_dense or self.posterior_transform is not None or not _DensePosterior.supports(model):
             return None
-        key = (id(model.train_inputs[0]), id(model.train_targets),
-               tuple(p.detach().clone() for p in model.parameters()))
-        if self._dense is None or self._dense_key is None or self._dense_key[:2] != key[:2] or not all(
-                torch.equal(a, b) for a, b in zip(self._dense_key[2], key[2])):
+        key = (
+            id(model.train_inputs[0]),
+            id(model.train_targets),
+            tuple(p.detach().clone() for p in model.parameters()),
+        )
+        if (
+            self._dense is None
+            or self._dense_key is None
+            or self._dense_key[:2] != key[:2]
+            or not all(torch.equal(a, b) for a, b in zip(self._dense_key[2], key[2]))
+        ):
             self._dense, self._dense_key = _DensePosterior(model), key
         return self._dense
 
@@ -141,14 +160,23 @@ def fix_context(acq: AcquisitionFunction, layout: FPOInputs, context: torch.Tens
     """
     context = torch.as_tensor(context, dtype=torch.float64).flatten()
     if context.numel() != len(layout.context_cols):
-        raise ValueError(f"context must have {len(layout.context_cols)} entries [n/N, fingerprint], "
-                         f"got {context.numel()}")
+        raise ValueError(
+            f"context must have {len(layout.context_cols)} entries [n/N, fingerprint], got {context.numel()}"
+        )
     return FixedFeatureAcquisitionFunction(acq, d=layout.dim, columns=layout.context_cols, values=context)
 
 
-def maximize_over_psi(acq: AcquisitionFunction, layout: FPOInputs, psi_bounds: torch.Tensor, context: torch.Tensor,
-                      *, num_restarts: int = 8, raw_samples: int = 256, seed: int | None = None,
-                      maxiter: int = 200) -> tuple[torch.Tensor, float]:
+def maximize_over_psi(
+    acq: AcquisitionFunction,
+    layout: FPOInputs,
+    psi_bounds: torch.Tensor,
+    context: torch.Tensor,
+    *,
+    num_restarts: int = 8,
+    raw_samples: int = 256,
+    seed: int | None = None,
+    maxiter: int = 200,
+) -> tuple[torch.Tensor, float]:
     """argmax_ψ α([ψ, context]) inside ``psi_bounds`` by multi-start L-BFGS-B (BoTorch ``optimize_acqf``).
 
     Returns:
@@ -159,17 +187,24 @@ def maximize_over_psi(acq: AcquisitionFunction, layout: FPOInputs, psi_bounds: t
     options = {"maxiter": maxiter}
     if seed is not None:
         options["seed"] = int(seed)
-    cand, value = optimize_acqf(ff, bounds=bounds, q=1, num_restarts=num_restarts, raw_samples=raw_samples,
-                                options=options)
+    cand, value = optimize_acqf(
+        ff, bounds=bounds, q=1, num_restarts=num_restarts, raw_samples=raw_samples, options=options
+    )
     psi = cand.detach().reshape(-1)
     # L-BFGS-B respects the box; guard against round-off just outside it
     psi = torch.minimum(torch.maximum(psi, bounds[0]), bounds[1])
     return psi, float(value)
 
 
-def maximize_over_psi_on_grid(acq: AcquisitionFunction, layout: FPOInputs, psi_bounds: torch.Tensor,
-                              context: torch.Tensor, *, points: int = 256, maxiter: int = 200
-                              ) -> tuple[torch.Tensor, float]:
+def maximize_over_psi_on_grid(
+    acq: AcquisitionFunction,
+    layout: FPOInputs,
+    psi_bounds: torch.Tensor,
+    context: torch.Tensor,
+    *,
+    points: int = 256,
+    maxiter: int = 200,
+) -> tuple[torch.Tensor, float]:
     """argmax_ψ α([ψ, context]) for a one-dimensional ψ: α on ``points`` evenly spaced values of ψ (both
     ends of the box included), evaluated as one batch without gradients, then L-BFGS-B started from the
     best of them; the better of the two is returned. Deterministic (no seed).
@@ -186,8 +221,9 @@ def maximize_over_psi_on_grid(acq: AcquisitionFunction, layout: FPOInputs, psi_b
         ValueError: if ψ is not one-dimensional or ``points`` < 2.
     """
     if layout.psi_dim != 1:
-        raise ValueError(f"the grid search needs a one-dimensional psi, got psi_dim={layout.psi_dim} "
-                         "(use maximize_over_psi)")
+        raise ValueError(
+            f"the grid search needs a one-dimensional psi, got psi_dim={layout.psi_dim} (use maximize_over_psi)"
+        )
     if isinstance(points, bool) or not isinstance(points, int) or points < 2:
         raise ValueError(f"points must be an int >= 2, got {points!r}")
     ff = fix_context(acq, layout, context)
@@ -198,21 +234,32 @@ def maximize_over_psi_on_grid(acq: AcquisitionFunction, layout: FPOInputs, psi_b
     with torch.no_grad():
         values = ff(grid)
     best = int(values.argmax())
-    cand, value = gen_candidates_scipy(grid[best : best + 1].clone(), ff, lower_bounds=lo, upper_bounds=hi,
-                                       options={"maxiter": maxiter})
+    cand, value = gen_candidates_scipy(
+        grid[best : best + 1].clone(), ff, lower_bounds=lo, upper_bounds=hi, options={"maxiter": maxiter}
+    )
     psi, refined = cand.detach().reshape(-1), float(value.reshape(-1)[0])
     if not refined > float(values[best]):  # the local search did not improve on the grid (or failed)
         return grid[best].reshape(-1).clone(), float(values[best])
     return torch.minimum(torch.maximum(psi, lo), hi), refined
 
 
-def search_psi(search: str, acq: AcquisitionFunction, layout: FPOInputs, psi_bounds: torch.Tensor,
-               context: torch.Tensor, *, num_restarts: int, raw_samples: int, seed: int | None, maxiter: int
-               ) -> tuple[torch.Tensor, float]:
+def search_psi(
+    search: str,
+    acq: AcquisitionFunction,
+    layout: FPOInputs,
+    psi_bounds: torch.Tensor,
+    context: torch.Tensor,
+    *,
+    num_restarts: int,
+    raw_samples: int,
+    seed: int | None,
+    maxiter: int,
+) -> tuple[torch.Tensor, float]:
     """The ψ search ``search`` (one of :data:`PSI_SEARCHES`); the grid has ``raw_samples`` points."""
     if search not in PSI_SEARCHES:
         raise ValueError(f"search must be one of {PSI_SEARCHES}, got {search!r}")
     if search == "grid" or (search == "auto" and layout.psi_dim == 1):
         return maximize_over_psi_on_grid(acq, layout, psi_bounds, context, points=raw_samples, maxiter=maxiter)
-    return maximize_over_psi(acq, layout, psi_bounds, context, num_restarts=num_restarts, raw_samples=raw_samples,
-                             seed=seed, maxiter=maxiter)
+    return maximize_over_psi(
+        acq, layout, psi_bounds, context, num_restarts=num_restarts, raw_samples=raw_samples, seed=seed, maxiter=maxiter
+    )

@@ -27,15 +27,36 @@ from botorch.models.transforms.input import Normalize
 from botorch.models.transforms.outcome import Bilog
 
 from torchrl_fpo.bo.fitbo import (
-    FITBO, LIKELIHOODS, FITBOPriors, FITBOSamples, FITBOSampler, build_g_model, fpo_kernel_family,
+    FITBO,
+    LIKELIHOODS,
+    FITBOPriors,
+    FITBOSampler,
+    FITBOSamples,
+    build_g_model,
+    fpo_kernel_family,
 )
 from torchrl_fpo.bo.model import (
-    FPOInputs, check_max_points, fit_fpo_gp, gp_hyperparameters, hyperparameter_state, make_fpo_gp, warm_start,
+    FPOInputs,
+    check_max_points,
+    fit_fpo_gp,
+    gp_hyperparameters,
+    hyperparameter_state,
+    make_fpo_gp,
+    warm_start,
 )
 from torchrl_fpo.bo.proposal import ucb
 
-__all__ = ["Surrogate", "UCBSurrogate", "FITBOSurrogate", "make_surrogate", "register_surrogate", "surrogate_class",
-           "SURROGATES", "warp_outputs", "OUTPUT_WARPS"]
+__all__ = [
+    "Surrogate",
+    "UCBSurrogate",
+    "FITBOSurrogate",
+    "make_surrogate",
+    "register_surrogate",
+    "surrogate_class",
+    "SURROGATES",
+    "warp_outputs",
+    "OUTPUT_WARPS",
+]
 
 OUTPUT_WARPS = ("none", "bilog")
 
@@ -87,8 +108,9 @@ class Surrogate(abc.ABC):
         """Called by the schedule with its seed (a surrogate without a seed of its own takes it)."""
 
     @abc.abstractmethod
-    def fit(self, X: torch.Tensor, Y: torch.Tensor, layout: FPOInputs, psi_bounds: torch.Tensor,
-            psi_names: list[str]) -> dict[str, float]:
+    def fit(
+        self, X: torch.Tensor, Y: torch.Tensor, layout: FPOInputs, psi_bounds: torch.Tensor, psi_names: list[str]
+    ) -> dict[str, float]:
         """Refits on all observations (``X``: ``n x D``, ``Y``: ``n x 1``); returns diagnostics."""
 
     @abc.abstractmethod
@@ -106,8 +128,9 @@ class Surrogate(abc.ABC):
         """What the fit depends on beyond the data (``None`` before the first fit)."""
 
     @abc.abstractmethod
-    def load_state_dict(self, state: dict | None, X: torch.Tensor, Y: torch.Tensor, layout: FPOInputs,
-                        psi_bounds: torch.Tensor) -> None:
+    def load_state_dict(
+        self, state: dict | None, X: torch.Tensor, Y: torch.Tensor, layout: FPOInputs, psi_bounds: torch.Tensor
+    ) -> None:
         """Rebuilds the fitted model from the data and :meth:`state_dict` (the same numbers as before)."""
 
     def reset(self) -> None:
@@ -133,8 +156,14 @@ class UCBSurrogate(Surrogate):
     name = "ucb"
     metrics_prefix = "gp"
 
-    def __init__(self, kappa: float = 2.0, per_dimension: bool = False, refit_every: int = 1,
-                 fit_max_points: int | None = None, output_warp: str = "none"):
+    def __init__(
+        self,
+        kappa: float = 2.0,
+        per_dimension: bool = False,
+        refit_every: int = 1,
+        fit_max_points: int | None = None,
+        output_warp: str = "none",
+    ):
         super().__init__(per_dimension)
         if output_warp not in OUTPUT_WARPS:
             raise ValueError(f"output_warp must be one of {OUTPUT_WARPS}, got {output_warp!r}")
@@ -167,8 +196,12 @@ class UCBSurrogate(Surrogate):
         self.model = model
         w = self.fit_max_points
         fit_points = (n if w is None else min(n, w)) if refit else 0  # the points the hyperparameters were fit on
-        return dict(bo_refit=float(refit), bo_fit_failures=float(self.fit_failures), bo_fit_points=float(fit_points),
-                    **gp_hyperparameters(model, layout, psi_names))
+        return dict(
+            bo_refit=float(refit),
+            bo_fit_failures=float(self.fit_failures),
+            bo_fit_points=float(fit_points),
+            **gp_hyperparameters(model, layout, psi_names),
+        )
 
     def make_acquisition(self, model):
         return ucb(model, self.kappa)
@@ -185,8 +218,10 @@ class UCBSurrogate(Surrogate):
         self.model = model
 
     def __repr__(self):
-        return (f"UCBSurrogate(kappa={self.kappa}, per_dimension={self.per_dimension}, refit_every={self.refit_every}, "
-                f"fit_max_points={self.fit_max_points}, output_warp={self.output_warp!r})")
+        return (
+            f"UCBSurrogate(kappa={self.kappa}, per_dimension={self.per_dimension}, refit_every={self.refit_every}, "
+            f"fit_max_points={self.fit_max_points}, output_warp={self.output_warp!r})"
+        )
 
 
 class FITBOSurrogate(Surrogate):
@@ -214,16 +249,29 @@ class FITBOSurrogate(Surrogate):
     name = "fitbo"
     metrics_prefix = "fitbo"
 
-    def __init__(self, num_samples: int = 20, burn_in: int = 300, warm_burn_in: int = 10,
-                 max_points: int | None = 100, reference_variance: bool = False, likelihood: str = "warped",
-                 per_dimension: bool = False, noise_prior_median: float = 1e-3, noise_prior_log_var: float = 0.1,
-                 seed: int | None = None):
+    def __init__(
+        self,
+        num_samples: int = 20,
+        burn_in: int = 300,
+        warm_burn_in: int = 10,
+        max_points: int | None = 100,
+        reference_variance: bool = False,
+        likelihood: str = "warped",
+        per_dimension: bool = False,
+        noise_prior_median: float = 1e-3,
+        noise_prior_log_var: float = 0.1,
+        seed: int | None = None,
+    ):
         super().__init__(per_dimension)
         for name, v in (("noise_prior_median", noise_prior_median), ("noise_prior_log_var", noise_prior_log_var)):
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not (v > 0 and math.isfinite(v)):
                 raise ValueError(f"{name} must be a finite number > 0, got {v!r}")
         self.noise_prior_median, self.noise_prior_log_var = float(noise_prior_median), float(noise_prior_log_var)
-        for name, v, low in (("num_samples", num_samples, 1), ("burn_in", burn_in, 1), ("warm_burn_in", warm_burn_in, 1)):
+        for name, v, low in (
+            ("num_samples", num_samples, 1),
+            ("burn_in", burn_in, 1),
+            ("warm_burn_in", warm_burn_in, 1),
+        ):
             if isinstance(v, bool) or not isinstance(v, int) or v < low:
                 raise ValueError(f"{name} must be an int >= {low}, got {v!r}")
         check_max_points("max_points", max_points)
@@ -242,10 +290,19 @@ class FITBOSurrogate(Surrogate):
     def _new_sampler(self, layout: FPOInputs, priors: FITBOPriors | None = None) -> FITBOSampler:
         family = fpo_kernel_family(layout, self.per_dimension)
         if priors is None:
-            priors = FITBOPriors(log_noise_mean=math.log(self.noise_prior_median), log_noise_var=self.noise_prior_log_var)
-        return FITBOSampler(family, self.num_samples, burn_in=self.burn_in, warm_burn_in=self.warm_burn_in,
-                            max_points=self.max_points, likelihood=self.likelihood,
-                            seed=0 if self.seed is None else self.seed, priors=priors)
+            priors = FITBOPriors(
+                log_noise_mean=math.log(self.noise_prior_median), log_noise_var=self.noise_prior_log_var
+            )
+        return FITBOSampler(
+            family,
+            self.num_samples,
+            burn_in=self.burn_in,
+            warm_burn_in=self.warm_burn_in,
+            max_points=self.max_points,
+            likelihood=self.likelihood,
+            seed=0 if self.seed is None else self.seed,
+            priors=priors,
+        )
 
     def _window(self, X, Y, layout, psi_bounds):
         """FITBO's window of the data, its standardised outputs and the ψ normalisation."""
@@ -271,12 +328,17 @@ class FITBOSurrogate(Surrogate):
         ls = samples.log_lengthscales.exp().median(0).values
         p = layout.psi_dim
         names = [f"fitbo_ls_{n}" for n in psi_names] + ["fitbo_ls_iteration"]
-        names += ["fitbo_ls_fingerprint"] if ls.numel() == p + 2 else \
-            [f"fitbo_ls_fingerprint_{i}" for i in range(ls.numel() - p - 1)]
+        names += (
+            ["fitbo_ls_fingerprint"]
+            if ls.numel() == p + 2
+            else [f"fitbo_ls_fingerprint_{i}" for i in range(ls.numel() - p - 1)]
+        )
         diag = {n: float(v) for n, v in zip(names, ls)}
-        diag.update(fitbo_outputscale=float(samples.log_outputscale.exp().median()),
-                    fitbo_noise=float(samples.log_noise.exp().median()),
-                    fitbo_xi=float(samples.log_xi.exp().median()))
+        diag.update(
+            fitbo_outputscale=float(samples.log_outputscale.exp().median()),
+            fitbo_noise=float(samples.log_noise.exp().median()),
+            fitbo_xi=float(samples.log_xi.exp().median()),
+        )
         return diag
 
     def make_acquisition(self, model):
@@ -287,8 +349,12 @@ class FITBOSurrogate(Surrogate):
         s = self._sampler
         if s is None:
             return None
-        return {"chains": None if s.state is None else s.state.clone(), "priors": asdict(s.priors),
-                "generator": s.generator.get_state(), "calls": s.calls}
+        return {
+            "chains": None if s.state is None else s.state.clone(),
+            "priors": asdict(s.priors),
+            "generator": s.generator.get_state(),
+            "calls": s.calls,
+        }
 
     def load_state_dict(self, state, X, Y, layout, psi_bounds):
         if state is None:
@@ -305,10 +371,12 @@ class FITBOSurrogate(Surrogate):
         self._sampler, self._g = None, None
 
     def __repr__(self):
-        return (f"FITBOSurrogate(num_samples={self.num_samples}, burn_in={self.burn_in}, "
-                f"warm_burn_in={self.warm_burn_in}, max_points={self.max_points}, likelihood={self.likelihood!r}, "
-                f"reference_variance={self.reference_variance}, per_dimension={self.per_dimension}, "
-                f"noise_prior_median={self.noise_prior_median}, noise_prior_log_var={self.noise_prior_log_var})")
+        return (
+            f"FITBOSurrogate(num_samples={self.num_samples}, burn_in={self.burn_in}, "
+            f"warm_burn_in={self.warm_burn_in}, max_points={self.max_points}, likelihood={self.likelihood!r}, "
+            f"reference_variance={self.reference_variance}, per_dimension={self.per_dimension}, "
+            f"noise_prior_median={self.noise_prior_median}, noise_prior_log_var={self.noise_prior_log_var})"
+        )
 
 
 #: The registered surrogates, by name and by ``_target_`` (``module.Class``): see :func:`register_surrogate`.
@@ -336,8 +404,10 @@ def register_surrogate(cls: type[Surrogate], *, replace: bool = False) -> type[S
         raise ValueError(f"{cls.__name__}.name must be an identifier (what the registry calls it), got {name!r}")
     for key in (name, _target(cls)):
         if key in SURROGATES and SURROGATES[key] is not cls and not replace:
-            raise ValueError(f"a surrogate {key!r} is registered already ({SURROGATES[key].__name__}); pass "
-                             "replace=True to replace it")
+            raise ValueError(
+                f"a surrogate {key!r} is registered already ({SURROGATES[key].__name__}); pass "
+                "replace=True to replace it"
+            )
     SURROGATES[name] = SURROGATES[_target(cls)] = cls
     return cls
 
@@ -350,8 +420,10 @@ def surrogate_class(name_or_target: str) -> type[Surrogate]:
     """
     if name_or_target not in SURROGATES:
         names = sorted(k for k in SURROGATES if "." not in k)
-        raise ValueError(f"no surrogate {name_or_target!r} is registered (registered: {names}); import the module "
-                         "that calls register_surrogate for it first")
+        raise ValueError(
+            f"no surrogate {name_or_target!r} is registered (registered: {names}); import the module "
+            "that calls register_surrogate for it first"
+        )
     return SURROGATES[name_or_target]
 
 
@@ -366,5 +438,7 @@ def make_surrogate(surrogate) -> Surrogate:
         return surrogate
     if isinstance(surrogate, str) and surrogate in SURROGATES:
         return SURROGATES[surrogate]()
-    raise ValueError(f"surrogate must be a Surrogate (UCBSurrogate, FITBOSurrogate, or your own) or one of "
-                     f"{sorted(k for k in SURROGATES if '.' not in k)}, got {surrogate!r}")
+    raise ValueError(
+        f"surrogate must be a Surrogate (UCBSurrogate, FITBOSurrogate, or your own) or one of "
+        f"{sorted(k for k in SURROGATES if '.' not in k)}, got {surrogate!r}"
+    )

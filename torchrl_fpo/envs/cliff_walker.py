@@ -135,8 +135,10 @@ class CliffWalkerEnv(EnvBase):
             self._group_rngs = None
             return
         device = self.rng.device
-        self._group_rngs = [torch.Generator(device=device).manual_seed((self._seed * 1_000_003 + g) % 2**63)
-                            for g in range(int(self._noise_groups.max()) + 1)]
+        self._group_rngs = [
+            torch.Generator(device=device).manual_seed((self._seed * 1_000_003 + g) % 2**63)
+            for g in range(int(self._noise_groups.max()) + 1)
+        ]
 
     def _noise(self, fn) -> torch.Tensor:
         if self._noise_groups is None:
@@ -147,13 +149,18 @@ class CliffWalkerEnv(EnvBase):
     # -- checkpointing (nn.Module's extra state: part of state_dict / load_state_dict) -----------
     def get_extra_state(self) -> dict:
         """The noise generators' states (the env's, and each noise group's) and the noise groups."""
-        return {"rng": self.rng.get_state(), "seed": self._seed,
-                "noise_groups": None if self._noise_groups is None else self._noise_groups.clone(),
-                "group_rngs": None if self._group_rngs is None else [g.get_state() for g in self._group_rngs]}
+        return {
+            "rng": self.rng.get_state(),
+            "seed": self._seed,
+            "noise_groups": None if self._noise_groups is None else self._noise_groups.clone(),
+            "group_rngs": None if self._group_rngs is None else [g.get_state() for g in self._group_rngs],
+        }
 
     def set_extra_state(self, state: dict) -> None:
         if set(state) != {"rng", "seed", "noise_groups", "group_rngs"}:
-            raise ValueError(f"state must hold 'rng', 'seed', 'noise_groups' and 'group_rngs', got keys {sorted(state)}")
+            raise ValueError(
+                f"state must hold 'rng', 'seed', 'noise_groups' and 'group_rngs', got keys {sorted(state)}"
+            )
         self.rng.set_state(state["rng"])
         self._seed = int(state["seed"])
         self.set_noise_groups(state["noise_groups"])
@@ -200,7 +207,9 @@ class CliffWalkerEnv(EnvBase):
         theta = tensordict.get("theta")
         a = tensordict.get("action")
         if a.shape != (*self.batch_size, 1):
-            raise ValueError(f"action must have shape {(*self.batch_size, 1)} (one number per row), got {tuple(a.shape)}")
+            raise ValueError(
+                f"action must have shape {(*self.batch_size, 1)} (one number per row), got {tuple(a.shape)}"
+            )
         count = tensordict.get("step_count") + 1
         eps = self._noise(lambda shape, gen: torch.randn(shape, generator=gen, device=gen.device))
         s_next = s + self.step_size * torch.sign(a) + self.noise_std * eps

@@ -36,14 +36,18 @@ class EnvSpec:
     def __post_init__(self):
         if not isinstance(self.name, str) or not self.name.strip():
             raise ValueError(f"name must be a non-empty string, got {self.name!r}")
-        for attr, form in (("build", "(batch_size, seed, **options) -> EnvBase"),
-                           ("make_variable", "(**options) -> EnvVariable")):
+        for attr, form in (
+            ("build", "(batch_size, seed, **options) -> EnvBase"),
+            ("make_variable", "(**options) -> EnvVariable"),
+        ):
             if not callable(getattr(self, attr)):
-                raise ValueError(f"{attr} of task {self.name!r} must be callable {form}, got "
-                                 f"{type(getattr(self, attr)).__name__}")
+                raise ValueError(
+                    f"{attr} of task {self.name!r} must be callable {form}, got {type(getattr(self, attr)).__name__}"
+                )
         if not isinstance(self.defaults, dict) or not all(isinstance(k, str) for k in self.defaults):
-            raise ValueError(f"defaults of task {self.name!r} must be a dict of option names to values, got "
-                             f"{self.defaults!r}")
+            raise ValueError(
+                f"defaults of task {self.name!r} must be a dict of option names to values, got {self.defaults!r}"
+            )
 
 
 ENV_REGISTRY: dict[str, EnvSpec] = {}
@@ -58,8 +62,9 @@ def register_env(spec: EnvSpec, *, replace: bool = False) -> None:
     if not isinstance(spec, EnvSpec):
         raise ValueError(f"spec must be an EnvSpec (name, build, make_variable, defaults), got {type(spec).__name__}")
     if spec.name in ENV_REGISTRY and not replace and ENV_REGISTRY[spec.name] is not spec:
-        raise ValueError(f"a task named {spec.name!r} is registered already: pick another name, or pass "
-                         "replace=True to replace it")
+        raise ValueError(
+            f"a task named {spec.name!r} is registered already: pick another name, or pass replace=True to replace it"
+        )
     ENV_REGISTRY[spec.name] = spec
 
 
@@ -85,10 +90,15 @@ def check_registered(name: str, where: str, modules=()) -> None:
     the modules that run registered its task in (named in the message, not imported)."""
     if name in ENV_REGISTRY:
         return
-    hint = (f"import the module that registers it first (the run was trained with imports={list(modules)})"
-            if modules else "register it first (torchrl_fpo.envs.register_env)")
-    raise ValueError(f"{where} was trained on task {name!r}, which is not registered in this process: {hint}; "
-                     "nothing named in a run folder is imported for you")
+    hint = (
+        f"import the module that registers it first (the run was trained with imports={list(modules)})"
+        if modules
+        else "register it first (torchrl_fpo.envs.register_env)"
+    )
+    raise ValueError(
+        f"{where} was trained on task {name!r}, which is not registered in this process: {hint}; "
+        "nothing named in a run folder is imported for you"
+    )
 
 
 def _cliff_variable(prior_concentration=(2.0, 1.0), psi_low=0.1, psi_high=5.0, **_):
@@ -144,8 +154,15 @@ def mujoco_task(name: str, make_task: Callable[..., Any], **defaults) -> EnvSpec
     """
     if not callable(make_task):
         raise ValueError(f"make_task must be callable (**options) -> MujocoTask, got {type(make_task).__name__}")
-    options = {"horizon": 1000, "num_workers": 1, "num_threads": 1, "num_processes": 1, "row_backend": "fork",
-               "stepper": "auto", **defaults}
+    options = {
+        "horizon": 1000,
+        "num_workers": 1,
+        "num_threads": 1,
+        "num_processes": 1,
+        "row_backend": "fork",
+        "stepper": "auto",
+        **defaults,
+    }
 
     def task(opts):
         return make_task(**{k: v for k, v in opts.items() if k not in _ROW_OPTIONS})
@@ -153,15 +170,32 @@ def mujoco_task(name: str, make_task: Callable[..., Any], **defaults) -> EnvSpec
     def build(batch_size, seed, *, horizon, num_workers, num_threads, num_processes, row_backend, stepper, **opts):
         from torchrl_fpo.envs.mujoco import make_mujoco_env  # MuJoCo only when a MuJoCo task is built
 
-        return make_mujoco_env(task(opts), batch_size, num_workers=num_workers, num_threads=num_threads,
-                               num_processes=num_processes, horizon=horizon, seed=seed, row_backend=row_backend,
-                               stepper=stepper)
+        return make_mujoco_env(
+            task(opts),
+            batch_size,
+            num_workers=num_workers,
+            num_threads=num_threads,
+            num_processes=num_processes,
+            horizon=horizon,
+            seed=seed,
+            row_backend=row_backend,
+            stepper=stepper,
+        )
 
     return EnvSpec(name, build, lambda **o: task(o).variable(), options)
 
 
-register_env(mujoco_task("half_cheetah_sre", _half_cheetah_task, bonus=1000.0, ctrl_weight=0.1, tolerance=0.5,
-                         rare_prob=0.02, horizon=500))
+register_env(
+    mujoco_task(
+        "half_cheetah_sre",
+        _half_cheetah_task,
+        bonus=1000.0,
+        ctrl_weight=0.1,
+        tolerance=0.5,
+        rare_prob=0.02,
+        horizon=500,
+    )
+)
 register_env(mujoco_task("ant_sre", _ant_task, penalty=50_000.0, speed_threshold=2.0, rare_prob=0.05, horizon=500))
 register_env(mujoco_task("half_cheetah", lambda: StandardTask("HalfCheetah-v5")))
 register_env(mujoco_task("ant", lambda: StandardTask("Ant-v5")))
@@ -196,5 +230,7 @@ def make_env(
         ``(env, variable)``.
     """
     base, variable = make_base_env(name, batch_size, seed=seed, **options)
-    env = TransformedEnv(base, SampleEnvVariable(variable, psi=psi, seed=seed if sampler_seed is None else sampler_seed))
+    env = TransformedEnv(
+        base, SampleEnvVariable(variable, psi=psi, seed=seed if sampler_seed is None else sampler_seed)
+    )
     return env, variable

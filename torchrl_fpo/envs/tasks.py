@@ -33,8 +33,14 @@ class MujocoTask(abc.ABC):
         """The task's θ."""
 
     @abc.abstractmethod
-    def reward(self, theta: np.ndarray, x_velocity: np.ndarray, action: np.ndarray, env_reward: np.ndarray,
-               env_terminated: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def reward(
+        self,
+        theta: np.ndarray,
+        x_velocity: np.ndarray,
+        action: np.ndarray,
+        env_reward: np.ndarray,
+        env_terminated: np.ndarray,
+    ) -> tuple[np.ndarray, np.ndarray]:
         """``(reward, terminated)`` of one transition of each of ``n`` rows.
 
         Args:
@@ -103,10 +109,13 @@ class ModelFieldTask(MujocoTask):
         if not targets or not all(isinstance(t, str) and t for t in targets):
             raise ValueError(f"targets must be one or more strings like 'body_mass:torso', got {self.targets!r}")
         if len(targets) != self.theta.theta_dim:
-            raise ValueError(f"targets must hold one field per entry of θ ({self.theta.theta_dim}), got {list(targets)}")
+            raise ValueError(
+                f"targets must hold one field per entry of θ ({self.theta.theta_dim}), got {list(targets)}"
+            )
         if any(t.split(":")[0] == "opt.timestep" for t in targets):
-            raise ValueError("targets: 'opt.timestep' cannot vary per row (the env's dt and the batched stepper "
-                             "assume one timestep)")
+            raise ValueError(
+                "targets: 'opt.timestep' cannot vary per row (the env's dt and the batched stepper assume one timestep)"
+            )
         self.targets = targets
         self.model_targets = targets
         self.model_scale = bool(self.scale)
@@ -181,8 +190,9 @@ class AntSRE(MujocoTask):
 
     def reward(self, theta, x_velocity, action, env_reward, env_terminated):
         broken = self.event(theta, x_velocity)
-        return np.where(broken, np.asarray(env_reward, dtype=np.float64) - self.penalty, env_reward), \
-            np.asarray(env_terminated, dtype=bool) | broken
+        return np.where(broken, np.asarray(env_reward, dtype=np.float64) - self.penalty, env_reward), np.asarray(
+            env_terminated, dtype=bool
+        ) | broken
 
     def event(self, theta, x_velocity):
         """The fragile penalty: a fragile episode (θ = 1) faster than ``speed_threshold``."""

@@ -20,8 +20,9 @@ from torchrl_fpo.models import ReturnScale
 __all__ = ["OnPolicyLoss", "check_positive"]
 
 
-def _episodes_as_rows(tensordict: TensorDictBase, keys: list, done_key: NestedKey = ("next", "done")
-                      ) -> tuple[TensorDictBase, torch.Tensor, torch.Tensor] | None:
+def _episodes_as_rows(
+    tensordict: TensorDictBase, keys: list, done_key: NestedKey = ("next", "done")
+) -> tuple[TensorDictBase, torch.Tensor, torch.Tensor] | None:
     """A ``[N]`` batch of whole episodes laid end to end (each ending with ``done_key``) as an
     ``[episodes, longest]`` TensorDict of ``keys``, zero-padded after each episode's end, with the
     ``(episode, step)`` index of every transition. ``None`` if the batch does not end with a done (a
@@ -53,7 +54,7 @@ def _upgrade_value_scale(state_dict, prefix, *_):
         return
     head = prefix + "critic_network.module."
     for key in [k for k in state_dict if k.startswith(head)]:
-        state_dict[head + "net." + key[len(head):]] = state_dict.pop(key)
+        state_dict[head + "net." + key[len(head) :]] = state_dict.pop(key)
     state_dict[head + "loc"], state_dict[head + "scale"] = state_dict.pop(old[0]), state_dict.pop(old[1])
 
 
@@ -111,37 +112,57 @@ class OnPolicyLoss(LossModule):
     default_keys = _AcceptedKeys
     default_value_estimator = ValueEstimators.GAE
 
-    def __init__(self, actor_network: ProbabilisticTensorDictSequential, critic_network: TensorDictModule, *,
-                 gamma: float = 0.99, lmbda: float = 0.95, bootstrap_truncated: bool = False,
-                 normalize_advantage: bool = True, critic_lr: float = 1e-3, critic_epochs: int = 10,
-                 critic_minibatch: int = 256, theta_key: str = "theta"):
+    def __init__(
+        self,
+        actor_network: ProbabilisticTensorDictSequential,
+        critic_network: TensorDictModule,
+        *,
+        gamma: float = 0.99,
+        lmbda: float = 0.95,
+        bootstrap_truncated: bool = False,
+        normalize_advantage: bool = True,
+        critic_lr: float = 1e-3,
+        critic_epochs: int = 10,
+        critic_minibatch: int = 256,
+        theta_key: str = "theta",
+    ):
         if not isinstance(actor_network, ProbabilisticTensorDictSequential):
             raise ValueError(
                 f"actor_network must be a ProbabilisticActor / ProbabilisticTensorDictSequential, "
                 f"got {type(actor_network).__name__}"
             )
-        if not isinstance(critic_network, TensorDictModule) or isinstance(critic_network, ProbabilisticTensorDictSequential):
-            raise ValueError(f"critic_network must be a TensorDictModule writing a value (not a policy), got "
-                             f"{type(critic_network).__name__}")
+        if not isinstance(critic_network, TensorDictModule) or isinstance(
+            critic_network, ProbabilisticTensorDictSequential
+        ):
+            raise ValueError(
+                f"critic_network must be a TensorDictModule writing a value (not a policy), got "
+                f"{type(critic_network).__name__}"
+            )
         if critic_network is actor_network or not critic_network.out_keys:
             raise ValueError("critic_network must be a separate value network with an out_key (e.g. 'state_value')")
-        if isinstance(critic_network, TensorDictSequential) or not isinstance(getattr(critic_network, "module", None),
-                                                                              nn.Module):
-            raise ValueError(f"critic_network must be a TensorDictModule over one torch module (its value is rescaled "
-                             f"to return units by a ReturnScale around it), got {type(critic_network).__name__}")
+        if isinstance(critic_network, TensorDictSequential) or not isinstance(
+            getattr(critic_network, "module", None), nn.Module
+        ):
+            raise ValueError(
+                f"critic_network must be a TensorDictModule over one torch module (its value is rescaled "
+                f"to return units by a ReturnScale around it), got {type(critic_network).__name__}"
+            )
         check_positive("critic_lr", critic_lr)
         check_positive("critic_epochs", critic_epochs, integer=True, allow_zero=True)
         check_positive("critic_minibatch", critic_minibatch, integer=True)
-        for name, value, ok, interval in (("gamma", gamma, lambda v: 0 < v <= 1, "(0, 1]"),
-                                          ("lmbda", lmbda, lambda v: 0 <= v <= 1, "[0, 1]")):
+        for name, value, ok, interval in (
+            ("gamma", gamma, lambda v: 0 < v <= 1, "(0, 1]"),
+            ("lmbda", lmbda, lambda v: 0 <= v <= 1, "[0, 1]"),
+        ):
             if isinstance(value, bool) or not isinstance(value, (int, float)) or not ok(value):
                 raise ValueError(f"{name} must be a number in {interval}, got {value!r}")
         for name, value in (("bootstrap_truncated", bootstrap_truncated), ("normalize_advantage", normalize_advantage)):
             if not isinstance(value, bool):
                 raise ValueError(f"{name} must be a bool, got {value!r}")
         if theta_key in [k if isinstance(k, str) else k[-1] for k in actor_network.in_keys]:
-            raise ValueError(f"actor_network must not read {theta_key!r}: the policy never sees the environment "
-                             "variable")
+            raise ValueError(
+                f"actor_network must not read {theta_key!r}: the policy never sees the environment variable"
+            )
         super().__init__()
         self.actor_network = actor_network
         self.critic_network = critic_network
@@ -172,9 +193,16 @@ class OnPolicyLoss(LossModule):
         optional per-sample weight."""
         keys = self.tensor_keys
         obs = list(dict.fromkeys([*self.actor_network.in_keys, *self.critic_network.in_keys]))
-        return [*obs, *self.actor_network.dist_params_keys, keys.action, keys.weight,
-                *[("next", k) for k in self.critic_network.in_keys],
-                ("next", keys.reward), ("next", keys.done), ("next", keys.terminated)]
+        return [
+            *obs,
+            *self.actor_network.dist_params_keys,
+            keys.action,
+            keys.weight,
+            *[("next", k) for k in self.critic_network.in_keys],
+            ("next", keys.reward),
+            ("next", keys.done),
+            ("next", keys.terminated),
+        ]
 
     # -- checkpointing ----------------------------------------------------------------
     def get_extra_state(self) -> dict:
@@ -226,8 +254,11 @@ class OnPolicyLoss(LossModule):
         vkey = self.tensor_keys.value
         tensordict.set(vkey, self.value(tensordict))
         tensordict.set(("next", vkey), self.value(tensordict.get("next")))
-        rows = (_episodes_as_rows(tensordict, self._gae_keys(), ("next", self._value_estimator.tensor_keys.done))
-                if tensordict.ndim == 1 else None)
+        rows = (
+            _episodes_as_rows(tensordict, self._gae_keys(), ("next", self._value_estimator.tensor_keys.done))
+            if tensordict.ndim == 1
+            else None
+        )
         if rows is None:
             self._value_estimator(tensordict)
             return tensordict
@@ -241,8 +272,7 @@ class OnPolicyLoss(LossModule):
 
     def _gae_keys(self) -> list:
         keys = self._value_estimator.tensor_keys
-        return [keys.value, ("next", keys.value), ("next", keys.reward), ("next", keys.done),
-                ("next", keys.terminated)]
+        return [keys.value, ("next", keys.value), ("next", keys.reward), ("next", keys.done), ("next", keys.terminated)]
 
     # -- policy ----------------------------------------------------------------------
     def _dists(self, tensordict: TensorDictBase) -> tuple[D.Distribution, D.Distribution]:
@@ -323,4 +353,3 @@ class OnPolicyLoss(LossModule):
         with torch.no_grad():
             loss_after = self._critic_loss(flat, target)
         return TensorDict({"loss_critic_before": loss_before, "loss_critic": loss_after}, batch_size=[])
-

@@ -50,12 +50,27 @@ class PPOLoss(OnPolicyLoss):
     #: what :meth:`update_policy` returns, the columns ``metrics.csv`` writes after ψ
     metrics_columns = ("kl", "clip_fraction", "entropy", "epochs")
 
-    def __init__(self, actor_network: ProbabilisticTensorDictSequential, critic_network: TensorDictModule, *,
-                 clip_epsilon: float = 0.2, entropy_coeff: float = 0.0, lr: float = 3e-4, epochs: int = 10,
-                 minibatch: int = 64, max_grad_norm: float | None = 0.5, target_kl: float | None = None,
-                 gamma: float = 0.99, lmbda: float = 0.95, bootstrap_truncated: bool = False,
-                 normalize_advantage: bool = True, critic_lr: float = 1e-3, critic_epochs: int = 10,
-                 critic_minibatch: int = 64, theta_key: str = "theta"):
+    def __init__(
+        self,
+        actor_network: ProbabilisticTensorDictSequential,
+        critic_network: TensorDictModule,
+        *,
+        clip_epsilon: float = 0.2,
+        entropy_coeff: float = 0.0,
+        lr: float = 3e-4,
+        epochs: int = 10,
+        minibatch: int = 64,
+        max_grad_norm: float | None = 0.5,
+        target_kl: float | None = None,
+        gamma: float = 0.99,
+        lmbda: float = 0.95,
+        bootstrap_truncated: bool = False,
+        normalize_advantage: bool = True,
+        critic_lr: float = 1e-3,
+        critic_epochs: int = 10,
+        critic_minibatch: int = 64,
+        theta_key: str = "theta",
+    ):
         check_positive("clip_epsilon", clip_epsilon)
         check_positive("entropy_coeff", entropy_coeff, allow_zero=True)
         check_positive("lr", lr)
@@ -65,10 +80,18 @@ class PPOLoss(OnPolicyLoss):
             check_positive("max_grad_norm", max_grad_norm)
         if target_kl is not None:
             check_positive("target_kl", target_kl)
-        super().__init__(actor_network, critic_network, gamma=gamma, lmbda=lmbda,
-                         bootstrap_truncated=bootstrap_truncated, normalize_advantage=normalize_advantage,
-                         critic_lr=critic_lr, critic_epochs=critic_epochs, critic_minibatch=critic_minibatch,
-                         theta_key=theta_key)
+        super().__init__(
+            actor_network,
+            critic_network,
+            gamma=gamma,
+            lmbda=lmbda,
+            bootstrap_truncated=bootstrap_truncated,
+            normalize_advantage=normalize_advantage,
+            critic_lr=critic_lr,
+            critic_epochs=critic_epochs,
+            critic_minibatch=critic_minibatch,
+            theta_key=theta_key,
+        )
         self.clip_epsilon, self.entropy_coeff, self.lr = float(clip_epsilon), float(entropy_coeff), float(lr)
         self.epochs, self.minibatch = epochs, minibatch
         self.max_grad_norm = None if max_grad_norm is None else float(max_grad_norm)
@@ -76,9 +99,17 @@ class PPOLoss(OnPolicyLoss):
         # TorchRL's loss on our actor (its modules as they are: functional=False), per-sample terms (reduction
         # "none") for the weights; advantages come normalised from policy_advantage. Held outside the module tree:
         # it has no state of its own beyond the actor, which this loss's state already holds.
-        clip = ClipPPOLoss(actor_network, None, clip_epsilon=self.clip_epsilon, entropy_bonus=self.entropy_coeff > 0,
-                           entropy_coeff=self.entropy_coeff if self.entropy_coeff > 0 else None, critic_coeff=None,
-                           normalize_advantage=False, reduction="none", functional=False)
+        clip = ClipPPOLoss(
+            actor_network,
+            None,
+            clip_epsilon=self.clip_epsilon,
+            entropy_bonus=self.entropy_coeff > 0,
+            entropy_coeff=self.entropy_coeff if self.entropy_coeff > 0 else None,
+            critic_coeff=None,
+            normalize_advantage=False,
+            reduction="none",
+            functional=False,
+        )
         self.__dict__["clip_loss"] = clip
         self.actor_optimizer = torch.optim.Adam(self.actor_network.parameters(), lr=self.lr, foreach=True)
 
@@ -88,11 +119,13 @@ class PPOLoss(OnPolicyLoss):
         return ["loss_objective", "loss_entropy", "clip_fraction", "kl_approx", "entropy"]
 
     def __repr__(self) -> str:
-        return (f"{type(self).__name__}(clip_epsilon={self.clip_epsilon}, entropy_coeff={self.entropy_coeff}, "
-                f"lr={self.lr}, epochs={self.epochs}, minibatch={self.minibatch}, max_grad_norm={self.max_grad_norm}, "
-                f"target_kl={self.target_kl}, gamma={self.gamma}, lmbda={self.lmbda}, "
-                f"bootstrap_truncated={self.bootstrap_truncated}, critic_epochs={self.critic_epochs}, "
-                f"critic_minibatch={self.critic_minibatch})")
+        return (
+            f"{type(self).__name__}(clip_epsilon={self.clip_epsilon}, entropy_coeff={self.entropy_coeff}, "
+            f"lr={self.lr}, epochs={self.epochs}, minibatch={self.minibatch}, max_grad_norm={self.max_grad_norm}, "
+            f"target_kl={self.target_kl}, gamma={self.gamma}, lmbda={self.lmbda}, "
+            f"bootstrap_truncated={self.bootstrap_truncated}, critic_epochs={self.critic_epochs}, "
+            f"critic_minibatch={self.critic_minibatch})"
+        )
 
     # -- checkpointing ----------------------------------------------------------------
     def get_extra_state(self) -> dict:
@@ -111,8 +144,17 @@ class PPOLoss(OnPolicyLoss):
         policy, the normalised advantage (``[N, 1]``), and the weight where there is one."""
         keys = self.tensor_keys
         has_weight = keys.weight in tensordict.keys(True)
-        td = tensordict.select(*self.actor_network.in_keys, *self.actor_network.dist_params_keys, keys.action,
-                               keys.advantage, *([keys.weight] if has_weight else [])).reshape(-1).detach()
+        td = (
+            tensordict.select(
+                *self.actor_network.in_keys,
+                *self.actor_network.dist_params_keys,
+                keys.action,
+                keys.advantage,
+                *([keys.weight] if has_weight else []),
+            )
+            .reshape(-1)
+            .detach()
+        )
         old = self.actor_network.build_dist_from_params(td.select(*self.actor_network.dist_params_keys))
         out = td.select(*self.actor_network.in_keys, keys.action, *([keys.weight] if has_weight else []))
         out.set(self.clip_loss.tensor_keys.sample_log_prob, self._log_prob(old, td.get(keys.action)).detach())
@@ -133,8 +175,10 @@ class PPOLoss(OnPolicyLoss):
         """ClipPPOLoss's terms on the batch, reduced as :meth:`update_policy` reduces them, without stepping."""
         td, _ = self._ppo_batch(tensordict)
         loss, out = self._minibatch_loss(td)
-        result = TensorDict({"loss_objective": loss, "clip_fraction": out.get("clip_fraction"),
-                             "kl_approx": out.get("kl_approx")}, batch_size=[])
+        result = TensorDict(
+            {"loss_objective": loss, "clip_fraction": out.get("clip_fraction"), "kl_approx": out.get("kl_approx")},
+            batch_size=[],
+        )
         if "entropy" in out.keys():
             result.set("entropy", out.get("entropy"))
             result.set("loss_entropy", out.get("loss_entropy").reshape(-1).mean())
@@ -174,5 +218,9 @@ class PPOLoss(OnPolicyLoss):
                 entropy = float(new.entropy().mean())
             except NotImplementedError:
                 entropy = math.nan
-        return {"kl": float(kl), "clip_fraction": sum(clipped) / max(len(clipped), 1), "entropy": entropy,
-                "epochs": float(epochs_run)}
+        return {
+            "kl": float(kl),
+            "clip_fraction": sum(clipped) / max(len(clipped), 1),
+            "entropy": entropy,
+            "epochs": float(epochs_run),
+        }

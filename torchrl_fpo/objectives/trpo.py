@@ -7,7 +7,13 @@ from tensordict import TensorDict, TensorDictBase
 from tensordict.nn import ProbabilisticTensorDictSequential, TensorDictModule
 
 from torchrl_fpo.objectives.base import OnPolicyLoss, check_positive
-from torchrl_fpo.objectives.functional import conjugate_gradient, fisher_vector_product, flat_grad, flatten, unflatten_into
+from torchrl_fpo.objectives.functional import (
+    conjugate_gradient,
+    fisher_vector_product,
+    flat_grad,
+    flatten,
+    unflatten_into,
+)
 
 __all__ = ["TRPOLoss"]
 
@@ -75,12 +81,24 @@ class TRPOLoss(OnPolicyLoss):
         check_positive("cg_iters", cg_iters, integer=True)
         check_positive("cg_damping", cg_damping, allow_zero=True)
         check_positive("max_backtracks", max_backtracks, integer=True)
-        if isinstance(backtrack_ratio, bool) or not isinstance(backtrack_ratio, (int, float)) or not 0 < backtrack_ratio < 1:
+        if (
+            isinstance(backtrack_ratio, bool)
+            or not isinstance(backtrack_ratio, (int, float))
+            or not 0 < backtrack_ratio < 1
+        ):
             raise ValueError(f"backtrack_ratio must be a number in (0, 1), got {backtrack_ratio!r}")
-        super().__init__(actor_network, critic_network, gamma=gamma, lmbda=lmbda,
-                         bootstrap_truncated=bootstrap_truncated, normalize_advantage=normalize_advantage,
-                         critic_lr=critic_lr, critic_epochs=critic_epochs, critic_minibatch=critic_minibatch,
-                         theta_key=theta_key)
+        super().__init__(
+            actor_network,
+            critic_network,
+            gamma=gamma,
+            lmbda=lmbda,
+            bootstrap_truncated=bootstrap_truncated,
+            normalize_advantage=normalize_advantage,
+            critic_lr=critic_lr,
+            critic_epochs=critic_epochs,
+            critic_minibatch=critic_minibatch,
+            theta_key=theta_key,
+        )
         self.max_kl = float(max_kl)
         self.cg_iters = cg_iters
         self.cg_damping = float(cg_damping)
@@ -93,9 +111,12 @@ class TRPOLoss(OnPolicyLoss):
         return ["loss_objective", "loss_critic", "kl", "entropy"]
 
     def __repr__(self) -> str:
-        return (f"{type(self).__name__}(max_kl={self.max_kl}, cg_iters={self.cg_iters}, cg_damping={self.cg_damping}, "
-                f"gamma={self.gamma}, lmbda={self.lmbda}, bootstrap_truncated={self.bootstrap_truncated}, critic_epochs={self.critic_epochs}, "
-                f"critic_minibatch={self.critic_minibatch})")
+        return (
+            f"{type(self).__name__}(max_kl={self.max_kl}, cg_iters={self.cg_iters}, cg_damping={self.cg_damping}, "
+            f"gamma={self.gamma}, lmbda={self.lmbda}, bootstrap_truncated={self.bootstrap_truncated}, "
+            f"critic_epochs={self.critic_epochs}, "
+            f"critic_minibatch={self.critic_minibatch})"
+        )
 
     # -- policy ----------------------------------------------------------------------
     def _surrogate_terms(self, tensordict, adv, old, new):
@@ -145,9 +166,13 @@ class TRPOLoss(OnPolicyLoss):
         """
         params = [p for p in self.actor_network.parameters() if p.requires_grad]
         old_params = flatten([p.detach() for p in params]).clone()
-        td = tensordict.select(*self.actor_network.in_keys, *self.actor_network.dist_params_keys,
-                               self.tensor_keys.action, self.tensor_keys.advantage,
-                               *([self.tensor_keys.weight] if self.tensor_keys.weight in tensordict.keys(True) else [])).detach()
+        td = tensordict.select(
+            *self.actor_network.in_keys,
+            *self.actor_network.dist_params_keys,
+            self.tensor_keys.action,
+            self.tensor_keys.advantage,
+            *([self.tensor_keys.weight] if self.tensor_keys.weight in tensordict.keys(True) else []),
+        ).detach()
         adv = self.policy_advantage(td).detach()
         old_dist = self.actor_network.build_dist_from_params(td.select(*self.actor_network.dist_params_keys))
         obs_td = td.select(*self.actor_network.in_keys)
@@ -159,9 +184,15 @@ class TRPOLoss(OnPolicyLoss):
 
         surr_old, _, new = surrogate_and_kl(True)
         g = flat_grad(surr_old, params, retain_graph=True)
-        diag = {"grad_norm": g.norm(), "kl": torch.zeros(()), "improvement": torch.zeros(()),
-                "expected_improvement": torch.zeros(()), "step_fraction": torch.zeros(()),
-                "accepted": torch.zeros((), dtype=torch.bool), "backtracks": torch.zeros((), dtype=torch.int64)}
+        diag = {
+            "grad_norm": g.norm(),
+            "kl": torch.zeros(()),
+            "improvement": torch.zeros(()),
+            "expected_improvement": torch.zeros(()),
+            "step_fraction": torch.zeros(()),
+            "accepted": torch.zeros((), dtype=torch.bool),
+            "backtracks": torch.zeros((), dtype=torch.int64),
+        }
         if not torch.isfinite(g).all() or g.norm() == 0:
             return TensorDict(diag, batch_size=[])
 
@@ -184,10 +215,14 @@ class TRPOLoss(OnPolicyLoss):
                 surr, kl, _ = surrogate_and_kl(False)
                 improvement = surr - surr_old
                 if torch.isfinite(kl) and kl <= self.max_kl and improvement > 0:
-                    diag.update(kl=kl, improvement=improvement, step_fraction=torch.tensor(frac),
-                                accepted=torch.ones((), dtype=torch.bool), backtracks=torch.tensor(k))
+                    diag.update(
+                        kl=kl,
+                        improvement=improvement,
+                        step_fraction=torch.tensor(frac),
+                        accepted=torch.ones((), dtype=torch.bool),
+                        backtracks=torch.tensor(k),
+                    )
                     return TensorDict(diag, batch_size=[])
             unflatten_into(old_params, params)
         diag["backtracks"] = torch.tensor(self.max_backtracks)
         return TensorDict(diag, batch_size=[])
-

@@ -16,20 +16,35 @@ from torchrl_fpo.reporting.plots import plot_learning_curves, plot_psi_mean, plo
 from torchrl_fpo.reporting.runs import label_variants, load_runs, unfinished_runs
 from torchrl_fpo.reporting.statistics import compare_methods
 from torchrl_fpo.reporting.tables import (
-    format_markdown, paired_comparison_markdown, per_theta_markdown, results_table, statistics_markdown,
+    format_markdown,
+    paired_comparison_markdown,
+    per_theta_markdown,
+    results_table,
+    statistics_markdown,
 )
 from torchrl_fpo.variables import BetaVariable
 
-__all__ = ["write_report", "experiment_readme", "provenance_lines", "learning_curve_groups", "compared_folders",
-           "included_runs", "pooled_rows", "run_variable", "plot_psi_schedule"]
+__all__ = [
+    "write_report",
+    "experiment_readme",
+    "provenance_lines",
+    "learning_curve_groups",
+    "compared_folders",
+    "included_runs",
+    "pooled_rows",
+    "run_variable",
+    "plot_psi_schedule",
+]
 
 
 PSI_SMOOTH = 10  # iterations averaged per point of the ψ plot
 
 
-VELOCITY_CAPTION = ("The velocity histograms are simulated from each run's `final_policy.pt` when this page is "
-                    "generated, from fixed seeds: on another kind of CPU their episodes differ in the last bits, and "
-                    "the histograms a little.")
+VELOCITY_CAPTION = (
+    "The velocity histograms are simulated from each run's `final_policy.pt` when this page is "
+    "generated, from fixed seeds: on another kind of CPU their episodes differ in the last bits, and "
+    "the histograms a little."
+)
 
 
 # The velocity histograms of the final policies (the paper's appendix): at the common θ (no early end),
@@ -42,8 +57,11 @@ def run_variable(env: str, config: dict):
     layout: one row, built and closed). A task of the user's own must be registered first (``--imports``): nothing
     named in the run's config is imported."""
     check_registered(env, f"the runs of {env!r}", config.get("imports") or ())
-    options = {k: v for k, v in config.get("env", {}).get("options", {}).items()
-               if k not in ("num_workers", "num_threads", "num_processes")}
+    options = {
+        k: v
+        for k, v in config.get("env", {}).get("options", {}).items()
+        if k not in ("num_workers", "num_threads", "num_processes")
+    }
     base, variable = make_base_env(env, 1, **options)
     close_env_if_started(base)
     return variable
@@ -66,8 +84,15 @@ def plot_psi_schedule(env: str, runs: list[dict], path: Path) -> None:
     else:
         mean = lambda row: row[names[0]] / (row[names[0]] + row[names[1]])  # noqa: E731  (Beta mean)
         prior, label = float(variable.prior.mean), "mean of q_ψ (Beta(ψ₁, ψ₂))"
-    plot_psi_mean(runs, path, mean, prior, title=f"{env}: ψ schedule\n{PSI_SMOOTH}-iteration moving average, "
-                  "median and quartiles over seeds", label=label, smooth=PSI_SMOOTH)
+    plot_psi_mean(
+        runs,
+        path,
+        mean,
+        prior,
+        title=f"{env}: ψ schedule\n{PSI_SMOOTH}-iteration moving average, median and quartiles over seeds",
+        label=label,
+        smooth=PSI_SMOOTH,
+    )
 
 
 def _schedule_target(run: dict) -> str:
@@ -144,8 +169,9 @@ def pooled_rows(out: Path, runs: list[dict]) -> tuple[list[dict], list[tuple[str
     rows, pools = [], []
     for line, label, methods in _name_and_methods(path):
         if len(methods) < 2:
-            raise ValueError(f"{path}: the line {line!r} pools fewer than two methods (expected '<label> <method> "
-                             "<method> ...')")
+            raise ValueError(
+                f"{path}: the line {line!r} pools fewer than two methods (expected '<label> <method> <method> ...')"
+            )
         if label in present:
             raise ValueError(f"{path}: the label {label!r} is a method of this table; choose another")
         absent = sorted(set(methods) - present)
@@ -156,8 +182,9 @@ def pooled_rows(out: Path, runs: list[dict]) -> tuple[list[dict], list[tuple[str
     return rows, pools
 
 
-def write_report(out: Path, env: str, *, title: str | None = None, runs_root: Path | None = None,
-                 sweep_wall_s: float | None = None) -> str:
+def write_report(
+    out: Path, env: str, *, title: str | None = None, runs_root: Path | None = None, sweep_wall_s: float | None = None
+) -> str:
     """Writes the report of the runs of ``env`` under ``runs_root`` (default ``out``) into ``out``; returns the table.
 
     A ``compare.txt`` in ``out`` (folders relative to ``out``, one per line) adds, for each, a seed-for-seed
@@ -178,12 +205,18 @@ def write_report(out: Path, env: str, *, title: str | None = None, runs_root: Pa
     if comparison is not None:
         md += "\n\n" + statistics_markdown(comparison)
     for folder, methods in sources:
-        md += (f"\n\nThe rows of {', '.join(f'`{m}`' for m in methods)} are the runs of [`{folder}`]({folder}/README.md) "
-               "(its page gives their command and provenance).")
+        md += (
+            f"\n\nThe rows of {', '.join(f'`{m}`' for m in methods)} are the runs of [`{folder}`]({folder}/README.md) "
+            "(its page gives their command and provenance)."
+        )
     pooled, pools = pooled_rows(out, runs)
     if pooled:
-        md += ("\n\nPooled rows, each over the runs of several methods together:\n\n" + format_markdown(pooled) + "\n\n"
-               + "\n".join(f"- `{label}`: {', '.join(f'`{m}`' for m in methods)}" for label, methods in pools))
+        md += (
+            "\n\nPooled rows, each over the runs of several methods together:\n\n"
+            + format_markdown(pooled)
+            + "\n\n"
+            + "\n".join(f"- `{label}`: {', '.join(f'`{m}`' for m in methods)}" for label, methods in pools)
+        )
     per_theta = per_theta_markdown(runs)  # discrete θ: the final return, episode length, velocity per θ value
     if per_theta:
         md += "\n\nMedian over seeds of the final policy's per-θ diagnostics:\n\n" + per_theta
@@ -191,38 +224,70 @@ def write_report(out: Path, env: str, *, title: str | None = None, runs_root: Pa
         other = label_variants([r for r in load_runs(out / folder) if r["env"] == env])
         cmp_md = paired_comparison_markdown(runs, other, "this folder", f"`{folder}`")
         if cmp_md:
-            md += (f"\n\nFinal J seed for seed against the runs of [`{folder}`]({folder}/README.md) (its page gives "
-                   f"their settings and provenance):\n\n" + cmp_md)
+            md += (
+                f"\n\nFinal J seed for seed against the runs of [`{folder}`]({folder}/README.md) (its page gives "
+                f"their settings and provenance):\n\n" + cmp_md
+            )
     out.mkdir(parents=True, exist_ok=True)
     (out / "table.md").write_text(md + "\n")
-    statistics = None if comparison is None else {
-        "reference": comparison["reference"], "verdict": comparison["verdict"],
-        "methods": {m: {k: (v.as_dict() if hasattr(v, "as_dict") else v) for k, v in row.items()}
-                    for m, row in comparison["methods"].items()}}
-    (out / "results.json").write_text(json.dumps({"table": table, "statistics": statistics, "pooled": pooled,
-                                                  "sweep_wall_s": sweep_wall_s,
-                                                  "runs": [{k: v for k, v in r.items() if k not in ("metrics", "config")}
-                                                           for r in runs]}, indent=2))
+    statistics = (
+        None
+        if comparison is None
+        else {
+            "reference": comparison["reference"],
+            "verdict": comparison["verdict"],
+            "methods": {
+                m: {k: (v.as_dict() if hasattr(v, "as_dict") else v) for k, v in row.items()}
+                for m, row in comparison["methods"].items()
+            },
+        }
+    )
+    (out / "results.json").write_text(
+        json.dumps(
+            {
+                "table": table,
+                "statistics": statistics,
+                "pooled": pooled,
+                "sweep_wall_s": sweep_wall_s,
+                "runs": [{k: v for k, v in r.items() if k not in ("metrics", "config")} for r in runs],
+            },
+            indent=2,
+        )
+    )
     curve_runs, grid_runs = learning_curve_groups(runs)
     plot_learning_curves(curve_runs, out / "learning_curves.png", title=f"{env}: median and quartiles over seeds")
     if grid_runs:
-        plot_learning_curves(grid_runs, out / "learning_curves_fixed.png",
-                             title=f"{env}: the Fixed(x) grid against FPO, median and quartiles over seeds")
+        plot_learning_curves(
+            grid_runs,
+            out / "learning_curves_fixed.png",
+            title=f"{env}: the Fixed(x) grid against FPO, median and quartiles over seeds",
+        )
     else:
         (out / "learning_curves_fixed.png").unlink(missing_ok=True)  # a plot of runs no longer in the folder
     plot_psi_schedule(env, runs, out / "psi_mean.png")
     if env in VELOCITY_MARKS and runs and all((Path(r["path"]) / "final_policy.pt").exists() for r in runs):
         theta, marks = VELOCITY_MARKS[env]
-        plot_velocity_histograms(runs, out / "velocities.png", theta, marks=marks,
-                                 title=f"{env}: forward velocity of the final policies")
+        plot_velocity_histograms(
+            runs, out / "velocities.png", theta, marks=marks, title=f"{env}: forward velocity of the final policies"
+        )
     commands = (out / "command.txt").read_text().splitlines() if (out / "command.txt").exists() else []
     title = title or f"{env}: " + ", ".join(sorted({r["method"] for r in runs}))
-    (out / "README.md").write_text(experiment_readme(
-        title, runs, md, commands, unfinished_runs(runs_root),
-        images=[p for p in ("learning_curves.png", "learning_curves_fixed.png", "psi_mean.png", "velocities.png")
-                if (out / p).exists()],
-        about=(out / "about.md").read_text() if (out / "about.md").exists() else "",
-        captions={"velocities.png": VELOCITY_CAPTION}))
+    (out / "README.md").write_text(
+        experiment_readme(
+            title,
+            runs,
+            md,
+            commands,
+            unfinished_runs(runs_root),
+            images=[
+                p
+                for p in ("learning_curves.png", "learning_curves_fixed.png", "psi_mean.png", "velocities.png")
+                if (out / p).exists()
+            ],
+            about=(out / "about.md").read_text() if (out / "about.md").exists() else "",
+            captions={"velocities.png": VELOCITY_CAPTION},
+        )
+    )
     return md
 
 
@@ -238,22 +303,37 @@ def provenance_lines(runs: list[dict]) -> list[str]:
         cpus[f"{prov.get('cpu_model') or 'model not named'}, {kind}" if kind else "not recorded"] += 1
     first = runs[0].get("provenance", {}) if runs else {}
     versions = ", ".join(f"{k} {v}" for k, v in first.get("versions", {}).items())
-    lines = ["Commits the runs were started at (runs): " + ", ".join(f"`{c}` ({n})" for c, n in sorted(commits.items()))
-             + (f"; {dirty} from a tree with uncommitted changes." if dirty else ".")]
+    lines = [
+        "Commits the runs were started at (runs): "
+        + ", ".join(f"`{c}` ({n})" for c, n in sorted(commits.items()))
+        + (f"; {dirty} from a tree with uncommitted changes." if dirty else ".")
+    ]
     if versions:
         lines.append(f"Stack (first run): {versions}; Python {first.get('python', '?')}; CPU {first.get('cpu', '?')}.")
     if runs:
-        lines.append("CPUs the runs ran on (runs): " + ", ".join(f"{c} ({n})" for c, n in sorted(cpus.items()))
-                     + ". A seed repeats its run bit for bit on a CPU of the same kind (vendor and vector "
-                     "kernels); on another kind the last bits of the arithmetic differ and the run drifts away from "
-                     "the recorded one.")
-    lines.append("Each run's `summary.json` holds its full provenance, `resume_log.jsonl` the commits it was resumed at.")
+        lines.append(
+            "CPUs the runs ran on (runs): "
+            + ", ".join(f"{c} ({n})" for c, n in sorted(cpus.items()))
+            + ". A seed repeats its run bit for bit on a CPU of the same kind (vendor and vector "
+            "kernels); on another kind the last bits of the arithmetic differ and the run drifts away from "
+            "the recorded one."
+        )
+    lines.append(
+        "Each run's `summary.json` holds its full provenance, `resume_log.jsonl` the commits it was resumed at."
+    )
     return lines
 
 
-def experiment_readme(title: str, runs: list[dict], table_md: str, commands: list[str],
-                      unfinished: list[dict], images: Sequence[str] = (), about: str = "",
-                      captions: Mapping[str, str] | None = None) -> str:
+def experiment_readme(
+    title: str,
+    runs: list[dict],
+    table_md: str,
+    commands: list[str],
+    unfinished: list[dict],
+    images: Sequence[str] = (),
+    about: str = "",
+    captions: Mapping[str, str] | None = None,
+) -> str:
     """The generated page of an experiment folder: what ran (budgets), how (the commands), the table(s),
     the plots (``captions``: a line under an image, by its name), what is unfinished, and the runs' provenance.
     Every number comes from the run folders."""
@@ -261,28 +341,48 @@ def experiment_readme(title: str, runs: list[dict], table_md: str, commands: lis
     seeds = defaultdict(list)
     for r in runs:
         seeds[r["method"]].append(r["seed"])
-    lines = [f"# {title}", "", "*Generated by `recipes/sweep.py` from the run folders under `runs/` (and `about.md`); "
-             "do not edit.*", ""]
+    lines = [
+        f"# {title}",
+        "",
+        "*Generated by `recipes/sweep.py` from the run folders under `runs/` (and `about.md`); do not edit.*",
+        "",
+    ]
     if about.strip():
         lines += [about.strip(), ""]
     if budgets:
-        lines.append("Budget: " + "; ".join(f"{it} iterations × {bs:,} steps" if bs else f"{it} iterations"
-                                            for it, bs in budgets) + ".")
+        lines.append(
+            "Budget: "
+            + "; ".join(f"{it} iterations × {bs:,} steps" if bs else f"{it} iterations" for it, bs in budgets)
+            + "."
+        )
         lines.append("")
-    lines += ["Final J is the policy as trained (stochastic) under p(θ), Q1 / median / Q3 over seeds; the mean "
-              "action is the same policy without exploration noise.", "", table_md, ""]
+    lines += [
+        "Final J is the policy as trained (stochastic) under p(θ), Q1 / median / Q3 over seeds; the mean "
+        "action is the same policy without exploration noise.",
+        "",
+        table_md,
+        "",
+    ]
     lines += ["Seeds per method: " + "; ".join(f"{m} {sorted(s)}" for m, s in sorted(seeds.items())) + ".", ""]
     if unfinished:
         lines += ["**Unfinished runs** (not in the table):", ""]
-        lines += [f"- {u['method']} seed {u['seed']}: {u['iterations_done']} of {u['iterations']} iterations"
-                  for u in unfinished]
+        lines += [
+            f"- {u['method']} seed {u['seed']}: {u['iterations_done']} of {u['iterations']} iterations"
+            for u in unfinished
+        ]
         lines.append("")
     for img in images:
         lines += [f"![{img}]({img})", ""]
         if captions and img in captions:
             lines += [captions[img], ""]
     if commands:
-        lines += ["Commands (rerunning one skips finished runs and resumes unfinished ones):", "", "```bash",
-                  *commands, "```", ""]
+        lines += [
+            "Commands (rerunning one skips finished runs and resumes unfinished ones):",
+            "",
+            "```bash",
+            *commands,
+            "```",
+            "",
+        ]
     lines += provenance_lines(runs) + [""]
     return "\n".join(lines)

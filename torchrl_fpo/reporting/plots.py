@@ -11,8 +11,17 @@ import numpy as np
 
 from torchrl_fpo.rollouts import final_velocities
 
-__all__ = ["metric_curves", "series_styles", "common_iterations", "every_label", "plot_learning_curves",
-           "moving_average", "plot_psi_mean", "plot_velocity_histograms", "LEGEND_INSIDE_MAX"]
+__all__ = [
+    "metric_curves",
+    "series_styles",
+    "common_iterations",
+    "every_label",
+    "plot_learning_curves",
+    "moving_average",
+    "plot_psi_mean",
+    "plot_velocity_histograms",
+    "LEGEND_INSIDE_MAX",
+]
 
 
 def metric_curves(runs: list[dict], x: str, y: str) -> dict[str, tuple[np.ndarray, np.ndarray]]:
@@ -48,8 +57,14 @@ def series_styles(n: int) -> list[tuple[tuple[float, ...], str]]:
     return [(tuple(colors[i % len(colors)]), styles[i // len(colors)]) for i in range(n)]
 
 
-def _band_plot(series: dict[str, tuple[np.ndarray, np.ndarray]], path, xlabel: str, ylabel: str, title: str,
-               hline: tuple[float, str] | None = None) -> Path:
+def _band_plot(
+    series: dict[str, tuple[np.ndarray, np.ndarray]],
+    path,
+    xlabel: str,
+    ylabel: str,
+    title: str,
+    hline: tuple[float, str] | None = None,
+) -> Path:
     """One line (median over rows of ys) and quartile band per entry of ``series``; saves a PNG."""
     import matplotlib
 
@@ -105,7 +120,7 @@ def common_iterations(curves: dict[str, tuple[np.ndarray, np.ndarray]]) -> tuple
 
 
 def every_label(k: int) -> str:
-    """"every iteration", "every 10th iteration": how often a curve has a point."""
+    """ "every iteration", "every 10th iteration": how often a curve has a point."""
     if k == 1:
         return "every iteration"
     suffix = "th" if 10 <= k % 100 <= 20 else {1: "st", 2: "nd", 3: "rd"}.get(k % 10, "th")
@@ -134,8 +149,15 @@ def moving_average(ys: np.ndarray, window: int) -> np.ndarray:
     return (c[..., window:] - c[..., :-window]) / window
 
 
-def plot_psi_mean(runs: list[dict], path: str | Path, mean_of_psi, prior_mean: float, title: str = "",
-                  label: str = "mean of q_ψ", smooth: int = 1) -> Path:
+def plot_psi_mean(
+    runs: list[dict],
+    path: str | Path,
+    mean_of_psi,
+    prior_mean: float,
+    title: str = "",
+    label: str = "mean of q_ψ",
+    smooth: int = 1,
+) -> Path:
     """The mean of q_ψ over iterations per method (median and quartiles over runs), against the mean of p(θ).
 
     ``smooth > 1`` first takes each run's trailing moving average over that many
@@ -151,8 +173,9 @@ def plot_psi_mean(runs: list[dict], path: str | Path, mean_of_psi, prior_mean: f
     return _band_plot(series, path, "iteration", label, title, hline=(prior_mean, "mean of p(θ)"))
 
 
-def plot_velocity_histograms(runs: list[dict], path: str | Path, theta: float, title: str = "",
-                             episodes: int = 5, marks: Sequence[float] = ()) -> Path:
+def plot_velocity_histograms(
+    runs: list[dict], path: str | Path, theta: float, title: str = "", episodes: int = 5, marks: Sequence[float] = ()
+) -> Path:
     """One histogram of forward velocity per method (the paper's appendix figures): every step of
     ``episodes`` episodes of each seed's final policy at θ = ``theta``, seeds pooled; ``marks`` are drawn
     as vertical lines (e.g. the rare target velocity, the fragile threshold)."""

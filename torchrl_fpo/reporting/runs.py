@@ -35,10 +35,23 @@ def load_runs(root: str | Path) -> list[dict]:
 # Config keys that differ between the seeds of one setting without making it another setting.
 # (The tuning.* keys act only through the methods' own options, the UCB surrogate's fit_max_points and
 # refit_every, the BO schedule's psi_search and EPOpt's epsilon and tail, which are compared.)
-_NEUTRAL = {"seed", "output_dir", "progress", "threads", "resume", "checkpoint_every", "policy_every",
-            "env.options.num_threads", "env.options.num_processes", "env.options.row_backend",
-            "tuning.ucb_fit_max_points", "tuning.ucb_refit_every", "tuning.bo_psi_search", "tuning.epopt_epsilon",
-            "tuning.epopt_tail"}
+_NEUTRAL = {
+    "seed",
+    "output_dir",
+    "progress",
+    "threads",
+    "resume",
+    "checkpoint_every",
+    "policy_every",
+    "env.options.num_threads",
+    "env.options.num_processes",
+    "env.options.row_backend",
+    "tuning.ucb_fit_max_points",
+    "tuning.ucb_refit_every",
+    "tuning.bo_psi_search",
+    "tuning.epopt_epsilon",
+    "tuning.epopt_tail",
+}
 
 
 def label_variants(runs: list[dict]) -> list[dict]:
@@ -52,8 +65,11 @@ def label_variants(runs: list[dict]) -> list[dict]:
 
     def setting(r):
         flat = flatten_config(upgrade_config(r.get("config", {})))
-        return {k: v for k, v in flat.items() if k not in _NEUTRAL and not k.startswith("logger.")
-                and not k.endswith(".seed")}
+        return {
+            k: v
+            for k, v in flat.items()
+            if k not in _NEUTRAL and not k.startswith("logger.") and not k.endswith(".seed")
+        }
 
     groups: dict[tuple, list[dict]] = defaultdict(list)
     for r in runs:
@@ -64,10 +80,14 @@ def label_variants(runs: list[dict]) -> list[dict]:
         keys = sorted({k for s in settings for k in s if any(s.get(k) != t.get(k) for t in settings)})
         seen: dict[tuple, str] = {}
         for r, s in zip(rs, settings):
-            label = method if not keys else method + "[" + ",".join(f"{k.split('.')[-1]}={s.get(k)}" for k in keys) + "]"
+            label = (
+                method if not keys else method + "[" + ",".join(f"{k.split('.')[-1]}={s.get(k)}" for k in keys) + "]"
+            )
             if (label, r["seed"]) in seen:
-                raise ValueError(f"two runs of {label} with seed {r['seed']}: {seen[(label, r['seed'])]} and "
-                                 f"{r['path']} (the same run twice; remove one)")
+                raise ValueError(
+                    f"two runs of {label} with seed {r['seed']}: {seen[(label, r['seed'])]} and "
+                    f"{r['path']} (the same run twice; remove one)"
+                )
             seen[(label, r["seed"])] = r["path"]
             out.append({**r, "method": label})
     return out
@@ -86,8 +106,10 @@ def read_metrics(path: str | Path) -> list[dict]:
         for r in reader:
             line = reader.line_num
             if None in r:
-                raise ValueError(f"{path}, line {line}: {len(r) - 1 + len(r[None])} cells for the header's "
-                                 f"{len(reader.fieldnames)} columns")
+                raise ValueError(
+                    f"{path}, line {line}: {len(r) - 1 + len(r[None])} cells for the header's "
+                    f"{len(reader.fieldnames)} columns"
+                )
             missing = [k for k, v in r.items() if v is None]
             if missing:
                 raise ValueError(f"{path}, line {line}: no cell for the columns {missing}")
@@ -116,6 +138,13 @@ def unfinished_runs(root: str | Path) -> list[dict]:
         if (d / "metrics.csv").exists():
             with open(d / "metrics.csv") as f:
                 done = sum(1 for _ in csv.DictReader(f))
-        out.append({"method": cfg["method"]["name"], "seed": cfg["seed"], "iterations_done": done,
-                    "iterations": cfg["iterations"], "path": str(d)})
+        out.append(
+            {
+                "method": cfg["method"]["name"],
+                "seed": cfg["seed"],
+                "iterations_done": done,
+                "iterations": cfg["iterations"],
+                "path": str(d),
+            }
+        )
     return out

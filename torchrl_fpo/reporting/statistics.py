@@ -24,9 +24,23 @@ from typing import Callable, Sequence
 import numpy as np
 from scipy import stats
 
-__all__ = ["Estimate", "iqm", "probability_of_improvement", "bootstrap_estimate", "iqm_estimate",
-           "median_estimate", "improvement_estimate", "verdict", "reference_method", "compare_methods", "CONFIDENCE",
-           "RESAMPLES", "FEW_SEEDS", "MIN_RUNS", "few_seeds_caveat"]
+__all__ = [
+    "Estimate",
+    "iqm",
+    "probability_of_improvement",
+    "bootstrap_estimate",
+    "iqm_estimate",
+    "median_estimate",
+    "improvement_estimate",
+    "verdict",
+    "reference_method",
+    "compare_methods",
+    "CONFIDENCE",
+    "RESAMPLES",
+    "FEW_SEEDS",
+    "MIN_RUNS",
+    "few_seeds_caveat",
+]
 
 CONFIDENCE = 0.95
 RESAMPLES = 20_000
@@ -43,8 +57,10 @@ def few_seeds_caveat(seeds: dict[str, int]) -> str:
     few = sorted(m for m, n in seeds.items() if n < FEW_SEEDS)
     if not few:
         return ""
-    return (f"fewer than {FEW_SEEDS} seeds for {', '.join(f'`{m}`' for m in few)}: too few for the bootstrap "
-            "intervals to be trusted (runs that do not overlap give intervals of no width)")
+    return (
+        f"fewer than {FEW_SEEDS} seeds for {', '.join(f'`{m}`' for m in few)}: too few for the bootstrap "
+        "intervals to be trusted (runs that do not overlap give intervals of no width)"
+    )
 
 
 @dataclass(frozen=True)
@@ -86,8 +102,14 @@ def probability_of_improvement(x: Sequence[float], y: Sequence[float], axis: int
     return (diff > 0).mean(axis=(-2, -1)) + 0.5 * (diff == 0).mean(axis=(-2, -1))
 
 
-def bootstrap_estimate(statistic: Callable, samples: Sequence[Sequence[float]], *, confidence: float = CONFIDENCE,
-                       resamples: int = RESAMPLES, seed: int = 0) -> Estimate:
+def bootstrap_estimate(
+    statistic: Callable,
+    samples: Sequence[Sequence[float]],
+    *,
+    confidence: float = CONFIDENCE,
+    resamples: int = RESAMPLES,
+    seed: int = 0,
+) -> Estimate:
     """``statistic(*samples)`` and its percentile bootstrap interval, each sample resampled on its own.
 
     ``statistic`` takes one array per sample with the runs along its last axis (and any leading resample axes).
@@ -96,8 +118,17 @@ def bootstrap_estimate(statistic: Callable, samples: Sequence[Sequence[float]], 
     value = float(statistic(*arrays, axis=-1))
     if all(np.ptp(a) == 0 for a in arrays):  # nothing to resample: every resample gives the same statistic
         return Estimate(value, value, value)
-    res = stats.bootstrap(arrays, statistic, n_resamples=resamples, confidence_level=confidence, method="percentile",
-                          vectorized=True, paired=False, axis=-1, rng=np.random.default_rng(seed))
+    res = stats.bootstrap(
+        arrays,
+        statistic,
+        n_resamples=resamples,
+        confidence_level=confidence,
+        method="percentile",
+        vectorized=True,
+        paired=False,
+        axis=-1,
+        rng=np.random.default_rng(seed),
+    )
     return Estimate(value, float(res.confidence_interval.low), float(res.confidence_interval.high))
 
 

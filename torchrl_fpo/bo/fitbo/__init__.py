@@ -26,14 +26,30 @@ The package: ``samples.py`` (priors and joint samples), ``families.py`` (the ker
 from torchrl_fpo.bo.fitbo.acquisition import FITBO, build_g_model, fitbo_information, mixture_moments
 from torchrl_fpo.bo.fitbo.families import KernelFamily, ard_rbf_family, fpo_kernel_family
 from torchrl_fpo.bo.fitbo.likelihoods import (
-    LIKELIHOODS, linearised_log_likelihood, log_orthant_probability, sign_sum_log_likelihood, warped_log_likelihood,
+    LIKELIHOODS,
+    linearised_log_likelihood,
+    log_orthant_probability,
+    sign_sum_log_likelihood,
+    warped_log_likelihood,
 )
 from torchrl_fpo.bo.fitbo.sampler import FITBOSampler, elliptical_slice_step
 from torchrl_fpo.bo.fitbo.samples import FITBOPriors, FITBOSamples
 
 __all__ = [
-    "FITBOPriors", "FITBOSamples", "KernelFamily", "ard_rbf_family", "fpo_kernel_family",
-    "elliptical_slice_step", "FITBOSampler", "linearised_log_likelihood", "warped_log_likelihood",
-    "log_orthant_probability", "sign_sum_log_likelihood", "mixture_moments",
-    "fitbo_information", "build_g_model", "FITBO", "LIKELIHOODS",
+    "FITBOPriors",
+    "FITBOSamples",
+    "KernelFamily",
+    "ard_rbf_family",
+    "fpo_kernel_family",
+    "elliptical_slice_step",
+    "FITBOSampler",
+    "linearised_log_likelihood",
+    "warped_log_likelihood",
+    "log_orthant_probability",
+    "sign_sum_log_likelihood",
+    "mixture_moments",
+    "fitbo_information",
+    "build_g_model",
+    "FITBO",
+    "LIKELIHOODS",
 ]

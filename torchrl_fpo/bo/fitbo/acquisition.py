@@ -30,8 +30,13 @@ def fitbo_information(m: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
     return 0.5 * torch.log(V) - 0.5 * torch.log(v).mean(-1)
 
 
-def build_g_model(X: torch.Tensor, y: torch.Tensor, samples: FITBOSamples, family: KernelFamily,
-                  input_transform: InputTransform | None = None) -> tuple[SingleTaskGP, torch.Tensor, torch.Tensor]:
+def build_g_model(
+    X: torch.Tensor,
+    y: torch.Tensor,
+    samples: FITBOSamples,
+    family: KernelFamily,
+    input_transform: InputTransform | None = None,
+) -> tuple[SingleTaskGP, torch.Tensor, torch.Tensor]:
     """The batch of M GPs on ``g_j = √(2(η_j − y))``, hyperparameters fixed to the samples.
 
     Args:
@@ -51,8 +56,14 @@ def build_g_model(X: torch.Tensor, y: torch.Tensor, samples: FITBOSamples, famil
     family.assign(kernel, samples.log_lengthscales.exp(), samples.log_outputscale.exp())
     likelihood = GaussianLikelihood(batch_shape=torch.Size([M]), noise_constraint=GreaterThan(1e-12))
     likelihood.noise = noise.unsqueeze(-1)
-    model = SingleTaskGP(X.expand(M, *X.shape), g, likelihood=likelihood, covar_module=kernel,
-                         outcome_transform=None, input_transform=input_transform).to(torch.float64)
+    model = SingleTaskGP(
+        X.expand(M, *X.shape),
+        g,
+        likelihood=likelihood,
+        covar_module=kernel,
+        outcome_transform=None,
+        input_transform=input_transform,
+    ).to(torch.float64)
     model.mean_module.constant.data.zero_()  # g ~ GP(0, k)
     model.eval()
     return model, eta, noise
@@ -79,8 +90,9 @@ class FITBO(AcquisitionFunction):
         if eta.shape != noise.shape or eta.ndim != 1:
             raise ValueError(f"eta and noise must be two M tensors, got {tuple(eta.shape)} and {tuple(noise.shape)}")
         if model.batch_shape != eta.shape:
-            raise ValueError(f"model must have batch shape {tuple(eta.shape)} (one GP per sample), "
-                             f"got {tuple(model.batch_shape)}")
+            raise ValueError(
+                f"model must have batch shape {tuple(eta.shape)} (one GP per sample), got {tuple(model.batch_shape)}"
+            )
         self.register_buffer("eta", eta.to(torch.float64))
         self.register_buffer("noise", noise.to(torch.float64))
         self.reference_variance = reference_variance

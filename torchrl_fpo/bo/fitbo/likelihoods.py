@@ -10,9 +10,14 @@ import torch
 from torchrl_fpo.bo.fitbo.families import KernelFamily
 from torchrl_fpo.bo.fitbo.samples import FITBOSamples
 
-__all__ = ["linearised_log_likelihood", "warped_log_likelihood", "log_orthant_probability", "genz_cholesky",
-           "sign_sum_log_likelihood",
-           "LIKELIHOODS"]
+__all__ = [
+    "linearised_log_likelihood",
+    "warped_log_likelihood",
+    "log_orthant_probability",
+    "genz_cholesky",
+    "sign_sum_log_likelihood",
+    "LIKELIHOODS",
+]
 
 
 def linearised_log_likelihood(z: torch.Tensor, D: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
@@ -44,8 +49,11 @@ def linearised_log_likelihood(z: torch.Tensor, D: torch.Tensor, y: torch.Tensor)
 def _gaussian_log_density(L: torch.Tensor, r: torch.Tensor, failed: torch.Tensor) -> torch.Tensor:
     """log N(r; 0, L·Lᵀ) per batch row (``L``: ``M x n x n``, ``r``: ``M x n``); −inf where ``failed`` or not finite."""
     alpha = torch.linalg.solve_triangular(L, r.unsqueeze(-1), upper=False).squeeze(-1)
-    ll = -0.5 * (alpha**2).sum(-1) - torch.log(torch.diagonal(L, dim1=-2, dim2=-1)).sum(-1) \
+    ll = (
+        -0.5 * (alpha**2).sum(-1)
+        - torch.log(torch.diagonal(L, dim1=-2, dim2=-1)).sum(-1)
         - 0.5 * r.shape[-1] * math.log(2 * math.pi)
+    )
     return torch.where(failed | ~torch.isfinite(ll), torch.full_like(ll, -math.inf), ll)
 
 
@@ -120,8 +128,9 @@ ORTHANT_ORDERS = ("genz", "natural")
 _GHK_BLOCK = 16  # dimensions whose conditioning on all earlier draws is one matrix product
 
 
-def log_orthant_probability(L: torch.Tensor, num_points: int = 1024, order: str = "genz", seed: int = 0
-                            ) -> torch.Tensor:
+def log_orthant_probability(
+    L: torch.Tensor, num_points: int = 1024, order: str = "genz", seed: int = 0
+) -> torch.Tensor:
     """log P(g > 0) for g ~ N(0, L·Lᵀ), by the GHK (Geweke–Hajivassiliou–Keane) estimator on fixed QMC points,
     the variables taken in Genz's order.
 
@@ -139,7 +148,8 @@ def log_orthant_probability(L: torch.Tensor, num_points: int = 1024, order: str 
 
     The loop over dimensions is sequential; all points and batch rows go through each step at once, and the
     sums Σ_{j<i} L_ij·u_j are split at blocks of 16 dimensions (the part from earlier blocks one batched matrix
-    product per block, the block's own terms added as they are drawn), so the result equals the plain sum up to rounding (about 1e-15).
+    product per block, the block's own terms added as they are drawn), so the result equals the plain sum up to
+    rounding (about 1e-15).
 
     Args:
         L: A ``batch x n x n`` lower Cholesky factor.
@@ -215,8 +225,11 @@ def warped_log_likelihood(z: torch.Tensor, D: torch.Tensor, y: torch.Tensor) -> 
     L, info = torch.linalg.cholesky_ex(K)
     failed = info != 0
     L_safe = torch.where(failed[:, None, None], torch.eye(L.shape[-1], dtype=L.dtype), L)
-    return (_gaussian_log_density(L, g, failed) - torch.log(g).sum(-1)  # the Jacobian |dg/dy| = 1/g
-            - log_orthant_probability(L_safe))
+    return (
+        _gaussian_log_density(L, g, failed)
+        - torch.log(g).sum(-1)  # the Jacobian |dg/dy| = 1/g
+        - log_orthant_probability(L_safe)
+    )
 
 
 def sign_sum_log_likelihood(z: torch.Tensor, D: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
@@ -229,8 +242,9 @@ def sign_sum_log_likelihood(z: torch.Tensor, D: torch.Tensor, y: torch.Tensor) -
     bits = (torch.arange(2**n)[:, None] >> torch.arange(n)) & 1
     signs = (1 - 2 * bits).to(g.dtype)  # 2^n x n
     L, info = torch.linalg.cholesky_ex(K)
-    alpha = torch.linalg.solve_triangular(L.unsqueeze(1), (signs * g.unsqueeze(1)).unsqueeze(-1),
-                                          upper=False).squeeze(-1)  # M x 2^n x n
+    alpha = torch.linalg.solve_triangular(L.unsqueeze(1), (signs * g.unsqueeze(1)).unsqueeze(-1), upper=False).squeeze(
+        -1
+    )  # M x 2^n x n
     log_norm = -torch.log(L.diagonal(dim1=-2, dim2=-1)).sum(-1) - 0.5 * n * math.log(2 * math.pi)
     ll = torch.logsumexp(-0.5 * (alpha**2).sum(-1), -1) + log_norm - torch.log(g).sum(-1)
     return torch.where((info != 0) | ~torch.isfinite(ll), torch.full_like(ll, -math.inf), ll)

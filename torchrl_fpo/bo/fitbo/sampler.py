@@ -15,9 +15,15 @@ from torchrl_fpo.bo.model import check_max_points
 __all__ = ["elliptical_slice_step", "FITBOSampler"]
 
 
-def elliptical_slice_step(x: torch.Tensor, prior_mean: torch.Tensor, prior_std: torch.Tensor,
-                          log_lik: Callable[[torch.Tensor], torch.Tensor], cur_ll: torch.Tensor,
-                          generator: torch.Generator, max_shrinks: int = 100) -> tuple[torch.Tensor, torch.Tensor]:
+def elliptical_slice_step(
+    x: torch.Tensor,
+    prior_mean: torch.Tensor,
+    prior_std: torch.Tensor,
+    log_lik: Callable[[torch.Tensor], torch.Tensor],
+    cur_ll: torch.Tensor,
+    generator: torch.Generator,
+    max_shrinks: int = 100,
+) -> tuple[torch.Tensor, torch.Tensor]:
     """One elliptical slice sampling update (Murray, Adams & MacKay 2010) of M independent chains.
 
     The prior is ``N(prior_mean, diag(prior_std²))``; ``log_lik`` maps ``K x D`` to ``K`` for any K ≤ M.
@@ -80,9 +86,18 @@ class FITBOSampler:
         seed: Seeds the chains.
     """
 
-    def __init__(self, family: KernelFamily, num_samples: int = 20, *, burn_in: int = 300, warm_burn_in: int = 10,
-                 max_points: int | None = 100, likelihood: str = "warped", priors: FITBOPriors | None = None,
-                 seed: int = 0):
+    def __init__(
+        self,
+        family: KernelFamily,
+        num_samples: int = 20,
+        *,
+        burn_in: int = 300,
+        warm_burn_in: int = 10,
+        max_points: int | None = 100,
+        likelihood: str = "warped",
+        priors: FITBOPriors | None = None,
+        seed: int = 0,
+    ):
         if not isinstance(num_samples, int) or num_samples < 1:
             raise ValueError(f"num_samples must be a positive int, got {num_samples!r}")
         if burn_in < 1 or warm_burn_in < 1:

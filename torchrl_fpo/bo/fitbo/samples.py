@@ -64,8 +64,9 @@ class FITBOSamples:
         return cls(z[:, :-3], z[:, -3], z[:, -2], z[:, -1])
 
     def flat(self) -> torch.Tensor:
-        return torch.cat([self.log_lengthscales, self.log_outputscale[:, None], self.log_noise[:, None],
-                          self.log_xi[:, None]], -1)
+        return torch.cat(
+            [self.log_lengthscales, self.log_outputscale[:, None], self.log_noise[:, None], self.log_xi[:, None]], -1
+        )
 
     @property
     def num_samples(self) -> int:

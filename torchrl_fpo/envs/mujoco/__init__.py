@@ -23,5 +23,13 @@ The package, one concept per module:
 from torchrl_fpo.envs.mujoco.env import MujocoParallelEnv, MujocoTaskEnv, make_mujoco_env
 from torchrl_fpo.envs.tasks import AntSRE, HalfCheetahSRE, ModelFieldTask, MujocoTask, StandardTask
 
-__all__ = ["MujocoTask", "StandardTask", "ModelFieldTask", "HalfCheetahSRE", "AntSRE", "MujocoTaskEnv", "MujocoParallelEnv",
-           "make_mujoco_env"]
+__all__ = [
+    "MujocoTask",
+    "StandardTask",
+    "ModelFieldTask",
+    "HalfCheetahSRE",
+    "AntSRE",
+    "MujocoTaskEnv",
+    "MujocoParallelEnv",
+    "make_mujoco_env",
+]

@@ -15,7 +15,7 @@ from torchrl.data import Bounded, Categorical, Composite, Unbounded
 from torchrl.envs import EnvBase, ParallelEnv
 from torchrl.envs.batched_envs import _dispatch_caller_parallel
 
-from torchrl_fpo.envs.mujoco.rows import STEPPERS, check_num_processes, RowGroup, RowWorker
+from torchrl_fpo.envs.mujoco.rows import STEPPERS, RowGroup, RowWorker, check_num_processes
 from torchrl_fpo.envs.tasks import MujocoTask
 from torchrl_fpo.protocols import PerThetaDiagnostic
 from torchrl_fpo.rng import numpy_rng_state, set_numpy_rng_state
@@ -79,12 +79,26 @@ class MujocoTaskEnv(EnvBase):
     _batch_locked = True
 
     # the per-θ figures of an enumeration estimate beside the return and the episode length
-    per_theta_diagnostics = (PerThetaDiagnostic("v", "x_velocity", "step_mean"),
-                             PerThetaDiagnostic("events", "sre_event", "episode_sum"))
+    per_theta_diagnostics = (
+        PerThetaDiagnostic("v", "x_velocity", "step_mean"),
+        PerThetaDiagnostic("events", "sre_event", "episode_sum"),
+    )
 
-    def __init__(self, task: MujocoTask, batch_size: int = 1, *, horizon: int = 500, seed: int | None = None,
-                 env_kwargs: dict | None = None, num_threads: int = 1, num_processes: int = 1,
-                 row_backend: str = "fork", ray_actor_options: dict | None = None, stepper: str = "auto", device=None):
+    def __init__(
+        self,
+        task: MujocoTask,
+        batch_size: int = 1,
+        *,
+        horizon: int = 500,
+        seed: int | None = None,
+        env_kwargs: dict | None = None,
+        num_threads: int = 1,
+        num_processes: int = 1,
+        row_backend: str = "fork",
+        ray_actor_options: dict | None = None,
+        stepper: str = "auto",
+        device=None,
+    ):
         if not isinstance(task, MujocoTask):
             raise ValueError(f"task must be an MujocoTask, got {type(task).__name__}")
         if not isinstance(batch_size, int) or batch_size < 1:
@@ -97,8 +111,9 @@ class MujocoTaskEnv(EnvBase):
             raise ValueError(f"stepper must be one of {STEPPERS}, got {stepper!r}")
         check_num_processes(num_processes, batch_size, f"batch_size={batch_size}", "rows of this env")
         if row_backend not in ("fork", "ray"):
-            raise ValueError(f"row_backend must be 'fork' (row processes on this host) or 'ray' (Ray actors), "
-                             f"got {row_backend!r}")
+            raise ValueError(
+                f"row_backend must be 'fork' (row processes on this host) or 'ray' (Ray actors), got {row_backend!r}"
+            )
         super().__init__(device=device, batch_size=torch.Size([batch_size]))
         self.task = task
         self.horizon = horizon
@@ -119,11 +134,34 @@ class MujocoTaskEnv(EnvBase):
         try:
             for b in blocks[1:]:
                 if row_backend == "ray":
-                    self._workers.append(RayRowWorker(int(b[0]), len(b), task.env_id, kwargs, stepper, num_threads,
-                                                      act_dim, self._local.obs_dim, fields, ray_actor_options))
+                    self._workers.append(
+                        RayRowWorker(
+                            int(b[0]),
+                            len(b),
+                            task.env_id,
+                            kwargs,
+                            stepper,
+                            num_threads,
+                            act_dim,
+                            self._local.obs_dim,
+                            fields,
+                            ray_actor_options,
+                        )
+                    )
                 else:
-                    self._workers.append(RowWorker(int(b[0]), len(b), task.env_id, kwargs, stepper, num_threads,
-                                                    act_dim, self._local.obs_dim, fields))
+                    self._workers.append(
+                        RowWorker(
+                            int(b[0]),
+                            len(b),
+                            task.env_id,
+                            kwargs,
+                            stepper,
+                            num_threads,
+                            act_dim,
+                            self._local.obs_dim,
+                            fields,
+                        )
+                    )
         except BaseException:
             for w in self._workers:
                 w.close()
@@ -156,16 +194,22 @@ class MujocoTaskEnv(EnvBase):
             step_count=Bounded(0, self.horizon, shape=(*B, 1), dtype=torch.int64, device=self.device),
             x_velocity=Unbounded(shape=(*B, 1), dtype=f32, device=self.device),
             sre_event=Categorical(2, shape=(*B, 1), dtype=torch.bool, device=self.device),
-            shape=B, device=self.device,
+            shape=B,
+            device=self.device,
         )
         self.state_spec = Composite(theta=theta.clone(), shape=B, device=self.device)
-        self.action_spec = Bounded(torch.as_tensor(self._low, dtype=f32).expand(*B, act_dim),
-                                   torch.as_tensor(self._high, dtype=f32).expand(*B, act_dim),
-                                   shape=(*B, act_dim), dtype=f32, device=self.device)
+        self.action_spec = Bounded(
+            torch.as_tensor(self._low, dtype=f32).expand(*B, act_dim),
+            torch.as_tensor(self._high, dtype=f32).expand(*B, act_dim),
+            shape=(*B, act_dim),
+            dtype=f32,
+            device=self.device,
+        )
         self.reward_spec = Unbounded(shape=(*B, 1), dtype=f32, device=self.device)
         flag = Categorical(2, shape=(*B, 1), dtype=torch.bool, device=self.device)
-        self.done_spec = Composite(done=flag.clone(), terminated=flag.clone(), truncated=flag.clone(),
-                                   shape=B, device=self.device)
+        self.done_spec = Composite(
+            done=flag.clone(), terminated=flag.clone(), truncated=flag.clone(), shape=B, device=self.device
+        )
 
     def set_noise_groups(self, groups: torch.Tensor | None) -> None:
         """Rows with the same group id get the same reset seed, hence (MuJoCo being
@@ -175,8 +219,10 @@ class MujocoTaskEnv(EnvBase):
             groups = torch.as_tensor(groups)
             n = self.batch_size[0]
             if groups.shape != self.batch_size or groups.dtype not in (torch.int32, torch.int64):
-                raise ValueError(f"groups must be an integer tensor of shape {(n,)}, got {groups.dtype} "
-                                 f"of shape {tuple(groups.shape)}")
+                raise ValueError(
+                    f"groups must be an integer tensor of shape {(n,)}, got {groups.dtype} "
+                    f"of shape {tuple(groups.shape)}"
+                )
             if groups.min() < 0 or groups.max() >= n:
                 raise ValueError(f"groups must lie in [0, {n}), got [{int(groups.min())}, {int(groups.max())}]")
             groups = groups.cpu().numpy()
@@ -214,9 +260,11 @@ class MujocoTaskEnv(EnvBase):
         resetting all rows with seeds from this generator, so it is all that
         decides the next episodes.
         """
-        return {"rng": numpy_rng_state(self._rng),
-                "noise_groups": None if self._groups is None else torch.as_tensor(self._groups),
-                "simulated_steps": int(self.simulated_steps)}
+        return {
+            "rng": numpy_rng_state(self._rng),
+            "noise_groups": None if self._groups is None else torch.as_tensor(self._groups),
+            "simulated_steps": int(self.simulated_steps),
+        }
 
     def set_extra_state(self, state: dict) -> None:
         if set(state) != {"rng", "noise_groups", "simulated_steps"}:
@@ -232,14 +280,16 @@ class MujocoTaskEnv(EnvBase):
         theta = tensordict.get("theta", None) if tensordict is not None else None
         d = self._theta_dim
         if theta is None:
-            theta = self._variable.sample(self._variable.true_psi, (n,), generator=torch.Generator().manual_seed(
-                int(self._rng.integers(2**62)))).reshape(n, d)
+            theta = self._variable.sample(
+                self._variable.true_psi, (n,), generator=torch.Generator().manual_seed(int(self._rng.integers(2**62)))
+            ).reshape(n, d)
         else:
             theta = theta.reshape(n, d).cpu()
             self._variable.validate_theta(theta[torch.as_tensor(rows)] if d > 1 else theta[torch.as_tensor(rows), 0])
         # float64 as the variable defines θ (a support value like 0.2, not its float32), for the model fields
-        theta_np = (self._variable.exact_theta(theta) if d > 1 else self._variable.exact_theta(theta[:, 0])[:, None]
-                    ).numpy()
+        theta_np = (
+            self._variable.exact_theta(theta) if d > 1 else self._variable.exact_theta(theta[:, 0])[:, None]
+        ).numpy()
         if self._groups is None:
             seeds = self._rng.integers(0, 2**31 - 1, size=len(rows))
         else:
@@ -254,14 +304,20 @@ class MujocoTaskEnv(EnvBase):
         self._frozen[rows] = freeze
         self._term[rows] = self._trunc[rows] = False
         zeros = torch.zeros((n, 1), dtype=torch.bool, device=self.device)
-        return TensorDict({
-            "observation": torch.as_tensor(self._obs.copy(), device=self.device),
-            "theta": torch.as_tensor(self._theta, dtype=torch.float32, device=self.device),
-            "step_count": torch.as_tensor(self._count.copy(), device=self.device).unsqueeze(-1),
-            "x_velocity": torch.zeros((n, 1), dtype=torch.float32, device=self.device),
-            "sre_event": zeros.clone(),
-            "done": zeros, "terminated": zeros.clone(), "truncated": zeros.clone(),
-        }, batch_size=self.batch_size, device=self.device)
+        return TensorDict(
+            {
+                "observation": torch.as_tensor(self._obs.copy(), device=self.device),
+                "theta": torch.as_tensor(self._theta, dtype=torch.float32, device=self.device),
+                "step_count": torch.as_tensor(self._count.copy(), device=self.device).unsqueeze(-1),
+                "x_velocity": torch.zeros((n, 1), dtype=torch.float32, device=self.device),
+                "sre_event": zeros.clone(),
+                "done": zeros,
+                "terminated": zeros.clone(),
+                "truncated": zeros.clone(),
+            },
+            batch_size=self.batch_size,
+            device=self.device,
+        )
 
     def _run_rows(self, rows: np.ndarray, cmd: str, arg: np.ndarray, theta: np.ndarray | None = None):
         """Resets (``arg``: their seeds, ``theta``: their θ) or steps (``arg``: every row's action) the given rows,
@@ -274,7 +330,7 @@ class MujocoTaskEnv(EnvBase):
             if sel.any():
                 local = rows[sel] - w.offset
                 if cmd == "step":
-                    w.buf.actions[:] = arg[w.offset:w.offset + w.n]
+                    w.buf.actions[:] = arg[w.offset : w.offset + w.n]
                     w.send("step", local)
                 else:
                     w.send("reset", (local, arg[sel], theta[sel]))
@@ -286,7 +342,7 @@ class MujocoTaskEnv(EnvBase):
             if cmd == "reset" and mine.any():
                 self._obs[rows[mine]] = self._local.reset(rows[mine], arg[mine], theta[mine])
             elif cmd == "step" and mine.any():
-                obs[mine], env_r[mine], env_term[mine], v[mine] = self._local.step(rows[mine], arg[:len(self.envs)])
+                obs[mine], env_r[mine], env_term[mine], v[mine] = self._local.step(rows[mine], arg[: len(self.envs)])
         finally:  # read every reply, whatever failed, so that no worker is left a reply behind
             errors = []
             for w, sel, local in busy:
@@ -324,15 +380,21 @@ class MujocoTaskEnv(EnvBase):
             self.simulated_steps += len(rows)
         self._clock += 1
         t = lambda a: torch.as_tensor(a, device=self.device).unsqueeze(-1)  # noqa: E731
-        return TensorDict({
-            "observation": torch.as_tensor(self._obs.copy(), device=self.device),
-            "theta": torch.as_tensor(self._theta, dtype=torch.float32, device=self.device),  # what the reward used
-            "step_count": t(self._count.copy()),
-            "x_velocity": t(vel),
-            "sre_event": t(event),
-            "reward": t(reward),
-            "done": t(self._term | self._trunc), "terminated": t(self._term.copy()), "truncated": t(self._trunc.copy()),
-        }, batch_size=self.batch_size, device=self.device)
+        return TensorDict(
+            {
+                "observation": torch.as_tensor(self._obs.copy(), device=self.device),
+                "theta": torch.as_tensor(self._theta, dtype=torch.float32, device=self.device),  # what the reward used
+                "step_count": t(self._count.copy()),
+                "x_velocity": t(vel),
+                "sre_event": t(event),
+                "reward": t(reward),
+                "done": t(self._term | self._trunc),
+                "terminated": t(self._term.copy()),
+                "truncated": t(self._trunc.copy()),
+            },
+            batch_size=self.batch_size,
+            device=self.device,
+        )
 
     def close(self, *, raise_if_closed: bool = True):
         for w in getattr(self, "_workers", []):
@@ -358,9 +420,18 @@ class MujocoParallelEnv(ParallelEnv):
         _dispatch_caller_parallel("set_episode_quota", self)(quota)
 
 
-def make_mujoco_env(task: MujocoTask, batch_size: int, *, num_workers: int = 1, num_threads: int = 1,
-                    num_processes: int = 1, horizon: int = 500, seed: int | None = None,
-                    row_backend: str = "fork", stepper: str = "auto") -> EnvBase:
+def make_mujoco_env(
+    task: MujocoTask,
+    batch_size: int,
+    *,
+    num_workers: int = 1,
+    num_threads: int = 1,
+    num_processes: int = 1,
+    horizon: int = 500,
+    seed: int | None = None,
+    row_backend: str = "fork",
+    stepper: str = "auto",
+) -> EnvBase:
     """``batch_size`` rows: one :class:`MujocoTaskEnv` (its rows on ``num_threads`` threads in each of
     ``num_processes`` processes), or a :class:`MujocoParallelEnv` of ``num_workers`` of them (batch
     ``[num_workers, batch_size / num_workers]``).
@@ -373,13 +444,32 @@ def make_mujoco_env(task: MujocoTask, batch_size: int, *, num_workers: int = 1, 
     if batch_size % num_workers:
         raise ValueError(f"batch_size ({batch_size}) must be a multiple of num_workers ({num_workers})")
     if num_workers == 1:
-        return MujocoTaskEnv(task, batch_size, horizon=horizon, seed=seed, num_threads=num_threads,
-                            num_processes=num_processes, row_backend=row_backend, stepper=stepper)
+        return MujocoTaskEnv(
+            task,
+            batch_size,
+            horizon=horizon,
+            seed=seed,
+            num_threads=num_threads,
+            num_processes=num_processes,
+            row_backend=row_backend,
+            stepper=stepper,
+        )
     per = batch_size // num_workers
     # checked here: in a worker the error would only reach this process as a dead pipe
     check_num_processes(num_processes, per, str(per), f"the rows of each of the {num_workers} worker envs")
     base_seed = 0 if seed is None else seed
-    makers = [partial(MujocoTaskEnv, task, per, horizon=horizon, seed=base_seed + 1000 * w, num_threads=num_threads,
-                      num_processes=num_processes, row_backend=row_backend, stepper=stepper)
-              for w in range(num_workers)]
+    makers = [
+        partial(
+            MujocoTaskEnv,
+            task,
+            per,
+            horizon=horizon,
+            seed=base_seed + 1000 * w,
+            num_threads=num_threads,
+            num_processes=num_processes,
+            row_backend=row_backend,
+            stepper=stepper,
+        )
+        for w in range(num_workers)
+    ]
     return MujocoParallelEnv(num_workers, makers, mp_start_method="fork")

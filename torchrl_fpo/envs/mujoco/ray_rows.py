@@ -61,29 +61,46 @@ class RayRowWorker:
             e.g. ``{"resources": {"node:10.0.0.2": 0.01}}`` to place it on a given host).
     """
 
-    def __init__(self, offset, n, env_id, env_kwargs, stepper, num_threads, act_dim, obs_dim, fields,
-                 actor_options: dict | None = None):
+    def __init__(
+        self,
+        offset,
+        n,
+        env_id,
+        env_kwargs,
+        stepper,
+        num_threads,
+        act_dim,
+        obs_dim,
+        fields,
+        actor_options: dict | None = None,
+    ):
         import ray
 
         if not ray.is_initialized():
-            raise RuntimeError("row_backend='ray' needs Ray started in this process: ray.init() (this host) or "
-                               "ray.init(address='auto') (a running cluster)")
+            raise RuntimeError(
+                "row_backend='ray' needs Ray started in this process: ray.init() (this host) or "
+                "ray.init(address='auto') (a running cluster)"
+            )
         self.offset, self.n = offset, n
         self.buf = _Rows(n, act_dim, obs_dim)
         options = {"num_cpus": num_threads, **(actor_options or {})}
-        self.actor = ray.remote(_RowActor).options(**options).remote(env_id, n, env_kwargs, stepper, num_threads,
-                                                                     fields)
+        self.actor = (
+            ray.remote(_RowActor).options(**options).remote(env_id, n, env_kwargs, stepper, num_threads, fields)
+        )
         self._pending = None
         try:
             remote_dim = ray.get(self.actor.obs_dim.remote())
         except Exception as err:  # noqa: BLE001 - the actor's own error, reported with its rows
             self.close()
-            raise RuntimeError(f"a MujocoTaskEnv Ray worker (rows {offset}..{offset + n - 1}) failed to start: "
-                               f"{err}") from err
+            raise RuntimeError(
+                f"a MujocoTaskEnv Ray worker (rows {offset}..{offset + n - 1}) failed to start: {err}"
+            ) from err
         if remote_dim != obs_dim:
             self.close()
-            raise RuntimeError(f"a MujocoTaskEnv Ray worker built observations of size {remote_dim}, this process "
-                               f"{obs_dim}: the hosts run different gymnasium or MuJoCo versions")
+            raise RuntimeError(
+                f"a MujocoTaskEnv Ray worker built observations of size {remote_dim}, this process "
+                f"{obs_dim}: the hosts run different gymnasium or MuJoCo versions"
+            )
 
     def send(self, cmd, payload):
         if self._pending is not None:
@@ -104,8 +121,9 @@ class RayRowWorker:
         try:
             out = ray.get(ref)
         except Exception as err:  # noqa: BLE001 - the actor's error, with its rows
-            raise RuntimeError(f"a MujocoTaskEnv Ray worker (rows {self.offset}..{self.offset + self.n - 1}) "
-                               f"failed:\n{err}") from err
+            raise RuntimeError(
+                f"a MujocoTaskEnv Ray worker (rows {self.offset}..{self.offset + self.n - 1}) failed:\n{err}"
+            ) from err
         if kind == "reset":
             self.buf.obs[local] = out
         else:

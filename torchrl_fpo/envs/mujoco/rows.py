@@ -18,18 +18,20 @@ import numpy as np
 import torch
 
 from torchrl_fpo.adapters import MujocoModelFields
-from torchrl_fpo.envs.mujoco.steppers import _BATCH_STEPPERS, _DIRECT_STEPPERS
+from torchrl_fpo.envs.mujoco.steppers import BATCH_STEPPERS, DIRECT_STEPPERS
 
 STEPPERS = ("auto", "batch", "direct", "gymnasium")
 
 
 def _make_stepper(stepper: str, env_id: str, envs: list, num_threads: int):
     """``(stepper object or None, its name)`` for ``stepper`` (one of :data:`STEPPERS`) over ``envs``."""
-    kinds = {"batch": _BATCH_STEPPERS, "direct": _DIRECT_STEPPERS}
+    kinds = {"batch": BATCH_STEPPERS, "direct": DIRECT_STEPPERS}
     found = {k: next((c for c in classes if c.supports(envs[0])), None) for k, classes in kinds.items()}
     if stepper in kinds and found[stepper] is None:
-        raise ValueError(f"stepper={stepper!r} supports {[c.env_class.__name__ for c in kinds[stepper]]} "
-                         f"without rendering, got {type(envs[0]).__name__} for {env_id!r}")
+        raise ValueError(
+            f"stepper={stepper!r} supports {[c.env_class.__name__ for c in kinds[stepper]]} "
+            f"without rendering, got {type(envs[0]).__name__} for {env_id!r}"
+        )
     if stepper == "auto":
         stepper = next((k for k in _AUTO_ORDER if found[k] is not None), "gymnasium")
     if stepper == "gymnasium":
@@ -70,8 +72,15 @@ def _compile_warnings_as_python(env_id: str):
 class RowGroup:
     """The gymnasium envs of a block of rows, stepped in the process that holds them (local row indices)."""
 
-    def __init__(self, env_id: str, n: int, env_kwargs: dict, stepper: str, num_threads: int,
-                 fields: tuple[tuple[str, ...], bool] = ((), False)):
+    def __init__(
+        self,
+        env_id: str,
+        n: int,
+        env_kwargs: dict,
+        stepper: str,
+        num_threads: int,
+        fields: tuple[tuple[str, ...], bool] = ((), False),
+    ):
         self.env_id = env_id
         with _compile_warnings_as_python(env_id):
             self.envs = [gym.make(env_id, **env_kwargs).unwrapped for _ in range(n)]
@@ -127,10 +136,12 @@ class RowGroup:
                 j = slot[i]
                 obs[j], env_r[j], env_term[j], _, info = self.envs[i].step(actions[i])
                 if "x_velocity" not in info:
-                    raise ValueError(f"{self.env_id}: the batched MuJoCo env reads the forward velocity from the "
-                                     f"step's info['x_velocity'], which this env does not report (its info has "
-                                     f"{sorted(info)}): use a locomotion env (HalfCheetah, Hopper, Walker2d, Ant, "
-                                     "Swimmer, Humanoid) or wrap yours in a TorchRL GymEnv with SetThetaAtReset")
+                    raise ValueError(
+                        f"{self.env_id}: the batched MuJoCo env reads the forward velocity from the "
+                        f"step's info['x_velocity'], which this env does not report (its info has "
+                        f"{sorted(info)}): use a locomotion env (HalfCheetah, Hopper, Walker2d, Ant, "
+                        "Swimmer, Humanoid) or wrap yours in a TorchRL GymEnv with SetThetaAtReset"
+                    )
                 v[j] = info["x_velocity"]
 
         self._map_rows(step_rows, rows)
@@ -222,9 +233,23 @@ class RowWorker:
         fork = "fork" in mp.get_all_start_methods()
         ctx = mp.get_context("fork" if fork else "spawn")
         self.conn, child = ctx.Pipe()
-        self.proc = ctx.Process(target=_row_worker, daemon=True, name=f"MujocoTaskEnv-rows-{offset}",
-                                args=(child, env_id, n, env_kwargs, stepper, num_threads, self.buf.shm.name, act_dim,
-                                      fields, self.conn if fork else None))
+        self.proc = ctx.Process(
+            target=_row_worker,
+            daemon=True,
+            name=f"MujocoTaskEnv-rows-{offset}",
+            args=(
+                child,
+                env_id,
+                n,
+                env_kwargs,
+                stepper,
+                num_threads,
+                self.buf.shm.name,
+                act_dim,
+                fields,
+                self.conn if fork else None,
+            ),
+        )
         self.proc.start()
         child.close()
         self.pending = True  # its start-up report
@@ -244,8 +269,9 @@ class RowWorker:
         status, info = self.conn.recv()
         self.pending = False
         if status == "error":
-            raise RuntimeError(f"a MujocoTaskEnv worker process (rows {self.offset}..{self.offset + self.n - 1}) "
-                               f"failed:\n{info}")
+            raise RuntimeError(
+                f"a MujocoTaskEnv worker process (rows {self.offset}..{self.offset + self.n - 1}) failed:\n{info}"
+            )
 
     def close(self):
         try:

@@ -131,11 +131,11 @@ class _DirectAnt(_DirectStepper):
         x_velocity = xy_velocity[:, 0]
         forces = np.clip(self.cfrc[rows], *self.force_range)
         z = qpos[:, 2]
-        healthy = (np.isfinite(qpos).all(1) & np.isfinite(qvel).all(1) & (self.z_range[0] <= z)
-                   & (z <= self.z_range[1]))
+        healthy = np.isfinite(qpos).all(1) & np.isfinite(qvel).all(1) & (self.z_range[0] <= z) & (z <= self.z_range[1])
         rewards = x_velocity * self.forward_weight + healthy * self.healthy_reward
-        costs = (self.ctrl_weight * np.sum(np.square(actions), axis=1)
-                 + self.contact_weight * np.sum(np.square(forces).reshape(n, -1), axis=1))
+        costs = self.ctrl_weight * np.sum(np.square(actions), axis=1) + self.contact_weight * np.sum(
+            np.square(forces).reshape(n, -1), axis=1
+        )
         parts = [qpos[:, 2:] if self.exclude_positions else qpos, qvel]
         if self.include_cfrc:
             parts.append(forces[:, 1:].reshape(n, -1))
@@ -165,8 +165,10 @@ class _BatchHalfCheetah(_DirectHalfCheetah):
         self.batch = mujoco.batch.Batch(envs[0].model, len(envs), nthread=num_threads)
         self.batch.set_models(self.models)
         if self.batch.state.shape[1] != mujoco.mj_stateSize(self.models[0], self._SPEC):
-            raise RuntimeError(f"mujoco.batch.Batch's state rows hold {self.batch.state.shape[1]} numbers, "
-                               f"mjSTATE_INTEGRATION {mujoco.mj_stateSize(self.models[0], self._SPEC)}")
+            raise RuntimeError(
+                f"mujoco.batch.Batch's state rows hold {self.batch.state.shape[1]} numbers, "
+                f"mjSTATE_INTEGRATION {mujoco.mj_stateSize(self.models[0], self._SPEC)}"
+            )
         self.batch_qpos = self.batch.bind("qpos")
         self.batch_qvel = self.batch.bind("qvel")
         self.batch_ctrl = self.batch.bind("ctrl")
@@ -189,5 +191,6 @@ class _BatchHalfCheetah(_DirectHalfCheetah):
         self.batch = None
 
 
-_DIRECT_STEPPERS = (_DirectHalfCheetah, _DirectAnt)
-_BATCH_STEPPERS = (_BatchHalfCheetah,)
+# the steppers by kind, each tried in order for a task's gymnasium env (its `supports`)
+DIRECT_STEPPERS = (_DirectHalfCheetah, _DirectAnt)
+BATCH_STEPPERS = (_BatchHalfCheetah,)
