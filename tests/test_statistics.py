@@ -82,3 +82,14 @@ def test_the_verdict_reads_the_intervals_not_the_points():
     assert verdict({"a": above, "b": below}, {"ref": 1, "a": 5, "b": 5}) == "too few runs"
     assert verdict({"a": above, "b": above}, {"ref": 3, "a": 3, "b": 3}) == "supported"
     assert Estimate(0.76, 0.42, 1.0).format(2) == "0.76 [0.42, 1.00]"
+
+
+def test_a_method_of_one_run_beside_one_of_several_is_held_while_the_other_is_resampled():
+    from torchrl_fpo.reporting.statistics import compare_methods, improvement_estimate
+
+    est = improvement_estimate([1.0, 2.0], [1.5])  # resamples of {1, 2} against 1.5: P is 0, 0.5 or 1
+    assert (est.value, est.low, est.high) == (0.5, 0.0, 1.0)
+    assert improvement_estimate([1.5], [1.0, 2.0]).value == 0.5
+    out = compare_methods({"fpo_ucb_s": [1.0, 2.0, 3.0], "naive": [0.5]})
+    assert out["methods"]["naive"]["improvement"].low == 1.0  # every resample of FPO's runs is above 0.5
+    assert out["verdict"] == "too few runs"

@@ -113,14 +113,23 @@ def bootstrap_estimate(
     """``statistic(*samples)`` and its percentile bootstrap interval, each sample resampled on its own.
 
     ``statistic`` takes one array per sample with the runs along its last axis (and any leading resample axes).
-    A sample of one run, or of identical runs, has the point estimate as both ends of its interval."""
+    A sample of one run, or of identical runs, has the point estimate as both ends of its interval; a sample of
+    one run beside others is held as it is (each of its resamples is that run) while the others are resampled."""
     arrays = [_values(s, "a bootstrap sample") for s in samples]
     value = float(statistic(*arrays, axis=-1))
     if all(np.ptp(a) == 0 for a in arrays):  # nothing to resample: every resample gives the same statistic
         return Estimate(value, value, value)
+    varying = [i for i, a in enumerate(arrays) if a.size > 1]  # scipy resamples samples of two runs or more only
+
+    def held(*resampled, axis=-1):
+        full, it = [], iter(resampled)
+        for i, a in enumerate(arrays):
+            full.append(next(it) if i in varying else a)
+        return statistic(*full, axis=axis)
+
     res = stats.bootstrap(
-        arrays,
-        statistic,
+        [arrays[i] for i in varying],
+        statistic if len(varying) == len(arrays) else held,
         n_resamples=resamples,
         confidence_level=confidence,
         method="percentile",
