@@ -21,7 +21,7 @@ import torch
 import yaml
 from omegaconf import OmegaConf
 
-from torchrl_fpo.runs import RunCheckpointer, upgrade_config
+from torchrl_fpo.runs import RunCheckpointer, flatten_config, upgrade_config
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -29,7 +29,21 @@ ROOT = Path(__file__).resolve().parents[1]
 def record(run_dir: Path) -> dict:
     from torchrl_fpo.runs.build import build
 
-    saved = upgrade_config(yaml.safe_load((run_dir / "config.yaml").read_text()))
+    path = run_dir / "config.yaml"
+    saved = upgrade_config(yaml.safe_load(path.read_text()))
+    # a file read back is data: building the run from it must import nothing it names beyond the library
+    foreign = sorted(
+        {
+            str(v)
+            for k, v in flatten_config(saved).items()
+            if k.split(".")[-1] == "_target_" and not str(v).startswith("torchrl_fpo.")
+        }
+    )
+    if saved.get("imports") or foreign:
+        raise ValueError(
+            f"{path} names modules outside torchrl_fpo (imports={saved.get('imports')}, targets "
+            f"{foreign}): bo_record rebuilds only runs of the library's own parts"
+        )
     cfg = OmegaConf.create(saved)
     cfg.progress = False
     with tempfile.TemporaryDirectory(prefix="fpo-bo-record-") as tmp:
