@@ -271,14 +271,14 @@ def test_constant_part_has_no_psi():
 
 
 def test_offer_on_a_product_uses_the_parts_scores_and_block_fisher(mass_friction):
-    from torchrl_fpo.baselines.offer import _score, fisher_information
+    from torchrl_fpo.baselines.offer import fisher_information, score_function
 
     beta, disc = mass_friction.parts
     psi = torch.tensor([1.5, 2.5, 0.3], dtype=torch.float64)
     theta = torch.tensor([[0.2, 1.0], [0.6, 0.2], [0.2, 1.0]])
-    score = _score(mass_friction, psi, theta)
-    assert torch.allclose(score[:, :2], _score(beta, psi[:2], theta[:, 0]))
-    assert torch.allclose(score[:, 2:], _score(disc, psi[2:], theta[:, 1]))
+    score = score_function(mass_friction, psi, theta)
+    assert torch.allclose(score[:, :2], score_function(beta, psi[:2], theta[:, 0]))
+    assert torch.allclose(score[:, 2:], score_function(disc, psi[2:], theta[:, 1]))
     F = fisher_information(mass_friction, psi)
     assert torch.allclose(F[:2, :2], fisher_information(beta, psi[:2])) and F[2, 2] == pytest.approx(1 / (0.3 * 0.7))
     assert torch.count_nonzero(F[:2, 2]) == 0

@@ -40,7 +40,7 @@ def test_the_step_decreases_the_second_moment_and_reaches_its_known_optimum(q0):
 
 
 def test_the_score_is_the_analytic_gradient_of_log_q():
-    from torchrl_fpo.baselines.offer import _score
+    from torchrl_fpo.baselines.offer import score_function
 
     var = BetaVariable((2.0, 1.0))
     psi = torch.tensor([1.5, 3.0], dtype=torch.float64)
@@ -48,9 +48,9 @@ def test_the_score_is_the_analytic_gradient_of_log_q():
     a, b = psi
     dg = torch.special.digamma
     expected = torch.stack([torch.log(theta) - dg(a) + dg(a + b), torch.log1p(-theta) - dg(b) + dg(a + b)], -1)
-    assert torch.allclose(_score(var, psi, theta), expected, atol=1e-10)
+    assert torch.allclose(score_function(var, psi, theta), expected, atol=1e-10)
     var = _binary(0.05)
-    s = _score(var, torch.tensor([0.2], dtype=torch.float64), torch.tensor([0.0, 1.0]))
+    s = score_function(var, torch.tensor([0.2], dtype=torch.float64), torch.tensor([0.0, 1.0]))
     assert torch.allclose(s.flatten(), torch.tensor([-1 / 0.8, 1 / 0.2], dtype=torch.float64))
 
 

@@ -176,10 +176,10 @@ def test_orthant_probability_limits_and_monte_carlo():
 
 def _ghk_in_torch(L, num_points=1024, seed=0):
     """The GHK estimator written out in torch, loop over dimensions as the estimator's docstring states it."""
-    from torchrl_fpo.bo.fitbo.likelihoods import _orthant_points
+    from torchrl_fpo.bo.fitbo.likelihoods import orthant_points
 
     n = L.shape[-1]
-    w = _orthant_points(n, num_points, seed)
+    w = orthant_points(n, num_points, seed)
     u = torch.zeros(*L.shape[:-2], num_points, n, dtype=L.dtype)
     log_p = torch.zeros(*L.shape[:-2], num_points, dtype=L.dtype)
     for i in range(n):

@@ -34,7 +34,7 @@ from torchrl_fpo.processors import BatchProcessor
 from torchrl_fpo.schedules import PsiSchedule, ScheduleContext
 from torchrl_fpo.variables import DiscreteVariable, EnvVariable, ProductVariable
 
-__all__ = ["OFFER", "fisher_information", "second_moment_step"]
+__all__ = ["OFFER", "fisher_information", "score_function", "second_moment_step"]
 
 
 def _thetas(variable: EnvVariable, theta: torch.Tensor) -> torch.Tensor:
@@ -44,7 +44,7 @@ def _thetas(variable: EnvVariable, theta: torch.Tensor) -> torch.Tensor:
     return theta.reshape(-1) if d == 1 else theta.reshape(-1, d)
 
 
-def _score(variable: EnvVariable, psi: torch.Tensor, theta: torch.Tensor) -> torch.Tensor:
+def score_function(variable: EnvVariable, psi: torch.Tensor, theta: torch.Tensor) -> torch.Tensor:
     """∇_ψ log q_ψ(θ) for each θ (``[n, psi_dim]``), by autograd through the proposal (one Jacobian)."""
     theta = _thetas(variable, theta)
     psi = psi.detach().to(torch.float64)
@@ -88,7 +88,7 @@ def second_moment_step(
     w = torch.exp(variable.prior.log_prob(theta) - variable.proposal(psi).log_prob(theta))
     terms = w**2 * sq_norms.reshape(-1).to(torch.float64)
     m_hat = terms.mean()
-    grad = (terms.unsqueeze(-1) * _score(variable, psi, theta)).mean(0) / m_hat.clamp_min(1e-300)
+    grad = (terms.unsqueeze(-1) * score_function(variable, psi, theta)).mean(0) / m_hat.clamp_min(1e-300)
     direction = torch.linalg.solve(fisher_information(variable, psi), grad)
     lo, hi = variable.psi_bounds.to(torch.float64)
     width = hi - lo

@@ -12,6 +12,7 @@ from torchrl_fpo.bo.fitbo.samples import FITBOSamples
 
 __all__ = [
     "linearised_log_likelihood",
+    "orthant_points",
     "warped_log_likelihood",
     "log_orthant_probability",
     "genz_cholesky",
@@ -60,7 +61,7 @@ def _gaussian_log_density(L: torch.Tensor, r: torch.Tensor, failed: torch.Tensor
 _SOBOL: dict[tuple[int, int], torch.Tensor] = {}
 
 
-def _orthant_points(n: int, num_points: int, seed: int = 0) -> torch.Tensor:
+def orthant_points(n: int, num_points: int, seed: int = 0) -> torch.Tensor:
     """``num_points x n`` scrambled Sobol points in (0, 1), fixed per (n, num_points, seed) (a deterministic rule)."""
     key = (n, num_points, seed)
     if key not in _SOBOL:
@@ -171,7 +172,7 @@ def log_orthant_probability(
     if order == "genz":
         _, Lf = genz_cholesky(Lf @ Lf.transpose(-1, -2))
     B = Lf.shape[0]
-    w1 = (1.0 - _orthant_points(n, num_points, seed)).T.contiguous()  # n x N
+    w1 = (1.0 - orthant_points(n, num_points, seed)).T.contiguous()  # n x N
     u = torch.empty(B, n, num_points, dtype=torch.float64)  # u[b, j, k]: the k-th point's j-th draw
     log_p = torch.zeros(B, num_points, dtype=torch.float64)
     inv_diag = (1.0 / torch.diagonal(Lf, dim1=-2, dim2=-1)).unsqueeze(-1)  # B x n x 1
