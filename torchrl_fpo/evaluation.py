@@ -14,8 +14,14 @@ from torchrl.envs import EnvBase, TransformedEnv
 from torchrl.envs.batched_envs import BatchedEnvBase
 from torchrl.envs.utils import ExplorationType, set_exploration_type, step_mdp
 
-from torchrl_fpo.models import is_plain_gaussian
-from torchrl_fpo.protocols import PerThetaDiagnostic, SupportsNoiseGroups, per_theta_diagnostics, supports
+from torchrl_fpo.models import GaussianHead, is_plain_gaussian
+from torchrl_fpo.protocols import (
+    PerThetaDiagnostic,
+    SupportsNoiseGroups,
+    SupportsStepArrays,
+    per_theta_diagnostics,
+    supports,
+)
 from torchrl_fpo.quadrature import (
     adaptive_gauss_kronrod,
     replicate_interval,
@@ -241,6 +247,12 @@ class ExpectedReturn:
         qmc_points, qmc_replicates: The QMC rule's points per replicate (a power of 2, for
             Sobol's balance) and replicates (≥ 2, for the confidence interval).
         theta_key: The reset entry the env reads θ from.
+        lean: Where the base env offers ``step_arrays``
+            (:class:`~torchrl_fpo.protocols.SupportsStepArrays`, the built-in MuJoCo tasks) and the policy is a
+            :func:`~torchrl_fpo.models.make_actor` policy, step the env through ``step_arrays`` and call the
+            policy's network directly, gathering each entry's steps as tensors: the same rollouts, without
+            building, copying and stacking a TensorDict per step. ``False``: ``env.step`` and the policy
+            module at every step (what any other env or policy gets).
     """
 
     def __init__(
@@ -259,6 +271,7 @@ class ExpectedReturn:
         qmc_points: int = 64,
         qmc_replicates: int = 4,
         theta_key: str = "theta",
+        lean: bool = True,
     ):
         if not callable(make_env):
             raise ValueError(f"make_env must be callable (batch_size -> EnvBase), got {type(make_env).__name__}")
@@ -303,6 +316,9 @@ class ExpectedReturn:
         self.product_rule, self.qmc_points, self.qmc_replicates = product_rule, qmc_points, qmc_replicates
         self.diagnostics: tuple[PerThetaDiagnostic, ...] = ()  # declared by the rollouts' env (set by rollout())
         self.theta_key = theta_key
+        if not isinstance(lean, bool):
+            raise ValueError(f"lean must be a bool, got {lean!r}")
+        self.lean = lean
         self._seeds = torch.Generator().manual_seed(int(seed))
         self._envs: dict[int, TransformedEnv] = {}
         self._warned = False
@@ -420,38 +436,98 @@ class ExpectedReturn:
         env.transform.fix(theta.reshape(*shape, d))
         gen = torch.Generator().manual_seed(seed)
         td = env.reset()
-        steps = []
-        alive = torch.ones(K * m, dtype=torch.bool)
         act_shape = env.action_spec.shape[len(shape) :]
-        for t in range(self.max_steps):
-            z = (
-                None
-                if self.deterministic
-                else torch.randn((streams, *act_shape), generator=gen)[groups].reshape(*shape, *act_shape)
-            )
-            if t == 0:
-                td = self._first_action(policy, td, z)
-            else:
-                td = self._action(policy, td, z)
-            if not alive.all():  # rows whose episode ended are not stepped (batched envs honour "_step")
-                td.set("_step", alive.reshape(shape))
-            td = env.step(td)
-            td.pop("_step", None)
-            steps.append(td.copy())
-            alive = alive & ~td.get(("next", "done")).reshape(-1)
-            if not alive.any():
-                break
-            td = step_mdp(td, keep_other=True)
+
+        def noise():
+            if self.deterministic:
+                return None
+            return torch.randn((streams, *act_shape), generator=gen)[groups].reshape(*shape, *act_shape)
+
+        net = self._lean_network(policy, env)
+        if net is not None:
+            out, alive = self._rollout_arrays(policy, env, td, net, noise)
+        else:
+            steps = []
+            alive = torch.ones(K * m, dtype=torch.bool)
+            for t in range(self.max_steps):
+                z = noise()
+                td = self._first_action(policy, td, z) if t == 0 else self._action(policy, td, z)
+                if not alive.all():  # rows whose episode ended are not stepped (batched envs honour "_step")
+                    td.set("_step", alive.reshape(shape))
+                td = env.step(td)
+                td.pop("_step", None)
+                steps.append(td.copy())
+                alive = alive & ~td.get(("next", "done")).reshape(-1)
+                if not alive.any():
+                    break
+                td = step_mdp(td, keep_other=True)
+            out = torch.stack(steps, dim=-1)
         if alive.any() and not self.allow_truncation:
             raise ValueError(
                 f"max_steps={self.max_steps} ended {int(alive.sum())} of {K * m} episodes before they were "
                 "done: set max_steps to the env's horizon, or allow_truncation=True to score them there"
             )
-        out = torch.stack(steps, dim=-1).reshape(K * m, len(steps))
+        out = out.reshape(K * m, out.shape[-1])
         out.set("mask", first_episode_mask(out.get(("next", "done"))))
         if crn:
             base.set_noise_groups(None)
         return out
+
+    def _lean_network(self, policy, env: TransformedEnv):
+        """The policy's network (observation -> (loc, scale)) when :meth:`rollout` can step ``env`` through
+        ``step_arrays``: ``lean`` is on, the env has one batch dimension, its only transform is the θ sampler
+        and its base env offers ``step_arrays``, and the policy is a :func:`~torchrl_fpo.models.make_actor`
+        policy (a :class:`~torchrl_fpo.models.GaussianHead`, then a plain Normal); else ``None``."""
+        if not self.lean or len(env.batch_size) != 1 or type(env.transform) is not SampleEnvVariable:
+            return None
+        if not supports(env.base_env, SupportsStepArrays):
+            return None
+        if (
+            not isinstance(policy, ProbabilisticTensorDictSequential)
+            or len(policy.module) != 2
+            or not isinstance(policy.module[0], GaussianHead)
+            or not is_plain_gaussian(policy)
+        ):
+            return None
+        return policy.module[0].net
+
+    def _rollout_arrays(self, policy, env: TransformedEnv, td: TensorDictBase, net, noise):
+        """The rollout loop of :meth:`rollout` on ``env.base_env.step_arrays``: each step's entries as tensors,
+        carried from step to step as ``step_mdp(keep_other=True)`` carries them (the step's entries but the
+        reward, plus the earlier entries the step did not write, less the action), stacked once at the end.
+        Returns the ``B x T`` rollout and the rows still running."""
+        base = env.base_env
+        obs_key = policy.module[0].in_keys[0]
+        action_key = policy.dist_sample_keys[0]
+        reward_keys = {k if isinstance(k, str) else k[0] for k in env.reward_keys}
+        n = env.batch_size[0]
+        alive = torch.ones(n, dtype=torch.bool)
+        td = self._first_action(policy, td, noise())  # the first call through the module: bad inputs named
+        root = dict(td.items(include_nested=True, leaves_only=True))
+        roots, nexts = [], []
+        for t in range(self.max_steps):
+            if t > 0:
+                loc, scale = net(root[obs_key])
+                z = noise()
+                root["loc"], root["scale"] = loc, scale
+                root[action_key] = loc if z is None else loc + scale * z
+            nxt = base.step_arrays(root[action_key])
+            if self.theta_key not in nxt:  # what SampleEnvVariable adds at a step
+                nxt[self.theta_key] = env.transform.theta
+            roots.append(root)
+            nexts.append(nxt)
+            alive = alive & ~nxt["done"].reshape(-1)
+            if not alive.any():
+                break
+            root = {k: v for k, v in root.items() if k != action_key and k not in nxt}
+            root.update((k, v) for k, v in nxt.items() if k not in reward_keys)
+        T = len(roots)
+        out = TensorDict(batch_size=(n, T))
+        for k in roots[0]:
+            out.set(k, torch.stack([r[k] for r in roots], 1))
+        for k in nexts[0]:
+            out.set(("next", k), torch.stack([x[k] for x in nexts], 1))
+        return out, alive
 
     # -- estimators ----------------------------------------------------------------
     def __call__(self, policy) -> ExpectedReturnResult:

@@ -8,6 +8,9 @@ forwarding): :func:`supports` looks it up on ``type(env)``.
   (common random numbers for :class:`~torchrl_fpo.evaluation.ExpectedReturn`).
 - :class:`SupportsEpisodeQuota`: rows past a per-row step quota start no new episode
   (:class:`~torchrl_fpo.collectors.EpisodeBatchCollector` sets it around each batch).
+- :class:`SupportsStepArrays`: one step of every row, its ``"next"`` entries as plain tensors, without the
+  TensorDict round trip of ``env.step`` (:class:`~torchrl_fpo.evaluation.ExpectedReturn`'s rollouts step
+  such an env this way).
 - ``per_theta_diagnostics``: a class attribute, a tuple of :class:`PerThetaDiagnostic`, the task's own figures
   per θ value beside the return and the episode length (the MuJoCo tasks: forward velocity, rare-event steps);
   :func:`per_theta_diagnostics` reads it.
@@ -26,6 +29,7 @@ import torch
 __all__ = [
     "SupportsNoiseGroups",
     "SupportsEpisodeQuota",
+    "SupportsStepArrays",
     "supports",
     "SupportsClose",
     "PolicyOptimizer",
@@ -44,6 +48,15 @@ class SupportsNoiseGroups(Protocol):
 class SupportsEpisodeQuota(Protocol):
     def set_episode_quota(self, quota: int | None) -> None:
         """From now on, rows whose clock reached ``quota`` start no new episode; ``None``: no quota."""
+
+
+class SupportsStepArrays(Protocol):
+    def step_arrays(self, action: torch.Tensor) -> dict[str, torch.Tensor]:
+        """Steps every row with ``action`` (a ``[*batch, *action_shape]`` tensor) and returns the entries its
+        ``_step`` writes under ``"next"``, by name, each a ``[*batch, ...]`` tensor: exactly the values
+        ``env.step`` would give (rows whose episode ended are the env's own business, as in ``_step``), so a
+        rollout that calls this instead of ``env.step`` is the same rollout. Only for an env whose transforms
+        do nothing at a step but what :class:`~torchrl_fpo.transforms.SampleEnvVariable` does."""
 
 
 class SupportsClose(Protocol):

@@ -178,6 +178,60 @@ def test_expected_return_shares_initial_states_across_theta():
     assert res.num_steps == 6 * 5
 
 
+class _CountingEnv(MujocoTaskEnv):
+    """Counts how the rollouts step it: through TorchRL's ``env.step`` (``_step``) or ``step_arrays`` alone."""
+
+    calls = {"_step": 0, "step_arrays": 0}
+
+    def _step(self, tensordict):
+        self.calls["_step"] += 1
+        return super()._step(tensordict)
+
+    def step_arrays(self, action):
+        self.calls["step_arrays"] += 1
+        return super().step_arrays(action)
+
+
+@pytest.mark.parametrize("deterministic", [False, True])
+@pytest.mark.parametrize("task,horizon", [(HalfCheetahSRE(), 40), (AntSRE(), 200)])
+def test_lean_rollouts_equal_the_env_step_rollouts(task, horizon, deterministic):
+    """ExpectedReturn(lean=True) steps the MuJoCo env through step_arrays and calls the policy's network itself:
+    the same estimate and the same rollouts, entry by entry and bit for bit, as env.step at every step (on the
+    Ant with a wide sampling policy, rows end at different steps, so the rows already done are in it too)."""
+    from torchrl_fpo.evaluation import ExpectedReturn
+    from torchrl_fpo.models import make_actor
+
+    torch.manual_seed(0)
+    actor = make_actor(MujocoTaskEnv(task, 1), hidden=(8,), activation="relu", init_log_std=1.0)
+    results = {}
+    for lean in (False, True):
+        _CountingEnv.calls.update(_step=0, step_arrays=0)
+        est = ExpectedReturn(
+            lambda b: _CountingEnv(task, b, horizon=horizon, seed=0),
+            task.variable(),
+            max_steps=horizon,
+            rollouts_per_node=3,
+            seed=0,
+            deterministic=deterministic,
+            lean=lean,
+        )
+        results[lean] = [est(actor), est(actor)]  # the second estimate reuses the env
+        steps = sum(r.rollouts.shape[1] for r in results[lean])
+        assert _CountingEnv.calls == (
+            {"_step": 0, "step_arrays": steps} if lean else {"_step": steps, "step_arrays": steps}
+        )
+    for a, b in zip(results[False], results[True]):
+        assert (a.value, a.error, a.num_steps) == (b.value, b.error, b.num_steps)
+        assert set(a.rollouts.keys(True, True)) == set(b.rollouts.keys(True, True))
+        torch.testing.assert_close(a.rollouts, b.rollouts, rtol=0, atol=0)
+        assert a.per_node() == b.per_node()
+    if isinstance(task, AntSRE) and not deterministic:
+        lengths = results[True][0].rollouts["mask"].sum(1)
+        assert lengths.min() < lengths.max() < horizon
+    with pytest.raises(ValueError, match="lean must be a bool"):
+        ExpectedReturn(lambda b: MujocoTaskEnv(task, b), task.variable(), max_steps=5, lean="yes")
+
+
 def test_threads_give_the_same_rollout():
     a = _rollout(MujocoTaskEnv(AntSRE(), 5, horizon=20, seed=2), [0.0, 1.0, 0.0, 0.0, 1.0], 15)
     b = _rollout(MujocoTaskEnv(AntSRE(), 5, horizon=20, seed=2, num_threads=2), [0.0, 1.0, 0.0, 0.0, 1.0], 15)

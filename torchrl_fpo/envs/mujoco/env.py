@@ -361,8 +361,14 @@ class MujocoTaskEnv(EnvBase):
         return None if cmd == "reset" else (obs, env_r, env_term, v)
 
     def _step(self, tensordict: TensorDictBase) -> TensorDictBase:
+        return TensorDict(self.step_arrays(tensordict.get("action")), batch_size=self.batch_size, device=self.device)
+
+    def step_arrays(self, action: torch.Tensor) -> dict[str, torch.Tensor]:
+        """One step of every row (:class:`~torchrl_fpo.protocols.SupportsStepArrays`): the entries ``_step``
+        writes, as a dict of tensors (``_step`` is this dict as a TensorDict). Rows whose episode ended (and
+        rows frozen by the quota) are not simulated: their reward is 0 and their state stays."""
         n = self.batch_size[0]
-        actions = np.clip(tensordict.get("action").cpu().numpy().astype(np.float64), self._low, self._high)
+        actions = np.clip(action.cpu().numpy().astype(np.float64), self._low, self._high)
         self._frozen |= self._term | self._trunc  # stepped past its end without a reset
         rows = np.nonzero(~self._frozen)[0]
         reward = np.zeros(n, dtype=np.float32)
@@ -379,22 +385,19 @@ class MujocoTaskEnv(EnvBase):
             self._trunc[rows] = (self._count[rows] >= self.horizon) & ~term
             self.simulated_steps += len(rows)
         self._clock += 1
-        t = lambda a: torch.as_tensor(a, device=self.device).unsqueeze(-1)  # noqa: E731
-        return TensorDict(
-            {
-                "observation": torch.as_tensor(self._obs.copy(), device=self.device),
-                "theta": torch.as_tensor(self._theta, dtype=torch.float32, device=self.device),  # what the reward used
-                "step_count": t(self._count.copy()),
-                "x_velocity": t(vel),
-                "sre_event": t(event),
-                "reward": t(reward),
-                "done": t(self._term | self._trunc),
-                "terminated": t(self._term.copy()),
-                "truncated": t(self._trunc.copy()),
-            },
-            batch_size=self.batch_size,
-            device=self.device,
-        )
+        device = self.device
+        t = lambda a: torch.as_tensor(a[:, None], device=device)  # noqa: E731
+        return {
+            "observation": torch.as_tensor(self._obs.copy(), device=device),
+            "theta": torch.as_tensor(self._theta, dtype=torch.float32, device=device),  # what the reward used
+            "step_count": t(self._count.copy()),
+            "x_velocity": t(vel),
+            "sre_event": t(event),
+            "reward": t(reward),
+            "done": t(self._term | self._trunc),
+            "terminated": t(self._term.copy()),
+            "truncated": t(self._trunc.copy()),
+        }
 
     def close(self, *, raise_if_closed: bool = True):
         for w in getattr(self, "_workers", []):
