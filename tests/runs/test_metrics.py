@@ -8,13 +8,29 @@ from torchrl_fpo.runs import MetricsFile, write_metrics
 def test_metrics_csv_is_rounded(tmp_path):
     """Floats to 7 significant digits, wall-clock seconds to 4, ints and NaN as they are."""
     path = tmp_path / "metrics.csv"
-    write_metrics(path, [{"iteration": 1, "J": 10.903887152671814, "kl": 0.009995079599320889,
-                                "collect_s": 0.2830820389999644, "bo_acq_value": float("nan")},
-                               {"iteration": 2, "J": -1234567.891, "extra": 3}])
+    write_metrics(
+        path,
+        [
+            {
+                "iteration": 1,
+                "J": 10.903887152671814,
+                "kl": 0.009995079599320889,
+                "collect_s": 0.2830820389999644,
+                "bo_acq_value": float("nan"),
+            },
+            {"iteration": 2, "J": -1234567.891, "extra": 3},
+        ],
+    )
     with open(path) as f:
         rows = list(csv.DictReader(f))
-    assert rows[0] == {"iteration": "1", "J": "10.90389", "kl": "0.00999508", "collect_s": "0.2831",
-                       "bo_acq_value": "nan", "extra": ""}
+    assert rows[0] == {
+        "iteration": "1",
+        "J": "10.90389",
+        "kl": "0.00999508",
+        "collect_s": "0.2831",
+        "bo_acq_value": "nan",
+        "extra": "",
+    }
     assert rows[1]["J"] == "-1234568" and rows[1]["extra"] == "3"
 
 

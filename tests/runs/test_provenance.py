@@ -68,11 +68,16 @@ def test_the_page_counts_the_runs_per_cpu_and_those_without_one():
             prov.update(cpu_kind=kind, cpu_model=model)
         return {"provenance": prov}
 
-    runs = [run("a" * 40, "AuthenticAMD/AVX2", "AMD EPYC"), run("a" * 40, "AuthenticAMD/AVX2", "AMD EPYC"),
-            run("b" * 40, "GenuineIntel/AVX512"), run("b" * 40)]
+    runs = [
+        run("a" * 40, "AuthenticAMD/AVX2", "AMD EPYC"),
+        run("a" * 40, "AuthenticAMD/AVX2", "AMD EPYC"),
+        run("b" * 40, "GenuineIntel/AVX512"),
+        run("b" * 40),
+    ]
     lines = provenance_lines(runs)
     cpus = [line for line in lines if line.startswith("CPUs the runs ran on")]
     assert len(cpus) == 1 and cpus[0].startswith(
         "CPUs the runs ran on (runs): AMD EPYC, AuthenticAMD/AVX2 (2), model not named, GenuineIntel/AVX512 (1), "
-        "not recorded (1).")
+        "not recorded (1)."
+    )
     assert not any(line.startswith("CPUs") for line in provenance_lines([]))

@@ -11,11 +11,22 @@ from (provenance) and its config as data (differences, migrations).
 """
 
 from torchrl_fpo.runs.artefacts import (
-    BO_DATA_FILE, POLICIES_DIR, load_bo_data, load_policy, policy_file, policy_iterations, read_json_lines,
-    save_bo_data, save_policy,
+    BO_DATA_FILE,
+    POLICIES_DIR,
+    load_bo_data,
+    load_policy,
+    policy_file,
+    policy_iterations,
+    read_json_lines,
+    save_bo_data,
+    save_policy,
 )
 from torchrl_fpo.runs.config import (
-    compose_train_config, config_differences, flatten_config, register_resolvers, renamed_group_error,
+    compose_train_config,
+    config_differences,
+    flatten_config,
+    register_resolvers,
+    renamed_group_error,
     unflatten_config,
 )
 from torchrl_fpo.runs.lock import RunLock, RunLockedError
@@ -24,9 +35,36 @@ from torchrl_fpo.runs.migrations import CONFIG_VERSION, MIGRATIONS, Migration, u
 from torchrl_fpo.runs.provenance import cpu_kind, provenance
 from torchrl_fpo.runs.store import PREFIX, CheckpointConfigError, RunCheckpointer, UnsafeFileError, read_component_state
 
-__all__ = ["RunCheckpointer", "RunLock", "RunLockedError", "UnsafeFileError", "CheckpointConfigError",
-           "config_differences", "flatten_config", "unflatten_config", "upgrade_config", "upgrade_method_name",
-           "CONFIG_VERSION", "MIGRATIONS", "Migration", "register_resolvers", "compose_train_config",
-           "renamed_group_error", "provenance", "cpu_kind", "read_json_lines",
-           "load_policy", "read_component_state", "save_bo_data", "load_bo_data", "BO_DATA_FILE", "PREFIX",
-           "POLICIES_DIR", "policy_file", "policy_iterations", "save_policy", "MetricsFile", "write_metrics"]
+__all__ = [
+    "RunCheckpointer",
+    "RunLock",
+    "RunLockedError",
+    "UnsafeFileError",
+    "CheckpointConfigError",
+    "config_differences",
+    "flatten_config",
+    "unflatten_config",
+    "upgrade_config",
+    "upgrade_method_name",
+    "CONFIG_VERSION",
+    "MIGRATIONS",
+    "Migration",
+    "register_resolvers",
+    "compose_train_config",
+    "renamed_group_error",
+    "provenance",
+    "cpu_kind",
+    "read_json_lines",
+    "load_policy",
+    "read_component_state",
+    "save_bo_data",
+    "load_bo_data",
+    "BO_DATA_FILE",
+    "PREFIX",
+    "POLICIES_DIR",
+    "policy_file",
+    "policy_iterations",
+    "save_policy",
+    "MetricsFile",
+    "write_metrics",
+]

@@ -12,8 +12,17 @@ from typing import Any, Mapping
 from torchrl_fpo.runs.migrations import upgrade_config
 from torchrl_fpo.runs.store import UnsafeFileError, read_component_state
 
-__all__ = ["POLICIES_DIR", "policy_file", "policy_iterations", "save_policy", "load_policy", "BO_DATA_FILE",
-           "save_bo_data", "load_bo_data", "read_json_lines"]
+__all__ = [
+    "POLICIES_DIR",
+    "policy_file",
+    "policy_iterations",
+    "save_policy",
+    "load_policy",
+    "BO_DATA_FILE",
+    "save_bo_data",
+    "load_bo_data",
+    "read_json_lines",
+]
 
 POLICIES_DIR = "policies"  # a run's saved policies over training (train.py's policy_every)
 _POLICY_NAME = re.compile(r"^iteration_(\d+)\.pt$")
@@ -74,8 +83,10 @@ def _load_tensors(path: Path, what: str):
     try:
         return torch.load(path, map_location="cpu", weights_only=True)
     except (pickle.UnpicklingError, RuntimeError, EOFError, AttributeError, ValueError) as err:
-        raise UnsafeFileError(f"{path}: not {what} (tensors only, read with weights_only=True): "
-                              f"{type(err).__name__}: {str(err).splitlines()[0] if str(err) else ''}") from None
+        raise UnsafeFileError(
+            f"{path}: not {what} (tensors only, read with weights_only=True): "
+            f"{type(err).__name__}: {str(err).splitlines()[0] if str(err) else ''}"
+        ) from None
 
 
 def load_policy(run_dir: str | os.PathLike, file: str = "final_policy.pt"):
@@ -140,9 +151,11 @@ def save_bo_data(run_dir: str | os.PathLike, schedule_state: Mapping[str, Any]) 
     if "X" not in schedule_state or schedule_state.get("layout") is None:
         return None
     layout = [int(v) for v in schedule_state["layout"]]
-    data = {"X": schedule_state["X"].detach().to(torch.float64).cpu(),
-            "Y": schedule_state["Y"].detach().to(torch.float64).cpu(),
-            "layout": torch.tensor(layout, dtype=torch.int64)}
+    data = {
+        "X": schedule_state["X"].detach().to(torch.float64).cpu(),
+        "Y": schedule_state["Y"].detach().to(torch.float64).cpu(),
+        "layout": torch.tensor(layout, dtype=torch.int64),
+    }
     path = Path(run_dir) / BO_DATA_FILE
     _torch_save_atomic(data, path)
     return path
@@ -163,20 +176,31 @@ def load_bo_data(run_dir: str | os.PathLike) -> dict | None:
     if path.is_file():
         data = _load_tensors(path, "GP data")
         if not isinstance(data, dict) or set(data) != {"X", "Y", "layout"}:
-            raise ValueError(f"{path}: expected a dict with keys X, Y, layout, got "
-                             f"{sorted(data) if isinstance(data, dict) else type(data).__name__}")
+            raise ValueError(
+                f"{path}: expected a dict with keys X, Y, layout, got "
+                f"{sorted(data) if isinstance(data, dict) else type(data).__name__}"
+            )
         X, Y, layout = data["X"], data["Y"], data["layout"]
-        if not all(isinstance(t, torch.Tensor) for t in (X, Y, layout)) or X.dim() != 2 or Y.dim() != 1 \
-                or X.shape[0] != Y.shape[0] or layout.shape != (2,):
-            raise ValueError(f"{path}: expected X of shape (n, d), Y of shape (n,) and a layout of 2 integers, got "
-                             f"{[tuple(t.shape) if isinstance(t, torch.Tensor) else type(t).__name__ for t in (X, Y, layout)]}")
+        if (
+            not all(isinstance(t, torch.Tensor) for t in (X, Y, layout))
+            or X.dim() != 2
+            or Y.dim() != 1
+            or X.shape[0] != Y.shape[0]
+            or layout.shape != (2,)
+        ):
+            raise ValueError(
+                f"{path}: expected X of shape (n, d), Y of shape (n,) and a layout of 2 integers, got "
+                f"{[tuple(t.shape) if isinstance(t, torch.Tensor) else type(t).__name__ for t in (X, Y, layout)]}"
+            )
         from torchrl_fpo.bo.model import FPOInputs
 
         layout = [int(v) for v in layout]
         need = FPOInputs(*layout).dim
         if need != X.shape[1]:
-            raise ValueError(f"{path}: X has {X.shape[1]} columns, the layout {layout} needs "
-                             f"psi_dim + 1 + 2 * fingerprint_dim = {need}")
+            raise ValueError(
+                f"{path}: X has {X.shape[1]} columns, the layout {layout} needs "
+                f"psi_dim + 1 + 2 * fingerprint_dim = {need}"
+            )
         return {"X": X.to(torch.float64), "Y": Y.to(torch.float64), "layout": layout}
     try:
         _, state = read_component_state(run_dir, "schedule")
@@ -184,5 +208,8 @@ def load_bo_data(run_dir: str | os.PathLike) -> dict | None:
         return None
     if not isinstance(state, dict) or "X" not in state or state.get("layout") is None:
         return None
-    return {"X": state["X"].to(torch.float64), "Y": state["Y"].to(torch.float64),
-            "layout": [int(v) for v in state["layout"]]}
+    return {
+        "X": state["X"].to(torch.float64),
+        "Y": state["Y"].to(torch.float64),
+        "layout": [int(v) for v in state["layout"]],
+    }

@@ -25,22 +25,27 @@ __all__ = ["Built", "build", "make_optimizer"]
 # ALOQ trains without a policy optimiser; the default one (TRPO's, unused) is the only one it accepts
 ALOQ_IGNORED_OPTIMIZER = "torchrl_fpo.objectives.TRPOLoss"
 
+
 def make_optimizer(options: dict, actor, critic):
     """The policy optimiser of the ``optimizer`` config group: ``_target_`` (e.g. ``torchrl_fpo.objectives.TRPOLoss``)
     built on the actor and critic with the group's other options; errors name the option (``optimizer.<key>``)."""
     options = dict(options)
     target = options.pop("_target_", None)
     if not isinstance(target, str) or not target:
-        raise ValueError(f"optimizer._target_ must name a policy optimiser class (e.g. torchrl_fpo.objectives.TRPOLoss), "
-                         f"got {target!r}")
+        raise ValueError(
+            f"optimizer._target_ must name a policy optimiser class (e.g. torchrl_fpo.objectives.TRPOLoss), "
+            f"got {target!r}"
+        )
     try:
         cls = get_class(target)
     except Exception as err:
         raise ValueError(f"optimizer._target_: cannot import {target!r} ({err})") from None
     missing = missing_optimizer_methods(cls) if isinstance(cls, type) else ["(not a class)"]
     if missing:
-        raise ValueError(f"optimizer._target_: {target} must be a policy optimiser (torchrl_fpo.protocols."
-                         f"PolicyOptimizer: TRPOLoss, PPOLoss or your own); it lacks {', '.join(missing)}")
+        raise ValueError(
+            f"optimizer._target_: {target} must be a policy optimiser (torchrl_fpo.protocols."
+            f"PolicyOptimizer: TRPOLoss, PPOLoss or your own); it lacks {', '.join(missing)}"
+        )
     try:
         loss = cls(actor, critic, **options)
     except (TypeError, ValueError) as err:  # name the recipe's option: optimizer.<key>
@@ -86,13 +91,20 @@ def build(cfg: DictConfig, on_iteration=None) -> Built:
     horizon = int(cfg.env.horizon)
     if model.get("critic_time") is True and "step_count" not in env.observation_spec.keys():
         env.append_transform(StepCounter())  # the built-in tasks count steps themselves
-    actor, critic = make_models(env, model, OmegaConf.to_container(cfg.env.policy, resolve=True),
-                                OmegaConf.to_container(cfg.env.critic, resolve=True), horizon)
+    actor, critic = make_models(
+        env,
+        model,
+        OmegaConf.to_container(cfg.env.policy, resolve=True),
+        OmegaConf.to_container(cfg.env.critic, resolve=True),
+        horizon,
+    )
     optimizer = OmegaConf.to_container(cfg.optimizer, resolve=True)
     if cfg.method.get("loop") == "aloq" and optimizer.get("_target_") != ALOQ_IGNORED_OPTIMIZER:
-        raise ValueError(f"method={cfg.method.name} (ALOQ) has no policy optimiser: it searches the policy's "
-                         f"parameters by Bayesian optimisation itself, so optimizer._target_="
-                         f"{optimizer.get('_target_')!r} does not apply (leave optimizer at trpo or trpo_rllab)")
+        raise ValueError(
+            f"method={cfg.method.name} (ALOQ) has no policy optimiser: it searches the policy's "
+            f"parameters by Bayesian optimisation itself, so optimizer._target_="
+            f"{optimizer.get('_target_')!r} does not apply (leave optimizer at trpo or trpo_rllab)"
+        )
     loss = make_optimizer(optimizer, actor, critic)
 
     # 3. J estimation with fresh rollouts under p(θ), on its own envs and seeds (env.eval_options override).
@@ -102,8 +114,9 @@ def build(cfg: DictConfig, on_iteration=None) -> Built:
     def eval_env(batch: int, seed_offset: int):
         return make_base_env(cfg.env.name, batch, seed=seed + seed_offset, **eval_opts)[0]
 
-    evaluator = ExpectedReturn(lambda b: eval_env(b, 10_000), variable, max_steps=horizon,
-                               seed=seed + 20_000, **cfg.eval)
+    evaluator = ExpectedReturn(
+        lambda b: eval_env(b, 10_000), variable, max_steps=horizon, seed=seed + 20_000, **cfg.eval
+    )
 
     # 4. The method: a ψ schedule, and optionally a batch processor (Enum, EPOpt, OFFER); or ALOQ's own loop.
     if cfg.method.get("loop") == "aloq":
@@ -111,15 +124,33 @@ def build(cfg: DictConfig, on_iteration=None) -> Built:
 
         a = cfg.method.aloq
         dim = count_parameters(actor)
-        aloq = ALOQ(variable, dim, bound=float(a.bound), init_points=int(a.init_points),
-                    quadrature_nodes=int(a.quadrature_nodes), theta_grid=int(a.theta_grid),
-                    num_restarts=int(a.num_restarts), raw_samples=int(a.raw_samples), seed=seed)
-        rollouts = ExpectedReturn(lambda b: eval_env(b, 50_000), variable, max_steps=horizon, rollouts_per_node=1,
-                                  seed=seed + 60_000)
-        trainer = ALOQTrainer(actor=actor, variable=variable, rollouts=rollouts, evaluator=evaluator,
-                              iterations=int(cfg.iterations), eval_every=int(cfg.eval_every), aloq=aloq, seed=seed,
-                              progress=bool(cfg.progress), on_iteration=on_iteration,
-                              label=f"{cfg.env.name}/{cfg.method.name}/seed{seed}")
+        aloq = ALOQ(
+            variable,
+            dim,
+            bound=float(a.bound),
+            init_points=int(a.init_points),
+            quadrature_nodes=int(a.quadrature_nodes),
+            theta_grid=int(a.theta_grid),
+            num_restarts=int(a.num_restarts),
+            raw_samples=int(a.raw_samples),
+            seed=seed,
+        )
+        rollouts = ExpectedReturn(
+            lambda b: eval_env(b, 50_000), variable, max_steps=horizon, rollouts_per_node=1, seed=seed + 60_000
+        )
+        trainer = ALOQTrainer(
+            actor=actor,
+            variable=variable,
+            rollouts=rollouts,
+            evaluator=evaluator,
+            iterations=int(cfg.iterations),
+            eval_every=int(cfg.eval_every),
+            aloq=aloq,
+            seed=seed,
+            progress=bool(cfg.progress),
+            on_iteration=on_iteration,
+            label=f"{cfg.env.name}/{cfg.method.name}/seed{seed}",
+        )
         env.close()
         return Built(trainer, actor, variable, eval_env, horizon)
     elif cfg.method.get("loop") is not None:
@@ -127,9 +158,21 @@ def build(cfg: DictConfig, on_iteration=None) -> Built:
     schedule = instantiate(cfg.method.schedule)(variable)
     processor = instantiate(cfg.method.processor) if cfg.method.get("processor") else None
 
-    trainer = FPOTrainer(env=env, actor=actor, loss=loss, schedule=schedule, evaluator=evaluator,
-                         iterations=int(cfg.iterations), batch_size=int(cfg.batch_size), horizon=horizon,
-                         processor=processor, logger=None, on_iteration=on_iteration,
-                         progress=bool(cfg.progress), seed=seed, eval_every=int(cfg.eval_every),
-                         label=f"{cfg.env.name}/{cfg.method.name}/seed{seed}")
+    trainer = FPOTrainer(
+        env=env,
+        actor=actor,
+        loss=loss,
+        schedule=schedule,
+        evaluator=evaluator,
+        iterations=int(cfg.iterations),
+        batch_size=int(cfg.batch_size),
+        horizon=horizon,
+        processor=processor,
+        logger=None,
+        on_iteration=on_iteration,
+        progress=bool(cfg.progress),
+        seed=seed,
+        eval_every=int(cfg.eval_every),
+        label=f"{cfg.env.name}/{cfg.method.name}/seed{seed}",
+    )
     return Built(trainer, actor, variable, eval_env, horizon)

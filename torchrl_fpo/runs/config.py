@@ -5,8 +5,14 @@ from __future__ import annotations
 
 from typing import Any, Mapping
 
-__all__ = ["flatten_config", "unflatten_config", "config_differences", "register_resolvers", "compose_train_config",
-           "renamed_group_error"]
+__all__ = [
+    "flatten_config",
+    "unflatten_config",
+    "config_differences",
+    "register_resolvers",
+    "compose_train_config",
+    "renamed_group_error",
+]
 
 
 def register_resolvers() -> None:
@@ -16,8 +22,9 @@ def register_resolvers() -> None:
     run folder holds another)."""
     from omegaconf import OmegaConf
 
-    OmegaConf.register_new_resolver("first_given", lambda *values: next((v for v in values if v is not None), None),
-                                    replace=True)
+    OmegaConf.register_new_resolver(
+        "first_given", lambda *values: next((v for v in values if v is not None), None), replace=True
+    )
     OmegaConf.register_new_resolver("or_default", lambda value: value if value else "default", replace=True)
 
 
@@ -37,11 +44,14 @@ def renamed_group_error(argv: list[str]) -> str | None:
     for arg in argv:
         key = arg.lstrip("+~").split("=", 1)[0]
         if key == "trpo" or key.startswith("trpo."):
-            return (f"{arg}: the trpo config group is now two: optimizer (trpo, trpo_rllab or ppo; its options as "
-                    "optimizer.<key>, e.g. optimizer.max_kl) and model (default or rllab; init_log_std, obs_norm, "
-                    "obs_norm_clip, critic_time as model.<key>). trpo=default is optimizer=trpo model=default, "
-                    "trpo=rllab is optimizer=trpo_rllab model=rllab")
+            return (
+                f"{arg}: the trpo config group is now two: optimizer (trpo, trpo_rllab or ppo; its options as "
+                "optimizer.<key>, e.g. optimizer.max_kl) and model (default or rllab; init_log_std, obs_norm, "
+                "obs_norm_clip, critic_time as model.<key>). trpo=default is optimizer=trpo model=default, "
+                "trpo=rllab is optimizer=trpo_rllab model=rllab"
+            )
     return None
+
 
 def flatten_config(config: Mapping[str, Any], prefix: str = "") -> dict[str, Any]:
     """A nested config as ``{"a.b.c": value}`` (lists are values)."""
@@ -67,8 +77,12 @@ def unflatten_config(flat: Mapping[str, Any]) -> dict[str, Any]:
     return out
 
 
-def config_differences(saved: Mapping[str, Any], new: Mapping[str, Any], ignore: set[str] = frozenset(),
-                       added: Mapping[str, Any] | None = None) -> list[str]:
+def config_differences(
+    saved: Mapping[str, Any],
+    new: Mapping[str, Any],
+    ignore: set[str] = frozenset(),
+    added: Mapping[str, Any] | None = None,
+) -> list[str]:
     """The dotted keys whose values differ between two resolved configs (or exist in one only), minus ``ignore``.
 
     ``added`` maps keys introduced after ``saved`` was written to the value that means what their absence

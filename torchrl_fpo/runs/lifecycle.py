@@ -18,14 +18,20 @@ from omegaconf import DictConfig, OmegaConf
 from torchrl_fpo.evaluation import ExpectedReturn
 from torchrl_fpo.models import count_parameters
 from torchrl_fpo.runs.artefacts import (
-    BO_DATA_FILE, POLICIES_DIR, load_policy, policy_file, read_json_lines, save_bo_data, save_policy,
+    BO_DATA_FILE,
+    POLICIES_DIR,
+    load_policy,
+    policy_file,
+    read_json_lines,
+    save_bo_data,
+    save_policy,
 )
 from torchrl_fpo.runs.build import Built, build
 from torchrl_fpo.runs.config import config_differences, flatten_config
-from torchrl_fpo.runs.migrations import upgrade_config
 from torchrl_fpo.runs.lock import RunLock
 from torchrl_fpo.runs.loggers import close_logger, make_logger
 from torchrl_fpo.runs.metrics import MetricsFile
+from torchrl_fpo.runs.migrations import upgrade_config
 from torchrl_fpo.runs.provenance import provenance
 from torchrl_fpo.runs.store import RunCheckpointer
 
@@ -33,24 +39,49 @@ __all__ = ["run", "RESUME_NEUTRAL_KEYS", "RUN_FILES"]
 
 # Keys that may differ between a run's saved config and the command resuming it: they change neither
 # the numbers nor the budget already spent (iterations may be raised to extend a run).
-RESUME_NEUTRAL_KEYS = {"progress", "threads", "output_dir", "resume", "checkpoint_every", "policy_every", "iterations",
-                       "env.iterations", "env.options.num_threads", "env.options.num_processes",
-                       "env.options.row_backend", "logger.backend", "logger.wandb_kwargs.project",
-                       "logger.wandb_kwargs.mode",
-                       # the task's settings of the methods, read only through the method's own options (its
-                       # psi_search, its surrogate's refit_every and fit_max_points, EPOpt's epsilon and tail), which
-                       # are compared themselves: a run of another method does not depend on them
-                       "tuning.ucb_refit_every", "tuning.bo_psi_search", "tuning.ucb_fit_max_points",
-                       "tuning.epopt_epsilon", "tuning.epopt_tail"}
-RUN_FILES = ("config.yaml", "metrics.csv", "summary.json", "final_policy.pt", BO_DATA_FILE, "checkpoints", "logs",
-             "resume_log.jsonl", POLICIES_DIR)
-
+RESUME_NEUTRAL_KEYS = {
+    "progress",
+    "threads",
+    "output_dir",
+    "resume",
+    "checkpoint_every",
+    "policy_every",
+    "iterations",
+    "env.iterations",
+    "env.options.num_threads",
+    "env.options.num_processes",
+    "env.options.row_backend",
+    "logger.backend",
+    "logger.wandb_kwargs.project",
+    "logger.wandb_kwargs.mode",
+    # the task's settings of the methods, read only through the method's own options (its
+    # psi_search, its surrogate's refit_every and fit_max_points, EPOpt's epsilon and tail), which
+    # are compared themselves: a run of another method does not depend on them
+    "tuning.ucb_refit_every",
+    "tuning.bo_psi_search",
+    "tuning.ucb_fit_max_points",
+    "tuning.epopt_epsilon",
+    "tuning.epopt_tail",
+}
+RUN_FILES = (
+    "config.yaml",
+    "metrics.csv",
+    "summary.json",
+    "final_policy.pt",
+    BO_DATA_FILE,
+    "checkpoints",
+    "logs",
+    "resume_log.jsonl",
+    POLICIES_DIR,
+)
 
 
 def _check_run_options(cfg: DictConfig) -> None:
     if cfg.resume not in ("auto", "never"):
-        raise ValueError(f"resume must be 'auto' (continue from the folder's latest checkpoint) or 'never' "
-                         f"(move the old folder aside and start over), got {cfg.resume!r}")
+        raise ValueError(
+            f"resume must be 'auto' (continue from the folder's latest checkpoint) or 'never' "
+            f"(move the old folder aside and start over), got {cfg.resume!r}"
+        )
     k = cfg.checkpoint_every
     if isinstance(k, bool) or not isinstance(k, int) or k < 0:
         raise ValueError(f"checkpoint_every must be an int >= 0 (iterations between checkpoints; 0: none), got {k!r}")
@@ -105,10 +136,15 @@ def run(cfg: DictConfig, run_dir: str | os.PathLike, build: Callable[..., Built]
             saved = upgrade_config(saved)  # a run written before a config change reads as today's layout
             diffs = config_differences(saved, config, RESUME_NEUTRAL_KEYS)
             if diffs:
-                show = ", ".join(f"{k}: {flatten_config(saved).get(k, '<absent>')!r} -> "
-                                 f"{flatten_config(config).get(k, '<absent>')!r}" for k in diffs[:10])
-                raise ValueError(f"output_dir {run_dir} holds a run with another config ({show}); resume it with "
-                                 "the same settings, or pass resume=never to move it aside and start over")
+                show = ", ".join(
+                    f"{k}: {flatten_config(saved).get(k, '<absent>')!r} -> "
+                    f"{flatten_config(config).get(k, '<absent>')!r}"
+                    for k in diffs[:10]
+                )
+                raise ValueError(
+                    f"output_dir {run_dir} holds a run with another config ({show}); resume it with "
+                    "the same settings, or pass resume=never to move it aside and start over"
+                )
 
         rows: list[dict] = []
         every = int(cfg.checkpoint_every)
@@ -132,16 +168,26 @@ def run(cfg: DictConfig, run_dir: str | os.PathLike, build: Callable[..., Built]
 
         # 5. Resume from the folder's latest checkpoint, if any (the config matched above).
         # Each checkpoint carries the resume-relevant config: one copied in from another run is refused by name.
-        checkpointer = RunCheckpointer(run_dir / "checkpoints", trainer.checkpoint_components(),
-                                       config={k: v for k, v in flatten_config(config).items()
-                                               if k not in RESUME_NEUTRAL_KEYS})
+        checkpointer = RunCheckpointer(
+            run_dir / "checkpoints",
+            trainer.checkpoint_components(),
+            config={k: v for k, v in flatten_config(config).items() if k not in RESUME_NEUTRAL_KEYS},
+        )
         resumed = checkpointer.load_latest() if saved is not None else None
         if saved is not None:
-            if resumed is not None and resumed != iterations and schedule.depends_on_num_iterations and \
-                    int(saved["iterations"]) != iterations:
-                warnings.warn(f"iterations changed from {saved['iterations']} to {iterations}: "
-                              f"{type(schedule).__name__} reads n/N, so this run differs from one started with "
-                              f"{iterations} iterations", RuntimeWarning, stacklevel=2)
+            if (
+                resumed is not None
+                and resumed != iterations
+                and schedule.depends_on_num_iterations
+                and int(saved["iterations"]) != iterations
+            ):
+                warnings.warn(
+                    f"iterations changed from {saved['iterations']} to {iterations}: "
+                    f"{type(schedule).__name__} reads n/N, so this run differs from one started with "
+                    f"{iterations} iterations",
+                    RuntimeWarning,
+                    stacklevel=2,
+                )
         if resumed is None:  # a fresh start: nothing of an earlier, uncheckpointed attempt is kept
             for name in ("metrics.csv", "summary.json", "final_policy.pt", BO_DATA_FILE, "logs", POLICIES_DIR):
                 p = run_dir / name
@@ -158,13 +204,24 @@ def run(cfg: DictConfig, run_dir: str | os.PathLike, build: Callable[..., Built]
         if resumed == iterations and summary_path.exists():
             summary = json.loads(summary_path.read_text())
             if summary.get("iterations") == iterations:
-                print(f"[{cfg.env.name} / {cfg.method.name} / seed {seed}] already finished: final J = "
-                      f"{summary['final_J']:.1f} -> {run_dir}")
+                print(
+                    f"[{cfg.env.name} / {cfg.method.name} / seed {seed}] already finished: final J = "
+                    f"{summary['final_J']:.1f} -> {run_dir}"
+                )
                 return summary
         if saved is not None:  # a resumed (or, with no checkpoint to load, restarted) run
             with open(run_dir / "resume_log.jsonl", "a") as f:
-                f.write(json.dumps({"time": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "from_iteration": resumed or 0,
-                                    "iterations": iterations, "git_commit": provenance()["git_commit"]}) + "\n")
+                f.write(
+                    json.dumps(
+                        {
+                            "time": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+                            "from_iteration": resumed or 0,
+                            "iterations": iterations,
+                            "git_commit": provenance()["git_commit"],
+                        }
+                    )
+                    + "\n"
+                )
 
         # 6. Train; metrics.csv is rewritten after every iteration, a checkpoint every `checkpoint_every`.
         trainer.train()
@@ -181,12 +238,20 @@ def run(cfg: DictConfig, run_dir: str | os.PathLike, build: Callable[..., Built]
         final = {}
         for name, deterministic, offset in (("final_J", False, 30_000), ("final_J_mean_action", True, 40_000)):
             if cfg.progress:
-                print(f"[{cfg.env.name} / {cfg.method.name} / seed {seed}] final evaluation: J of the "
-                      f"{'mean action' if deterministic else 'trained policy'} ({int(m_final)} rollouts per θ node)",
-                      flush=True)
-            ev = ExpectedReturn(lambda b, o=offset: eval_env(b, o), variable, max_steps=horizon,
-                                rollouts_per_node=int(m_final), max_nodes=int(cfg.final_eval.max_nodes),
-                                seed=seed + offset, deterministic=deterministic)
+                print(
+                    f"[{cfg.env.name} / {cfg.method.name} / seed {seed}] final evaluation: J of the "
+                    f"{'mean action' if deterministic else 'trained policy'} ({int(m_final)} rollouts per θ node)",
+                    flush=True,
+                )
+            ev = ExpectedReturn(
+                lambda b, o=offset: eval_env(b, o),
+                variable,
+                max_steps=horizon,
+                rollouts_per_node=int(m_final),
+                max_nodes=int(cfg.final_eval.max_nodes),
+                seed=seed + offset,
+                deterministic=deterministic,
+            )
             try:
                 res = ev(policy)
             finally:
@@ -217,9 +282,11 @@ def run(cfg: DictConfig, run_dir: str | os.PathLike, build: Callable[..., Built]
             "config": OmegaConf.to_container(cfg, resolve=True),
         }
         _write_atomic(summary_path, json.dumps(summary, indent=2))
-        print(f"[{cfg.env.name} / {cfg.method.name} / seed {seed}] final J = {summary['final_J']:.1f} "
-              f"± {summary['final_J_error']:.1f} (mean action {summary['final_J_mean_action']:.1f}), "
-              f"{summary['env_steps']} env steps, {summary['wall_s']:.0f} s -> {run_dir}")
+        print(
+            f"[{cfg.env.name} / {cfg.method.name} / seed {seed}] final J = {summary['final_J']:.1f} "
+            f"± {summary['final_J_error']:.1f} (mean action {summary['final_J_mean_action']:.1f}), "
+            f"{summary['env_steps']} env steps, {summary['wall_s']:.0f} s -> {run_dir}"
+        )
         return summary
     finally:
         if trainer is not None:

@@ -7,6 +7,7 @@ from pathlib import Path
 
 __all__ = ["RunLock", "RunLockedError"]
 
+
 class RunLockedError(RuntimeError):
     """Another process is training in the run folder."""
 
@@ -34,8 +35,10 @@ class RunLock:
         except Timeout:
             owner = self.folder / ".lock.owner"
             holder = owner.read_text(errors="replace").strip() if owner.is_file() else ""
-            raise RunLockedError(f"run folder {self.folder} is in use by another process (PID {holder or 'unknown'}); "
-                                 "wait for it to finish or stop it") from None
+            raise RunLockedError(
+                f"run folder {self.folder} is in use by another process (PID {holder or 'unknown'}); "
+                "wait for it to finish or stop it"
+            ) from None
         (self.folder / ".lock.owner").write_text(f"{os.getpid()}\n")
         self._lock = lock
         return self

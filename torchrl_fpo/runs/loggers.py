@@ -24,8 +24,12 @@ def make_logger(cfg: DictConfig, run_dir: Path):
         return get_logger(backend, logger_name=str(run_dir), experiment_name="logs", **lcfg)
     # wandb: one wandb run per run folder (its files under <run_dir>/logs), named by task, method and seed, with
     # the run's resolved config
-    logger = get_logger(backend, logger_name=str(run_dir / "logs"),
-                        experiment_name=f"{cfg.env.name}-{cfg.method.name}-seed{cfg.seed}", **lcfg)
+    logger = get_logger(
+        backend,
+        logger_name=str(run_dir / "logs"),
+        experiment_name=f"{cfg.env.name}-{cfg.method.name}-seed{cfg.seed}",
+        **lcfg,
+    )
     logger.log_hparams(OmegaConf.to_container(cfg, resolve=True))
     return logger
 

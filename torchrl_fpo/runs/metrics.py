@@ -44,8 +44,12 @@ class MetricsFile:
     def write(self, rows: list[dict]) -> None:
         k = len(self._written)
         new = rows[k:]
-        if (self._columns is None or len(rows) < k or any(a is not b for a, b in zip(rows, self._written))
-                or any(key not in self._columns for row in new for key in row)):
+        if (
+            self._columns is None
+            or len(rows) < k
+            or any(a is not b for a, b in zip(rows, self._written))
+            or any(key not in self._columns for row in new for key in row)
+        ):
             write_metrics(self.path, rows)
             self._columns = []
             for row in rows:
@@ -53,5 +57,6 @@ class MetricsFile:
         elif new:
             with open(self.path, "a", newline="") as f:
                 csv.DictWriter(f, fieldnames=self._columns, restval="").writerows(
-                    {c: _csv_value(c, v) for c, v in row.items()} for row in new)
+                    {c: _csv_value(c, v) for c, v in row.items()} for row in new
+                )
         self._written = list(rows)

@@ -22,7 +22,7 @@ Flat = dict[str, Any]
 def _moved(flat: Flat, moves: Mapping[str, str]) -> Flat:
     """Each dotted prefix of ``moves`` renamed to its new place, one move after another."""
     for old, new in moves.items():
-        flat = {new + key[len(old):] if key == old or key.startswith(old + ".") else key: v for key, v in flat.items()}
+        flat = {new + key[len(old) :] if key == old or key.startswith(old + ".") else key: v for key, v in flat.items()}
     return flat
 
 
@@ -34,18 +34,39 @@ def _v1_trpo_group(flat: Flat) -> Flat:
 # the old flat key of method.schedule -> the surrogate's option, per acquisition, and what an old config without
 # the option ran with
 _SURROGATE_OPTIONS = {
-    "ucb": ("torchrl_fpo.bo.surrogates.UCBSurrogate",
-            {"kappa": "kappa", "per_dimension": "per_dimension", "refit_every": "refit_every",
-             "ucb_fit_max_points": "fit_max_points"}),
-    "fitbo": ("torchrl_fpo.bo.surrogates.FITBOSurrogate",
-              {"fitbo_samples": "num_samples", "fitbo_burn_in": "burn_in", "fitbo_warm_burn_in": "warm_burn_in",
-               "fitbo_max_points": "max_points", "fitbo_reference_variance": "reference_variance",
-               "fitbo_likelihood": "likelihood", "per_dimension": "per_dimension"}),
+    "ucb": (
+        "torchrl_fpo.bo.surrogates.UCBSurrogate",
+        {
+            "kappa": "kappa",
+            "per_dimension": "per_dimension",
+            "refit_every": "refit_every",
+            "ucb_fit_max_points": "fit_max_points",
+        },
+    ),
+    "fitbo": (
+        "torchrl_fpo.bo.surrogates.FITBOSurrogate",
+        {
+            "fitbo_samples": "num_samples",
+            "fitbo_burn_in": "burn_in",
+            "fitbo_warm_burn_in": "warm_burn_in",
+            "fitbo_max_points": "max_points",
+            "fitbo_reference_variance": "reference_variance",
+            "fitbo_likelihood": "likelihood",
+            "per_dimension": "per_dimension",
+        },
+    ),
 }
 _SURROGATE_DEFAULTS = {
     "ucb": {"kappa": 2.0, "per_dimension": False, "refit_every": 1, "fit_max_points": None},
-    "fitbo": {"num_samples": 20, "burn_in": 300, "warm_burn_in": 10, "max_points": 100, "reference_variance": False,
-              "likelihood": "linearised", "per_dimension": False},
+    "fitbo": {
+        "num_samples": 20,
+        "burn_in": 300,
+        "warm_burn_in": 10,
+        "max_points": 100,
+        "reference_variance": False,
+        "likelihood": "linearised",
+        "per_dimension": False,
+    },
 }
 
 
@@ -75,9 +96,16 @@ def _v2_surrogate_objects(flat: Flat) -> Flat:
 def _v3_optimizer_and_model(flat: Flat) -> Flat:
     """The ``trpo`` group split into the policy optimiser's options (``optimizer``) and the model's construction
     (``model``)."""
-    return _moved(flat, {"trpo.init_log_std": "model.init_log_std", "trpo.obs_norm": "model.obs_norm",
-                         "trpo.obs_norm_clip": "model.obs_norm_clip", "trpo.critic_time": "model.critic_time",
-                         "trpo": "optimizer"})
+    return _moved(
+        flat,
+        {
+            "trpo.init_log_std": "model.init_log_std",
+            "trpo.obs_norm": "model.obs_norm",
+            "trpo.obs_norm_clip": "model.obs_norm_clip",
+            "trpo.critic_time": "model.critic_time",
+            "trpo": "optimizer",
+        },
+    )
 
 
 # options added before configs carried a version, each with the value that reproduces a run written without it
@@ -94,9 +122,11 @@ _ADDED = {
 _ADDED_BO = {"method.schedule.psi_search": "multistart"}  # only a BOSchedule config has them
 _ADDED_SURROGATE = {  # only a config with that surrogate has them
     "torchrl_fpo.bo.surrogates.UCBSurrogate": {"method.schedule.surrogate.output_warp": "none"},
-    "torchrl_fpo.bo.surrogates.FITBOSurrogate": {"method.schedule.surrogate.noise_prior_median": 1e-3,
-                                                 "method.schedule.surrogate.noise_prior_log_var": 0.1,
-                                                 "method.schedule.surrogate.likelihood": "linearised"},
+    "torchrl_fpo.bo.surrogates.FITBOSurrogate": {
+        "method.schedule.surrogate.noise_prior_median": 1e-3,
+        "method.schedule.surrogate.noise_prior_log_var": 0.1,
+        "method.schedule.surrogate.likelihood": "linearised",
+    },
 }
 
 
@@ -118,8 +148,12 @@ def _v4_options_added(flat: Flat) -> Flat:
 _FITBO = "torchrl_fpo.bo.surrogates.FITBOSurrogate"
 # FITBO's default likelihood became the warped one (it won on the cliff walker, experiments/cliff_walker_fitbo):
 # the FITBO methods named by their likelihood were renamed, and a run saved under an old name reads as today's.
-_FITBO_RENAMED = {"fpo_fitbo_s_warped": "fpo_fitbo_s", "fpo_fitbo_a_warped": "fpo_fitbo_a",
-                  "fpo_fitbo_s_warped_broad": "fpo_fitbo_s_broad", "fpo_fitbo_a_warped_broad": "fpo_fitbo_a_broad"}
+_FITBO_RENAMED = {
+    "fpo_fitbo_s_warped": "fpo_fitbo_s",
+    "fpo_fitbo_a_warped": "fpo_fitbo_a",
+    "fpo_fitbo_s_warped_broad": "fpo_fitbo_s_broad",
+    "fpo_fitbo_a_warped_broad": "fpo_fitbo_a_broad",
+}
 _FITBO_LINEARISED = {"fpo_fitbo_s": "fpo_fitbo_s_linearised", "fpo_fitbo_a": "fpo_fitbo_a_linearised"}
 
 
@@ -140,11 +174,20 @@ def _v5_fitbo_names(flat: Flat) -> Flat:
 
 
 # the methods' settings that depend on the task, once in the env config (with their defaults where absent)
-_TUNING_MOVES = {"env.epopt.epsilon": "tuning.epopt_epsilon", "env.epopt.tail": "tuning.epopt_tail",
-                 "env.ucb_fit_max_points": "tuning.ucb_fit_max_points", "env.ucb_refit_every": "tuning.ucb_refit_every",
-                 "env.bo_psi_search": "tuning.bo_psi_search"}
-_TUNING_DEFAULTS = {"tuning.epopt_epsilon": 0.2, "tuning.epopt_tail": "lower", "tuning.ucb_fit_max_points": None,
-                    "tuning.ucb_refit_every": 1, "tuning.bo_psi_search": "multistart"}
+_TUNING_MOVES = {
+    "env.epopt.epsilon": "tuning.epopt_epsilon",
+    "env.epopt.tail": "tuning.epopt_tail",
+    "env.ucb_fit_max_points": "tuning.ucb_fit_max_points",
+    "env.ucb_refit_every": "tuning.ucb_refit_every",
+    "env.bo_psi_search": "tuning.bo_psi_search",
+}
+_TUNING_DEFAULTS = {
+    "tuning.epopt_epsilon": 0.2,
+    "tuning.epopt_tail": "lower",
+    "tuning.ucb_fit_max_points": None,
+    "tuning.ucb_refit_every": 1,
+    "tuning.bo_psi_search": "multistart",
+}
 
 
 def _v6_tuning_group(flat: Flat) -> Flat:
@@ -180,8 +223,10 @@ CONFIG_VERSION = MIGRATIONS[-1].version
 def _upgrade_flat(flat: Flat) -> Flat:
     version = flat.pop("config_version", 0)
     if isinstance(version, bool) or not isinstance(version, int) or not 0 <= version <= CONFIG_VERSION:
-        raise ValueError(f"config_version must be an int from 0 to {CONFIG_VERSION} (this release's layout), got "
-                         f"{version!r}: a config of a later release cannot be read here")
+        raise ValueError(
+            f"config_version must be an int from 0 to {CONFIG_VERSION} (this release's layout), got "
+            f"{version!r}: a config of a later release cannot be read here"
+        )
     for migration in MIGRATIONS:
         if migration.version > version:
             flat = migration.apply(flat)

@@ -11,6 +11,7 @@ from typing import Any
 
 __all__ = ["provenance", "cpu_kind"]
 
+
 def _git(root: Path, *args: str) -> str | None:
     try:
         out = subprocess.run(["git", "-C", str(root), *args], capture_output=True, text=True, timeout=10)
@@ -58,16 +59,38 @@ def provenance(root: str | os.PathLike | None = None, extra_packages: tuple[str,
     from importlib import metadata
 
     versions = {}
-    for name in ("torch", "torchrl", "tensordict", "botorch", "gpytorch", "mujoco", "gymnasium", "hydra-core", "numpy",
-                 *extra_packages):
+    for name in (
+        "torch",
+        "torchrl",
+        "tensordict",
+        "botorch",
+        "gpytorch",
+        "mujoco",
+        "gymnasium",
+        "hydra-core",
+        "numpy",
+        *extra_packages,
+    ):
         try:
             versions[name] = metadata.version(name)
         except metadata.PackageNotFoundError:
             versions[name] = None
     root = Path(root) if root is not None else Path(__file__).resolve().parents[1]
     commit = _git(root, "rev-parse", "HEAD")
-    status = (_git(root, "status", "--porcelain", "--untracked-files=no", "--", ".", ":(exclude)benchmarks/results",
-                   ":(exclude)experiments") if commit else None)
+    status = (
+        _git(
+            root,
+            "status",
+            "--porcelain",
+            "--untracked-files=no",
+            "--",
+            ".",
+            ":(exclude)benchmarks/results",
+            ":(exclude)experiments",
+        )
+        if commit
+        else None
+    )
     return {
         "git_commit": commit,
         "git_dirty": None if status is None else bool(status),
