@@ -435,6 +435,25 @@ class CraftedPayloads:
             entries[f"{record['path']}/state/{rel}"] = data
             record["files"].append(f"state/{rel}")
         entries["manifest.json"] = json.dumps(manifest).encode()
+        self._rewrite(checkpoint, entries)
+
+    def meta_in_checkpoint(self, checkpoint: Path, component: str, **entries_to_set) -> None:
+        """Sets entries of ``component``'s ``state/meta.json`` in a TorchRL checkpoint archive (e.g. the class
+        tensordict >= 0.15 would build the state as)."""
+        import zipfile
+
+        with zipfile.ZipFile(checkpoint) as z:
+            entries = {n: z.read(n) for n in z.namelist()}
+        record = json.loads(entries["manifest.json"])["components"][component]
+        meta = json.loads(entries[f"{record['path']}/state/meta.json"])
+        meta.update(entries_to_set)
+        entries[f"{record['path']}/state/meta.json"] = json.dumps(meta).encode()
+        self._rewrite(checkpoint, entries)
+
+    @staticmethod
+    def _rewrite(checkpoint: Path, entries: dict) -> None:
+        import zipfile
+
         tmp_path = checkpoint.with_name(checkpoint.name + ".crafted")
         with zipfile.ZipFile(tmp_path, "w") as z:
             for name, data in entries.items():

@@ -33,9 +33,13 @@ def test_read_component_state_gives_one_components_saved_state(tmp_path):
 
 def _schedule_state(n=5, psi_dim=2, fingerprint_dim=1):
     g = torch.Generator().manual_seed(0)
-    return {"X": torch.rand(n, psi_dim + 1 + 2 * fingerprint_dim, generator=g, dtype=torch.float64),
-            "Y": torch.rand(n, generator=g, dtype=torch.float64), "layout": [psi_dim, fingerprint_dim],
-            "generator": torch.Generator().get_state(), "gp": None}
+    return {
+        "X": torch.rand(n, psi_dim + 1 + 2 * fingerprint_dim, generator=g, dtype=torch.float64),
+        "Y": torch.rand(n, generator=g, dtype=torch.float64),
+        "layout": [psi_dim, fingerprint_dim],
+        "generator": torch.Generator().get_state(),
+        "gp": None,
+    }
 
 
 def test_bo_data_round_trip_and_checkpoint_fallback(tmp_path):
@@ -70,13 +74,16 @@ def test_bo_data_round_trip_and_checkpoint_fallback(tmp_path):
     assert torch.equal(data["X"], other["X"]) and torch.equal(data["Y"], other["Y"]) and data["layout"] == [2, 1]
 
 
-@pytest.mark.parametrize("data,message", [
-    ({"X": torch.zeros(3, 5), "Y": torch.zeros(3)}, "keys X, Y, layout"),
-    ([1, 2], "keys X, Y, layout"),
-    ({"X": torch.zeros(3, 5), "Y": torch.zeros(4), "layout": torch.tensor([2, 1])}, r"X of shape \(n, d\)"),
-    ({"X": torch.zeros(3, 5), "Y": torch.zeros(3, 1), "layout": torch.tensor([2, 1])}, r"Y of shape \(n,\)"),
-    ({"X": torch.zeros(3, 6), "Y": torch.zeros(3), "layout": torch.tensor([2, 1])}, "X has 6 columns"),
-])
+@pytest.mark.parametrize(
+    "data,message",
+    [
+        ({"X": torch.zeros(3, 5), "Y": torch.zeros(3)}, "keys X, Y, layout"),
+        ([1, 2], "keys X, Y, layout"),
+        ({"X": torch.zeros(3, 5), "Y": torch.zeros(4), "layout": torch.tensor([2, 1])}, r"X of shape \(n, d\)"),
+        ({"X": torch.zeros(3, 5), "Y": torch.zeros(3, 1), "layout": torch.tensor([2, 1])}, r"Y of shape \(n,\)"),
+        ({"X": torch.zeros(3, 6), "Y": torch.zeros(3), "layout": torch.tensor([2, 1])}, "X has 6 columns"),
+    ],
+)
 def test_a_malformed_bo_data_file_is_named(tmp_path, data, message):
     from torchrl_fpo.runs import load_bo_data
 
@@ -132,8 +139,11 @@ def test_a_pickle_sidecar_in_a_checkpoint_is_refused_and_never_unpickled(tmp_pat
     crafted.marker.unlink()
 
     parts["schedule"].value = 5
-    for read in (ck.load_latest, lambda: read_component_state(tmp_path / "run", "schedule"),
-                 lambda: load_bo_data(tmp_path / "run")):
+    for read in (
+        ck.load_latest,
+        lambda: read_component_state(tmp_path / "run", "schedule"),
+        lambda: load_bo_data(tmp_path / "run"),
+    ):
         with pytest.raises(UnsafeFileError, match=r"checkpoint-000000000010\.torchrl.*'schedule'.*tensor_99999999"):
             read()
         assert not crafted.marker.exists()
@@ -199,8 +209,13 @@ def test_a_checkpoint_of_another_config_is_refused_naming_the_keys(tmp_path):
     with pytest.raises(CheckpointConfigError, match=r"optimizer\.max_kl: 0\.05 \(checkpoint\) vs 0\.01 \(this run\)"):
         RunCheckpointer(tmp_path, {"p": part}, config=config).load_latest()
     assert part.value == 7
-    assert RunCheckpointer(tmp_path, {"p": part}, config={**config, "optimizer": {"max_kl": 0.05, "gamma": 0.99}}) \
-        .load_latest() == 3 and part.value == 1
+    assert (
+        RunCheckpointer(
+            tmp_path, {"p": part}, config={**config, "optimizer": {"max_kl": 0.05, "gamma": 0.99}}
+        ).load_latest()
+        == 3
+        and part.value == 1
+    )
     legacy = tmp_path / "legacy"
     RunCheckpointer(legacy, {"p": _Part(4)}).save(1)  # written without a config: accepted
     assert RunCheckpointer(legacy, {"p": part}, config=config).load_latest() == 1 and part.value == 4
@@ -224,24 +239,33 @@ def test_load_policy_on_a_users_task_built_as_a_batched_torchrl_env(tmp_path, ba
     import yaml
     from torchrl.envs import ParallelEnv, SerialEnv
 
-    from torchrl_fpo.runs import load_policy, save_policy
     from torchrl_fpo.envs import ENV_REGISTRY, make_env, register_env
     from torchrl_fpo.envs.registry import EnvSpec
     from torchrl_fpo.models import make_actor
+    from torchrl_fpo.runs import load_policy, save_policy
 
     cliff = ENV_REGISTRY["cliff_walker"]
     cls = SerialEnv if batched == "serial" else ParallelEnv
     name = f"{batched}_cliff"
-    register_env(EnvSpec(name, lambda b, seed, **kw: cls(b, lambda: cliff.build(1, seed, **kw)), cliff.make_variable,
-                         dict(cliff.defaults)), replace=True)
+    register_env(
+        EnvSpec(
+            name,
+            lambda b, seed, **kw: cls(b, lambda: cliff.build(1, seed, **kw)),
+            cliff.make_variable,
+            dict(cliff.defaults),
+        ),
+        replace=True,
+    )
     try:
         env, _ = make_env(name, 1)
         actor = make_actor(env, hidden=[8])
         if batched == "parallel":
             env.close(raise_if_closed=False)
         save_policy(actor, tmp_path / "final_policy.pt")
-        config = {"env": {"name": name, "options": {"horizon": 100}, "policy": {"hidden": [8]}},
-                  "trpo": {"init_log_std": 0.0, "obs_norm": False, "obs_norm_clip": 10.0}}
+        config = {
+            "env": {"name": name, "options": {"horizon": 100}, "policy": {"hidden": [8]}},
+            "trpo": {"init_log_std": 0.0, "obs_norm": False, "obs_norm_clip": 10.0},
+        }
         (tmp_path / "config.yaml").write_text(yaml.safe_dump(config))
         loaded = load_policy(tmp_path)
         assert all(torch.equal(a, b) for a, b in zip(loaded.state_dict().values(), actor.state_dict().values()))
@@ -259,3 +283,27 @@ def test_the_run_lock_is_exclusive_names_its_holder_and_is_released(tmp_path):
             RunLock(tmp_path / "run").acquire()
     with RunLock(tmp_path / "run"):  # released on exit: taken again
         pass
+
+
+@pytest.mark.parametrize(
+    "entry,value",
+    [
+        ("_class", "os:system"),  # tensordict >= 0.15 reads the class to build from here
+        ("_class", "tensordict:LazyStackedTensorDict"),
+        ("_format_version", 2),
+    ],
+)
+def test_a_meta_json_naming_another_class_or_format_is_refused(tmp_path, crafted, entry, value):
+    """The format entries tensordict 0.15 writes are accepted only with a plain TensorDict's values: another class
+    (which the loader would import and build) or an unknown layout version is refused by file and entry."""
+    from torchrl_fpo.runs import RunCheckpointer, UnsafeFileError
+
+    parts = {"schedule": _Part(1), "other": _Part(2)}
+    ck = RunCheckpointer(tmp_path / "run" / "checkpoints", parts)
+    path = ck.save(10)
+    ck.load_latest()  # as written, whichever tensordict wrote it: loads
+    crafted.meta_in_checkpoint(path, "schedule", **{entry: value})
+    parts["schedule"].value = 5
+    with pytest.raises(UnsafeFileError, match=rf"checkpoint-000000000010\.torchrl.*'schedule'.*{entry}"):
+        ck.load_latest()
+    assert parts["schedule"].value == 5

@@ -62,6 +62,9 @@ class CheckpointConfigError(ValueError):
 _TENSOR_ENTRY = re.compile(r"^tensor_\d{8}$")
 _TENSORDICT_TYPE = "<class 'tensordict._td.TensorDict'>"
 _TENSOR_META_KEYS = {"device", "shape", "dtype", "is_nested"}
+# the format entries tensordict 0.15 adds to a meta.json, and the only values a plain TensorDict's has: the class is
+# what the loader would import and build, so any other one is refused before the loader sees it
+_FORMAT_ENTRIES = {"_format_version": 1, "_class": "tensordict:TensorDict"}
 
 
 def _check_plain_payload(directory: Path, where: str) -> None:
@@ -72,9 +75,12 @@ def _check_plain_payload(directory: Path, where: str) -> None:
     Raises:
         UnsafeFileError: naming ``where`` (the checkpoint and component) and the entry.
     """
+
     def refuse(entry: str, why: str):
-        raise UnsafeFileError(f"{where}: entry {entry!r} {why}; a checkpoint holds tensors and JSON only, so it is "
-                              "not loaded (nothing in it was executed)")
+        raise UnsafeFileError(
+            f"{where}: entry {entry!r} {why}; a checkpoint holds tensors and JSON only, so it is "
+            "not loaded (nothing in it was executed)"
+        )
 
     for p in sorted(directory.rglob("*")):
         rel = p.relative_to(directory).as_posix()
@@ -85,7 +91,8 @@ def _check_plain_payload(directory: Path, where: str) -> None:
                 refuse(rel, "is a folder of its own")
             continue
         ok = rel in ("state.json", "state/meta.json") or (
-            rel.startswith("state/") and rel.endswith(".memmap") and _TENSOR_ENTRY.match(rel[6:-7]))
+            rel.startswith("state/") and rel.endswith(".memmap") and _TENSOR_ENTRY.match(rel[6:-7])
+        )
         if not ok:
             refuse(rel, "is not one of the tensor or JSON files")
     try:
@@ -93,13 +100,23 @@ def _check_plain_payload(directory: Path, where: str) -> None:
     except (OSError, ValueError) as err:
         raise UnsafeFileError(f"{where}: entry 'state/meta.json' is missing or not JSON ({err})") from None
     if not isinstance(meta, dict) or meta.get("_type") != _TENSORDICT_TYPE:
-        refuse("state/meta.json", f"describes a {meta.get('_type') if isinstance(meta, dict) else meta!r}, "
-                                  "not a plain TensorDict")
+        refuse(
+            "state/meta.json",
+            f"describes a {meta.get('_type') if isinstance(meta, dict) else meta!r}, not a plain TensorDict",
+        )
     for key, value in meta.items():
         if key in ("shape", "device", "_type"):
             continue
-        if not _TENSOR_ENTRY.match(key) or not isinstance(value, dict) or set(value) - _TENSOR_META_KEYS \
-                or not (directory / "state" / f"{key}.memmap").is_file():
+        if key in _FORMAT_ENTRIES:  # tensordict >= 0.15 names its layout version and the class it loads as
+            if value != _FORMAT_ENTRIES[key]:
+                refuse(f"state/meta.json:{key}", f"is {value!r}, not {_FORMAT_ENTRIES[key]!r} (a plain TensorDict)")
+            continue
+        if (
+            not _TENSOR_ENTRY.match(key)
+            or not isinstance(value, dict)
+            or set(value) - _TENSOR_META_KEYS
+            or not (directory / "state" / f"{key}.memmap").is_file()
+        ):
             refuse(f"state/meta.json:{key}", "is not a plain tensor (a non-tensor field or a nested collection)")
 
 
@@ -141,8 +158,13 @@ class RunCheckpointer:
             carries it and its hash, and :meth:`load_latest` refuses one written under another config.
     """
 
-    def __init__(self, directory: str | os.PathLike, components: Mapping[str, Any], keep_last: int = 2,
-                 config: Mapping[str, Any] | None = None):
+    def __init__(
+        self,
+        directory: str | os.PathLike,
+        components: Mapping[str, Any],
+        keep_last: int = 2,
+        config: Mapping[str, Any] | None = None,
+    ):
         if isinstance(keep_last, bool) or not isinstance(keep_last, int) or keep_last < 1:
             raise ValueError(f"keep_last must be an int >= 1, got {keep_last!r}")
         if "rng" in components:
@@ -151,8 +173,9 @@ class RunCheckpointer:
             if not (callable(getattr(c, "state_dict", None)) and callable(getattr(c, "load_state_dict", None))):
                 raise ValueError(f"component {name!r} ({type(c).__name__}) has no state_dict / load_state_dict")
         if config is not None and not isinstance(config, Mapping):
-            raise ValueError(f"config must be a mapping of the run's resume-relevant options, got "
-                             f"{type(config).__name__}")
+            raise ValueError(
+                f"config must be a mapping of the run's resume-relevant options, got {type(config).__name__}"
+            )
         self.directory = Path(directory)
         self.keep_last = keep_last
         self.components = {**components, "rng": GlobalRNGState()}
@@ -189,18 +212,23 @@ class RunCheckpointer:
             return  # no config given, or a checkpoint written before checkpoints carried one
         saved = meta.get("config")
         if not isinstance(saved, Mapping):
-            raise CheckpointConfigError(f"checkpoint {path}: its config hash differs from this run's and it holds "
-                                        "no config to compare")
+            raise CheckpointConfigError(
+                f"checkpoint {path}: its config hash differs from this run's and it holds no config to compare"
+            )
         upgraded = flatten_config(upgrade_config(unflatten_config(saved)))
         # options a layout change added (absent from the saved config) count only where this run has them
         keys = set(self._config) | (set(upgraded) & set(saved))
         saved = upgraded
         diffs = sorted(k for k in keys if saved.get(k, "<absent>") != self._config.get(k, "<absent>"))
         if diffs:
-            show = ", ".join(f"{k}: {saved.get(k, '<absent>')!r} (checkpoint) vs "
-                             f"{self._config.get(k, '<absent>')!r} (this run)" for k in diffs[:10])
-            raise CheckpointConfigError(f"checkpoint {path} was written by a run with another config ({show}); it "
-                                        "does not belong to this run folder: remove it, or resume with that config")
+            show = ", ".join(
+                f"{k}: {saved.get(k, '<absent>')!r} (checkpoint) vs {self._config.get(k, '<absent>')!r} (this run)"
+                for k in diffs[:10]
+            )
+            raise CheckpointConfigError(
+                f"checkpoint {path} was written by a run with another config ({show}); it "
+                "does not belong to this run folder: remove it, or resume with that config"
+            )
 
     def read(self, step: int) -> dict[str, Any]:
         """Every component's saved state at ``step``, read and checked but applied to nothing.
@@ -260,8 +288,11 @@ class RunCheckpointer:
             except (UnsafeFileError, CheckpointConfigError):
                 raise
             except Exception as err:  # noqa: BLE001 - any unreadable file: say which, fall back
-                warnings.warn(f"checkpoint {path} could not be loaded ({type(err).__name__}: {err}); "
-                              "trying the previous one", RuntimeWarning, stacklevel=2)
+                warnings.warn(
+                    f"checkpoint {path} could not be loaded ({type(err).__name__}: {err}); trying the previous one",
+                    RuntimeWarning,
+                    stacklevel=2,
+                )
                 continue
             return step
         return None
