@@ -43,6 +43,25 @@ SECTIONS = [
         "(`python benchmarks/collection.py`).",
     ),
     (
+        "j_estimate.md",
+        "The J estimate",
+        "One estimate of J through TorchRL's `env.step` at every step against the lean rollouts (`step_arrays` and "
+        "the policy's network, each entry stacked once), HalfCheetah SRE and Ant SRE at their configs, paired rounds, "
+        "the two estimates compared bit for bit (`python benchmarks/j_estimate.py`).",
+    ),
+    (
+        "mujoco_versions.md",
+        "MuJoCo releases",
+        "The bare physics and our collection under two MuJoCo releases, paired rounds, and whether they step the same "
+        "trajectory (`python benchmarks/mujoco_versions.py`).",
+    ),
+    (
+        "torchrl_versions.md",
+        "torchrl / tensordict releases",
+        "A collection and whole HalfCheetah SRE iterations under two torchrl / tensordict releases, paired rounds, and "
+        "whether they compute the same parameters (`python benchmarks/torchrl_versions.py`).",
+    ),
+    (
         "model_fields.md",
         "Per-row model fields",
         "The batched MuJoCo env with θ written into two model fields of each row at every reset, against the same env "
