@@ -31,6 +31,12 @@ ROOT = Path(__file__).resolve().parents[2]
 GOLDEN = json.loads((Path(__file__).parent / "data" / "rllab_golden.json").read_text())
 
 
+def mujoco_version() -> str:
+    import mujoco
+
+    return mujoco.__version__
+
+
 def _compose(overrides):
     return compose_train_config(ROOT / "recipes" / "config", overrides)
 
@@ -57,7 +63,8 @@ CROSS_CPU_REL = {"cliff": 1e-5}
 @pytest.mark.parametrize("name", sorted(GOLDEN["references"][0]["runs"]))
 def test_rllab_reproduces_the_previous_code(tmp_path, name):
     """``optimizer=trpo_rllab model=rllab`` (once ``trpo=rllab``) gives the numbers of the code before the trpo
-    group: the cliff walker's on any CPU (to 1e-5), and on a CPU kind with a recorded set, every run to its bits."""
+    group: the cliff walker's on any CPU (to 1e-5), and on a CPU kind with a recorded set, every run to its bits
+    (a MuJoCo run: the set recorded with the installed MuJoCo release)."""
     refs = GOLDEN["references"]
     overrides = refs[0]["runs"][name]["overrides"]
     assert all(r["runs"][name]["overrides"] == overrides for r in refs)
@@ -71,14 +78,17 @@ def test_rllab_reproduces_the_previous_code(tmp_path, name):
             differing = _matches(ref["runs"][name], rows, summary, rel=CROSS_CPU_REL[name])
             assert differing is None, f"{differing} differs from the {ref['cpu']} reference beyond round-off"
     cpu = cpu_kind()
-    own = [r for r in refs if r["cpu"] == cpu]
+    release = mujoco_version()
+    # the cliff walker is torch only: any set of this CPU; a MuJoCo run: the set of this CPU and MuJoCo release
+    own = [r for r in refs if r["cpu"] == cpu and (name in CROSS_CPU_REL or r["mujoco"] == release)]
     if own:
         differing = _matches(own[0]["runs"][name], rows, summary)
-        assert differing is None, f"{differing} differs from the {cpu} reference"
+        assert differing is None, f"{differing} differs from the {cpu} / mujoco {own[0]['mujoco']} reference"
     elif name not in CROSS_CPU_REL and not any(_matches(r["runs"][name], rows, summary) is None for r in refs):
         pytest.skip(
-            f"no rllab reference recorded on this CPU ({cpu}) and the MuJoCo run equals none of the others "
-            "(expected across CPUs); record one by running the reference's overrides at commit ec6dab1 here"
+            f"no rllab reference recorded on this CPU ({cpu}) with mujoco {release}, and the MuJoCo run equals none "
+            "of the others (expected across CPUs and releases); record one by running the reference's overrides at "
+            "commit ec6dab1 here"
         )
 
 
