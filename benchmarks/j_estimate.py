@@ -8,8 +8,10 @@ initial policy both ways on the same estimate seed, in alternating order (A B, t
 ``ExpectedReturn(lean=False)``, TorchRL's ``env.step`` and the policy module at every step, a TensorDict copied per
 step and stacked at the end; *lean* steps the env through ``step_arrays`` and calls the policy's network directly,
 gathering each entry's steps as tensors. The two estimates are compared in every round (the value, its error and
-every rollout entry, bit for bit). Reported: the median seconds per estimate, the median of the rounds' ratios
-(min-max) and the steps simulated per estimate. Writes ``<out>.md`` and ``<out>.json`` (default
+every rollout entry, bit for bit). Each round also times the bare physics of as many steps as the estimate
+simulated (``benchmarks/collection.py``'s ``physics``: ``mj_step`` under random controls, no policy, one thread),
+the floor under any rollout of the task on this CPU. Reported: the median seconds per estimate, the median of the
+rounds' ratios (min-max) and the steps simulated per estimate. Writes ``<out>.md`` and ``<out>.json`` (default
 ``benchmarks/results/j_estimate``).
 """
 
@@ -25,11 +27,13 @@ import time
 from pathlib import Path
 
 import torch
+from collection import physics
 
 from torchrl_fpo.runs import compose_train_config, provenance
 from torchrl_fpo.runs.build import build
 
 ROOT = Path(__file__).resolve().parents[1]
+GYM_IDS = {"half_cheetah_sre": "HalfCheetah-v5", "ant_sre": "Ant-v5"}  # the physics under each MuJoCo task
 
 
 def _timed(evaluator, actor, lean: bool, state: dict):
@@ -58,7 +62,7 @@ def measure(task: str, rounds: int) -> dict:
         state = evaluator.state_dict()
         _timed(evaluator, actor, True, state)  # warm-up: builds the rollout env
         _timed(evaluator, actor, False, state)
-        step_s, lean_s, same, steps = [], [], True, None
+        step_s, lean_s, physics_s, same, steps = [], [], [], True, None
         for r in range(rounds):
             order = (False, True) if r % 2 == 0 else (True, False)
             out = {}
@@ -68,6 +72,8 @@ def measure(task: str, rounds: int) -> dict:
             lean_s.append(out[True][0])
             same = same and _same(out[False][1], out[True][1])
             steps = out[True][1].num_steps
+            if task in GYM_IDS:
+                physics_s.append(steps / physics(GYM_IDS[task], steps))
             state = evaluator.state_dict()  # the next round: the next estimate seed
     finally:
         built.trainer.shutdown()
@@ -85,6 +91,7 @@ def measure(task: str, rounds: int) -> dict:
         "lean_over_env_step": statistics.median(ratios),
         "ratio_min": min(ratios),
         "ratio_max": max(ratios),
+        "physics_s": statistics.median(physics_s) if physics_s else None,
         "identical_in_every_round": same,
     }
 
@@ -104,17 +111,20 @@ def to_markdown(results: list[dict], command: str, prov: dict) -> str:
         "same estimate seed in each round (alternating order). *env.step*: TorchRL's `env.step` and the policy "
         "module every step; *lean*: `step_arrays` and the policy's network. Seconds: the median over rounds; "
         "*lean / env.step*: the median of the rounds' ratios (min-max). *Identical*: the value, its error and every "
-        "rollout entry equal bit for bit in every round.",
+        "rollout entry equal bit for bit in every round. *Bare physics*: `mj_step` for as many steps as the estimate "
+        "simulated, no policy (the floor under any rollout here).",
         "",
         "| task | rows x horizon | steps per estimate | rounds | env.step (s) | lean (s) | lean / env.step "
-        "| identical |",
-        "|---|---|---|---|---|---|---|---|",
+        "| bare physics (s) | lean / physics | identical |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in results:
         lines.append(
             f"| {r['task']} | {r['rows']} x {r['horizon']} | {r['steps_per_estimate']:,} | {r['rounds']} | "
             f"{r['env_step_s']:.3f} | {r['lean_s']:.3f} | {r['lean_over_env_step']:.3f} "
-            f"({r['ratio_min']:.3f}-{r['ratio_max']:.3f}) | {'yes' if r['identical_in_every_round'] else 'NO'} |"
+            f"({r['ratio_min']:.3f}-{r['ratio_max']:.3f}) | "
+            + (f"{r['physics_s']:.3f} | {r['lean_s'] / r['physics_s']:.2f} | " if r["physics_s"] else "– | – | ")
+            + f"{'yes' if r['identical_in_every_round'] else 'NO'} |"
         )
     return "\n".join(lines) + "\n"
 
