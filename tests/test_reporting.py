@@ -286,3 +286,16 @@ def test_a_hand_edited_metrics_file_is_named_with_its_line(tmp_path, fake_run, t
         load_runs(tmp_path)
     (run / "metrics.csv").write_text("iteration,J\n1,2.0\n2,\n")
     assert load_runs(tmp_path)[0]["metrics"][1]["J"] != load_runs(tmp_path)[0]["metrics"][1]["J"]  # empty: NaN
+
+
+def test_the_velocity_caption_names_the_release_it_simulated_with_and_the_runs_other_ones():
+    from torchrl_fpo.reporting.pages import VELOCITY_CAPTION, velocity_caption
+
+    def run(release):
+        return {"provenance": {"versions": {"mujoco": release}}} if release else {}
+
+    same = velocity_caption([run("4.2.0"), run("4.2.0")], "4.2.0")
+    assert same == VELOCITY_CAPTION[:-1] + " (simulated with mujoco 4.2.0)."
+    assert velocity_caption([run(None)], "4.2.0") == same  # a run that names no release: nothing to compare
+    other = velocity_caption([run("4.0.1"), run("4.2.0")], "4.2.0")
+    assert other.startswith(same) and "trained with mujoco 4.0.1, 4.2.0" in other and "under 4.2.0" in other

@@ -142,7 +142,12 @@ def test_sweep_on_a_discrete_mujoco_task(tmp_path):
     rows = json.loads((tmp_path / "results.json").read_text())["runs"]
     assert {r["method"] for r in rows} == {"naive", "enum"}
     assert (tmp_path / "velocities.png").stat().st_size > 0  # the final policies' velocity histograms
-    assert "velocities.png" in (tmp_path / "README.md").read_text()
+    readme = (tmp_path / "README.md").read_text()
+    assert "velocities.png" in readme
+    import mujoco
+
+    # simulated with the release the runs were trained with: the caption names it and says nothing more
+    assert f"(simulated with mujoco {mujoco.__version__})." in readme and "were trained with" not in readme
 
 
 def test_final_velocities_are_the_steps_of_the_final_policy(tmp_path):

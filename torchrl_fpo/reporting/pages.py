@@ -4,6 +4,7 @@ from or compared with other folders, and the README that holds them."""
 from __future__ import annotations
 
 import json
+import warnings
 from collections import defaultdict
 from pathlib import Path
 from typing import Mapping, Sequence
@@ -45,6 +46,20 @@ VELOCITY_CAPTION = (
     "generated, from fixed seeds: on another kind of CPU their episodes differ in the last bits, and "
     "the histograms a little."
 )
+
+
+def velocity_caption(runs: list[dict], simulated_with: str) -> str:
+    """:data:`VELOCITY_CAPTION` with the MuJoCo release the histograms were simulated with, and, where the runs
+    name other releases, that they were trained with those (a release steps a policy to other last bits)."""
+    trained = sorted({str(r.get("provenance", {}).get("versions", {}).get("mujoco")) for r in runs} - {"None"})
+    text = VELOCITY_CAPTION[:-1] + f" (simulated with mujoco {simulated_with})."
+    others = [v for v in trained if v != simulated_with]
+    if others:
+        text += (
+            f" The runs were trained with mujoco {', '.join(trained)}: these are their final policies' episodes "
+            f"under {simulated_with}, whose physics differs from their training's in the last bits."
+        )
+    return text
 
 
 # The velocity histograms of the final policies (the paper's appendix): at the common θ (no early end),
@@ -265,7 +280,17 @@ def write_report(
     else:
         (out / "learning_curves_fixed.png").unlink(missing_ok=True)  # a plot of runs no longer in the folder
     plot_psi_schedule(env, runs, out / "psi_mean.png")
+    captions = {"velocities.png": VELOCITY_CAPTION}
     if env in VELOCITY_MARKS and runs and all((Path(r["path"]) / "final_policy.pt").exists() for r in runs):
+        import mujoco
+
+        captions["velocities.png"] = velocity_caption(runs, mujoco.__version__)
+        if "The runs were trained with" in captions["velocities.png"]:
+            warnings.warn(
+                f"{out}: the velocity histograms are simulated with mujoco {mujoco.__version__}, but the runs name "
+                "other releases (regenerate the page under the runs' release to draw their own physics)",
+                stacklevel=2,
+            )
         theta, marks = VELOCITY_MARKS[env]
         plot_velocity_histograms(
             runs, out / "velocities.png", theta, marks=marks, title=f"{env}: forward velocity of the final policies"
@@ -285,7 +310,7 @@ def write_report(
                 if (out / p).exists()
             ],
             about=(out / "about.md").read_text() if (out / "about.md").exists() else "",
-            captions={"velocities.png": VELOCITY_CAPTION},
+            captions=captions,
         )
     )
     return md
