@@ -57,18 +57,24 @@ print(json.dumps({"mujoco": mujoco.__version__, "trajectory": h.hexdigest()[:16]
 """
 
 
-def measure(python: str, env_id: str, steps: int, rows: int) -> dict:
+def run_probe(python: str, probe: str, *args) -> dict:
+    """Runs ``probe`` (Python source printing one JSON line last) under ``python`` on one thread, with this checkout
+    and ``benchmarks/`` on its path (the other environment need not have the package installed); its JSON."""
     path = os.pathsep.join([str(ROOT), str(ROOT / "benchmarks"), *filter(None, [os.environ.get("PYTHONPATH")])])
     res = subprocess.run(
-        [python, "-c", _PROBE, env_id, TASKS[env_id], str(steps), str(rows)],
+        [python, "-c", probe, *map(str, args)],
         capture_output=True,
         text=True,
         cwd=ROOT,
         env={**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "PYTHONPATH": path},
     )
     if res.returncode != 0:
-        raise RuntimeError(f"{python} on {env_id} failed:\n{res.stderr[-3000:]}")
+        raise RuntimeError(f"{python} {' '.join(map(str, args))} failed:\n{res.stderr[-3000:]}")
     return json.loads(res.stdout.strip().splitlines()[-1])
+
+
+def measure(python: str, env_id: str, steps: int, rows: int) -> dict:
+    return run_probe(python, _PROBE, env_id, TASKS[env_id], steps, rows)
 
 
 def render(saved: dict) -> str:

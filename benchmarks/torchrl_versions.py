@@ -18,12 +18,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import shlex
 import statistics
-import subprocess
 import sys
 from pathlib import Path
+
+from mujoco_versions import run_probe
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -66,17 +66,7 @@ print(json.dumps({"torchrl": torchrl.__version__, "tensordict": tensordict.__ver
 
 
 def measure(python: str, steps: int, rows: int, iterations: int) -> dict:
-    path = os.pathsep.join([str(ROOT), str(ROOT / "benchmarks"), *filter(None, [os.environ.get("PYTHONPATH")])])
-    res = subprocess.run(
-        [python, "-c", _PROBE, str(steps), str(rows), str(iterations)],
-        capture_output=True,
-        text=True,
-        cwd=ROOT,
-        env={**os.environ, "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1", "PYTHONPATH": path},
-    )
-    if res.returncode != 0:
-        raise RuntimeError(f"{python} failed:\n{res.stderr[-3000:]}")
-    return json.loads(res.stdout.strip().splitlines()[-1])
+    return run_probe(python, _PROBE, steps, rows, iterations)
 
 
 def render(saved: dict) -> str:

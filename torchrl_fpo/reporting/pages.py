@@ -48,13 +48,17 @@ VELOCITY_CAPTION = (
 )
 
 
+def trained_mujoco_releases(runs: list[dict]) -> list[str]:
+    """The MuJoCo releases the runs' provenance names (sorted; runs that name none are left out)."""
+    return sorted({str(r.get("provenance", {}).get("versions", {}).get("mujoco")) for r in runs} - {"None"})
+
+
 def velocity_caption(runs: list[dict], simulated_with: str) -> str:
     """:data:`VELOCITY_CAPTION` with the MuJoCo release the histograms were simulated with, and, where the runs
     name other releases, that they were trained with those (a release steps a policy to other last bits)."""
-    trained = sorted({str(r.get("provenance", {}).get("versions", {}).get("mujoco")) for r in runs} - {"None"})
+    trained = trained_mujoco_releases(runs)
     text = VELOCITY_CAPTION[:-1] + f" (simulated with mujoco {simulated_with})."
-    others = [v for v in trained if v != simulated_with]
-    if others:
+    if any(v != simulated_with for v in trained):
         text += (
             f" The runs were trained with mujoco {', '.join(trained)}: these are their final policies' episodes "
             f"under {simulated_with}, whose physics differs from their training's in the last bits."
@@ -285,7 +289,7 @@ def write_report(
         import mujoco
 
         captions["velocities.png"] = velocity_caption(runs, mujoco.__version__)
-        if "The runs were trained with" in captions["velocities.png"]:
+        if any(v != mujoco.__version__ for v in trained_mujoco_releases(runs)):
             warnings.warn(
                 f"{out}: the velocity histograms are simulated with mujoco {mujoco.__version__}, but the runs name "
                 "other releases (regenerate the page under the runs' release to draw their own physics)",
